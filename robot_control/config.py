@@ -1,0 +1,233 @@
+"""ROS 2 params files (`/**: ros__parameters: ...`) turned into core objects.
+
+The same file configures every node (`--ros-args --params-file`) and the offline tools,
+so a stack run and an offline run are built from identical parameters.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from robot_control.control import LAWS, ControlLaw, Gains, make_law
+from robot_control.model import RobotModel
+from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints,
+                                      PlanarTwoLinkIK, Trajectory)
+from robot_control.validation import ConfigError, ModelError
+
+__all__ = ['load_params', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+           'build_gains', 'build_law', 'estimate_model', 'case_duration']
+
+
+def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
+    """The parameters for `node_name` (merged over `/**`), as a nested dict."""
+    if isinstance(source, Mapping):
+        data: Any = dict(source)
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ConfigError(f'params file {str(path)!r} does not exist')
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, 'problem_mark', None)
+            where = f' at line {mark.line + 1}' if mark is not None else ''
+            raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}') from None
+    if not isinstance(data, dict):
+        raise ConfigError('params file: expected a mapping at the top level')
+    if 'ros__parameters' in data:
+        return dict(data['ros__parameters'] or {})
+    blocks = {k: v for k, v in data.items() if isinstance(v, dict) and 'ros__parameters' in v}
+    if not blocks:
+        return data  # already a parameters mapping
+    merged: dict[str, Any] = {}
+    for key in ('/**', '**'):
+        _merge(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+    if node_name is not None:
+        for key in (node_name, '/' + node_name.lstrip('/')):
+            _merge(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+    return merged
+
+
+def _merge(into: dict[str, Any], new: Mapping[str, Any]) -> None:
+    for k, v in new.items():
+        if isinstance(v, Mapping) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = dict(v) if isinstance(v, Mapping) else v
+
+
+def flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested mapping to ROS-style dotted names."""
+    out: dict[str, Any] = {}
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, Mapping):
+            out.update(flatten(v, name + '.'))
+        else:
+            out[name] = v
+    return out
+
+
+def unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, v in dotted.items():
+        node = out
+        *parents, leaf = name.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+def param(params: Mapping[str, Any], name: str, default: Any = ..., kind: type | tuple[type, ...] | None = None) -> Any:
+    """A dotted parameter from a nested mapping, type-checked, or a ConfigError naming it."""
+    node: Any = params
+    for part in name.split('.'):
+        if not isinstance(node, Mapping) or part not in node:
+            if default is ...:
+                raise ConfigError(f'{name}: missing parameter')
+            return default
+        node = node[part]
+    if kind is not None:
+        ok = isinstance(node, kind) and not (isinstance(node, bool) and bool not in _as_tuple(kind))
+        if not ok:
+            raise ConfigError(f'{name}: expected {_kind_name(kind)}, got {node!r}')
+    return node
+
+
+def _as_tuple(kind: type | tuple[type, ...]) -> tuple[type, ...]:
+    return kind if isinstance(kind, tuple) else (kind,)
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    return ' or '.join(k.__name__ for k in _as_tuple(kind))
+
+
+def _floats(params: Mapping[str, Any], name: str, n: int | None = None, default: Any = ...) -> np.ndarray:
+    v = param(params, name, default)
+    if v is None:
+        raise ConfigError(f'{name}: missing parameter')
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name}: expected a list of numbers, got {v!r}') from None
+    if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+        raise ConfigError(f'{name}: expected {n if n is not None else "a list of"} numbers, got {v!r}')
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name}: contains NaN or inf')
+    return arr
+
+
+def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
+    params = load_params(source)
+    section = params.get('robot', params)
+    if not isinstance(section, dict):
+        raise ModelError('robot: expected a mapping')
+    return section
+
+
+def build_model(params: Mapping[str, Any]) -> RobotModel:
+    if 'robot' not in params and 'robot_description' not in params:
+        raise ConfigError('robot: missing robot description (robot.* parameters or robot_description)')
+    section = dict(params.get('robot') or {})
+    if params.get('robot_description'):
+        section['robot_description'] = params['robot_description']
+    return RobotModel.from_yaml(section)
+
+
+def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,
+                   com: float | None = None, sign: float | None = None) -> RobotModel:
+    """The controller's model: exact, or perturbed per controller.model_error (or overrides)."""
+    m = float(param(params, 'controller.model_error.mass', 0.0, (int, float))) if mass is None else mass
+    c = float(param(params, 'controller.model_error.com', 0.0, (int, float))) if com is None else com
+    s = float(param(params, 'controller.model_error.sign', 1.0, (int, float))) if sign is None else sign
+    seed = param(params, 'controller.model_error.seed', None)
+    if m == 0.0 and c == 0.0:
+        return true_model
+    try:
+        return true_model.perturbed(mass=m, com=c, sign=s, seed=seed)
+    except ModelError as exc:
+        raise ConfigError(f'controller.model_error: {exc}') from None
+
+
+def case_duration(params: Mapping[str, Any], case: str | None) -> float:
+    if case is None:
+        d = param(params, 'trajectory.duration', kind=(int, float))
+    else:
+        cases = param(params, 'trajectory.cases', {})
+        if case not in cases:
+            raise ConfigError(f'trajectory.cases: unknown case {case!r}; expected one of {sorted(cases)}')
+        d = cases[case]
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not np.isfinite(d) or d <= 0:
+        raise ConfigError(f'trajectory.duration: must be a positive number, got {d!r}')
+    return float(d)
+
+
+def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | None = None) -> Trajectory:
+    kind = param(params, 'trajectory.kind', kind=str)
+    scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
+    if scaling_name not in TIME_SCALINGS:
+        raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got {scaling_name!r}')
+    scaling = TIME_SCALINGS[scaling_name]
+    total = case_duration(params, case)
+    if kind == 'joint':
+        dim = model.dof
+        scale = np.pi / 180.0 if param(params, 'trajectory.units', 'rad', str) == 'deg' else 1.0
+    elif kind == 'cartesian':
+        axes = [int(a) for a in _floats(params, 'trajectory.task_axes', default=[0, 1, 2])]
+        if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
+            raise ConfigError(f'trajectory.task_axes: expected distinct indices in 0..2, got {axes}')
+        dim, scale = len(axes), 1.0
+    else:
+        raise ConfigError(f'trajectory.kind: expected joint or cartesian, got {kind!r}')
+    flat = _floats(params, 'trajectory.points')
+    if flat.shape[0] % dim or flat.shape[0] < 2 * dim:
+        raise ConfigError(f'trajectory.points: expected a multiple of {dim} values (at least two points)')
+    points = flat.reshape(-1, dim) * scale
+    nseg = len(points) - 1
+    if 'segment_durations' in params.get('trajectory', {}):
+        durs = _floats(params, 'trajectory.segment_durations', nseg)
+        durs = durs * (total / durs.sum())
+    else:
+        durs = np.full(nseg, total / nseg)
+    if kind == 'joint':
+        return JointViaPoints(points, durs, scaling)
+    ik_name = param(params, 'trajectory.ik', 'dls', str)
+    if ik_name == 'planar_2r':
+        ik: PlanarTwoLinkIK | DampedLeastSquaresIK = PlanarTwoLinkIK.for_model(
+            model, int(param(params, 'trajectory.elbow', 1, (int, float))))
+    elif ik_name == 'dls':
+        seed = _floats(params, 'trajectory.ik_seed', model.dof)
+        ik = DampedLeastSquaresIK(model, axes, seed)
+    else:
+        raise ConfigError(f'trajectory.ik: expected planar_2r or dls, got {ik_name!r}')
+    try:
+        return CartesianViaPoints(model, points, durs, ik, axes, scaling)
+    except ValueError as exc:
+        raise ConfigError(f'trajectory: {exc}') from None
+
+
+def build_gains(params: Mapping[str, Any], dof: int, prefix: str = 'controller') -> Gains:
+    section = param(params, prefix, {})
+    if 'kp' in section or 'kv' in section:
+        return Gains(_floats(params, f'{prefix}.kp', dof), _floats(params, f'{prefix}.kv', dof))
+    return Gains.from_natural_frequency(_floats(params, f'{prefix}.natural_frequency', dof),
+                                        _floats(params, f'{prefix}.damping_ratio', dof))
+
+
+def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | None = None) -> ControlLaw:
+    name = law if law is not None else param(params, 'controller.law', kind=str)
+    if name not in LAWS:
+        raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')
+    gains = build_gains(params, model_estimate.dof)
+    axes = [int(a) for a in _floats(params, 'trajectory.task_axes', default=[0, 1, 2])]
+    task_gains = None
+    ctl = param(params, 'controller', {})
+    if 'task_natural_frequency' in ctl:
+        task_gains = Gains.from_natural_frequency(
+            _floats(params, 'controller.task_natural_frequency', len(axes)),
+            _floats(params, 'controller.task_damping_ratio', len(axes)))
+    return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)

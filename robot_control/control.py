@@ -1,0 +1,216 @@
+"""Control law partitioning: tau = alpha tau' + beta, tau' = qdd_d + Kv e' + Kp e.
+
+Each law is a small object with `update(t, q, qd, desired) -> tau`. The only state a law
+keeps is its saturation counter (`saturations`, `last_saturated`). Models passed to laws
+are the controller's *estimates* (M_hat, C_hat, G_hat, F_hat).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from robot_control.model import RobotModel
+from robot_control.trajectory import Setpoint, _solve_task
+from robot_control.validation import ConfigError, as_vector
+
+__all__ = ['Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward',
+           'CartesianComputedTorque', 'ReferenceShapedServo', 'shape_reference', 'LAWS', 'make_law']
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Diagonal Kp, Kv (positive)."""
+
+    kp: np.ndarray
+    kv: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name, g in (('kp', self.kp), ('kv', self.kv)):
+            if g.ndim != 1 or not np.all(np.isfinite(g)) or np.any(g <= 0):
+                raise ConfigError(f'controller.{name}: gains must be finite and > 0, got {g.tolist()}')
+        if self.kp.shape != self.kv.shape:
+            raise ConfigError('controller.kp/kv: lengths differ')
+
+    @classmethod
+    def from_natural_frequency(cls, omega: Sequence[float], zeta: Sequence[float]) -> Gains:
+        """Kp = w^2, Kv = 2 zeta w (critical damping at zeta = 1 for a unit inertia)."""
+        w, z = np.asarray(omega, dtype=float), np.asarray(zeta, dtype=float)
+        if w.shape != z.shape or not np.all(np.isfinite(w)) or np.any(w <= 0) or np.any(z <= 0):
+            raise ConfigError('controller.natural_frequency/damping_ratio: need equal lengths, values > 0')
+        return cls(w**2, 2.0 * z * w)
+
+    def servo(self, desired: Setpoint, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """tau' = qdd_d + Kv e' + Kp e."""
+        return desired.qdd + self.kv * (desired.qd - qd) + self.kp * (desired.q - q)
+
+
+class ControlLaw:
+    """Base: checks inputs, applies the partitioned law, saturates at the model's limits."""
+
+    name = 'base'
+
+    def __init__(self, model: RobotModel, gains: Gains, effort_limits: np.ndarray | None = None) -> None:
+        if gains.kp.shape != (model.dof,):
+            raise ConfigError(f'controller.kp: expected {model.dof} gains, got {gains.kp.shape[0]}')
+        self.model, self.gains = model, gains
+        limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits, dtype=float)
+        self.effort_limits = limits
+        self.saturations = 0
+        self.last_saturated = False
+
+    def update(self, t: float, q: Any, qd: Any, desired: Setpoint) -> np.ndarray:
+        n = self.model.dof
+        q, qd = as_vector('q', q, n), as_vector('qd', qd, n)
+        for name in ('q', 'qd', 'qdd'):
+            as_vector(f'desired.{name}', getattr(desired, name), n)
+        tau = self.torque(t, q, qd, desired)
+        sat = np.abs(tau) > self.effort_limits
+        self.last_saturated = bool(np.any(sat))
+        if self.last_saturated:
+            self.saturations += 1
+            tau = np.clip(tau, -self.effort_limits, self.effort_limits)
+        return tau
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        raise NotImplementedError
+
+
+class PD(ControlLaw):
+    """alpha = I, beta = 0: no model."""
+
+    name = 'pd'
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        return self.gains.servo(desired, q, qd)
+
+
+class PDGravity(ControlLaw):
+    """alpha = I, beta = G_hat(q): gravity compensation."""
+
+    name = 'pd_gravity'
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        return self.gains.servo(desired, q, qd) + self.model.gravity(q)
+
+
+class ComputedTorque(ControlLaw):
+    """alpha = M_hat(q), beta = C_hat + G_hat + F_hat at the measured state.
+
+    M tau' + C + G + F is exactly inverse dynamics with qdd = tau', so one RNEA does it.
+    """
+
+    name = 'computed_torque'
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        return self.model.inverse_dynamics(q, qd, self.gains.servo(desired, q, qd))
+
+
+class FeedForward(ControlLaw):
+    """alpha = M_hat(q_d), beta = C_hat + G_hat + F_hat at the desired state (not in the loop).
+
+    When the setpoint carries `effort` (the model torque precomputed along the desired
+    trajectory) it stands for M_hat(q_d) qdd_d + beta.
+    """
+
+    name = 'feedforward'
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        pd = self.gains.kv * (desired.qd - qd) + self.gains.kp * (desired.q - q)
+        model_torque = desired.effort if desired.effort is not None else self.model_torque(desired)
+        return model_torque + self.model.mass_matrix(desired.q) @ pd
+
+    def model_torque(self, desired: Setpoint) -> np.ndarray:
+        """tau_mdl = M_hat(q_d) qdd_d + C_hat(q_d, qd_d) + G_hat(q_d) + F_hat(qd_d)."""
+        return self.model.inverse_dynamics(desired.q, desired.qd, desired.qdd)
+
+
+class CartesianComputedTorque(ControlLaw):
+    """Computed torque on the tip position: xdd* = xdd_d + Kv (xd_d - xd) + Kp (x_d - x).
+
+    qdd* = J^-1 (xdd* - Jdot qd), tau = M_hat qdd* + C_hat + G_hat + F_hat. The desired tip
+    motion comes from q_d by the (exact) kinematics. For a redundant arm the joint-space
+    servo acts in the null space of the task.
+    """
+
+    name = 'cartesian_computed_torque'
+
+    def __init__(self, model: RobotModel, gains: Gains, task_gains: Gains, axes: Sequence[int],
+                 effort_limits: np.ndarray | None = None) -> None:
+        super().__init__(model, gains, effort_limits)
+        if not model.has_tip:
+            raise ConfigError('controller.law: cartesian_computed_torque needs a model with a tip')
+        self.axes = list(axes)
+        if task_gains.kp.shape != (len(self.axes),):
+            raise ConfigError(f'controller.task_natural_frequency: expected {len(self.axes)} values')
+        if len(self.axes) > model.dof:
+            raise ConfigError(f'controller.task_axes: {len(self.axes)} task axes for {model.dof} joints')
+        self.task_gains = task_gains
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        m, ax = self.model, self.axes
+        x, J = m.tip_position(q)[ax], m.jacobian(q)[ax]
+        x_d, J_d = m.tip_position(desired.q)[ax], m.jacobian(desired.q)[ax]
+        xd_d = J_d @ desired.qd
+        xdd_d = J_d @ desired.qdd + m.jacobian_dot_qd(desired.q, desired.qd)[ax]
+        g = self.task_gains
+        xdd_cmd = xdd_d + g.kv * (xd_d - J @ qd) + g.kp * (x_d - x)
+        qdd = _solve_task(J, xdd_cmd - m.jacobian_dot_qd(q, qd)[ax])
+        if J.shape[0] < J.shape[1]:
+            null = np.eye(m.dof) - np.linalg.pinv(J) @ J
+            qdd = qdd + null @ self.gains.servo(desired, q, qd)
+        return m.inverse_dynamics(q, qd, qdd)
+
+
+def shape_reference(desired: Setpoint, kp: np.ndarray, kv: np.ndarray,
+                    model_voltage: np.ndarray | None = None) -> np.ndarray:
+    """theta_d* = [V_mdl / Kp] + theta_d + thetadd_d / Kp + (Kv / Kp) thetad_d (slides 20-21)."""
+    star = desired.q + desired.qdd / kp + (kv / kp) * desired.qd
+    return star if model_voltage is None else star + model_voltage / kp
+
+
+class ReferenceShapedServo(ControlLaw):
+    """A legacy servo V = Kp (theta_d* - theta) - Kv thetadot driven by a shaped reference.
+
+    Without a model it reproduces the PD law (qdd_d + Kv e' + Kp e); with `model_based`,
+    the feed-forward law tau_mdl + qdd_d + Kp e + Kv e'. `volts_per_nm` maps the model
+    torque to the servo's input, as the motor characteristic chart does.
+    """
+
+    name = 'reference_shaping'
+
+    def __init__(self, model: RobotModel, gains: Gains, model_based: bool = False, volts_per_nm: float = 1.0,
+                 effort_limits: np.ndarray | None = None) -> None:
+        super().__init__(model, gains, effort_limits)
+        self.model_based, self.volts_per_nm = model_based, volts_per_nm
+
+    def reference(self, desired: Setpoint) -> np.ndarray:
+        v_mdl = None
+        if self.model_based:
+            tau_mdl = desired.effort if desired.effort is not None else self.model.inverse_dynamics(
+                desired.q, desired.qd, desired.qdd)
+            v_mdl = self.volts_per_nm * tau_mdl
+        return shape_reference(desired, self.gains.kp, self.gains.kv, v_mdl)
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        voltage = self.gains.kp * (self.reference(desired) - q) - self.gains.kv * qd
+        return voltage / self.volts_per_nm
+
+
+LAWS = ('pd', 'pd_gravity', 'computed_torque', 'feedforward', 'cartesian_computed_torque',
+        'reference_shaping', 'reference_shaping_model')
+
+
+def make_law(name: str, model: RobotModel, gains: Gains, *, task_gains: Gains | None = None,
+             task_axes: Sequence[int] = (0, 1, 2), effort_limits: np.ndarray | None = None) -> ControlLaw:
+    """A law by its name in LAWS, on the controller's model estimate."""
+    simple = {'pd': PD, 'pd_gravity': PDGravity, 'computed_torque': ComputedTorque, 'feedforward': FeedForward}
+    if name in simple:
+        return simple[name](model, gains, effort_limits)
+    if name == 'cartesian_computed_torque':
+        tg = task_gains if task_gains is not None else Gains(gains.kp[:len(task_axes)], gains.kv[:len(task_axes)])
+        return CartesianComputedTorque(model, gains, tg, task_axes, effort_limits)
+    if name in ('reference_shaping', 'reference_shaping_model'):
+        return ReferenceShapedServo(model, gains, model_based=name.endswith('_model'), effort_limits=effort_limits)
+    raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')

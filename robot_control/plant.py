@@ -1,0 +1,65 @@
+"""The simulated plant: the true model integrated by RK4 with the torque held over a step."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from robot_control.model import RobotModel
+from robot_control.validation import as_vector
+
+__all__ = ['PlantState', 'Plant']
+
+
+@dataclass(frozen=True)
+class PlantState:
+    q: np.ndarray
+    qd: np.ndarray
+
+
+class Plant:
+    """RK4 on qdd = M^-1 (tau - C - G - F) with `substeps` steps per control period.
+
+    Efforts beyond the plant's limits are clipped (the actuator saturates); `applied`
+    holds the effort actually applied in the last step.
+    """
+
+    def __init__(self, model: RobotModel, q0: Any, qd0: Any | None = None, substeps: int = 10,
+                 effort_limits: np.ndarray | None = None) -> None:
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f'substeps: must be an integer >= 1, got {substeps!r}')
+        self.model, self.substeps = model, substeps
+        n = model.dof
+        self.q = as_vector('q0', q0, n).copy()
+        self.qd = np.zeros(n) if qd0 is None else as_vector('qd0', qd0, n).copy()
+        self.effort_limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits, float)
+        self.applied = np.zeros(n)
+
+    @property
+    def state(self) -> PlantState:
+        return PlantState(self.q.copy(), self.qd.copy())
+
+    def step(self, tau: Any, dt: float) -> PlantState:
+        """Advance dt seconds with tau held; rejects wrong-length or non-finite tau."""
+        tau = np.clip(as_vector('tau', tau, self.model.dof), -self.effort_limits, self.effort_limits)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f'dt: must be > 0, got {dt}')
+        self.applied = tau
+        h = dt / self.substeps
+        fd = self.model.forward_dynamics_unchecked  # inputs checked above
+        q, qd = self.q, self.qd
+        for _ in range(self.substeps):
+            a1 = fd(q, qd, tau)
+            q2, qd2 = q + 0.5 * h * qd, qd + 0.5 * h * a1
+            a2 = fd(q2, qd2, tau)
+            q3, qd3 = q + 0.5 * h * qd2, qd + 0.5 * h * a2
+            a3 = fd(q3, qd3, tau)
+            q4, qd4 = q + h * qd3, qd + h * a3
+            a4 = fd(q4, qd4, tau)
+            q = q + (h / 6.0) * (qd + 2 * qd2 + 2 * qd3 + qd4)
+            qd = qd + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            raise FloatingPointError('plant state became non-finite; step not taken')
+        self.q, self.qd = q, qd
+        return self.state

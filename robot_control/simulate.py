@@ -1,0 +1,115 @@
+"""Offline simulation of a law on the true plant, in two modes.
+
+- `sampled`: the torque is computed at the control rate and held (zero-order hold),
+  exactly what the ROS stack does; a lockstep stack run matches it number for number.
+- `continuous`: the law is evaluated inside an adaptive high-accuracy integrator
+  (DOP853), as in the lecture's simulations.
+
+Time is kept in integer nanoseconds (t_k = k * period_ns) so every process that
+samples the trajectory at step k uses the same float t.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from robot_control.control import ControlLaw
+from robot_control.model import RobotModel
+from robot_control.plant import Plant
+from robot_control.trajectory import Setpoint, Trajectory
+
+__all__ = ['SimResult', 'period_ns', 'step_time', 'simulate', 'MODES']
+
+MODES = ('sampled', 'continuous')
+
+
+def period_ns(rate_hz: float) -> int:
+    return int(round(1e9 / rate_hz))
+
+
+def step_time(k: int, period: int) -> float:
+    """The float time of step k, the same in every process."""
+    return (k * period) / 1e9
+
+
+@dataclass
+class SimResult:
+    """Samples at the control instants t_k; tau[k] is the command for state k."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_d: np.ndarray
+    qd_d: np.ndarray
+    qdd_d: np.ndarray
+    tau: np.ndarray
+    tip: np.ndarray | None = None
+    tip_d: np.ndarray | None = None
+    saturations: int = 0
+    info: dict = field(default_factory=dict)
+
+
+def _tips(plant_model: RobotModel, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    if not plant_model.has_tip:
+        return None, None
+    return (np.array([plant_model.tip_position(x) for x in q]),
+            np.array([plant_model.tip_position(x) for x in q_d]))
+
+
+def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, duration: float | None = None,
+             rate_hz: float = 200.0, mode: str = 'sampled', substeps: int = 10,
+             q0: np.ndarray | None = None, feedforward: bool = False) -> SimResult:
+    """Run `law` on `plant_model` along `trajectory`, starting at its first point unless q0.
+
+    With `feedforward`, setpoints carry the model torque precomputed by the law (as the
+    trajectory publisher does for the feed-forward law).
+    """
+    if mode not in MODES:
+        raise ValueError(f'mode: expected one of {MODES}, got {mode!r}')
+    T = trajectory.duration if duration is None else duration
+    per = period_ns(rate_hz)
+    n = int(round(T * 1e9 / per))
+    ts = np.array([step_time(k, per) for k in range(n + 1)])
+
+    def desired(t: float) -> Setpoint:
+        sp = trajectory.sample(t)
+        if feedforward and hasattr(law, 'model_torque'):
+            sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, law.model_torque(sp))
+        return sp
+
+    start = trajectory.sample(0.0)
+    q_init = start.q if q0 is None else np.asarray(q0, dtype=float)
+    sps = [desired(t) for t in ts]
+    dof = plant_model.dof
+    q, qd, tau = np.zeros((n + 1, dof)), np.zeros((n + 1, dof)), np.zeros((n + 1, dof))
+    if mode == 'sampled':
+        plant = Plant(plant_model, q_init, start.qd if q0 is None else None, substeps=substeps,
+                      effort_limits=law.effort_limits)
+        for k, t in enumerate(ts):
+            q[k], qd[k] = plant.q, plant.qd
+            tau[k] = law.update(t, plant.q, plant.qd, sps[k])
+            if k < n:
+                plant.step(tau[k], step_time(k + 1, per) - t)
+    else:
+        limits = law.effort_limits
+
+        def rhs(t: float, x: np.ndarray) -> np.ndarray:
+            qq, vv = x[:dof], x[dof:]
+            u = np.clip(law.update(t, qq, vv, desired(t)), -limits, limits)
+            return np.concatenate([vv, plant_model.forward_dynamics(qq, vv, u)])
+
+        x0 = np.concatenate([q_init, start.qd if q0 is None else np.zeros(dof)])
+        sol = solve_ivp(rhs, (0.0, ts[-1]), x0, method='DOP853', t_eval=ts, rtol=1e-12, atol=1e-12,
+                        max_step=(per / 1e9))
+        if not sol.success:
+            raise RuntimeError(f'continuous simulation failed: {sol.message}')
+        law.saturations = 0
+        q, qd = sol.y[:dof].T.copy(), sol.y[dof:].T.copy()
+        for k, t in enumerate(ts):
+            tau[k] = law.update(t, q[k], qd[k], sps[k])
+    q_d = np.array([s.q for s in sps])
+    tip, tip_d = _tips(plant_model, q, q_d)
+    return SimResult(ts, q, qd, q_d, np.array([s.qd for s in sps]), np.array([s.qdd for s in sps]),
+                     tau, tip, tip_d, law.saturations, {'mode': mode, 'rate_hz': rate_hz, 'substeps': substeps})

@@ -1,0 +1,192 @@
+"""Desired trajectories q_d(t), qd_d(t), qdd_d(t): joint-space and Cartesian straight lines.
+
+Every trajectory is stateless: sample(t) depends on t only, so the trajectory publisher
+and the offline simulator produce the same numbers for the same t. Past the end, a
+trajectory holds its final point with zero velocity and acceleration.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from robot_control.model import RobotModel
+from robot_control.validation import ConfigError
+
+__all__ = ['Setpoint', 'Trajectory', 'TimeScaling', 'cubic', 'quintic', 'JointViaPoints',
+           'CartesianViaPoints', 'PlanarTwoLinkIK', 'DampedLeastSquaresIK']
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """The desired state at time t; `effort` is an optional feed-forward torque."""
+
+    t: float
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    effort: np.ndarray | None = None
+
+
+class Trajectory(Protocol):
+    dof: int
+    duration: float
+
+    def sample(self, t: float) -> Setpoint: ...
+
+
+@dataclass(frozen=True)
+class TimeScaling:
+    """s(tau) on [0, 1] with s(0) = 0, s(1) = 1 and zero end velocities."""
+
+    name: str
+    s: Callable[[float], tuple[float, float, float]]
+
+
+def _cubic(u: float) -> tuple[float, float, float]:
+    return 3 * u**2 - 2 * u**3, 6 * u - 6 * u**2, 6 - 12 * u
+
+
+def _quintic(u: float) -> tuple[float, float, float]:
+    return (10 * u**3 - 15 * u**4 + 6 * u**5, 30 * u**2 - 60 * u**3 + 30 * u**4,
+            60 * u - 180 * u**2 + 120 * u**3)
+
+
+cubic = TimeScaling('cubic', _cubic)
+quintic = TimeScaling('quintic', _quintic)
+TIME_SCALINGS = {'cubic': cubic, 'quintic': quintic}
+
+
+class _Segments:
+    """Straight segments between points, each with its own duration and a time scaling."""
+
+    def __init__(self, points: Sequence[Sequence[float]], durations: Sequence[float], scaling: TimeScaling,
+                 what: str) -> None:
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or len(pts) < 2:
+            raise ConfigError(f'{what}: need at least two points of equal length')
+        if not np.all(np.isfinite(pts)):
+            raise ConfigError(f'{what}: points contain NaN or inf')
+        durs = np.asarray(durations, dtype=float)
+        if durs.shape != (len(pts) - 1,) or not np.all(np.isfinite(durs)) or np.any(durs <= 0):
+            raise ConfigError(f'{what}: need {len(pts) - 1} positive segment durations, got {list(durations)}')
+        self.points, self.durations, self.scaling = pts, durs, scaling
+        self.starts = np.concatenate([[0.0], np.cumsum(durs)])
+        self.duration = float(self.starts[-1])
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not np.isfinite(t):
+            raise ValueError('t: must be finite')
+        if t >= self.duration:
+            z = np.zeros_like(self.points[-1])
+            return self.points[-1].copy(), z, z.copy()
+        t = max(t, 0.0)
+        k = min(int(np.searchsorted(self.starts, t, side='right')) - 1, len(self.durations) - 1)
+        T = self.durations[k]
+        s, sd, sdd = self.scaling.s((t - self.starts[k]) / T)
+        delta = self.points[k + 1] - self.points[k]
+        return self.points[k] + delta * s, delta * (sd / T), delta * (sdd / T**2)
+
+
+class JointViaPoints:
+    """Joint-space point-to-point motion through via points, stopping at each."""
+
+    def __init__(self, points: Sequence[Sequence[float]], durations: Sequence[float],
+                 scaling: TimeScaling = cubic) -> None:
+        self._seg = _Segments(points, durations, scaling, 'trajectory')
+        self.dof = self._seg.points.shape[1]
+        self.duration = self._seg.duration
+
+    def sample(self, t: float) -> Setpoint:
+        q, qd, qdd = self._seg.sample(t)
+        return Setpoint(t, q, qd, qdd)
+
+
+class PlanarTwoLinkIK:
+    """Closed-form inverse kinematics of a planar 2R arm in the x-y plane.
+
+    `elbow` +1 or -1 picks the branch (sign of q2). Lengths come from the model.
+    """
+
+    def __init__(self, l1: float, l2: float, elbow: int = 1) -> None:
+        if elbow not in (1, -1):
+            raise ConfigError(f'trajectory.elbow: must be +1 or -1, got {elbow!r}')
+        self.l1, self.l2, self.elbow = l1, l2, elbow
+
+    @classmethod
+    def for_model(cls, model: RobotModel, elbow: int = 1) -> PlanarTwoLinkIK:
+        d = model.description
+        if d is None or model.dof != 2 or d.tip is None or any(j.type != 'revolute' for j in d.joints):
+            raise ConfigError('trajectory.ik: planar_2r needs a two-revolute-joint YAML model with a tip')
+        if not all(np.allclose(j.axis, [0, 0, 1]) for j in d.joints):
+            raise ConfigError('trajectory.ik: planar_2r needs both joint axes along +z')
+        return cls(float(np.linalg.norm(d.joints[1].origin[:2])), float(np.linalg.norm(d.tip[:2])), elbow)
+
+    def solve(self, x: np.ndarray) -> np.ndarray:
+        px, py = float(x[0]), float(x[1])
+        c2 = (px * px + py * py - self.l1**2 - self.l2**2) / (2 * self.l1 * self.l2)
+        if abs(c2) > 1:
+            raise ValueError(f'point ({px}, {py}) is out of reach')
+        q2 = self.elbow * np.arccos(c2)
+        q1 = np.arctan2(py, px) - np.arctan2(self.l2 * np.sin(q2), self.l1 + self.l2 * np.cos(q2))
+        return np.array([q1, q2])
+
+
+class DampedLeastSquaresIK:
+    """Position IK for a general chain: damped least squares from a fixed seed (stateless)."""
+
+    def __init__(self, model: RobotModel, axes: Sequence[int], seed: Sequence[float],
+                 damping: float = 1e-6, tol: float = 1e-12, max_iter: int = 200) -> None:
+        self.model, self.axes = model, list(axes)
+        self.seed = np.asarray(seed, dtype=float)
+        self.damping, self.tol, self.max_iter = damping, tol, max_iter
+
+    def solve(self, x: np.ndarray) -> np.ndarray:
+        q = self.seed.copy()
+        for _ in range(self.max_iter):
+            err = x - self.model.tip_position(q)[self.axes]
+            if np.linalg.norm(err) < self.tol:
+                return q
+            J = self.model.jacobian(q)[self.axes]
+            q = q + J.T @ np.linalg.solve(J @ J.T + self.damping * np.eye(len(self.axes)), err)
+        raise ValueError(f'IK did not converge for {x} (residual {np.linalg.norm(err):.3g})')
+
+
+class CartesianViaPoints:
+    """Straight tip lines through via points with a time scaling, mapped to joints by IK.
+
+    qd_d = J^-1 xd and qdd_d = J^-1 (xdd - Jdot qd_d), on the task axes (e.g. x, y).
+    """
+
+    def __init__(self, model: RobotModel, points: Sequence[Sequence[float]], durations: Sequence[float],
+                 ik: PlanarTwoLinkIK | DampedLeastSquaresIK, axes: Sequence[int] = (0, 1),
+                 scaling: TimeScaling = cubic) -> None:
+        if not model.has_tip:
+            raise ConfigError('trajectory: a Cartesian trajectory needs a model with a tip')
+        self._seg = _Segments(points, durations, scaling, 'trajectory')
+        self.axes = list(axes)
+        if self._seg.points.shape[1] != len(self.axes):
+            raise ConfigError(f'trajectory: points have {self._seg.points.shape[1]} coordinates '
+                              f'but the task has {len(self.axes)} axes')
+        self.model, self.ik = model, ik
+        self.dof, self.duration = model.dof, self._seg.duration
+
+    def cartesian(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x_d, xd_d, xdd_d on the task axes."""
+        return self._seg.sample(t)
+
+    def sample(self, t: float) -> Setpoint:
+        x, xd, xdd = self._seg.sample(t)
+        q = self.ik.solve(x)
+        J = self.model.jacobian(q)[self.axes]
+        qd = _solve_task(J, xd)
+        qdd = _solve_task(J, xdd - self.model.jacobian_dot_qd(q, qd)[self.axes])
+        return Setpoint(t, q, qd, qdd)
+
+
+def _solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J^-1 v for a square task Jacobian, the minimum-norm solution otherwise."""
+    if J.shape[0] == J.shape[1]:
+        return np.linalg.solve(J, v)
+    return np.linalg.lstsq(J, v, rcond=None)[0]

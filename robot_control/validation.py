@@ -1,0 +1,29 @@
+"""Input checks shared by the core: one clear error that names the offending argument."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ['ModelError', 'ConfigError', 'as_vector']
+
+
+class ModelError(ValueError):
+    """A robot description (YAML or URDF) is missing a value or is not physical."""
+
+
+class ConfigError(ValueError):
+    """A parameter or YAML file is invalid; the message names the parameter."""
+
+
+def as_vector(name: str, value: Any, n: int, error: type[ValueError] = ValueError) -> np.ndarray:
+    """`value` as a finite float vector of length n, or `error` naming `name`."""
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise error(f'{name}: expected {n} numbers, got {value!r}') from None
+    if v.shape != (n,):
+        raise error(f'{name}: expected length {n}, got shape {v.shape}')
+    if not np.all(np.isfinite(v)):
+        raise error(f'{name}: contains NaN or inf')
+    return v
