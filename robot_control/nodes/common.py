@@ -1,0 +1,206 @@
+"""What the thin nodes share: QoS, message conversion, parameters, and the main() wrapper.
+
+QoS, on purpose:
+- /joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs
+  every message; a late joiner must never receive an old effort command.
+- setpoints: reliable, keep-last 1000, transient-local, so a controller (or recorder) that
+  matches after the first burst still receives the setpoints it needs.
+- /clock: reliable keep-last 1 publisher, compatible with rclpy's best-effort time source.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from robot_control.config import unflatten
+from robot_control.ros_env import require_loopback
+from robot_control.trajectory import Setpoint
+from robot_control.validation import ConfigError, ModelError
+
+STATE_TOPIC = '/joint_states'
+COMMAND_TOPIC = '/effort_controller/commands'
+SETPOINT_TOPIC = '/desired_trajectory'
+TRACKING_ERROR_TOPIC = '/computed_torque_controller/tracking_error'
+
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = STATE_QOS
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+
+class InputError(ValueError):
+    """A message that cannot be used; the text is the one-line reason."""
+
+
+def stamp_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def _finite(name: str, values: Sequence[float], n: int) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (n,):
+        raise InputError(f'{name} has {arr.shape[0] if arr.ndim else 0} values for {n} joints')
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f'{name} contains NaN or inf')
+    return arr
+
+
+def _order(names: Sequence[str], joints: Sequence[str], what: str) -> list[int] | None:
+    """Index map from message order to model order; None when already in order."""
+    names = list(names)
+    if names == list(joints):
+        return None
+    if len(set(names)) != len(names):
+        raise InputError(f'{what} has duplicate joint names {names}')
+    missing = [j for j in joints if j not in names]
+    unknown = [n for n in names if n not in joints]
+    if missing or unknown:
+        raise InputError(f'{what} joint names do not match the model: missing {missing}, unknown {unknown}')
+    return [names.index(j) for j in joints]
+
+
+def joint_state_arrays(msg: JointState, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(q, qd) in model joint order, or InputError with the reason."""
+    idx = _order(msg.name, joints, 'JointState')
+    n = len(msg.name)
+    q = _finite('JointState.position', msg.position, n)
+    qd = _finite('JointState.velocity', msg.velocity, n)
+    if idx is not None:
+        q, qd = q[idx], qd[idx]
+    return q, qd
+
+
+def joint_state_msg(ns: int, joints: Sequence[str], q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> JointState:
+    msg = JointState()
+    msg.header.stamp = ns_stamp(ns)
+    msg.name = list(joints)
+    msg.position, msg.velocity, msg.effort = q.tolist(), qd.tolist(), effort.tolist()
+    return msg
+
+
+def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajectory:
+    """One JointTrajectory point; header.stamp is the time the setpoint is for."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_stamp(ns)
+    msg.joint_names = list(joints)
+    pt = JointTrajectoryPoint()
+    pt.positions, pt.velocities, pt.accelerations = sp.q.tolist(), sp.qd.tolist(), sp.qdd.tolist()
+    if sp.effort is not None:
+        pt.effort = sp.effort.tolist()
+    msg.points = [pt]
+    return msg
+
+
+def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Setpoint]:
+    """(stamp ns, Setpoint in model order) from a one-point JointTrajectory, or InputError."""
+    if len(msg.points) != 1:
+        raise InputError(f'setpoint has {len(msg.points)} points; expected exactly 1')
+    idx = _order(msg.joint_names, joints, 'setpoint')
+    n, pt = len(msg.joint_names), msg.points[0]
+    q = _finite('setpoint.positions', pt.positions, n)
+    qd = _finite('setpoint.velocities', pt.velocities, n)
+    qdd = _finite('setpoint.accelerations', pt.accelerations, n)
+    effort = _finite('setpoint.effort', pt.effort, n) if len(pt.effort) else None
+    if idx is not None:
+        q, qd, qdd = q[idx], qd[idx], qdd[idx]
+        effort = None if effort is None else effort[idx]
+    ns = stamp_ns(msg.header.stamp)
+    return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
+
+
+def node_params(node: Node) -> dict[str, Any]:
+    """All of a node's parameters as the nested mapping the core's config builders take."""
+    flat = {name: p.value for name, p in node.get_parameters_by_prefix('').items() if name != 'use_sim_time'}
+    return unflatten(flat)
+
+
+def declare(node: Node, name: str, default: Any, description: str) -> None:
+    """Declare a node parameter with a description, unless the params file already set it."""
+    from rcl_interfaces.msg import ParameterDescriptor
+    if not node.has_parameter(name):
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+
+
+def write_stats(path: str, stats: dict[str, Any]) -> None:
+    if path:
+        tmp = Path(path).with_suffix('.tmp')
+        tmp.write_text(json.dumps(stats, indent=1, default=float))
+        tmp.replace(path)
+
+
+def percentiles(samples: Sequence[float]) -> dict[str, float]:
+    if not samples:
+        return {}
+    a = np.asarray(samples, dtype=float)
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)), 'max': float(a.max()),
+            'n': int(a.size)}
+
+
+def make_node(name: str) -> Node:
+    return Node(name, automatically_declare_parameters_from_overrides=True)
+
+
+def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = None) -> int:
+    """Init rclpy on loopback, build the node's adapter, spin, and clean up.
+
+    Invalid parameters end the process with exit code 2 and one line naming the parameter.
+    SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs).
+    """
+    require_loopback()
+    rclpy.init(args=list(sys.argv if args is None else args))
+    node = make_node(name)
+    try:
+        adapter = factory(node)
+    except (ConfigError, ModelError) as exc:
+        node.get_logger().fatal(f'invalid parameter: {exc}')
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    code = 0
+    try:
+        loop = getattr(adapter, 'spin', None)
+        if loop is not None:
+            code = int(loop(executor) or 0)
+        else:
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        close = getattr(adapter, 'close', None)
+        if close is not None:
+            close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def ignore_sigint_during(func: Callable[[], Any]) -> Any:
+    """Run func with SIGINT/SIGTERM deferred, so a finalizer is not cut in half."""
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return func()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,153 @@
+"""computed_torque_controller: one effort command for each JointState, by a core control law.
+
+Subscribes /joint_states and /desired_trajectory; publishes std_msgs/Float64MultiArray on
+/effort_controller/commands (ros2_control's effort forwarding controller) and its tracking
+error as sensor_msgs/JointState on ~/tracking_error (position = e, velocity = e',
+effort = the command), stamped with the state's stamp.
+
+Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
+(or a ros2_control hardware interface) applies its own timeout action.
+"""
+from __future__ import annotations
+
+import bisect
+import time
+from typing import Any
+
+import numpy as np
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from robot_control.config import build_law, build_model, estimate_model, param
+from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
+                                        STATE_TOPIC, InputError, declare, joint_state_arrays, joint_state_msg,
+                                        node_params, percentiles, run, setpoint_from_msg, write_stats)
+from robot_control.trajectory import Setpoint
+from robot_control.validation import ConfigError
+
+THROTTLE_S = 1.0
+
+
+class ComputedTorqueController:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        declare(node, 'wait_for_subscribers', 1, 'Send no command until this many subscribers match the command topic')
+        declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
+        declare(node, 'stats_file', '', 'Write message counts and timing here (JSON) on exit')
+        params = node_params(node)
+        self.params = params
+        true_model = build_model(params)
+        self.model = estimate_model(params, true_model)
+        self.law = build_law(params, self.model)
+        self.joints = list(self.model.joint_names)
+        self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
+        self.setpoint_timeout_ns = int(float(param(params, 'setpoint_timeout', 0.05, (int, float))) * 1e9)
+        if self.wait_for < 0 or self.setpoint_timeout_ns <= 0:
+            raise ConfigError('wait_for_subscribers must be >= 0 and setpoint_timeout > 0')
+        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+        self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_QOS)
+        node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS)
+        node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)
+        self.stamps: list[int] = []            # sorted setpoint stamps (ns)
+        self.setpoints: dict[int, Setpoint] = {}
+        self.pending: JointState | None = None  # a state waiting for its setpoint
+        self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
+                       'setpoints': 0, 'stale': 0, 'replaced_pending': 0}
+        self.compute_us: list[float] = []
+        node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
+
+    # -- setpoints ---------------------------------------------------------------------
+    def on_setpoint(self, msg: JointTrajectory) -> None:
+        try:
+            ns, sp = setpoint_from_msg(msg, self.joints)
+        except InputError as exc:
+            self.counts['rejected_setpoints'] += 1
+            self.node.get_logger().warning(f'setpoint rejected: {exc}', throttle_duration_sec=THROTTLE_S)
+            return
+        self.counts['setpoints'] += 1
+        if ns not in self.setpoints:
+            bisect.insort(self.stamps, ns)
+        self.setpoints[ns] = sp
+        if self.pending is not None:
+            msg_state, self.pending = self.pending, None
+            self.on_state(msg_state)
+
+    def setpoint_for(self, ns: int) -> Setpoint | None:
+        """The setpoint for stamp ns: exact, or interpolated between its two neighbours."""
+        sp = self.setpoints.get(ns)
+        if sp is not None:
+            return sp
+        i = bisect.bisect_left(self.stamps, ns)
+        if i == 0 or i == len(self.stamps):
+            return None
+        a, b = self.stamps[i - 1], self.stamps[i]
+        w = (ns - a) / (b - a)
+        sa, sb = self.setpoints[a], self.setpoints[b]
+        mix = lambda x, y: (1 - w) * x + w * y  # noqa: E731
+        eff = None if sa.effort is None or sb.effort is None else mix(sa.effort, sb.effort)
+        return Setpoint(ns / 1e9, mix(sa.q, sb.q), mix(sa.qd, sb.qd), mix(sa.qdd, sb.qdd), eff)
+
+    def _prune(self, ns: int) -> None:
+        keep_from = bisect.bisect_left(self.stamps, ns - 1_000_000_000)
+        for old in self.stamps[:keep_from]:
+            del self.setpoints[old]
+        del self.stamps[:keep_from]
+
+    # -- states ------------------------------------------------------------------------
+    def on_state(self, msg: JointState) -> None:
+        log = self.node.get_logger()
+        try:
+            q, qd = joint_state_arrays(msg, self.joints)
+        except InputError as exc:
+            self.counts['rejected_states'] += 1
+            log.warning(f'JointState rejected, no command sent: {exc}', throttle_duration_sec=THROTTLE_S)
+            return
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        sp = self.setpoint_for(ns)
+        if sp is None:
+            if self.stamps and ns > self.stamps[-1] + self.setpoint_timeout_ns:
+                self.counts['stale'] += 1
+                log.warning(f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
+                            'setpoints are stale, no command sent', throttle_duration_sec=THROTTLE_S)
+            if self.pending is not None:
+                self.counts['replaced_pending'] += 1
+            self.pending = msg  # wait for its setpoint (lockstep start-up)
+            return
+        if self.cmd_pub.get_subscription_count() < self.wait_for:
+            self.pending = msg
+            return
+        self.counts['states'] += 1
+        t0 = time.perf_counter()
+        tau = self.law.update(sp.t, q, qd, sp)
+        self.compute_us.append((time.perf_counter() - t0) * 1e6)
+        self.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+        self.counts['commands'] += 1
+        self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
+        self._prune(ns)
+
+    def spin(self, executor: SingleThreadedExecutor) -> int:
+        # The command topic may match after the first state: retry a pending state.
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if self.pending is not None and self.cmd_pub.get_subscription_count() >= self.wait_for:
+                msg, self.pending = self.pending, None
+                self.on_state(msg)
+
+    def close(self) -> None:
+        stats: dict[str, Any] = dict(self.counts)
+        stats['tracking_error_messages'] = self.counts['commands']
+        stats['saturations'] = self.law.saturations
+        stats['compute_us'] = percentiles(self.compute_us)
+        write_stats(self.stats_file, stats)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run('computed_torque_controller', ComputedTorqueController, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

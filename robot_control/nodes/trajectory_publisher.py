@@ -1,0 +1,83 @@
+"""trajectory_publisher: streams the desired trajectory as one-point JointTrajectory messages.
+
+Trajectory time 0 is the stamp of the first /joint_states message it sees, so the same node
+serves lockstep (sim time from 0) and realtime runs. Setpoints are on the control grid
+t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
+controller never waits on it. With the feed-forward law, `effort` carries the model torque
+along the desired trajectory, computed here, off the feedback loop.
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
+from robot_control.control import FeedForward
+from robot_control.nodes.common import (SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, declare, node_params,
+                                        run, setpoint_msg, stamp_ns, write_stats)
+from robot_control.simulate import period_ns, step_time
+from robot_control.trajectory import Setpoint
+from robot_control.validation import ConfigError
+
+
+class TrajectoryPublisher:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        declare(node, 'case', '', 'Trajectory case from trajectory.cases (empty: trajectory.duration)')
+        declare(node, 'lookahead', 0.5, 'Publish setpoints this many seconds ahead of the newest state')
+        declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
+        declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
+        params = node_params(node)
+        model = build_model(params)
+        case = str(param(params, 'case', '', str)) or None
+        self.trajectory = build_trajectory(params, model, case)
+        self.joints = list(model.joint_names)
+        self.period = period_ns(float(param(params, 'plant.rate_hz', 200.0, (int, float))))
+        self.lookahead = float(param(params, 'lookahead', 0.5, (int, float)))
+        if not self.lookahead > 0:
+            raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
+        law = build_law(params, estimate_model(params, model))
+        want_effort = bool(param(params, 'publish_effort', False, bool)) or isinstance(law, FeedForward)
+        self.model_torque = None
+        if isinstance(law, FeedForward):
+            self.model_torque = law.model_torque
+        elif want_effort:
+            est = law.model
+            self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
+        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.pub = node.create_publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
+        node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS)
+        self.t0: int | None = None
+        self.next_k = 0
+        self.published = 0
+
+    def setpoint(self, k: int) -> Setpoint:
+        sp = self.trajectory.sample(step_time(k, self.period))
+        if self.model_torque is not None:
+            sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
+        return sp
+
+    def on_state(self, msg: JointState) -> None:
+        ns = stamp_ns(msg.header.stamp)
+        if self.t0 is None:
+            self.t0 = ns
+            self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s, '
+                                        f'{self.trajectory.duration:.3f} s long')
+        horizon = ns + int(self.lookahead * 1e9)
+        while self.t0 + self.next_k * self.period <= horizon:
+            k = self.next_k
+            self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
+            self.published += 1
+            self.next_k += 1
+
+    def close(self) -> None:
+        write_stats(self.stats_file, {'setpoints': self.published})
+
+
+def main(args: list[str] | None = None) -> int:
+    return run('trajectory_publisher', TrajectoryPublisher, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
