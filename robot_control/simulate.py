@@ -91,7 +91,7 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
             q[k], qd[k] = plant.q, plant.qd
             tau[k] = law.update(t, plant.q, plant.qd, sps[k])
             if k < n:
-                plant.step(tau[k], step_time(k + 1, per) - t)
+                plant.step(tau[k], per / 1e9)  # the same dt as the sim_plant node
     else:
         limits = law.effort_limits
 

@@ -157,9 +157,13 @@ class SimPlant:
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
         self.wait_for_graph(executor)
-        if self.timing == 'lockstep':
-            return self.spin_lockstep(executor)
-        return self.spin_realtime(executor)
+        t0 = time.monotonic()
+        try:
+            if self.timing == 'lockstep':
+                return self.spin_lockstep(executor)
+            return self.spin_realtime(executor)
+        finally:
+            self.stepping_wall_s = time.monotonic() - t0
 
     def spin_lockstep(self, executor: SingleThreadedExecutor) -> int:
         while True:
@@ -206,6 +210,7 @@ class SimPlant:
     def close(self) -> None:
         stats: dict[str, Any] = dict(self.counts)
         stats['step_us'] = percentiles(self.step_wall)
+        stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
         write_stats(self.stats_file, stats)
 
 

@@ -1,0 +1,133 @@
+"""Tracking metrics from a simulation result or from a recorded bag (no rclpy: CDR is
+decoded with the pure-Python `rosbags` type store)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robot_control.model import RobotModel
+from robot_control.simulate import SimResult
+
+__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data']
+
+STATE = '/joint_states'
+COMMAND = '/effort_controller/commands'
+ERROR = '/computed_torque_controller/tracking_error'
+SETPOINT = '/desired_trajectory'
+
+
+@dataclass
+class RunData:
+    """One run as arrays, aligned on the controller's steps (row k = state k)."""
+
+    t: np.ndarray                 # s, from the first step
+    q: np.ndarray
+    qd: np.ndarray
+    q_d: np.ndarray
+    tau: np.ndarray               # command for state k
+    joints: list[str]
+    tip: np.ndarray | None = None
+    tip_d: np.ndarray | None = None
+    counts: dict[str, int] = field(default_factory=dict)
+    state_log_ns: np.ndarray | None = None
+    command_log_ns: np.ndarray | None = None
+    state_stamp_ns: np.ndarray | None = None
+    label: str = ''
+
+
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def load_run(path: str | Path, model: RobotModel | None = None, label: str = '') -> RunData:
+    """Arrays of a stack run from its bag. Tip positions need the (true) model."""
+    from robot_control.bag import BagReader
+    store = _typestore()
+    states: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
+    errors: list[tuple[int, np.ndarray, np.ndarray]] = []
+    commands: list[tuple[np.ndarray, int]] = []
+    counts: dict[str, int] = {}
+    joints: list[str] = []
+    with BagReader(path) as bag:
+        for m in bag.messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+            if m.topic == STATE:
+                msg = store.deserialize_cdr(m.data, m.type_name)
+                ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                states[ns] = (np.asarray(msg.position, float), np.asarray(msg.velocity, float), m.log_time_ns)
+                joints = list(msg.name)
+            elif m.topic == ERROR:
+                msg = store.deserialize_cdr(m.data, m.type_name)
+                ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                errors.append((ns, np.asarray(msg.position, float), np.asarray(msg.effort, float)))
+            elif m.topic == COMMAND:
+                msg = store.deserialize_cdr(m.data, m.type_name)
+                commands.append((np.asarray(msg.data, float), m.log_time_ns))
+    if not errors:
+        raise ValueError(f'{path}: no tracking error messages ({ERROR}); not a robot_control run?')
+    rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
+    ns0 = rows[0][0]
+    stamps = np.array([r[0] for r in rows])
+    q = np.array([states[r[0]][0] for r in rows])
+    qd = np.array([states[r[0]][1] for r in rows])
+    e = np.array([r[1] for r in rows])
+    tau = np.array([r[2] for r in rows])
+    q_d = q + e
+    tip = tip_d = None
+    if model is not None and model.has_tip:
+        tip = np.array([model.tip_position(x) for x in q])
+        tip_d = np.array([model.tip_position(x) for x in q_d])
+    # commands are published in the same order as tracking errors
+    cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
+    state_log = np.array([states[r[0]][2] for r in errors if r[0] in states])
+    return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
+                   state_log, cmd_log, stamps, label or Path(path).name)
+
+
+def sim_run_data(result: SimResult, joints: list[str], label: str = '') -> RunData:
+    return RunData(result.t, result.q, result.qd, result.q_d, result.tau, joints, result.tip, result.tip_d,
+                   label=label)
+
+
+def tracking_summary(run: RunData) -> dict[str, Any]:
+    """max |e_q| (overall and per joint), RMS, tip x/y error, peak and RMS torque."""
+    e = run.q_d - run.q
+    out: dict[str, Any] = {
+        'steps': int(len(run.t)),
+        'max_joint_error': float(np.max(np.abs(e))),
+        'max_joint_error_per_joint': np.max(np.abs(e), axis=0).tolist(),
+        'rms_joint_error_per_joint': np.sqrt(np.mean(e**2, axis=0)).tolist(),
+        'peak_torque': np.max(np.abs(run.tau), axis=0).tolist(),
+        'rms_torque': np.sqrt(np.mean(run.tau**2, axis=0)).tolist(),
+    }
+    if run.tip is not None and run.tip_d is not None:
+        et = run.tip_d - run.tip
+        out['max_tip_error'] = float(np.max(np.linalg.norm(et, axis=1)))
+        out['max_tip_error_x'] = float(np.max(np.abs(et[:, 0])))
+        out['max_tip_error_y'] = float(np.max(np.abs(et[:, 1])))
+    return out
+
+
+def timing_summary(run: RunData, period_s: float) -> dict[str, Any]:
+    """State period jitter, state-to-command latency, and commands that beat the next state."""
+    out: dict[str, Any] = {}
+    if run.state_log_ns is not None and len(run.state_log_ns) > 2:
+        periods = np.diff(run.state_log_ns) / 1e9
+        jitter = np.abs(periods - period_s)
+        out['period_jitter_s'] = _pct(jitter)
+    if run.state_log_ns is not None and run.command_log_ns is not None and len(run.command_log_ns):
+        n = min(len(run.state_log_ns), len(run.command_log_ns))
+        lat = (run.command_log_ns[:n] - run.state_log_ns[:n]) / 1e9
+        out['state_to_command_latency_s'] = _pct(lat)
+        if n > 1:
+            on_time = run.command_log_ns[:n - 1] < run.state_log_ns[1:n]
+            out['on_time_fraction'] = float(np.mean(on_time))
+    return out
+
+
+def _pct(a: np.ndarray) -> dict[str, float]:
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)), 'max': float(np.max(a))}

@@ -1,0 +1,105 @@
+"""robot-control: the user-facing command (study, run, report, bag, topic)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from robot_control.validation import ConfigError, ModelError
+
+
+def _cmd_study(a: argparse.Namespace) -> int:
+    from robot_control.study import format_table, run_study
+    result = run_study(a.name, modes=a.modes, out=None if a.no_plots else Path(a.out), config=a.config)
+    print(json.dumps(result, indent=1) if a.json else format_table(result))
+    return 0
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
+    from robot_control.runner import RunError, RunOptions, format_summary, run
+    opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
+                      bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
+                      error_sign=a.error_sign, command_timeout=a.command_timeout,
+                      compare_offline=not a.no_compare)
+    try:
+        summary = run(opts)
+    except RunError as exc:
+        print(f'robot-control run: {exc}', file=sys.stderr)
+        return 1
+    print(json.dumps(summary, indent=1) if a.json else format_summary(summary))
+    return 0 if summary['messages']['all_recorded'] else 1
+
+
+def _cmd_report(a: argparse.Namespace) -> int:
+    from robot_control.report import main as report_main
+    return report_main(a)
+
+
+def _cmd_bag(a: argparse.Namespace) -> int:
+    from robot_control.bag_cli import main as bag_main
+    return bag_main(a)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='robot-control', description=__doc__)
+    sub = p.add_subparsers(dest='command', required=True)
+
+    s = sub.add_parser('study', help="reproduce the lecture's results table (offline), with plots")
+    s.add_argument('name', choices=['lecture_2r'], help='which study')
+    s.add_argument('--config', default=None, help='params file (default: config/<name>.yaml)')
+    s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'])
+    s.add_argument('--out', default='out/study', help='folder for the PNG plots')
+    s.add_argument('--no-plots', action='store_true')
+    s.add_argument('--json', action='store_true', help='print the numbers as JSON')
+    s.set_defaults(func=_cmd_study)
+
+    r = sub.add_parser('run', help='run a case on the ROS 2 stack (four processes over DDS) and record it')
+    r.add_argument('config', help='params file, e.g. config/lecture_2r.yaml')
+    r.add_argument('--law', default=None, help='control law (default: controller.law)')
+    r.add_argument('--case', default=None, help='trajectory case, e.g. fast or slow')
+    r.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'])
+    r.add_argument('--bag', default=None, help='bag directory to create')
+    r.add_argument('--mass-error', type=float, default=None, help='fractional mass error of the controller model')
+    r.add_argument('--com-error', type=float, default=None, help='fractional CG error of the controller model')
+    r.add_argument('--error-sign', type=float, default=None, choices=[-1.0, 1.0])
+    r.add_argument('--command-timeout', type=float, default=None, help='plant command timeout (s, wall)')
+    r.add_argument('--no-compare', action='store_true', help='skip the offline comparison (lockstep)')
+    r.add_argument('--json', action='store_true')
+    r.set_defaults(func=_cmd_run)
+
+    rp = sub.add_parser('report', help='tables and plots from bags')
+    rp.add_argument('bags', nargs='+')
+    rp.add_argument('--out', default='out/report')
+    rp.add_argument('--config', default=None, help='params file of the robot (for tip errors)')
+    rp.add_argument('--log', action='store_true', help='log-scale error plots')
+    rp.add_argument('--json', action='store_true')
+    rp.set_defaults(func=_cmd_report)
+
+    b = sub.add_parser('bag', help='info, reindex, play')
+    b.add_argument('verb', choices=['info', 'reindex', 'play'])
+    b.add_argument('bag')
+    b.add_argument('rest', nargs=argparse.REMAINDER)
+    b.set_defaults(func=_cmd_bag)
+
+    t = sub.add_parser('topic', help='list, echo, hz, info (like ros2 topic)', add_help=False)
+    t.add_argument('rest', nargs=argparse.REMAINDER)
+    t.set_defaults(func=lambda a: __import__('robot_control.nodes.topic_tool', fromlist=['main']).main(a.rest))
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, ModelError, ValueError, OSError) as exc:
+        print(f'robot-control {args.command}: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'robot-control {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""bag_recorder: records topics, serialized as received, into a rosbag2 MCAP directory.
+
+Subscriptions are raw (CDR bytes are written untouched). Each topic's channel is created
+on its first message, with the offered QoS of its publishers read from the graph, as
+rosbag2 does. Chunks are closed every `flush_period` seconds, so a SIGKILL loses at most
+that much; SIGINT or SIGTERM finish the file and write metadata.yaml.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from robot_control.bag import BagWriter, QosProfile
+from robot_control.config import param
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC,
+                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, declare,
+                                        ignore_sigint_during, node_params, run, write_stats)
+from robot_control.validation import ConfigError
+
+# The stack's topics: name -> (type, the QoS to subscribe with).
+STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
+    STATE_TOPIC: ('sensor_msgs/msg/JointState', STATE_QOS),
+    COMMAND_TOPIC: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
+    SETPOINT_TOPIC: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_QOS),
+    TRACKING_ERROR_TOPIC: ('sensor_msgs/msg/JointState', STATE_QOS),
+    '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
+}
+
+
+def _msg_class(type_name: str) -> Any:
+    pkg, _, name = type_name.split('/')
+    module = __import__(f'{pkg}.msg', fromlist=[name])
+    return getattr(module, name)
+
+
+class BagRecorder:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        declare(node, 'bag_path', '', 'Bag directory to create (must not exist)')
+        declare(node, 'topics', list(STACK_TOPICS), 'Topics to record (the stack topics by default)')
+        declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
+        declare(node, 'stats_file', '', 'Write per-topic message counts here (JSON) on exit')
+        params = node_params(node)
+        path = str(param(params, 'bag_path', '', str))
+        if not path:
+            raise ConfigError('bag_path: missing (the bag directory to create)')
+        topics = list(param(params, 'topics', list(STACK_TOPICS), list))
+        unknown = [t for t in topics if t not in STACK_TOPICS]
+        if unknown:
+            raise ConfigError(f'topics: {unknown} are not stack topics {sorted(STACK_TOPICS)}')
+        flush = float(param(params, 'flush_period', 0.25, (int, float)))
+        if not flush > 0:
+            raise ConfigError(f'flush_period: must be > 0, got {flush}')
+        self.stats_file = str(param(params, 'stats_file', '', str))
+        try:
+            self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
+        except ValueError as exc:
+            raise ConfigError(f'bag_path: {exc}') from None
+        self.added: set[str] = set()
+        for topic in topics:
+            type_name, offered = STACK_TOPICS[topic]
+            # same reliability/durability as offered, but deep: the recorder must drop nothing
+            qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
+            node.create_subscription(_msg_class(type_name), topic,
+                                     lambda data, t=topic: self.on_message(t, data), qos, raw=True)
+        node.create_timer(flush, self.writer.flush)
+        node.get_logger().info(f'recording {topics} to {path}')
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        if topic not in self.added:
+            offered = [QosProfile.from_rclpy(info.qos_profile)
+                       for info in self.node.get_publishers_info_by_topic(topic)]
+            self.writer.add_topic(topic, STACK_TOPICS[topic][0], offered)
+            self.added.add(topic)
+        self.writer.write(topic, data, time.time_ns())
+
+    def close(self) -> None:
+        def finish() -> None:
+            self.writer.close()
+            write_stats(self.stats_file, {'topics': self.writer.topic_counts,
+                                          'messages': self.writer.message_count})
+        ignore_sigint_during(finish)
+        self.node.get_logger().info(f'bag closed: {self.writer.message_count} messages')
+
+
+def main(args: list[str] | None = None) -> int:
+    return run('bag_recorder', BagRecorder, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,255 @@
+"""`robot-control run`: the four nodes as separate processes, no launch file.
+
+Starts bag_recorder, computed_torque_controller, trajectory_publisher and sim_plant on a
+private loopback-only domain, lets the plant run the case, stops the others with SIGINT
+(recorder last, so it finalizes the bag), then checks that the bag holds every message
+each node says it published, and summarizes tracking and timing.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from robot_control import ros_env
+from robot_control.analysis import load_run, timing_summary, tracking_summary
+from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
+                                  load_params, param)
+from robot_control.simulate import simulate
+from robot_control.validation import ConfigError
+
+NODES = {
+    'bag_recorder': 'robot_control.nodes.bag_recorder',
+    'computed_torque_controller': 'robot_control.nodes.computed_torque_controller',
+    'trajectory_publisher': 'robot_control.nodes.trajectory_publisher',
+    'sim_plant': 'sim_bridge.sim_plant',
+}
+
+
+class RunError(RuntimeError):
+    """The run could not complete; the text says which node and why."""
+
+
+@dataclass
+class RunOptions:
+    config: Path
+    law: str | None = None
+    case: str | None = None
+    mode: str = 'lockstep'
+    bag: Path | None = None
+    mass_error: float | None = None
+    com_error: float | None = None
+    error_sign: float | None = None
+    command_timeout: float | None = None
+    compare_offline: bool = True
+    domain_id: int | None = None
+
+
+def _overrides(opts: RunOptions, params: dict[str, Any], duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+    common: dict[str, Any] = {'case': opts.case or ''}
+    ctl: dict[str, Any] = {}
+    if opts.law:
+        ctl['law'] = opts.law
+    err = {k: v for k, v in (('mass', opts.mass_error), ('com', opts.com_error), ('sign', opts.error_sign))
+           if v is not None}
+    if err:
+        ctl['model_error'] = {k: float(v) for k, v in err.items()}
+    if ctl:
+        common['controller'] = ctl
+    lockstep = opts.mode == 'lockstep'
+    timeout = opts.command_timeout if opts.command_timeout is not None else (2.0 if lockstep else 0.05)
+    # realtime: a little hold at the end so the last setpoints are tracked and recorded
+    plant = {'timing': opts.mode, 'duration': duration if lockstep else duration + 0.25,
+             'command_timeout': float(timeout)}
+    topics = ['/joint_states', '/effort_controller/commands', '/desired_trajectory',
+              '/computed_torque_controller/tracking_error'] + (['/clock'] if lockstep else [])
+    return {
+        '/**': {'ros__parameters': common},
+        'sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
+                                          'stats_file': str(stats / 'sim_plant.json')}},
+        'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2,
+                                                           'stats_file': str(stats / 'computed_torque_controller.json')}},
+        'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json')}},
+        'bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics,
+                                             'stats_file': str(stats / 'bag_recorder.json')}},
+    }
+
+
+def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
+    params = load_params(opts.config)
+    common = overrides['/**']['ros__parameters']
+    if 'controller' in common:
+        ctl = params.setdefault('controller', {})
+        for k, v in common['controller'].items():
+            if isinstance(v, dict):
+                ctl.setdefault(k, {}).update(v)
+            else:
+                ctl[k] = v
+    return params
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
+    except OSError:
+        return ''
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
+
+
+def run(opts: RunOptions) -> dict[str, Any]:
+    """Run one case on the stack; returns the summary (raises RunError or ConfigError)."""
+    if opts.mode not in ('lockstep', 'realtime'):
+        raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
+    params = load_params(opts.config)
+    duration = case_duration(params, opts.case)
+    bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{int(time.time())}'
+    if bag.exists():
+        raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
+    overrides = _overrides(opts, params, duration, work, bag.resolve())
+    # validate the effective configuration here, so a bad option fails before any process starts
+    eff = _effective_params(opts, overrides)
+    true_model = build_model(eff)
+    est = estimate_model(eff, true_model)
+    law = build_law(eff, est)
+    trajectory = build_trajectory(eff, true_model, opts.case)
+    (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
+    domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
+    env = ros_env.ros_environment(domain)
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs: dict[str, Path] = {}
+    wall0 = time.monotonic()
+    try:
+        for name, module in NODES.items():
+            logs[name] = work / f'{name}.log'
+            cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', str(Path(opts.config).resolve()),
+                   '--params-file', str(work / 'overrides.yaml')]
+            if opts.mode == 'lockstep' and name != 'sim_plant':
+                cmd += ['-p', 'use_sim_time:=true']
+            with open(logs[name], 'wb') as log:
+                procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                               stdin=subprocess.DEVNULL)
+        limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
+        plant = procs['sim_plant']
+        while plant.poll() is None:
+            for name, p in procs.items():
+                if name != 'sim_plant' and p.poll() is not None:
+                    raise RunError(f'{name} exited early with code {p.returncode}: {_tail(logs[name])}')
+            if time.monotonic() - wall0 > limit:
+                raise RunError(f'sim_plant did not finish within {limit:.0f} s: {_tail(logs["sim_plant"])}')
+            time.sleep(0.02)
+        if plant.returncode != 0:
+            raise RunError(f'sim_plant exited with code {plant.returncode}: {_tail(logs["sim_plant"])}')
+        run_wall = time.monotonic() - wall0
+        time.sleep(0.3)  # let the last messages reach the recorder
+        codes = {n: _stop(procs[n]) for n in ('trajectory_publisher', 'computed_torque_controller')}
+        codes['bag_recorder'] = _stop(procs['bag_recorder'], 30.0)
+        bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
+        if bad:
+            raise RunError(f'nodes exited with errors {bad}: ' +
+                           '; '.join(_tail(logs[n], 2) for n in bad))
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if opts.domain_id is None:
+            ros_env.release_domain_id(domain)
+        if bag.exists():
+            dest = bag / 'run'
+            dest.mkdir(exist_ok=True)
+            for f in work.iterdir():
+                shutil.copy(f, dest / f.name)
+        shutil.rmtree(work, ignore_errors=True)
+    stats = {n: json.loads((bag / 'run' / f'{n}.json').read_text()) for n in NODES
+             if (bag / 'run' / f'{n}.json').is_file()}
+    data = load_run(bag, true_model)
+    rate = float(param(eff, 'plant.rate_hz', 200.0))
+    summary: dict[str, Any] = {
+        'bag': str(bag), 'mode': opts.mode, 'law': law.name, 'case': opts.case, 'duration_s': duration,
+        'domain_id': domain, 'wall_time_s': run_wall,
+        'steps_per_second': _steps_per_second(stats.get('sim_plant', {})),
+        'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
+        'messages': _check_counts(stats, data.counts, opts.mode), 'node_stats': stats,
+    }
+    if opts.mode == 'lockstep' and opts.compare_offline:
+        offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
+                           substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward')
+        n = min(len(offline.q), len(data.q))
+        summary['offline_max_abs_diff'] = {
+            'q': float(np.max(np.abs(offline.q[:n] - data.q[:n]))),
+            'tau': float(np.max(np.abs(offline.tau[:n] - data.tau[:n]))), 'steps_compared': n,
+            'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
+    return summary
+
+
+def _steps_per_second(plant: dict[str, Any]) -> float:
+    wall = plant.get('stepping_wall_s') or 0.0
+    return plant.get('states', 0) / wall if wall > 0 else 0.0
+
+
+def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str) -> dict[str, Any]:
+    """Published (per node stats) vs recorded (bag) message counts, per topic."""
+    plant = stats.get('sim_plant', {})
+    ctl = stats.get('computed_torque_controller', {})
+    pub = stats.get('trajectory_publisher', {})
+    expected = {'/joint_states': plant.get('states'), '/effort_controller/commands': ctl.get('commands'),
+                '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
+                '/desired_trajectory': pub.get('setpoints')}
+    if mode == 'lockstep':
+        expected['/clock'] = plant.get('clock')
+    out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
+    for topic, sent in expected.items():
+        got = bag_counts.get(topic, 0)
+        out['topics'][topic] = {'published': sent, 'recorded': got}
+        if sent is None or sent != got:
+            out['all_recorded'] = False
+    return out
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    tr, tm = s['tracking'], s['timing']
+    lines = [f"run: {s['law']} / case {s['case']} / {s['mode']}  ->  bag {s['bag']}",
+             f"  steps {tr['steps']}  wall {s['wall_time_s']:.2f} s  ({s['steps_per_second']:.0f} steps/s, "
+             f"{s['steps_per_second'] * s['duration_s'] / max(tr['steps'], 1):.1f}x real time)",
+             f"  max |e_q| {tr['max_joint_error']:.3e} rad   per joint " +
+             ' '.join(f'{v:.3e}' for v in tr['max_joint_error_per_joint'])]
+    if 'max_tip_error' in tr:
+        lines.append(f"  max tip error {tr['max_tip_error']:.3e} m   |e_x| {tr['max_tip_error_x']:.3e}  "
+                     f"|e_y| {tr['max_tip_error_y']:.3e}")
+    lines.append('  peak |tau| ' + ' '.join(f'{v:.1f}' for v in tr['peak_torque']) + ' N m')
+    if 'state_to_command_latency_s' in tm:
+        lat = tm['state_to_command_latency_s']
+        lines.append(f"  state->command latency p50 {lat['p50'] * 1e3:.2f} ms  p99 {lat['p99'] * 1e3:.2f} ms")
+    if 'on_time_fraction' in tm:
+        lines.append(f"  commands before next state {tm['on_time_fraction'] * 100:.2f} %")
+    msgs = s['messages']
+    lines.append('  messages (published/recorded): ' + ', '.join(
+        f"{t} {v['published']}/{v['recorded']}" for t, v in msgs['topics'].items()) +
+        ('' if msgs['all_recorded'] else '   MISMATCH'))
+    if 'offline_max_abs_diff' in s:
+        d = s['offline_max_abs_diff']
+        lines.append(f"  lockstep vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} N m "
+                     f"over {d['steps_compared']} steps")
+    return '\n'.join(lines)
