@@ -1,0 +1,182 @@
+"""Desired trajectories: derivatives, the lecture's tip path, holding, IK branches, DLS IK."""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_control.config import build_model, build_trajectory, load_params
+from robot_control.model import RobotModel
+from robot_control.trajectory import (CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints, PlanarTwoLinkIK,
+                                      cubic, quintic)
+from robot_control.validation import ConfigError
+
+LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
+H = 1e-5
+SCALINGS = {'cubic': cubic, 'quintic': quintic}
+
+
+@pytest.fixture(scope='module')
+def params() -> dict:
+    return load_params(LECTURE_YAML)
+
+
+@pytest.fixture(scope='module')
+def model(params) -> RobotModel:
+    return build_model(params)
+
+
+@pytest.fixture(scope='module')
+def fast(params, model):
+    return build_trajectory(params, model, 'fast')
+
+
+def lecture_y(t: float, T: float = 2.0) -> float:
+    """The lecture's tip height: cubic 0.55 -> 1.45 in T/2, then back, written out here."""
+    half = T / 2
+    u = min(max(t, 0.0), T)
+    if u <= half:
+        s = u / half
+        return 0.55 + 0.9 * (3 * s**2 - 2 * s**3)
+    s = (u - half) / half
+    return 1.45 - 0.9 * (3 * s**2 - 2 * s**3)
+
+
+def assert_fd_consistent(traj, times, tol_qd=1e-7, tol_qdd=1e-6) -> None:
+    for t in times:
+        sp, a, b = traj.sample(t), traj.sample(t - H), traj.sample(t + H)
+        np.testing.assert_allclose(sp.qd, (b.q - a.q) / (2 * H), rtol=0, atol=tol_qd * max(1, np.abs(sp.qd).max()))
+        np.testing.assert_allclose(sp.qdd, (b.qd - a.qd) / (2 * H), rtol=0,
+                                   atol=tol_qdd * max(1, np.abs(sp.qdd).max()))
+
+
+# interior times, away from the segment joints (qdd of a cubic jumps at t = 0 and t = T)
+FAST_TIMES = [0.05, 0.23, 0.5, 0.81, 0.99, 1.01, 1.37, 1.66, 1.95]
+
+
+def test_scalings_are_consistent():
+    for sc in SCALINGS.values():
+        assert sc.s(0.0)[:2] == (0.0, 0.0) and sc.s(1.0)[0] == pytest.approx(1.0) and sc.s(1.0)[1] == 0.0
+        for u in (0.1, 0.4, 0.75):
+            np.testing.assert_allclose(sc.s(u)[1], (sc.s(u + H)[0] - sc.s(u - H)[0]) / (2 * H), atol=1e-8)
+            np.testing.assert_allclose(sc.s(u)[2], (sc.s(u + H)[1] - sc.s(u - H)[1]) / (2 * H), atol=1e-8)
+    assert quintic.s(0.0)[2] == 0.0 and quintic.s(1.0)[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_lecture_cartesian_derivatives_match_finite_differences(fast):
+    assert fast.duration == 2.0
+    assert_fd_consistent(fast, FAST_TIMES)
+
+
+@pytest.mark.parametrize('scaling', sorted(SCALINGS))
+def test_joint_via_points_derivatives_and_stops(scaling):
+    pts = [[0.0, 0.0, -1.5], [0.5, 0.7, -1.0], [-0.2, 0.1, -1.2]]
+    traj = JointViaPoints(pts, [1.0, 1.5], SCALINGS[scaling])
+    assert traj.dof == 3 and traj.duration == 2.5
+    assert_fd_consistent(traj, [0.1, 0.5, 0.93, 1.07, 1.8, 2.4])
+    for t, p in ((0.0, pts[0]), (1.0, pts[1]), (2.5, pts[2])):
+        sp = traj.sample(t)
+        np.testing.assert_allclose(sp.q, p, atol=1e-15)
+        np.testing.assert_allclose(sp.qd, 0.0, atol=1e-15)        # stops at each via point
+        if scaling == 'quintic':
+            np.testing.assert_allclose(sp.qdd, 0.0, atol=1e-12)
+    # midway through segment 1, half the way (both scalings are symmetric)
+    np.testing.assert_allclose(traj.sample(0.5).q, np.mean(pts[:2], axis=0), atol=1e-15)
+
+
+def test_tip_follows_the_lecture_path(model, fast):
+    for t in np.linspace(0.0, 2.0, 81):
+        sp = fast.sample(t)
+        x = model.tip_position(sp.q)
+        np.testing.assert_allclose(x, [0.0, lecture_y(t), 0.0], rtol=0, atol=1e-9)
+        # and the tip velocity is the path's derivative
+        ydot = (lecture_y(t + H) - lecture_y(t - H)) / (2 * H) if 0 < t < 2.0 else 0.0
+        np.testing.assert_allclose(model.jacobian(sp.q)[:2] @ sp.qd, [0.0, ydot], rtol=0, atol=1e-7)
+    xd, xdd = fast.cartesian(0.5)[1:]
+    assert xd[0] == 0.0 and xd[1] > 0.5 and xdd[0] == 0.0
+
+
+def test_holds_the_final_point_past_the_end(model, fast):
+    end = fast.sample(fast.duration)
+    for t in (2.0, 2.005, 3.0, 100.0):
+        sp = fast.sample(t)
+        np.testing.assert_allclose(sp.q, end.q, atol=0)
+        assert not np.any(sp.qd) and not np.any(sp.qdd)
+    np.testing.assert_allclose(model.tip_position(end.q), [0.0, 0.55, 0.0], atol=1e-12)
+    # it is where it started (there and back), approached smoothly
+    np.testing.assert_allclose(end.q, fast.sample(0.0).q, atol=1e-12)
+    np.testing.assert_allclose(fast.sample(2.0 - 1e-6).qd, 0.0, atol=1e-4)
+    joint = JointViaPoints([[0.0, 1.0], [1.0, 2.0]], [1.0], quintic)
+    for t in (1.0, 1.5, 10.0):
+        sp = joint.sample(t)
+        assert sp.q.tolist() == [1.0, 2.0] and not np.any(sp.qd) and not np.any(sp.qdd)
+
+
+def test_elbow_branch_mirrors_q_but_keeps_the_tip_path(params, model, fast):
+    other = copy.deepcopy(params)
+    other['trajectory']['elbow'] = -1
+    mirror = build_trajectory(other, model, 'fast')
+    for t in (0.0, 0.3, 0.77, 1.0, 1.5, 2.0):
+        a, b = fast.sample(t), mirror.sample(t)
+        assert a.q[1] > 0.1 and b.q[1] < -0.1                      # different branches
+        # mirror image about the line to the target, which is the +Y axis: q1' = pi - q1, q2' = -q2
+        np.testing.assert_allclose(b.q, [np.pi - a.q[0], -a.q[1]], atol=1e-12)
+        np.testing.assert_allclose(b.qd, [-a.qd[0], -a.qd[1]], atol=1e-9)
+        np.testing.assert_allclose(model.tip_position(b.q), model.tip_position(a.q), atol=1e-12)
+    assert_fd_consistent(mirror, FAST_TIMES)
+
+
+def test_planar_ik_checks():
+    with pytest.raises(ConfigError, match='trajectory.elbow'):
+        PlanarTwoLinkIK(1.0, 1.0, elbow=0)
+    with pytest.raises(ValueError, match='out of reach'):
+        PlanarTwoLinkIK(1.0, 1.0).solve(np.array([0.0, 2.1]))
+
+
+def test_bad_segments_raise():
+    with pytest.raises(ConfigError, match='durations'):
+        JointViaPoints([[0.0], [1.0]], [0.0])
+    with pytest.raises(ConfigError, match='two points'):
+        JointViaPoints([[0.0]], [])
+    with pytest.raises(ValueError, match='^t:'):
+        JointViaPoints([[0.0], [1.0]], [1.0]).sample(np.nan)
+
+
+# -- damped least squares on a redundant arm -------------------------------------------------
+PANDA = {'urdf': 'example-robot-data:panda_description/urdf/panda.urdf',
+         'joints': [f'panda_joint{i}' for i in range(1, 8)], 'tip_frame': 'panda_hand'}
+PANDA_SEED = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.8])
+LINE = np.array([0.05, -0.05, 0.08])   # m, a short straight line in 1 s
+
+
+@pytest.fixture(scope='module')
+def panda_line():
+    panda = RobotModel.from_yaml(PANDA)
+    x0 = panda.tip_position(PANDA_SEED)
+    ik = DampedLeastSquaresIK(panda, [0, 1, 2], PANDA_SEED)
+    return panda, x0, CartesianViaPoints(panda, [x0, x0 + LINE], [1.0], ik, [0, 1, 2], cubic)
+
+
+def test_dls_ik_follows_a_cartesian_line_on_the_panda(panda_line):
+    panda, x0, traj = panda_line
+    assert traj.dof == 7
+    for t in np.linspace(0.0, 1.2, 25):
+        sp = traj.sample(t)
+        s, sd, sdd = cubic.s(min(t, 1.0))
+        if t >= 1.0:
+            sd = sdd = 0.0
+        np.testing.assert_allclose(panda.tip_position(sp.q), x0 + LINE * s, rtol=0, atol=1e-9)
+        J = panda.jacobian(sp.q)[:3]
+        np.testing.assert_allclose(J @ sp.qd, LINE * sd, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(J @ sp.qdd + panda.jacobian_dot_qd(sp.q, sp.qd)[:3], LINE * sdd, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(traj.sample(0.0).q, PANDA_SEED, atol=1e-12)   # starts at the seed
+
+
+@pytest.mark.xfail(strict=True, reason='trajectory.py CartesianViaPoints.sample: for a redundant arm qd_d is the '
+                   'minimum-norm J^+ xd, not the derivative of the fixed-seed DLS IK solution q_d(t) '
+                   '(they differ in the null space by ~1 %)')
+def test_dls_joint_trajectory_is_self_consistent(panda_line):
+    _, _, traj = panda_line
+    assert_fd_consistent(traj, [0.1, 0.3, 0.5, 0.77, 0.95], tol_qd=1e-5, tol_qdd=1e-4)
