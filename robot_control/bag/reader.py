@@ -1,0 +1,667 @@
+"""Read rosbag2 MCAP bags, including ones whose writer died before writing the summary.
+
+:class:`BagReader` opens a bag directory (with or without ``metadata.yaml``) or a bare
+``.mcap`` file and yields messages in log-time order.
+
+Each MCAP file is opened one of two ways:
+
+* *indexed*: the footer points at a summary section (schemas, channels, statistics, chunk
+  indexes); chunks are read on demand, in time order;
+* *scanned*: no usable summary (the writer was killed, or the summary is damaged).  The file
+  is walked record by record from the start, without trusting any offset the file does not
+  prove, and the walk stops cleanly at the first incomplete or corrupt record.  Every chunk
+  before that point is kept; the chunk the writer was in the middle of is dropped.
+
+Problems found while reading are collected in :attr:`BagReader.warnings` (and logged); only
+unusable inputs raise, as :class:`~robot_control.bag.writer.BagError` with a one-line message.
+"""
+from __future__ import annotations
+
+import heapq
+import io
+import logging
+import re
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, NamedTuple
+
+import yaml
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
+from mcap.records import ChunkIndex, MetadataIndex
+from mcap.stream_reader import breakup_chunk
+
+from .writer import BagError, QosProfile, load_qos_profiles
+
+__all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'MCAP_MAGIC']
+
+_log = logging.getLogger(__name__)
+
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+_RECORD_HEAD = struct.Struct('<BQ')
+# Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
+_FOOTER = struct.Struct('<BQQQI')
+_FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
+
+
+class BagMessage(NamedTuple):
+    """One stored message: ``data`` is the CDR payload exactly as recorded."""
+
+    topic: str
+    type_name: str
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag; ``count`` is what the files really hold."""
+
+    name: str
+    type: str
+    serialization_format: str
+    qos: tuple[QosProfile, ...]
+    count: int
+    type_description_hash: str = ''
+    definition: str = ''
+    schema_encoding: str = ''
+
+
+@dataclass
+class _ChunkRef:
+    offset: int                      # start of the Chunk record
+    start: int                       # earliest log time inside
+    channels: frozenset[int] | None  # None: unknown (no message index), read it anyway
+
+
+@dataclass
+class _LooseRef:
+    """A Message record outside any chunk (unchunked files)."""
+
+    offset: int
+    log_time: int
+    channel: int
+
+
+def _parse_serialized_metadata(record: Metadata, warnings: list[str], where: str
+                               ) -> dict[str, Any] | None:
+    text = record.metadata.get('serialized_metadata', '')
+    if not text:
+        # Iron-era files kept only ROS_DISTRO in this record.
+        distro = record.metadata.get('ROS_DISTRO')
+        return {'ros_distro': distro} if distro else None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        warnings.append(f'{where}: rosbag2 metadata record is not valid YAML; ignored')
+        return None
+    if not isinstance(data, dict):
+        return None
+    if 'ROS_DISTRO' in record.metadata and not data.get('ros_distro'):
+        data['ros_distro'] = record.metadata['ROS_DISTRO']
+    return data
+
+
+@dataclass
+class _McapFile:
+    """One MCAP file: what it holds and where, without message data in memory."""
+
+    path: Path
+    stream: IO[bytes]
+    size: int
+    profile: str = ''
+    library: str = ''
+    indexed: bool = False
+    #: The file ends properly (DataEnd or Footer reached, or a summary was read).
+    complete: bool = False
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    start: int | None = None
+    end: int | None = None
+    chunks: list[_ChunkRef] = field(default_factory=list)
+    loose: list[_LooseRef] = field(default_factory=list)
+    chunk_compression: str = ''
+    rosbag2: dict[str, Any] | None = None
+    warnings: list[str] = field(default_factory=list)
+    #: Offset where a scan stopped (end of the last good record).
+    good_until: int = 0
+
+    @classmethod
+    def open(cls, path: Path) -> _McapFile:
+        try:
+            size = path.stat().st_size
+            stream: IO[bytes] = open(path, 'rb')
+        except OSError as exc:
+            raise BagError(f'{path}: cannot open: {exc.strerror or exc}') from None
+        self = cls(path, stream, size)
+        try:
+            self._open()
+        except BaseException:
+            stream.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        self.stream.close()
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.counts.values())
+
+    # -- opening -------------------------------------------------------------------------
+
+    def _open(self) -> None:
+        if self.size == 0:
+            raise BagError(f'{self.path}: empty file, not an MCAP bag')
+        magic = self.stream.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            if len(magic) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(magic):
+                raise BagError(f'{self.path}: truncated MCAP file ({self.size} bytes)')
+            raise BagError(f'{self.path}: not an MCAP file (bad magic bytes)')
+        head = self.stream.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            raise BagError(f'{self.path}: truncated MCAP file (no complete header record)')
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if opcode != Opcode.HEADER or length > self.size:
+            raise BagError(f'{self.path}: corrupt MCAP file (first record is not a header)')
+        body = self.stream.read(length)
+        if len(body) < length:
+            raise BagError(f'{self.path}: truncated MCAP file (no complete header record)')
+        try:
+            header = Header.read(ReadDataStream(io.BytesIO(body)))
+        except Exception:
+            raise BagError(f'{self.path}: corrupt MCAP file (unreadable header)') from None
+        self.profile, self.library = header.profile, header.library
+        data_start = len(MCAP_MAGIC) + _RECORD_HEAD.size + length
+        if not self._read_summary(data_start):
+            self._scan(data_start)
+        for message in self.warnings:
+            _log.warning('%s', message)
+
+    def _read_summary(self, data_start: int) -> bool:
+        """Load the summary section; False when there is none worth trusting."""
+        if self.size < data_start + _FOOTER_SIZE:
+            return False
+        self.stream.seek(self.size - _FOOTER_SIZE)
+        tail = self.stream.read(_FOOTER_SIZE)
+        if tail[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+            return False
+        opcode, length, summary_start, _, _ = _FOOTER.unpack(tail[:_FOOTER.size])
+        if opcode != Opcode.FOOTER or length != 20:
+            return False
+        if summary_start == 0 or not data_start <= summary_start < self.size - _FOOTER_SIZE:
+            # A finished file without summary: its data section is still complete.
+            return False
+        try:
+            self._load_summary(summary_start)
+        except Exception as exc:
+            self.warnings.append(f'{self.path}: summary unreadable ({exc!s:.80}); '
+                                 'scanning the file instead')
+            self._reset()
+            return False
+        return True
+
+    def _load_summary(self, summary_start: int) -> None:
+        stats: Statistics | None = None
+        chunk_indexes: list[ChunkIndex] = []
+        metadata_indexes: list[MetadataIndex] = []
+        end = self.size - _FOOTER_SIZE
+        for opcode, body, _ in self._records(summary_start, end):
+            stream = ReadDataStream(io.BytesIO(body))
+            if opcode == Opcode.SCHEMA:
+                schema = Schema.read(stream)
+                self.schemas[schema.id] = schema
+            elif opcode == Opcode.CHANNEL:
+                channel = Channel.read(stream)
+                self.channels[channel.id] = channel
+            elif opcode == Opcode.STATISTICS:
+                stats = Statistics.read(stream)
+            elif opcode == Opcode.CHUNK_INDEX:
+                chunk_indexes.append(ChunkIndex.read(stream))
+            elif opcode == Opcode.METADATA_INDEX:
+                metadata_indexes.append(MetadataIndex.read(stream))
+        if stats is None:
+            raise ValueError('no statistics record')
+        if stats.message_count and not chunk_indexes:
+            raise ValueError('messages outside chunks')
+        if stats.message_count != sum(stats.channel_message_counts.values()):
+            raise ValueError('inconsistent statistics')
+        for index in chunk_indexes:
+            if not 0 < index.chunk_start_offset < summary_start:
+                raise ValueError('chunk index points outside the data section')
+            channels = frozenset(index.message_index_offsets) or None
+            self.chunks.append(_ChunkRef(index.chunk_start_offset, index.message_start_time,
+                                         channels))
+            self.chunk_compression = self.chunk_compression or index.compression
+        self.counts = {cid: n for cid, n in stats.channel_message_counts.items() if n}
+        if stats.message_count:
+            self.start, self.end = stats.message_start_time, stats.message_end_time
+        for index in metadata_indexes:
+            if index.name != 'rosbag2':
+                continue
+            for opcode, body, _ in self._records(index.offset, index.offset + index.length):
+                if opcode == Opcode.METADATA:
+                    record = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                    self.rosbag2 = _parse_serialized_metadata(
+                        record, self.warnings, str(self.path)) or self.rosbag2
+        self.indexed = self.complete = True
+
+    def _reset(self) -> None:
+        self.schemas, self.channels, self.counts = {}, {}, {}
+        self.chunks, self.loose = [], []
+        self.start = self.end = None
+        self.rosbag2 = None
+
+    def _records(self, start: int, end: int) -> Iterator[tuple[int, bytes, int]]:
+        """Whole records in [start, end): (opcode, body, offset); ValueError if cut."""
+        pos = start
+        while pos < end:
+            self.stream.seek(pos)
+            head = self.stream.read(_RECORD_HEAD.size)
+            if len(head) < _RECORD_HEAD.size:
+                raise ValueError(f'record header cut at offset {pos}')
+            opcode, length = _RECORD_HEAD.unpack(head)
+            if pos + _RECORD_HEAD.size + length > end:
+                raise ValueError(f'record at offset {pos} runs past its section')
+            body = self.stream.read(length)
+            yield opcode, body, pos
+            pos += _RECORD_HEAD.size + length
+
+    def _scan(self, data_start: int) -> None:
+        """Walk the data section; keep everything up to the first bad record."""
+        pos = data_start
+        self.stream.seek(pos)
+        while True:
+            head = self.stream.read(_RECORD_HEAD.size)
+            if not head:
+                self.warnings.append(f'{self.path}: file ends without summary or footer '
+                                     f'(writer did not finish); read {pos} bytes')
+                break
+            if len(head) < _RECORD_HEAD.size:
+                self._stop(pos, 'incomplete record header')
+                break
+            opcode, length = _RECORD_HEAD.unpack(head)
+            if opcode == 0:
+                # Opcode 0 is reserved: zero-filled space left by a crash, not a record.
+                self._stop(pos, 'zero-filled or invalid data')
+                break
+            if pos + _RECORD_HEAD.size + length > self.size:
+                self._stop(pos, f'incomplete {_opcode_name(opcode)} record')
+                break
+            body = self.stream.read(length)
+            try:
+                done = self._scan_record(opcode, body, pos)
+            except Exception as exc:
+                self._stop(pos, f'corrupt {_opcode_name(opcode)} record ({exc!s:.60})')
+                break
+            pos += _RECORD_HEAD.size + length
+            self.good_until = pos
+            if done:
+                self.complete = True
+                break
+        self.good_until = max(self.good_until, data_start)
+
+    def _stop(self, pos: int, why: str) -> None:
+        self.warnings.append(f'{self.path}: stopped reading at byte {pos} of {self.size}: '
+                             f'{why}; the messages before it are kept')
+
+    def _scan_record(self, opcode: int, body: bytes, pos: int) -> bool:
+        stream = ReadDataStream(io.BytesIO(body))
+        if opcode == Opcode.SCHEMA:
+            schema = Schema.read(stream)
+            self.schemas[schema.id] = schema
+        elif opcode == Opcode.CHANNEL:
+            self._add_channel(Channel.read(stream))
+        elif opcode == Opcode.MESSAGE:
+            if len(body) < 22:
+                raise ValueError('message record too short')
+            message = Message.read(stream, len(body))
+            self._check_channel(message.channel_id)
+            self._count(message)
+            self.loose.append(_LooseRef(pos, message.log_time, message.channel_id))
+        elif opcode == Opcode.CHUNK:
+            self._scan_chunk(Chunk.read(stream), pos)
+        elif opcode == Opcode.METADATA:
+            record = Metadata.read(stream)
+            if record.name == 'rosbag2':
+                self.rosbag2 = _parse_serialized_metadata(
+                    record, self.warnings, str(self.path)) or self.rosbag2
+        elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+            return True
+        return False
+
+    def _scan_chunk(self, chunk: Chunk, pos: int) -> None:
+        # Parse the whole chunk before keeping anything from it: all or nothing.
+        records = breakup_chunk(chunk, validate_crc=True)
+        schemas = [r for r in records if isinstance(r, Schema)]
+        channels = [r for r in records if isinstance(r, Channel)]
+        messages = [r for r in records if isinstance(r, Message)]
+        known = set(self.channels) | {c.id for c in channels}
+        for message in messages:
+            if message.channel_id not in known:
+                raise ValueError(f'message on unknown channel {message.channel_id}')
+        for schema in schemas:
+            self.schemas[schema.id] = schema
+        for channel in channels:
+            self._add_channel(channel)
+        for message in messages:
+            self._count(message)
+        if messages:
+            self.chunks.append(_ChunkRef(pos, min(m.log_time for m in messages),
+                                         frozenset(m.channel_id for m in messages)))
+        self.chunk_compression = self.chunk_compression or chunk.compression
+
+    def _add_channel(self, channel: Channel) -> None:
+        if channel.schema_id and channel.schema_id not in self.schemas:
+            raise ValueError(f'channel {channel.topic} refers to unknown schema')
+        self.channels[channel.id] = channel
+
+    def _check_channel(self, channel_id: int) -> None:
+        if channel_id not in self.channels:
+            raise ValueError(f'message on unknown channel {channel_id}')
+
+    def _count(self, message: Message) -> None:
+        self.counts[message.channel_id] = self.counts.get(message.channel_id, 0) + 1
+        t = message.log_time
+        self.start = t if self.start is None else min(self.start, t)
+        self.end = t if self.end is None else max(self.end, t)
+
+    # -- reading -------------------------------------------------------------------------
+
+    def iter_file_order(self) -> Iterator[Message]:
+        """Every kept message in the order it is stored (for rewriting a file)."""
+        refs: list[tuple[int, _ChunkRef | _LooseRef]] = [(c.offset, c) for c in self.chunks]
+        refs += [(m.offset, m) for m in self.loose]
+        for _, ref in sorted(refs, key=lambda item: item[0]):
+            if isinstance(ref, _ChunkRef):
+                yield from (r for r in self._read_chunk(ref) if isinstance(r, Message))
+            else:
+                yield self._read_loose(ref)
+
+    def iter_messages(self, channel_ids: frozenset[int] | None) -> Iterator[Message]:
+        """Messages in log-time order (ties in file order), optionally only some channels."""
+        heap: list[tuple[int, int, int, Any]] = []
+        for chunk in self.chunks:
+            if channel_ids is None or chunk.channels is None or chunk.channels & channel_ids:
+                heap.append((chunk.start, chunk.offset, -1, chunk))
+        for loose in self.loose:
+            if channel_ids is None or loose.channel in channel_ids:
+                heap.append((loose.log_time, loose.offset, 0, loose))
+        heapq.heapify(heap)
+        while heap:
+            _, offset, _, item = heapq.heappop(heap)
+            if isinstance(item, Message):
+                yield item
+            elif isinstance(item, _LooseRef):
+                yield self._read_loose(item)
+            else:
+                try:
+                    records = self._read_chunk(item)
+                except Exception as exc:
+                    self.warnings.append(f'{self.path}: skipped unreadable chunk at byte '
+                                         f'{offset} ({exc!s:.60})')
+                    _log.warning('%s', self.warnings[-1])
+                    continue
+                for index, record in enumerate(records):
+                    if isinstance(record, Message) and (
+                            channel_ids is None or record.channel_id in channel_ids):
+                        heapq.heappush(heap, (record.log_time, offset, index, record))
+
+    def _read_chunk(self, ref: _ChunkRef) -> list[Any]:
+        self.stream.seek(ref.offset)
+        opcode, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
+        if opcode != Opcode.CHUNK or ref.offset + _RECORD_HEAD.size + length > self.size:
+            raise ValueError('not a complete chunk record')
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(self.stream.read(length))))
+        return breakup_chunk(chunk, validate_crc=True)
+
+    def _read_loose(self, ref: _LooseRef) -> Message:
+        self.stream.seek(ref.offset)
+        _, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
+        return Message.read(ReadDataStream(io.BytesIO(self.stream.read(length))), length)
+
+
+def _opcode_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name.lower()
+    except ValueError:
+        return f'opcode {opcode:#x}'
+
+
+def _natural_key(path: Path) -> list[Any]:
+    return [int(part) if part.isdigit() else part for part in re.split(r'(\d+)', path.name)]
+
+
+def load_metadata_yaml(path: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable."""
+    try:
+        data = yaml.safe_load(path.read_text('utf-8'))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise BagError(f'{path}: unreadable metadata.yaml ({type(exc).__name__})') from None
+    info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f'{path}: not a rosbag2 metadata.yaml')
+    return info
+
+
+def resolve_bag_files(path: Path, warnings: list[str]
+                      ) -> tuple[Path | None, dict[str, Any] | None, list[Path]]:
+    """(bag directory, metadata.yaml mapping, mcap files) for a user-given path."""
+    if not path.exists():
+        raise BagError(f'{path}: no such file or directory')
+    if path.is_file():
+        if path.name == 'metadata.yaml':
+            return resolve_bag_files(path.parent, warnings)
+        return None, None, [path]
+    if not path.is_dir():
+        raise BagError(f'{path}: not a file or directory')
+    meta_path = path / 'metadata.yaml'
+    metadata: dict[str, Any] | None = None
+    if meta_path.is_file():
+        try:
+            metadata = load_metadata_yaml(meta_path)
+        except BagError as exc:
+            warnings.append(f'{exc}; using the .mcap files found instead')
+    if metadata is not None:
+        storage = metadata.get('storage_identifier', 'mcap')
+        if storage != 'mcap':
+            raise BagError(f'{path}: storage {storage!r} is not supported (only mcap)')
+        if metadata.get('compression_mode'):
+            raise BagError(f'{path}: file/message-compressed bags are not supported')
+        files = []
+        for rel in metadata.get('relative_file_paths') or []:
+            candidate = path / str(rel)
+            if not candidate.is_file() and (path / Path(str(rel)).name).is_file():
+                candidate = path / Path(str(rel)).name  # old bags: '<bag>/<file>'
+            if not candidate.is_file():
+                raise BagError(f'{path}: file {rel} listed in metadata.yaml is missing')
+            files.append(candidate)
+        if files:
+            return path, metadata, files
+    files = sorted((p for p in path.glob('*.mcap') if p.is_file()), key=_natural_key)
+    if not files:
+        raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml and no .mcap file)')
+    return path, metadata, files
+
+
+class BagReader:
+    """Read a rosbag2 MCAP bag: a bag directory or one ``.mcap`` file.
+
+    >>> with BagReader('run1') as bag:                       # doctest: +SKIP
+    ...     for msg in bag.messages('/joint_states'):
+    ...         print(msg.log_time_ns, len(msg.data))
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._warnings: list[str] = []
+        self.directory, self.metadata, paths = resolve_bag_files(self.path, self._warnings)
+        self._files: list[_McapFile] = []
+        try:
+            for p in paths:
+                self._files.append(_McapFile.open(p))
+        except BaseException:
+            self.close()
+            raise
+        self.topics = self._collect_topics()
+
+    # -- summary -------------------------------------------------------------------------
+
+    @property
+    def warnings(self) -> list[str]:
+        """Everything skipped or distrusted so far (opening, and messages read until now)."""
+        return self._warnings + [w for f in self._files for w in f.warnings]
+
+    @property
+    def files(self) -> list[Path]:
+        return [f.path for f in self._files]
+
+    @property
+    def indexed(self) -> bool:
+        """Every file has a valid summary (nothing had to be scanned or was lost)."""
+        return all(f.indexed for f in self._files)
+
+    @property
+    def complete(self) -> bool:
+        """Every file's data section ends properly (no truncation found)."""
+        return all(f.complete for f in self._files)
+
+    @property
+    def bag_size(self) -> int:
+        return sum(f.size for f in self._files)
+
+    @property
+    def message_count(self) -> int:
+        return sum(f.message_count for f in self._files)
+
+    @property
+    def start_time_ns(self) -> int | None:
+        return min((f.start for f in self._files if f.start is not None), default=None)
+
+    @property
+    def end_time_ns(self) -> int | None:
+        return max((f.end for f in self._files if f.end is not None), default=None)
+
+    @property
+    def duration_ns(self) -> int:
+        start, end = self.start_time_ns, self.end_time_ns
+        return 0 if start is None or end is None else end - start
+
+    @property
+    def storage_identifier(self) -> str:
+        return 'mcap'
+
+    def _embedded(self, key: str) -> Any:
+        """A value of the rosbag2 record embedded in the files (last file wins)."""
+        for f in reversed(self._files):
+            if f.rosbag2 and f.rosbag2.get(key) not in (None, ''):
+                return f.rosbag2[key]
+        return None
+
+    @property
+    def ros_distro(self) -> str | None:
+        value = (self.metadata or {}).get('ros_distro') or self._embedded('ros_distro')
+        return str(value) if value else None
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        value = (self.metadata or {}).get('custom_data') or self._embedded('custom_data')
+        return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else {}
+
+    def file_stats(self) -> list[dict[str, Any]]:
+        """Per file: path, size, message_count, start/end (ns or None), indexed, complete."""
+        return [{'path': f.path, 'size': f.size, 'message_count': f.message_count,
+                 'start_ns': f.start, 'end_ns': f.end, 'indexed': f.indexed,
+                 'complete': f.complete} for f in self._files]
+
+    def _collect_topics(self) -> dict[str, TopicInfo]:
+        declared: dict[str, dict[str, Any]] = {}
+        sources = [self.metadata] + [f.rosbag2 for f in self._files]
+        # metadata.yaml overrides what the files embed, as in rosbag2.
+        for source in reversed([s for s in sources if s]):
+            for entry in source.get('topics_with_message_count') or []:
+                meta = entry.get('topic_metadata') if isinstance(entry, dict) else None
+                if isinstance(meta, dict) and meta.get('name'):
+                    declared.setdefault(str(meta['name']), {}).update(meta)
+
+        found: dict[str, dict[str, Any]] = {}
+        for f in self._files:
+            for cid, channel in f.channels.items():
+                schema = f.schemas.get(channel.schema_id)
+                slot = found.setdefault(channel.topic, {
+                    'type': schema.name if schema else '',
+                    'format': channel.message_encoding,
+                    'qos': channel.metadata.get('offered_qos_profiles', ''),
+                    'hash': channel.metadata.get('topic_type_hash', ''),
+                    'definition': schema.data.decode('utf-8', 'replace') if schema else '',
+                    'encoding': schema.encoding if schema else '',
+                    'count': 0})
+                slot['count'] += f.counts.get(cid, 0)
+
+        topics: dict[str, TopicInfo] = {}
+        for name in list(declared) + [n for n in found if n not in declared]:
+            meta, chan = declared.get(name, {}), found.get(name, {})
+            # A v9 list, or a v4..8 YAML string (integers); load_qos_profiles takes both.
+            qos_source = meta.get('offered_qos_profiles') or chan.get('qos', '')
+            try:
+                qos = tuple(load_qos_profiles(qos_source))
+            except BagError as exc:
+                self._warnings.append(f'topic {name}: {exc}; QoS left empty')
+                qos = ()
+            topics[name] = TopicInfo(
+                name=name,
+                type=str(meta.get('type') or chan.get('type', '')),
+                serialization_format=str(meta.get('serialization_format')
+                                         or chan.get('format', '')),
+                qos=qos,
+                count=int(chan.get('count', 0)),
+                type_description_hash=str(meta.get('type_description_hash')
+                                          or chan.get('hash', '')),
+                definition=str(chan.get('definition', '')),
+                schema_encoding=str(chan.get('encoding', '')))
+        return topics
+
+    # -- messages ------------------------------------------------------------------------
+
+    def messages(self, topics: str | Iterable[str] | None = None) -> Iterator[BagMessage]:
+        """Messages in log-time order, all topics or only ``topics``."""
+        wanted = None if topics is None else (
+            {topics} if isinstance(topics, str) else set(topics))
+        iterators = []
+        for f in self._files:
+            ids = None if wanted is None else frozenset(
+                cid for cid, ch in f.channels.items() if ch.topic in wanted)
+            if ids is not None and not ids:
+                continue
+            iterators.append(self._file_messages(f, ids))
+        yield from heapq.merge(*iterators, key=lambda m: m.log_time_ns)
+
+    def _file_messages(self, f: _McapFile, ids: frozenset[int] | None) -> Iterator[BagMessage]:
+        types = {cid: (f.schemas[ch.schema_id].name if ch.schema_id in f.schemas else '')
+                 for cid, ch in f.channels.items()}
+        for message in f.iter_messages(ids):
+            channel = f.channels.get(message.channel_id)
+            if channel is None:
+                continue
+            yield BagMessage(channel.topic, types[message.channel_id], message.data,
+                             message.log_time, message.publish_time)
+
+    def __iter__(self) -> Iterator[BagMessage]:
+        return self.messages()
+
+    def close(self) -> None:
+        for f in self._files:
+            f.close()
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
