@@ -1,0 +1,105 @@
+"""``ros2 bag info`` for our bags, without ROS: :func:`bag_info` and :func:`format_info`.
+
+Counts, times and sizes come from the files themselves (summary, or a scan of a bag whose
+writer died), so the report is right even when ``metadata.yaml`` is missing or stale.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from .reader import BagReader
+
+__all__ = ['bag_info', 'format_info']
+
+_INDENT = ' ' * 19  # width of 'Topic information: ', as ros2 bag info aligns continuations
+
+
+def bag_info(path: str | Path) -> dict[str, Any]:
+    """Facts of a bag as plain data (``ros2 bag info``'s fields plus QoS and health)."""
+    with BagReader(path) as bag:
+        start, end = bag.start_time_ns, bag.end_time_ns
+        base = bag.directory
+        return {
+            'path': str(bag.path),
+            'files': [str(p.relative_to(base)) if base else p.name for p in bag.files],
+            'bag_size': bag.bag_size,
+            'storage_id': bag.storage_identifier,
+            'ros_distro': bag.ros_distro or 'unknown',
+            'duration_ns': bag.duration_ns,
+            'start_ns': start,
+            'end_ns': end,
+            'message_count': bag.message_count,
+            'topics': [
+                {'name': t.name, 'type': t.type, 'count': t.count,
+                 'serialization_format': t.serialization_format,
+                 'qos': [q.to_dict() for q in t.qos],
+                 'type_description_hash': t.type_description_hash}
+                for t in bag.topics.values()
+            ],
+            'indexed': bag.indexed,
+            'complete': bag.complete,
+            'warnings': list(bag.warnings),
+        }
+
+
+def _size(n: int) -> str:
+    value, units = float(n), ('B', 'KiB', 'MiB', 'GiB', 'TiB')
+    index = 0
+    while value >= 1024 and index < len(units) - 1:
+        value /= 1024
+        index += 1
+    return f'{value:.0f} {units[index]}' if index == 0 else f'{value:.1f} {units[index]}'
+
+
+def _seconds(ns: int) -> str:
+    sec, rem = divmod(ns, 1_000_000_000)
+    return f'{sec}.{rem:09d}'
+
+
+def _stamp(ns: int | None) -> str:
+    if ns is None:
+        return '-'
+    local = time.localtime(ns // 1_000_000_000)
+    # rosbag2 prints '%b %e %Y %H:%M:%S.<frac> (<epoch>)' in local time.
+    date = time.strftime('%b ', local) + f'{local.tm_mday:2d}' + time.strftime(' %Y %H:%M:%S',
+                                                                              local)
+    return f'{date}.{ns % 1_000_000_000:09d} ({_seconds(ns)})'
+
+
+def _qos(profile: dict[str, Any]) -> str:
+    history = profile['history']
+    if history == 'keep_last':
+        history = f"keep_last({profile['depth']})"
+    return f"{profile['reliability']}, {profile['durability']}, {history}"
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """The text ``ros2 bag info`` prints, plus one ``QoS:`` line per offered profile."""
+    lines = ['']
+    files = info['files'] or ['']
+    lines.append(f'Files:             {files[0]}')
+    lines += [_INDENT + f for f in files[1:]]
+    lines.append(f"Bag size:          {_size(info['bag_size'])}")
+    lines.append(f"Storage id:        {info['storage_id']}")
+    lines.append(f"ROS Distro:        {info['ros_distro']}")
+    lines.append(f"Duration:          {_seconds(info['duration_ns'])}s")
+    lines.append(f"Start:             {_stamp(info['start_ns'])}")
+    lines.append(f"End:               {_stamp(info['end_ns'])}")
+    lines.append(f"Messages:          {info['message_count']}")
+    topic_lines: list[str] = []
+    for topic in info['topics']:
+        topic_lines.append(f"Topic: {topic['name']} | Type: {topic['type']} | "
+                           f"Count: {topic['count']} | "
+                           f"Serialization Format: {topic['serialization_format']}")
+        topic_lines += [f'  QoS: {_qos(q)}' for q in topic['qos']]
+    lines.append('Topic information: ' + (topic_lines[0] if topic_lines else ''))
+    lines += [_INDENT + line for line in topic_lines[1:]]
+    lines.append('Services:          0')
+    lines.append('Service information: ')
+    if not info.get('indexed', True):
+        lines.append('')
+        lines.append('Warning: bag not finalized (no MCAP summary); run reindex to repair it.')
+    lines += [f'Warning: {w}' for w in info.get('warnings', [])]
+    return '\n'.join(lines) + '\n'

@@ -1,0 +1,193 @@
+"""Repair a bag whose writer died: rebuild its MCAP summary and its ``metadata.yaml``.
+
+For every ``.mcap`` file of the bag that lacks a valid summary, the messages of all complete
+chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
+a new file in the same directory, which gets a full summary.  The new file is written to a
+temporary name, fsynced and read back; only when it holds exactly the messages found in the
+old one does it take the old file's name (an atomic rename, so the name always refers to a
+whole file).  Files that already have a valid summary are left untouched.
+
+Originals are kept by default as ``<name>.mcap.orig``: the bytes of the chunk the writer was
+in the middle of are unreadable for us but may be salvageable by other tools, and keeping
+them costs no extra space at repair time (a hard link).  ``metadata.yaml`` only lists the
+repaired files, so ``ros2 bag``, Foxglove and ``rosbags`` ignore the ``.orig`` copies.
+Pass ``keep_original=False`` to drop them once the repaired file is in place.
+
+A file that a live :class:`~robot_control.bag.writer.BagWriter` still holds (it keeps an
+advisory ``flock`` while recording, released by the kernel even on SIGKILL) is refused.
+
+Finally ``metadata.yaml`` is rebuilt from what the files really contain (counts, start,
+duration, QoS from the channel metadata), keeping ``custom_data`` and ``ros_distro`` from the
+previous metadata.yaml or from the ``rosbag2`` record the writer embeds at open.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from .reader import _McapFile, resolve_bag_files
+from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
+                     bag_metadata, dump_yaml, fsync_directory, is_being_written,
+                     load_qos_profiles, write_metadata_file)
+
+__all__ = ['reindex']
+
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                '': CompressionType.NONE}
+
+
+def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
+    """Repair the bag at ``path`` (bag directory, or one of its .mcap files).
+
+    Returns a summary: ``path`` (bag directory), ``metadata`` (metadata.yaml path),
+    ``message_count``, ``topics`` (name -> count), ``start_ns``, ``duration_ns``,
+    ``rewritten`` (file names given a new summary), ``originals`` (kept copies) and
+    ``warnings``.
+    """
+    given = Path(path)
+    warnings: list[str] = []
+    directory, old_meta, paths = resolve_bag_files(given, warnings)
+    if directory is None:
+        # One .mcap file: its directory is the bag.  If that directory's metadata.yaml
+        # lists the file, the bag is every file listed there; otherwise just this file
+        # (never sweep in unrelated .mcap files lying next to it).
+        directory = given.parent
+        if (directory / 'metadata.yaml').is_file():
+            try:
+                _, listed_meta, listed = resolve_bag_files(directory, warnings)
+            except BagError as exc:
+                warnings.append(str(exc))
+            else:
+                if any(p.resolve() == given.resolve() for p in listed):
+                    old_meta, paths = listed_meta, listed
+
+    for p in paths:
+        if is_being_written(p):
+            raise BagError(f'{p}: still being recorded by a live process; not reindexing')
+    sources: list[_McapFile] = []
+    try:
+        for p in paths:
+            sources.append(_McapFile.open(p))
+        for src in sources:
+            warnings += src.warnings
+        info = _metadata_for(sources, old_meta)
+        rewritten: list[str] = []
+        originals: list[str] = []
+        for src in sources:
+            if src.indexed:
+                continue
+            original = _rewrite(src, info, keep_original)
+            rewritten.append(src.path.name)
+            if original is not None:
+                originals.append(original.name)
+    finally:
+        for src in sources:
+            src.close()
+
+    meta_file = write_metadata_file(directory, info)
+    return {
+        'path': directory,
+        'metadata': meta_file,
+        'message_count': info['message_count'],
+        'topics': {t['topic_metadata']['name']: t['message_count']
+                   for t in info['topics_with_message_count']},
+        'start_ns': info['starting_time']['nanoseconds_since_epoch'],
+        'duration_ns': info['duration']['nanoseconds'],
+        'rewritten': rewritten,
+        'originals': originals,
+        'warnings': warnings,
+    }
+
+
+def _metadata_for(sources: list[_McapFile], old: Mapping[str, Any] | None) -> dict[str, Any]:
+    """metadata.yaml content for the messages the files really hold."""
+    embedded: dict[str, Any] = {}
+    for src in sources:
+        embedded.update({k: v for k, v in (src.rosbag2 or {}).items() if v not in (None, '')})
+    previous = dict(old or {})
+
+    topics: dict[str, TopicRecord] = {}
+    for src in sources:
+        for cid, channel in src.channels.items():
+            record = topics.get(channel.topic)
+            if record is None:
+                schema = src.schemas.get(channel.schema_id)
+                try:
+                    qos = load_qos_profiles(channel.metadata.get('offered_qos_profiles', ''))
+                except BagError:
+                    qos = []
+                record = TopicRecord(
+                    name=channel.topic, type=schema.name if schema else '', qos=qos,
+                    type_description_hash=channel.metadata.get('topic_type_hash', ''),
+                    serialization_format=channel.message_encoding)
+                topics[channel.topic] = record
+            record.message_count += src.counts.get(cid, 0)
+    files = [FileRecord(src.path.name, src.message_count, src.start, src.end)
+             for src in sources]
+    custom = previous.get('custom_data') or embedded.get('custom_data') or None
+    distro = previous.get('ros_distro') or embedded.get('ros_distro') or ROS_DISTRO
+    return bag_metadata(list(topics.values()), files,
+                        custom_data=custom if isinstance(custom, dict) else None,
+                        ros_distro=str(distro))
+
+
+def _rewrite(src: _McapFile, info: Mapping[str, Any], keep_original: bool) -> Path | None:
+    """Copy the readable part of ``src`` into a fully indexed file under the same name."""
+    target = src.path
+    tmp = target.with_name(f'.{target.name}.reindex.tmp')
+    tmp.unlink(missing_ok=True)
+    try:
+        with open(tmp, 'xb') as out:
+            writer = Writer(out, compression=_COMPRESSION.get(src.chunk_compression,
+                                                              CompressionType.ZSTD))
+            writer.start(profile=src.profile or MCAP_PROFILE, library=src.library or LIBRARY)
+            schema_ids = {old: writer.register_schema(s.name, s.encoding, s.data)
+                          for old, s in sorted(src.schemas.items())}
+            channel_ids = {old: writer.register_channel(c.topic, c.message_encoding,
+                                                        schema_ids.get(c.schema_id, 0),
+                                                        dict(c.metadata))
+                           for old, c in sorted(src.channels.items())}
+            written = 0
+            for message in src.iter_file_order():
+                writer.add_message(channel_ids[message.channel_id], message.log_time,
+                                   message.data, message.publish_time, message.sequence)
+                written += 1
+            writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(dict(info))})
+            writer.finish()
+            out.flush()
+            os.fsync(out.fileno())
+        _verify(tmp, src, written)
+        original = _keep_original(target) if keep_original else None
+        os.replace(tmp, target)
+        fsync_directory(target.parent)
+        return original
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _verify(tmp: Path, src: _McapFile, written: int) -> None:
+    check = _McapFile.open(tmp)
+    try:
+        if not check.indexed or not check.message_count == written == src.message_count:
+            raise BagError(f'{src.path}: repaired copy failed verification; original kept')
+    finally:
+        check.close()
+
+
+def _keep_original(target: Path) -> Path:
+    """Hard-link ``target`` to a free ``<name>.orig[.N]`` (copy if links are unsupported)."""
+    candidate = target.with_name(f'{target.name}.orig')
+    n = 1
+    while candidate.exists():
+        candidate = target.with_name(f'{target.name}.orig.{n}')
+        n += 1
+    try:
+        os.link(target, candidate)
+    except OSError:
+        shutil.copy2(target, candidate)
+    return candidate
