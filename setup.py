@@ -31,7 +31,6 @@ setup(
     maintainer_email='robot-control@example.com',
     description='Model-based (computed torque) control of multi-link manipulators over ROS 2.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'robot-control = robot_control.cli:main',

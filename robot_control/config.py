@@ -175,7 +175,10 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
     total = case_duration(params, case)
     if kind == 'joint':
         dim = model.dof
-        scale = np.pi / 180.0 if param(params, 'trajectory.units', 'rad', str) == 'deg' else 1.0
+        units = param(params, 'trajectory.units', 'rad', str)
+        if units not in ('rad', 'deg'):
+            raise ConfigError(f'trajectory.units: expected rad or deg, got {units!r}')
+        scale = np.pi / 180.0 if units == 'deg' else 1.0
     elif kind == 'cartesian':
         axes = [int(a) for a in _floats(params, 'trajectory.task_axes', default=[0, 1, 2])]
         if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):

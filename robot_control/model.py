@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -57,17 +57,20 @@ class ChainDescription:
     payload: Payload | None = None
     friction_smoothing: float = 1e-3  # m/s or rad/s: Coulomb term is tanh(qd / this)
 
-    def perturbed(self, mass: float, com: float, sign: float) -> ChainDescription:
+    def perturbed(self, mass: float, com: float, sign: float | Sequence[float]) -> ChainDescription:
         """Scale every mass by (1 + sign mass) and every CG offset by (1 + sign com).
 
-        Inertias about the CG scale with the mass. The payload's mass is scaled; its
-        position is the tip, which is kinematics and stays exact (as in the lecture).
+        `sign` is one sign for all links or one per link. Inertias about the CG scale with
+        the mass. The payload's mass is scaled with the last link's sign; its position is
+        the tip, which is kinematics and stays exact (as in the lecture).
         """
-        km, kc = 1.0 + sign * mass, 1.0 + sign * com
+        signs = [float(sign)] * len(self.joints) if np.isscalar(sign) else [float(s) for s in sign]
         joints = tuple(
-            replace(j, mass=j.mass * km, com=j.com * kc, inertia=j.inertia * km)
-            for j in self.joints)
-        payload = None if self.payload is None else replace(self.payload, mass=self.payload.mass * km)
+            replace(j, mass=j.mass * (1.0 + s * mass), com=j.com * (1.0 + s * com),
+                    inertia=j.inertia * (1.0 + s * mass))
+            for j, s in zip(self.joints, signs, strict=True))
+        payload = None if self.payload is None else replace(
+            self.payload, mass=self.payload.mass * (1.0 + signs[-1] * mass))
         return replace(self, joints=joints, payload=payload)
 
     @staticmethod
@@ -196,12 +199,13 @@ class RobotModel:
             raise ModelError('perturbed: mass and com errors must be finite fractions > -1')
         if sign not in (-1, 1, -1.0, 1.0):
             raise ModelError(f'perturbed: sign must be +1 or -1, got {sign!r}')
-        if self.description is not None and seed is None:
-            return RobotModel.from_description(self.description.perturbed(mass, com, sign), self.source)
         rng = np.random.default_rng(seed) if seed is not None else None
+        signs = [float(rng.choice([-1.0, 1.0])) if rng is not None else float(sign) for _ in range(self.dof)]
+        if self.description is not None:
+            return RobotModel.from_description(self.description.perturbed(mass, com, signs), self.source)
         model = copy.deepcopy(self._model)
         for i in range(1, model.njoints):
-            s = float(rng.choice([-1.0, 1.0])) if rng is not None else sign
+            s = signs[i - 1]
             old = model.inertias[i]
             km, kc = 1.0 + s * mass, 1.0 + s * com
             model.inertias[i] = pin.Inertia(old.mass * km, old.lever * kc, old.inertia * km)

@@ -135,8 +135,6 @@ def test_model_error_builds_the_perturbed_estimate(params):
         estimate_model(params, true)
 
 
-@pytest.mark.xfail(strict=True, reason="config.py build_trajectory: trajectory.units other than 'deg' (e.g. "
-                   "'degrees') is silently read as radians instead of being rejected")
 def test_unknown_units_are_rejected():
     five = load_params(FIVE_AXIS_YAML)
     five['trajectory']['units'] = 'degrees'

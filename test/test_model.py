@@ -187,8 +187,6 @@ def _seed_with_all_plus_signs(n: int) -> int:
     raise AssertionError('no seed found')
 
 
-@pytest.mark.xfail(strict=True, reason='model.py RobotModel.perturbed(seed=...) scales the payload position '
-                   '(merged into the last body) by (1 + com); the documented estimate keeps it exact')
 def test_perturbed_with_seed_matches_signed_estimate_when_signs_agree(model):
     seed = _seed_with_all_plus_signs(model.dof)
     a, b = model.perturbed(0.10, 0.05, sign=1.0), model.perturbed(0.10, 0.05, seed=seed)
