@@ -1,6 +1,7 @@
 """Input checks shared by the core: one clear error that names the offending argument."""
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,11 @@ class ConfigError(ValueError):
 
 def as_vector(name: str, value: Any, n: int, error: type[ValueError] = ValueError) -> np.ndarray:
     """`value` as a finite float vector of length n, or `error` naming `name`."""
+    if type(value) is np.ndarray and value.shape == (n,) and value.dtype == np.float64:
+        # hot path (control loop): one reduction; a non-finite sum may be overflow, so re-check
+        if math.isfinite(value.sum()) or np.all(np.isfinite(value)):
+            return value
+        raise error(f'{name}: contains NaN or inf')
     try:
         v = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

@@ -1,0 +1,109 @@
+"""Core benchmark (not a test): control-law update time and offline simulation speed.
+
+Each figure is printed with Pinocchio's bare RNEA call on the same model, measured in the
+same run, as the baseline. Targets: computed torque update on the Panda under 50 us
+(1 % of the 5 ms period); the lecture's 2 s fast case, sampled, in under 0.5 s wall.
+
+    .venv/bin/python bench/bench_core.py [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from robot_control.config import build_law, build_model, build_trajectory, load_params
+from robot_control.control import Gains, make_law
+from robot_control.model import RobotModel
+from robot_control.simulate import simulate
+from robot_control.trajectory import Setpoint
+
+
+def per_call_us(fn: Callable[[], object], repeat: int = 2000) -> float:
+    """Best of 5 batches, in microseconds per call."""
+    fn()
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return best * 1e6
+
+
+def bench_laws(name: str, model: RobotModel, axes: list[int]) -> dict[str, dict[str, float]]:
+    rng = np.random.default_rng(0)
+    n = model.dof
+    q, qd = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+    sp = Setpoint(0.0, q + 0.01, qd, rng.uniform(-1, 1, n))
+    pm, pd = model._model, model._model.createData()  # bare Pinocchio, no wrapper
+    zero = np.zeros(n)
+    base = per_call_us(lambda: pin.rnea(pm, pd, q, qd, zero))
+    gains = Gains.from_natural_frequency([20.0] * n, [1.0] * n)
+    task = Gains.from_natural_frequency([20.0] * len(axes), [1.0] * len(axes))
+    out = {'rnea_baseline': {'us': base, 'ratio': 1.0}}
+    for law_name in ('pd', 'pd_gravity', 'computed_torque', 'feedforward', 'cartesian_computed_torque'):
+        if law_name == 'cartesian_computed_torque' and not model.has_tip:
+            continue
+        law = make_law(law_name, model, gains, task_gains=task, task_axes=axes)
+        us = per_call_us(lambda: law.update(0.0, q, qd, sp))
+        out[law_name] = {'us': us, 'ratio': us / base}
+    return out
+
+
+def bench_sim() -> dict[str, float]:
+    params = load_params('config/lecture_2r.yaml')
+    model = build_model(params)
+    traj = build_trajectory(params, model, 'fast')
+    law = build_law(params, model.perturbed(0.10, 0.05), 'computed_torque')
+    pm, pd = model._model, model._model.createData()
+    q = np.zeros(2)
+    base = per_call_us(lambda: pin.rnea(pm, pd, q, q, q))
+    walls = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        simulate(model, law, traj, mode='sampled')
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
+    # baseline: the bare RNEA time of the same number of dynamics evaluations (400 steps x 41)
+    base_wall = base * 1e-6 * 400 * 41
+    return {'wall_s': wall, 'sim_s_per_wall_s': traj.duration / wall, 'rnea_equivalent_s': base_wall,
+            'ratio_to_rnea_equivalent': wall / base_wall}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('--json', action='store_true')
+    a = ap.parse_args()
+    lecture = build_model(load_params('config/lecture_2r.yaml'))
+    panda = RobotModel.from_urdf(
+        __import__('robot_control.model', fromlist=['_resolve_urdf'])._resolve_urdf(
+            'example-robot-data:panda_description/urdf/panda.urdf'),
+        tip_frame='panda_hand', joints=[f'panda_joint{i}' for i in range(1, 8)])
+    res = {'laws_2r': bench_laws('2r', lecture, [0, 1]), 'laws_panda': bench_laws('panda', panda, [0, 1, 2]),
+           'sim_lecture_fast_sampled': bench_sim()}
+    ct = res['laws_panda']['computed_torque']['us']
+    sim = res['sim_lecture_fast_sampled']['wall_s']
+    res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0, 'lecture_fast_sampled_under_0.5s': sim < 0.5}
+    if a.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    for key in ('laws_2r', 'laws_panda'):
+        print(f'{key}: update() per call (ratio to bare pin.rnea in the same run)')
+        for law, v in res[key].items():
+            print(f'  {law:28s} {v["us"]:8.2f} us   x{v["ratio"]:.1f}')
+    s = res['sim_lecture_fast_sampled']
+    print(f'lecture 2R fast case, sampled, computed torque: {s["wall_s"]:.3f} s wall, '
+          f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the bare-RNEA time '
+          f'for the same number of dynamics calls')
+    for k, ok in res['targets'].items():
+        print(f'target {k}: {"PASS" if ok else "FAIL"}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
