@@ -68,8 +68,8 @@ def _overrides(opts: RunOptions, params: dict[str, Any], duration: float, stats:
         common['controller'] = ctl
     lockstep = opts.mode == 'lockstep'
     timeout = opts.command_timeout if opts.command_timeout is not None else (2.0 if lockstep else 0.05)
-    # realtime: a little hold at the end so the last setpoints are tracked and recorded
-    plant = {'timing': opts.mode, 'duration': duration if lockstep else duration + 0.25,
+    # realtime: 1 s hold at the start (see start_delay) and a little at the end
+    plant = {'timing': opts.mode, 'duration': duration if lockstep else duration + 1.25,
              'command_timeout': float(timeout)}
     topics = ['/joint_states', '/effort_controller/commands', '/desired_trajectory',
               '/computed_torque_controller/tracking_error'] + (['/clock'] if lockstep else [])
@@ -79,7 +79,9 @@ def _overrides(opts: RunOptions, params: dict[str, Any], duration: float, stats:
                                           'stats_file': str(stats / 'sim_plant.json')}},
         'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
-        'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json')}},
+        # realtime: hold the start for a second so the controller is running before the motion
+        'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
+                                                     'start_delay': 0.0 if lockstep else 1.0}},
         'bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics,
                                              'stats_file': str(stats / 'bag_recorder.json')}},
     }
@@ -188,7 +190,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     rate = float(param(eff, 'plant.rate_hz', 200.0))
     summary: dict[str, Any] = {
         'bag': str(bag), 'mode': opts.mode, 'law': law.name, 'case': opts.case, 'duration_s': duration,
-        'domain_id': domain, 'wall_time_s': run_wall,
+        'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(stats.get('sim_plant', {})),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
         'messages': _check_counts(stats, data.counts, opts.mode), 'node_stats': stats,
@@ -232,7 +234,7 @@ def format_summary(s: dict[str, Any]) -> str:
     tr, tm = s['tracking'], s['timing']
     lines = [f"run: {s['law']} / case {s['case']} / {s['mode']}  ->  bag {s['bag']}",
              f"  steps {tr['steps']}  wall {s['wall_time_s']:.2f} s  ({s['steps_per_second']:.0f} steps/s, "
-             f"{s['steps_per_second'] * s['duration_s'] / max(tr['steps'], 1):.1f}x real time)",
+             f"{s['steps_per_second'] / s['rate_hz']:.1f}x real time while stepping)",
              f"  max |e_q| {tr['max_joint_error']:.3e} rad   per joint " +
              ' '.join(f'{v:.3e}' for v in tr['max_joint_error_per_joint'])]
     if 'max_tip_error' in tr:

@@ -199,7 +199,8 @@ class SimPlant:
             if self.command is not None and not fresh:
                 self.counts['timeouts'] += 1
             self.advance(self.command if fresh else None)
-            self.t_ns = clock.now().nanoseconds
+            # stamp = the simulated instant of this state (start + k T), not the tick's wall time
+            self.t_ns = start + self.k * self.period
             self.publish_state()
         # a last short spin so the final state's command is received (and counted)
         end = time.monotonic() + 0.05

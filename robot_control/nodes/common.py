@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -141,6 +142,8 @@ def declare(node: Node, name: str, default: Any, description: str) -> None:
 
 
 def write_stats(path: str, stats: dict[str, Any]) -> None:
+    """Write a node's counters as JSON, with its CPU time (user + system) so far."""
+    stats = dict(stats, cpu_s=time.process_time())
     if path:
         tmp = Path(path).with_suffix('.tmp')
         tmp.write_text(json.dumps(stats, indent=1, default=float))

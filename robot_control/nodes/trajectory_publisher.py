@@ -26,6 +26,7 @@ class TrajectoryPublisher:
         self.node = node
         declare(node, 'case', '', 'Trajectory case from trajectory.cases (empty: trajectory.duration)')
         declare(node, 'lookahead', 0.5, 'Publish setpoints this many seconds ahead of the newest state')
+        declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
         declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
         declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
         params = node_params(node)
@@ -37,6 +38,10 @@ class TrajectoryPublisher:
         self.lookahead = float(param(params, 'lookahead', 0.5, (int, float)))
         if not self.lookahead > 0:
             raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
+        delay = float(param(params, 'start_delay', 0.0, (int, float)))
+        if not delay >= 0:
+            raise ConfigError(f'start_delay: must be >= 0, got {delay}')
+        self.delay_steps = int(round(delay * 1e9 / self.period))
         law = build_law(params, estimate_model(params, model))
         want_effort = bool(param(params, 'publish_effort', False, bool)) or isinstance(law, FeedForward)
         self.model_torque = None
@@ -53,7 +58,7 @@ class TrajectoryPublisher:
         self.published = 0
 
     def setpoint(self, k: int) -> Setpoint:
-        sp = self.trajectory.sample(step_time(k, self.period))
+        sp = self.trajectory.sample(step_time(max(k - self.delay_steps, 0), self.period))
         if self.model_torque is not None:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
@@ -62,7 +67,7 @@ class TrajectoryPublisher:
         ns = stamp_ns(msg.header.stamp)
         if self.t0 is None:
             self.t0 = ns
-            self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s, '
+            self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
         horizon = ns + int(self.lookahead * 1e9)
         while self.t0 + self.next_k * self.period <= horizon:
