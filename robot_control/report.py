@@ -1,0 +1,245 @@
+"""`robot-control report BAG [BAG ...] --out DIR [--config CFG] [--log] [--json]`.
+
+Tables and figures from recorded stack runs. Per bag: per-joint max and RMS joint error,
+tip error (needs the robot model: ``--config``), peak and RMS torque, the controller's
+saturation count (``run/computed_torque_controller.json`` in the bag directory, written by
+``robot-control run``), and timing (state period jitter, state-to-command latency,
+commands that beat the next state). Writes ``report.json`` and one PNG per quantity (one
+line per run) into ``--out``.
+
+Timing uses the recorder's log times (wall clock). In lockstep runs the plant does not
+keep real time, so period jitter there measures the stack's speed, not a deadline.
+
+The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay; it is not
+read as a robot description: tip errors come only from ``--config``.
+
+Bad input (not a bag, corrupt MCAP, no tracking error topic) gives one line on stderr and
+exit code 1, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ['main', 'summarize', 'format_run', 'format_overview']
+
+DEFAULT_RATE_HZ = 200.0
+
+
+class ReportError(Exception):
+    """One-line message for the user."""
+
+
+def _model_and_rate(config: str | None) -> tuple[Any, float, str]:
+    """(true model or None, control rate, assumption note for figure titles)."""
+    if not config:
+        return None, DEFAULT_RATE_HZ, ''
+    from robot_control.config import build_model, load_params
+    from robot_control.validation import ConfigError, ModelError
+    try:
+        params = load_params(config)
+        model = build_model(params)
+    except (ConfigError, ModelError) as exc:
+        raise ReportError(f'--config {config}: {exc}') from None
+    rate = (params.get('plant') or {}).get('rate_hz', DEFAULT_RATE_HZ)
+    try:
+        rate = float(rate)
+    except (TypeError, ValueError):
+        rate = DEFAULT_RATE_HZ
+    if not rate > 0:
+        rate = DEFAULT_RATE_HZ
+    return model, rate, _assumption(config)
+
+
+def _assumption(config: str) -> str:
+    """What the config's header says is assumed (lecture 2R: link 2; five-axis: the whole model)."""
+    from robot_control.plotting import LINK2_ASSUMED
+    try:
+        text = Path(config).read_text()
+    except OSError:
+        return ''
+    if 'REPRESENTATIVE MODEL' in text:
+        return 'representative model (assumed)'
+    if 'Link 2 is NOT given' in text or Path(config).stem == 'lecture_2r':
+        return LINK2_ASSUMED
+    return ''
+
+
+def _saturations(bag: Path) -> int | None:
+    stats = (bag if bag.is_dir() else bag.parent) / 'run' / 'computed_torque_controller.json'
+    try:
+        value = json.loads(stats.read_text()).get('saturations')
+    except (OSError, ValueError, AttributeError):
+        return None
+    return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+class _Collect(logging.Handler):
+    """Keeps the bag reader's warnings (damaged files) so an error stays one line."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage().splitlines()[0])
+
+
+def _load(path: str, model: Any) -> Any:
+    p = Path(path)
+    if not p.exists():
+        raise ReportError(f'{path}: no such file or directory')
+    bag_log = logging.getLogger('robot_control.bag')
+    collect = _Collect()
+    bag_log.addHandler(collect)
+    try:
+        run = _read(p, model)
+    except ReportError as exc:
+        note = f' ({collect.messages[0]})' if collect.messages else ''
+        raise ReportError(f'{exc}{note}') from None
+    finally:
+        bag_log.removeHandler(collect)
+    for m in collect.messages:
+        print(f'robot-control report: warning: {m}', file=sys.stderr)
+    return run
+
+
+def _read(p: Path, model: Any) -> Any:
+    from robot_control.analysis import load_run
+    from robot_control.bag import BagError
+    path = str(p)
+    try:
+        return load_run(p, model, label=p.resolve().name if p.name in ('', '.', '..') else p.name)
+    except (BagError, ValueError) as exc:
+        raise ReportError(str(exc).splitlines()[0] if str(exc) else f'{path}: unreadable bag') from None
+    except (KeyError, IndexError, TypeError, AssertionError, EOFError, OSError) as exc:
+        raise ReportError(f'{path}: cannot read the run ({type(exc).__name__}: {exc})'.splitlines()[0]) from None
+    except Exception as exc:  # noqa: BLE001 - e.g. CDR decoding errors from rosbags: one line, not a traceback
+        raise ReportError(f'{path}: cannot decode the run ({type(exc).__name__}: {exc})'.splitlines()[0]) from None
+
+
+def summarize(run: Any, bag: Path, rate_hz: float) -> dict[str, Any]:
+    from robot_control.analysis import timing_summary, tracking_summary
+    if len(run.t) == 0:
+        raise ReportError(f'{bag}: no controller steps with a matching joint state')
+    track = tracking_summary(run)
+    return {
+        'label': run.label, 'bag': str(bag), 'joints': list(run.joints),
+        'duration_s': float(run.t[-1] - run.t[0]) if len(run.t) else 0.0,
+        'tracking': track, 'saturations': _saturations(bag),
+        'timing': timing_summary(run, 1.0 / rate_hz), 'period_s': 1.0 / rate_hz,
+        'message_counts': dict(run.counts),
+    }
+
+
+def _ms(d: dict[str, Any] | None, key: str) -> str:
+    return f'{d[key] * 1e3:.3f}' if d and key in d else 'n/a'
+
+
+def format_run(s: dict[str, Any]) -> str:
+    tr, tm = s['tracking'], s['timing']
+    names = s['joints'] or [f'joint{j + 1}' for j in range(len(tr['peak_torque']))]
+    head = ['joint', 'max |e| (rad)', 'rms e (rad)', 'peak |tau| (N m)', 'rms tau (N m)']
+    rows = [[n, f"{tr['max_joint_error_per_joint'][j]:.3e}", f"{tr['rms_joint_error_per_joint'][j]:.3e}",
+             f"{tr['peak_torque'][j]:.1f}", f"{tr['rms_torque'][j]:.1f}"] for j, n in enumerate(names)]
+    w = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    out = [f"run {s['label']}  ({s['bag']}): {tr['steps']} steps, {s['duration_s']:.3f} s"]
+    out += ['  ' + '  '.join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))
+            for r in [head] + rows]
+    if 'max_tip_error' in tr:
+        out.append(f"  tip error: max {tr['max_tip_error']:.3e} m   max |e_x| {tr['max_tip_error_x']:.3e} m   "
+                   f"max |e_y| {tr['max_tip_error_y']:.3e} m")
+    else:
+        out.append('  tip error: n/a (no --config robot model)')
+    sat = s['saturations']
+    out.append(f"  saturations: {sat if sat is not None else 'n/a'}")
+    jit, lat = tm.get('period_jitter_s'), tm.get('state_to_command_latency_s')
+    on = tm.get('on_time_fraction')
+    out.append(f"  timing (period {s['period_s'] * 1e3:g} ms, wall-clock log times): "
+               f"jitter p50 {_ms(jit, 'p50')} p99 {_ms(jit, 'p99')} ms; "
+               f"state->command latency p50 {_ms(lat, 'p50')} p99 {_ms(lat, 'p99')} ms; "
+               f"on time {f'{on * 100:.1f} %' if on is not None else 'n/a'}")
+    return '\n'.join(out)
+
+
+def format_overview(summaries: Sequence[dict[str, Any]]) -> str:
+    """One row per run, side by side."""
+    head = ['run', 'max |e_q| (rad)', 'max tip err (m)', 'peak |tau| (N m)', 'sat', 'lat p99 (ms)', 'on time']
+    rows = []
+    for s in summaries:
+        tr, tm = s['tracking'], s['timing']
+        on = tm.get('on_time_fraction')
+        rows.append([s['label'], f"{tr['max_joint_error']:.3e}",
+                     f"{tr['max_tip_error']:.3e}" if 'max_tip_error' in tr else 'n/a',
+                     ' '.join(f'{v:.1f}' for v in tr['peak_torque']),
+                     str(s['saturations']) if s['saturations'] is not None else 'n/a',
+                     _ms(tm.get('state_to_command_latency_s'), 'p99'),
+                     f'{on * 100:.1f} %' if on is not None else 'n/a'])
+    w = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    return '\n'.join('  '.join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)).rstrip()
+                     for r in [head, ['-' * x for x in w]] + rows)
+
+
+def _unique_labels(runs: Sequence[Any]) -> None:
+    seen: dict[str, int] = {}
+    for r in runs:
+        n = seen.get(r.label, 0)
+        seen[r.label] = n + 1
+        if n:
+            r.label = f'{r.label} ({n + 1})'
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        return _main(args)
+    except ReportError as exc:
+        print(f'robot-control report: {exc}', file=sys.stderr)
+        return 1
+
+
+def _main(args: argparse.Namespace) -> int:
+    bags = list(getattr(args, 'bags', []) or [])
+    if not bags:
+        raise ReportError('no bags given')
+    out = Path(getattr(args, 'out', None) or 'out/report')
+    model, rate, assumption = _model_and_rate(getattr(args, 'config', None))
+    runs = [_load(b, model) for b in bags]
+    _unique_labels(runs)
+    summaries = [summarize(r, Path(b), rate) for r, b in zip(runs, bags)]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReportError(f'--out {out}: cannot create ({exc.strerror or exc})') from None
+    from robot_control.plotting import context_text, plot_runs
+    try:
+        pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)), title=', '.join(r.label for r in runs),
+                         context=context_text('stack', assumption or None, rate))
+    except OSError as exc:
+        raise ReportError(f'--out {out}: cannot write plots ({exc.strerror or exc})') from None
+    report = {'runs': summaries, 'plots': [str(p) for p in pngs], 'config': getattr(args, 'config', None),
+              'assumption': assumption, 'rate_hz': rate}
+    report_path = out / 'report.json'
+    try:
+        report_path.write_text(json.dumps(report, indent=1))
+    except OSError as exc:
+        raise ReportError(f'--out {out}: cannot write report.json ({exc.strerror or exc})') from None
+    if getattr(args, 'json', False):
+        print(json.dumps(report, indent=1))
+        return 0
+    if assumption:
+        print(f'model: {getattr(args, "config", "")} ({assumption}); runs recorded on the ROS 2 stack, '
+              f'sampled {rate:g} Hz ZOH')
+    for s in summaries:
+        print(format_run(s))
+        print()
+    if len(summaries) > 1:
+        print(format_overview(summaries))
+        print()
+    print(f'wrote {report_path}')
+    for p in pngs:
+        print(f'wrote {p}')
+    return 0
