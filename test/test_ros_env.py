@@ -1,0 +1,238 @@
+"""Unit tests of robot_control.ros_env (no DDS: nothing here creates a participant)."""
+import fcntl
+import os
+import socket
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from robot_control import ros_env
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# -- allocate_domain_id ------------------------------------------------------------------------
+
+def test_allocate_gives_distinct_locked_ids(tmp_path):
+    a = ros_env.allocate_domain_id(tmp_path)
+    b = ros_env.allocate_domain_id(tmp_path)
+    try:
+        assert a != b
+        for d in (a, b):
+            assert 1 <= d <= 101
+            with open(tmp_path / f'{d}.lock') as f:  # held: another open file cannot lock it
+                with pytest.raises(BlockingIOError):
+                    fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            assert (tmp_path / f'{d}.lock').read_text().strip() == str(os.getpid())
+    finally:
+        ros_env.release_domain_id(a)
+        ros_env.release_domain_id(b)
+    with open(tmp_path / f'{a}.lock') as f:  # released: lockable again
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def test_allocate_skips_ids_locked_by_another_process(tmp_path):
+    code = ('import sys, time; sys.path.insert(0, sys.argv[1]); from robot_control import ros_env;'
+            'print(ros_env.allocate_domain_id(sys.argv[2]), flush=True); time.sleep(30)')
+    other = subprocess.Popen([sys.executable, '-c', code, str(REPO), str(tmp_path)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        theirs = int(other.stdout.readline())
+        mine = [ros_env.allocate_domain_id(tmp_path) for _ in range(5)]
+        try:
+            assert theirs not in mine
+        finally:
+            for d in mine:
+                ros_env.release_domain_id(d)
+    finally:
+        other.kill()
+        other.wait(timeout=10)
+    # the lock died with the process, the id is free again
+    with open(tmp_path / f'{theirs}.lock') as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+def test_allocate_skips_domains_with_bound_rtps_ports(tmp_path, monkeypatch):
+    # pretend every domain but one has a participant; then that one is the only choice
+    free = next(d for d in range(42, 102) if d not in ros_env._held_locks)
+    busy = {7400 + 250 * d + 10 for d in range(1, 102) if d != free}
+    monkeypatch.setattr(ros_env, '_bound_udp_ports', lambda: busy)
+    d = ros_env.allocate_domain_id(tmp_path)
+    ros_env.release_domain_id(d)
+    assert d == free
+    busy.add(7400 + 250 * free + 11)
+    with pytest.raises(RuntimeError, match='no free ROS domain id'):
+        ros_env.allocate_domain_id(tmp_path)
+
+
+def test_domain_in_use_sees_a_real_bound_socket():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+        if not 7400 <= port < 7400 + 250 * 233:
+            pytest.skip(f'ephemeral port {port} outside the RTPS range')
+        d = (port - 7400) // 250
+        assert ros_env.domain_in_use(d)
+        assert port in ros_env._bound_udp_ports()
+
+
+# -- ros_environment ---------------------------------------------------------------------------
+
+def test_ros_environment_sets_loopback_private_domain():
+    base = {'PATH': '/usr/bin', 'ROS_LOCALHOST_ONLY': '1', 'ROS_STATIC_PEERS': '10.0.0.7',
+            'ROS_DISCOVERY_SERVER': '10.0.0.1:11811', 'ROS_DOMAIN_ID': '0',
+            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', '_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1',
+            'AMENT_PREFIX_PATH': '/opt/other', 'LD_LIBRARY_PATH': '/opt/lib'}
+    env = ros_env.ros_environment(57, base)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert env['ROS_DOMAIN_ID'] == '57'
+    assert env['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    assert env['PATH'] == '/usr/bin'
+    for dropped in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER',
+                    '_ROS_WHEELS_BOOTSTRAP_COMPLETE'):
+        assert dropped not in env
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(ros_env.profile_path())
+    assert env['FASTDDS_DEFAULT_PROFILES_FILE'] == env['FASTRTPS_DEFAULT_PROFILES_FILE']
+    assert env['AMENT_PREFIX_PATH'].split(os.pathsep) == [sys.prefix, '/opt/other']
+    ld = env['LD_LIBRARY_PATH'].split(os.pathsep)
+    assert ld[-1] == '/opt/lib' and os.path.join(sys.prefix, 'lib') in ld
+    assert env['PYTHONUNBUFFERED'] == '1'
+    assert env['RCUTILS_COLORIZED_OUTPUT'] == '0'
+    assert '\n' not in env['RCUTILS_CONSOLE_OUTPUT_FORMAT']
+    assert '{message}' in env['RCUTILS_CONSOLE_OUTPUT_FORMAT']
+    assert ros_env.check_loopback(env) == []
+    assert base['ROS_DOMAIN_ID'] == '0'  # the base mapping is not modified
+
+
+def test_ros_environment_defaults_to_os_environ(monkeypatch):
+    monkeypatch.setenv('ROBOT_CONTROL_TEST_MARKER', 'x')
+    env = ros_env.ros_environment(12)
+    assert env['ROBOT_CONTROL_TEST_MARKER'] == 'x'
+    assert env['AMENT_PREFIX_PATH'].split(os.pathsep).count(sys.prefix) == 1
+
+
+@pytest.mark.parametrize('bad', [0, -1, 233, 'abc', ''])
+def test_ros_environment_rejects_bad_domain(bad):
+    with pytest.raises(ValueError):
+        ros_env.ros_environment(bad, {})
+
+
+def test_child_with_ros_environment_bootstraps_and_finds_interfaces():
+    """A child started with a minimal base env (no LD_LIBRARY_PATH) must still import rclpy:
+    the dropped bootstrap flag makes the wheels' .pth re-exec it with the library path."""
+    env = ros_env.ros_environment(57, {'PATH': os.environ.get('PATH', '/usr/bin')})
+    env.pop('LD_LIBRARY_PATH')
+    code = ('import os, rclpy, std_msgs.msg; from ament_index_python.packages import '
+            'get_package_share_directory as g; print(os.environ["_ROS_WHEELS_BOOTSTRAP_COMPLETE"],'
+            ' g("std_msgs"))')
+    res = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    flag, share = res.stdout.split()
+    assert flag == '1'
+    assert share == os.path.join(sys.prefix, 'share', 'std_msgs')
+
+
+def test_inherited_bootstrap_flag_without_library_path_breaks_rclpy():
+    """Why ros_environment drops the flag: keeping it without a matching LD_LIBRARY_PATH fails."""
+    env = {'PATH': os.environ.get('PATH', '/usr/bin'), '_ROS_WHEELS_BOOTSTRAP_COMPLETE': '1'}
+    res = subprocess.run([sys.executable, '-c', 'import rclpy._rclpy_pybind11'], env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0
+    assert 'cannot open shared object file' in res.stderr
+
+
+# -- profile_path / the profile --------------------------------------------------------------
+
+def test_profile_path_finds_source_tree_profile():
+    assert ros_env.profile_path() == REPO / 'config' / 'fastdds_profile.xml'
+
+
+def test_profile_path_finds_installed_profile(tmp_path, monkeypatch):
+    installed = tmp_path / 'share' / 'robot_control' / 'config' / 'fastdds_profile.xml'
+    installed.parent.mkdir(parents=True)
+    installed.write_text('<profiles/>')
+    fake_pkg = tmp_path / 'site' / 'robot_control' / 'ros_env.py'  # no config/ beside it
+    monkeypatch.setattr(ros_env, '__file__', str(fake_pkg))
+    monkeypatch.setattr(sys, 'prefix', str(tmp_path))
+    assert ros_env.profile_path() == installed
+    monkeypatch.setattr(sys, 'prefix', str(tmp_path / 'nowhere'))
+    monkeypatch.setenv('AMENT_PREFIX_PATH', f'/nonexistent{os.pathsep}{tmp_path}')
+    assert ros_env.profile_path() == installed
+    monkeypatch.setenv('AMENT_PREFIX_PATH', '/nonexistent')
+    with pytest.raises(FileNotFoundError):
+        ros_env.profile_path()
+
+
+def test_profile_keeps_discovery_on_loopback():
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(ros_env.profile_path()).getroot()
+    part = root.find("p:participant[@is_default_profile='true']", ns)
+    assert part is not None
+    rtps = part.find('p:rtps', ns)
+    # nothing that would add multicast or remote peers
+    for tag in ('metatrafficMulticastLocatorList', 'initialPeersList', 'defaultMulticastLocatorList',
+                'metatrafficUnicastLocatorList', 'defaultUnicastLocatorList'):
+        assert rtps.find(f'.//p:{tag}', ns) is None, tag
+    assert rtps.findtext('p:useBuiltinTransports', namespaces=ns) == 'false'
+    used = [t.text for t in rtps.findall('p:userTransports/p:transport_id', ns)]
+    descriptors = {d.findtext('p:transport_id', namespaces=ns): d
+                   for d in root.findall('p:transport_descriptors/p:transport_descriptor', ns)}
+    assert used and set(used) <= set(descriptors)
+    for tid in used:
+        d = descriptors[tid]
+        if d.findtext('p:type', namespaces=ns) == 'UDPv4':
+            assert [a.text for a in d.findall('p:interfaceWhiteList/p:address', ns)] == ['127.0.0.1']
+    ann = rtps.find('p:builtin/p:discovery_config/p:initialAnnouncements', ns)
+    assert int(ann.findtext('p:count', namespaces=ns)) >= 10
+
+
+# -- require_loopback --------------------------------------------------------------------------
+
+GOOD = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_DOMAIN_ID': '57'}
+
+
+def test_require_loopback_accepts_private_localhost():
+    ros_env.require_loopback(GOOD)
+    ros_env.require_loopback({**GOOD, 'ROS_STATIC_PEERS': '127.0.0.1;localhost'})
+
+
+@pytest.mark.parametrize('override, needle', [
+    ({'ROS_DOMAIN_ID': None}, 'ROS_DOMAIN_ID is not set'),
+    ({'ROS_DOMAIN_ID': '0'}, 'ROS_DOMAIN_ID'),
+    ({'ROS_DOMAIN_ID': ' '}, 'ROS_DOMAIN_ID is not set'),
+    ({'ROS_DOMAIN_ID': 'x'}, 'must be an integer'),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': None}, 'must be LOCALHOST'),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}, 'must be LOCALHOST'),
+    ({'ROS_STATIC_PEERS': '192.168.1.5'}, 'non-loopback'),
+    ({'ROS_DISCOVERY_SERVER': '127.0.0.1:11811'}, 'ROS_DISCOVERY_SERVER'),
+])
+def test_require_loopback_refuses(override, needle):
+    env = dict(GOOD)
+    for k, v in override.items():
+        if v is None:
+            env.pop(k)
+        else:
+            env[k] = v
+    with pytest.raises(RuntimeError, match=needle):
+        ros_env.require_loopback(env)
+
+
+def test_require_loopback_reads_process_env(monkeypatch):
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.setenv('ROS_DOMAIN_ID', '33')
+    ros_env.require_loopback()
+    monkeypatch.delenv('ROS_DOMAIN_ID')
+    with pytest.raises(RuntimeError):
+        ros_env.require_loopback()
+
+
+def test_module_does_not_import_rclpy():
+    code = ('import sys; sys.path.insert(0, sys.argv[1]); import robot_control.ros_env; '
+            'print("rclpy" in sys.modules)')
+    res = subprocess.run([sys.executable, '-c', code, str(REPO)], capture_output=True, text=True,
+                         timeout=60)
+    assert res.stdout.strip() == 'False', res.stderr
