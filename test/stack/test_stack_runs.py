@@ -1,0 +1,259 @@
+"""Whole-stack runs: four node processes over DDS (loopback, a private domain per run).
+
+The lecture's fast case with the computed-torque law and its uncertain model (10 % mass,
+5 % CG error).  Lockstep: once through the CLI (``robot-control run ... --json``), once
+through ``runner.run``; both must equal the offline sampled simulation at every step, and
+each other bit for bit.  Realtime: tracking stays within a band of the offline result.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from conftest import CHILD_ENV, CONFIG, REPO
+from robot_control.bag import BagReader
+from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.nodes.common import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC, stamp_ns
+from robot_control.runner import RunOptions, run
+from robot_control.simulate import SimResult, simulate, step_time
+
+MASS_ERROR, COM_ERROR = 0.10, 0.05
+PERIOD_NS = 5_000_000
+STEPS = 401               # 2 s at 200 Hz, states 0..400
+RUN_TIMEOUT = 240.0
+TYPES = {STATE_TOPIC: JointState, COMMAND_TOPIC: Float64MultiArray, TRACKING_ERROR_TOPIC: JointState,
+         SETPOINT_TOPIC: JointTrajectory, '/clock': Clock}
+
+
+def options(bag: Path, mode: str) -> RunOptions:
+    return RunOptions(config=CONFIG, law='computed_torque', case='fast', mode=mode, bag=bag,
+                      mass_error=MASS_ERROR, com_error=COM_ERROR)
+
+
+@pytest.fixture(scope='module')
+def offline() -> SimResult:
+    """The offline sampled simulation of the same case, built from the same params file."""
+    params = load_params(CONFIG)
+    true_model = build_model(params)
+    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
+    return simulate(true_model, law, build_trajectory(params, true_model, 'fast'), 2.0, rate_hz=200.0, substeps=10)
+
+
+@pytest.fixture(scope='module')
+def cli_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """`robot-control run ... --json` as a user runs it (it picks its own private domain)."""
+    bag = tmp_path_factory.mktemp('cli') / 'lockstep'
+    cmd = [str(Path(sys.executable).with_name('robot-control')), 'run', str(CONFIG), '--law', 'computed_torque',
+           '--case', 'fast', '--mode', 'lockstep', '--bag', str(bag), '--mass-error', str(MASS_ERROR),
+           '--com-error', str(COM_ERROR), '--json']
+    res = subprocess.run(cmd, env=CHILD_ENV, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    summary = json.loads(res.stdout)
+    assert Path(summary['bag']) == bag
+    return summary
+
+
+@pytest.fixture(scope='module')
+def api_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return run(options(tmp_path_factory.mktemp('api') / 'lockstep', 'lockstep'))
+
+
+#: A realtime run counts as kept up when this fraction of commands beat the next state.
+ON_TIME = 0.98
+RT_ATTEMPTS = 3
+#: Load average per CPU above which a realtime run that never kept up is skipped, not failed.
+OVERLOAD = 1.5
+
+
+def motion_errors(summary: dict[str, Any]) -> tuple[float, float, float]:
+    """(max |e_q| of the run, of the offline simulation, start hold in s) over the motion.
+
+    The runner holds the start in realtime so that the nodes are warm before the arm moves
+    (its start-up brake steps and first slow commands fall in the hold), so tracking is
+    compared from the first setpoint that leaves the start point on, in the run (from the
+    bag) and offline (from the end of the same hold)."""
+    ref, delay, _ = offline_like(summary)
+    d = decoded(summary['bag'])
+    sps = [m for _, m in d[SETPOINT_TOPIC]]
+    start = list(sps[0].points[0].positions)
+    moving = next(stamp_ns(m.header.stamp) for m in sps if list(m.points[0].positions) != start)
+    err = np.array([m.position for _, m in d[TRACKING_ERROR_TOPIC] if stamp_ns(m.header.stamp) >= moving])
+    k0 = int(round(delay * 1e9 / PERIOD_NS))
+    assert len(err) > 0.9 * (len(ref.q) - k0), (len(err), len(ref.q), k0)
+    return float(np.max(np.abs(err))), float(np.max(np.abs(ref.q_d[k0:] - ref.q[k0:]))), delay
+
+
+def in_band(summary: dict[str, Any]) -> bool:
+    got, ref_max, _ = motion_errors(summary)
+    return ref_max / 3 < got < 3 * ref_max and got < 5e-3
+
+
+@pytest.fixture(scope='module')
+def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """A realtime run.  With this law's gains a command that misses its 5 ms step (the plant
+    then holds the previous one) makes the loop ring and saturate, and a CPU-starved
+    controller can fall behind on setpoints and send nothing: on a machine too busy to keep
+    up (other runs on its 2 cores) the run is repeated, at most RT_ATTEMPTS times; a run that
+    kept up is always the verdict."""
+    attempts: list[Any] = []
+    for i in range(RT_ATTEMPTS):
+        try:
+            summary = run(options(tmp_path_factory.mktemp('rt') / f'realtime{i}', 'realtime'))
+        except ValueError as exc:  # runner.run: load_run raises when the bag has no tracking error
+            attempts.append(f'run failed: {exc}')
+            continue
+        on_time = summary['timing'].get('on_time_fraction', 0.0)
+        attempts.append((summary['tracking']['max_joint_error'], on_time))
+        if on_time >= ON_TIME or in_band(summary):
+            summary['attempts'] = attempts
+            return summary
+    load = os.getloadavg()[0]
+    if load > OVERLOAD * (os.cpu_count() or 1):
+        # no run kept up and the machine is busy with more than this test: no verdict possible
+        pytest.skip(f'realtime: machine overloaded (load average {load:.1f} on {os.cpu_count()} CPUs); '
+                    f'no run kept up in {RT_ATTEMPTS} attempts: {attempts}')
+    if isinstance(attempts[-1], str):
+        raise AssertionError(f'no usable realtime run in {RT_ATTEMPTS} attempts: {attempts}')
+    summary['attempts'] = attempts
+    return summary
+
+
+def decoded(bag: Path | str) -> dict[str, list[tuple[int, Any]]]:
+    """topic -> [(log time, message)] in recorded order, decoded with rclpy."""
+    out: dict[str, list[tuple[int, Any]]] = {}
+    with BagReader(bag) as reader:
+        assert reader.indexed
+        for m in reader.messages():
+            out.setdefault(m.topic, []).append((m.log_time_ns, deserialize_message(m.data, TYPES[m.topic])))
+    return out
+
+
+def arrays(bag: Path | str) -> dict[str, np.ndarray]:
+    d = decoded(bag)
+    states = [m for _, m in d[STATE_TOPIC]]
+    return {'stamp': np.array([stamp_ns(m.header.stamp) for m in states]),
+            'q': np.array([m.position for m in states]), 'qd': np.array([m.velocity for m in states]),
+            'tau': np.array([m.data for _, m in d[COMMAND_TOPIC]]),
+            'err': np.array([m.position for _, m in d[TRACKING_ERROR_TOPIC]]),
+            'err_stamp': np.array([stamp_ns(m.header.stamp) for _, m in d[TRACKING_ERROR_TOPIC]])}
+
+
+def check_all_recorded(summary: dict[str, Any], lockstep: bool) -> None:
+    msgs = summary['messages']
+    topics = msgs['topics']
+    assert msgs['all_recorded'] is True, topics
+    expected = {STATE_TOPIC, COMMAND_TOPIC, TRACKING_ERROR_TOPIC, SETPOINT_TOPIC} | ({'/clock'} if lockstep else set())
+    assert set(topics) == expected
+    for topic, v in topics.items():
+        assert v['published'] == v['recorded'] > 0, (topic, v)
+    if lockstep:  # one command per state (realtime: not for states before the first setpoints)
+        assert topics[COMMAND_TOPIC]['recorded'] == topics[STATE_TOPIC]['recorded']
+    # the bag itself holds what the summary says
+    counts = {t: len(v) for t, v in decoded(summary['bag']).items()}
+    assert counts == {t: v['recorded'] for t, v in topics.items()}
+
+
+@pytest.mark.parametrize('which', ['cli', 'api'])
+def test_lockstep_run_records_everything_and_equals_offline(which: str, cli_run, api_run, offline) -> None:
+    summary = cli_run if which == 'cli' else api_run
+    assert summary['mode'] == 'lockstep' and summary['law'] == 'computed_torque' and summary['case'] == 'fast'
+    check_all_recorded(summary, lockstep=True)
+    assert summary['messages']['topics'][STATE_TOPIC]['recorded'] == STEPS
+    d = summary['offline_max_abs_diff']
+    assert d['steps_compared'] == d['steps_offline'] == d['steps_bag'] == STEPS
+    assert d['q'] <= 1e-9 and d['tau'] <= 1e-9, d
+    # recomputed here, from the bag, against our own offline simulation
+    a = arrays(summary['bag'])
+    assert len(offline.q) == STEPS
+    np.testing.assert_array_equal(a['stamp'], np.arange(STEPS) * PERIOD_NS)
+    assert np.max(np.abs(a['q'] - offline.q), axis=1).max() <= 1e-9
+    assert np.max(np.abs(a['qd'] - offline.qd)) <= 1e-9
+    assert a['tau'].shape == offline.tau.shape
+    assert np.max(np.abs(a['tau'] - offline.tau)) <= 1e-9
+    np.testing.assert_allclose(a['err'], offline.q_d - offline.q, rtol=0, atol=1e-9)
+    assert summary['tracking']['max_joint_error'] == pytest.approx(np.max(np.abs(offline.q_d - offline.q)), abs=1e-9)
+
+
+@pytest.mark.parametrize('which', ['cli', 'api'])
+def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None:
+    summary = cli_run if which == 'cli' else api_run
+    d = decoded(summary['bag'])
+    for topic, items in d.items():
+        logs = [t for t, _ in items]
+        assert all(b >= a for a, b in zip(logs, logs[1:])), f'{topic}: log times go back'
+        if topic == COMMAND_TOPIC:
+            continue  # no header
+        stamps = [stamp_ns(m.clock) if topic == '/clock' else stamp_ns(m.header.stamp) for _, m in items]
+        assert all(b > a for a, b in zip(stamps, stamps[1:])), f'{topic}: stamps not strictly increasing'
+    states = [stamp_ns(m.header.stamp) for _, m in d[STATE_TOPIC]]
+    assert [stamp_ns(m.header.stamp) for _, m in d[TRACKING_ERROR_TOPIC]] == states
+    assert [stamp_ns(m.clock) for _, m in d['/clock']] == states
+    setpoints = [stamp_ns(m.header.stamp) for _, m in d[SETPOINT_TOPIC]]
+    assert setpoints == [k * PERIOD_NS for k in range(len(setpoints))]  # on the control grid, none missing
+    assert setpoints[-1] >= states[-1]
+
+
+def test_two_lockstep_runs_give_identical_numbers(cli_run, api_run) -> None:
+    a, b = arrays(cli_run['bag']), arrays(api_run['bag'])
+    assert cli_run['bag'] != api_run['bag']
+    for key in ('stamp', 'q', 'qd', 'tau', 'err', 'err_stamp'):
+        assert a[key].shape == b[key].shape, key
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert cli_run['domain_id'] != 0 and api_run['domain_id'] != 0
+
+
+class HeldStart:
+    """``trajectory`` held at its start for ``delay_steps`` control steps, as the trajectory
+    publisher's ``start_delay`` does (same float times: step_time of the shifted step)."""
+
+    def __init__(self, trajectory, delay_steps: int, period_ns: int = PERIOD_NS) -> None:
+        self.trajectory, self.delay_steps, self.period = trajectory, delay_steps, period_ns
+        self.dof = trajectory.dof
+        self.duration = trajectory.duration + delay_steps * period_ns / 1e9
+
+    def sample(self, t: float):
+        k = int(round(t * 1e9 / self.period))
+        return self.trajectory.sample(step_time(max(k - self.delay_steps, 0), self.period))
+
+
+def offline_like(summary: dict[str, Any]) -> tuple[SimResult, float, float]:
+    """Offline sampled simulation of the run's own schedule: the start hold and the plant
+    duration the runner gave the nodes (read back from the run's overrides.yaml)."""
+    overrides = yaml.safe_load((Path(summary['bag']) / 'run' / 'overrides.yaml').read_text())
+    delay = float(overrides['trajectory_publisher']['ros__parameters'].get('start_delay', 0.0))
+    duration = float(overrides['sim_plant']['ros__parameters']['plant']['duration'])
+    params = load_params(CONFIG)
+    true_model = build_model(params)
+    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
+    traj = HeldStart(build_trajectory(params, true_model, 'fast'), int(round(delay * 1e9 / PERIOD_NS)))
+    return simulate(true_model, law, traj, duration, rate_hz=200.0, substeps=10), delay, duration
+
+
+def test_realtime_run_tracks_within_band_of_offline(realtime_run, offline) -> None:
+    summary = realtime_run
+    assert summary['mode'] == 'realtime'
+    check_all_recorded(summary, lockstep=False)
+    got, ref_max, delay = motion_errors(summary)
+    why = (f'max |e_q| over the motion {got:.3e} vs offline {ref_max:.3e} (start hold {delay} s; whole run '
+           f'{summary["tracking"]["max_joint_error"]:.3e}); attempts (max |e_q|, on time) {summary["attempts"]}')
+    assert ref_max / 3 < got < 3 * ref_max, why
+    assert got < 5e-3, why
+    if delay == 0.0:
+        assert ref_max == pytest.approx(float(np.max(np.abs(offline.q_d - offline.q))), abs=1e-12)
+    a = arrays(summary['bag'])
+    # the summary's figure is the largest tracking error the controller reported
+    assert np.max(np.abs(a['err'])) == pytest.approx(summary['tracking']['max_joint_error'], rel=0, abs=1e-12)
+    assert np.all(np.diff(a['stamp']) > 0)
