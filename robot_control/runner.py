@@ -186,7 +186,10 @@ def run(opts: RunOptions) -> dict[str, Any]:
         shutil.rmtree(work, ignore_errors=True)
     stats = {n: json.loads((bag / 'run' / f'{n}.json').read_text()) for n in NODES
              if (bag / 'run' / f'{n}.json').is_file()}
-    data = load_run(bag, true_model)
+    try:
+        data = load_run(bag, true_model)
+    except ValueError as exc:
+        raise RunError(f'the run recorded no usable tracking data ({exc}); node logs are in {bag / "run"}') from None
     rate = float(param(eff, 'plant.rate_hz', 200.0))
     summary: dict[str, Any] = {
         'bag': str(bag), 'mode': opts.mode, 'law': law.name, 'case': opts.case, 'duration_s': duration,

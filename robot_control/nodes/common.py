@@ -18,6 +18,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -169,8 +170,12 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
     SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs).
     """
     require_loopback()
-    rclpy.init(args=list(sys.argv if args is None else args))
-    node = make_node(name)
+    try:
+        rclpy.init(args=list(sys.argv if args is None else args))
+        node = make_node(name)
+    except RCLError as exc:  # e.g. a params file rcl cannot parse
+        print(f'[FATAL] [{name}]: invalid parameter or arguments: {str(exc).splitlines()[0]}', file=sys.stderr)
+        return 2
     try:
         adapter = factory(node)
     except (ConfigError, ModelError) as exc:

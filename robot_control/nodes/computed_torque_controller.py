@@ -54,7 +54,7 @@ class ComputedTorqueController:
         node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
-        self.pending: JointState | None = None  # a state waiting for its setpoint
+        self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0}
         self.compute_us: list[float] = []
@@ -72,9 +72,8 @@ class ComputedTorqueController:
         if ns not in self.setpoints:
             bisect.insort(self.stamps, ns)
         self.setpoints[ns] = sp
-        if self.pending is not None:
-            msg_state, self.pending = self.pending, None
-            self.on_state(msg_state)
+        if self.pending is not None and ns >= self.pending[0]:
+            self.handle(*self.pending, first=False)
 
     def setpoint_for(self, ns: int) -> Setpoint | None:
         """The setpoint for stamp ns: exact, or interpolated between its two neighbours."""
@@ -99,27 +98,30 @@ class ComputedTorqueController:
 
     # -- states ------------------------------------------------------------------------
     def on_state(self, msg: JointState) -> None:
-        log = self.node.get_logger()
         try:
             q, qd = joint_state_arrays(msg, self.joints)
         except InputError as exc:
             self.counts['rejected_states'] += 1
-            log.warning(f'JointState rejected, no command sent: {exc}', throttle_duration_sec=THROTTLE_S)
+            self.node.get_logger().warning(f'JointState rejected, no command sent: {exc}',
+                                           throttle_duration_sec=THROTTLE_S)
             return
-        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.handle(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, q, qd, first=True)
+
+    def handle(self, ns: int, q: np.ndarray, qd: np.ndarray, first: bool) -> None:
+        """Command for the state at stamp ns, or keep it pending (counted once, on first sight)."""
         sp = self.setpoint_for(ns)
-        if sp is None:
-            if self.stamps and ns > self.stamps[-1] + self.setpoint_timeout_ns:
-                self.counts['stale'] += 1
-                log.warning(f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
-                            'setpoints are stale, no command sent', throttle_duration_sec=THROTTLE_S)
-            if self.pending is not None:
-                self.counts['replaced_pending'] += 1
-            self.pending = msg  # wait for its setpoint (lockstep start-up)
+        if sp is None or self.cmd_pub.get_subscription_count() < self.wait_for:
+            if first:
+                if self.pending is not None:
+                    self.counts['replaced_pending'] += 1
+                if sp is None and self.stamps and ns > self.stamps[-1] + self.setpoint_timeout_ns:
+                    self.counts['stale'] += 1
+                    self.node.get_logger().warning(
+                        f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
+                        'setpoints are stale, no command sent', throttle_duration_sec=THROTTLE_S)
+            self.pending = (ns, q, qd)  # a newer state replaces it; lockstep start-up waits here
             return
-        if self.cmd_pub.get_subscription_count() < self.wait_for:
-            self.pending = msg
-            return
+        self.pending = None
         self.counts['states'] += 1
         t0 = time.perf_counter()
         tau = self.law.update(sp.t, q, qd, sp)
@@ -130,12 +132,11 @@ class ComputedTorqueController:
         self._prune(ns)
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
-        # The command topic may match after the first state: retry a pending state.
+        # The command topic may match after the first state: retry a pending state then.
         while True:
             executor.spin_once(timeout_sec=0.05)
             if self.pending is not None and self.cmd_pub.get_subscription_count() >= self.wait_for:
-                msg, self.pending = self.pending, None
-                self.on_state(msg)
+                self.handle(*self.pending, first=False)
 
     def close(self) -> None:
         stats: dict[str, Any] = dict(self.counts)

@@ -205,12 +205,11 @@ class TestController:
         ok_ns = controller.stamp()
         errs, cmds = controller.exchange([controller.state(BAD_SP_NS), controller.state(ok_ns)], expect=1)
         assert [stamp_ns(e.header.stamp) for e in errs] == [ok_ns], 'a command was sent with the bad setpoint'
-        # control: the same setpoint with the right names releases the waiting state
-        e0 = len(controller.errs)
+        # control: with the right names, a state at that stamp gets its command. (The earlier
+        # state there is obsolete once a newer state was commanded, so it is not released.)
         controller.sp_pub.publish(setpoint_msg(BAD_SP_NS, JOINTS, good_setpoint(0)))
-        controller.errs.wait(lambda m: len(m) > e0, REPLY_TIMEOUT, 'the command for the waiting state')
-        controller.sync_commands()
-        assert [stamp_ns(e.header.stamp) for e in controller.errs.msgs[e0:]] == [BAD_SP_NS]
+        errs, _ = controller.exchange([controller.state(BAD_SP_NS)], expect=1)
+        assert [stamp_ns(e.header.stamp) for e in errs] == [BAD_SP_NS]
 
     def test_controller_stats_count_rejections(self, controller: ControllerRig) -> None:
         n_cmds = len(controller.cmds)
@@ -222,10 +221,6 @@ class TestController:
         assert stats['rejected_setpoints'] == (1 if controller.proc.lines('setpoint rejected') else 0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "computed_torque_controller.py: a state left pending because the setpoints are stale is re-run "
-    "through on_state() by spin() every 50 ms (and on every setpoint), and each re-run adds 1 to "
-    "counts['stale']: the stats count re-evaluations, not stale states"))
 def test_controller_counts_a_stale_state_once(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
     sp_pub = ros.publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
     state_pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
