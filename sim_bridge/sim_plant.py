@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from robot_control.config import build_model, build_trajectory, param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, STATE_QOS, STATE_TOPIC, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, STATE_PUB_QOS, STATE_TOPIC, declare,
                                         joint_state_msg, node_params, ns_stamp, percentiles, run, write_stats)
 from robot_control.plant import Plant
 from robot_control.simulate import period_ns
@@ -90,7 +90,7 @@ class SimPlant:
             self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)))
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
-        self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_QOS)
+        self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         node.create_subscription(Float64MultiArray, COMMAND_TOPIC, self.on_command, COMMAND_QOS)
         self.command: np.ndarray | None = None

@@ -5,7 +5,10 @@ QoS, on purpose:
   every message; a late joiner must never receive an old effort command.
 - setpoints: reliable, keep-last 1000, transient-local, so a controller (or recorder) that
   matches after the first burst still receives the setpoints it needs.
-- /clock: reliable keep-last 1 publisher, compatible with rclpy's best-effort time source.
+- /clock: reliable keep-last 100 publisher, compatible with rclpy's best-effort time source.
+- Publishers keep 100 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
+  unacknowledged sample once its history is full, and the recorder must get every one.
+  Subscribers that act on the newest state keep 10.
 """
 from __future__ import annotations
 
@@ -41,7 +44,11 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Re
 COMMAND_QOS = STATE_QOS
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+PUBLISHER_DEPTH = 100
+STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+COMMAND_PUB_QOS = STATE_PUB_QOS
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
 

@@ -22,8 +22,8 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param
-from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_TOPIC, InputError, declare, joint_state_arrays, joint_state_msg,
+from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
+                                        STATE_PUB_QOS, STATE_TOPIC, InputError, declare, joint_state_arrays, joint_state_msg,
                                         node_params, percentiles, run, setpoint_from_msg, write_stats)
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
@@ -48,8 +48,8 @@ class ComputedTorqueController:
         if self.wait_for < 0 or self.setpoint_timeout_ns <= 0:
             raise ConfigError('wait_for_subscribers must be >= 0 and setpoint_timeout > 0')
         self.stats_file = str(param(params, 'stats_file', '', str))
-        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
-        self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_QOS)
+        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_PUB_QOS)
+        self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS)
         node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
