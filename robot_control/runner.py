@@ -247,7 +247,7 @@ def format_summary(s: dict[str, Any]) -> str:
     if 'state_to_command_latency_s' in tm:
         lat = tm['state_to_command_latency_s']
         lines.append(f"  state->command latency p50 {lat['p50'] * 1e3:.2f} ms  p99 {lat['p99'] * 1e3:.2f} ms")
-    if 'on_time_fraction' in tm:
+    if 'on_time_fraction' in tm and s['mode'] == 'realtime':  # lockstep is in order by construction
         lines.append(f"  commands before next state {tm['on_time_fraction'] * 100:.2f} %")
     msgs = s['messages']
     lines.append('  messages (published/recorded): ' + ', '.join(

@@ -52,6 +52,7 @@ class SimPlant:
         declare(node, 'plant.safe_action', 'brake', 'brake | zero_effort | damping')
         declare(node, 'plant.damping', 10.0, 'Damping (N m s/rad) for the damping safe action')
         declare(node, 'plant.friction', True, 'Include the model friction in the plant')
+        declare(node, 'plant.effort_limits', [0.0], 'Actuator limits (N m) per joint; [0.0]: the model\'s limits')
         params = node_params(node)
         model = build_model(params)
         if not bool(param(params, 'plant.friction', True, bool)) and model.description is not None:
@@ -86,8 +87,14 @@ class SimPlant:
             case = str(param(params, 'case', '', str)) or None
             start = build_trajectory(params, model, case).sample(0.0)
             q0, qd0 = start.q, start.qd
+        limits = np.asarray(param(params, 'plant.effort_limits', [0.0]), dtype=float)
+        if limits.tolist() == [0.0]:
+            limits = model.effort_limits
+        elif limits.shape != (model.dof,) or not np.all(limits > 0):
+            raise ConfigError(f'plant.effort_limits: expected {model.dof} positive values, got {limits.tolist()}')
         try:
-            self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)))
+            self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)),
+                               effort_limits=limits)
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
         self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)

@@ -414,6 +414,7 @@ INVALID = {
     'no_robot_plant': (PLANT, ['no_robot'], [], 'robot: missing robot description'),
     'no_robot_trajectory': (TRAJECTORY, ['no_robot'], [], 'robot: missing robot description'),
     'plant_safe_action': (PLANT, ['config'], ['-p', 'plant.safe_action:=explode'], 'plant.safe_action'),
+    'plant_effort_limits': (PLANT, ['config'], ['-p', 'plant.effort_limits:=[-1.0, 2.0]'], 'plant.effort_limits'),
     # in a file: rcl silently keeps the file's double when `-p plant.rate_hz:=fast` overrides it
     'plant_rate_type': (PLANT, ['rate_string'], [], 'plant.rate_hz'),
     'plant_negative_timeout': (PLANT, ['config'], ['-p', 'plant.command_timeout:=-1.0'], 'plant.command_timeout'),
