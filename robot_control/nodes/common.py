@@ -13,9 +13,11 @@ QoS, on purpose:
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -170,6 +172,57 @@ def make_node(name: str) -> Node:
     return Node(name, automatically_declare_parameters_from_overrides=True)
 
 
+class Spinner:
+    """spin_once() for the hot path: one wait set, built once, on the node's subscriptions.
+
+    rclpy's executor rebuilds its wait set from every entity (parameter services, timers,
+    guard conditions) on each spin_once; measured here at about 600 us of CPU per message,
+    which on two cores decides whether four Python nodes keep up at 200 Hz. This waits on
+    the subscriptions only and calls their callbacks directly; every `housekeeping` seconds
+    it lets the executor serve the rest (parameter services, timers). Subscriptions must
+    exist before the Spinner is made. ROBOT_CONTROL_EXECUTOR=rclpy uses the executor alone.
+    """
+
+    def __init__(self, node: Node, executor: SingleThreadedExecutor, housekeeping: float = 0.1) -> None:
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self.executor, self.context = executor, node.context
+        self.plain = os.environ.get('ROBOT_CONTROL_EXECUTOR', 'lean') == 'rclpy'
+        self.subs = [s for s in node.subscriptions if s._callback_type is s.CallbackType.MessageOnly]
+        self._stack = ExitStack()
+        for sub in self.subs:  # hold the handles: they stay valid while we wait on them
+            self._stack.enter_context(sub.handle)
+        self._stack.enter_context(self.context.handle)
+        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)
+        self._housekeeping, self._next = housekeeping, 0.0
+
+    def spin_once(self, timeout_sec: float = 0.1) -> None:
+        if self.plain or not self.subs:  # rcl refuses to wait on an empty wait set
+            self.executor.spin_once(timeout_sec=timeout_sec)
+            return
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + self._housekeeping
+            self.executor.spin_once(timeout_sec=0.0)
+        ws = self._wait_set
+        ws.clear_entities()
+        for sub in self.subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+        if not self.context.ok():
+            raise ExternalShutdownException()
+        ready = ws.get_ready_entities('subscription')
+        if not ready:
+            return
+        for sub in self.subs:
+            if sub.handle.pointer in ready:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is not None:
+                    sub.callback(taken[0])
+
+    def close(self) -> None:
+        self._stack.close()
+
+
 def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = None) -> int:
     """Init rclpy on loopback, build the node's adapter, spin, and clean up.
 
@@ -192,19 +245,22 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    spinner = Spinner(node, executor)
     code = 0
     try:
         loop = getattr(adapter, 'spin', None)
         if loop is not None:
-            code = int(loop(executor) or 0)
+            code = int(loop(spinner) or 0)
         else:
-            executor.spin()
+            while True:
+                spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         close = getattr(adapter, 'close', None)
         if close is not None:
             close()
+        spinner.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -38,6 +38,10 @@ class TrajectoryPublisher:
         self.lookahead = float(param(params, 'lookahead', 0.5, (int, float)))
         if not self.lookahead > 0:
             raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
+        if self.lookahead * 1e9 / self.period > SETPOINT_QOS.depth / 2:
+            # a burst deeper than the subscribers' history would push out setpoints not yet taken
+            raise ConfigError(f'lookahead: {self.lookahead} s is more than {SETPOINT_QOS.depth // 2} setpoints '
+                              f'ahead (half the setpoint history depth)')
         delay = float(param(params, 'start_delay', 0.0, (int, float)))
         if not delay >= 0:
             raise ConfigError(f'start_delay: must be >= 0, got {delay}')
