@@ -70,6 +70,8 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     if not errors:
         raise ValueError(f'{path}: no tracking error messages ({ERROR}); not a robot_control run?')
     rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
+    if not rows:
+        raise ValueError(f'{path}: no tracking error matches a recorded state stamp')
     ns0 = rows[0][0]
     stamps = np.array([r[0] for r in rows])
     q = np.array([states[r[0]][0] for r in rows])

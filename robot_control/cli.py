@@ -93,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, ModelError, ValueError, OSError) as exc:
+    except (ConfigError, ModelError, ValueError, OSError, RuntimeError) as exc:
         print(f'robot-control {args.command}: {exc}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -17,7 +17,7 @@ from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedL
                                       PlanarTwoLinkIK, Trajectory)
 from robot_control.validation import ConfigError, ModelError
 
-__all__ = ['load_params', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+__all__ = ['load_params', 'float_list', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
            'build_gains', 'build_law', 'estimate_model', 'case_duration']
 
 
@@ -106,7 +106,7 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
     return ' or '.join(k.__name__ for k in _as_tuple(kind))
 
 
-def _floats(params: Mapping[str, Any], name: str, n: int | None = None, default: Any = ...) -> np.ndarray:
+def float_list(params: Mapping[str, Any], name: str, n: int | None = None, default: Any = ...) -> np.ndarray:
     v = param(params, name, default)
     if v is None:
         raise ConfigError(f'{name}: missing parameter')
@@ -119,6 +119,13 @@ def _floats(params: Mapping[str, Any], name: str, n: int | None = None, default:
     if not np.all(np.isfinite(arr)):
         raise ConfigError(f'{name}: contains NaN or inf')
     return arr
+
+
+def _ints(params: Mapping[str, Any], name: str, default: Any) -> list[int]:
+    arr = float_list(params, name, default=default)
+    if not np.all(arr == np.round(arr)):
+        raise ConfigError(f'{name}: expected whole numbers, got {arr.tolist()}')
+    return [int(a) for a in arr]
 
 
 def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
@@ -166,6 +173,13 @@ def case_duration(params: Mapping[str, Any], case: str | None) -> float:
     return float(d)
 
 
+def _task_axes(params: Mapping[str, Any]) -> list[int]:
+    axes = _ints(params, 'trajectory.task_axes', [0, 1, 2])
+    if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
+        raise ConfigError(f'trajectory.task_axes: expected distinct indices in 0..2, got {axes}')
+    return axes
+
+
 def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | None = None) -> Trajectory:
     kind = param(params, 'trajectory.kind', kind=str)
     scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
@@ -180,19 +194,19 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
             raise ConfigError(f'trajectory.units: expected rad or deg, got {units!r}')
         scale = np.pi / 180.0 if units == 'deg' else 1.0
     elif kind == 'cartesian':
-        axes = [int(a) for a in _floats(params, 'trajectory.task_axes', default=[0, 1, 2])]
+        axes = _task_axes(params)
         if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
             raise ConfigError(f'trajectory.task_axes: expected distinct indices in 0..2, got {axes}')
         dim, scale = len(axes), 1.0
     else:
         raise ConfigError(f'trajectory.kind: expected joint or cartesian, got {kind!r}')
-    flat = _floats(params, 'trajectory.points')
+    flat = float_list(params, 'trajectory.points')
     if flat.shape[0] % dim or flat.shape[0] < 2 * dim:
         raise ConfigError(f'trajectory.points: expected a multiple of {dim} values (at least two points)')
     points = flat.reshape(-1, dim) * scale
     nseg = len(points) - 1
     if 'segment_durations' in params.get('trajectory', {}):
-        durs = _floats(params, 'trajectory.segment_durations', nseg)
+        durs = float_list(params, 'trajectory.segment_durations', nseg)
         durs = durs * (total / durs.sum())
     else:
         durs = np.full(nseg, total / nseg)
@@ -201,9 +215,9 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
     ik_name = param(params, 'trajectory.ik', 'dls', str)
     if ik_name == 'planar_2r':
         ik: PlanarTwoLinkIK | DampedLeastSquaresIK = PlanarTwoLinkIK.for_model(
-            model, int(param(params, 'trajectory.elbow', 1, (int, float))))
+            model, param(params, 'trajectory.elbow', 1, (int, float)))  # checked there: +1 or -1
     elif ik_name == 'dls':
-        seed = _floats(params, 'trajectory.ik_seed', model.dof)
+        seed = float_list(params, 'trajectory.ik_seed', model.dof)
         ik = DampedLeastSquaresIK(model, axes, seed)
     else:
         raise ConfigError(f'trajectory.ik: expected planar_2r or dls, got {ik_name!r}')
@@ -216,9 +230,9 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
 def build_gains(params: Mapping[str, Any], dof: int, prefix: str = 'controller') -> Gains:
     section = param(params, prefix, {})
     if 'kp' in section or 'kv' in section:
-        return Gains(_floats(params, f'{prefix}.kp', dof), _floats(params, f'{prefix}.kv', dof))
-    return Gains.from_natural_frequency(_floats(params, f'{prefix}.natural_frequency', dof),
-                                        _floats(params, f'{prefix}.damping_ratio', dof))
+        return Gains(float_list(params, f'{prefix}.kp', dof), float_list(params, f'{prefix}.kv', dof))
+    return Gains.from_natural_frequency(float_list(params, f'{prefix}.natural_frequency', dof),
+                                        float_list(params, f'{prefix}.damping_ratio', dof))
 
 
 def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | None = None) -> ControlLaw:
@@ -226,11 +240,11 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
     if name not in LAWS:
         raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')
     gains = build_gains(params, model_estimate.dof)
-    axes = [int(a) for a in _floats(params, 'trajectory.task_axes', default=[0, 1, 2])]
+    axes = _task_axes(params)
     task_gains = None
     ctl = param(params, 'controller', {})
     if 'task_natural_frequency' in ctl:
         task_gains = Gains.from_natural_frequency(
-            _floats(params, 'controller.task_natural_frequency', len(axes)),
-            _floats(params, 'controller.task_damping_ratio', len(axes)))
+            float_list(params, 'controller.task_natural_frequency', len(axes)),
+            float_list(params, 'controller.task_damping_ratio', len(axes)))
     return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)

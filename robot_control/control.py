@@ -65,6 +65,8 @@ class ControlLaw:
         q, qd = as_vector('q', q, n), as_vector('qd', qd, n)
         for name in ('q', 'qd', 'qdd'):
             as_vector(f'desired.{name}', getattr(desired, name), n)
+        if desired.effort is not None:
+            as_vector('desired.effort', desired.effort, n)
         tau = self.torque(t, q, qd, desired)
         sat = np.abs(tau) > self.effort_limits
         self.last_saturated = bool(np.any(sat))
@@ -174,8 +176,10 @@ class ReferenceShapedServo(ControlLaw):
     """A legacy servo V = Kp (theta_d* - theta) - Kv thetadot driven by a shaped reference.
 
     Without a model it reproduces the PD law (qdd_d + Kv e' + Kp e); with `model_based`,
-    the feed-forward law tau_mdl + qdd_d + Kp e + Kv e'. `volts_per_nm` maps the model
-    torque to the servo's input, as the motor characteristic chart does.
+    the lecture's slide-21 law tau_mdl + qdd_d + Kp e + Kv e' (a bias plus PD, unlike
+    `FeedForward`, whose PD part is scaled by M(q_d)). `volts_per_nm` maps the model torque
+    to the servo's input, as the motor characteristic chart does; the servo output is read
+    back as torque through the same factor (1 by default: voltage in N m).
     """
 
     name = 'reference_shaping'

@@ -195,8 +195,8 @@ class RobotModel:
         With `seed`, each body gets its own sign drawn from a fixed-seed generator;
         otherwise every error has the sign `sign`.
         """
-        if not (np.isfinite(mass) and np.isfinite(com) and mass > -1 and com > -1):
-            raise ModelError('perturbed: mass and com errors must be finite fractions > -1')
+        if not (np.isfinite(mass) and np.isfinite(com) and abs(mass) < 1 and abs(com) < 1):
+            raise ModelError(f'perturbed: mass and com errors must be fractions in (-1, 1), got {mass}, {com}')
         if sign not in (-1, 1, -1.0, 1.0):
             raise ModelError(f'perturbed: sign must be +1 or -1, got {sign!r}')
         rng = np.random.default_rng(seed) if seed is not None else None

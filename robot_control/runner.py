@@ -55,7 +55,7 @@ class RunOptions:
     domain_id: int | None = None
 
 
-def _overrides(opts: RunOptions, params: dict[str, Any], duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
     common: dict[str, Any] = {'case': opts.case or ''}
     ctl: dict[str, Any] = {}
     if opts.law:
@@ -128,14 +128,15 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
     bag.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
-    overrides = _overrides(opts, params, duration, work, bag.resolve())
     # validate the effective configuration here, so a bad option fails before any process starts
-    eff = _effective_params(opts, overrides)
+    eff = _effective_params(opts, _overrides(opts, duration, Path('.'), bag.resolve()))
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
     trajectory = build_trajectory(eff, true_model, opts.case)
+    plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
+    work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
+    overrides = _overrides(opts, duration, work, bag.resolve())
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain)
@@ -198,7 +199,13 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
         'messages': _check_counts(stats, data.counts, opts.mode), 'node_stats': stats,
     }
-    if opts.mode == 'lockstep' and opts.compare_offline:
+    timeouts = stats.get('sim_plant', {}).get('timeouts', 0)
+    if opts.mode == 'lockstep' and timeouts:
+        # a reply that comes after the timeout is paired with the next step: say so
+        summary['warning'] = f'lockstep had {timeouts} command timeouts: later steps may pair late replies'
+    if opts.mode == 'lockstep' and opts.compare_offline and plant_overrides:
+        summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
+    elif opts.mode == 'lockstep' and opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
                            substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward')
         n = min(len(offline.q), len(data.q))
@@ -257,4 +264,7 @@ def format_summary(s: dict[str, Any]) -> str:
         d = s['offline_max_abs_diff']
         lines.append(f"  lockstep vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} N m "
                      f"over {d['steps_compared']} steps")
+    for key in ('warning', 'offline_comparison'):
+        if key in s:
+            lines.append(f'  {key}: {s[key]}')
     return '\n'.join(lines)

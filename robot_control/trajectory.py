@@ -75,14 +75,23 @@ class _Segments:
         self.starts = np.concatenate([[0.0], np.cumsum(durs)])
         self.duration = float(self.starts[-1])
 
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def segment(self, t: float) -> int | None:
+        """The segment that holds t, or None past the end (the final point is held)."""
         if not np.isfinite(t):
             raise ValueError('t: must be finite')
         if t >= self.duration:
+            return None
+        return min(int(np.searchsorted(self.starts, max(t, 0.0), side='right')) - 1, len(self.durations) - 1)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = self.segment(t)
+        if k is None:
             z = np.zeros_like(self.points[-1])
             return self.points[-1].copy(), z, z.copy()
-        t = max(t, 0.0)
-        k = min(int(np.searchsorted(self.starts, t, side='right')) - 1, len(self.durations) - 1)
+        return self.sample_in_segment(max(t, 0.0), k)
+
+    def sample_in_segment(self, t: float, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Segment k's polynomial at t, also a little outside the segment (for differences)."""
         T = self.durations[k]
         s, sd, sdd = self.scaling.s((t - self.starts[k]) / T)
         delta = self.points[k + 1] - self.points[k]
@@ -112,7 +121,7 @@ class PlanarTwoLinkIK:
     def __init__(self, l1: float, l2: float, elbow: int = 1) -> None:
         if elbow not in (1, -1):
             raise ConfigError(f'trajectory.elbow: must be +1 or -1, got {elbow!r}')
-        self.l1, self.l2, self.elbow = l1, l2, elbow
+        self.l1, self.l2, self.elbow = l1, l2, int(elbow)
 
     @classmethod
     def for_model(cls, model: RobotModel, elbow: int = 1) -> PlanarTwoLinkIK:
@@ -144,10 +153,13 @@ class DampedLeastSquaresIK:
 
     def solve(self, x: np.ndarray) -> np.ndarray:
         q = self.seed.copy()
+        polish = 2  # Newton steps past tol: q(x) is then smooth to rounding, for differences in t
         for _ in range(self.max_iter):
             err = x - self.model.tip_position(q)[self.axes]
             if np.linalg.norm(err) < self.tol:
-                return q
+                if polish == 0:
+                    return q
+                polish -= 1
             J = self.model.jacobian(q)[self.axes]
             q = q + J.T @ np.linalg.solve(J @ J.T + self.damping * np.eye(len(self.axes)), err)
         raise ValueError(f'IK did not converge for {x} (residual {np.linalg.norm(err):.3g})')
@@ -181,8 +193,22 @@ class CartesianViaPoints:
         q = self.ik.solve(x)
         J = self.model.jacobian(q)[self.axes]
         qd = _solve_task(J, xd)
+        k = self._seg.segment(t)
+        redundant = J.shape[0] < J.shape[1]
+        if redundant and k is not None:
+            # J^+ xd is only the task part; the null-space motion is whatever the IK map does
+            # along the path: take it from central differences on the same segment's polynomial.
+            h, tt = self.NULL_SPACE_STEP, max(t, 0.0)
+            qm = self.ik.solve(self._seg.sample_in_segment(tt - h, k)[0])
+            qp = self.ik.solve(self._seg.sample_in_segment(tt + h, k)[0])
+            null = np.eye(self.dof) - np.linalg.pinv(J) @ J
+            qd = qd + null @ ((qp - qm) / (2 * h))
         qdd = _solve_task(J, xdd - self.model.jacobian_dot_qd(q, qd)[self.axes])
+        if redundant and k is not None:
+            qdd = qdd + null @ ((qp - 2 * q + qm) / h**2)
         return Setpoint(t, q, qd, qdd)
+
+    NULL_SPACE_STEP = 1e-4  # s: truncation ~h^2, rounding ~eps/h^2, both near 1e-8
 
 
 def _solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
 from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, STATE_PUB_QOS, STATE_TOPIC, declare,
                                         joint_state_msg, node_params, ns_stamp, percentiles, run, write_stats)
@@ -81,13 +82,13 @@ class SimPlant:
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.stats_file = str(param(params, 'stats_file', '', str))
         if 'initial_positions' in params.get('plant', {}):
-            q0 = np.asarray(param(params, 'plant.initial_positions'), dtype=float)
+            q0 = float_list(params, 'plant.initial_positions', model.dof)
             qd0 = None
         else:
             case = str(param(params, 'case', '', str)) or None
             start = build_trajectory(params, model, case).sample(0.0)
             q0, qd0 = start.q, start.qd
-        limits = np.asarray(param(params, 'plant.effort_limits', [0.0]), dtype=float)
+        limits = float_list(params, 'plant.effort_limits', default=[0.0])
         if limits.tolist() == [0.0]:
             limits = model.effort_limits
         elif limits.shape != (model.dof,) or not np.all(limits > 0):

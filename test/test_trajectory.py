@@ -174,9 +174,6 @@ def test_dls_ik_follows_a_cartesian_line_on_the_panda(panda_line):
     np.testing.assert_allclose(traj.sample(0.0).q, PANDA_SEED, atol=1e-12)   # starts at the seed
 
 
-@pytest.mark.xfail(strict=True, reason='trajectory.py CartesianViaPoints.sample: for a redundant arm qd_d is the '
-                   'minimum-norm J^+ xd, not the derivative of the fixed-seed DLS IK solution q_d(t) '
-                   '(they differ in the null space by ~1 %)')
 def test_dls_joint_trajectory_is_self_consistent(panda_line):
     _, _, traj = panda_line
     assert_fd_consistent(traj, [0.1, 0.3, 0.5, 0.77, 0.95], tol_qd=1e-5, tol_qdd=1e-4)

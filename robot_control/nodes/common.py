@@ -229,7 +229,11 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
     Invalid parameters end the process with exit code 2 and one line naming the parameter.
     SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs).
     """
-    require_loopback()
+    try:
+        require_loopback()
+    except RuntimeError as exc:
+        print(f'[FATAL] [{name}]: {exc}', file=sys.stderr)
+        return 2
     try:
         rclpy.init(args=list(sys.argv if args is None else args))
         node = make_node(name)

@@ -8,6 +8,7 @@ along the desired trajectory, computed here, off the feedback loop.
 """
 from __future__ import annotations
 
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -34,7 +35,10 @@ class TrajectoryPublisher:
         case = str(param(params, 'case', '', str)) or None
         self.trajectory = build_trajectory(params, model, case)
         self.joints = list(model.joint_names)
-        self.period = period_ns(float(param(params, 'plant.rate_hz', 200.0, (int, float))))
+        rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
+        if not (np.isfinite(rate) and rate > 0):
+            raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
+        self.period = period_ns(rate)
         self.lookahead = float(param(params, 'lookahead', 0.5, (int, float)))
         if not self.lookahead > 0:
             raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
