@@ -106,14 +106,29 @@ def _joint_names(runs: Sequence[RunData]) -> list[str]:
     return names or [f'joint {j + 1}' for j in range(dof)]
 
 
+def _joint_figure(runs: Sequence[RunData], styles: Sequence[Mapping[str, Any]] | None
+                  ) -> tuple[list[str], list[dict[str, Any]], Any, Any]:
+    """Checked runs, joint names, line styles and a figure with one subplot per joint."""
+    _check(runs)
+    names = _joint_names(runs)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
+    return names, _styles(runs, styles), fig, axes
+
+
+def _finish_joint_figure(fig: Any, axes: Any, runs: Sequence[RunData], heading: str, title: str, context: str,
+                         out: str | Path, name: str) -> list[Path]:
+    _legend(axes[0, 0], len(runs))
+    axes[-1, 0].set_xlabel('t (s)')
+    _title(fig, heading, title, context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
 def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
                       context: str = '', name: str = 'joint_errors',
                       styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """e_q = q_d - q, one subplot per joint."""
-    _check(runs)
-    names = _joint_names(runs)
-    st = _styles(runs, styles)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
+    names, st, fig, axes = _joint_figure(runs, styles)
     for j, ax in enumerate(axes[:, 0]):
         for i, run in enumerate(runs):
             if j < run.q.shape[1]:
@@ -121,11 +136,7 @@ def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = F
         ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
-    _legend(axes[0, 0], len(runs))
-    axes[-1, 0].set_xlabel('t (s)')
-    _title(fig, 'Joint error q_d - q' + (' (magnitude)' if log else ''), title, context)
-    fig.tight_layout()
-    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+    return _finish_joint_figure(fig, axes, runs, 'Joint error q_d - q' + (' (magnitude)' if log else ''), title, context, out, name)
 
 
 def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
@@ -155,30 +166,20 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
 def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
                  name: str = 'torques', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """Commanded joint torques, one subplot per joint."""
-    _check(runs)
-    names = _joint_names(runs)
-    st = _styles(runs, styles)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
+    names, st, fig, axes = _joint_figure(runs, styles)
     for j, ax in enumerate(axes[:, 0]):
         for i, run in enumerate(runs):
             if j < run.tau.shape[1]:
                 ax.plot(run.t, run.tau[:, j], label=_label(run, i), **st[i])
         ax.set_ylabel(f'tau {names[j]} (N m)')
         ax.grid(True, alpha=0.3)
-    _legend(axes[0, 0], len(runs))
-    axes[-1, 0].set_xlabel('t (s)')
-    _title(fig, 'Joint torque', title, context)
-    fig.tight_layout()
-    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+    return _finish_joint_figure(fig, axes, runs, 'Joint torque', title, context, out, name)
 
 
 def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
                       name: str = 'joint_angles', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """Actual q (solid) and desired q_d (dashed, black), one subplot per joint."""
-    _check(runs)
-    names = _joint_names(runs)
-    st = _styles(runs, styles)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
+    names, st, fig, axes = _joint_figure(runs, styles)
     for j, ax in enumerate(axes[:, 0]):
         drawn: list[np.ndarray] = []
         for i, run in enumerate(runs):
@@ -193,11 +194,7 @@ def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = 
                 drawn.append(qd)
         ax.set_ylabel(f'{names[j]} (rad)')
         ax.grid(True, alpha=0.3)
-    _legend(axes[0, 0], len(runs))
-    axes[-1, 0].set_xlabel('t (s)')
-    _title(fig, 'Joint angle, desired vs actual', title, context)
-    fig.tight_layout()
-    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+    return _finish_joint_figure(fig, axes, runs, 'Joint angle, desired vs actual', title, context, out, name)
 
 
 def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool = True, title: str = '',
