@@ -11,7 +11,7 @@ import numpy as np
 from robot_control.model import RobotModel
 from robot_control.simulate import SimResult
 
-__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data']
+__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data', 'percentile_summary']
 
 STATE = '/joint_states'
 COMMAND = '/effort_controller/commands'
@@ -85,7 +85,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
         tip_d = np.array([model.tip_position(x) for x in q_d])
     # commands are published in the same order as tracking errors
     cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
-    state_log = np.array([states[r[0]][2] for r in errors if r[0] in states])
+    state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name)
 
@@ -120,16 +120,18 @@ def timing_summary(run: RunData, period_s: float) -> dict[str, Any]:
     if run.state_log_ns is not None and len(run.state_log_ns) > 2:
         periods = np.diff(run.state_log_ns) / 1e9
         jitter = np.abs(periods - period_s)
-        out['period_jitter_s'] = _pct(jitter)
+        out['period_jitter_s'] = percentile_summary(jitter)
     if run.state_log_ns is not None and run.command_log_ns is not None and len(run.command_log_ns):
         n = min(len(run.state_log_ns), len(run.command_log_ns))
         lat = (run.command_log_ns[:n] - run.state_log_ns[:n]) / 1e9
-        out['state_to_command_latency_s'] = _pct(lat)
+        out['state_to_command_latency_s'] = percentile_summary(lat)
         if n > 1:
             on_time = run.command_log_ns[:n - 1] < run.state_log_ns[1:n]
             out['on_time_fraction'] = float(np.mean(on_time))
     return out
 
 
-def _pct(a: np.ndarray) -> dict[str, float]:
+def percentile_summary(a: Any) -> dict[str, float]:
+    """p50, p99 and max of a sample."""
+    a = np.asarray(a, dtype=float)
     return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)), 'max': float(np.max(a))}

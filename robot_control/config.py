@@ -17,7 +17,7 @@ from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedL
                                       PlanarTwoLinkIK, Trajectory)
 from robot_control.validation import ConfigError, ModelError
 
-__all__ = ['load_params', 'float_list', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
            'build_gains', 'build_law', 'estimate_model', 'case_duration']
 
 
@@ -44,17 +44,18 @@ def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = 
         return data  # already a parameters mapping
     merged: dict[str, Any] = {}
     for key in ('/**', '**'):
-        _merge(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+        merge_params(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
     if node_name is not None:
         for key in (node_name, '/' + node_name.lstrip('/')):
-            _merge(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+            merge_params(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
     return merged
 
 
-def _merge(into: dict[str, Any], new: Mapping[str, Any]) -> None:
+def merge_params(into: dict[str, Any], new: Mapping[str, Any]) -> None:
+    """Deep-merge `new` into `into`, as later params files override earlier ones."""
     for k, v in new.items():
         if isinstance(v, Mapping) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
+            merge_params(into[k], v)
         else:
             into[k] = dict(v) if isinstance(v, Mapping) else v
 

@@ -24,7 +24,7 @@ import yaml
 from robot_control import ros_env
 from robot_control.analysis import load_run, timing_summary, tracking_summary
 from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
-                                  load_params, param)
+                                  load_params, merge_params, param)
 from robot_control.simulate import simulate
 from robot_control.validation import ConfigError
 
@@ -88,15 +88,9 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
 
 
 def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The params file with the run's `/**` overrides on top, as every node sees them."""
     params = load_params(opts.config)
-    common = overrides['/**']['ros__parameters']
-    if 'controller' in common:
-        ctl = params.setdefault('controller', {})
-        for k, v in common['controller'].items():
-            if isinstance(v, dict):
-                ctl.setdefault(k, {}).update(v)
-            else:
-                ctl[k] = v
+    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k == 'controller'})
     return params
 
 

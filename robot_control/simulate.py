@@ -93,11 +93,9 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
             if k < n:
                 plant.step(tau[k], per / 1e9)  # the same dt as the sim_plant node
     else:
-        limits = law.effort_limits
-
         def rhs(t: float, x: np.ndarray) -> np.ndarray:
             qq, vv = x[:dof], x[dof:]
-            u = np.clip(law.update(t, qq, vv, desired(t)), -limits, limits)
+            u = law.update(t, qq, vv, desired(t))  # saturated at the law's effort limits
             return np.concatenate([vv, plant_model.forward_dynamics(qq, vv, u)])
 
         x0 = np.concatenate([q_init, start.qd if q0 is None else np.zeros(dof)])

@@ -31,6 +31,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from robot_control.analysis import percentile_summary
 from robot_control.config import unflatten
 from robot_control.ros_env import require_loopback
 from robot_control.trajectory import Setpoint
@@ -161,11 +162,10 @@ def write_stats(path: str, stats: dict[str, Any]) -> None:
 
 
 def percentiles(samples: Sequence[float]) -> dict[str, float]:
+    """The core's p50/p99/max summary plus the sample count, for node stats."""
     if not samples:
         return {}
-    a = np.asarray(samples, dtype=float)
-    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)), 'max': float(a.max()),
-            'n': int(a.size)}
+    return dict(percentile_summary(samples), n=len(samples))
 
 
 def make_node(name: str) -> Node:
