@@ -75,9 +75,11 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
               '/computed_torque_controller/tracking_error'] + (['/clock'] if lockstep else [])
     return {
         '/**': {'ros__parameters': common},
+        # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
         'sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
+                                          'wait_for_clock_subscribers': 4 if lockstep else 0,
                                           'stats_file': str(stats / 'sim_plant.json')}},
-        'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2,
+        'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
         # realtime: hold the start for a second so the controller is running before the motion
         'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),

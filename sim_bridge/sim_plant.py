@@ -44,6 +44,7 @@ class SimPlant:
         self.node = node
         declare(node, 'case', '', 'Trajectory case whose start is the initial state (empty: trajectory.duration)')
         declare(node, 'wait_for_subscribers', 1, 'Start stepping once this many subscribers match /joint_states')
+        declare(node, 'wait_for_clock_subscribers', 0, 'Lockstep: and this many match /clock (a recorder too)')
         declare(node, 'stats_file', '', 'Write counts and timing here (JSON) on exit')
         declare(node, 'plant.timing', 'realtime', 'realtime (wall-clock timer) or lockstep (waits for each command)')
         declare(node, 'plant.rate_hz', 200.0, 'Integration and publishing rate (Hz)')
@@ -80,6 +81,7 @@ class SimPlant:
             raise ConfigError('plant.command_timeout must be > 0, plant.duration and plant.damping >= 0')
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
+        self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
         self.stats_file = str(param(params, 'stats_file', '', str))
         if 'initial_positions' in params.get('plant', {}):
             q0 = float_list(params, 'plant.initial_positions', model.dof)
@@ -160,7 +162,9 @@ class SimPlant:
         self.t_ns = self.k * self.period
 
     def wait_for_graph(self, executor: SingleThreadedExecutor) -> None:
-        while self.state_pub.get_subscription_count() < self.wait_for:
+        # /clock is volatile too: a recorder that matches it after the first step misses that tick
+        while (self.state_pub.get_subscription_count() < self.wait_for
+               or (self.clock_pub is not None and self.clock_pub.get_subscription_count() < self.wait_for_clock)):
             executor.spin_once(timeout_sec=0.02)
 
     def spin(self, executor: SingleThreadedExecutor) -> int:

@@ -35,6 +35,7 @@ class ComputedTorqueController:
     def __init__(self, node: Node) -> None:
         self.node = node
         declare(node, 'wait_for_subscribers', 1, 'Send no command until this many subscribers match the command topic')
+        declare(node, 'wait_for_tracking_subscribers', 0, 'And this many on ~/tracking_error (a recorder)')
         declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
         declare(node, 'stats_file', '', 'Write message counts and timing here (JSON) on exit')
         params = node_params(node)
@@ -44,9 +45,10 @@ class ComputedTorqueController:
         self.law = build_law(params, self.model)
         self.joints = list(self.model.joint_names)
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
+        self.wait_for_err = int(param(params, 'wait_for_tracking_subscribers', 0, int))
         self.setpoint_timeout_ns = int(float(param(params, 'setpoint_timeout', 0.05, (int, float))) * 1e9)
-        if self.wait_for < 0 or self.setpoint_timeout_ns <= 0:
-            raise ConfigError('wait_for_subscribers must be >= 0 and setpoint_timeout > 0')
+        if self.wait_for < 0 or self.wait_for_err < 0 or self.setpoint_timeout_ns <= 0:
+            raise ConfigError('wait_for_subscribers and wait_for_tracking_subscribers must be >= 0, setpoint_timeout > 0')
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
@@ -110,7 +112,7 @@ class ComputedTorqueController:
     def handle(self, ns: int, q: np.ndarray, qd: np.ndarray, first: bool) -> None:
         """Command for the state at stamp ns, or keep it pending (counted once, on first sight)."""
         sp = self.setpoint_for(ns)
-        if sp is None or self.cmd_pub.get_subscription_count() < self.wait_for:
+        if sp is None or not self.outputs_matched():
             if first:
                 if self.pending is not None:
                     self.counts['replaced_pending'] += 1
@@ -131,11 +133,15 @@ class ComputedTorqueController:
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
         self._prune(ns)
 
+    def outputs_matched(self) -> bool:
+        return (self.cmd_pub.get_subscription_count() >= self.wait_for
+                and self.err_pub.get_subscription_count() >= self.wait_for_err)
+
     def spin(self, executor: SingleThreadedExecutor) -> int:
         # The command topic may match after the first state: retry a pending state then.
         while True:
             executor.spin_once(timeout_sec=0.05)
-            if self.pending is not None and self.cmd_pub.get_subscription_count() >= self.wait_for:
+            if self.pending is not None and self.outputs_matched():
                 self.handle(*self.pending, first=False)
 
     def close(self) -> None:
