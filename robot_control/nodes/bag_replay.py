@@ -28,8 +28,10 @@ Parameters (``--ros-args -p name:=value``; ``robot-control bag play BAG --flags`
 QoS: each publisher offers the recorded QoS (``offered_qos_profiles``): reliable only if every
 recorded offer was reliable, transient-local only if every offer was.  Recorded history
 'unknown' or depth 0 (what graph queries report for remote publishers, hence what recorders
-store) becomes keep-last 10, or keep-last 1000 for transient-local topics (latched bursts such
-as /desired_trajectory, whose publisher keeps 1000).  No recorded QoS: reliable, keep-last 10,
+store) becomes keep-last 100, as our nodes publish (a reliable writer drops what a reader
+has not acknowledged once its history is full: 10 lost states after a 50 ms stall of the
+reader at 200 Hz), or keep-last 1000 for transient-local topics (latched bursts such as
+/desired_trajectory, whose publisher keeps 1000).  No recorded QoS: reliable, keep-last 100,
 volatile.  Deadline, lifespan and liveliness are not replayed.
 
 At the end every reliable publisher waits (at most 5 s) until its messages are acknowledged,
@@ -50,14 +52,14 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
-from robot_control.nodes.common import CLOCK_QOS, declare, ns_stamp, percentiles, run, write_stats
+from robot_control.nodes.common import CLOCK_QOS, PUBLISHER_DEPTH, declare, ns_stamp, percentiles, run, write_stats
 from robot_control.validation import ConfigError
 
 __all__ = ['ReplayOptions', 'ReplayTopic', 'ReplayPlan', 'plan_replay', 'replay_qos', 'message_class',
            'BagReplay', 'main']
 
 CLOCK_TOPIC = '/clock'
-DEFAULT_DEPTH = 10
+DEFAULT_DEPTH = PUBLISHER_DEPTH
 LATCHED_DEPTH = 1000
 ACK_TIMEOUT_S = 5.0
 #: After the subscriber counts are reached, let the other side's matching settle too.

@@ -34,8 +34,10 @@ DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=Relia
                   durability=DurabilityPolicy.VOLATILE)
 PLAY_TIMEOUT = 60.0
 #: The controller's state subscription keeps the last 10: a controller starved of CPU for
-#: 10 periods drops states.  Half speed makes that 80 ms (this machine: 2 cores, shared).
-STATE_RATE = 0.5
+#: 10 periods drops states.  The lockstep bag holds a state every 2.5-4 ms of log time; a
+#: fifth of its speed makes 10 periods 120-200 ms (a 100 ms stall was seen at half speed
+#: on this 2-core machine).
+STATE_RATE = 0.2
 
 
 @pytest.fixture(scope='module')
@@ -55,6 +57,22 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def bag_messages(bag: Path, topic: str) -> list:
     with BagReader(bag) as reader:
         return list(reader.messages(topic))
+
+
+def state_window(bag: Path, first: int, last: int) -> tuple[str, str, list[int]]:
+    """``start_offset``/``duration`` parameters that select exactly states ``first..last``.
+
+    Indices, not seconds: a lockstep bag's length in log time is however fast the run went
+    (1.0 to 1.6 s measured here for its 401 states). The bounds fall midway between states.
+    """
+    with BagReader(bag) as reader:
+        start = reader.start_time_ns
+        logs = [m.log_time_ns for m in reader.messages(STATE_TOPIC)]
+    assert 0 < first <= last < len(logs) - 1
+    assert logs[first - 1] < logs[first] and logs[last] < logs[last + 1], 'states share a log time'
+    lo = (logs[first - 1] + logs[first]) // 2
+    hi = (logs[last] + logs[last + 1]) // 2
+    return f'start_offset:={(lo - start) / 1e9:.9f}', f'duration:={(hi - lo) / 1e9:.9f}', logs[first:last + 1]
 
 
 def play(launch: Launcher, name: str, bag: Path, *params: str) -> NodeProcess:
@@ -123,15 +141,11 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
 @pytest.mark.parametrize('rate', [1.0, 2.0])
 def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launcher, ros: TestNode,
                                                  rate: float) -> None:
-    offset, duration = 0.4, 1.0
-    with BagReader(recorded) as reader:
-        begin = reader.start_time_ns + int(offset * 1e9)
-        logs = [m.log_time_ns for m in reader.messages(STATE_TOPIC) if begin <= m.log_time_ns <= begin + 1e9]
-    assert len(logs) > 100
+    offset, duration, logs = state_window(recorded, 100, 300)
     out = '/replay/joint_states'
     col = ros.collect(JointState, out, DEEP)
     proc = play(launch, f'replay_rate_{rate:g}', recorded, f'topics:={STATE_TOPIC}', f'remap:={STATE_TOPIC}:={out}',
-                f'rate:={rate}', f'start_offset:={offset}', f'duration:={duration}', 'wait_for_subscribers:=1')
+                f'rate:={rate}', offset, duration, 'wait_for_subscribers:=1')
     assert proc.wait(PLAY_TIMEOUT) == 0, proc.tail()
     col.wait_count(len(logs), 10.0, 'the slice')
     time.sleep(0.3)
@@ -147,13 +161,11 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
 
 def test_clock_follows_log_times_and_recorded_clock_is_skipped(recorded: Path, launch: Launcher,
                                                                ros: TestNode) -> None:
-    with BagReader(recorded) as reader:
-        begin = reader.start_time_ns + int(0.5e9)
-        logs = [m.log_time_ns for m in reader.messages(STATE_TOPIC) if begin <= m.log_time_ns <= begin + 3e8]
+    offset, duration, logs = state_window(recorded, 150, 250)
     states = ros.collect(JointState, STATE_TOPIC, DEEP)
     clocks = ros.collect(Clock, '/clock', DEEP)
     # all topics: the recorded /clock would be played too without --clock
-    proc = play(launch, 'replay_clock', recorded, 'clock:=true', 'start_offset:=0.5', 'duration:=0.3',
+    proc = play(launch, 'replay_clock', recorded, 'clock:=true', offset, duration,
                 f'topics:=[{json.dumps(STATE_TOPIC)}, "/clock"]', 'wait_for_subscribers:=1')
     assert proc.wait(PLAY_TIMEOUT) == 0, proc.tail()
     states.wait_count(len(logs), 10.0)
@@ -164,12 +176,11 @@ def test_clock_follows_log_times_and_recorded_clock_is_skipped(recorded: Path, l
 
 
 def test_loop_replays_until_stopped(recorded: Path, launch: Launcher, ros: TestNode) -> None:
-    with BagReader(recorded) as reader:
-        begin = reader.start_time_ns + int(1.0e9)
-        stamps = [stamp_ns(deserialize_message(m.data, JointState).header.stamp)
-                  for m in reader.messages(STATE_TOPIC) if begin <= m.log_time_ns <= begin + 1e8]
+    offset, duration, _ = state_window(recorded, 300, 320)
+    stamps = [stamp_ns(deserialize_message(m.data, JointState).header.stamp)
+              for m in bag_messages(recorded, STATE_TOPIC)[300:321]]
     col = ros.collect(JointState, STATE_TOPIC, DEEP)
-    proc = play(launch, 'replay_loop', recorded, 'loop:=true', 'start_offset:=1.0', 'duration:=0.1',
+    proc = play(launch, 'replay_loop', recorded, 'loop:=true', offset, duration,
                 f'topics:={STATE_TOPIC}', 'wait_for_subscribers:=1', 'rate:=2.0')
     col.wait_count(3 * len(stamps), 20.0, 'three loops')
     assert proc.running(), 'the looping replay ended by itself'
