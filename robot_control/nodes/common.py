@@ -227,8 +227,18 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
     """Init rclpy on loopback, build the node's adapter, spin, and clean up.
 
     Invalid parameters end the process with exit code 2 and one line naming the parameter.
-    SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs).
+    SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs). A SIGINT that comes
+    before rclpy's handler is installed (start-up) ends the process with 130, no traceback.
     """
+    try:
+        return _run(name, factory, args)
+    except KeyboardInterrupt:
+        rclpy.try_shutdown()
+        print(f'[INFO] [{name}]: interrupted during start-up', file=sys.stderr)
+        return 130
+
+
+def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) -> int:
     try:
         require_loopback()
     except RuntimeError as exc:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import math
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,8 +23,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from conftest import (CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode, harness,
-                      wait_until, write_yaml)
+from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode, harness,
+                      REPO, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
 from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
                                         STATE_TOPIC, TRACKING_ERROR_TOPIC, ns_stamp, setpoint_msg, stamp_ns)
@@ -547,3 +549,17 @@ def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: 
     with BagReader(rig.bag) as r:
         assert r.indexed is True
     assert topic_counts(rig.bag) == before
+
+
+def test_interrupt_during_start_up_exits_130_without_traceback() -> None:
+    """A SIGINT before rclpy's handler is installed raises KeyboardInterrupt in start-up."""
+    code = ('import sys\n'
+            'from robot_control.nodes.common import run\n'
+            'def factory(node):\n'
+            '    raise KeyboardInterrupt\n'
+            "sys.exit(run('startup_probe', factory, []))\n")
+    done = subprocess.run([sys.executable, '-c', code], env=CHILD_ENV, cwd=REPO, capture_output=True, text=True,
+                          timeout=START_TIMEOUT)
+    assert done.returncode == 130, done.stderr
+    assert 'interrupted during start-up' in done.stderr
+    assert 'Traceback' not in done.stderr
