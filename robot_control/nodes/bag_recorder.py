@@ -2,8 +2,13 @@
 
 Subscriptions are raw (CDR bytes are written untouched). Each topic's channel is created
 on its first message, with the offered QoS of its publishers read from the graph, as
-rosbag2 does. Chunks are closed every `flush_period` seconds, so a SIGKILL loses at most
-that much; SIGINT or SIGTERM finish the file and write metadata.yaml.
+rosbag2 does. A message's log time is its DDS reception time and its publish time the
+publisher's source time (rmw message info, as rosbag2 Jazzy records them), so the recorder
+can take messages in batches: it wakes every `batch_period` seconds and takes everything
+queued (its subscriptions keep 10000), instead of waking for each of the five messages a
+control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL loses at
+most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
+metadata.yaml.
 """
 from __future__ import annotations
 
@@ -43,6 +48,7 @@ class BagRecorder:
         declare(node, 'topics', list(STACK_TOPICS), 'Topics to record (the stack topics by default)')
         declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
         declare(node, 'stats_file', '', 'Write per-topic message counts here (JSON) on exit')
+        declare(node, 'batch_period', 0.01, 'Take queued messages this often (s); 0: as each arrives')
         params = node_params(node)
         path = str(param(params, 'bag_path', '', str))
         if not path:
@@ -54,6 +60,10 @@ class BagRecorder:
         flush = float(param(params, 'flush_period', 0.25, (int, float)))
         if not flush > 0:
             raise ConfigError(f'flush_period: must be > 0, got {flush}')
+        self.batch_period = float(param(params, 'batch_period', 0.01, (int, float)))
+        if not 0 <= self.batch_period < flush:
+            raise ConfigError(f'batch_period: must be >= 0 s and below flush_period ({flush:g} s), '
+                              f'got {self.batch_period}')
         self.stats_file = str(param(params, 'stats_file', '', str))
         try:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
@@ -65,19 +75,35 @@ class BagRecorder:
             # same reliability/durability as offered, but deep: the recorder must drop nothing
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             node.create_subscription(_msg_class(type_name), topic,
-                                     lambda data, t=topic: self.on_message(t, data), qos, raw=True)
+                                     lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
         node.create_timer(flush, self.writer.flush)
+        self.spinner: Any = None
         node.get_logger().info(f'recording {topics} to {path}')
 
-    def on_message(self, topic: str, data: bytes) -> None:
+    def on_message(self, topic: str, data: bytes, info: dict[str, Any] | None = None) -> None:
         if topic not in self.added:
-            offered = [QosProfile.from_rclpy(info.qos_profile)
-                       for info in self.node.get_publishers_info_by_topic(topic)]
+            offered = [QosProfile.from_rclpy(pub.qos_profile)
+                       for pub in self.node.get_publishers_info_by_topic(topic)]
             self.writer.add_topic(topic, STACK_TOPICS[topic][0], offered)
             self.added.add(topic)
-        self.writer.write(topic, data, time.time_ns())
+        received = int(info.get('received_timestamp') or 0) if info else 0
+        sent = int(info.get('source_timestamp') or 0) if info else 0
+        log_time = received or time.time_ns()  # 0: the rmw gave no reception time
+        self.writer.write(topic, data, log_time, sent or log_time)
+
+    def spin(self, spinner: Any) -> int:
+        self.spinner = spinner
+        while True:
+            spinner.drain(timeout_sec=0.1)
+            if self.batch_period:
+                time.sleep(self.batch_period)
 
     def close(self) -> None:
+        if self.spinner is not None:  # what arrived before the shutdown is still queued
+            try:
+                self.spinner.take_queued()
+            except Exception as exc:  # noqa: BLE001 - the bag must still be finished
+                self.node.get_logger().warning(f'could not take the last queued messages: {exc}')
         def finish() -> None:
             self.writer.close()
             write_stats(self.stats_file, {'topics': self.writer.topic_counts,

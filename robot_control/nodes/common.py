@@ -187,7 +187,7 @@ class Spinner:
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
         self.executor, self.context = executor, node.context
         self.plain = os.environ.get('ROBOT_CONTROL_EXECUTOR', 'lean') == 'rclpy'
-        self.subs = [s for s in node.subscriptions if s._callback_type is s.CallbackType.MessageOnly]
+        self.subs = list(node.subscriptions)
         self._stack = ExitStack()
         for sub in self.subs:  # hold the handles: they stay valid while we wait on them
             self._stack.enter_context(sub.handle)
@@ -196,9 +196,39 @@ class Spinner:
         self._housekeeping, self._next = housekeeping, 0.0
 
     def spin_once(self, timeout_sec: float = 0.1) -> None:
+        """Wait up to timeout_sec, then take one message from each ready subscription."""
         if self.plain or not self.subs:  # rcl refuses to wait on an empty wait set
             self.executor.spin_once(timeout_sec=timeout_sec)
             return
+        ready = self._wait(timeout_sec)
+        if not ready:
+            return
+        for sub in self.subs:
+            if sub.handle.pointer in ready:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is not None:
+                    self._deliver(sub, taken)
+
+    def drain(self, timeout_sec: float = 0.1) -> int:
+        """Wait up to timeout_sec for a message, then take every queued message of every
+        subscription, in subscription order; returns how many. For nodes off the control
+        loop (recorder, setpoint stream): one wake-up serves a whole batch."""
+        if self.plain or not self.subs:
+            self.executor.spin_once(timeout_sec=timeout_sec)
+            return 0
+        self._wait(timeout_sec)
+        return self.take_queued()
+
+    def take_queued(self) -> int:
+        """Take every queued message now (also after shutdown: what had arrived is kept)."""
+        n = 0
+        for sub in self.subs:
+            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                self._deliver(sub, taken)
+                n += 1
+        return n
+
+    def _wait(self, timeout_sec: float) -> list[int]:
         now = time.monotonic()
         if now >= self._next:
             self._next = now + self._housekeeping
@@ -210,14 +240,14 @@ class Spinner:
         ws.wait(int(max(timeout_sec, 0.0) * 1e9))
         if not self.context.ok():
             raise ExternalShutdownException()
-        ready = ws.get_ready_entities('subscription')
-        if not ready:
-            return
-        for sub in self.subs:
-            if sub.handle.pointer in ready:
-                taken = sub.handle.take_message(sub.msg_type, sub.raw)
-                if taken is not None:
-                    sub.callback(taken[0])
+        return ws.get_ready_entities('subscription')
+
+    @staticmethod
+    def _deliver(sub: Any, taken: tuple[Any, Any]) -> None:
+        if sub._callback_type is sub.CallbackType.MessageOnly:
+            sub.callback(taken[0])
+        else:
+            sub.callback(taken[0], taken[1])
 
     def close(self) -> None:
         self._stack.close()
@@ -261,6 +291,12 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
     executor.add_node(node)
     spinner = Spinner(node, executor)
     code = 0
+    profile_dir = os.environ.get('ROBOT_CONTROL_PROFILE', '')
+    profiler = None
+    if profile_dir:  # a developer's aid: cProfile of the spin loop, <dir>/<node>.prof
+        import cProfile
+        profiler = cProfile.Profile()
+        profiler.enable()
     try:
         loop = getattr(adapter, 'spin', None)
         if loop is not None:
@@ -271,6 +307,10 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if profiler is not None:
+            profiler.disable()
+            Path(profile_dir).mkdir(parents=True, exist_ok=True)
+            profiler.dump_stats(str(Path(profile_dir) / f'{name}.prof'))
         close = getattr(adapter, 'close', None)
         if close is not None:
             close()

@@ -5,11 +5,20 @@ serves lockstep (sim time from 0) and realtime runs. Setpoints are on the contro
 t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
 controller never waits on it. With the feed-forward law, `effort` carries the model torque
 along the desired trajectory, computed here, off the feedback loop.
+
+Off the feedback loop, it need not wake for every state: once streaming, it wakes every
+`poll_period` seconds of wall time, takes what is queued (only the newest state matters)
+and tops the stream up to the horizon in one burst. Before the first state it waits on it,
+so the first setpoints follow the first state at once.
 """
 from __future__ import annotations
 
+import time
+from typing import Any
+
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -22,6 +31,11 @@ from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
 
 
+#: Only the newest state matters here (its stamp sets the horizon): keep one, not ten.
+NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
+                              durability=STATE_QOS.durability)
+
+
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
         self.node = node
@@ -29,6 +43,7 @@ class TrajectoryPublisher:
         declare(node, 'lookahead', 0.5, 'Publish setpoints this many seconds ahead of the newest state')
         declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
         declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
+        declare(node, 'poll_period', 0.01, 'Once streaming, top up this often (s, wall time); 0: on every state')
         declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
         params = node_params(node)
         model = build_model(params)
@@ -46,6 +61,10 @@ class TrajectoryPublisher:
             # a burst deeper than the subscribers' history would push out setpoints not yet taken
             raise ConfigError(f'lookahead: {self.lookahead} s is more than {SETPOINT_QOS.depth // 2} setpoints '
                               f'ahead (half the setpoint history depth)')
+        self.poll_period = float(param(params, 'poll_period', 0.01, (int, float)))
+        if not 0 <= self.poll_period <= self.lookahead / 4:
+            raise ConfigError(f'poll_period: must be >= 0 s and at most a quarter of lookahead '
+                              f'({self.lookahead / 4:g} s), got {self.poll_period}')
         delay = float(param(params, 'start_delay', 0.0, (int, float)))
         if not delay >= 0:
             raise ConfigError(f'start_delay: must be >= 0, got {delay}')
@@ -60,8 +79,9 @@ class TrajectoryPublisher:
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
-        node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS)
+        node.create_subscription(JointState, STATE_TOPIC, self.on_state, NEWEST_STATE_QOS)
         self.t0: int | None = None
+        self.newest = 0
         self.next_k = 0
         self.published = 0
 
@@ -77,12 +97,26 @@ class TrajectoryPublisher:
             self.t0 = ns
             self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
-        horizon = ns + int(self.lookahead * 1e9)
+        self.newest = max(self.newest, ns)
+
+    def top_up(self) -> None:
+        if self.t0 is None:
+            return
+        horizon = self.newest + int(self.lookahead * 1e9)
         while self.t0 + self.next_k * self.period <= horizon:
             k = self.next_k
             self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
             self.published += 1
             self.next_k += 1
+
+    def spin(self, spinner: Any) -> int:
+        while True:
+            if self.t0 is None or not self.poll_period:
+                spinner.spin_once(timeout_sec=0.1)
+            else:
+                time.sleep(self.poll_period)
+                spinner.drain(timeout_sec=0.0)
+            self.top_up()
 
     def close(self) -> None:
         write_stats(self.stats_file, {'setpoints': self.published})

@@ -421,6 +421,9 @@ INVALID = {
     'plant_rate_type': (PLANT, ['rate_string'], [], 'plant.rate_hz'),
     'plant_negative_timeout': (PLANT, ['config'], ['-p', 'plant.command_timeout:=-1.0'], 'plant.command_timeout'),
     'recorder_no_bag_path': (RECORDER, [], [], 'bag_path'),
+    'recorder_batch_period': (RECORDER, [], ['-p', 'bag_path:=/tmp/robot_control_test_never_created',
+                                            '-p', 'batch_period:=-0.01'], 'batch_period'),
+    'trajectory_poll_period': (TRAJECTORY, ['config'], ['-p', 'poll_period:=1.0'], 'poll_period'),
     'bad_yaml_file': (CONTROLLER, ['bad_yaml'], [], 'broken_params.yaml'),
 }
 
@@ -522,6 +525,11 @@ def test_recorder_stopped_cleanly_writes_complete_bag(launch: Launcher, ros: Tes
     assert meta['message_count'] == 50
     assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == rig.sent
     assert rig.proc.lines('bag closed: 50 messages')
+    with BagReader(rig.bag) as r:
+        msgs = list(r.messages())
+    # log time = DDS reception, publish time = the publisher's source time (rmw message info)
+    transit = [m.log_time_ns - m.publish_time_ns for m in msgs]
+    assert all(0 < t < 1_000_000_000 for t in transit), transit
 
 
 def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
