@@ -47,19 +47,24 @@ class Plant:
             raise ValueError(f'dt: must be > 0, got {dt}')
         self.applied = tau
         h = dt / self.substeps
+        half, sixth = 0.5 * h, h / 6.0
         fd = self.model.forward_dynamics_unchecked  # inputs checked above
-        q, qd = self.q, self.qd
+        n = self.model.dof
+        concat = np.concatenate
+
+        def f(x: np.ndarray) -> np.ndarray:  # x = [q, qd] -> x' = [qd, qdd]
+            return concat((x[n:], fd(x[:n], x[n:], tau)))
+
+        # one stacked state: half the small-array operations of separate q and qd (this
+        # step is on the lockstep loop's critical path)
+        x = concat((self.q, self.qd))
         for _ in range(self.substeps):
-            a1 = fd(q, qd, tau)
-            q2, qd2 = q + 0.5 * h * qd, qd + 0.5 * h * a1
-            a2 = fd(q2, qd2, tau)
-            q3, qd3 = q + 0.5 * h * qd2, qd + 0.5 * h * a2
-            a3 = fd(q3, qd3, tau)
-            q4, qd4 = q + h * qd3, qd + h * a3
-            a4 = fd(q4, qd4, tau)
-            q = q + (h / 6.0) * (qd + 2 * qd2 + 2 * qd3 + qd4)
-            qd = qd + (h / 6.0) * (a1 + 2 * a2 + 2 * a3 + a4)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            k1 = f(x)
+            k2 = f(x + half * k1)
+            k3 = f(x + half * k2)
+            k4 = f(x + h * k3)
+            x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+        if not np.all(np.isfinite(x)):
             raise FloatingPointError('plant state became non-finite; step not taken')
-        self.q, self.qd = q, qd
+        self.q, self.qd = x[:n].copy(), x[n:].copy()
         return self.state
