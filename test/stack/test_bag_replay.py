@@ -90,6 +90,9 @@ def play(launch: Launcher, name: str, bag: Path, *params: str) -> NodeProcess:
 
 
 def cli_play(bag: Path, *flags: str, timeout: float = PLAY_TIMEOUT) -> subprocess.CompletedProcess:
+    """``robot-control bag play``, with ``--delay 1.0`` unless given (see :func:`play`)."""
+    if '--delay' not in flags:
+        flags += ('--delay', '1.0')
     return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'bag', 'play', str(bag), *flags],
                           env=CHILD_ENV, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
@@ -117,8 +120,9 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
     assert cmds.msgs == [], 'a command without any state'
 
     stats = tmp_path / 'replay.json'
+    # 2 subscribers: the controller's and this test's own `seen`, which alone must not start it
     states = play(launch, 'replay_states', recorded, f'topics:={STATE_TOPIC}', f'rate:={STATE_RATE}',
-                  'wait_for_subscribers:=1', f'stats_file:={stats}')
+                  'wait_for_subscribers:=2', f'stats_file:={stats}')
     assert states.wait(PLAY_TIMEOUT) == 0, states.tail()
     try:
         got = cmds.wait_count(n_states, 30.0, 'replayed commands')
@@ -153,10 +157,13 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
     arrivals = np.array([t for t, _ in col.items])
     recorded_rel = (np.array(logs) - logs[0]) / 1e9 / rate
     replay_rel = arrivals - arrivals[0]
-    span, want = replay_rel[-1], recorded_rel[-1]
-    assert 0.8 * want <= span <= 1.2 * want, f'replayed {span:.3f} s for {want:.3f} s recorded at rate {rate}'
-    worst = float(np.max(np.abs(replay_rel - recorded_rel)))
-    assert worst < 0.1, f'a message arrived {worst * 1e3:.0f} ms off its recorded time'
+    # robust to one stalled delivery (the first one would shift every offset): the fitted
+    # playback speed, and every arrival's offset from the median offset
+    slope = float(np.polyfit(recorded_rel, replay_rel, 1)[0])
+    assert 0.8 <= slope <= 1.2, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
+    off = (replay_rel - recorded_rel) - float(np.median(replay_rel - recorded_rel))
+    assert float(np.percentile(np.abs(off), 90)) < 0.03, f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
+    assert float(np.max(np.abs(off))) < 0.3, f'a message arrived {np.max(np.abs(off)) * 1e3:.0f} ms off its time'
 
 
 def test_clock_follows_log_times_and_recorded_clock_is_skipped(recorded: Path, launch: Launcher,

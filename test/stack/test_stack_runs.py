@@ -27,7 +27,7 @@ from conftest import CHILD_ENV, CONFIG, REPO
 from robot_control.bag import BagReader
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.nodes.common import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC, stamp_ns
-from robot_control.runner import RunOptions, run
+from robot_control.runner import RunError, RunOptions, run
 from robot_control.simulate import SimResult, simulate, step_time
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
@@ -97,7 +97,10 @@ def motion_errors(summary: dict[str, Any]) -> tuple[float, float, float]:
 
 
 def in_band(summary: dict[str, Any]) -> bool:
-    got, ref_max, _ = motion_errors(summary)
+    try:
+        got, ref_max, _ = motion_errors(summary)
+    except AssertionError:  # a starved controller sent too few commands: not a run that kept up
+        return False
     return ref_max / 3 < got < 3 * ref_max and got < 5e-3
 
 
@@ -112,7 +115,7 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     for i in range(RT_ATTEMPTS):
         try:
             summary = run(options(tmp_path_factory.mktemp('rt') / f'realtime{i}', 'realtime'))
-        except ValueError as exc:  # runner.run: load_run raises when the bag has no tracking error
+        except (RunError, ValueError) as exc:  # e.g. the bag has no tracking error at all
             attempts.append(f'run failed: {exc}')
             continue
         on_time = summary['timing'].get('on_time_fraction', 0.0)

@@ -61,13 +61,13 @@ def assert_one_line_error(res, *needles):
 
 
 def test_list_shows_talker_topics_with_types(domain_env, talker):
-    res = run_tool(domain_env, 'list', '-t')
+    res = run_tool(domain_env, 'list', '-t', '--spin-time', '4')  # discovery can take ~3 s here
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert '/joint_states [sensor_msgs/msg/JointState]' in lines
     assert '/best_effort [std_msgs/msg/Float64MultiArray]' in lines
     assert '/latched [std_msgs/msg/String]' in lines
-    plain = run_tool(domain_env, 'list')
+    plain = run_tool(domain_env, 'list', '--spin-time', '4')
     assert plain.returncode == 0, plain.stderr
     assert '/joint_states' in plain.stdout.splitlines()
     assert '[' not in plain.stdout
@@ -158,8 +158,8 @@ def test_bad_field_is_one_line_error(domain_env, talker):
 
 def test_echo_timeout_is_one_line_error(domain_env, talker):
     # /latched has one message; asking for 2 must time out, not hang
-    res = run_tool(domain_env, 'echo', '/latched', '--count', '2', '--timeout', '2')
-    assert_one_line_error(res, 'received 1 of 2 message(s) on /latched within 2 s')
+    res = run_tool(domain_env, 'echo', '/latched', '--count', '2', '--timeout', '5')
+    assert_one_line_error(res, 'received 1 of 2 message(s) on /latched within 5 s')
 
 
 @pytest.mark.parametrize('drop, value, needle', [
