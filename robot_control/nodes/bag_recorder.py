@@ -9,6 +9,13 @@ queued (its subscriptions keep 10000), instead of waking for each of the five me
 control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL loses at
 most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
 metadata.yaml.
+
+Start barrier (`announce_ready`): a volatile reader drops what was published before *its*
+side of a match, and the two sides of a match can be far apart under start-up load (seen:
+a recorder matched the controller's writers 0.7 s after the controller had matched it,
+losing 31 commands). With `announce_ready`, once every recorded topic's subscription has a
+matched publisher (reader side), the recorder publishes one latched std_msgs/String on
+`~/ready`; the plant's `wait_for_ready` waits for it before its first step.
 """
 from __future__ import annotations
 
@@ -17,11 +24,12 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from std_msgs.msg import String
 
 from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC,
-                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS,
+                                        SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, declare,
                                         ignore_sigint_during, node_params, run, write_stats)
 from robot_control.validation import ConfigError
 
@@ -49,6 +57,7 @@ class BagRecorder:
         declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
         declare(node, 'stats_file', '', 'Write per-topic message counts here (JSON) on exit')
         declare(node, 'batch_period', 0.01, 'Take queued messages this often (s); 0: as each arrives')
+        declare(node, 'announce_ready', False, 'Publish ~/ready once every topic has a matched publisher')
         params = node_params(node)
         path = str(param(params, 'bag_path', '', str))
         if not path:
@@ -70,12 +79,16 @@ class BagRecorder:
         except ValueError as exc:
             raise ConfigError(f'bag_path: {exc}') from None
         self.added: set[str] = set()
+        self.subs: dict[str, Any] = {}
         for topic in topics:
             type_name, offered = STACK_TOPICS[topic]
             # same reliability/durability as offered, but deep: the recorder must drop nothing
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
-            node.create_subscription(_msg_class(type_name), topic,
-                                     lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
+            self.subs[topic] = node.create_subscription(
+                _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
+        self.ready_pub = None
+        if bool(param(params, 'announce_ready', False, bool)):
+            self.ready_pub = node.create_publisher(String, '~/ready', READY_QOS)
         node.create_timer(flush, self.writer.flush)
         self.spinner: Any = None
         node.get_logger().info(f'recording {topics} to {path}')
@@ -91,9 +104,17 @@ class BagRecorder:
         log_time = received or time.time_ns()  # 0: the rmw gave no reception time
         self.writer.write(topic, data, log_time, sent or log_time)
 
+    def announce_if_matched(self) -> None:
+        if self.ready_pub is None or not all(s.get_publisher_count() >= 1 for s in self.subs.values()):
+            return
+        self.ready_pub.publish(String(data=','.join(self.subs)))
+        self.ready_pub = None
+        self.node.get_logger().info('every topic has a matched publisher: ready')
+
     def spin(self, spinner: Any) -> int:
         self.spinner = spinner
         while True:
+            self.announce_if_matched()
             spinner.drain(timeout_sec=0.1)
             if self.batch_period:
                 time.sleep(self.batch_period)

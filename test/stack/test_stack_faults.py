@@ -20,14 +20,15 @@ import yaml
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode, harness,
                       REPO, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
-from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_TOPIC, TRACKING_ERROR_TOPIC, ns_stamp, setpoint_msg, stamp_ns)
+from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS, SETPOINT_TOPIC,
+                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ns_stamp, setpoint_msg,
+                                        stamp_ns)
 from robot_control.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
@@ -573,3 +574,39 @@ def test_interrupt_during_start_up_exits_130_without_traceback() -> None:
     assert done.returncode == 130, done.stderr
     assert 'interrupted during start-up' in done.stderr
     assert 'Traceback' not in done.stderr
+
+
+# =============================================================================================
+# start barrier: the recorder says when its side of every match is there; the plant waits
+# =============================================================================================
+
+def test_recorder_announces_ready_once_every_topic_has_a_publisher(launch: Launcher, ros: TestNode,
+                                                                   tmp_path: Path) -> None:
+    ready = ros.collect(String, '/bag_recorder/ready', READY_QOS)
+    state_pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
+    proc = launch.start('bag_recorder', RECORDER, '-p', f'bag_path:={tmp_path / "bag"}',
+                        '-p', f'topics:={json.dumps([STATE_TOPIC, COMMAND_TOPIC])}', '-p', 'announce_ready:=true',
+                        params=[])
+    wait_until(lambda: state_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the recorder')
+    time.sleep(1.0)
+    assert ready.msgs == [], f'ready while {COMMAND_TOPIC} had no publisher'
+    ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    ready.wait_count(1, START_TIMEOUT, 'the ready message')
+    assert ready.msgs[0].data == f'{STATE_TOPIC},{COMMAND_TOPIC}'
+    time.sleep(0.3)
+    assert len(ready) == 1, 'ready is said once'
+    assert proc.stop(signal.SIGINT) == 0, proc.tail()
+
+
+def test_plant_waits_for_the_ready_message(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
+    states = ros.collect(JointState, STATE_TOPIC, STATE_QOS)
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.25, 0.2, tmp_path / 'plant.json'),
+                         '-p', 'wait_for_ready:=/test/ready')
+    plant.wait_log('realtime plant')
+    wait_until(lambda: ros.node.count_publishers(STATE_TOPIC) >= 1, START_TIMEOUT, 'the plant')
+    time.sleep(1.0)
+    assert states.msgs == [] and plant.running(), 'the plant stepped before the ready message'
+    ros.publisher(String, '/test/ready', READY_QOS).publish(String(data='go'))
+    states.wait_count(10, START_TIMEOUT, 'states after the ready message')
+    assert plant.wait(START_TIMEOUT) == 0, plant.tail()
+    assert plant.lines('/test/ready: go'), plant.tail()
