@@ -79,12 +79,14 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
         # and the recorder's word that its side of every match is there (see bag_recorder)
         'sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
                                           'wait_for_clock_subscribers': 4 if lockstep else 0,
-                                          'wait_for_ready': '/bag_recorder/ready',
+                                          'wait_for_ready': [f'/{n}/ready' for n in NODES if n != 'sim_plant'],
                                           'stats_file': str(stats / 'sim_plant.json')}},
         'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
+                                                           'announce_ready': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
         # realtime: hold the start for a second so the controller is running before the motion
         'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
+                                                     'announce_ready': True,
                                                      'start_delay': 0.0 if lockstep else 1.0}},
         'bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
                                              'stats_file': str(stats / 'bag_recorder.json')}},

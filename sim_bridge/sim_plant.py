@@ -13,8 +13,8 @@ Timing modes:
 
 Start: stepping begins once `wait_for_subscribers` match /joint_states (and, in lockstep,
 `wait_for_clock_subscribers` match /clock), and with `wait_for_ready` once a message has
-arrived on that topic: the recorder's latched ~/ready, which says that its side of every
-match is there too (the runner sets both).
+arrived on each of those topics: the other nodes' latched ~/ready, each saying that its
+side of every match is there too (common.ReadyAnnouncer; the runner sets both).
 
 Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
 (effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
@@ -36,7 +36,7 @@ from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
 from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_TOPIC,
                                         declare, joint_state_msg, node_params, ns_stamp, percentiles, run,
-                                        write_stats)
+                                        str_list, write_stats)
 from robot_control.plant import Plant
 from robot_control.simulate import period_ns
 from robot_control.validation import ConfigError
@@ -51,7 +51,7 @@ class SimPlant:
         declare(node, 'case', '', 'Trajectory case whose start is the initial state (empty: trajectory.duration)')
         declare(node, 'wait_for_subscribers', 1, 'Start stepping once this many subscribers match /joint_states')
         declare(node, 'wait_for_clock_subscribers', 0, 'Lockstep: and this many match /clock (a recorder too)')
-        declare(node, 'wait_for_ready', '', 'And a message on this topic (a recorder\'s ~/ready); empty: none')
+        declare(node, 'wait_for_ready', '', 'And a message on each of these topics (other nodes\' ~/ready)')
         declare(node, 'stats_file', '', 'Write counts and timing here (JSON) on exit')
         declare(node, 'plant.timing', 'realtime', 'realtime (wall-clock timer) or lockstep (waits for each command)')
         declare(node, 'plant.rate_hz', 200.0, 'Integration and publishing rate (Hz)')
@@ -89,7 +89,7 @@ class SimPlant:
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
-        self.ready_topic = str(param(params, 'wait_for_ready', '', str))
+        self.ready_topics = str_list(params.get('wait_for_ready', ''), 'wait_for_ready')
         self.stats_file = str(param(params, 'stats_file', '', str))
         if 'initial_positions' in params.get('plant', {}):
             q0 = float_list(params, 'plant.initial_positions', model.dof)
@@ -111,10 +111,10 @@ class SimPlant:
         self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         node.create_subscription(Float64MultiArray, COMMAND_TOPIC, self.on_command, COMMAND_QOS)
-        self.ready = not self.ready_topic
-        if self.ready_topic:
+        self.not_ready = set(self.ready_topics)
+        for topic in self.ready_topics:
             try:
-                node.create_subscription(String, self.ready_topic, self.on_ready, READY_QOS)
+                node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name
                 raise ConfigError(f'wait_for_ready: {exc}') from None
         self.command: np.ndarray | None = None
@@ -143,10 +143,10 @@ class SimPlant:
         self.counts['commands'] += 1
         self.command, self.command_wall = data, time.monotonic()
 
-    def on_ready(self, msg: String) -> None:
-        if not self.ready:
-            self.ready = True
-            self.node.get_logger().info(f'{self.ready_topic}: {msg.data or "ready"}')
+    def on_ready(self, topic: str, msg: String) -> None:
+        if topic in self.not_ready:
+            self.not_ready.discard(topic)
+            self.node.get_logger().info(f'{topic}: {msg.data or "ready"}')
 
     def publish_state(self) -> None:
         if self.clock_pub is not None:
@@ -185,7 +185,7 @@ class SimPlant:
         next_note = time.monotonic() + 10.0
         while (self.state_pub.get_subscription_count() < self.wait_for
                or (self.clock_pub is not None and self.clock_pub.get_subscription_count() < self.wait_for_clock)
-               or not self.ready):
+               or self.not_ready):
             executor.spin_once(timeout_sec=0.02)
             if time.monotonic() > next_note:
                 next_note += 10.0
@@ -193,7 +193,7 @@ class SimPlant:
                     f'waiting to start: {self.state_pub.get_subscription_count()}/{self.wait_for} state subscribers'
                     + (f', {self.clock_pub.get_subscription_count()}/{self.wait_for_clock} /clock'
                        if self.clock_pub is not None else '')
-                    + ('' if self.ready else f', no message on {self.ready_topic} yet'))
+                    + (f', no message yet on {sorted(self.not_ready)}' if self.not_ready else ''))
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
         self.wait_for_graph(executor)

@@ -10,12 +10,11 @@ control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL
 most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
 metadata.yaml.
 
-Start barrier (`announce_ready`): a volatile reader drops what was published before *its*
-side of a match, and the two sides of a match can be far apart under start-up load (seen:
-a recorder matched the controller's writers 0.7 s after the controller had matched it,
-losing 31 commands). With `announce_ready`, once every recorded topic's subscription has a
-matched publisher (reader side), the recorder publishes one latched std_msgs/String on
-`~/ready`; the plant's `wait_for_ready` waits for it before its first step.
+Start barrier (`announce_ready`, see common.ReadyAnnouncer): once every recorded topic's
+subscription has a matched publisher on the recorder's side, it publishes one latched
+std_msgs/String on `~/ready`; the plant's `wait_for_ready` waits for it before its first
+step (seen without it: the recorder matched the controller's writers 0.7 s after the
+controller had matched it, and lost the first 31 commands).
 """
 from __future__ import annotations
 
@@ -24,12 +23,11 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from std_msgs.msg import String
 
 from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS,
-                                        SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC,
+                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ReadyAnnouncer, declare,
                                         ignore_sigint_during, node_params, run, write_stats)
 from robot_control.validation import ConfigError
 
@@ -86,9 +84,7 @@ class BagRecorder:
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
-        self.ready_pub = None
-        if bool(param(params, 'announce_ready', False, bool)):
-            self.ready_pub = node.create_publisher(String, '~/ready', READY_QOS)
+        self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
         node.create_timer(flush, self.writer.flush)
         self.spinner: Any = None
         node.get_logger().info(f'recording {topics} to {path}')
@@ -104,17 +100,10 @@ class BagRecorder:
         log_time = received or time.time_ns()  # 0: the rmw gave no reception time
         self.writer.write(topic, data, log_time, sent or log_time)
 
-    def announce_if_matched(self) -> None:
-        if self.ready_pub is None or not all(s.get_publisher_count() >= 1 for s in self.subs.values()):
-            return
-        self.ready_pub.publish(String(data=','.join(self.subs)))
-        self.ready_pub = None
-        self.node.get_logger().info('every topic has a matched publisher: ready')
-
     def spin(self, spinner: Any) -> int:
         self.spinner = spinner
         while True:
-            self.announce_if_matched()
+            self.ready.poll()
             spinner.drain(timeout_sec=0.1)
             if self.batch_period:
                 time.sleep(self.batch_period)

@@ -52,7 +52,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
-from robot_control.nodes.common import CLOCK_QOS, PUBLISHER_DEPTH, declare, ns_stamp, percentiles, run, write_stats
+from robot_control.nodes.common import (CLOCK_QOS, PUBLISHER_DEPTH, declare, ns_stamp, percentiles, run, str_list,
+                                        write_stats)
 from robot_control.validation import ConfigError
 
 __all__ = ['ReplayOptions', 'ReplayTopic', 'ReplayPlan', 'plan_replay', 'replay_qos', 'message_class',
@@ -228,17 +229,6 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
             reader.close()
 
 
-def _str_list(value: Any, name: str) -> list[str]:
-    """A list parameter given as a string array or a comma/space separated string."""
-    if value is None or value == '':
-        return []
-    if isinstance(value, str):
-        return [v for v in value.replace(',', ' ').split() if v]
-    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
-        return [v.strip() for v in value if v.strip()]
-    raise ConfigError(f'{name}: expected a list of strings, got {value!r}')
-
-
 def _number(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f'{name}: expected a number, got {value!r}')
@@ -264,8 +254,8 @@ def options_from_params(values: Mapping[str, Any]) -> ReplayOptions:
         start_offset=_number(get('start_offset', 0.0), 'start_offset'),
         duration=_number(get('duration', 0.0), 'duration'), loop=loop,
         delay=_number(get('delay', 0.0), 'delay'),
-        topics=_str_list(get('topics', ''), 'topics'),
-        remap=parse_remaps(_str_list(get('remap', ''), 'remap')), clock=clock,
+        topics=str_list(get('topics', ''), 'topics'),
+        remap=parse_remaps(str_list(get('remap', ''), 'remap')), clock=clock,
         wait_for_subscribers=wait, wait_timeout=_number(get('wait_timeout', 30.0), 'wait_timeout'),
         stats_file=stats)
     opts.check()

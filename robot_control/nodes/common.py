@@ -148,6 +148,17 @@ def node_params(node: Node) -> dict[str, Any]:
     return unflatten(flat)
 
 
+def str_list(value: Any, name: str) -> list[str]:
+    """A list parameter given as a string array or a comma/space separated string."""
+    if value is None or value == '':
+        return []
+    if isinstance(value, str):
+        return [v for v in value.replace(',', ' ').split() if v]
+    if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+        return [v.strip() for v in value if v.strip()]
+    raise ConfigError(f'{name}: expected a list of strings, got {value!r}')
+
+
 def declare(node: Node, name: str, default: Any, description: str) -> None:
     """Declare a node parameter with a description, unless the params file already set it."""
     from rcl_interfaces.msg import ParameterDescriptor
@@ -232,15 +243,22 @@ class Spinner:
         return n
 
     def _wait(self, timeout_sec: float) -> list[int]:
-        now = time.monotonic()
-        if now >= self._next:
-            self._next = now + self._housekeeping
-            self.executor.spin_once(timeout_sec=0.0)
-        ws = self._wait_set
-        ws.clear_entities()
-        for sub in self.subs:
-            ws.add_subscription(sub.handle)
-        ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+        try:
+            now = time.monotonic()
+            if now >= self._next:
+                self._next = now + self._housekeeping
+                self.executor.spin_once(timeout_sec=0.0)
+            ws = self._wait_set
+            ws.clear_entities()
+            for sub in self.subs:
+                ws.add_subscription(sub.handle)
+            ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+        except RCLError:
+            # SIGINT/SIGTERM shut the context down between our check and rcl's (seen: the
+            # executor's wait set "context is not valid"): that is a shutdown, not an error
+            if self.context.ok():
+                raise
+            raise ExternalShutdownException() from None
         if not self.context.ok():
             raise ExternalShutdownException()
         return ws.get_ready_entities('subscription')
@@ -309,6 +327,9 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
                 spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if node.context.ok():  # else: an rcl call raced the signal handler's shutdown
+            raise
     finally:
         if profiler is not None:
             profiler.disable()
@@ -322,6 +343,29 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
         node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class ReadyAnnouncer:
+    """The start barrier's one message: a latched std_msgs/String on ``~/ready``, published
+    once every given subscription has a matched publisher on *this* side of the match.
+
+    A volatile reader drops what was published before its own side matched, and the two
+    sides can be far apart under start-up load (seen: 0.7 s, 31 commands lost by a
+    recorder). A plant with ``wait_for_ready`` takes its first step only after it has heard
+    from every node it was told to wait for. ``poll()`` is cheap and does nothing once sent.
+    """
+
+    def __init__(self, node: Node, subscriptions: Sequence[Any], enabled: bool) -> None:
+        from std_msgs.msg import String
+        self.node, self.subs, self._cls = node, list(subscriptions), String
+        self.pub = node.create_publisher(String, '~/ready', READY_QOS) if enabled else None
+
+    def poll(self) -> None:
+        if self.pub is None or not all(s.get_publisher_count() >= 1 for s in self.subs):
+            return
+        self.pub.publish(self._cls(data=','.join(s.topic_name for s in self.subs)))
+        self.pub = None
+        self.node.get_logger().info('every subscription has a matched publisher: ready')
 
 
 def ignore_sigint_during(func: Callable[[], Any]) -> Any:

@@ -23,8 +23,9 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param
 from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_PUB_QOS, STATE_TOPIC, InputError, declare, joint_state_arrays, joint_state_msg,
-                                        node_params, percentiles, run, setpoint_from_msg, write_stats)
+                                        STATE_PUB_QOS, STATE_TOPIC, InputError, ReadyAnnouncer, declare,
+                                        joint_state_arrays, joint_state_msg, node_params, percentiles, run,
+                                        setpoint_from_msg, write_stats)
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
 
@@ -38,6 +39,7 @@ class ComputedTorqueController:
         declare(node, 'wait_for_tracking_subscribers', 0, 'And this many on ~/tracking_error (a recorder)')
         declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
         declare(node, 'stats_file', '', 'Write message counts and timing here (JSON) on exit')
+        declare(node, 'announce_ready', False, 'Publish ~/ready once states and setpoints have a matched publisher')
         params = node_params(node)
         self.params = params
         true_model = build_model(params)
@@ -52,8 +54,9 @@ class ComputedTorqueController:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
-        node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS)
-        node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)
+        subs = [node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS),
+                node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)]
+        self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
@@ -140,6 +143,7 @@ class ComputedTorqueController:
     def spin(self, executor: SingleThreadedExecutor) -> int:
         # The command topic may match after the first state: retry a pending state then.
         while True:
+            self.ready.poll()
             executor.spin_once(timeout_sec=0.05)
             if self.pending is not None and self.outputs_matched():
                 self.handle(*self.pending, first=False)

@@ -24,8 +24,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
-from robot_control.nodes.common import (SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, declare, node_params,
-                                        run, setpoint_msg, stamp_ns, write_stats)
+from robot_control.nodes.common import (SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, ReadyAnnouncer, declare,
+                                        node_params, run, setpoint_msg, stamp_ns, write_stats)
 from robot_control.simulate import period_ns, step_time
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
@@ -45,6 +45,7 @@ class TrajectoryPublisher:
         declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
         declare(node, 'poll_period', 0.01, 'Once streaming, top up this often (s, wall time); 0: on every state')
         declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
+        declare(node, 'announce_ready', False, 'Publish ~/ready once the states have a matched publisher')
         params = node_params(node)
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
@@ -79,7 +80,8 @@ class TrajectoryPublisher:
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
-        node.create_subscription(JointState, STATE_TOPIC, self.on_state, NEWEST_STATE_QOS)
+        sub = node.create_subscription(JointState, STATE_TOPIC, self.on_state, NEWEST_STATE_QOS)
+        self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)))
         self.t0: int | None = None
         self.newest = 0
         self.next_k = 0
@@ -111,6 +113,7 @@ class TrajectoryPublisher:
 
     def spin(self, spinner: Any) -> int:
         while True:
+            self.ready.poll()
             if self.t0 is None or not self.poll_period:
                 spinner.spin_once(timeout_sec=0.1)
             else:

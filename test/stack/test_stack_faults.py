@@ -601,12 +601,14 @@ def test_recorder_announces_ready_once_every_topic_has_a_publisher(launch: Launc
 def test_plant_waits_for_the_ready_message(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS)
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.25, 0.2, tmp_path / 'plant.json'),
-                         '-p', 'wait_for_ready:=/test/ready')
+                         '-p', 'wait_for_ready:=[/test/a/ready, /test/b/ready]')
     plant.wait_log('realtime plant')
     wait_until(lambda: ros.node.count_publishers(STATE_TOPIC) >= 1, START_TIMEOUT, 'the plant')
-    time.sleep(1.0)
-    assert states.msgs == [] and plant.running(), 'the plant stepped before the ready message'
-    ros.publisher(String, '/test/ready', READY_QOS).publish(String(data='go'))
-    states.wait_count(10, START_TIMEOUT, 'states after the ready message')
+    ros.publisher(String, '/test/a/ready', READY_QOS).publish(String(data='a'))
+    wait_until(lambda: plant.lines('/test/a/ready: a'), START_TIMEOUT, 'the first ready message')
+    time.sleep(0.5)
+    assert states.msgs == [] and plant.running(), 'the plant stepped before every ready message'
+    ros.publisher(String, '/test/b/ready', READY_QOS).publish(String(data='b'))
+    states.wait_count(10, START_TIMEOUT, 'states after the ready messages')
     assert plant.wait(START_TIMEOUT) == 0, plant.tail()
-    assert plant.lines('/test/ready: go'), plant.tail()
+    assert plant.lines('/test/b/ready: b'), plant.tail()
