@@ -77,6 +77,7 @@ class BagRecorder:
         except ValueError as exc:
             raise ConfigError(f'bag_path: {exc}') from None
         self.added: set[str] = set()
+        self.last_log: dict[str, int] = {}
         self.subs: dict[str, Any] = {}
         for topic in topics:
             type_name, offered = STACK_TOPICS[topic]
@@ -91,13 +92,19 @@ class BagRecorder:
 
     def on_message(self, topic: str, data: bytes, info: dict[str, Any] | None = None) -> None:
         if topic not in self.added:
-            offered = [QosProfile.from_rclpy(pub.qos_profile)
-                       for pub in self.node.get_publishers_info_by_topic(topic)]
+            try:
+                offered = [QosProfile.from_rclpy(pub.qos_profile)
+                           for pub in self.node.get_publishers_info_by_topic(topic)]
+            except Exception:  # noqa: BLE001 - after shutdown the graph is gone; the data is not
+                offered = []
             self.writer.add_topic(topic, STACK_TOPICS[topic][0], offered)
             self.added.add(topic)
         received = int(info.get('received_timestamp') or 0) if info else 0
         sent = int(info.get('source_timestamp') or 0) if info else 0
-        log_time = received or time.time_ns()  # 0: the rmw gave no reception time
+        # a sample re-sent after a loss arrives after newer ones but is delivered before
+        # them: keep each topic's log times in delivery (sequence) order
+        log_time = max(received or time.time_ns(), self.last_log.get(topic, 0))
+        self.last_log[topic] = log_time
         self.writer.write(topic, data, log_time, sent or log_time)
 
     def spin(self, spinner: Any) -> int:
@@ -109,12 +116,12 @@ class BagRecorder:
                 time.sleep(self.batch_period)
 
     def close(self) -> None:
-        if self.spinner is not None:  # what arrived before the shutdown is still queued
-            try:
-                self.spinner.take_queued()
-            except Exception as exc:  # noqa: BLE001 - the bag must still be finished
-                self.node.get_logger().warning(f'could not take the last queued messages: {exc}')
         def finish() -> None:
+            if self.spinner is not None:  # what arrived before the shutdown is still queued
+                try:
+                    self.spinner.take_queued()
+                except Exception as exc:  # noqa: BLE001 - the bag must still be finished
+                    self.node.get_logger().warning(f'could not take the last queued messages: {exc}')
             self.writer.close()
             write_stats(self.stats_file, {'topics': self.writer.topic_counts,
                                           'messages': self.writer.message_count})

@@ -227,10 +227,13 @@ class Spinner:
         """Wait up to timeout_sec for a message, then take every queued message of every
         subscription, in subscription order; returns how many. For nodes off the control
         loop (recorder, setpoint stream): one wake-up serves a whole batch."""
-        if self.plain or not self.subs:
+        if not self.subs:
             self.executor.spin_once(timeout_sec=timeout_sec)
             return 0
-        self._wait(timeout_sec)
+        if self.plain:
+            self.executor.spin_once(timeout_sec=timeout_sec)
+        else:
+            self._wait(timeout_sec)
         return self.take_queued()
 
     def take_queued(self) -> int:
@@ -281,15 +284,16 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
     SIGINT and SIGTERM shut down cleanly (the adapter's `close()` runs). A SIGINT that comes
     before rclpy's handler is installed (start-up) ends the process with 130, no traceback.
     """
+    stage = ['start-up']
     try:
-        return _run(name, factory, args)
+        return _run(name, factory, args, stage)
     except KeyboardInterrupt:
         rclpy.try_shutdown()
-        print(f'[INFO] [{name}]: interrupted during start-up', file=sys.stderr)
+        print(f'[INFO] [{name}]: interrupted during {stage[0]}', file=sys.stderr)
         return 130
 
 
-def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) -> int:
+def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, stage: list[str]) -> int:
     try:
         require_loopback()
     except RuntimeError as exc:
@@ -311,6 +315,7 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = Spinner(node, executor)
+    stage[0] = 'shut-down'  # a KeyboardInterrupt can only come once rclpy's handler is gone
     code = 0
     profile_dir = os.environ.get('ROBOT_CONTROL_PROFILE', '')
     profiler = None
@@ -333,8 +338,11 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None) 
     finally:
         if profiler is not None:
             profiler.disable()
-            Path(profile_dir).mkdir(parents=True, exist_ok=True)
-            profiler.dump_stats(str(Path(profile_dir) / f'{name}.prof'))
+            try:
+                Path(profile_dir).mkdir(parents=True, exist_ok=True)
+                profiler.dump_stats(str(Path(profile_dir) / f'{name}.prof'))
+            except OSError as exc:  # never at the cost of the adapter's close()
+                print(f'[WARN] [{name}]: ROBOT_CONTROL_PROFILE: {exc}', file=sys.stderr)
         close = getattr(adapter, 'close', None)
         if close is not None:
             close()
