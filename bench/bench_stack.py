@@ -1,11 +1,12 @@
 """Stack benchmark (not a test): lockstep throughput and realtime timing, over real DDS.
 
 - lockstep: steps per second of the full stack (recorder running) on the lecture's 2R,
-  against a bare rclpy ping-pong between two processes measured in the same run
+  against a bare rclpy ping-pong between two processes measured in the same run (the mean
+  of one just before and one just after the lockstep run)
   (target: >= 60 % of the ping-pong round-trip rate, i.e. >= 5x real time).
 - realtime over --seconds (default 60): state period jitter (p50, p99, max),
   state-to-command latency (p50, p99), fraction of commands that arrived before the next
-  state (target 99.9 %), CPU per node. Times are the recorder's receive times.
+  state (target 99.9 %), CPU per node. Times are the recorder's log times (DDS reception).
 
     .venv/bin/python bench/bench_stack.py [--seconds 60] [--json]
 """
@@ -45,19 +46,26 @@ def main() -> int:
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix='rc_bench_'))
-    domain = ros_env.allocate_domain_id()
-    try:
-        ping = measure_pingpong(5.0, ros_env.ros_environment(domain))
-    finally:
-        ros_env.release_domain_id(domain)
+    def pingpong() -> float:
+        domain = ros_env.allocate_domain_id()
+        try:
+            return float(measure_pingpong(5.0, ros_env.ros_environment(domain))['rate_hz'])
+        finally:
+            ros_env.release_domain_id(domain)
+
+    # the baseline either side of the lockstep run: this VM's ping-pong rate drifts (860 to
+    # 2223 round trips/s seen in one evening), so one measurement can be far off the other
+    ping_before = pingpong()
     lock = run(RunOptions(config=CONFIG, law='computed_torque', case='fast', mode='lockstep',
                           bag=work / 'lockstep', mass_error=0.10, com_error=0.05))
+    ping_after = pingpong()
     rt_cfg = _realtime_params(a.seconds, work)
     rt = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='realtime', bag=work / 'realtime',
                         mass_error=0.10, com_error=0.05, compare_offline=False))
-    rate = float(ping['rate_hz'])
+    rate = (ping_before + ping_after) / 2
     res = {
         'pingpong_round_trips_per_s': rate,
+        'pingpong_before_after': [ping_before, ping_after],
         'lockstep_steps_per_s': lock['steps_per_second'],
         'lockstep_ratio_to_pingpong': lock['steps_per_second'] / rate if rate else None,
         'lockstep_real_time_factor': lock['steps_per_second'] / 200.0,
@@ -74,7 +82,8 @@ def main() -> int:
     if a.json:
         print(json.dumps(res, indent=1, default=float))
         return 0
-    print(f"ping-pong baseline: {rate:.0f} round trips/s")
+    print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
+          f"{ping_after:.0f} after the lockstep run)")
     print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} of ping-pong, "
           f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| {res['lockstep_offline_max_abs_diff_q']:.1e}")
     t = rt['timing']
