@@ -46,6 +46,7 @@ def main() -> int:
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix='rc_bench_'))
+
     def pingpong() -> float:
         domain = ros_env.allocate_domain_id()
         try:

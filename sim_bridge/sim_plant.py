@@ -89,7 +89,7 @@ class SimPlant:
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
-        self.ready_topics = str_list(params.get('wait_for_ready', ''), 'wait_for_ready')
+        ready_topics = str_list(params.get('wait_for_ready', ''), 'wait_for_ready')
         self.stats_file = str(param(params, 'stats_file', '', str))
         if 'initial_positions' in params.get('plant', {}):
             q0 = float_list(params, 'plant.initial_positions', model.dof)
@@ -111,8 +111,8 @@ class SimPlant:
         self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         node.create_subscription(Float64MultiArray, COMMAND_TOPIC, self.on_command, COMMAND_QOS)
-        self.not_ready = set(self.ready_topics)
-        for topic in self.ready_topics:
+        self.not_ready = set(ready_topics)
+        for topic in ready_topics:
             try:
                 node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name

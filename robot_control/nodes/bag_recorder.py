@@ -76,8 +76,7 @@ class BagRecorder:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
         except ValueError as exc:
             raise ConfigError(f'bag_path: {exc}') from None
-        self.added: set[str] = set()
-        self.last_log: dict[str, int] = {}
+        self.last_log: dict[str, int] = {}  # newest log time per topic; a topic in it has its channel
         self.subs: dict[str, Any] = {}
         for topic in topics:
             type_name, offered = STACK_TOPICS[topic]
@@ -91,14 +90,13 @@ class BagRecorder:
         node.get_logger().info(f'recording {topics} to {path}')
 
     def on_message(self, topic: str, data: bytes, info: dict[str, Any] | None = None) -> None:
-        if topic not in self.added:
+        if topic not in self.last_log:
             try:
                 offered = [QosProfile.from_rclpy(pub.qos_profile)
                            for pub in self.node.get_publishers_info_by_topic(topic)]
             except Exception:  # noqa: BLE001 - after shutdown the graph is gone; the data is not
                 offered = []
             self.writer.add_topic(topic, STACK_TOPICS[topic][0], offered)
-            self.added.add(topic)
         received = int(info.get('received_timestamp') or 0) if info else 0
         sent = int(info.get('source_timestamp') or 0) if info else 0
         # a sample re-sent after a loss arrives after newer ones but is delivered before

@@ -53,7 +53,7 @@ STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPT
 COMMAND_PUB_QOS = STATE_PUB_QOS
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-#: The recorder's one "all matched" message: latched, so a plant that starts later still gets it.
+#: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -227,10 +227,7 @@ class Spinner:
         """Wait up to timeout_sec for a message, then take every queued message of every
         subscription, in subscription order; returns how many. For nodes off the control
         loop (recorder, setpoint stream): one wake-up serves a whole batch."""
-        if not self.subs:
-            self.executor.spin_once(timeout_sec=timeout_sec)
-            return 0
-        if self.plain:
+        if self.plain or not self.subs:  # as in spin_once
             self.executor.spin_once(timeout_sec=timeout_sec)
         else:
             self._wait(timeout_sec)
