@@ -430,17 +430,25 @@ INVALID = {
 }
 
 
+INVALID_BATCH = 4
+
+
 @pytest.fixture(scope='module')
 def invalid_runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[int, str]]]:
-    """All invalid-parameter nodes at once (they only start and exit): case -> (code, output)."""
+    """The invalid-parameter nodes, INVALID_BATCH at a time (they only start and exit):
+    case -> (code, output).  All 15 at once on 2 cores once left one still exiting after 60 s."""
     d = tmp_path_factory.mktemp('params')
     files = _bad_params_files(d)
     files['config'] = CONFIG
     launcher = Launcher(d / 'logs')
+    cases = list(INVALID.items())
+    results: dict[str, tuple[int, str]] = {}
     try:
-        procs = {case: launcher.start(f'invalid_{case}', module, *args, params=[files[p] for p in params])
-                 for case, (module, params, args, _) in INVALID.items()}
-        yield {case: (p.wait(START_TIMEOUT + 30), p.output()) for case, p in procs.items()}
+        for i in range(0, len(cases), INVALID_BATCH):
+            procs = {case: launcher.start(f'invalid_{case}', module, *args, params=[files[p] for p in params])
+                     for case, (module, params, args, _) in cases[i:i + INVALID_BATCH]}
+            results.update({case: (p.wait(START_TIMEOUT + 30), p.output()) for case, p in procs.items()})
+        yield results
     finally:
         launcher.close()
 
