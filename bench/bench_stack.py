@@ -4,16 +4,20 @@
   against a bare rclpy ping-pong between two processes measured in the same run (the mean
   of one just before and one just after the lockstep run)
   (target: >= 60 % of the ping-pong round-trip rate, i.e. >= 5x real time).
-- realtime over --seconds (default 60): state period jitter (p50, p99, max),
-  state-to-command latency (p50, p99), fraction of commands that arrived before the next
-  state (target 99.9 %), CPU per node. Times are the recorder's log times (DDS reception).
+- realtime rows over --seconds (default 60) each, computed torque with a 10 % / 5 % model
+  error: idle; two CPU hogs beside it without real-time priority; the same with priority
+  (SCHED_FIFO 50, the runner's default); and 1 kHz with priority. Each row: max tip error
+  and its ratio to the lockstep run of the same case measured in the same run, peak torque,
+  commands on time at the plant (target 99.9 %), state-to-command latency p50/p99 and tick
+  lateness (jitter) p50/p99/max, both on the plant's own clock, safe steps, missed ticks.
 
-    .venv/bin/python bench/bench_stack.py [--seconds 60] [--json]
+    .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz] [--json]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -40,11 +44,44 @@ def _realtime_params(seconds: float, work: Path) -> Path:
     return out
 
 
+HOG = 'while True: pass'
+
+
+def _hogs(n: int) -> list[subprocess.Popen[bytes]]:
+    """n CPU-bound processes at normal priority: 'a busy process beside it'."""
+    return [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(n)]
+
+
+def _row(summary: dict, lock_tip: float) -> dict:
+    p = summary['node_stats'].get('sim_plant', {})
+    tr, h = summary['tracking'], summary['health']
+    lat, tick = p.get('command_latency_us', {}), p.get('tick_lateness_us', {})
+    return {'max_tip_error': tr['max_tip_error'], 'tip_ratio_to_lockstep': tr['max_tip_error'] / lock_tip,
+            'peak_torque': tr['peak_torque'], 'on_time': p.get('on_time_fraction'),
+            'latency_ms': {k: lat.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
+            'tick_lateness_ms': {k: tick.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
+            'safe_steps': h['safe_steps'], 'missed_ticks': h['missed_ticks'], 'late_commands': h['late_commands'],
+            'saturations': h['controller_saturations'], 'steps': tr['steps'], 'verdict': h['verdict']}
+
+
+ROWS = {  # name -> (hogs, realtime priority, rate Hz)
+    'idle': (0, 50, 200.0),
+    'hogs': (2, 0, 200.0),
+    'hogs_rt': (2, 50, 200.0),
+    '1khz': (0, 50, 1000.0),
+}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--rows', default=','.join(ROWS), help=f'comma-separated subset of {list(ROWS)}')
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
+    rows = [r for r in a.rows.split(',') if r]
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        ap.error(f'unknown rows {unknown}')
     work = Path(tempfile.mkdtemp(prefix='rc_bench_'))
 
     def pingpong() -> float:
@@ -61,8 +98,24 @@ def main() -> int:
                           bag=work / 'lockstep', mass_error=0.10, com_error=0.05))
     ping_after = pingpong()
     rt_cfg = _realtime_params(a.seconds, work)
-    rt = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='realtime', bag=work / 'realtime',
-                        mass_error=0.10, com_error=0.05, compare_offline=False))
+    # the lockstep reference of the realtime rows: the same long case, in the same run
+    ref = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='lockstep', bag=work / 'ref',
+                         mass_error=0.10, com_error=0.05))
+    lock_tip = ref['tracking']['max_tip_error']
+    out_rows: dict[str, dict] = {}
+    for name in rows:
+        hogs, prio, rate = ROWS[name]
+        procs = _hogs(hogs)
+        try:
+            s = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='realtime',
+                               bag=work / name, mass_error=0.10, com_error=0.05, realtime_priority=prio,
+                               rate_hz=rate))
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()
+        out_rows[name] = _row(s, lock_tip if rate == 200.0 else s['offline_tracking']['max_tip_error'])
+        out_rows[name]['reference'] = 'lockstep' if rate == 200.0 else 'offline sampled at 1 kHz (= lockstep)'
     rate = (ping_before + ping_after) / 2
     res = {
         'pingpong_round_trips_per_s': rate,
@@ -71,15 +124,14 @@ def main() -> int:
         'lockstep_ratio_to_pingpong': lock['steps_per_second'] / rate if rate else None,
         'lockstep_real_time_factor': lock['steps_per_second'] / 200.0,
         'lockstep_offline_max_abs_diff_q': lock['offline_max_abs_diff']['q'],
-        'realtime': rt['timing'], 'realtime_steps': rt['tracking']['steps'],
-        'realtime_max_joint_error': rt['tracking']['max_joint_error'],
-        'cpu_s_per_node': {n: s.get('cpu_s') for n, s in rt['node_stats'].items()},
-        'realtime_wall_s': rt['wall_time_s'],
-        'all_recorded': lock['messages']['all_recorded'] and rt['messages']['all_recorded'],
+        'lockstep_reference_max_tip_error': lock_tip, 'seconds': a.seconds,
+        'realtime_rows': out_rows,
     }
     res['targets'] = {'lockstep_at_least_60pct_of_pingpong': bool(res['lockstep_ratio_to_pingpong']
-                                                                  and res['lockstep_ratio_to_pingpong'] >= 0.6),
-                      'realtime_on_time_999': rt['timing'].get('on_time_fraction', 0.0) >= 0.999}
+                                                                  and res['lockstep_ratio_to_pingpong'] >= 0.6)}
+    for name, r in out_rows.items():
+        res['targets'][f'{name}_on_time_999_and_tip_within_1.2x'] = bool(
+            (r['on_time'] or 0) >= 0.999 and r['tip_ratio_to_lockstep'] <= 1.2)
     if a.json:
         print(json.dumps(res, indent=1, default=float))
         return 0
@@ -87,14 +139,15 @@ def main() -> int:
           f"{ping_after:.0f} after the lockstep run)")
     print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} of ping-pong, "
           f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| {res['lockstep_offline_max_abs_diff_q']:.1e}")
-    t = rt['timing']
-    j, lat = t.get('period_jitter_s', {}), t.get('state_to_command_latency_s', {})
-    print(f"realtime {a.seconds:.0f} s ({res['realtime_steps']} steps): period jitter p50 {j.get('p50', 0) * 1e3:.3f} ms, "
-          f"p99 {j.get('p99', 0) * 1e3:.3f} ms, max {j.get('max', 0) * 1e3:.3f} ms")
-    print(f"  state->command latency p50 {lat.get('p50', 0) * 1e3:.3f} ms, p99 {lat.get('p99', 0) * 1e3:.3f} ms; "
-          f"on time {t.get('on_time_fraction', 0) * 100:.2f} %; max |e_q| {res['realtime_max_joint_error']:.2e} rad")
-    print('  CPU per node (s over the run): ' + ', '.join(f'{n} {c:.1f}' for n, c in res['cpu_s_per_node'].items()
-                                                          if c is not None))
+    print(f"realtime rows, {a.seconds:.0f} s each; lockstep reference max tip error {lock_tip:.3e} m")
+    print(f"{'row':<8} {'tip err m':>10} {'x lock':>7} {'peak tau1':>9} {'on time':>8} {'lat p50/p99 ms':>15} "
+          f"{'tick p50/p99/max ms':>20} {'safe':>5} {'missed':>6}  verdict")
+    for name, r in out_rows.items():
+        lat, tk = r['latency_ms'], r['tick_lateness_ms']
+        print(f"{name:<8} {r['max_tip_error']:>10.3e} {r['tip_ratio_to_lockstep']:>7.2f} {r['peak_torque'][0]:>9.1f} "
+              f"{(r['on_time'] or 0) * 100:>7.2f}% {lat['p50']:>7.2f}/{lat['p99']:<7.2f} "
+              f"{tk['p50']:>6.2f}/{tk['p99']:.2f}/{tk['max']:<7.2f} {r['safe_steps']:>5} {r['missed_ticks']:>6}  "
+              f"{r['verdict']}")
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')
     return 0

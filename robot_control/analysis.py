@@ -50,6 +50,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     states: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
     errors: list[tuple[int, np.ndarray, np.ndarray]] = []
     commands: list[tuple[np.ndarray, int]] = []
+    command_by_stamp: dict[int, int] = {}   # state stamp -> log time of the first command that answers it
     counts: dict[str, int] = {}
     joints: list[str] = []
     with BagReader(path) as bag:
@@ -67,6 +68,9 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
             elif m.topic == COMMAND:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 commands.append((np.asarray(msg.data, float), m.log_time_ns))
+                stamp = _command_stamp(msg)
+                if stamp is not None:
+                    command_by_stamp.setdefault(stamp, m.log_time_ns)
     if not errors:
         raise ValueError(f'{path}: no tracking error messages ({ERROR}); not a robot_control run?')
     rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
@@ -83,11 +87,22 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     if model is not None and model.has_tip:
         tip = np.array([model.tip_position(x) for x in q])
         tip_d = np.array([model.tip_position(x) for x in q_d])
-    # commands are published in the same order as tracking errors
-    cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
+    if command_by_stamp:  # paired commands: each one names its state
+        cmd_log = np.array([command_by_stamp.get(r[0], np.iinfo(np.int64).max) for r in rows])
+    else:  # older bags: commands are published in the same order as tracking errors
+        cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name)
+
+
+def _command_stamp(msg: Any) -> int | None:
+    """The state stamp a recorded command names (nodes.common.COMMAND_STAMP_PREFIX), if any."""
+    dims = msg.layout.dim
+    prefix = 'state_stamp_ns='
+    if len(dims) and dims[0].label.startswith(prefix) and dims[0].label[len(prefix):].isdigit():
+        return int(dims[0].label[len(prefix):])
+    return None
 
 
 def sim_run_data(result: SimResult, joints: list[str], label: str = '') -> RunData:

@@ -18,18 +18,32 @@ def _cmd_study(a: argparse.Namespace) -> int:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
-    from robot_control.runner import RunError, RunOptions, format_summary, run
+    from robot_control.runner import RunError, RunInterrupted, RunOptions, format_summary, run
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
                       bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
                       error_sign=a.error_sign, command_timeout=a.command_timeout,
-                      compare_offline=not a.no_compare)
+                      compare_offline=not a.no_compare, realtime_priority=a.realtime_priority, rate_hz=a.rate)
     try:
         summary = run(opts)
+    except RunInterrupted as exc:
+        print(f'robot-control run: {exc}', file=sys.stderr)
+        return 130
     except RunError as exc:
         print(f'robot-control run: {exc}', file=sys.stderr)
         return 1
     print(json.dumps(summary, indent=1) if a.json else format_summary(summary))
-    return 0 if summary['messages']['all_recorded'] else 1
+    if not summary['messages']['all_recorded']:
+        print('robot-control run: the bag does not hold every published message', file=sys.stderr)
+        return 1
+    if summary['health']['degraded'] and not a.allow_degraded:
+        print(f"robot-control run: {summary['health']['verdict']} (pass --allow-degraded to accept)",
+              file=sys.stderr)
+        return EXIT_DEGRADED
+    return 0
+
+
+#: A run that completed but crossed a health threshold (runner.health).
+EXIT_DEGRADED = 3
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
@@ -65,7 +79,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--com-error', type=float, default=None, help='fractional CG error of the controller model')
     r.add_argument('--error-sign', type=float, default=None, choices=[-1.0, 1.0])
     r.add_argument('--command-timeout', type=float, default=None, help='plant command timeout (s, wall)')
-    r.add_argument('--no-compare', action='store_true', help='skip the offline comparison (lockstep)')
+    r.add_argument('--no-compare', action='store_true', help='skip the offline comparison')
+    r.add_argument('--allow-degraded', action='store_true',
+                   help='exit 0 even when the run crossed a health threshold (else exit 3)')
+    r.add_argument('--realtime-priority', type=int, default=None,
+                   help='SCHED_FIFO priority of the plant and controller (default: 50 in realtime, 0 in lockstep; '
+                        '0: off)')
+    r.add_argument('--rate', type=float, default=None, help='control rate in Hz (default: plant.rate_hz)')
     r.add_argument('--json', action='store_true')
     r.set_defaults(func=_cmd_run)
 

@@ -3,11 +3,23 @@
 Starts bag_recorder, computed_torque_controller, trajectory_publisher and sim_plant on a
 private loopback-only domain, lets the plant run the case, stops the others with SIGINT
 (recorder last, so it finalizes the bag), then checks that the bag holds every message
-each node says it published, and summarizes tracking and timing.
+each node says it published, and summarizes tracking, timing and health.
+
+Health (`health`): a run is degraded when the plant took a safe step, missed a tick, or
+got an unpaired command, when a saturation happened that the offline simulation of the
+same case does not have, when fewer than 99.9 % of commands were on time (realtime), or
+when realtime tracking is worse than 1.2x the offline simulation's. The CLI then exits 3
+unless `--allow-degraded`.
+
+Realtime runs put the plant and the controller at SCHED_FIFO priority 50 with memory
+locked (`realtime_priority`), where that is permitted; elsewhere they say so and run on.
+The nodes run in their own session, so a Ctrl-C reaches the runner, which stops them in
+order and finalises the bag.
 """
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -22,7 +34,7 @@ import numpy as np
 import yaml
 
 from robot_control import ros_env
-from robot_control.analysis import load_run, timing_summary, tracking_summary
+from robot_control.analysis import load_run, sim_run_data, timing_summary, tracking_summary
 from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
                                   load_params, merge_params, param)
 from robot_control.simulate import simulate
@@ -53,10 +65,29 @@ class RunOptions:
     command_timeout: float | None = None
     compare_offline: bool = True
     domain_id: int | None = None
+    realtime_priority: int | None = None   # None: 50 for the plant and controller in realtime, 0 in lockstep
+    rate_hz: float | None = None
+
+
+#: Health thresholds (see the module docstring).
+MIN_ON_TIME = 0.999
+MAX_TRACKING_RATIO = 1.2
+#: The nodes on the control loop, which get real-time priority.
+LOOP_NODES = ('sim_plant', 'computed_torque_controller')
+#: The other two run real-time too, this much lower: at normal priority a busy process can preempt them
+#: while they hold a lock that the loop nodes' DDS needs (measured: plant ticks up to 7.7 ms late under two
+#: CPU hogs, against 0.8 ms with them real-time); below the loop, so their start-up bursts cannot delay it.
+HELPER_PRIORITY_OFFSET = 20
+
+
+class RunInterrupted(RuntimeError):
+    """The run was stopped before the plant finished; the text says what happened to the bag."""
 
 
 def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
     common: dict[str, Any] = {'case': opts.case or ''}
+    if opts.rate_hz is not None:
+        common['plant'] = {'rate_hz': float(opts.rate_hz)}
     ctl: dict[str, Any] = {}
     if opts.law:
         ctl['law'] = opts.law
@@ -68,12 +99,13 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
         common['controller'] = ctl
     lockstep = opts.mode == 'lockstep'
     timeout = opts.command_timeout if opts.command_timeout is not None else (2.0 if lockstep else 0.05)
-    # realtime: 1 s hold at the start (see start_delay) and a little at the end
-    plant = {'timing': opts.mode, 'duration': duration if lockstep else duration + 1.25,
-             'command_timeout': float(timeout)}
+    # realtime starts with the same handshake as lockstep (the command for state 0), so both
+    # run the same steps as the offline simulation
+    plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
     topics = ['/joint_states', '/effort_controller/commands', '/desired_trajectory',
-              '/computed_torque_controller/tracking_error'] + (['/clock'] if lockstep else [])
-    return {
+              '/computed_torque_controller/tracking_error', '/feed_hold'] + (['/clock'] if lockstep else [])
+    prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
+    out = {
         '/**': {'ros__parameters': common},
         # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
         # and the other three nodes' word that their side of every match is there (common.ReadyAnnouncer)
@@ -84,19 +116,21 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
         'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
                                                            'announce_ready': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
-        # realtime: hold the start for a second so the controller is running before the motion
         'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
-                                                     'announce_ready': True,
-                                                     'start_delay': 0.0 if lockstep else 1.0}},
+                                                     'announce_ready': True}},
         'bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
                                              'stats_file': str(stats / 'bag_recorder.json')}},
     }
+    for name in NODES:
+        helper_prio = max(int(prio) - HELPER_PRIORITY_OFFSET, 1) if prio else 0
+        out[name]['ros__parameters']['realtime_priority'] = int(prio) if name in LOOP_NODES else helper_prio
+    return out
 
 
 def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
     """The params file with the run's `/**` overrides on top, as every node sees them."""
     params = load_params(opts.config)
-    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k == 'controller'})
+    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
     return params
 
 
@@ -118,10 +152,37 @@ def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
     return int(proc.returncode)
 
 
+def _die_with_parent() -> None:
+    """In the child: its own session (a terminal's Ctrl-C reaches only the runner, which stops the
+    nodes in order), and SIGTERM should the runner die, so no node outlives it."""
+    import ctypes
+    os.setsid()
+    try:
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _bag_state(bag: Path) -> str:
+    """One phrase on whether the bag was finalised, for an interrupted run."""
+    from robot_control.bag import BagReader
+    try:
+        with BagReader(bag) as reader:
+            n = sum(1 for _ in reader.messages())
+    except Exception as exc:  # noqa: BLE001 - any failure to read is the answer
+        return (f'bag {bag} is not finalised ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); '
+                f'`robot-control bag reindex {bag}` recovers what was written')
+    return f'bag {bag} finalised with {n} messages'
+
+
 def run(opts: RunOptions) -> dict[str, Any]:
-    """Run one case on the stack; returns the summary (raises RunError or ConfigError)."""
+    """Run one case on the stack; returns the summary (raises RunError, RunInterrupted or ConfigError)."""
     if opts.mode not in ('lockstep', 'realtime'):
         raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
+    if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:
+        raise ConfigError(f'--realtime-priority: expected 0..99, got {opts.realtime_priority}')
+    if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
+        raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     params = load_params(opts.config)
     duration = case_duration(params, opts.case)
     bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{int(time.time())}'
@@ -143,6 +204,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: dict[str, Path] = {}
     wall0 = time.monotonic()
+    interrupted = False
     try:
         for name, module in NODES.items():
             logs[name] = work / f'{name}.log'
@@ -152,7 +214,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
                 cmd += ['-p', 'use_sim_time:=true']
             with open(logs[name], 'wb') as log:
                 procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL)
+                                               stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
         limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
         plant = procs['sim_plant']
         while plant.poll() is None:
@@ -172,6 +234,11 @@ def run(opts: RunOptions) -> dict[str, Any]:
         if bad:
             raise RunError(f'nodes exited with errors {bad}: ' +
                            '; '.join(_tail(logs[n], 2) for n in bad))
+    except KeyboardInterrupt:
+        interrupted = True
+        for name in ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder'):
+            if name in procs:  # the recorder last: it finalises the bag on SIGINT
+                _stop(procs[name], 30.0 if name == 'bag_recorder' else 10.0)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -187,6 +254,13 @@ def run(opts: RunOptions) -> dict[str, Any]:
         shutil.rmtree(work, ignore_errors=True)
     stats = {n: json.loads((bag / 'run' / f'{n}.json').read_text()) for n in NODES
              if (bag / 'run' / f'{n}.json').is_file()}
+    plant_stats = stats.get('sim_plant', {})
+    if interrupted:
+        raise RunInterrupted(f'interrupted after {plant_stats.get("states", 0)} states; {_bag_state(bag)}')
+    if not plant_stats.get('completed', False):
+        # the plant exited 0 without running the case: its own SIGINT/SIGTERM, not the runner's
+        raise RunInterrupted(f'sim_plant was stopped from outside after {plant_stats.get("states", 0)} states '
+                             f'of {int(plant_stats.get("steps_planned") or 0) + 1}; {_bag_state(bag)}')
     try:
         data = load_run(bag, true_model)
     except ValueError as exc:
@@ -195,25 +269,59 @@ def run(opts: RunOptions) -> dict[str, Any]:
     summary: dict[str, Any] = {
         'bag': str(bag), 'mode': opts.mode, 'law': law.name, 'case': opts.case, 'duration_s': duration,
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
-        'steps_per_second': _steps_per_second(stats.get('sim_plant', {})),
+        'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
         'messages': _check_counts(stats, data.counts, opts.mode), 'node_stats': stats,
     }
-    timeouts = stats.get('sim_plant', {}).get('timeouts', 0)
-    if opts.mode == 'lockstep' and timeouts:
-        # a reply that comes after the timeout is paired with the next step: say so
-        summary['warning'] = f'lockstep had {timeouts} command timeouts: later steps may pair late replies'
-    if opts.mode == 'lockstep' and opts.compare_offline and plant_overrides:
+    offline = None
+    if opts.compare_offline and plant_overrides:
         summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
-    elif opts.mode == 'lockstep' and opts.compare_offline:
+    elif opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
                            substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward')
         n = min(len(offline.q), len(data.q))
+        off = sim_run_data(offline, list(true_model.joint_names))
         summary['offline_max_abs_diff'] = {
             'q': float(np.max(np.abs(offline.q[:n] - data.q[:n]))),
             'tau': float(np.max(np.abs(offline.tau[:n] - data.tau[:n]))), 'steps_compared': n,
             'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
+        summary['offline_tracking'] = tracking_summary(off)
+        summary['offline_saturations'] = offline.saturations
+    summary['health'] = health(summary)
     return summary
+
+
+def health(s: dict[str, Any]) -> dict[str, Any]:
+    """The run's counters and the verdict: 'ok' or what crossed a threshold."""
+    plant = s['node_stats'].get('sim_plant', {})
+    ctl = s['node_stats'].get('computed_torque_controller', {})
+    h: dict[str, Any] = {k: int(plant.get(k, 0)) for k in (
+        'safe_steps', 'timeouts', 'late_commands', 'late_steps', 'unpaired_commands', 'rejected_commands',
+        'missed_ticks', 'saturated_steps', 'feed_holds')}
+    h['controller_saturations'] = int(ctl.get('saturations', 0))
+    # judged at the plant (its own clock): the recorder's reception times are only what the recorder saw
+    h['on_time_fraction'] = plant.get('on_time_fraction', s['timing'].get('on_time_fraction'))
+    problems = []
+    for key, what in (('safe_steps', 'safe steps'), ('missed_ticks', 'missed ticks'),
+                      ('unpaired_commands', 'unpaired commands')):
+        if h[key]:
+            problems.append(f'{h[key]} {what}')
+    offline_sat = s.get('offline_saturations')
+    if offline_sat is not None and h['controller_saturations'] > offline_sat:
+        problems.append(f'{h["controller_saturations"]} saturated commands (offline {offline_sat})')
+    if s['mode'] == 'realtime':
+        on = h['on_time_fraction']
+        if on is not None and on < MIN_ON_TIME:
+            problems.append(f'{on * 100:.2f} % of commands on time (< {MIN_ON_TIME * 100:g} %)')
+        if 'offline_tracking' in s:
+            key = 'max_tip_error' if 'max_tip_error' in s['tracking'] else 'max_joint_error'
+            ratio = s['tracking'][key] / max(s['offline_tracking'][key], 1e-12)
+            h['tracking_ratio_to_offline'] = ratio
+            if ratio > MAX_TRACKING_RATIO:
+                problems.append(f'{key.replace("_", " ")} {ratio:.2f}x offline (> {MAX_TRACKING_RATIO:g}x)')
+    h['verdict'] = 'degraded: ' + ', '.join(problems) if problems else 'ok'
+    h['degraded'] = bool(problems)
+    return h
 
 
 def _steps_per_second(plant: dict[str, Any]) -> float:
@@ -228,7 +336,7 @@ def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str) 
     pub = stats.get('trajectory_publisher', {})
     expected = {'/joint_states': plant.get('states'), '/effort_controller/commands': ctl.get('commands'),
                 '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
-                '/desired_trajectory': pub.get('setpoints')}
+                '/desired_trajectory': pub.get('setpoints'), '/feed_hold': plant.get('feed_hold_messages')}
     if mode == 'lockstep':
         expected['/clock'] = plant.get('clock')
     out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
@@ -262,9 +370,21 @@ def format_summary(s: dict[str, Any]) -> str:
         ('' if msgs['all_recorded'] else '   MISMATCH'))
     if 'offline_max_abs_diff' in s:
         d = s['offline_max_abs_diff']
-        lines.append(f"  lockstep vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} N m "
+        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} N m "
                      f"over {d['steps_compared']} steps")
     for key in ('warning', 'offline_comparison'):
         if key in s:
             lines.append(f'  {key}: {s[key]}')
+    h = s.get('health')
+    if h:
+        on = h.get('on_time_fraction')
+        lines.append(f"  health: safe steps {h['safe_steps']}, timeouts {h['timeouts']}, late commands "
+                     f"{h['late_commands']} (held steps {h['late_steps']}), unpaired {h['unpaired_commands']}, "
+                     f"rejected {h['rejected_commands']}, missed ticks {h['missed_ticks']}, saturations "
+                     f"{h['controller_saturations']}, feed holds {h['feed_holds']}"
+                     + (f", on time {on * 100:.2f} %" if on is not None and s['mode'] == 'realtime' else ''))
+        if 'tracking_ratio_to_offline' in h:
+            lines.append(f"  tracking {h['tracking_ratio_to_offline']:.2f}x the offline simulation "
+                         f"(bound {MAX_TRACKING_RATIO:g}x)")
+        lines.append(f"  verdict: {h['verdict']}")
     return '\n'.join(lines)

@@ -15,7 +15,7 @@ from robot_control.model import RobotModel
 from robot_control.validation import ConfigError
 
 __all__ = ['Setpoint', 'Trajectory', 'TimeScaling', 'cubic', 'quintic', 'JointViaPoints',
-           'CartesianViaPoints', 'PlanarTwoLinkIK', 'DampedLeastSquaresIK']
+           'CartesianViaPoints', 'PlanarTwoLinkIK', 'DampedLeastSquaresIK', 'TrajectoryClock']
 
 
 @dataclass(frozen=True)
@@ -216,3 +216,76 @@ def _solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
     if J.shape[0] == J.shape[1]:
         return np.linalg.solve(J, v)
     return np.linalg.lstsq(J, v, rcond=None)[0]
+
+
+class TrajectoryClock:
+    """Trajectory time tau(s) for state stamps s (ns): a start hold, feed holds and resumes.
+
+    While held, tau stands still (rate 0) and the setpoint is the path point with zero
+    velocity and acceleration: consistent with an arm at rest. A resume ramps the rate
+    back from 0 to 1 along the path with a smoothstep over `ramp` seconds, so the
+    reference velocity has no step (a step would be Kv qd_d of torque at once). The
+    start needs no ramp: every trajectory here starts at rest.
+    """
+
+    def __init__(self, t0_ns: int, start_delay_ns: int = 0, ramp: float = 0.5) -> None:
+        if start_delay_ns < 0 or not ramp > 0:
+            raise ValueError('start_delay_ns must be >= 0 and ramp > 0')
+        self.ramp = float(ramp)
+        # pieces: (start stamp ns, tau at start, kind) with kind 'run', 'hold' or 'ramp'
+        self.pieces: list[tuple[int, float, str]] = []
+        if start_delay_ns:
+            self.pieces.append((t0_ns, 0.0, 'hold'))
+        self.pieces.append((t0_ns + start_delay_ns, 0.0, 'run'))
+        self.t0_ns = t0_ns
+
+    @property
+    def held(self) -> bool:
+        return self.pieces[-1][2] == 'hold'
+
+    def at(self, s_ns: int) -> tuple[float, float, float]:
+        """(tau, rate dtau/ds, its derivative) at stamp s_ns."""
+        piece = self.pieces[0]
+        for p in self.pieces:
+            if p[0] <= s_ns:
+                piece = p
+            else:
+                break
+        start, tau0, kind = piece
+        if s_ns < start or kind == 'hold':
+            return tau0, 0.0, 0.0
+        dt = (s_ns - start) / 1e9
+        if kind == 'run':
+            return dt + tau0, 1.0, 0.0
+        D = self.ramp
+        if dt >= D:
+            return tau0 + D / 2 + (dt - D), 1.0, 0.0
+        u = dt / D
+        return tau0 + D * (u**3 - u**4 / 2), 3 * u**2 - 2 * u**3, (6 * u - 6 * u**2) / D
+
+    def _truncate(self, s_ns: int) -> float:
+        tau = self.at(s_ns)[0]
+        self.pieces = [p for p in self.pieces if p[0] < s_ns] or self.pieces[:1]
+        return tau
+
+    def hold(self, s_ns: int) -> None:
+        """Stand still from stamp s_ns on (a feed hold)."""
+        if self.held and self.pieces[-1][0] <= s_ns:
+            return
+        tau = self._truncate(s_ns)
+        self.pieces.append((s_ns, tau, 'hold'))
+
+    def resume(self, s_ns: int) -> None:
+        """Ramp back to full rate from stamp s_ns on."""
+        if not self.held:
+            return
+        tau = self._truncate(s_ns)
+        self.pieces.append((s_ns, tau, 'ramp'))
+
+    def sample(self, trajectory: Trajectory, s_ns: int) -> Setpoint:
+        """The setpoint for stamp s_ns: qd = q'(tau) r, qdd = q''(tau) r^2 + q'(tau) r'."""
+        tau, r, rd = self.at(s_ns)
+        sp = trajectory.sample(tau)
+        if r == 1.0 and rd == 0.0:
+            return sp  # unchanged numbers: a lockstep run stays equal to the offline one
+        return Setpoint(sp.t, sp.q, sp.qd * r, sp.qdd * r * r + sp.qd * rd)

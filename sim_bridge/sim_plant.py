@@ -5,11 +5,23 @@ applied over the step that led to this state) and takes std_msgs/Float64MultiArr
 /effort_controller/commands in model joint order, as ros2_control's effort forwarding
 controller does.
 
+Command pairing (robot_control.pairing): a command names the state it answers in its
+first layout dimension (`state_stamp_ns=<stamp>`). A command for no published state, or a
+second one for the same state, is counted as unpaired and ignored.
+
 Timing modes:
-- realtime: a 200 Hz wall timer; each tick applies the newest command if it is fresher
-  than command_timeout, else the safe action.
 - lockstep: publishes /clock, then state k, and integrates step k only once the command
   for state k has arrived (at most command_timeout of wall time, then the safe action).
+- realtime: state 0, then the command for it (the start handshake: no state is
+  integrated before its command could arrive), then a wall timer at rate_hz. Each tick
+  applies the command for the newest state; one for an older state (late) is applied
+  while it is at most `max_late_periods` old, then the safe action. A tick that comes a
+  period or more late is still integrated (the world does not stop) but not published:
+  counted as missed, never replayed back to back.
+
+Feed hold: while in the safe action the plant says so on `feed_hold`
+(diagnostic_msgs/DiagnosticArray, latched), so that the trajectory publisher pauses
+trajectory time. It leaves the safe action on the first on-time command.
 
 Start: stepping begins once `wait_for_subscribers` match /joint_states (and, in lockstep,
 `wait_for_clock_subscribers` match /clock), and with `wait_for_ready` once a message has
@@ -18,7 +30,7 @@ side of every match is there too (common.ReadyAnnouncer; the runner sets both).
 
 Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
 (effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
-it never reaches the integrator.
+it never reaches the integrator and leaves the last valid command in place.
 """
 from __future__ import annotations
 
@@ -30,13 +42,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_TOPIC,
-                                        declare, joint_state_msg, node_params, ns_stamp, percentiles, run,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC,
+                                        READY_QOS, STATE_PUB_QOS, STATE_TOPIC, command_stamp, declare,
+                                        feed_hold_msg, joint_state_msg, node_params, ns_stamp, percentiles, run,
                                         str_list, write_stats)
+from robot_control.pairing import LATE, PAIRED, CommandPairing
 from robot_control.plant import Plant
 from robot_control.simulate import period_ns
 from robot_control.validation import ConfigError
@@ -57,7 +72,11 @@ class SimPlant:
         declare(node, 'plant.rate_hz', 200.0, 'Integration and publishing rate (Hz)')
         declare(node, 'plant.substeps', 10, 'RK4 substeps per period')
         declare(node, 'plant.duration', 0.0, 'Stop after this many seconds of simulated time (0: run until stopped)')
-        declare(node, 'plant.command_timeout', 0.05, 'Seconds (wall) without a command before the safe action')
+        declare(node, 'plant.command_timeout', 0.05, 'Lockstep: seconds (wall) to wait for a command before the safe action')
+        declare(node, 'plant.max_late_periods', 1, 'Realtime: apply a command at most this many periods after its state')
+        declare(node, 'plant.command_pairing', True, 'Take only commands that name a published state (False: any '
+                'valid command answers the newest state, as a plain forward command controller)')
+        declare(node, 'plant.start_timeout', 10.0, 'Realtime: wait this long (s) for the command for state 0')
         declare(node, 'plant.safe_action', 'brake', 'brake | zero_effort | damping')
         declare(node, 'plant.damping', 10.0, 'Damping (N m s/rad) for the damping safe action')
         declare(node, 'plant.friction', True, 'Include the model friction in the plant')
@@ -86,6 +105,13 @@ class SimPlant:
         duration = float(param(params, 'plant.duration', 0.0, (int, float)))
         if self.timeout <= 0 or duration < 0 or self.damping < 0:
             raise ConfigError('plant.command_timeout must be > 0, plant.duration and plant.damping >= 0')
+        self.max_late = param(params, 'plant.max_late_periods', 1, int)
+        if isinstance(self.max_late, bool) or not 0 <= self.max_late <= 100:
+            raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {self.max_late!r}')
+        self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))
+        self.start_timeout = float(param(params, 'plant.start_timeout', 10.0, (int, float)))
+        if not (np.isfinite(self.start_timeout) and self.start_timeout > 0):
+            raise ConfigError(f'plant.start_timeout: must be > 0, got {self.start_timeout}')
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
@@ -110,6 +136,7 @@ class SimPlant:
             raise ConfigError(f'plant: {exc}') from None
         self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
+        self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
         node.create_subscription(Float64MultiArray, COMMAND_TOPIC, self.on_command, COMMAND_QOS)
         self.not_ready = set(ready_topics)
         for topic in ready_topics:
@@ -117,31 +144,54 @@ class SimPlant:
                 node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name
                 raise ConfigError(f'wait_for_ready: {exc}') from None
-        self.command: np.ndarray | None = None
-        self.command_wall = 0.0
-        self.responses = 0   # commands received, valid or not (lockstep handshake)
-        self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'safe_steps': 0, 'timeouts': 0,
-                       'clock': 0}
+        self.pairing = CommandPairing(window=max(200, 4 * (self.max_late + 1)))
+        self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
+                       'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
+                       'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
         self.step_wall: list[float] = []
+        self.sent_wall: dict[int, float] = {}   # state stamp -> monotonic time it was published
+        self.latency_us: list[float] = []       # state published -> its command received (plant's clock)
+        self.tick_late_us: list[float] = []     # realtime: how late each tick woke
+        self.late_at: list[int] = []            # realtime: the first 50 states whose command came late
         self.k = 0
         self.t_ns = 0
+        self.start_ns = 0
         self.in_safe = False
+        self.hold_since: int | None = None
+        self.rejected_for: int | None = None  # the state whose answer was invalid (lockstep: safe step now)
+        self.completed = False
         node.get_logger().info(f'{self.timing} plant, {len(self.joints)} joints, {rate:g} Hz, '
                                f'safe action {self.safe_action}')
 
     def on_command(self, msg: Float64MultiArray) -> None:
-        self.responses += 1
         data = np.asarray(msg.data, dtype=float)
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
             why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
                    else 'NaN or inf values')
-            self.node.get_logger().warning(f'effort command rejected ({why}); applying safe action '
-                                           f'{self.safe_action}', throttle_duration_sec=THROTTLE_S)
-            self.command = None
+            self.node.get_logger().warning(f'effort command rejected ({why}); the last valid command stands',
+                                           throttle_duration_sec=THROTTLE_S)
+            self.rejected_for = command_stamp(msg) if self.pairing_on else self.t_ns
             return
-        self.counts['commands'] += 1
-        self.command, self.command_wall = data, time.monotonic()
+        stamp = command_stamp(msg) if self.pairing_on else self.t_ns
+        verdict = self.pairing.receive(stamp, data)
+        if verdict == PAIRED or verdict == LATE:
+            self.counts['commands'] += 1
+            sent = self.sent_wall.get(stamp) if stamp is not None else None
+            if sent is not None and stamp != self.start_ns:  # state 0's wait is the start handshake
+                self.latency_us.append((time.monotonic() - sent) * 1e6)
+            if verdict == LATE:
+                self.counts['late_commands'] += 1
+                if len(self.late_at) < 50:
+                    self.late_at.append((stamp - self.start_ns) // self.period)
+            else:
+                self.counts['on_time_commands'] += 1
+            return
+        self.counts['unpaired_commands'] += 1
+        self.node.get_logger().warning(
+            'effort command ignored: it answers no pending state '
+            + ('(no state_stamp_ns in layout.dim[0].label)' if stamp is None else f'(state stamp {stamp})'),
+            throttle_duration_sec=THROTTLE_S)
 
     def on_ready(self, topic: str, msg: String) -> None:
         if topic in self.not_ready:
@@ -152,18 +202,37 @@ class SimPlant:
         if self.clock_pub is not None:
             self.clock_pub.publish(Clock(clock=ns_stamp(self.t_ns)))
             self.counts['clock'] += 1
+        self.pairing.published(self.t_ns, self.k)
+        self.sent_wall[self.t_ns] = time.monotonic()
+        if len(self.sent_wall) > self.pairing.window:
+            del self.sent_wall[next(iter(self.sent_wall))]
         self.state_pub.publish(joint_state_msg(self.t_ns, self.joints, self.plant.q, self.plant.qd,
                                                self.plant.applied))
         self.counts['states'] += 1
 
-    def advance(self, tau: np.ndarray | None) -> None:
+    def _set_hold(self, held: bool, why: str) -> None:
+        """Enter or leave the safe action, and say so on feed_hold (trajectory time pauses)."""
+        log = self.node.get_logger()
+        self.counts['feed_hold_messages'] += 1
+        if held:
+            self.in_safe, self.hold_since = True, self.t_ns
+            self.counts['feed_holds'] += 1
+            log.warning(f'{why}: applying safe action {self.safe_action}, feed hold from t={self.t_ns / 1e9:.3f} s')
+            self.hold_pub.publish(feed_hold_msg(True, self.t_ns, None, f'safe action {self.safe_action}: {why}',
+                                                self.node.get_fully_qualified_name()))
+        else:
+            since = self.hold_since if self.hold_since is not None else self.t_ns
+            self.in_safe, self.hold_since = False, None
+            log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s after {(self.t_ns - since) / 1e9:.3f} s held')
+            self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why, self.node.get_fully_qualified_name()))
+
+    def advance(self, tau: np.ndarray | None, why: str = 'no valid command') -> None:
         """One period with tau, or the safe action when tau is None."""
         dt = self.period / 1e9
         if tau is None:
             self.counts['safe_steps'] += 1
             if not self.in_safe:
-                self.in_safe = True
-                self.node.get_logger().warning(f'no valid command: applying safe action {self.safe_action}')
+                self._set_hold(True, why)
             if self.safe_action == 'brake':
                 self.plant.qd = np.zeros_like(self.plant.qd)
                 self.plant.applied = np.zeros_like(self.plant.q)
@@ -172,13 +241,14 @@ class SimPlant:
                 self.plant.step(effort, dt)
         else:
             if self.in_safe:
-                self.in_safe = False
-                self.node.get_logger().info('valid commands again: resuming')
+                self._set_hold(False, 'on-time command again')
             t0 = time.perf_counter()
             self.plant.step(tau, dt)
             self.step_wall.append((time.perf_counter() - t0) * 1e6)
+            if np.any(np.abs(tau) > self.plant.effort_limits):
+                self.counts['saturated_steps'] += 1
         self.k += 1
-        self.t_ns = self.k * self.period
+        self.t_ns = self.start_ns + self.k * self.period
 
     def wait_for_graph(self, executor: SingleThreadedExecutor) -> None:
         # /clock is volatile too: a recorder that matches it after the first step misses that tick
@@ -200,58 +270,89 @@ class SimPlant:
         t0 = time.monotonic()
         try:
             if self.timing == 'lockstep':
-                return self.spin_lockstep(executor)
-            return self.spin_realtime(executor)
+                code = self.spin_lockstep(executor)
+            else:
+                code = self.spin_realtime(executor)
+            self.completed = True
+            return code
         finally:
             self.stepping_wall_s = time.monotonic() - t0
 
-    def spin_lockstep(self, executor: SingleThreadedExecutor) -> int:
+    def _wait_for_answer(self, spinner: Any, timeout: float) -> bool:
+        """Spin until the newest state has its command, at most timeout s (wall)."""
+        deadline = time.monotonic() + timeout
+        while not self.pairing.answered(self.t_ns) and self.rejected_for != self.t_ns:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            spinner.spin_once(timeout_sec=min(0.1, left))
+        return self.pairing.answered(self.t_ns)
+
+    def spin_lockstep(self, spinner: Any) -> int:
         while True:
-            seen = self.responses
-            self.command = None
             self.publish_state()
-            deadline = time.monotonic() + self.timeout
-            while self.responses == seen and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=max(0.0, min(0.1, deadline - time.monotonic())))
-            if self.responses == seen:
+            answered = self._wait_for_answer(spinner, self.timeout)
+            if not answered and self.rejected_for != self.t_ns:
                 self.counts['timeouts'] += 1
                 self.node.get_logger().warning(
                     f'lockstep: no command for step {self.k} within {self.timeout:g} s (wall); '
                     f'applying safe action {self.safe_action}', throttle_duration_sec=THROTTLE_S)
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
-            self.advance(self.command)
+            # lockstep applies only the answer to this very state: a late reply to an older one never is
+            self.advance(self.pairing.select(0) if answered else None,
+                         'invalid command' if self.rejected_for == self.t_ns else 'no command within command_timeout')
 
-    def spin_realtime(self, executor: SingleThreadedExecutor) -> int:
-        clock = self.node.get_clock()
-        start = clock.now().nanoseconds
-        self.t_ns = start
+    def spin_realtime(self, spinner: Any) -> int:
+        self.start_ns = self.t_ns = self.node.get_clock().now().nanoseconds
         self.publish_state()
+        if not self._wait_for_answer(spinner, self.start_timeout):
+            self.node.get_logger().warning(f'no command for the first state within {self.start_timeout:g} s; '
+                                           'starting the clock anyway')
         period_s = self.period / 1e9
         next_tick = time.monotonic() + period_s
         while self.last_step is None or self.k < self.last_step:
             remaining = next_tick - time.monotonic()
             if remaining > 0:
-                executor.spin_once(timeout_sec=remaining)
+                spinner.spin_once(timeout_sec=remaining)
                 continue
-            next_tick += period_s
-            fresh = self.command is not None and time.monotonic() - self.command_wall <= self.timeout
-            if self.command is not None and not fresh:
-                self.counts['timeouts'] += 1
-            self.advance(self.command if fresh else None)
-            # stamp = the simulated instant of this state (start + k T), not the tick's wall time
-            self.t_ns = start + self.k * self.period
+            self.tick_late_us.append(-remaining * 1e6)
+            spinner.take_queued()  # what arrived while we were late counts for this tick
+            # every elapsed period is integrated (the world does not stop), only the newest is published
+            ticks = 1 + int(-remaining // period_s)
+            if self.last_step is not None:
+                ticks = min(ticks, self.last_step - self.k)
+            next_tick += ticks * period_s
+            self.counts['missed_ticks'] += ticks - 1
+            age0 = self.pairing.age()
+            for i in range(ticks):
+                age = None if age0 is None else age0 + i
+                usable = age is not None and age <= (0 if self.in_safe else self.max_late)
+                if usable and age:
+                    self.counts['late_steps'] += 1
+                elif not usable:
+                    self.counts['timeouts'] += 1
+                why = ('no command yet' if age is None else
+                       f'newest command {age} periods old (max_late_periods {self.max_late})')
+                self.advance(self.pairing.best[1] if usable and self.pairing.best else None, why)
             self.publish_state()
         # a last short spin so the final state's command is received (and counted)
         end = time.monotonic() + 0.05
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+            spinner.spin_once(timeout_sec=0.01)
         return 0
 
     def close(self) -> None:
         stats: dict[str, Any] = dict(self.counts)
         stats['step_us'] = percentiles(self.step_wall)
+        stats['command_latency_us'] = percentiles(self.latency_us)
+        stats['tick_lateness_us'] = percentiles(self.tick_late_us)
+        stats['late_at_states'] = self.late_at
+        stats['on_time_fraction'] = self.counts['on_time_commands'] / max(self.counts['states'], 1)
         stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
+        stats['completed'] = self.completed
+        stats['steps_planned'] = self.last_step
+        stats['max_late_periods'] = self.max_late
         write_stats(self.stats_file, stats)
 
 

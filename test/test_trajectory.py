@@ -177,3 +177,72 @@ def test_dls_ik_follows_a_cartesian_line_on_the_panda(panda_line):
 def test_dls_joint_trajectory_is_self_consistent(panda_line):
     _, _, traj = panda_line
     assert_fd_consistent(traj, [0.1, 0.3, 0.5, 0.77, 0.95], tol_qd=1e-5, tol_qdd=1e-4)
+
+
+# --- TrajectoryClock: start hold, feed hold and smooth resume ----------------------------------
+
+def _line() -> "JointViaPoints":
+    from robot_control.trajectory import JointViaPoints
+    return JointViaPoints([[0.0, 0.0], [1.0, -2.0]], [2.0])
+
+
+def test_clock_without_holds_is_the_stamp_offset_exactly() -> None:
+    from robot_control.simulate import step_time
+    from robot_control.trajectory import TrajectoryClock
+    clock = TrajectoryClock(7_000_000_000)
+    traj = _line()
+    for k in range(0, 400, 37):
+        sp = clock.sample(traj, 7_000_000_000 + k * 5_000_000)
+        ref = traj.sample(step_time(k, 5_000_000))
+        assert sp.t == ref.t
+        np.testing.assert_array_equal(sp.qdd, ref.qdd)  # bit for bit: lockstep stays equal to offline
+
+
+def test_start_delay_holds_the_start_at_rest() -> None:
+    from robot_control.trajectory import TrajectoryClock
+    clock = TrajectoryClock(0, start_delay_ns=1_000_000_000)
+    traj = _line()
+    for s in (0, 500_000_000, 999_999_999):
+        sp = clock.sample(traj, s)
+        np.testing.assert_array_equal(sp.q, [0.0, 0.0])
+        assert not np.any(sp.qd) and not np.any(sp.qdd), 'a held setpoint carries velocity or acceleration'
+    assert clock.at(1_500_000_000)[0] == pytest.approx(0.5)
+
+
+def test_feed_hold_stands_still_and_resumes_smoothly_from_where_it_stopped() -> None:
+    from robot_control.trajectory import TrajectoryClock
+    clock = TrajectoryClock(0, ramp=0.5)
+    traj = _line()
+    clock.hold(800_000_000)
+    tau_h = clock.at(800_000_000)[0]
+    assert tau_h == pytest.approx(0.8)
+    held = clock.sample(traj, 1_500_000_000)
+    np.testing.assert_allclose(held.q, traj.sample(0.8).q)
+    assert not np.any(held.qd) and not np.any(held.qdd)
+    clock.resume(2_000_000_000)
+    # continuous in tau and in rate; rate reaches 1 at the end of the ramp
+    ts = np.arange(1_990_000_000, 2_600_000_000, 1_000_000)
+    taus = np.array([clock.at(int(s))[0] for s in ts])
+    rates = np.array([clock.at(int(s))[1] for s in ts])
+    assert np.all(np.diff(taus) >= 0) and np.max(np.abs(np.diff(taus))) < 1.01e-3
+    assert np.max(np.abs(np.diff(rates))) < 0.01, 'the rate jumps: the reference velocity would step'
+    assert clock.at(2_500_000_000)[1] == 1.0
+    assert clock.at(2_500_000_000)[0] == pytest.approx(0.8 + 0.25)
+    # qd along the ramp = q'(tau) * rate: starts at zero, no step
+    assert np.all(clock.sample(traj, 2_000_000_000).qd == 0.0)
+    mid = clock.sample(traj, 2_250_000_000)
+    tau, r, rd = clock.at(2_250_000_000)
+    ref = traj.sample(tau)
+    np.testing.assert_allclose(mid.qd, ref.qd * r)
+    np.testing.assert_allclose(mid.qdd, ref.qdd * r * r + ref.qd * rd)
+
+
+def test_a_hold_before_earlier_pieces_truncates_them() -> None:
+    from robot_control.trajectory import TrajectoryClock
+    clock = TrajectoryClock(0)
+    clock.hold(1_000_000_000)
+    clock.resume(2_000_000_000)
+    clock.hold(1_500_000_000)   # a late-reported hold inside an earlier hold: still held at tau 1.0
+    assert clock.held and clock.at(3_000_000_000)[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError):
+        TrajectoryClock(0, ramp=0.0)

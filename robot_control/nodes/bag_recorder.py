@@ -26,8 +26,8 @@ from rclpy.qos import QoSProfile
 
 from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC,
-                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ReadyAnnouncer, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, SETPOINT_QOS,
+                                        SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ReadyAnnouncer, declare,
                                         ignore_sigint_during, node_params, run, write_stats)
 from robot_control.validation import ConfigError
 
@@ -38,6 +38,7 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     SETPOINT_TOPIC: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_QOS),
     TRACKING_ERROR_TOPIC: ('sensor_msgs/msg/JointState', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
+    '/feed_hold': ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
 }
 
 

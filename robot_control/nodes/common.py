@@ -12,6 +12,7 @@ QoS, on purpose:
 """
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -28,7 +29,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_control.analysis import percentile_summary
@@ -41,6 +44,8 @@ STATE_TOPIC = '/joint_states'
 COMMAND_TOPIC = '/effort_controller/commands'
 SETPOINT_TOPIC = '/desired_trajectory'
 TRACKING_ERROR_TOPIC = '/computed_torque_controller/tracking_error'
+#: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
+FEED_HOLD_TOPIC = 'feed_hold'
 
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
@@ -53,6 +58,9 @@ STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPT
 COMMAND_PUB_QOS = STATE_PUB_QOS
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+#: Feed hold changes: few, and each one matters (a trajectory publisher that starts later gets them too).
+FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -142,6 +150,59 @@ def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int,
     return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
 
 
+#: The command's first layout dimension names the state it answers (command pairing). The data stay
+#: the joint efforts in joint order, so ros2_control's forward command controller takes them as they are.
+COMMAND_STAMP_PREFIX = 'state_stamp_ns='
+
+
+def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:
+    """An effort command that says which state (stamp, ns) it was computed for."""
+    n = len(tau)
+    msg = Float64MultiArray(data=tau.tolist())
+    msg.layout.dim = [MultiArrayDimension(label=f'{COMMAND_STAMP_PREFIX}{int(state_ns)}', size=n, stride=n)]
+    return msg
+
+
+def command_stamp(msg: Float64MultiArray) -> int | None:
+    """The stamp of the state a command answers, or None when it names none."""
+    dims = msg.layout.dim
+    if not dims or not dims[0].label.startswith(COMMAND_STAMP_PREFIX):
+        return None
+    text = dims[0].label[len(COMMAND_STAMP_PREFIX):]
+    return int(text) if text.isdigit() and len(text) <= 20 else None
+
+
+def feed_hold_msg(held: bool, since_ns: int, until_ns: int | None, why: str, source: str) -> DiagnosticArray:
+    """A feed hold change as diagnostics: held since one state stamp, released at another."""
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_stamp(until_ns if until_ns is not None else since_ns)
+    st = DiagnosticStatus(level=DiagnosticStatus.WARN if held else DiagnosticStatus.OK, name='feed_hold',
+                          message=why, hardware_id=source)
+    st.values = [KeyValue(key='held', value='true' if held else 'false'),
+                 KeyValue(key='since_ns', value=str(int(since_ns))),
+                 KeyValue(key='until_ns', value='' if until_ns is None else str(int(until_ns)))]
+    msg.status = [st]
+    return msg
+
+
+def parse_feed_hold(msg: DiagnosticArray) -> tuple[bool, int, int | None]:
+    """(held, since_ns, until_ns) of a feed hold message, or InputError."""
+    for st in msg.status:
+        if st.name != 'feed_hold':
+            continue
+        kv = {v.key: v.value for v in st.values}
+        try:
+            held = {'true': True, 'false': False}[kv.get('held', '')]
+            since = int(kv['since_ns'])
+            until = int(kv['until_ns']) if kv.get('until_ns') else None
+        except (KeyError, ValueError):
+            raise InputError('feed_hold status without held/since_ns/until_ns') from None
+        if since < 0 or (until is not None and until < since):
+            raise InputError(f'feed_hold stamps out of order: since {since}, until {until}')
+        return held, since, until
+    raise InputError('no feed_hold status in the message')
+
+
 def node_params(node: Node) -> dict[str, Any]:
     """All of a node's parameters as the nested mapping the core's config builders take."""
     flat = {name: p.value for name, p in node.get_parameters_by_prefix('').items() if name != 'use_sim_time'}
@@ -180,6 +241,34 @@ def percentiles(samples: Sequence[float]) -> dict[str, float]:
     if not samples:
         return {}
     return dict(percentile_summary(samples), n=len(samples))
+
+
+def realtime_scheduling(node: Node) -> None:
+    """SCHED_FIFO at `realtime_priority` (0: off), memory locked, optional CPU affinity; one log line.
+
+    Not permitted (no CAP_SYS_NICE or rtprio limit) is a warning and the node runs on at
+    normal priority. Nothing here may busy-wait: every loop of ours blocks in rcl's wait.
+    """
+    from robot_control.nodes.realtime import apply_realtime, validate
+    declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority 1-99 for every thread (0: normal scheduling)')
+    declare(node, 'realtime_cpus', '', 'Pin the process to these CPUs (e.g. "1" or "0,1"; empty: any)')
+    declare(node, 'realtime_lock_memory', True, 'With realtime_priority: lock memory (mlockall)')
+    prio = node.get_parameter('realtime_priority').value
+    raw = node.get_parameter('realtime_cpus').value
+    try:  # "1", "0,1", 1 or [0, 1]
+        if isinstance(raw, int) and not isinstance(raw, bool):
+            cpus = [raw]
+        elif isinstance(raw, (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
+            cpus = list(raw)
+        else:
+            cpus = [int(c) for c in str_list(raw, 'realtime_cpus')]
+        validate(prio, cpus)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f'realtime_priority/realtime_cpus: {exc}') from None
+    result = apply_realtime(prio, cpus, bool(node.get_parameter('realtime_lock_memory').value))
+    if result.message:
+        log = node.get_logger()
+        (log.info if result.applied or not prio else log.warning)(result.message)
 
 
 def make_node(name: str) -> Node:
@@ -235,11 +324,14 @@ class Spinner:
 
     def take_queued(self) -> int:
         """Take every queued message now (also after shutdown: what had arrived is kept)."""
+        return sum(self.take_all(sub) for sub in self.subs)
+
+    def take_all(self, sub: Any) -> int:
+        """Take every queued message of one subscription now; returns how many."""
         n = 0
-        for sub in self.subs:
-            while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                self._deliver(sub, taken)
-                n += 1
+        while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+            self._deliver(sub, taken)
+            n += 1
         return n
 
     def _wait(self, timeout_sec: float) -> list[int]:
@@ -304,6 +396,7 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
         return 2
     try:
         adapter = factory(node)
+        realtime_scheduling(node)  # after the adapter: every DDS thread exists by now
     except (ConfigError, ModelError) as exc:
         node.get_logger().fatal(f'invalid parameter: {exc}')
         node.destroy_node()
@@ -312,6 +405,11 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = Spinner(node, executor)
+    # A full collection walks every object of rclpy, numpy and Pinocchio: 18 ms measured, more
+    # than three 200 Hz periods. Freezing what start-up made leaves the loop's collections
+    # only the loop's own objects (about 1 us measured).
+    gc.collect()
+    gc.freeze()
     stage[0] = 'shut-down'  # a KeyboardInterrupt can only come once rclpy's handler is gone
     code = 0
     profile_dir = os.environ.get('ROBOT_CONTROL_PROFILE', '')

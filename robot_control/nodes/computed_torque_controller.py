@@ -1,7 +1,8 @@
 """computed_torque_controller: one effort command for each JointState, by a core control law.
 
 Subscribes /joint_states and /desired_trajectory; publishes std_msgs/Float64MultiArray on
-/effort_controller/commands (ros2_control's effort forwarding controller) and its tracking
+/effort_controller/commands (ros2_control's effort forwarding controller; its first layout
+dimension names the state it answers, `state_stamp_ns=<stamp>`) and its tracking
 error as sensor_msgs/JointState on ~/tracking_error (position = e, velocity = e',
 effort = the command), stamped with the state's stamp.
 
@@ -23,8 +24,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param
 from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_PUB_QOS, STATE_TOPIC, InputError, ReadyAnnouncer, declare,
-                                        joint_state_arrays, joint_state_msg, node_params, percentiles, run,
+                                        STATE_PUB_QOS, STATE_TOPIC, InputError, ReadyAnnouncer, command_msg,
+                                        declare, joint_state_arrays, joint_state_msg, node_params, percentiles, run,
                                         setpoint_from_msg, write_stats)
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
@@ -56,6 +57,8 @@ class ComputedTorqueController:
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         subs = [node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS),
                 node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)]
+        self.setpoint_sub = subs[1]
+        self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
@@ -103,6 +106,10 @@ class ComputedTorqueController:
 
     # -- states ------------------------------------------------------------------------
     def on_state(self, msg: JointState) -> None:
+        if self.spinner is not None:
+            # every setpoint that has arrived counts for this state (after a stall or a feed hold
+            # the replacements are queued behind the states)
+            self.spinner.take_all(self.setpoint_sub)
         try:
             q, qd = joint_state_arrays(msg, self.joints)
         except InputError as exc:
@@ -131,7 +138,7 @@ class ComputedTorqueController:
         t0 = time.perf_counter()
         tau = self.law.update(sp.t, q, qd, sp)
         self.compute_us.append((time.perf_counter() - t0) * 1e6)
-        self.cmd_pub.publish(Float64MultiArray(data=tau.tolist()))
+        self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
         self._prune(ns)
@@ -141,6 +148,8 @@ class ComputedTorqueController:
                 and self.err_pub.get_subscription_count() >= self.wait_for_err)
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
+        if hasattr(executor, 'take_all'):
+            self.spinner = executor
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()

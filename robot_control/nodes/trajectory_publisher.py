@@ -1,7 +1,15 @@
 """trajectory_publisher: streams the desired trajectory as one-point JointTrajectory messages.
 
 Trajectory time 0 is the stamp of the first /joint_states message it sees, so the same node
-serves lockstep (sim time from 0) and realtime runs. Setpoints are on the control grid
+serves lockstep (sim time from 0) and realtime runs (the plant waits for the command for its
+first state, so that is state 0). During `start_delay` the start point is held with zero
+velocity and acceleration, a setpoint an arm at rest can meet.
+
+Feed hold: when the plant reports on `feed_hold` that it is in its safe action, trajectory
+time stands still from that state on (the held setpoints are re-sent over the stream's
+horizon); when it is released, trajectory time ramps back to full rate (`resume_ramp` s,
+starting `resume_delay` s after the newest state, so the re-sent setpoints are in place
+before they are needed): the arm resumes from where it stopped, not where it would be. Setpoints are on the control grid
 t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
 controller never waits on it. With the feed-forward law, `effort` carries the model torque
 along the desired trajectory, computed here, off the feedback loop.
@@ -19,15 +27,17 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
-from robot_control.nodes.common import (SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, ReadyAnnouncer, declare,
-                                        node_params, run, setpoint_msg, stamp_ns, write_stats)
-from robot_control.simulate import period_ns, step_time
-from robot_control.trajectory import Setpoint
+from robot_control.nodes.common import (FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
+                                        STATE_TOPIC, InputError, ReadyAnnouncer, declare, node_params,
+                                        parse_feed_hold, run, setpoint_msg, stamp_ns, write_stats)
+from robot_control.simulate import period_ns
+from robot_control.trajectory import Setpoint, TrajectoryClock
 from robot_control.validation import ConfigError
 
 
@@ -44,6 +54,8 @@ class TrajectoryPublisher:
         declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
         declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
         declare(node, 'poll_period', 0.01, 'Once streaming, top up this often (s, wall time); 0: on every state')
+        declare(node, 'resume_ramp', 0.5, 'After a feed hold, ramp trajectory time back to full rate over this (s)')
+        declare(node, 'resume_delay', 0.05, 'After a feed hold, start the ramp this long (s) after the newest state')
         declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
         declare(node, 'announce_ready', False, 'Publish ~/ready once the states have a matched publisher')
         params = node_params(node)
@@ -70,6 +82,13 @@ class TrajectoryPublisher:
         if not delay >= 0:
             raise ConfigError(f'start_delay: must be >= 0, got {delay}')
         self.delay_steps = int(round(delay * 1e9 / self.period))
+        self.ramp = float(param(params, 'resume_ramp', 0.5, (int, float)))
+        self.resume_delay = float(param(params, 'resume_delay', 0.05, (int, float)))
+        if not (np.isfinite(self.ramp) and self.ramp > 0):
+            raise ConfigError(f'resume_ramp: must be > 0, got {self.ramp}')
+        if not (np.isfinite(self.resume_delay) and 2 * self.poll_period <= self.resume_delay < self.lookahead):
+            raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) and '
+                              f'less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
         law = build_law(params, estimate_model(params, model))
         want_effort = bool(param(params, 'publish_effort', False, bool)) or isinstance(law, FeedForward)
         self.model_torque = None
@@ -81,14 +100,18 @@ class TrajectoryPublisher:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
         sub = node.create_subscription(JointState, STATE_TOPIC, self.on_state, NEWEST_STATE_QOS)
+        node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)))
         self.t0: int | None = None
+        self.clock: TrajectoryClock | None = None
         self.newest = 0
         self.next_k = 0
         self.published = 0
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0}
 
     def setpoint(self, k: int) -> Setpoint:
-        sp = self.trajectory.sample(step_time(max(k - self.delay_steps, 0), self.period))
+        assert self.t0 is not None and self.clock is not None
+        sp = self.clock.sample(self.trajectory, self.t0 + k * self.period)
         if self.model_torque is not None:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
@@ -97,9 +120,43 @@ class TrajectoryPublisher:
         ns = stamp_ns(msg.header.stamp)
         if self.t0 is None:
             self.t0 = ns
+            self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
             self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
         self.newest = max(self.newest, ns)
+
+    def on_feed_hold(self, msg: DiagnosticArray) -> None:
+        try:
+            held, since, until = parse_feed_hold(msg)
+        except InputError as exc:
+            self.counts['rejected_feed_holds'] += 1
+            self.node.get_logger().warning(f'feed_hold message ignored: {exc}', throttle_duration_sec=1.0)
+            return
+        if self.clock is None or self.t0 is None or since < self.t0:
+            return  # not streaming yet, or about an earlier run
+        log = self.node.get_logger()
+        if not self.clock.held or held:
+            if not self.clock.held:
+                self.counts['feed_holds'] += 1
+                log.warning(f'feed hold from t={since / 1e9:.3f} s: trajectory time stands still')
+            self.clock.hold(since)
+            self.resend(since)
+        if not held:
+            start = max(until or since, self.newest) + int(self.resume_delay * 1e9)
+            self.counts['resumes'] += 1
+            self.clock.resume(start)
+            log.info(f'feed hold released at t={(until or since) / 1e9:.3f} s: trajectory resumes at '
+                     f't={start / 1e9:.3f} s over a {self.ramp:g} s ramp')
+            self.resend(start)
+
+    def resend(self, from_ns: int) -> None:
+        """Publish again every setpoint already sent for a stamp >= from_ns (the controller keeps the newest)."""
+        assert self.t0 is not None
+        k = max(0, -(-(from_ns - self.t0) // self.period))
+        for k in range(k, self.next_k):
+            self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
+            self.published += 1
+            self.counts['resent'] += 1
 
     def top_up(self) -> None:
         if self.t0 is None:
@@ -122,7 +179,7 @@ class TrajectoryPublisher:
             self.top_up()
 
     def close(self) -> None:
-        write_stats(self.stats_file, {'setpoints': self.published})
+        write_stats(self.stats_file, dict(self.counts, setpoints=self.published))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -27,8 +27,8 @@ from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY
                       REPO, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
 from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS, SETPOINT_TOPIC,
-                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ns_stamp, setpoint_msg,
-                                        stamp_ns)
+                                        STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, command_msg, ns_stamp,
+                                        setpoint_msg, stamp_ns)
 from robot_control.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
@@ -274,7 +274,7 @@ def test_plant_rejects_bad_commands_and_brakes(launch: Launcher, ros: TestNode, 
         if k == 0:  # never lose the first answer to a late match
             wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
         data = [1e300, -1e300] if k == huge else bad.get(k, [0.0, 0.0])  # zero effort: the arm falls
-        cmd_pub.publish(Float64MultiArray(data=data))
+        cmd_pub.publish(command_msg(stamp_ns(msg.header.stamp), np.array(data)))  # names the state it answers
 
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
     stats = tmp_path / 'plant.json'
@@ -315,13 +315,13 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     stats = tmp_path / 'plant.json'
     # the plant starts once the test node, the trajectory publisher and the controller listen
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.0, timeout, stats, wait_for=3))
-    launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast')
+    traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast')
     ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1')
     errs.wait_count(40, START_TIMEOUT, 'tracking errors from the first controller')
     states.wait(lambda m: any(not braked(x) for x in m), REPLY_TIMEOUT, 'a moving state')
 
     # both lines also come at start-up (no command yet): count the new ones
-    safe_line, resume_line = 'no valid command: applying safe action brake', 'valid commands again: resuming'
+    safe_line, resume_line = 'applying safe action brake, feed hold from', 'on-time command again: resuming at'
     n_safe = len(plant.lines(safe_line))
     t_kill = time.monotonic()
     ctl.proc.kill()   # SIGKILL
@@ -360,7 +360,11 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
               'the tracking error to settle below 1e-3 rad')
     moved = [x for x in states.msgs if stamp_ns(x.header.stamp) > s_new]
     assert any(list(x.position) != list(first.position) for x in moved)
-    assert e_first > 1e-3, 'the arm was not off the trajectory after braking: nothing was tested'
+    # the feed hold: trajectory time stood still while the arm was braked, so the new controller
+    # finds the arm near its setpoint instead of far behind a trajectory that ran on
+    traj.wait_log('trajectory time stands still', REPLY_TIMEOUT)
+    traj.wait_log('trajectory resumes', REPLY_TIMEOUT)
+    assert e_first < 2e-2, f'the arm was {e_first:.3g} rad off the trajectory after the hold: no feed hold'
     assert plant.stop(signal.SIGINT) == 0, plant.tail()
     s = json.loads(stats.read_text())
     assert s['safe_steps'] >= 40 and s['timeouts'] >= 40

@@ -1,0 +1,306 @@
+"""Realtime dependability against the real nodes over DDS (loopback, private domain).
+
+Command pairing, late commands, a stalled plant, the feed hold after a stopped controller,
+real-time scheduling (and its fallback), and the runner's verdict on a degraded run.
+The test process's own node plays the controller where a test needs to decide exactly
+what each command is.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
+                      wait_until)
+from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS,
+                                        STATE_TOPIC, TRACKING_ERROR_TOPIC, command_msg, parse_feed_hold, stamp_ns)
+
+PERIOD_NS = 5_000_000
+REPLY_TIMEOUT = 10.0
+
+
+def plant_args(timing: str, duration: float, stats: Path, *extra: str, wait_for: int = 1) -> list[str]:
+    out: list[str] = []
+    for p in (f'plant.timing:={timing}', f'plant.duration:={duration}', f'wait_for_subscribers:={wait_for}',
+              f'stats_file:={stats}', 'case:=fast', *extra):
+        out += ['-p', p]
+    return out
+
+
+def stats_of(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+# ---------------------------------------------------------------------------------------------
+# command pairing
+# ---------------------------------------------------------------------------------------------
+
+def test_lockstep_ignores_injected_commands_and_applies_only_the_answer(launch: Launcher, ros: TestNode,
+                                                                        tmp_path: Path) -> None:
+    """Each state is answered with a distinct effort; a second publisher injects strays (no stamp,
+    a stamp of no state, a repeat for an answered state). Every step must use its own answer."""
+    answer = lambda k: [float(k), -float(k)]  # noqa: E731 - small, distinct, within limits
+    cmd_pub = ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    stray = ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    injected = []
+
+    def respond(msg: JointState) -> None:
+        ns = stamp_ns(msg.header.stamp)
+        k = ns // PERIOD_NS
+        if k == 0:
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1 and stray.get_subscription_count() >= 1,
+                       START_TIMEOUT, 'the plant command match')
+        if k in (5, 6, 7, 8, 9):  # strays first, then the real answer
+            strays = [Float64MultiArray(data=[777.0, 777.0]),
+                      command_msg(ns + 1, np.array([777.0, 777.0])),
+                      command_msg(ns - PERIOD_NS, np.array([777.0, 777.0]))]
+            for m in strays:
+                stray.publish(m)
+            injected.extend(strays)
+        cmd_pub.publish(command_msg(ns, np.array(answer(k))))
+
+    states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
+    stats = tmp_path / 'plant.json'
+    plant = launch.start('sim_plant', PLANT, *plant_args('lockstep', 0.1, stats, 'plant.command_timeout:=5.0'))
+    assert plant.wait(START_TIMEOUT + 30) == 0, plant.tail()
+    msgs = states.wait_count(21, REPLY_TIMEOUT, 'states')
+    # JointState.effort of state k+1 is the effort applied over step k: the answer to state k
+    for k in range(20):
+        np.testing.assert_array_equal(msgs[k + 1].effort, answer(k), err_msg=f'step {k}')
+    s = stats_of(stats)
+    assert len(injected) == 15
+    wait_until(lambda: True, 0.1, '')
+    assert s['unpaired_commands'] == 15, s
+    assert (s['commands'], s['timeouts'], s['safe_steps']) == (21, 0, 0), s
+    assert plant.lines('effort command ignored: it answers no pending state'), plant.tail()
+
+
+def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch: Launcher, ros: TestNode,
+                                                                          tmp_path: Path) -> None:
+    """The test node answers every state at once, but skips states 100-104 and answers state 110
+    with the stamp of state 108. The plant applies the last answer for max_late_periods (1), then
+    brakes (feed hold), and resumes on the first on-time answer."""
+    cmd_pub = ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    first_ns: list[int] = []
+
+    def respond(msg: JointState) -> None:
+        ns = stamp_ns(msg.header.stamp)
+        if not first_ns:
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
+            first_ns.append(ns)
+        k = (ns - first_ns[0]) // PERIOD_NS
+        if 100 <= k <= 104:
+            return
+        if k == 110:
+            cmd_pub.publish(command_msg(ns - 2 * PERIOD_NS, np.zeros(2)))  # late: state 108 (answered already)
+        cmd_pub.publish(command_msg(ns, np.array([150.0, 40.0])))
+
+    states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
+    holds = ros.collect(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
+    stats = tmp_path / 'plant.json'
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 1.0, stats, 'plant.max_late_periods:=1'))
+    assert plant.wait(START_TIMEOUT + 30) == 0, plant.tail()
+    s = stats_of(stats)
+    assert s['completed'] and s['states'] == 201, s
+    # five unanswered states: one held period, then the safe action until an on-time answer
+    assert s['late_steps'] >= 1 and s['safe_steps'] >= 4, s
+    assert s['feed_holds'] >= 1 and s['feed_hold_messages'] == 2 * s['feed_holds'], s
+    assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
+    msgs = states.msgs
+    by_k = {(stamp_ns(m.header.stamp) - first_ns[0]) // PERIOD_NS: m for m in msgs}
+    assert all(v == 0.0 for v in by_k[104].velocity) or all(v == 0.0 for v in by_k[105].velocity), \
+        'the plant did not brake while commands were missing'
+    held, since, until = parse_feed_hold(holds.wait_count(2, REPLY_TIMEOUT, 'feed hold messages')[1])
+    assert not held and until > since
+    assert plant.lines('applying safe action brake') and plant.lines('resuming at'), plant.tail()
+
+
+# ---------------------------------------------------------------------------------------------
+# a stalled plant skips what it missed
+# ---------------------------------------------------------------------------------------------
+
+def test_stalled_plant_skips_missed_ticks_instead_of_replaying_them(launch: Launcher, ros: TestNode,
+                                                                    tmp_path: Path) -> None:
+    cmd_pub = ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    ready = []
+
+    def respond(msg: JointState) -> None:
+        if not ready:
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
+            ready.append(1)
+        cmd_pub.publish(command_msg(stamp_ns(msg.header.stamp), np.zeros(2)))
+
+    states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
+    stats = tmp_path / 'plant.json'
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 4.0, stats))
+    states.wait_count(60, START_TIMEOUT, 'states before the stall')
+    os.kill(plant.pid, signal.SIGSTOP)
+    time.sleep(1.0)
+    n0 = len(states)
+    t_cont = time.monotonic()
+    os.kill(plant.pid, signal.SIGCONT)
+    states.wait_count(n0 + 1, REPLY_TIMEOUT, 'a state after the stall')
+    time.sleep(0.2)
+    with states.cond:
+        after = [m for t, m in states.items if t_cont <= t <= t_cont + 0.2]
+    # 200 ms at 200 Hz is 40 states; a replay of the missed second would be 200 more
+    assert len(after) <= 80, f'{len(after)} states in the 200 ms after the stall: missed ticks replayed'
+    stamps = [stamp_ns(m.header.stamp) for m in states.msgs]
+    gap = max(np.diff(stamps))
+    assert gap >= 150 * PERIOD_NS, f'largest stamp gap {gap / 1e6:.1f} ms: the stall does not show in the stamps'
+    assert plant.wait(REPLY_TIMEOUT) == 0, plant.tail()
+    s = stats_of(stats)
+    assert s['missed_ticks'] >= 150, s
+    assert s['states'] + s['missed_ticks'] == 801, s   # every tick of 4 s was integrated once
+    assert s['feed_holds'] >= 1, s                      # more than max_late_periods without a command
+
+
+# ---------------------------------------------------------------------------------------------
+# feed hold: a stopped controller, then resume without a torque spike
+# ---------------------------------------------------------------------------------------------
+
+def test_feed_hold_after_a_stopped_controller_resumes_without_a_spike(launch: Launcher, ros: TestNode,
+                                                                      tmp_path: Path) -> None:
+    errs = ros.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
+    holds = ros.collect(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
+    stats = tmp_path / 'plant.json'
+    ready = ['-p', 'wait_for_ready:=[/computed_torque_controller/ready,/trajectory_publisher/ready]']
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 4.5, stats, wait_for=2), *ready)
+    traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', '-p', 'announce_ready:=true',
+                        '-p', f'stats_file:={tmp_path / "traj.json"}')
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
+                       '-p', 'wait_for_tracking_subscribers:=1', '-p', 'announce_ready:=true',
+                       '-p', 'controller.model_error.mass:=0.1', '-p', 'controller.model_error.com:=0.05',
+                       '-p', f'stats_file:={tmp_path / "ctl.json"}')
+    errs.wait_count(100, START_TIMEOUT, 'tracking errors: 0.5 s into the motion')  # near peak speed
+    os.kill(ctl.pid, signal.SIGSTOP)
+    time.sleep(1.0)
+    n_stop = len(errs)
+    os.kill(ctl.pid, signal.SIGCONT)
+    assert plant.wait(START_TIMEOUT) == 0, plant.tail()
+    ctl.stop()
+    traj.stop()
+    tau = np.array([m.effort for m in errs.msgs])
+    before, after = tau[:n_stop], tau[n_stop:]
+    assert len(after) > 300, 'the run did not go on after the resume'
+    nominal = np.max(np.abs(before), axis=0)
+    peak_after = np.max(np.abs(after), axis=0)
+    assert np.all(peak_after <= 1.1 * np.maximum(nominal, 1.0)), (peak_after, nominal)
+    assert np.all(np.abs(tau) < 1000.0), 'a command saturated'
+    s = stats_of(stats)
+    assert s['feed_holds'] == 1 and s['safe_steps'] >= 150, s
+    t = stats_of(tmp_path / 'traj.json')
+    assert t['feed_holds'] == 1 and t['resumes'] == 1 and t['resent'] > 0, t
+    assert traj.lines('trajectory time stands still') and traj.lines('trajectory resumes'), traj.tail()
+    # after the resume the motion finishes: the last tracking errors are small again
+    assert np.max(np.abs([m.position for m in errs.msgs[-50:]])) < 1e-2
+    assert len(holds.msgs) == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# real-time scheduling: applied, never spinning, and a clean fallback
+# ---------------------------------------------------------------------------------------------
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def test_real_time_controller_sleeps_while_idle(launch: Launcher) -> None:
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'realtime_priority:=50')
+    line = ctl.wait_log('real-time', START_TIMEOUT)[0]
+    if 'not permitted' in line:
+        pytest.skip(f'real-time scheduling not permitted here: {line}')
+    assert 'SCHED_FIFO priority 50' in line, line
+    assert os.sched_getscheduler(ctl.pid) == os.SCHED_FIFO
+    c0 = _cpu_seconds(ctl.pid)
+    time.sleep(2.0)
+    used = _cpu_seconds(ctl.pid) - c0
+    assert used < 0.3, f'an idle real-time node used {used:.2f} s of CPU in 2 s: it spins'
+    assert ctl.running()
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not Path('/usr/bin/setpriv').exists(), reason='needs root and setpriv')
+def test_real_time_not_permitted_is_one_warning_and_the_node_runs(tmp_path: Path) -> None:
+    log = tmp_path / 'ctl.log'
+    cmd = ['setpriv', '--inh-caps=-sys_nice', '--bounding-set=-sys_nice', sys.executable, '-m', CONTROLLER,
+           '--ros-args', '--params-file', str(CONFIG), '-p', 'realtime_priority:=50']
+    with open(log, 'wb') as out:
+        proc = subprocess.Popen(cmd, env=CHILD_ENV, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, preexec_fn=lambda: __import__('resource').setrlimit(
+                                    __import__('resource').RLIMIT_RTPRIO, (0, 0)))
+    try:
+        wait_until(lambda: 'real-time' in log.read_text(), START_TIMEOUT, 'the real-time line')
+        time.sleep(0.5)
+        text = log.read_text()
+        lines = [ln for ln in text.splitlines() if 'real-time' in ln]
+        assert len(lines) == 1 and 'WARN' in lines[0] and 'not permitted' in lines[0], text
+        assert proc.poll() is None, text
+        assert os.sched_getscheduler(proc.pid) == os.SCHED_OTHER
+        assert 'Traceback' not in text
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(15)
+    assert proc.returncode in (0, -2, 130)
+
+
+def test_invalid_realtime_priority_exits_2_naming_it(launch: Launcher) -> None:
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'realtime_priority:=120')
+    assert ctl.wait(START_TIMEOUT) == 2
+    assert ctl.lines('realtime_priority'), ctl.tail()
+
+
+# ---------------------------------------------------------------------------------------------
+# the runner's verdict
+# ---------------------------------------------------------------------------------------------
+
+def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=timeout, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+
+
+def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_path: Path) -> None:
+    """A lockstep command timeout of 0.1 ms: no Python controller answers that fast, so steps
+    are taken in the safe action. The summary says so, and the exit code says it too."""
+    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.0001',
+            '--no-compare']
+    r = _cli(*args, '--bag', str(tmp_path / 'bag1'))
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and 'degraded' in err[0] and '--allow-degraded' in err[0], r.stderr
+    r2 = _cli(*args, '--bag', str(tmp_path / 'bag2'), '--allow-degraded')
+    assert r2.returncode == 0, r2.stdout + r2.stderr
+    assert 'verdict: degraded' in r2.stdout
+
+
+def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'slow',
+                             '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+    try:
+        wait_until(lambda: (bag / 'metadata.yaml').exists() or any(bag.glob('*.mcap')), 60, 'the bag to start')
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out + err
+    assert 'interrupted after' in err and 'finalised with' in err, err
+    assert 'verdict' not in out, 'an interrupted run printed a normal summary'
+    from robot_control.bag import BagReader
+    with BagReader(bag) as reader:
+        assert sum(1 for _ in reader.messages()) > 100
