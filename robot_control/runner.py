@@ -336,7 +336,9 @@ def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str) 
     pub = stats.get('trajectory_publisher', {})
     expected = {'/joint_states': plant.get('states'), '/effort_controller/commands': ctl.get('commands'),
                 '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
-                '/desired_trajectory': pub.get('setpoints'), '/feed_hold': plant.get('feed_hold_messages')}
+                '/desired_trajectory': pub.get('setpoints')}
+    if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
+        expected['/feed_hold'] = plant['feed_hold_messages']
     if mode == 'lockstep':
         expected['/clock'] = plant.get('clock')
     out: dict[str, Any] = {'topics': {}, 'all_recorded': True}

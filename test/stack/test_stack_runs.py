@@ -19,6 +19,7 @@ import pytest
 import yaml
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -35,7 +36,7 @@ PERIOD_NS = 5_000_000
 STEPS = 401               # 2 s at 200 Hz, states 0..400
 RUN_TIMEOUT = 240.0
 TYPES = {STATE_TOPIC: JointState, COMMAND_TOPIC: Float64MultiArray, TRACKING_ERROR_TOPIC: JointState,
-         SETPOINT_TOPIC: JointTrajectory, '/clock': Clock}
+         SETPOINT_TOPIC: JointTrajectory, '/clock': Clock, '/feed_hold': DiagnosticArray}
 
 
 def options(bag: Path, mode: str) -> RunOptions:
@@ -256,6 +257,11 @@ def test_realtime_run_tracks_within_band_of_offline(realtime_run, offline) -> No
     assert got < 5e-3, why
     if delay == 0.0:
         assert ref_max == pytest.approx(float(np.max(np.abs(offline.q_d - offline.q))), abs=1e-12)
+    h = summary['health']
+    if not (h['late_steps'] or h['safe_steps'] or h['missed_ticks']):
+        # every command on time: realtime ran the very steps of lockstep and offline, bit for bit
+        assert summary['offline_max_abs_diff']['q'] == 0.0, summary['offline_max_abs_diff']
+        assert summary['offline_max_abs_diff']['tau'] == 0.0, summary['offline_max_abs_diff']
     a = arrays(summary['bag'])
     # the summary's figure is the largest tracking error the controller reported
     assert np.max(np.abs(a['err'])) == pytest.approx(summary['tracking']['max_joint_error'], rel=0, abs=1e-12)
