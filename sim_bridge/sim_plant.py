@@ -73,7 +73,7 @@ class SimPlant:
         declare(node, 'plant.substeps', 10, 'RK4 substeps per period')
         declare(node, 'plant.duration', 0.0, 'Stop after this many seconds of simulated time (0: run until stopped)')
         declare(node, 'plant.command_timeout', 0.05, 'Lockstep: seconds (wall) to wait for a command before the safe action')
-        declare(node, 'plant.max_late_periods', 1, 'Realtime: apply a command at most this many periods after its state')
+        declare(node, 'plant.max_late_periods', 3, 'Realtime: apply a command at most this many periods after its state')
         declare(node, 'plant.command_pairing', True, 'Take only commands that name a published state (False: any '
                 'valid command answers the newest state, as a plain forward command controller)')
         declare(node, 'plant.start_timeout', 10.0, 'Realtime: wait this long (s) for the command for state 0')
@@ -105,7 +105,7 @@ class SimPlant:
         duration = float(param(params, 'plant.duration', 0.0, (int, float)))
         if self.timeout <= 0 or duration < 0 or self.damping < 0:
             raise ConfigError('plant.command_timeout must be > 0, plant.duration and plant.damping >= 0')
-        self.max_late = param(params, 'plant.max_late_periods', 1, int)
+        self.max_late = param(params, 'plant.max_late_periods', 3, int)
         if isinstance(self.max_late, bool) or not 0 <= self.max_late <= 100:
             raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {self.max_late!r}')
         self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))

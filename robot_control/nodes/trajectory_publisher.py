@@ -50,7 +50,7 @@ class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
         self.node = node
         declare(node, 'case', '', 'Trajectory case from trajectory.cases (empty: trajectory.duration)')
-        declare(node, 'lookahead', 0.5, 'Publish setpoints this many seconds ahead of the newest state')
+        declare(node, 'lookahead', 0.2, 'Publish setpoints this many seconds ahead of the newest state')
         declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
         declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
         declare(node, 'poll_period', 0.01, 'Once streaming, top up this often (s, wall time); 0: on every state')
@@ -67,7 +67,7 @@ class TrajectoryPublisher:
         if not (np.isfinite(rate) and rate > 0):
             raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
         self.period = period_ns(rate)
-        self.lookahead = float(param(params, 'lookahead', 0.5, (int, float)))
+        self.lookahead = float(param(params, 'lookahead', 0.2, (int, float)))
         if not self.lookahead > 0:
             raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
         if self.lookahead * 1e9 / self.period > SETPOINT_QOS.depth / 2:
