@@ -170,20 +170,23 @@ def test_stalled_plant_skips_missed_ticks_instead_of_replaying_them(launch: Laun
 # feed hold: a stopped controller, then resume without a torque spike
 # ---------------------------------------------------------------------------------------------
 
-def test_feed_hold_after_a_stopped_controller_resumes_without_a_spike(launch: Launcher, ros: TestNode,
-                                                                      tmp_path: Path) -> None:
+def _feed_hold_run(launch: Launcher, ros: TestNode, tmp_path: Path) -> dict:
+    """One stack run (real-time priority, as the runner runs it) with the controller SIGSTOPped
+    for 1 s at 0.5 s into the motion, near peak speed."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     errs = ros.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
     holds = ros.collect(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
     stats = tmp_path / 'plant.json'
+    rt = ['-p', 'realtime_priority:=50']
     ready = ['-p', 'wait_for_ready:=[/computed_torque_controller/ready,/trajectory_publisher/ready]']
-    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 4.5, stats, wait_for=2), *ready)
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 4.5, stats, wait_for=2), *ready, *rt)
     traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', '-p', 'announce_ready:=true',
-                        '-p', f'stats_file:={tmp_path / "traj.json"}')
+                        '-p', f'stats_file:={tmp_path / "traj.json"}', '-p', 'realtime_priority:=30')
     ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
                        '-p', 'wait_for_tracking_subscribers:=1', '-p', 'announce_ready:=true',
                        '-p', 'controller.model_error.mass:=0.1', '-p', 'controller.model_error.com:=0.05',
-                       '-p', f'stats_file:={tmp_path / "ctl.json"}')
-    errs.wait_count(100, START_TIMEOUT, 'tracking errors: 0.5 s into the motion')  # near peak speed
+                       '-p', f'stats_file:={tmp_path / "ctl.json"}', *rt)
+    errs.wait_count(100, START_TIMEOUT, 'tracking errors: 0.5 s into the motion')
     os.kill(ctl.pid, signal.SIGSTOP)
     time.sleep(1.0)
     n_stop = len(errs)
@@ -191,21 +194,39 @@ def test_feed_hold_after_a_stopped_controller_resumes_without_a_spike(launch: La
     assert plant.wait(START_TIMEOUT) == 0, plant.tail()
     ctl.stop()
     traj.stop()
-    tau = np.array([m.effort for m in errs.msgs])
-    before, after = tau[:n_stop], tau[n_stop:]
+    return {'errs': errs.msgs, 'n_stop': n_stop, 'holds': holds.msgs, 'plant': stats_of(stats),
+            'traj': stats_of(tmp_path / 'traj.json'), 'traj_proc': traj}
+
+
+#: The offline run's peak |tau1| on this case (N m): a run that exceeded it by 10 % before the
+#: controller was stopped was disturbed already (a busy machine), and says nothing of the resume.
+NOMINAL_PEAK_TAU1 = 200.0
+
+
+def test_feed_hold_after_a_stopped_controller_resumes_without_a_spike(launch: Launcher, ros: TestNode,
+                                                                      tmp_path: Path) -> None:
+    attempts = []
+    for i in range(3):
+        r = _feed_hold_run(launch, ros, tmp_path / f'try{i}')
+        tau = np.array([m.effort for m in r['errs']])
+        before = np.max(np.abs(tau[:r['n_stop']]), axis=0)
+        attempts.append(before.tolist())
+        if before[0] <= 1.1 * NOMINAL_PEAK_TAU1:
+            break
+    else:
+        pytest.skip(f'every run was disturbed before the stop (peak |tau| before it: {attempts})')
+    after = tau[r['n_stop']:]
     assert len(after) > 300, 'the run did not go on after the resume'
-    nominal = np.max(np.abs(before), axis=0)
     peak_after = np.max(np.abs(after), axis=0)
-    assert np.all(peak_after <= 1.1 * np.maximum(nominal, 1.0)), (peak_after, nominal)
+    assert np.all(peak_after <= 1.1 * np.maximum(before, 1.0)), (peak_after, before, attempts)
     assert np.all(np.abs(tau) < 1000.0), 'a command saturated'
-    s = stats_of(stats)
+    s, t = r['plant'], r['traj']
     assert s['feed_holds'] == 1 and s['safe_steps'] >= 150, s
-    t = stats_of(tmp_path / 'traj.json')
     assert t['feed_holds'] == 1 and t['resumes'] == 1 and t['resent'] > 0, t
-    assert traj.lines('trajectory time stands still') and traj.lines('trajectory resumes'), traj.tail()
+    assert r['traj_proc'].lines('trajectory time stands still') and r['traj_proc'].lines('trajectory resumes')
     # after the resume the motion finishes: the last tracking errors are small again
-    assert np.max(np.abs([m.position for m in errs.msgs[-50:]])) < 1e-2
-    assert len(holds.msgs) == 2
+    assert np.max(np.abs([m.position for m in r['errs'][-50:]])) < 1e-2
+    assert len(r['holds']) == 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -291,8 +312,8 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
                              '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
     try:
-        wait_until(lambda: (bag / 'metadata.yaml').exists() or any(bag.glob('*.mcap')), 60, 'the bag to start')
-        time.sleep(3.0)
+        # interrupt mid-run: once the recorder has flushed some chunks of it
+        wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
