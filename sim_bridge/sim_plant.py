@@ -152,7 +152,7 @@ class SimPlant:
         self.sent_wall: dict[int, float] = {}   # state stamp -> monotonic time it was published
         self.latency_us: list[float] = []       # state published -> its command received (plant's clock)
         self.tick_late_us: list[float] = []     # realtime: how late each tick woke
-        self.late_at: list[int] = []            # realtime: the first 50 states whose command came late
+        self.late_at: list[int] = []            # realtime: the first 1000 states whose command came late
         self.k = 0
         self.t_ns = 0
         self.start_ns = 0
@@ -182,7 +182,7 @@ class SimPlant:
                 self.latency_us.append((time.monotonic() - sent) * 1e6)
             if verdict == LATE:
                 self.counts['late_commands'] += 1
-                if len(self.late_at) < 50:
+                if len(self.late_at) < 1000:
                     self.late_at.append((stamp - self.start_ns) // self.period)
             else:
                 self.counts['on_time_commands'] += 1
