@@ -17,6 +17,18 @@ STATE = '/joint_states'
 COMMAND = '/effort_controller/commands'
 ERROR = '/computed_torque_controller/tracking_error'
 SETPOINT = '/desired_trajectory'
+# the names relative to a stack's namespace (a bag of `--namespace arm1` holds /arm1/joint_states)
+STATE_NAME, COMMAND_NAME, ERROR_NAME = 'joint_states', 'effort_controller/commands', 'tracking_error'
+
+
+def _stack_topic(topics: Any, name: str) -> str:
+    """The one topic of the bag that is `name` in some namespace (root first), or `/name`."""
+    if '/' + name in topics:
+        return '/' + name
+    found = sorted(t for t in topics if t.endswith('/' + name))
+    if len(found) > 1:
+        raise ValueError(f'the bag holds {len(found)} stacks ({", ".join(found)}); load one namespace\'s bag')
+    return found[0] if found else '/' + name
 
 
 @dataclass
@@ -54,6 +66,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     counts: dict[str, int] = {}
     joints: list[str] = []
     with BagReader(path) as bag:
+        STATE, COMMAND, ERROR = (_stack_topic(bag.topics, t) for t in (STATE_NAME, COMMAND_NAME, ERROR_NAME))
         for m in bag.messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
             if m.topic == STATE:
@@ -72,7 +85,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
                 if stamp is not None:
                     command_by_stamp.setdefault(stamp, m.log_time_ns)
     if not errors:
-        raise ValueError(f'{path}: no tracking error messages ({ERROR}); not a robot_control run?')
+        raise ValueError(f'{path}: no tracking error messages ({ERROR_NAME}); not a robot_control run?')
     rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
     if not rows:
         raise ValueError(f'{path}: no tracking error matches a recorded state stamp')

@@ -22,7 +22,12 @@ def _cmd_run(a: argparse.Namespace) -> int:
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
                       bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
                       error_sign=a.error_sign, command_timeout=a.command_timeout,
-                      compare_offline=not a.no_compare, realtime_priority=a.realtime_priority, rate_hz=a.rate)
+                      compare_offline=not a.no_compare, realtime_priority=a.realtime_priority, rate_hz=a.rate,
+                      namespace=a.namespace, remaps=tuple(a.remap), domain_id=_domain(a.domain_id),
+                      on_start=lambda d: print(
+                          f'robot-control run: domain {d}{" namespace /" + a.namespace.strip("/") if a.namespace else ""};'
+                          f' inspect it with: ROS_DOMAIN_ID={d} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
+                          f'robot-control topic list', file=sys.stderr, flush=True))
     try:
         summary = run(opts)
     except RunInterrupted as exc:
@@ -44,6 +49,19 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
 #: A run that completed but crossed a health threshold (runner.health).
 EXIT_DEGRADED = 3
+
+
+def _domain(flag: int | None) -> int | None:
+    """--domain-id, else the user's ROS_DOMAIN_ID (never 0), else None: the runner allocates one."""
+    import os
+    from robot_control import ros_env
+    value = flag if flag is not None else os.environ.get('ROS_DOMAIN_ID', '').strip() or None
+    if value is None:
+        return None
+    try:
+        return ros_env.validate_domain_id(value)
+    except ValueError as exc:
+        raise ConfigError(f'{"--domain-id" if flag is not None else "ROS_DOMAIN_ID"}: {exc}') from None
 
 
 def _cmd_report(a: argparse.Namespace) -> int:
@@ -86,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='SCHED_FIFO priority of the plant and controller (default: 50 in realtime, 0 in lockstep; '
                         '0: off)')
     r.add_argument('--rate', type=float, default=None, help='control rate in Hz (default: plant.rate_hz)')
+    r.add_argument('--namespace', default=None, help='run the whole stack in this namespace (e.g. arm1)')
+    r.add_argument('--remap', action='append', default=[], metavar='FROM:=TO', help='a remap for every node')
+    r.add_argument('--domain-id', type=int, default=None,
+                   help='DDS domain (default: $ROS_DOMAIN_ID if set, else a free one); 0 is refused')
     r.add_argument('--json', action='store_true')
     r.set_defaults(func=_cmd_run)
 

@@ -5,6 +5,7 @@ so a stack run and an offline run are built from identical parameters.
 """
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -18,7 +19,7 @@ from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedL
 from robot_control.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
-           'build_gains', 'build_law', 'estimate_model', 'case_duration']
+           'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes']
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
@@ -58,6 +59,13 @@ def merge_params(into: dict[str, Any], new: Mapping[str, Any]) -> None:
             merge_params(into[k], v)
         else:
             into[k] = dict(v) if isinstance(v, Mapping) else v
+
+
+def with_changes(params: Mapping[str, Any], dotted: Mapping[str, Any]) -> dict[str, Any]:
+    """A deep copy of the nested `params` with the dotted `changes` merged in; `params` is untouched."""
+    out = copy.deepcopy(dict(params))
+    merge_params(out, unflatten(dotted))
+    return out
 
 
 def flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:

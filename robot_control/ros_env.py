@@ -222,6 +222,11 @@ def ros_environment(domain_id: int, base: Mapping[str, str] | None = None) -> di
     return env
 
 
+def validate_domain_id(domain_id: object) -> int:
+    """The domain id as an int in 1..232, or ValueError (0 is the shared default)."""
+    return _validate_domain_id(domain_id)
+
+
 def _validate_domain_id(domain_id: object) -> int:
     try:
         value = int(str(domain_id).strip())

@@ -67,6 +67,9 @@ class RunOptions:
     domain_id: int | None = None
     realtime_priority: int | None = None   # None: 50 for the plant and controller in realtime, 0 in lockstep
     rate_hz: float | None = None
+    namespace: str | None = None           # e.g. 'arm1': every node in /arm1, topics and /clock with it
+    remaps: tuple[str, ...] = ()           # 'from:=to', passed to every node as -r
+    on_start: Any = None                   # called with the domain id once it is chosen
 
 
 #: Health thresholds (see the module docstring).
@@ -102,29 +105,43 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
     # realtime starts with the same handshake as lockstep (the command for state 0), so both
     # run the same steps as the offline simulation
     plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
-    topics = ['/joint_states', '/effort_controller/commands', '/desired_trajectory',
-              '/computed_torque_controller/tracking_error', '/feed_hold'] + (['/clock'] if lockstep else [])
+    # relative: the recorder resolves them in its namespace, so it records its own stack's topics
+    topics = ['joint_states', 'effort_controller/commands', 'desired_trajectory', 'tracking_error',
+              'feed_hold'] + (['/clock'] if lockstep else [])
+    ns = namespace_prefix(opts.namespace)
     prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
+    # node keys as '/**/<name>': a plain '<name>' key matches only a node in the root namespace
     out = {
         '/**': {'ros__parameters': common},
         # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
         # and the other three nodes' word that their side of every match is there (common.ReadyAnnouncer)
-        'sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
+        '/**/sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
                                           'wait_for_clock_subscribers': 4 if lockstep else 0,
-                                          'wait_for_ready': [f'/{n}/ready' for n in NODES if n != 'sim_plant'],
+                                          'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
                                           'stats_file': str(stats / 'sim_plant.json')}},
-        'computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
+        '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
                                                            'announce_ready': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
-        'trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
+        '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
                                                      'announce_ready': True}},
-        'bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
+        '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
                                              'stats_file': str(stats / 'bag_recorder.json')}},
     }
     for name in NODES:
         helper_prio = max(int(prio) - HELPER_PRIORITY_OFFSET, 1) if prio else 0
-        out[name]['ros__parameters']['realtime_priority'] = int(prio) if name in LOOP_NODES else helper_prio
+        out[f'/**/{name}']['ros__parameters']['realtime_priority'] = int(prio) if name in LOOP_NODES else helper_prio
     return out
+
+
+def namespace_prefix(namespace: str | None) -> str:
+    """'/arm1' for 'arm1' or '/arm1' ('' for none); ConfigError unless a valid ROS namespace."""
+    import re
+    if not namespace or namespace == '/':
+        return ''
+    ns = '/' + namespace.strip('/')
+    if not re.fullmatch(r'(/[A-Za-z][A-Za-z0-9_]*)+', ns) or '__' in ns:
+        raise ConfigError(f'--namespace: {namespace!r} is not a ROS namespace (e.g. arm1 or robots/arm1)')
+    return ns
 
 
 def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -181,6 +198,10 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
     if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:
         raise ConfigError(f'--realtime-priority: expected 0..99, got {opts.realtime_priority}')
+    namespace_prefix(opts.namespace)
+    bad = [r for r in opts.remaps if ':=' not in r or r.startswith('__')]
+    if bad:
+        raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), got {bad}')
     if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     params = load_params(opts.config)
@@ -201,6 +222,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain)
+    ns = namespace_prefix(opts.namespace)
+    if opts.on_start is not None:
+        opts.on_start(domain)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: dict[str, Path] = {}
     wall0 = time.monotonic()
@@ -212,6 +236,10 @@ def run(opts: RunOptions) -> dict[str, Any]:
                    '--params-file', str(work / 'overrides.yaml')]
             if opts.mode == 'lockstep' and name != 'sim_plant':
                 cmd += ['-p', 'use_sim_time:=true']
+            if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
+                cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
+            for remap in opts.remaps:
+                cmd += ['-r', remap]
             with open(logs[name], 'wb') as log:
                 procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
                                                stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
@@ -271,7 +299,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': _check_counts(stats, data.counts, opts.mode), 'node_stats': stats,
+        'messages': _check_counts(stats, data.counts, opts.mode, namespace_prefix(opts.namespace)),
+        'namespace': namespace_prefix(opts.namespace) or '/', 'node_stats': stats,
     }
     offline = None
     if opts.compare_offline and plant_overrides:
@@ -329,7 +358,7 @@ def _steps_per_second(plant: dict[str, Any]) -> float:
     return plant.get('states', 0) / wall if wall > 0 else 0.0
 
 
-def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str) -> dict[str, Any]:
+def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '') -> dict[str, Any]:
     """Published (per node stats) vs recorded (bag) message counts, per topic."""
     plant = stats.get('sim_plant', {})
     ctl = stats.get('computed_torque_controller', {})
@@ -340,7 +369,8 @@ def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str) 
     if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
         expected['/feed_hold'] = plant['feed_hold_messages']
     if mode == 'lockstep':
-        expected['/clock'] = plant.get('clock')
+        expected['/clock'] = plant.get('clock')  # remapped with the namespace, as the rest
+    expected = {ns + t: v for t, v in expected.items()}
     out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
     for topic, sent in expected.items():
         got = bag_counts.get(topic, 0)

@@ -31,11 +31,18 @@ side of every match is there too (common.ReadyAnnouncer; the runner sets both).
 Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
 (effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
 it never reaches the integrator and leaves the last valid command in place.
+
+Live parameters (`ros2 param set`, the set_parameters services): `plant.safe_action`,
+`plant.damping`, `plant.command_timeout` and `plant.max_late_periods`, checked by the same
+validators as at start-up and in force from the next step; an invalid value is refused with
+a one-line reason. The robot, timing, rate, substeps and the other start-up settings are
+read-only at runtime (refused: restart the node); other nodes' parameters are let through.
 """
 from __future__ import annotations
 
+import math
 import time
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from rclpy.executors import SingleThreadedExecutor
@@ -47,10 +54,11 @@ from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC,
-                                        READY_QOS, STATE_PUB_QOS, STATE_TOPIC, command_stamp, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC,
+                                        READY_QOS, STATE_PUB_QOS, STATE_NAME, command_stamp, declare,
                                         feed_hold_msg, joint_state_msg, node_params, ns_stamp, percentiles, run,
                                         str_list, write_stats)
+from robot_control.nodes.live_params import LiveParameters
 from robot_control.pairing import LATE, PAIRED, CommandPairing
 from robot_control.plant import Plant
 from robot_control.simulate import period_ns
@@ -58,6 +66,57 @@ from robot_control.validation import ConfigError
 
 SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
 THROTTLE_S = 1.0
+
+
+# -- the rules for the parameters that may change at runtime: used at start-up and by live sets --
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{name}: expected int or float, got {value!r}')
+    return float(value)
+
+
+def check_safe_action(value: Any) -> str:
+    if not isinstance(value, str) or value not in SAFE_ACTIONS:
+        raise ConfigError(f'plant.safe_action: expected one of {", ".join(SAFE_ACTIONS)}, got {value!r}')
+    return value
+
+
+def check_damping(value: Any) -> float:
+    d = _number('plant.damping', value)
+    if not (math.isfinite(d) and d >= 0):
+        raise ConfigError(f'plant.damping: must be finite and >= 0, got {d:g}')
+    return d
+
+
+def check_command_timeout(value: Any) -> float:
+    t = _number('plant.command_timeout', value)
+    if not t > 0:
+        raise ConfigError(f'plant.command_timeout: must be > 0, got {t:g}')
+    return t
+
+
+def check_max_late_periods(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
+        raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {value!r}')
+    return value
+
+
+def pairing_window(max_late: int) -> int:
+    """How many published states the pairing remembers: room for max_late_periods with margin."""
+    return max(200, 4 * (max_late + 1))
+
+
+#: name -> (attribute, validator): what a live set may change (each is read afresh at every step)
+LIVE_PARAMETERS = {'plant.safe_action': ('safe_action', check_safe_action),
+                   'plant.damping': ('damping', check_damping),
+                   'plant.command_timeout': ('timeout', check_command_timeout),
+                   'plant.max_late_periods': ('max_late', check_max_late_periods)}
+#: Read once at start-up: refused at runtime.
+READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.timing', 'plant.rate_hz', 'plant.substeps',
+                        'plant.duration', 'plant.command_pairing', 'plant.start_timeout', 'plant.friction',
+                        'plant.effort_limits', 'plant.initial_positions', 'case', 'trajectory.',
+                        'wait_for_subscribers', 'wait_for_clock_subscribers', 'wait_for_ready', 'stats_file',
+                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
 
 
 class SimPlant:
@@ -97,17 +156,13 @@ class SimPlant:
         if not rate > 0:
             raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
         self.period = period_ns(rate)
-        self.safe_action = str(param(params, 'plant.safe_action', 'brake', str))
-        if self.safe_action not in SAFE_ACTIONS:
-            raise ConfigError(f'plant.safe_action: expected one of {SAFE_ACTIONS}, got {self.safe_action!r}')
-        self.damping = float(param(params, 'plant.damping', 10.0, (int, float)))
-        self.timeout = float(param(params, 'plant.command_timeout', 0.05, (int, float)))
+        self.safe_action = check_safe_action(param(params, 'plant.safe_action', 'brake'))
+        self.damping = check_damping(param(params, 'plant.damping', 10.0))
+        self.timeout = check_command_timeout(param(params, 'plant.command_timeout', 0.05))
         duration = float(param(params, 'plant.duration', 0.0, (int, float)))
-        if self.timeout <= 0 or duration < 0 or self.damping < 0:
-            raise ConfigError('plant.command_timeout must be > 0, plant.duration and plant.damping >= 0')
-        self.max_late = param(params, 'plant.max_late_periods', 3, int)
-        if isinstance(self.max_late, bool) or not 0 <= self.max_late <= 100:
-            raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {self.max_late!r}')
+        if not duration >= 0:
+            raise ConfigError(f'plant.duration: must be >= 0, got {duration:g}')
+        self.max_late = check_max_late_periods(param(params, 'plant.max_late_periods', 3))
         self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))
         self.start_timeout = float(param(params, 'plant.start_timeout', 10.0, (int, float)))
         if not (np.isfinite(self.start_timeout) and self.start_timeout > 0):
@@ -134,17 +189,17 @@ class SimPlant:
                                effort_limits=limits)
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
-        self.state_pub = node.create_publisher(JointState, STATE_TOPIC, STATE_PUB_QOS)
+        self.state_pub = node.create_publisher(JointState, STATE_NAME, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
-        node.create_subscription(Float64MultiArray, COMMAND_TOPIC, self.on_command, COMMAND_QOS)
+        node.create_subscription(Float64MultiArray, COMMAND_NAME, self.on_command, COMMAND_QOS)
         self.not_ready = set(ready_topics)
         for topic in ready_topics:
             try:
                 node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name
                 raise ConfigError(f'wait_for_ready: {exc}') from None
-        self.pairing = CommandPairing(window=max(200, 4 * (self.max_late + 1)))
+        self.pairing = CommandPairing(window=pairing_window(self.max_late))
         self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
                        'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
                        'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
@@ -160,8 +215,24 @@ class SimPlant:
         self.hold_since: int | None = None
         self.rejected_for: int | None = None  # the state whose answer was invalid (lockstep: safe step now)
         self.completed = False
+        self.live = LiveParameters(node, tuple(LIVE_PARAMETERS), READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'{self.timing} plant, {len(self.joints)} joints, {rate:g} Hz, '
                                f'safe action {self.safe_action}')
+
+    def apply_parameters(self, changes: Mapping[str, Any]) -> str:
+        """Validate every change with the start-up rules, then set them all (or none: ConfigError).
+
+        No lock: this runs in the node's only thread, between two steps (the parameter
+        services are served by the executor the stepping loop spins), and every step reads
+        these attributes afresh, so the next step uses the new values. A lockstep wait that
+        has begun keeps the timeout it began with.
+        """
+        new = {LIVE_PARAMETERS[name][0]: LIVE_PARAMETERS[name][1](value) for name, value in changes.items()}
+        for attr, value in new.items():
+            setattr(self, attr, value)
+        if 'max_late' in new:
+            self.pairing.window = pairing_window(self.max_late)
+        return ''
 
     def on_command(self, msg: Float64MultiArray) -> None:
         data = np.asarray(msg.data, dtype=float)

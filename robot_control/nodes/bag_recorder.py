@@ -26,19 +26,22 @@ from rclpy.qos import QoSProfile
 
 from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, SETPOINT_QOS,
-                                        SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, ReadyAnnouncer, declare,
+from robot_control.nodes.common import (CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS,
+                                        FEED_HOLD_TOPIC, SETPOINT_NAME, SETPOINT_QOS, STATE_NAME, STATE_QOS,
+                                        ReadyAnnouncer, declare,
                                         ignore_sigint_during, node_params, run, write_stats)
 from robot_control.validation import ConfigError
 
-# The stack's topics: name -> (type, the QoS to subscribe with).
+# The stack's topics, as its nodes name them (relative: resolved in the recorder's own namespace
+# and through its remaps, like the nodes' own): name -> (type, the QoS to subscribe with).
+# `tracking_error` stands for the controller's ~/tracking_error, `<controller_name>/tracking_error`.
 STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
-    STATE_TOPIC: ('sensor_msgs/msg/JointState', STATE_QOS),
-    COMMAND_TOPIC: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
-    SETPOINT_TOPIC: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_QOS),
-    TRACKING_ERROR_TOPIC: ('sensor_msgs/msg/JointState', STATE_QOS),
+    STATE_NAME: ('sensor_msgs/msg/JointState', STATE_QOS),
+    COMMAND_NAME: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
+    SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_QOS),
+    'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
-    '/feed_hold': ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
+    FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
 }
 
 
@@ -52,7 +55,9 @@ class BagRecorder:
     def __init__(self, node: Node) -> None:
         self.node = node
         declare(node, 'bag_path', '', 'Bag directory to create (must not exist)')
-        declare(node, 'topics', list(STACK_TOPICS), 'Topics to record (the stack topics by default)')
+        declare(node, 'topics', [t for t in STACK_TOPICS if t != '/clock'],
+                'Topics to record: stack topics, relative (resolved in this node\'s namespace) or absolute')
+        declare(node, 'controller_name', CONTROLLER_NAME, 'Node name of the controller whose ~/tracking_error to record')
         declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
         declare(node, 'stats_file', '', 'Write per-topic message counts here (JSON) on exit')
         declare(node, 'batch_period', 0.01, 'Take queued messages this often (s); 0: as each arrives')
@@ -61,10 +66,20 @@ class BagRecorder:
         path = str(param(params, 'bag_path', '', str))
         if not path:
             raise ConfigError('bag_path: missing (the bag directory to create)')
-        topics = list(param(params, 'topics', list(STACK_TOPICS), list))
-        unknown = [t for t in topics if t not in STACK_TOPICS]
+        wanted = list(param(params, 'topics', [t for t in STACK_TOPICS if t != '/clock'], list))
+        ctl = str(param(params, 'controller_name', CONTROLLER_NAME, str))
+        try:  # every stack topic as this node resolves it: namespace and remaps applied
+            stack = {node.resolve_topic_name(f'{ctl}/tracking_error' if k == 'tracking_error' else k): v
+                     for k, v in STACK_TOPICS.items()}
+            resolved = [node.resolve_topic_name(f'{ctl}/tracking_error' if t == 'tracking_error' else t)
+                        for t in wanted]
+        except Exception as exc:  # an invalid name: one line, exit 2
+            raise ConfigError(f'topics/controller_name: {str(exc).splitlines()[0]}') from None
+        unknown = [t for t, r in zip(wanted, resolved) if r not in stack]
         if unknown:
-            raise ConfigError(f'topics: {unknown} are not stack topics {sorted(STACK_TOPICS)}')
+            raise ConfigError(f'topics: {unknown} are not stack topics {sorted(stack)}')
+        topics = list(dict.fromkeys(resolved))
+        self.types = {t: stack[t][0] for t in topics}
         flush = float(param(params, 'flush_period', 0.25, (int, float)))
         if not flush > 0:
             raise ConfigError(f'flush_period: must be > 0, got {flush}')
@@ -80,7 +95,7 @@ class BagRecorder:
         self.last_log: dict[str, int] = {}  # newest log time per topic; a topic in it has its channel
         self.subs: dict[str, Any] = {}
         for topic in topics:
-            type_name, offered = STACK_TOPICS[topic]
+            type_name, offered = stack[topic]
             # same reliability/durability as offered, but deep: the recorder must drop nothing
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
@@ -97,7 +112,7 @@ class BagRecorder:
                            for pub in self.node.get_publishers_info_by_topic(topic)]
             except Exception:  # noqa: BLE001 - after shutdown the graph is gone; the data is not
                 offered = []
-            self.writer.add_topic(topic, STACK_TOPICS[topic][0], offered)
+            self.writer.add_topic(topic, self.types[topic], offered)
         received = int(info.get('received_timestamp') or 0) if info else 0
         sent = int(info.get('source_timestamp') or 0) if info else 0
         # a sample re-sent after a loss arrives after newer ones but is delivered before

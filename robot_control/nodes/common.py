@@ -40,10 +40,19 @@ from robot_control.ros_env import require_loopback
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError, ModelError
 
-STATE_TOPIC = '/joint_states'
-COMMAND_TOPIC = '/effort_controller/commands'
-SETPOINT_TOPIC = '/desired_trajectory'
-TRACKING_ERROR_TOPIC = '/computed_torque_controller/tracking_error'
+#: Topic names as the nodes use them: relative, as ros2_control's (joint_state_broadcaster's
+#: `joint_states`, the forward command controller's `<controller>/commands`), so that `__ns`
+#: moves a whole stack and remaps work. The controller publishes its error on `~/tracking_error`.
+STATE_NAME = 'joint_states'
+COMMAND_NAME = 'effort_controller/commands'
+SETPOINT_NAME = 'desired_trajectory'
+CONTROLLER_NAME = 'computed_torque_controller'
+TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'   # how a peer names the controller's ~/tracking_error
+#: The same names resolved in the root namespace: what a stack without `__ns` uses, and its bag holds.
+STATE_TOPIC = '/' + STATE_NAME
+COMMAND_TOPIC = '/' + COMMAND_NAME
+SETPOINT_TOPIC = '/' + SETPOINT_NAME
+TRACKING_ERROR_TOPIC = '/' + TRACKING_ERROR_NAME
 #: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
 FEED_HOLD_TOPIC = 'feed_hold'
 

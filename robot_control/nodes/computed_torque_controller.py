@@ -8,6 +8,16 @@ effort = the command), stamped with the state's stamp.
 
 Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
 (or a ros2_control hardware interface) applies its own timeout action.
+
+Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
+`controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
+params file gives them: then they set the gains), `controller.task_natural_frequency`/
+`task_damping_ratio` (when given) and `controller.model_error.*`. A set is checked by the
+start-up rules (the law is rebuilt from the merged parameters) and, if valid, the new law
+answers the very next state; if not, it is refused with a one-line reason and nothing
+changes. The robot, `plant.rate_hz`, `trajectory.task_axes` and the node's own start-up
+settings are read-only at runtime (refused: restart the node). Other nodes' parameters
+from a shared params file are let through: this node does not read them.
 """
 from __future__ import annotations
 
@@ -22,15 +32,25 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, estimate_model, param
-from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_PUB_QOS, STATE_TOPIC, InputError, ReadyAnnouncer, command_msg,
+from robot_control.config import build_law, build_model, estimate_model, param, with_changes
+from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS,
+                                        STATE_PUB_QOS, STATE_NAME, InputError, ReadyAnnouncer, command_msg,
                                         declare, joint_state_arrays, joint_state_msg, node_params, percentiles, run,
                                         setpoint_from_msg, write_stats)
+from robot_control.nodes.live_params import LiveParameters
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
 
 THROTTLE_S = 1.0
+
+#: Settable while running: validated by rebuilding the law (config.build_law), in force at the next state.
+LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller.damping_ratio', 'controller.kp',
+                   'controller.kv', 'controller.task_natural_frequency', 'controller.task_damping_ratio',
+                   'controller.model_error.')
+#: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
+READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
+                        'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout', 'stats_file',
+                        'announce_ready', 'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
 
 
 class ComputedTorqueController:
@@ -43,9 +63,10 @@ class ComputedTorqueController:
         declare(node, 'announce_ready', False, 'Publish ~/ready once states and setpoints have a matched publisher')
         params = node_params(node)
         self.params = params
-        true_model = build_model(params)
+        self.true_model = true_model = build_model(params)
         self.model = estimate_model(params, true_model)
         self.law = build_law(params, self.model)
+        self.retired_saturations = 0  # saturations of the laws that live parameter changes replaced
         self.joints = list(self.model.joint_names)
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_err = int(param(params, 'wait_for_tracking_subscribers', 0, int))
@@ -53,10 +74,10 @@ class ComputedTorqueController:
         if self.wait_for < 0 or self.wait_for_err < 0 or self.setpoint_timeout_ns <= 0:
             raise ConfigError('wait_for_subscribers and wait_for_tracking_subscribers must be >= 0, setpoint_timeout > 0')
         self.stats_file = str(param(params, 'stats_file', '', str))
-        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_PUB_QOS)
+        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_NAME, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
-        subs = [node.create_subscription(JointState, STATE_TOPIC, self.on_state, STATE_QOS),
-                node.create_subscription(JointTrajectory, SETPOINT_TOPIC, self.on_setpoint, SETPOINT_QOS)]
+        subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_QOS),
+                node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_QOS)]
         self.setpoint_sub = subs[1]
         self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
@@ -66,7 +87,31 @@ class ComputedTorqueController:
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0}
         self.compute_us: list[float] = []
+        self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
+
+    # -- live parameters ---------------------------------------------------------------
+    def apply_parameters(self, changes: dict[str, Any]) -> str:
+        """Rebuild the law from the parameters with `changes` merged in, by the start-up rules,
+        and swap it in; ConfigError/ModelError/ValueError (and nothing changed) if invalid.
+
+        No lock: this runs in the node's only thread, between two states (the parameter
+        services are served by the same single-threaded executor as on_state), so the next
+        state is answered by the new law and no state by a mix of the two.
+        """
+        params = with_changes(self.params, changes)
+        ctl = params.get('controller', {})
+        unused = [n for n in changes if n.endswith(('.natural_frequency', '.damping_ratio'))
+                  and not n.startswith('controller.task_')]
+        if unused and ('kp' in ctl or 'kv' in ctl):
+            raise ConfigError(f'{unused[0]}: not in use (controller.kp and controller.kv set the gains)')
+        model = self.model
+        if any(n.startswith('controller.model_error.') for n in changes):
+            model = estimate_model(params, self.true_model)
+        law = build_law(params, model)
+        self.retired_saturations += self.law.saturations
+        self.params, self.model, self.law = params, model, law
+        return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'
 
     # -- setpoints ---------------------------------------------------------------------
     def on_setpoint(self, msg: JointTrajectory) -> None:
@@ -160,7 +205,7 @@ class ComputedTorqueController:
     def close(self) -> None:
         stats: dict[str, Any] = dict(self.counts)
         stats['tracking_error_messages'] = self.counts['commands']
-        stats['saturations'] = self.law.saturations
+        stats['saturations'] = self.retired_saturations + self.law.saturations
         stats['compute_us'] = percentiles(self.compute_us)
         write_stats(self.stats_file, stats)
 

@@ -33,8 +33,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
-from robot_control.nodes.common import (FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
-                                        STATE_TOPIC, InputError, ReadyAnnouncer, declare, node_params,
+from robot_control.nodes.common import (FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS,
+                                        STATE_NAME, InputError, ReadyAnnouncer, declare, node_params,
                                         parse_feed_hold, run, setpoint_msg, stamp_ns, write_stats)
 from robot_control.simulate import period_ns
 from robot_control.trajectory import Setpoint, TrajectoryClock
@@ -98,8 +98,8 @@ class TrajectoryPublisher:
             est = law.model
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
         self.stats_file = str(param(params, 'stats_file', '', str))
-        self.pub = node.create_publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
-        sub = node.create_subscription(JointState, STATE_TOPIC, self.on_state, NEWEST_STATE_QOS)
+        self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
+        sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)))
         self.t0: int | None = None

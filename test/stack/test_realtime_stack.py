@@ -296,9 +296,14 @@ def test_invalid_realtime_priority_exits_2_naming_it(launch: Launcher) -> None:
 # the runner's verdict
 # ---------------------------------------------------------------------------------------------
 
+def _user_env() -> dict[str, str]:
+    """The environment of a user who set no domain: the runner takes a free one of its own."""
+    return {**{k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}, 'PYTHONUNBUFFERED': '1'}
+
+
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=timeout, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+                          text=True, timeout=timeout, env=_user_env())
 
 
 def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_path: Path) -> None:
@@ -309,7 +314,7 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     r = _cli(*args, '--bag', str(tmp_path / 'bag1'))
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
-    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    err = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith('robot-control run: domain')]
     assert len(err) == 1 and 'degraded' in err[0] and '--allow-degraded' in err[0], r.stderr
     r2 = _cli(*args, '--bag', str(tmp_path / 'bag2'), '--allow-degraded')
     assert r2.returncode == 0, r2.stdout + r2.stderr
@@ -320,7 +325,7 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
     bag = tmp_path / 'bag'
     proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'slow',
                              '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+                            stderr=subprocess.PIPE, text=True, env=_user_env())
     try:
         # interrupt mid-run: once the recorder has flushed some chunks of it
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')

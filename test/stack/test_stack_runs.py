@@ -60,7 +60,8 @@ def cli_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     cmd = [str(Path(sys.executable).with_name('robot-control')), 'run', str(CONFIG), '--law', 'computed_torque',
            '--case', 'fast', '--mode', 'lockstep', '--bag', str(bag), '--mass-error', str(MASS_ERROR),
            '--com-error', str(COM_ERROR), '--json']
-    res = subprocess.run(cmd, env=CHILD_ENV, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    env = {k: v for k, v in CHILD_ENV.items() if k != 'ROS_DOMAIN_ID'}  # a user who set none
+    res = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     summary = json.loads(res.stdout)
     assert Path(summary['bag']) == bag
@@ -237,8 +238,8 @@ def offline_like(summary: dict[str, Any]) -> tuple[SimResult, float, float]:
     """Offline sampled simulation of the run's own schedule: the start hold and the plant
     duration the runner gave the nodes (read back from the run's overrides.yaml)."""
     overrides = yaml.safe_load((Path(summary['bag']) / 'run' / 'overrides.yaml').read_text())
-    delay = float(overrides['trajectory_publisher']['ros__parameters'].get('start_delay', 0.0))
-    duration = float(overrides['sim_plant']['ros__parameters']['plant']['duration'])
+    delay = float(overrides['/**/trajectory_publisher']['ros__parameters'].get('start_delay', 0.0))
+    duration = float(overrides['/**/sim_plant']['ros__parameters']['plant']['duration'])
     params = load_params(CONFIG)
     true_model = build_model(params)
     law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
