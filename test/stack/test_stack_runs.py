@@ -161,6 +161,8 @@ def check_all_recorded(summary: dict[str, Any], lockstep: bool) -> None:
     topics = msgs['topics']
     assert msgs['all_recorded'] is True, topics
     expected = {STATE_TOPIC, COMMAND_TOPIC, TRACKING_ERROR_TOPIC, SETPOINT_TOPIC} | ({'/clock'} if lockstep else set())
+    if summary['node_stats']['sim_plant'].get('feed_hold_messages'):  # a realtime run that held once
+        expected.add('/feed_hold')
     assert set(topics) == expected
     for topic, v in topics.items():
         assert v['published'] == v['recorded'] > 0, (topic, v)
