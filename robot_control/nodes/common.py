@@ -300,11 +300,15 @@ class Spinner:
         self.executor, self.context = executor, node.context
         self.plain = os.environ.get('ROBOT_CONTROL_EXECUTOR', 'lean') == 'rclpy'
         self.subs = list(node.subscriptions)
+        # services too (parameters, type description): a request wakes the wait at once and the
+        # executor serves it, instead of waiting for the next housekeeping round (measured before:
+        # p50 157 ms for a parameter request while running)
+        self.services = list(node.services)
         self._stack = ExitStack()
-        for sub in self.subs:  # hold the handles: they stay valid while we wait on them
-            self._stack.enter_context(sub.handle)
+        for ent in self.subs + self.services:  # hold the handles: they stay valid while we wait on them
+            self._stack.enter_context(ent.handle)
         self._stack.enter_context(self.context.handle)
-        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, 0, 0, self.context.handle)
+        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, len(self.services), 0, self.context.handle)
         self._housekeeping, self._next = housekeeping, 0.0
 
     def spin_once(self, timeout_sec: float = 0.1) -> None:
@@ -353,7 +357,12 @@ class Spinner:
             ws.clear_entities()
             for sub in self.subs:
                 ws.add_subscription(sub.handle)
+            for srv in self.services:
+                ws.add_service(srv.handle)
             ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+            ready_services = ws.get_ready_entities('service')
+            if ready_services:
+                self._serve([srv for srv in self.services if srv.handle.pointer in ready_services])
         except RCLError:
             # SIGINT/SIGTERM shut the context down between our check and rcl's (seen: the
             # executor's wait set "context is not valid"): that is a shutdown, not an error
@@ -363,6 +372,17 @@ class Spinner:
         if not self.context.ok():
             raise ExternalShutdownException()
         return ws.get_ready_entities('subscription')
+
+    @staticmethod
+    def _serve(services: list[Any]) -> None:
+        """Answer every queued request of these services now, as rclpy's executor does
+        (take, call, send), without its per-round wait set over every entity."""
+        for srv in services:
+            while True:
+                request, header = srv.handle.service_take_request(srv.srv_type.Request)
+                if header is None:
+                    break
+                srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
     @staticmethod
     def _deliver(sub: Any, taken: tuple[Any, Any]) -> None:
