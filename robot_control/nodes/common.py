@@ -96,17 +96,27 @@ def _finite(name: str, values: Sequence[float], n: int) -> np.ndarray:
     return arr
 
 
+def _short(items: Sequence[Any], n: int = 8, width: int = 40) -> str:
+    """A list for a log line: at most n items of at most width characters each."""
+    shown = [repr(str(x)[:width]) for x in list(items)[:n]]
+    more = f', ... ({len(items)} in all)' if len(items) > n else ''
+    return '[' + ', '.join(shown) + more + ']'
+
+
 def _order(names: Sequence[str], joints: Sequence[str], what: str) -> list[int] | None:
     """Index map from message order to model order; None when already in order."""
+    if len(names) != len(joints):  # cheap, before anything that grows with a hostile message
+        raise InputError(f'{what} has {len(names)} joint names for {len(joints)} joints')
     names = list(names)
     if names == list(joints):
         return None
     if len(set(names)) != len(names):
-        raise InputError(f'{what} has duplicate joint names {names}')
+        raise InputError(f'{what} has duplicate joint names {_short(names)}')
     missing = [j for j in joints if j not in names]
     unknown = [n for n in names if n not in joints]
     if missing or unknown:
-        raise InputError(f'{what} joint names do not match the model: missing {missing}, unknown {unknown}')
+        raise InputError(f'{what} joint names do not match the model: missing {_short(missing)}, '
+                         f'unknown {_short(unknown)}')
     return [names.index(j) for j in joints]
 
 

@@ -49,8 +49,8 @@ LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller
                    'controller.model_error.')
 #: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
 READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
-                        'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout', 'stats_file',
-                        'announce_ready', 'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
+                        'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
+                        'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready', 'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
 
 
 class ComputedTorqueController:
@@ -59,6 +59,8 @@ class ComputedTorqueController:
         declare(node, 'wait_for_subscribers', 1, 'Send no command until this many subscribers match the command topic')
         declare(node, 'wait_for_tracking_subscribers', 0, 'And this many on ~/tracking_error (a recorder)')
         declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
+        declare(node, 'max_setpoint_ahead', 10.0, 'Drop setpoints stamped more than this (s) after the newest state')
+        declare(node, 'max_setpoints', 10000, 'Keep at most this many setpoints (a flood cannot grow memory)')
         declare(node, 'stats_file', '', 'Write message counts and timing here (JSON) on exit')
         declare(node, 'announce_ready', False, 'Publish ~/ready once states and setpoints have a matched publisher')
         params = node_params(node)
@@ -71,6 +73,13 @@ class ComputedTorqueController:
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_err = int(param(params, 'wait_for_tracking_subscribers', 0, int))
         self.setpoint_timeout_ns = int(float(param(params, 'setpoint_timeout', 0.05, (int, float))) * 1e9)
+        ahead = float(param(params, 'max_setpoint_ahead', 10.0, (int, float)))
+        self.max_setpoints = param(params, 'max_setpoints', 10000, int)
+        if not (np.isfinite(ahead) and ahead > 0) or isinstance(self.max_setpoints, bool) or self.max_setpoints < 2:
+            raise ConfigError(f'max_setpoint_ahead must be > 0 and max_setpoints >= 2, got {ahead}, '
+                              f'{self.max_setpoints!r}')
+        self.max_ahead_ns = int(ahead * 1e9)
+        self.newest_state: int | None = None
         if self.wait_for < 0 or self.wait_for_err < 0 or self.setpoint_timeout_ns <= 0:
             raise ConfigError('wait_for_subscribers and wait_for_tracking_subscribers must be >= 0, setpoint_timeout > 0')
         self.stats_file = str(param(params, 'stats_file', '', str))
@@ -85,7 +94,8 @@ class ComputedTorqueController:
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
-                       'setpoints': 0, 'stale': 0, 'replaced_pending': 0}
+                       'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
+                       'implausible_states': 0}
         self.compute_us: list[float] = []
         self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
@@ -120,6 +130,16 @@ class ComputedTorqueController:
         except InputError as exc:
             self.counts['rejected_setpoints'] += 1
             self.node.get_logger().warning(f'setpoint rejected: {exc}', throttle_duration_sec=THROTTLE_S)
+            return
+        if ns not in self.setpoints and (len(self.stamps) >= self.max_setpoints or (
+                self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns)):
+            # implausible (far future) or more than the store holds: a hostile or broken publisher
+            self.counts['implausible_setpoints'] += 1
+            self.node.get_logger().warning(
+                f'setpoint for t={ns / 1e9:.3f} s dropped: '
+                + ('the store is full' if len(self.stamps) >= self.max_setpoints else
+                   f'more than max_setpoint_ahead ({self.max_ahead_ns / 1e9:g} s) after the newest state'),
+                throttle_duration_sec=THROTTLE_S)
             return
         self.counts['setpoints'] += 1
         if ns not in self.setpoints:
@@ -162,7 +182,27 @@ class ComputedTorqueController:
             self.node.get_logger().warning(f'JointState rejected, no command sent: {exc}',
                                            throttle_duration_sec=THROTTLE_S)
             return
-        self.handle(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, q, qd, first=True)
+        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns:
+            self.counts['implausible_states'] += 1
+            self.node.get_logger().warning(
+                f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than max_setpoint_ahead '
+                f'after the newest state (t={self.newest_state / 1e9:.3f} s)', throttle_duration_sec=THROTTLE_S)
+            return
+        self.newest_state = ns if self.newest_state is None else max(self.newest_state, ns)
+        self._drop_implausible()
+        self.handle(ns, q, qd, first=True)
+
+    def _drop_implausible(self) -> None:
+        """Forget setpoints stamped beyond newest state + max_setpoint_ahead (e.g. taken before the
+        first state): staleness is then judged against the newest plausible setpoint."""
+        assert self.newest_state is not None
+        cut = bisect.bisect_right(self.stamps, self.newest_state + self.max_ahead_ns)
+        if cut < len(self.stamps):
+            self.counts['implausible_setpoints'] += len(self.stamps) - cut
+            for old in self.stamps[cut:]:
+                del self.setpoints[old]
+            del self.stamps[cut:]
 
     def handle(self, ns: int, q: np.ndarray, qd: np.ndarray, first: bool) -> None:
         """Command for the state at stamp ns, or keep it pending (counted once, on first sight)."""

@@ -41,6 +41,9 @@ from robot_control.trajectory import Setpoint, TrajectoryClock
 from robot_control.validation import ConfigError
 
 
+#: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
+MAX_STATE_JUMP_NS = 10_000_000_000
+
 #: Only the newest state matters here (its stamp sets the horizon): keep one, not ten.
 NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
                               durability=STATE_QOS.durability)
@@ -107,7 +110,7 @@ class TrajectoryPublisher:
         self.newest = 0
         self.next_k = 0
         self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0}
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0}
 
     def setpoint(self, k: int) -> Setpoint:
         assert self.t0 is not None and self.clock is not None
@@ -118,6 +121,13 @@ class TrajectoryPublisher:
 
     def on_state(self, msg: JointState) -> None:
         ns = stamp_ns(msg.header.stamp)
+        if self.t0 is not None and not self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
+            # a stamp before the start or decades ahead would stream towards a far horizon
+            self.counts['implausible_states'] += 1
+            self.node.get_logger().warning(
+                f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) or more than '
+                f'{MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state', throttle_duration_sec=1.0)
+            return
         if self.t0 is None:
             self.t0 = ns
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)

@@ -1,0 +1,92 @@
+"""Hostile stamps against the real nodes: far-future states and setpoints, huge name lists."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from conftest import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, wait_until
+from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
+                                        STATE_TOPIC, ns_stamp, setpoint_msg, stamp_ns)
+from robot_control.trajectory import Setpoint
+
+JOINTS = ['joint1', 'joint2']
+T0 = 10_000_000_000
+PERIOD = 5_000_000
+FAR = (2**31 - 1) * 1_000_000_000
+
+
+def state(ns: int, names=JOINTS) -> JointState:
+    m = JointState()
+    m.header.stamp = ns_stamp(ns)
+    m.name = list(names)
+    m.position, m.velocity = [0.1] * len(names), [0.0] * len(names)
+    return m
+
+
+def test_far_future_state_does_not_run_the_trajectory_stream_away(launch: Launcher, ros: TestNode,
+                                                                   tmp_path: Path) -> None:
+    stats = tmp_path / 'traj.json'
+    sps = ros.collect(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
+    pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
+    traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', '-p', f'stats_file:={stats}')
+    wait_until(lambda: pub.get_subscription_count() >= 1, START_TIMEOUT, 'the trajectory publisher')
+    for k in range(20):
+        pub.publish(state(T0 + k * PERIOD))
+        time.sleep(0.005)
+    pub.publish(state(FAR))
+    time.sleep(0.1)
+    for k in range(20, 40):
+        pub.publish(state(T0 + k * PERIOD))
+        time.sleep(0.005)
+    traj.wait_log('ignored: before the start', 10.0)
+    time.sleep(1.0)
+    stamps = [stamp_ns(m.header.stamp) for m in sps.msgs]
+    assert stamps and max(stamps) <= T0 + 40 * PERIOD + int(0.3e9), max(stamps) / 1e9
+    assert len(stamps) < 200, len(stamps)
+    traj.stop()
+    assert json.loads(stats.read_text())['implausible_states'] == 1
+
+
+def test_far_future_setpoint_is_dropped_and_staleness_still_reported(launch: Launcher, ros: TestNode,
+                                                                      tmp_path: Path) -> None:
+    stats = tmp_path / 'ctl.json'
+    cmds = ros.collect(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    sp_pub = ros.publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
+    st_pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
+                       '-p', f'stats_file:={stats}')
+    wait_until(lambda: sp_pub.get_subscription_count() >= 1 and st_pub.get_subscription_count() >= 1
+               and ros.node.count_publishers(COMMAND_TOPIC) >= 1, START_TIMEOUT, 'the controller')
+    hold = Setpoint(0.0, np.array([0.1, 0.1]), np.zeros(2), np.zeros(2))
+    for k in range(100):
+        sp_pub.publish(setpoint_msg(T0 + k * PERIOD, JOINTS, hold))
+    sp_pub.publish(setpoint_msg(FAR, JOINTS, hold))    # before any state: taken, then dropped
+    time.sleep(0.5)
+    st_pub.publish(state(T0))
+    cmds.wait_count(1, 10.0, 'a command for the first state')
+    st_pub.publish(state(T0 + 700_000_000))            # after the real setpoints end: stale
+    ctl.wait_log('setpoints are stale', 10.0)
+    sp_pub.publish(setpoint_msg(FAR + PERIOD, JOINTS, hold))  # after a state: refused outright
+    ctl.wait_log('dropped: more than max_setpoint_ahead', 10.0)
+    st_pub.publish(state(FAR))                          # a state decades ahead: no command
+    ctl.wait_log('more than max_setpoint_ahead after the newest state', 10.0)
+    time.sleep(0.3)
+    assert len(cmds) == 1
+    ctl.stop()
+    s = json.loads(stats.read_text())
+    assert s['implausible_setpoints'] == 2 and s['implausible_states'] == 1, s
+
+
+def test_a_huge_name_list_is_rejected_cheaply_with_a_short_line(launch: Launcher, ros: TestNode) -> None:
+    pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=0')
+    wait_until(lambda: pub.get_subscription_count() >= 1, START_TIMEOUT, 'the controller')
+    pub.publish(state(T0, [f'j{i}' for i in range(100_000)]))
+    line = ctl.wait_log('JointState rejected', 20.0)[0]
+    assert '100000 joint names for 2 joints' in line and len(line) < 300, line[:300]
