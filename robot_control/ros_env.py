@@ -177,6 +177,25 @@ def profile_path() -> Path:
         'fastdds_profile.xml not found; looked in: ' + ', '.join(str(c) for c in candidates))
 
 
+def use_profile_by_default(env: dict[str, str] | os._Environ[str] | None = None) -> str | None:
+    """Point Fast DDS at the project's profile unless the user chose one; returns the path set.
+
+    A node started by hand, as the README says, then discovers and is discovered as fast as
+    one the runner starts (issue 8's probe: `topic list` saw a hand-started node 3 of 6 times
+    without the profile, 6 of 6 with it). Call before rclpy.init: Fast DDS reads it then.
+    """
+    env = os.environ if env is None else env
+    if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    try:
+        path = str(profile_path())
+    except FileNotFoundError:
+        return None
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    env['FASTDDS_DEFAULT_PROFILES_FILE'] = path
+    return path
+
+
 def ros_library_dirs(prefix: str | os.PathLike | None = None) -> list[str]:
     """The directories the wheels' bootstrapper puts in LD_LIBRARY_PATH, in a stable order."""
     root = Path(prefix if prefix is not None else sys.prefix)

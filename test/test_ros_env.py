@@ -236,3 +236,13 @@ def test_module_does_not_import_rclpy():
     res = subprocess.run([sys.executable, '-c', code, str(REPO)], capture_output=True, text=True,
                          timeout=60)
     assert res.stdout.strip() == 'False', res.stderr
+
+
+def test_profile_is_used_by_default_but_never_over_the_users() -> None:
+    from robot_control.ros_env import profile_path, use_profile_by_default
+    env: dict[str, str] = {}
+    assert use_profile_by_default(env) == str(profile_path())
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE'] == str(profile_path())
+    mine = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
+    assert use_profile_by_default(mine) is None
+    assert mine == {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}

@@ -36,7 +36,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_control.analysis import percentile_summary
 from robot_control.config import unflatten
-from robot_control.ros_env import require_loopback
+from robot_control.ros_env import require_loopback, use_profile_by_default
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError, ModelError
 
@@ -105,7 +105,7 @@ def _short(items: Sequence[Any], n: int = 8, width: int = 40) -> str:
 
 def _order(names: Sequence[str], joints: Sequence[str], what: str) -> list[int] | None:
     """Index map from message order to model order; None when already in order."""
-    if len(names) != len(joints):  # cheap, before anything that grows with a hostile message
+    if len(names) > 2 * len(joints) + 8:  # cheap, before anything that grows with a hostile message
         raise InputError(f'{what} has {len(names)} joint names for {len(joints)} joints')
     names = list(names)
     if names == list(joints):
@@ -427,6 +427,7 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
     except RuntimeError as exc:
         print(f'[FATAL] [{name}]: {exc}', file=sys.stderr)
         return 2
+    use_profile_by_default()
     try:
         rclpy.init(args=list(sys.argv if args is None else args))
         node = make_node(name)

@@ -140,6 +140,8 @@ class _Session:
         from rclpy.executors import SingleThreadedExecutor
         self.rclpy = rclpy
         self.context = rclpy.Context()
+        from robot_control.ros_env import use_profile_by_default
+        use_profile_by_default()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(
             f'robot_control_topic_tool_{os.getpid()}', context=self.context,

@@ -180,3 +180,24 @@ def test_refuses_default_domain_and_non_loopback(domain_env, drop, value, needle
 def test_usage_error_is_one_line(domain_env):
     res = run_tool(domain_env, 'echo', timeout=30)
     assert_one_line_error(res)
+
+
+def test_hand_started_node_is_listed_every_time_without_profile_variables(domain_env, tmp_path):
+    """A node and the tool started with no Fast DDS variable, as the README starts them: both
+    apply the project's profile themselves, and the node is found on every try."""
+    env = {k: v for k, v in domain_env.items()
+           if k not in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')}
+    log = open(tmp_path / 'ctl.log', 'wb')
+    node = subprocess.Popen([sys.executable, '-m', 'robot_control.nodes.computed_torque_controller', '--ros-args',
+                             '--params-file', str(REPO / 'config' / 'lecture_2r.yaml')], env=env, cwd=REPO,
+                            stdout=log, stderr=subprocess.STDOUT)
+    try:
+        found = 0
+        for _ in range(5):
+            res = run_tool(env, 'list')
+            found += '/effort_controller/commands' in res.stdout
+        assert found == 5, (found, res.stdout, res.stderr)
+    finally:
+        node.terminate()
+        node.wait(timeout=15)
+        log.close()
