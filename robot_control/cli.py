@@ -28,6 +28,12 @@ def _cmd_run(a: argparse.Namespace) -> int:
                           f'robot-control run: domain {d}{" namespace /" + a.namespace.strip("/") if a.namespace else ""};'
                           f' inspect it with: ROS_DOMAIN_ID={d} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
                           f'robot-control topic list', file=sys.stderr, flush=True))
+    import signal
+
+    def _terminate(signum: int, frame: object) -> None:  # SIGTERM: stop as on Ctrl-C, bag finalised
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         summary = run(opts)
     except RunInterrupted as exc:
