@@ -138,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['topic']:  # its own parser, --help included (argparse would take --help for ours)
+        from robot_control.nodes.topic_tool import main as topic_main
+        return topic_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -206,7 +206,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     params = load_params(opts.config)
     duration = case_duration(params, opts.case)
-    bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{int(time.time())}'
+    # default name: to the millisecond and with the runner's pid, so two runs started together never collide
+    stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
+    bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}'
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
     bag.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,32 @@
+"""robot-control's argument handling (no DDS)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_topic_help_prints_the_topic_usage() -> None:
+    r = cli('topic', '--help')
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith('usage: robot-control topic') and 'list' in r.stdout
+
+
+def test_bag_info_help_prints_a_usage() -> None:
+    r = cli('bag', 'info', '--help')
+    assert r.returncode == 0 and 'usage: robot-control bag' in r.stdout, r.stdout + r.stderr
+
+
+def test_run_refuses_a_bad_namespace_remap_and_domain_in_one_line() -> None:
+    for args, needle in ((['--namespace', '9bad'], '--namespace'), (['--remap', '__ns:=/x'], '--remap'),
+                         (['--domain-id', '0'], '--domain-id')):
+        r = cli('run', 'config/lecture_2r.yaml', '--case', 'fast', *args)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], (args, r.stderr)
