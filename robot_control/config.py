@@ -18,7 +18,7 @@ from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedL
                                       PlanarTwoLinkIK, Trajectory)
 from robot_control.validation import ConfigError, ModelError
 
-__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
            'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes']
 
 
@@ -145,13 +145,20 @@ def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
     return section
 
 
+def load_model(source: str | Path | Mapping[str, Any]) -> RobotModel:
+    """A model from a params file (path) or its parsed mapping: the whole file, a
+    `ros__parameters` block, or the `robot` namespace itself."""
+    return RobotModel.from_robot_section(robot_section(source),
+                                         source=str(source) if isinstance(source, (str, Path)) else '')
+
+
 def build_model(params: Mapping[str, Any]) -> RobotModel:
     if 'robot' not in params and 'robot_description' not in params:
         raise ConfigError('robot: missing robot description (robot.* parameters or robot_description)')
     section = dict(params.get('robot') or {})
     if params.get('robot_description'):
         section['robot_description'] = params['robot_description']
-    return RobotModel.from_yaml(section)
+    return RobotModel.from_robot_section(section)
 
 
 def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,

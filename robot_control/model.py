@@ -115,20 +115,16 @@ class RobotModel:
 
     # -- construction -------------------------------------------------------------------
     @classmethod
-    def from_yaml(cls, source: str | Path | Mapping[str, Any]) -> RobotModel:
-        """Build from a YAML description: a params file (path) or its parsed mapping.
-
-        The mapping may be the whole params file, a `ros__parameters` block, or the
-        `robot` namespace itself.
-        """
-        from robot_control.config import robot_section  # late: config imports this module
-        section = robot_section(source)
+    def from_robot_section(cls, section: Mapping[str, Any], source: str = '') -> RobotModel:
+        """Build from the `robot` namespace of a description: a YAML chain, or a URDF
+        (`urdf` or `robot_description`). Reading params files is config's business
+        (`config.load_model`), so this module does not know their layout."""
         if 'urdf' in section or 'robot_description' in section:
             return cls.from_urdf(section.get('robot_description') or _resolve_urdf(section['urdf']),
                                  tip_frame=section.get('tip_frame'),
                                  joints=section.get('joints'),
                                  gravity=section.get('gravity'))
-        return cls.from_description(_parse_chain(section), source=str(source) if isinstance(source, (str, Path)) else '')
+        return cls.from_description(_parse_chain(section), source=source)
 
     @classmethod
     def from_description(cls, desc: ChainDescription, source: str = '') -> RobotModel:

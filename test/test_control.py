@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_params
+from robot_control.config import load_model, load_params
 from robot_control.control import (PD, CartesianComputedTorque, ComputedTorque, FeedForward, Gains, PDGravity,
                                    ReferenceShapedServo, make_law, shape_reference)
 from robot_control.model import RobotModel
@@ -24,7 +24,7 @@ NO_LIMITS = np.full(2, np.inf)
 
 @pytest.fixture(scope='module')
 def model() -> RobotModel:
-    return RobotModel.from_yaml(LECTURE_YAML)
+    return load_model(LECTURE_YAML)
 
 
 @pytest.fixture(scope='module')
@@ -32,7 +32,7 @@ def friction_model() -> RobotModel:
     robot = copy.deepcopy(load_params(LECTURE_YAML)['robot'])
     robot['joint1'].update(friction_viscous=3.0, friction_coulomb=4.0)
     robot['joint2'].update(friction_viscous=1.5, friction_coulomb=2.0)
-    return RobotModel.from_yaml(robot)
+    return load_model(robot)
 
 
 def cases(n: int, seed: int, dof: int = 2):
@@ -171,7 +171,7 @@ def test_cartesian_computed_torque_gives_the_commanded_tip_acceleration(model):
 
 
 def test_cartesian_computed_torque_on_a_redundant_arm():
-    panda = RobotModel.from_yaml(PANDA)
+    panda = load_model(PANDA)
     g7 = Gains.from_natural_frequency([20.0] * 7, [1.0] * 7)
     law = CartesianComputedTorque(panda, g7, Gains.from_natural_frequency([30.0] * 3, [1.0] * 3), [0, 1, 2],
                                   effort_limits=np.full(7, np.inf))

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_params
+from robot_control.config import load_model, load_params
 from robot_control.model import RobotModel, _resolve_urdf
 from robot_control.validation import ModelError
 
@@ -33,12 +33,12 @@ def robot_dict() -> dict:
 
 @pytest.fixture(scope='module')
 def model() -> RobotModel:
-    return RobotModel.from_yaml(LECTURE_YAML)
+    return load_model(LECTURE_YAML)
 
 
 @pytest.fixture(scope='module')
 def panda() -> RobotModel:
-    return RobotModel.from_yaml(PANDA)
+    return load_model(PANDA)
 
 
 def random_states(n: int, seed: int, dof: int = 2):
@@ -90,7 +90,7 @@ def friction_model() -> RobotModel:
     robot = robot_dict()
     for name, fv, fc in zip(robot['joints'], FV, FC):
         robot[name]['friction_viscous'], robot[name]['friction_coulomb'] = float(fv), float(fc)
-    return RobotModel.from_yaml(robot)
+    return load_model(robot)
 
 
 def test_friction_enters_inverse_dynamics_and_is_removed_by_forward_dynamics(model, friction_model):
@@ -273,7 +273,7 @@ BAD_DESCRIPTIONS = {
 def test_bad_description_raises_model_error_naming_the_field(case):
     mutate, field = BAD_DESCRIPTIONS[case]
     with pytest.raises(ModelError, match=re.escape(field)):
-        RobotModel.from_yaml(_mutated(mutate))
+        load_model(_mutated(mutate))
 
 
 def test_urdf_that_does_not_parse(tmp_path):
@@ -286,14 +286,14 @@ def test_urdf_that_does_not_parse(tmp_path):
     with pytest.raises(ModelError, match=re.escape('robot.urdf')):
         RobotModel.from_urdf(str(tmp_path / 'missing.urdf'))
     with pytest.raises(ModelError, match=re.escape('robot.urdf')):
-        RobotModel.from_yaml({'urdf': 'example-robot-data:no_such_description/urdf/x.urdf'})
+        load_model({'urdf': 'example-robot-data:no_such_description/urdf/x.urdf'})
 
 
 def test_unknown_tip_frame_and_joint():
     with pytest.raises(ModelError, match=re.escape('robot.tip_frame')):
-        RobotModel.from_yaml({**PANDA, 'tip_frame': 'panda_nose'})
+        load_model({**PANDA, 'tip_frame': 'panda_nose'})
     with pytest.raises(ModelError, match=re.escape('robot.joints')):
-        RobotModel.from_yaml({**PANDA, 'joints': PANDA_JOINTS[:6] + ['panda_joint99']})
+        load_model({**PANDA, 'joints': PANDA_JOINTS[:6] + ['panda_joint99']})
 
 
 # -- bad arguments --------------------------------------------------------------------------

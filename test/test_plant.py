@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_params
+from robot_control.config import load_model, load_params
 from robot_control.model import RobotModel
 from robot_control.plant import Plant
 
@@ -22,7 +22,7 @@ RATE_HZ, SUBSTEPS, SECONDS = 200.0, 10, 10.0
 
 @pytest.fixture(scope='module')
 def model() -> RobotModel:
-    return RobotModel.from_yaml(LECTURE_YAML)
+    return load_model(LECTURE_YAML)
 
 
 def energy(q: np.ndarray, qd: np.ndarray) -> float:
@@ -56,7 +56,7 @@ def test_viscous_friction_only_dissipates():
     robot = copy.deepcopy(load_params(LECTURE_YAML)['robot'])
     for name in robot['joints']:
         robot[name]['friction_viscous'] = 2.0
-    plant = Plant(RobotModel.from_yaml(robot), [0.0, 0.3], substeps=SUBSTEPS)
+    plant = Plant(load_model(robot), [0.0, 0.3], substeps=SUBSTEPS)
     e = [energy(plant.q, plant.qd)]
     for _ in range(400):
         plant.step(np.zeros(2), 1.0 / RATE_HZ)

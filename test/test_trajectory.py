@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import build_model, build_trajectory, load_params
+from robot_control.config import load_model, build_model, build_trajectory, load_params
 from robot_control.model import RobotModel
 from robot_control.trajectory import (CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints, PlanarTwoLinkIK,
                                       cubic, quintic)
@@ -153,7 +153,7 @@ LINE = np.array([0.05, -0.05, 0.08])   # m, a short straight line in 1 s
 
 @pytest.fixture(scope='module')
 def panda_line():
-    panda = RobotModel.from_yaml(PANDA)
+    panda = load_model(PANDA)
     x0 = panda.tip_position(PANDA_SEED)
     ik = DampedLeastSquaresIK(panda, [0, 1, 2], PANDA_SEED)
     return panda, x0, CartesianViaPoints(panda, [x0, x0 + LINE], [1.0], ik, [0, 1, 2], cubic)
