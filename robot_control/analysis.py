@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from robot_control.model import RobotModel
+from robot_control.pairing import label_stamp
 from robot_control.simulate import SimResult
 
 __all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data', 'percentile_summary']
@@ -81,7 +82,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
             elif m.topic == COMMAND:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 commands.append((np.asarray(msg.data, float), m.log_time_ns))
-                stamp = _command_stamp(msg)
+                stamp = label_stamp(msg.layout.dim[0].label) if len(msg.layout.dim) else None
                 if stamp is not None:
                     command_by_stamp.setdefault(stamp, m.log_time_ns)
     if not errors:
@@ -107,15 +108,6 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name)
-
-
-def _command_stamp(msg: Any) -> int | None:
-    """The state stamp a recorded command names (nodes.common.COMMAND_STAMP_PREFIX), if any."""
-    dims = msg.layout.dim
-    prefix = 'state_stamp_ns='
-    if len(dims) and dims[0].label.startswith(prefix) and dims[0].label[len(prefix):].isdigit():
-        return int(dims[0].label[len(prefix):])
-    return None
 
 
 def sim_run_data(result: SimResult, joints: list[str], label: str = '') -> RunData:

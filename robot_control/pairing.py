@@ -18,9 +18,24 @@ from collections import OrderedDict
 
 import numpy as np
 
-__all__ = ['CommandPairing', 'PAIRED', 'LATE', 'UNPAIRED']
+__all__ = ['CommandPairing', 'PAIRED', 'LATE', 'UNPAIRED', 'STAMP_LABEL_PREFIX', 'stamp_label', 'label_stamp']
 
 PAIRED, LATE, UNPAIRED = 'paired', 'late', 'unpaired'
+
+#: How a command names its state: the label of its first layout dimension, `state_stamp_ns=<stamp>`.
+STAMP_LABEL_PREFIX = 'state_stamp_ns='
+
+
+def stamp_label(state_ns: int) -> str:
+    return f'{STAMP_LABEL_PREFIX}{int(state_ns)}'
+
+
+def label_stamp(label: str) -> int | None:
+    """The state stamp a label names, or None when it names none."""
+    if not label.startswith(STAMP_LABEL_PREFIX):
+        return None
+    text = label[len(STAMP_LABEL_PREFIX):]
+    return int(text) if text.isdigit() and len(text) <= 20 else None
 
 
 class CommandPairing:

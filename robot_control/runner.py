@@ -198,7 +198,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
     if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:
         raise ConfigError(f'--realtime-priority: expected 0..99, got {opts.realtime_priority}')
-    namespace_prefix(opts.namespace)
+    ns = namespace_prefix(opts.namespace)
     bad = [r for r in opts.remaps if ':=' not in r or r.startswith('__')]
     if bad:
         raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), got {bad}')
@@ -224,7 +224,6 @@ def run(opts: RunOptions) -> dict[str, Any]:
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain)
-    ns = namespace_prefix(opts.namespace)
     if opts.on_start is not None:
         opts.on_start(domain)
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -301,10 +300,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': _check_counts(stats, data.counts, opts.mode, namespace_prefix(opts.namespace)),
-        'namespace': namespace_prefix(opts.namespace) or '/', 'node_stats': stats,
+        'messages': _check_counts(stats, data.counts, opts.mode, ns),
+        'namespace': ns or '/', 'node_stats': stats,
     }
-    offline = None
     if opts.compare_offline and plant_overrides:
         summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
     elif opts.compare_offline:

@@ -77,3 +77,11 @@ def test_state_indices_must_increase() -> None:
         p.published(200, 3)
     with pytest.raises(ValueError):
         CommandPairing(window=0)
+
+
+def test_stamp_label_round_trips_and_rejects_what_names_no_stamp() -> None:
+    from robot_control.pairing import label_stamp, stamp_label
+    assert stamp_label(1_797_394_931_000_000_005) == 'state_stamp_ns=1797394931000000005'
+    assert label_stamp(stamp_label(12345)) == 12345
+    for bad in ('', 'joints', 'state_stamp_ns=', 'state_stamp_ns=-5', 'state_stamp_ns=1e9', 'state_stamp_ns=' + '9' * 21):
+        assert label_stamp(bad) is None, bad

@@ -43,6 +43,8 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
 }
+#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes.
+DEFAULT_TOPICS = [t for t in STACK_TOPICS if t != '/clock']
 
 
 def _msg_class(type_name: str) -> Any:
@@ -55,7 +57,7 @@ class BagRecorder:
     def __init__(self, node: Node) -> None:
         self.node = node
         declare(node, 'bag_path', '', 'Bag directory to create (must not exist)')
-        declare(node, 'topics', [t for t in STACK_TOPICS if t != '/clock'],
+        declare(node, 'topics', DEFAULT_TOPICS,
                 'Topics to record: stack topics, relative (resolved in this node\'s namespace) or absolute')
         declare(node, 'controller_name', CONTROLLER_NAME, 'Node name of the controller whose ~/tracking_error to record')
         declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
@@ -66,13 +68,15 @@ class BagRecorder:
         path = str(param(params, 'bag_path', '', str))
         if not path:
             raise ConfigError('bag_path: missing (the bag directory to create)')
-        wanted = list(param(params, 'topics', [t for t in STACK_TOPICS if t != '/clock'], list))
+        wanted = list(param(params, 'topics', DEFAULT_TOPICS, list))
         ctl = str(param(params, 'controller_name', CONTROLLER_NAME, str))
-        try:  # every stack topic as this node resolves it: namespace and remaps applied
-            stack = {node.resolve_topic_name(f'{ctl}/tracking_error' if k == 'tracking_error' else k): v
-                     for k, v in STACK_TOPICS.items()}
-            resolved = [node.resolve_topic_name(f'{ctl}/tracking_error' if t == 'tracking_error' else t)
-                        for t in wanted]
+
+        def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
+            return node.resolve_topic_name(f'{ctl}/tracking_error' if name == 'tracking_error' else name)
+
+        try:
+            stack = {resolve(k): v for k, v in STACK_TOPICS.items()}
+            resolved = [resolve(t) for t in wanted]
         except Exception as exc:  # an invalid name: one line, exit 2
             raise ConfigError(f'topics/controller_name: {str(exc).splitlines()[0]}') from None
         unknown = [t for t, r in zip(wanted, resolved) if r not in stack]

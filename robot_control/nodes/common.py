@@ -36,6 +36,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_control.analysis import percentile_summary
 from robot_control.config import unflatten
+from robot_control.pairing import label_stamp, stamp_label
 from robot_control.ros_env import require_loopback, use_profile_by_default
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError, ModelError
@@ -169,26 +170,18 @@ def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int,
     return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
 
 
-#: The command's first layout dimension names the state it answers (command pairing). The data stay
-#: the joint efforts in joint order, so ros2_control's forward command controller takes them as they are.
-COMMAND_STAMP_PREFIX = 'state_stamp_ns='
-
-
 def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:
     """An effort command that says which state (stamp, ns) it was computed for."""
     n = len(tau)
     msg = Float64MultiArray(data=tau.tolist())
-    msg.layout.dim = [MultiArrayDimension(label=f'{COMMAND_STAMP_PREFIX}{int(state_ns)}', size=n, stride=n)]
+    # the data stay the efforts in joint order: ros2_control's forward command controller takes them as they are
+    msg.layout.dim = [MultiArrayDimension(label=stamp_label(state_ns), size=n, stride=n)]
     return msg
 
 
 def command_stamp(msg: Float64MultiArray) -> int | None:
     """The stamp of the state a command answers, or None when it names none."""
-    dims = msg.layout.dim
-    if not dims or not dims[0].label.startswith(COMMAND_STAMP_PREFIX):
-        return None
-    text = dims[0].label[len(COMMAND_STAMP_PREFIX):]
-    return int(text) if text.isdigit() and len(text) <= 20 else None
+    return label_stamp(msg.layout.dim[0].label) if msg.layout.dim else None
 
 
 def feed_hold_msg(held: bool, since_ns: int, until_ns: int | None, why: str, source: str) -> DiagnosticArray:

@@ -36,7 +36,7 @@ from robot_control.config import build_law, build_model, estimate_model, param, 
 from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS,
                                         STATE_PUB_QOS, STATE_NAME, InputError, ReadyAnnouncer, command_msg,
                                         declare, joint_state_arrays, joint_state_msg, node_params, percentiles, run,
-                                        setpoint_from_msg, write_stats)
+                                        setpoint_from_msg, stamp_ns, write_stats)
 from robot_control.nodes.live_params import LiveParameters
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
@@ -50,7 +50,8 @@ LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller
 #: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
 READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
-                        'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready', 'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
+                        'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
+                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
 
 
 class ComputedTorqueController:
@@ -182,7 +183,7 @@ class ComputedTorqueController:
             self.node.get_logger().warning(f'JointState rejected, no command sent: {exc}',
                                            throttle_duration_sec=THROTTLE_S)
             return
-        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        ns = stamp_ns(msg.header.stamp)
         if self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns:
             self.counts['implausible_states'] += 1
             self.node.get_logger().warning(

@@ -159,13 +159,18 @@ class TrajectoryPublisher:
                      f't={start / 1e9:.3f} s over a {self.ramp:g} s ramp')
             self.resend(start)
 
+    def publish(self, k: int) -> None:
+        """Setpoint k of the control grid, stamped with the time it is for."""
+        assert self.t0 is not None
+        self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
+        self.published += 1
+
     def resend(self, from_ns: int) -> None:
         """Publish again every setpoint already sent for a stamp >= from_ns (the controller keeps the newest)."""
         assert self.t0 is not None
-        k = max(0, -(-(from_ns - self.t0) // self.period))
-        for k in range(k, self.next_k):
-            self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
-            self.published += 1
+        first = max(0, -(-(from_ns - self.t0) // self.period))  # ceiling: the first grid stamp >= from_ns
+        for k in range(first, self.next_k):
+            self.publish(k)
             self.counts['resent'] += 1
 
     def top_up(self) -> None:
@@ -173,9 +178,7 @@ class TrajectoryPublisher:
             return
         horizon = self.newest + int(self.lookahead * 1e9)
         while self.t0 + self.next_k * self.period <= horizon:
-            k = self.next_k
-            self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
-            self.published += 1
+            self.publish(self.next_k)
             self.next_k += 1
 
     def spin(self, spinner: Any) -> int:

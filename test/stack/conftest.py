@@ -331,3 +331,16 @@ def write_yaml(path: Path, data: Any) -> Path:
 def params_override(path: Path, node: str, params: dict[str, Any]) -> Path:
     """A params file that sets ``params`` (nested) for ``node``."""
     return write_yaml(path, {node: {'ros__parameters': params}})
+
+
+def class_rig(tmp_path_factory: pytest.TempPathFactory, name: str,
+              make: Callable[[Launcher, TestNode, Path], Any]) -> Iterator[Any]:
+    """A rig (``make(launcher, node, stats_path)``) with its own launcher and test node, for a
+    class-scoped fixture: both are closed when the class is done."""
+    d = tmp_path_factory.mktemp(name)
+    launcher, node = Launcher(d / 'logs'), harness().node(name)
+    try:
+        yield make(launcher, node, d / 'controller.json')
+    finally:
+        launcher.close()
+        node.destroy()

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, harness, wait_until
+from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
 from robot_control.config import build_law, build_model, estimate_model, load_params, with_changes
 from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS,
                                         STATE_TOPIC, command_stamp, ns_stamp, setpoint_msg)
@@ -143,13 +143,7 @@ class ControllerRig:
 
 @pytest.fixture(scope='class')
 def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ControllerRig]:
-    d = tmp_path_factory.mktemp('live_ctl')
-    launcher, node = Launcher(d / 'logs'), harness().node('live_ctl')
-    try:
-        yield ControllerRig(launcher, node, d / 'controller.json')
-    finally:
-        launcher.close()
-        node.destroy()
+    yield from class_rig(tmp_path_factory, 'live_ctl', ControllerRig)
 
 
 @pytest.fixture

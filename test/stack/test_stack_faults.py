@@ -23,8 +23,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode, harness,
-                      REPO, wait_until, write_yaml)
+from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode,
+                      REPO, class_rig, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
 from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS, SETPOINT_TOPIC,
                                         STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC, command_msg, ns_stamp,
@@ -130,13 +130,7 @@ class ControllerRig:
 @pytest.fixture(scope='class')
 def controller(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ControllerRig]:
     """Class scope: its node's transient-local setpoints must not outlive these tests."""
-    d = tmp_path_factory.mktemp('ctl')
-    launcher, node = Launcher(d / 'logs'), harness().node('ctl_rig')
-    try:
-        yield ControllerRig(launcher, node, d / 'controller.json')
-    finally:
-        launcher.close()
-        node.destroy()
+    yield from class_rig(tmp_path_factory, 'ctl_rig', ControllerRig)
 
 
 BAD_STATES = {
