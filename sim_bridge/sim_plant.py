@@ -208,6 +208,7 @@ class SimPlant:
         self.latency_us: list[float] = []       # state published -> its command received (plant's clock)
         self.tick_late_us: list[float] = []     # realtime: how late each tick woke
         self.late_at: list[int] = []            # realtime: the first 1000 states whose command came late
+        self.off_beat_at: list[int] = []        # realtime: the first 1000 steps not driven by their own answer
         self.k = 0
         self.t_ns = 0
         self.start_ns = 0
@@ -405,6 +406,8 @@ class SimPlant:
                     self.counts['timeouts'] += 1
                 why = ('no command yet' if age is None else
                        f'newest command {age} periods old (max_late_periods {self.max_late})')
+                if (age != 0 or ticks > 1) and len(self.off_beat_at) < 1000:
+                    self.off_beat_at.append(self.k)  # held, braked, or a missed tick's step
                 self.advance(self.pairing.best[1] if usable and self.pairing.best else None, why)
             self.publish_state()
         # a last short spin so the final state's command is received (and counted)
@@ -419,6 +422,7 @@ class SimPlant:
         stats['command_latency_us'] = percentiles(self.latency_us)
         stats['tick_lateness_us'] = percentiles(self.tick_late_us)
         stats['late_at_states'] = self.late_at
+        stats['off_beat_steps_at'] = self.off_beat_at
         stats['on_time_fraction'] = self.counts['on_time_commands'] / max(self.counts['states'], 1)
         stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
         stats['completed'] = self.completed

@@ -222,7 +222,9 @@ def test_feed_hold_after_a_stopped_controller_resumes_without_a_spike(launch: La
         stamps = np.array([stamp_ns(m.header.stamp) for m in r['errs']])
         first = stamps[0]
         k_release = (until - first) // PERIOD_NS
-        late = [k for k in s['late_at_states'] if k_release < k <= k_release + RESUME_WINDOW]
+        # a late command, or a step the plant took without its own answer (held, braked, missed tick)
+        late = sorted(k for k in s['late_at_states'] + s['off_beat_steps_at']
+                      if k_release < k <= k_release + RESUME_WINDOW)
         tau = np.array([m.effort for m in r['errs']])
         ks = (stamps - first) // PERIOD_NS
         window = tau[(ks >= k_release) & (ks <= k_release + RESUME_WINDOW)]
