@@ -114,7 +114,7 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
     out = {
         '/**': {'ros__parameters': common},
         # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
-        # and the other three nodes' word that their side of every match is there (common.ReadyAnnouncer)
+        # and the other three nodes' word that their side of every match is there (spin.ReadyAnnouncer)
         '/**/sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
                                           'wait_for_clock_subscribers': 4 if lockstep else 0,
                                           'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],

@@ -26,7 +26,7 @@ trajectory time. It leaves the safe action on the first on-time command.
 Start: stepping begins once `wait_for_subscribers` match /joint_states (and, in lockstep,
 `wait_for_clock_subscribers` match /clock), and with `wait_for_ready` once a message has
 arrived on each of those topics: the other nodes' latched ~/ready, each saying that its
-side of every match is there too (common.ReadyAnnouncer; the runner sets both).
+side of every match is there too (spin.ReadyAnnouncer; the runner sets both).
 
 Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
 (effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
@@ -54,10 +54,13 @@ from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC,
-                                        READY_QOS, STATE_PUB_QOS, STATE_NAME, command_stamp, declare,
-                                        feed_hold_msg, joint_state_msg, node_params, ns_stamp, percentiles, run,
-                                        str_list, write_stats)
+from robot_control.nodes.messages import command_stamp, feed_hold_msg, joint_state_msg, ns_stamp
+from robot_control.nodes.names import (
+    CLOCK_QOS, COMMAND_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
+    STATE_NAME
+)
+from robot_control.nodes.params import declare, node_params, str_list
+from robot_control.nodes.spin import percentiles, run, write_stats
 from robot_control.nodes.live_params import LiveParameters
 from robot_control.pairing import LATE, PAIRED, CommandPairing
 from robot_control.plant import Plant

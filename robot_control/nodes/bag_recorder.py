@@ -10,7 +10,7 @@ control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL
 most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
 metadata.yaml.
 
-Start barrier (`announce_ready`, see common.ReadyAnnouncer): once every recorded topic's
+Start barrier (`announce_ready`, see spin.ReadyAnnouncer): once every recorded topic's
 subscription has a matched publisher on the recorder's side, it publishes one latched
 std_msgs/String on `~/ready`; the plant's `wait_for_ready` waits for it before its first
 step (seen without it: the recorder matched the controller's writers 0.7 s after the
@@ -26,10 +26,12 @@ from rclpy.qos import QoSProfile
 
 from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
-from robot_control.nodes.common import (CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS,
-                                        FEED_HOLD_TOPIC, SETPOINT_NAME, SETPOINT_QOS, STATE_NAME, STATE_QOS,
-                                        ReadyAnnouncer, declare,
-                                        ignore_sigint_during, node_params, run, write_stats)
+from robot_control.nodes.names import (
+    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_NAME,
+    SETPOINT_QOS, STATE_NAME, STATE_QOS
+)
+from robot_control.nodes.params import declare, node_params
+from robot_control.nodes.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
 from robot_control.validation import ConfigError
 
 # The stack's topics, as its nodes name them (relative: resolved in the recorder's own namespace

@@ -52,8 +52,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
-from robot_control.nodes.common import (CLOCK_QOS, PUBLISHER_DEPTH, declare, ns_stamp, percentiles, run, str_list,
-                                        write_stats)
+from robot_control.nodes.messages import ns_stamp
+from robot_control.nodes.names import CLOCK_QOS, PUBLISHER_DEPTH
+from robot_control.nodes.params import declare, str_list
+from robot_control.nodes.spin import percentiles, run, write_stats
 from robot_control.validation import ConfigError
 
 __all__ = ['ReplayOptions', 'ReplayTopic', 'ReplayPlan', 'plan_replay', 'replay_qos', 'message_class',

@@ -33,10 +33,14 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param, with_changes
-from robot_control.nodes.common import (COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS,
-                                        STATE_PUB_QOS, STATE_NAME, InputError, ReadyAnnouncer, command_msg,
-                                        declare, joint_state_arrays, joint_state_msg, node_params, percentiles, run,
-                                        setpoint_from_msg, stamp_ns, write_stats)
+from robot_control.nodes.messages import (
+    InputError, command_msg, joint_state_arrays, joint_state_msg, setpoint_from_msg, stamp_ns
+)
+from robot_control.nodes.names import (
+    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_PUB_QOS, STATE_NAME
+)
+from robot_control.nodes.params import declare, node_params
+from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
 from robot_control.nodes.live_params import LiveParameters
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError

@@ -14,7 +14,7 @@ node yet is being declared (rclpy runs the same callback for declarations at sta
 let through too.
 
 The callback runs in the node's only thread (the single-threaded executor serves the
-parameter services between subscription callbacks, see common.Spinner), so `apply` may
+parameter services between subscription callbacks, see spin.Spinner), so `apply` may
 swap attributes without a lock: no control step can run half with the old and half with
 the new values.
 """

@@ -12,14 +12,20 @@ kernel's RT throttling is off (`sched_rt_runtime_us = -1`): a SCHED_FIFO thread 
 loop would then never yield, and on a 2-core machine two of them freeze it. That kernel setting
 is the operator's to change, never ours.
 
-No rclpy here (plain stdlib), so it is usable and testable without ROS.
+No rclpy at import (plain stdlib), so it is usable and testable without ROS.
 """
 from __future__ import annotations
 
 import ctypes
 import os
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
+
+from robot_control.nodes.params import declare, str_list
+from robot_control.validation import ConfigError
+
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
 MAX_PRIORITY = 99  # SCHED_FIFO range on Linux is 1..99; 0 means "off" here
 RT_RUNTIME_PATH = '/proc/sys/kernel/sched_rt_runtime_us'
@@ -162,3 +168,30 @@ def apply_realtime(priority: int, cpus: Sequence[int] = (), lock_memory: bool = 
         locked = lock_error is None
         notes.insert(0, 'memory locked' if locked else f'memory not locked ({lock_error})')
     return result(True, locked, head)
+
+
+def realtime_scheduling(node: Node) -> None:
+    """SCHED_FIFO at `realtime_priority` (0: off), memory locked, optional CPU affinity; one log line.
+
+    Not permitted (no CAP_SYS_NICE or rtprio limit) is a warning and the node runs on at
+    normal priority. Nothing here may busy-wait: every loop of ours blocks in rcl's wait.
+    """
+    declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority 1-99 for every thread (0: normal scheduling)')
+    declare(node, 'realtime_cpus', '', 'Pin the process to these CPUs (e.g. "1" or "0,1"; empty: any)')
+    declare(node, 'realtime_lock_memory', True, 'With realtime_priority: lock memory (mlockall)')
+    prio = node.get_parameter('realtime_priority').value
+    raw = node.get_parameter('realtime_cpus').value
+    try:  # "1", "0,1", 1 or [0, 1]
+        if isinstance(raw, int) and not isinstance(raw, bool):
+            cpus = [raw]
+        elif isinstance(raw, (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
+            cpus = list(raw)
+        else:
+            cpus = [int(c) for c in str_list(raw, 'realtime_cpus')]
+        validate(prio, cpus)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f'realtime_priority/realtime_cpus: {exc}') from None
+    result = apply_realtime(prio, cpus, bool(node.get_parameter('realtime_lock_memory').value))
+    if result.message:
+        log = node.get_logger()
+        (log.info if result.applied or not prio else log.warning)(result.message)

@@ -33,9 +33,12 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
-from robot_control.nodes.common import (FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS,
-                                        STATE_NAME, InputError, ReadyAnnouncer, declare, node_params,
-                                        parse_feed_hold, run, setpoint_msg, stamp_ns, write_stats)
+from robot_control.nodes.messages import InputError, parse_feed_hold, setpoint_msg, stamp_ns
+from robot_control.nodes.names import (
+    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
+)
+from robot_control.nodes.params import declare, node_params
+from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
 from robot_control.simulate import period_ns
 from robot_control.trajectory import Setpoint, TrajectoryClock
 from robot_control.validation import ConfigError

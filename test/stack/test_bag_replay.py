@@ -26,7 +26,8 @@ from std_msgs.msg import Float64MultiArray, String
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, NodeProcess, TestNode,
                       wait_until)
 from robot_control.bag import BagReader
-from robot_control.nodes.common import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC, stamp_ns
+from robot_control.nodes.messages import stamp_ns
+from robot_control.nodes.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
 
 REPLAY = 'robot_control.nodes.bag_replay'
 #: Deep enough that the test side never drops what a replay sends.

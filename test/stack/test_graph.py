@@ -16,7 +16,8 @@ import numpy as np
 from conftest import CONFIG, REPO, START_TIMEOUT, Launcher, TestNode, CONTROLLER, wait_until
 from robot_control import ros_env
 from robot_control.bag import BagReader
-from robot_control.nodes.common import COMMAND_QOS, SETPOINT_QOS, STATE_QOS, command_stamp, setpoint_msg
+from robot_control.nodes.messages import command_stamp, setpoint_msg
+from robot_control.nodes.names import COMMAND_QOS, SETPOINT_QOS, STATE_QOS
 from robot_control.trajectory import Setpoint
 
 RUN_TIMEOUT = 300
@@ -85,7 +86,7 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
-    from robot_control.nodes.common import ns_stamp
+    from robot_control.nodes.messages import ns_stamp
     launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/left', '-p', 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/left/effort_controller/commands', COMMAND_QOS)
     root_cmds = ros.collect(Float64MultiArray, '/effort_controller/commands', COMMAND_QOS)

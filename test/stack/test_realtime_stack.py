@@ -23,8 +23,10 @@ from std_msgs.msg import Float64MultiArray
 
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
                       wait_until)
-from robot_control.nodes.common import (COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS,
-                                        STATE_TOPIC, TRACKING_ERROR_TOPIC, command_msg, parse_feed_hold, stamp_ns)
+from robot_control.nodes.messages import command_msg, parse_feed_hold, stamp_ns
+from robot_control.nodes.names import (
+    COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
+)
 
 PERIOD_NS = 5_000_000
 REPLY_TIMEOUT = 10.0

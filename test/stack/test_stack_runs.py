@@ -27,7 +27,8 @@ from trajectory_msgs.msg import JointTrajectory
 from conftest import CHILD_ENV, CONFIG, REPO
 from robot_control.bag import BagReader
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
-from robot_control.nodes.common import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC, stamp_ns
+from robot_control.nodes.messages import stamp_ns
+from robot_control.nodes.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
 from robot_control.runner import RunError, RunOptions, run
 from robot_control.simulate import SimResult, simulate, step_time
 

@@ -1,0 +1,53 @@
+"""Topic names and QoS of the stack, chosen on purpose.
+
+Names are relative (ros2_control's conventions), so `__ns` and remaps move a whole stack;
+the `*_TOPIC` forms are what they resolve to in the root namespace (tests, tools).
+
+QoS:
+- joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs
+  every message; a late joiner must never receive an old effort command.
+- setpoints: reliable, keep-last 1000, transient-local, so a controller (or recorder) that
+  matches after the first burst still receives the setpoints it needs.
+- /clock: reliable keep-last 100 publisher, compatible with rclpy's best-effort time source.
+- Publishers keep 100 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
+  unacknowledged sample once its history is full, and the recorder must get every one.
+  Subscribers that act on the newest state keep 10.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Topic names as the nodes use them: relative, as ros2_control's (joint_state_broadcaster's
+#: `joint_states`, the forward command controller's `<controller>/commands`), so that `__ns`
+#: moves a whole stack and remaps work. The controller publishes its error on `~/tracking_error`.
+STATE_NAME = 'joint_states'
+COMMAND_NAME = 'effort_controller/commands'
+SETPOINT_NAME = 'desired_trajectory'
+CONTROLLER_NAME = 'computed_torque_controller'
+TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'   # how a peer names the controller's ~/tracking_error
+#: The same names resolved in the root namespace: what a stack without `__ns` uses, and its bag holds.
+STATE_TOPIC = '/' + STATE_NAME
+COMMAND_TOPIC = '/' + COMMAND_NAME
+SETPOINT_TOPIC = '/' + SETPOINT_NAME
+TRACKING_ERROR_TOPIC = '/' + TRACKING_ERROR_NAME
+#: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
+FEED_HOLD_TOPIC = 'feed_hold'
+
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = STATE_QOS
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+PUBLISHER_DEPTH = 100
+STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+COMMAND_PUB_QOS = STATE_PUB_QOS
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: Feed hold changes: few, and each one matters (a trajectory publisher that starts later gets them too).
+FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
