@@ -122,8 +122,9 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
         '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
                                                            'announce_ready': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
+        # ready once its setpoints reach the controller and the recorder (both volatile readers)
         '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
-                                                     'announce_ready': True}},
+                                                     'announce_ready': True, 'wait_for_subscribers': 2}},
         '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
                                              'stats_file': str(stats / 'bag_recorder.json')}},
     }

@@ -28,7 +28,7 @@ from robot_control.bag import BagWriter, QosProfile
 from robot_control.config import param
 from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_NAME,
-    SETPOINT_QOS, STATE_NAME, STATE_QOS
+    SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
@@ -40,7 +40,7 @@ from robot_control.validation import ConfigError
 STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     STATE_NAME: ('sensor_msgs/msg/JointState', STATE_QOS),
     COMMAND_NAME: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
-    SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_QOS),
+    SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_SUB_QOS),
     'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),

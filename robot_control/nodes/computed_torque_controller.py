@@ -37,7 +37,7 @@ from robot_control.nodes.messages import (
     InputError, command_msg, joint_state_arrays, joint_state_msg, setpoint_from_msg, stamp_ns
 )
 from robot_control.nodes.names import (
-    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_PUB_QOS, STATE_NAME
+    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_QOS, STATE_PUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
@@ -91,7 +91,7 @@ class ComputedTorqueController:
         self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_NAME, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_QOS),
-                node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_QOS)]
+                node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_SUB_QOS)]
         self.setpoint_sub = subs[1]
         self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))

@@ -6,8 +6,11 @@ the `*_TOPIC` forms are what they resolve to in the root namespace (tests, tools
 QoS:
 - joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs
   every message; a late joiner must never receive an old effort command.
-- setpoints: reliable, keep-last 1000, transient-local, so a controller (or recorder) that
-  matches after the first burst still receives the setpoints it needs.
+- setpoints: the publisher is reliable, keep-last 1000, transient-local, so a late joiner
+  that asks for it gets the setpoints already sent; the controller and the recorder ask for
+  volatile (`SETPOINT_SUB_QOS`), so a `ros2 topic pub` with its defaults (reliable, volatile)
+  matches them too. The start barrier makes sure the first setpoints are not lost: the
+  trajectory publisher is ready only once its writer has matched its readers.
 - /clock: reliable keep-last 100 publisher, compatible with rclpy's best-effort time source.
 - Publishers keep 100 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
   unacknowledged sample once its history is full, and the recorder must get every one.
@@ -39,6 +42,8 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Re
 COMMAND_QOS = STATE_QOS
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
 PUBLISHER_DEPTH = 100
 STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

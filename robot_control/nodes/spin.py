@@ -246,17 +246,23 @@ class ReadyAnnouncer:
     sides can be far apart under start-up load (seen: 0.7 s, 31 commands lost by a
     recorder). A plant with ``wait_for_ready`` takes its first step only after it has heard
     from every node it was told to wait for. ``poll()`` is cheap and does nothing once sent.
+    A publisher whose first messages must reach volatile readers (the setpoints) is given
+    with the number of subscriptions it must have matched on its own side first.
     """
 
-    def __init__(self, node: Node, subscriptions: Sequence[Any], enabled: bool) -> None:
+    def __init__(self, node: Node, subscriptions: Sequence[Any], enabled: bool,
+                 publishers: Sequence[tuple[Any, int]] = ()) -> None:
         from std_msgs.msg import String
         self.node, self.subs, self._cls = node, list(subscriptions), String
+        self.pubs = [(p, n) for p, n in publishers if n > 0]
         self.pub = node.create_publisher(String, '~/ready', READY_QOS) if enabled else None
 
     def poll(self) -> None:
-        if self.pub is None or not all(s.get_publisher_count() >= 1 for s in self.subs):
+        if (self.pub is None or not all(s.get_publisher_count() >= 1 for s in self.subs)
+                or not all(p.get_subscription_count() >= n for p, n in self.pubs)):
             return
-        self.pub.publish(self._cls(data=','.join(s.topic_name for s in self.subs)))
+        self.pub.publish(self._cls(data=','.join([s.topic_name for s in self.subs]
+                                                 + [p.topic_name for p, _ in self.pubs])))
         self.pub = None
         self.node.get_logger().info('every subscription has a matched publisher: ready')
 

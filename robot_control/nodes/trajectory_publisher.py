@@ -64,6 +64,7 @@ class TrajectoryPublisher:
         declare(node, 'resume_delay', 0.05, 'After a feed hold, start the ramp this long (s) after the newest state')
         declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
         declare(node, 'announce_ready', False, 'Publish ~/ready once the states have a matched publisher')
+        declare(node, 'wait_for_subscribers', 0, 'With announce_ready: and once this many setpoint readers matched')
         params = node_params(node)
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
@@ -107,7 +108,11 @@ class TrajectoryPublisher:
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
         sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
-        self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)))
+        wait_for = int(param(params, 'wait_for_subscribers', 0, int))
+        if wait_for < 0:
+            raise ConfigError(f'wait_for_subscribers: must be >= 0, got {wait_for}')
+        self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
+                                    [(self.pub, wait_for)])
         self.t0: int | None = None
         self.clock: TrajectoryClock | None = None
         self.newest = 0

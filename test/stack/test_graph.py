@@ -116,3 +116,28 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     assert command_stamp(got[0]) == t0 + 5_000_000
     time.sleep(0.5)
     assert len(cmds) == 1 and len(root_cmds) == 0
+
+
+def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: Launcher, ros: TestNode) -> None:
+    """`ros2 topic pub` publishes reliable, volatile, keep-last 10 (rclpy's QoSProfile(depth=10)).
+    Before, the controller asked for transient-local and such a writer never matched it."""
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+    from robot_control.nodes.messages import joint_state_msg
+    launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/dflt', '-p', 'wait_for_subscribers:=1')
+    cmds = ros.collect(Float64MultiArray, '/dflt/effort_controller/commands', COMMAND_QOS)
+    sp_pub = ros.publisher(JointTrajectory, '/dflt/desired_trajectory', QoSProfile(depth=10))
+    st_pub = ros.publisher(JointState, '/dflt/joint_states', STATE_QOS)
+    wait_until(lambda: sp_pub.get_subscription_count() >= 1 and st_pub.get_subscription_count() >= 1
+               and ros.node.count_publishers('/dflt/effort_controller/commands') >= 1, START_TIMEOUT,
+               'the controller to match a default-QoS setpoint publisher')
+    t0, q = 20_000_000_000, np.array([0.1, 0.2])
+    sp_pub.publish(setpoint_msg(t0, ['joint1', 'joint2'], Setpoint(0.0, q + 0.01, np.zeros(2), np.zeros(2))))
+    import time
+    time.sleep(0.3)
+    st_pub.publish(joint_state_msg(t0, ['joint1', 'joint2'], q, np.zeros(2), np.zeros(2)))
+    got = cmds.wait_count(1, 10.0, 'a command answering the state')
+    assert command_stamp(got[0]) == t0
+    assert np.all(np.array(got[0].data) != 0.0)  # it tracks the 0.01 rad error: the setpoint was taken

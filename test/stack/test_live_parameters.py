@@ -114,14 +114,14 @@ class ControllerRig:
         self.sp_pub = node.publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
         self.state_pub = node.publisher(JointState, STATE_TOPIC, STATE_QOS)
         self.cmds = node.collect(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
-        for k in range(N_SETPOINTS):  # transient local: delivered when the controller matches
-            self.sp_pub.publish(setpoint_msg(sp_stamp(k), JOINTS, Setpoint(sp_stamp(k) / 1e9, **SETPOINT)))
         self.proc = launcher.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
                                    '-p', f'stats_file:={stats}')
         self.stats = stats
         wait_until(lambda: self.state_pub.get_subscription_count() >= 1 and self.sp_pub.get_subscription_count() >= 1
                    and node.node.count_publishers(COMMAND_TOPIC) >= 1, START_TIMEOUT,
                    'the controller to match the test node')
+        for k in range(N_SETPOINTS):  # the controller's reader is volatile: only after our writer matched it
+            self.sp_pub.publish(setpoint_msg(sp_stamp(k), JOINTS, Setpoint(sp_stamp(k) / 1e9, **SETPOINT)))
         self.params = ParamClient(node, 'computed_torque_controller')
         self.next_k = 0
         self.command(N_SETPOINTS - 1, START_TIMEOUT)  # the last setpoint is in, so all are

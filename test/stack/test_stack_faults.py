@@ -79,8 +79,6 @@ class ControllerRig:
         self.state_pub = node.publisher(JointState, STATE_TOPIC, STATE_QOS)
         self.cmds = node.collect(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
         self.errs = node.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
-        for k in range(N_SETPOINTS):  # transient local: delivered when the controller matches
-            self.sp_pub.publish(setpoint_msg(sp_stamp(k), JOINTS, good_setpoint(k)))
         self.proc = launcher.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
                                    '-p', f'stats_file:={stats}')
         self.next_k = 0
@@ -88,6 +86,8 @@ class ControllerRig:
         self.rejected_states = 0
         wait_until(lambda: self.state_pub.get_subscription_count() >= 1 and self.sp_pub.get_subscription_count() >= 1
                    and self.cmds_publishers() >= 1, START_TIMEOUT, 'the controller to match the test node')
+        for k in range(N_SETPOINTS):  # the controller's reader is volatile: only after our writer matched it
+            self.sp_pub.publish(setpoint_msg(sp_stamp(k), JOINTS, good_setpoint(k)))
         # the last setpoint arrives last: once it has a command, the controller holds them all
         last = N_SETPOINTS - 1
         self.state_pub.publish(self.state(sp_stamp(last)))
@@ -225,11 +225,12 @@ def test_controller_counts_a_stale_state_once(launch: Launcher, ros: TestNode, t
     state_pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
     errs = ros.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
     ros.collect(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
-    sp_pub.publish(setpoint_msg(sp_stamp(0), JOINTS, good_setpoint(0)))
     stats = tmp_path / 'controller.json'
     ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
                        '-p', f'stats_file:={stats}')
-    wait_until(lambda: state_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the controller to subscribe')
+    wait_until(lambda: state_pub.get_subscription_count() >= 1 and sp_pub.get_subscription_count() >= 1,
+               START_TIMEOUT, 'the controller to subscribe')
+    sp_pub.publish(setpoint_msg(sp_stamp(0), JOINTS, good_setpoint(0)))
     state_pub.publish(ControllerRig.state(sp_stamp(0)))
     errs.wait_count(1, START_TIMEOUT, 'the first tracking error')      # the setpoint is in
     state_pub.publish(ControllerRig.state(sp_stamp(0) + 1_000_000_000))  # 1 s past the newest setpoint
