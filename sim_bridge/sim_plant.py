@@ -54,6 +54,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
+from robot_control.nodes.logs import Throttle
 from robot_control.nodes.messages import command_stamp, feed_hold_msg, joint_state_msg, ns_stamp
 from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
@@ -68,7 +69,6 @@ from robot_control.simulate import period_ns
 from robot_control.validation import ConfigError
 
 SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
-THROTTLE_S = 1.0
 
 
 # -- the rules for the parameters that may change at runtime: used at start-up and by live sets --
@@ -125,6 +125,8 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.timing', 'plant.ra
 class SimPlant:
     def __init__(self, node: Node) -> None:
         self.node = node
+        # throttled in the plant's own sim time: it is the clock of the stack (nodes/logs.py)
+        self.warn = Throttle(node.get_logger(), lambda: self.t_ns)
         declare(node, 'case', '', 'Trajectory case whose start is the initial state (empty: trajectory.duration)')
         declare(node, 'wait_for_subscribers', 1, 'Start stepping once this many subscribers match /joint_states')
         declare(node, 'wait_for_clock_subscribers', 0, 'Lockstep: and this many match /clock (a recorder too)')
@@ -244,8 +246,7 @@ class SimPlant:
             self.counts['rejected_commands'] += 1
             why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
                    else 'NaN or inf values')
-            self.node.get_logger().warning(f'effort command rejected ({why}); the last valid command stands',
-                                           throttle_duration_sec=THROTTLE_S)
+            self.warn.warning('command', f'effort command rejected ({why}); the last valid command stands')
             self.rejected_for = command_stamp(msg) if self.pairing_on else self.t_ns
             return
         stamp = command_stamp(msg) if self.pairing_on else self.t_ns
@@ -263,10 +264,9 @@ class SimPlant:
                 self.counts['on_time_commands'] += 1
             return
         self.counts['unpaired_commands'] += 1
-        self.node.get_logger().warning(
-            'effort command ignored: it answers no pending state '
-            + ('(no state_stamp_ns in layout.dim[0].label)' if stamp is None else f'(state stamp {stamp})'),
-            throttle_duration_sec=THROTTLE_S)
+        self.warn.warning(
+            'unpaired', 'effort command ignored: it answers no pending state '
+            + ('(no state_stamp_ns in layout.dim[0].label)' if stamp is None else f'(state stamp {stamp})'))
 
     def on_ready(self, topic: str, msg: String) -> None:
         if topic in self.not_ready:
@@ -369,9 +369,9 @@ class SimPlant:
             answered = self._wait_for_answer(spinner, self.timeout)
             if not answered and self.rejected_for != self.t_ns:
                 self.counts['timeouts'] += 1
-                self.node.get_logger().warning(
-                    f'lockstep: no command for step {self.k} within {self.timeout:g} s (wall); '
-                    f'applying safe action {self.safe_action}', throttle_duration_sec=THROTTLE_S)
+                self.warn.warning(
+                    'timeout', f'lockstep: no command for step {self.k} within {self.timeout:g} s (wall); '
+                    f'applying safe action {self.safe_action}')
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
             # lockstep applies only the answer to this very state: a late reply to an older one never is

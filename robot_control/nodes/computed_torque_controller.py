@@ -42,10 +42,10 @@ from robot_control.nodes.names import (
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
 from robot_control.nodes.live_params import LiveParameters
+from robot_control.nodes.logs import Throttle
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
 
-THROTTLE_S = 1.0
 
 #: Settable while running: validated by rebuilding the law (config.build_law), in force at the next state.
 LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller.damping_ratio', 'controller.kp',
@@ -61,6 +61,8 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'traject
 class ComputedTorqueController:
     def __init__(self, node: Node) -> None:
         self.node = node
+        # warnings about messages are throttled in sim time (nodes/logs.py says why)
+        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
         declare(node, 'wait_for_subscribers', 1, 'Send no command until this many subscribers match the command topic')
         declare(node, 'wait_for_tracking_subscribers', 0, 'And this many on ~/tracking_error (a recorder)')
         declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
@@ -134,17 +136,16 @@ class ComputedTorqueController:
             ns, sp = setpoint_from_msg(msg, self.joints)
         except InputError as exc:
             self.counts['rejected_setpoints'] += 1
-            self.node.get_logger().warning(f'setpoint rejected: {exc}', throttle_duration_sec=THROTTLE_S)
+            self.warn.warning('setpoint', f'setpoint rejected: {exc}')
             return
         if ns not in self.setpoints and (len(self.stamps) >= self.max_setpoints or (
                 self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns)):
             # implausible (far future) or more than the store holds: a hostile or broken publisher
             self.counts['implausible_setpoints'] += 1
-            self.node.get_logger().warning(
-                f'setpoint for t={ns / 1e9:.3f} s dropped: '
+            self.warn.warning(
+                'setpoint store', f'setpoint for t={ns / 1e9:.3f} s dropped: '
                 + ('the store is full' if len(self.stamps) >= self.max_setpoints else
-                   f'more than max_setpoint_ahead ({self.max_ahead_ns / 1e9:g} s) after the newest state'),
-                throttle_duration_sec=THROTTLE_S)
+                   f'more than max_setpoint_ahead ({self.max_ahead_ns / 1e9:g} s) after the newest state'))
             return
         self.counts['setpoints'] += 1
         if ns not in self.setpoints:
@@ -184,15 +185,14 @@ class ComputedTorqueController:
             q, qd = joint_state_arrays(msg, self.joints)
         except InputError as exc:
             self.counts['rejected_states'] += 1
-            self.node.get_logger().warning(f'JointState rejected, no command sent: {exc}',
-                                           throttle_duration_sec=THROTTLE_S)
+            self.warn.warning('state', f'JointState rejected, no command sent: {exc}')
             return
         ns = stamp_ns(msg.header.stamp)
         if self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns:
             self.counts['implausible_states'] += 1
-            self.node.get_logger().warning(
-                f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than max_setpoint_ahead '
-                f'after the newest state (t={self.newest_state / 1e9:.3f} s)', throttle_duration_sec=THROTTLE_S)
+            self.warn.warning(
+                'state stamp', f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than max_setpoint_ahead '
+                f'after the newest state (t={self.newest_state / 1e9:.3f} s)')
             return
         self.newest_state = ns if self.newest_state is None else max(self.newest_state, ns)
         self._drop_implausible()
@@ -218,9 +218,9 @@ class ComputedTorqueController:
                     self.counts['replaced_pending'] += 1
                 if sp is None and self.stamps and ns > self.stamps[-1] + self.setpoint_timeout_ns:
                     self.counts['stale'] += 1
-                    self.node.get_logger().warning(
-                        f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
-                        'setpoints are stale, no command sent', throttle_duration_sec=THROTTLE_S)
+                    self.warn.warning(
+                        'stale', f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
+                        'setpoints are stale, no command sent')
             self.pending = (ns, q, qd)  # a newer state replaces it; lockstep start-up waits here
             return
         self.pending = None

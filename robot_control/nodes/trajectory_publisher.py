@@ -33,6 +33,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
+from robot_control.nodes.logs import Throttle
 from robot_control.nodes.messages import InputError, parse_feed_hold, setpoint_msg, stamp_ns
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
@@ -55,6 +56,8 @@ NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabil
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
         self.node = node
+        # warnings about messages are throttled in sim time (nodes/logs.py says why)
+        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
         declare(node, 'case', '', 'Trajectory case from trajectory.cases (empty: trajectory.duration)')
         declare(node, 'lookahead', 0.2, 'Publish setpoints this many seconds ahead of the newest state')
         declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
@@ -132,9 +135,9 @@ class TrajectoryPublisher:
         if self.t0 is not None and not self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
             # a stamp before the start or decades ahead would stream towards a far horizon
             self.counts['implausible_states'] += 1
-            self.node.get_logger().warning(
-                f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) or more than '
-                f'{MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state', throttle_duration_sec=1.0)
+            self.warn.warning(
+                'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
+                f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
             return
         if self.t0 is None:
             self.t0 = ns
@@ -148,7 +151,7 @@ class TrajectoryPublisher:
             held, since, until = parse_feed_hold(msg)
         except InputError as exc:
             self.counts['rejected_feed_holds'] += 1
-            self.node.get_logger().warning(f'feed_hold message ignored: {exc}', throttle_duration_sec=1.0)
+            self.warn.warning('feed hold', f'feed_hold message ignored: {exc}')
             return
         if self.clock is None or self.t0 is None or since < self.t0:
             return  # not streaming yet, or about an earlier run
