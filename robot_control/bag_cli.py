@@ -13,8 +13,10 @@
   (:func:`robot_control.ros_env.ros_environment`).
 
 Bad input (not a bag, unreadable MCAP, unknown topic, uninstalled message type, bad flag)
-gives one line on stderr and a non-zero exit code, never a traceback (set
-``ROBOT_CONTROL_DEBUG=1`` to get one for an unexpected error).
+gives one line on stderr (at most 300 characters) and a non-zero exit code, never a
+traceback (set ``ROBOT_CONTROL_DEBUG=1`` to get one for an unexpected error).  A hostile
+bag (a listed file that resolves outside the bag directory, a YAML bomb as metadata) is
+refused with exit code 2 before any of its files is opened.
 """
 from __future__ import annotations
 
@@ -46,9 +48,10 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
-def _err(verb: str, message: str) -> None:
-    text = ' '.join(str(message).split())  # one line, whatever the exception text holds
-    print(f'robot-control bag {verb}: {text}', file=sys.stderr)
+def _err(verb: str, message: object) -> None:
+    from robot_control.bag import one_line
+    # One short line, whatever the exception holds (a hostile bag's values can be megabytes).
+    print(f'robot-control bag {verb}: {one_line(message)}', file=sys.stderr)
 
 
 def _json_default(value: Any) -> Any:
@@ -93,8 +96,9 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
           f"{out['duration_ns'] / 1e9:.3f} s, {len(out['topics'])} topics")
     for topic, count in out['topics'].items():
         print(f'  {topic}: {count}')
+    from robot_control.bag import one_line
     for w in out['warnings']:
-        print(f'warning: {w}')
+        print(f'warning: {one_line(w)}')
     return 0
 
 
@@ -210,12 +214,15 @@ def main(args: argparse.Namespace) -> int:
         if parser is not None:
             parser.print_help()
             return 0
-    from robot_control.bag import BagError
+    from robot_control.bag import BagError, UnsafeBagError
     from robot_control.validation import ConfigError
     try:
         return _VERBS[verb](bag, rest)
     except _UsageError as exc:
         _err(verb, f'{exc} (see robot-control bag {verb} BAG --help)' if verb == 'play' else exc)
+        return EXIT_USAGE
+    except UnsafeBagError as exc:  # refused before any of its files was opened
+        _err(verb, exc)
         return EXIT_USAGE
     except (BagError, ConfigError) as exc:
         _err(verb, exc)

@@ -14,7 +14,8 @@ The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay
 read as a robot description: tip errors come only from ``--config``.
 
 Bad input (not a bag, corrupt MCAP, no tracking error topic) gives one line on stderr and
-exit code 1, never a traceback.
+exit code 1, never a traceback; a hostile bag (a file outside the bag directory, a YAML bomb)
+is refused with exit code 2.
 """
 from __future__ import annotations
 
@@ -31,7 +32,11 @@ DEFAULT_RATE_HZ = 200.0
 
 
 class ReportError(Exception):
-    """One-line message for the user."""
+    """One-line message for the user; ``code`` is the exit code (2: a refused, hostile bag)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def _model_and_rate(config: str | None) -> tuple[Any, float, str]:
@@ -100,20 +105,23 @@ def _load(path: str, model: Any) -> Any:
         run = _read(p, model)
     except ReportError as exc:
         note = f' ({collect.messages[0]})' if collect.messages else ''
-        raise ReportError(f'{exc}{note}') from None
+        raise ReportError(f'{exc}{note}', exc.code) from None
     finally:
         bag_log.removeHandler(collect)
+    from robot_control.bag import one_line
     for m in collect.messages:
-        print(f'robot-control report: warning: {m}', file=sys.stderr)
+        print(f'robot-control report: warning: {one_line(m)}', file=sys.stderr)
     return run
 
 
 def _read(p: Path, model: Any) -> Any:
     from robot_control.analysis import load_run
-    from robot_control.bag import BagError
+    from robot_control.bag import BagError, UnsafeBagError
     path = str(p)
     try:
         return load_run(p, model, label=p.resolve().name if p.name in ('', '.', '..') else p.name)
+    except UnsafeBagError as exc:
+        raise ReportError(str(exc), 2) from None
     except (BagError, ValueError) as exc:
         raise ReportError(str(exc).splitlines()[0] if str(exc) else f'{path}: unreadable bag') from None
     except (KeyError, IndexError, TypeError, AssertionError, EOFError, OSError) as exc:
@@ -197,8 +205,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         return _main(args)
     except ReportError as exc:
-        print(f'robot-control report: {exc}', file=sys.stderr)
-        return 1
+        from robot_control.bag import one_line
+        print(f'robot-control report: {one_line(exc)}', file=sys.stderr)
+        return exc.code
 
 
 def _main(args: argparse.Namespace) -> int:

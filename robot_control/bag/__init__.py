@@ -8,7 +8,7 @@
 """
 from .info import bag_info, format_info
 from .msgdefs import MessageDefinitionError, message_definition, type_description_hash
-from .reader import BagMessage, BagReader, TopicInfo
+from .reader import BagMessage, BagReader, TopicInfo, UnsafeBagError, one_line
 from .reindex import reindex
 from .writer import BagError, BagWriter, QosProfile, QosTime, dump_qos_profiles, load_qos_profiles
 
@@ -21,11 +21,13 @@ __all__ = [
     'QosProfile',
     'QosTime',
     'TopicInfo',
+    'UnsafeBagError',
     'bag_info',
     'dump_qos_profiles',
     'format_info',
     'load_qos_profiles',
     'message_definition',
+    'one_line',
     'reindex',
     'type_description_hash',
 ]

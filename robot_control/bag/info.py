@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .reader import BagReader
+from .reader import BagReader, one_line
 
 __all__ = ['bag_info', 'format_info']
 
@@ -101,5 +101,5 @@ def format_info(info: dict[str, Any]) -> str:
     if not info.get('indexed', True):
         lines.append('')
         lines.append('Warning: bag not finalized (no MCAP summary); run reindex to repair it.')
-    lines += [f'Warning: {w}' for w in info.get('warnings', [])]
+    lines += [f'Warning: {one_line(w)}' for w in info.get('warnings', [])]
     return '\n'.join(lines) + '\n'

@@ -37,7 +37,8 @@ from mcap.stream_reader import breakup_chunk
 
 from .writer import BagError, QosProfile, load_qos_profiles
 
-__all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'MCAP_MAGIC']
+__all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'UnsafeBagError', 'MCAP_MAGIC',
+           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles']
 
 _log = logging.getLogger(__name__)
 
@@ -46,6 +47,84 @@ _RECORD_HEAD = struct.Struct('<BQ')
 # Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
 _FOOTER = struct.Struct('<BQQQI')
 _FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
+
+
+#: Cap on a metadata.yaml (and on any YAML text inside a file): rosbag2's are a few KiB, a
+#: thousand topics with QoS stay under 2 MiB; past this the file is not a bag's metadata.
+METADATA_MAX_BYTES = 4 * 1024 * 1024
+#: Nesting deeper than this is no rosbag2 metadata (it has 5 levels) and would only recurse.
+_YAML_MAX_DEPTH = 32
+#: Longest error or warning line the bag tools print.
+MESSAGE_MAX_CHARS = 300
+
+
+class UnsafeBagError(BagError):
+    """A bag refused as hostile (a file outside its directory, a YAML bomb): never opened."""
+
+
+def one_line(message: object, limit: int = MESSAGE_MAX_CHARS) -> str:
+    """``message`` on one line of at most ``limit`` characters (a hostile bag can put
+    megabytes into a path or a value that ends up in an error)."""
+    text = str(message)
+    # Cut before splitting: whitespace-splitting a 300 MB string is itself the problem.
+    head = ' '.join(text[:limit * 2].split())
+    if len(head) <= limit and len(text) <= limit * 2:
+        return head
+    return head[:limit - 24].rstrip() + f' ... ({len(text)} chars)'
+
+
+class _BagYamlLoader(yaml.SafeLoader):
+    """SafeLoader without aliases and without deep nesting.
+
+    rosbag2 never writes aliases; they are how a 437-byte file expands into gigabytes.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            raise UnsafeBagError('YAML aliases are refused (rosbag2 never writes them)')
+        self._depth += 1
+        try:
+            if self._depth > _YAML_MAX_DEPTH:
+                raise UnsafeBagError(f'YAML nested deeper than {_YAML_MAX_DEPTH} levels')
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def load_bag_yaml(text: str | bytes, where: str) -> Any:
+    """Parse YAML from a bag: safe tags only, no aliases, bounded size and depth.
+
+    UnsafeBagError for a hostile document, BagError for one that is merely not YAML.
+    """
+    if len(text) > METADATA_MAX_BYTES:
+        raise UnsafeBagError(f'{where}: {len(text)} bytes of YAML, more than the '
+                             f'{METADATA_MAX_BYTES // (1024 * 1024)} MiB a bag\'s metadata may hold')
+    if isinstance(text, bytes):
+        try:
+            text = text.decode('utf-8')
+        except UnicodeDecodeError:
+            raise BagError(f'{where}: not UTF-8 text') from None
+    loader = _BagYamlLoader(text)
+    try:
+        return loader.get_single_data()
+    except UnsafeBagError as exc:
+        raise UnsafeBagError(f'{where}: {exc}') from None
+    except yaml.YAMLError as exc:
+        raise BagError(f'{where}: not valid YAML ({one_line(exc, 80)})') from None
+    finally:
+        loader.dispose()
+
+
+def parse_qos_profiles(value: Any, where: str) -> list[QosProfile]:
+    """``offered_qos_profiles`` (a YAML string or a list), the string parsed by
+    :func:`load_bag_yaml` so that channel metadata cannot carry a bomb either."""
+    if isinstance(value, (str, bytes)) and value:
+        value = load_bag_yaml(value, where) or []
+    return load_qos_profiles(value)
 
 
 class BagMessage(NamedTuple):
@@ -96,9 +175,9 @@ def _parse_serialized_metadata(record: Metadata, warnings: list[str], where: str
         distro = record.metadata.get('ROS_DISTRO')
         return {'ros_distro': distro} if distro else None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
-        warnings.append(f'{where}: rosbag2 metadata record is not valid YAML; ignored')
+        data = load_bag_yaml(text, f'{where}: rosbag2 metadata record')
+    except BagError as exc:
+        warnings.append(f'{one_line(exc)}; ignored')
         return None
     if not isinstance(data, dict):
         return None
@@ -439,11 +518,19 @@ def _natural_key(path: Path) -> list[Any]:
 
 
 def load_metadata_yaml(path: Path) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable."""
+    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable,
+    UnsafeBagError if hostile (too big, aliases)."""
     try:
-        data = yaml.safe_load(path.read_text('utf-8'))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        with open(path, 'rb') as f:
+            raw = f.read(METADATA_MAX_BYTES + 1)  # never read more than the cap
+    except OSError as exc:
         raise BagError(f'{path}: unreadable metadata.yaml ({type(exc).__name__})') from None
+    try:
+        data = load_bag_yaml(raw, f'{path}')
+    except UnsafeBagError:
+        raise
+    except BagError:
+        raise BagError(f'{path}: unreadable metadata.yaml (not valid YAML)') from None
     info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise BagError(f'{path}: not a rosbag2 metadata.yaml')
@@ -464,30 +551,62 @@ def resolve_bag_files(path: Path, warnings: list[str]
     meta_path = path / 'metadata.yaml'
     metadata: dict[str, Any] | None = None
     if meta_path.is_file():
+        _inside(path, meta_path, 'metadata.yaml')
         try:
             metadata = load_metadata_yaml(meta_path)
+        except UnsafeBagError:
+            raise  # a hostile bag is refused whole, not read around
         except BagError as exc:
             warnings.append(f'{exc}; using the .mcap files found instead')
     if metadata is not None:
         storage = metadata.get('storage_identifier', 'mcap')
         if storage != 'mcap':
-            raise BagError(f'{path}: storage {storage!r} is not supported (only mcap)')
+            raise BagError(f'{path}: storage {one_line(repr(storage), 60)} is not supported '
+                           '(only mcap)')
         if metadata.get('compression_mode'):
             raise BagError(f'{path}: file/message-compressed bags are not supported')
         files = []
-        for rel in metadata.get('relative_file_paths') or []:
-            candidate = path / str(rel)
-            if not candidate.is_file() and (path / Path(str(rel)).name).is_file():
-                candidate = path / Path(str(rel)).name  # old bags: '<bag>/<file>'
-            if not candidate.is_file():
-                raise BagError(f'{path}: file {rel} listed in metadata.yaml is missing')
-            files.append(candidate)
+        listed = metadata.get('relative_file_paths') or []
+        if not isinstance(listed, list):
+            raise BagError(f'{path}: relative_file_paths in metadata.yaml is not a list')
+        for rel in listed:
+            files.append(_listed_file(path, rel))
         if files:
             return path, metadata, files
     files = sorted((p for p in path.glob('*.mcap') if p.is_file()), key=_natural_key)
     if not files:
         raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml and no .mcap file)')
+    for p in files:
+        _inside(path, p, p.name)  # a symlink named x.mcap may point anywhere
     return path, metadata, files
+
+
+def _inside(directory: Path, candidate: Path, shown: str) -> Path:
+    """``candidate`` if it resolves (symlinks followed) to a file under ``directory``."""
+    base = directory.resolve()
+    real = candidate.resolve()
+    if real == base or not real.is_relative_to(base):
+        raise UnsafeBagError(f'{directory}: refusing {one_line(shown, 120)}: it resolves '
+                             f'outside the bag directory')
+    return candidate
+
+
+def _listed_file(directory: Path, rel: object) -> Path:
+    """The file a ``relative_file_paths`` entry names, refused unless inside the bag."""
+    if not isinstance(rel, str) or not rel or '\0' in rel:
+        raise BagError(f'{directory}: metadata.yaml lists a file name that is not a path '
+                       f'({one_line(repr(rel), 60)})')
+    if Path(rel).is_absolute():
+        raise UnsafeBagError(f'{directory}: refusing {one_line(rel, 120)}: metadata.yaml '
+                             'lists an absolute path; a bag lists files relative to itself')
+    # Checked before the old-bag fallback below, so '../x/b_0.mcap' never reaches b_0.mcap.
+    candidate = _inside(directory, directory / rel, rel)
+    if not candidate.is_file() and (directory / Path(rel).name).is_file():
+        candidate = _inside(directory, directory / Path(rel).name, rel)  # old: '<bag>/<file>'
+    if not candidate.is_file():
+        raise BagError(f'{directory}: file {one_line(rel, 120)} listed in metadata.yaml '
+                       'is missing')
+    return candidate
 
 
 class BagReader:
@@ -607,12 +726,13 @@ class BagReader:
         topics: dict[str, TopicInfo] = {}
         for name in list(declared) + [n for n in found if n not in declared]:
             meta, chan = declared.get(name, {}), found.get(name, {})
-            # A v9 list, or a v4..8 YAML string (integers); load_qos_profiles takes both.
+            # A v9 list, or a v4..8 YAML string (integers); parse_qos_profiles takes both.
             qos_source = meta.get('offered_qos_profiles') or chan.get('qos', '')
             try:
-                qos = tuple(load_qos_profiles(qos_source))
+                qos = tuple(parse_qos_profiles(qos_source, 'offered_qos_profiles'))
             except BagError as exc:
-                self._warnings.append(f'topic {name}: {exc}; QoS left empty')
+                self._warnings.append(f'topic {one_line(name, 80)}: {one_line(exc)}; '
+                                      'QoS left empty')
                 qos = ()
             topics[name] = TopicInfo(
                 name=name,

@@ -30,10 +30,10 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .reader import _McapFile, resolve_bag_files
+from .reader import UnsafeBagError, _McapFile, parse_qos_profiles, resolve_bag_files
 from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
                      bag_metadata, dump_yaml, fsync_directory, is_being_written,
-                     load_qos_profiles, write_metadata_file)
+                     write_metadata_file)
 
 __all__ = ['reindex']
 
@@ -60,6 +60,8 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
         if (directory / 'metadata.yaml').is_file():
             try:
                 _, listed_meta, listed = resolve_bag_files(directory, warnings)
+            except UnsafeBagError:
+                raise  # never repair a file beside a hostile metadata.yaml
             except BagError as exc:
                 warnings.append(str(exc))
             else:
@@ -118,7 +120,8 @@ def _metadata_for(sources: list[_McapFile], old: Mapping[str, Any] | None) -> di
             if record is None:
                 schema = src.schemas.get(channel.schema_id)
                 try:
-                    qos = load_qos_profiles(channel.metadata.get('offered_qos_profiles', ''))
+                    qos = parse_qos_profiles(channel.metadata.get('offered_qos_profiles', ''),
+                                             f'{src.path}: offered_qos_profiles')
                 except BagError:
                     qos = []
                 record = TopicRecord(
