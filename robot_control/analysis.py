@@ -49,6 +49,11 @@ class RunData:
     command_log_ns: np.ndarray | None = None
     state_stamp_ns: np.ndarray | None = None
     label: str = ''
+    #: Messages of the bag that could not be read (corrupt chunks), and in how many chunks;
+    #: ``skipped_at_least``: some chunk's count is unknown, so this is a lower bound.
+    skipped_messages: int = 0
+    unreadable_chunks: int = 0
+    skipped_at_least: bool = False
 
 
 def _typestore() -> Any:
@@ -85,6 +90,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
                 stamp = label_stamp(msg.layout.dim[0].label) if len(msg.layout.dim) else None
                 if stamp is not None:
                     command_by_stamp.setdefault(stamp, m.log_time_ns)
+        skipped = (bag.lost_messages, bag.unreadable_chunks, bag.lost_unknown)
     if not errors:
         raise ValueError(f'{path}: no tracking error messages ({ERROR_NAME}); not a robot_control run?')
     rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
@@ -107,7 +113,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
         cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
-                   state_log, cmd_log, stamps, label or Path(path).name)
+                   state_log, cmd_log, stamps, label or Path(path).name, *skipped)
 
 
 def sim_run_data(result: SimResult, joints: list[str], label: str = '') -> RunData:

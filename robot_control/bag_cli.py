@@ -1,8 +1,11 @@
 """``robot-control bag info|reindex|play BAG [options]``.
 
 * ``info BAG [--json]``: what ``ros2 bag info`` prints (counts, times, sizes, QoS, health);
+* ``info BAG [--quick]``: reads every chunk and checks its CRC (``--quick`` trusts the
+  summary and says so); a bag with unreadable chunks exits 1, after the facts;
 * ``reindex BAG [--no-keep-original] [--json]``: rebuild the MCAP summary of files whose
-  writer died and the bag's ``metadata.yaml``, and say what was rebuilt;
+  writer died or that hold unreadable chunks (salvaging every readable chunk) and the
+  bag's ``metadata.yaml``, and say what was rebuilt and what was lost;
 * ``play BAG [--rate R] [--start-offset S] [--duration D] [--loop] [--topics T ...]
   [--remap OLD:=NEW ...] [--delay S] [--clock] [--wait-for-subscribers N] [--wait-timeout S]
   [--stats-file F] [--ros-args ...]``: run the ``bag_replay`` node
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -63,13 +67,19 @@ def _json_default(value: Any) -> Any:
 def _info(bag: str, rest: Sequence[str]) -> int:
     p = _Parser(prog='robot-control bag info', description='ros2 bag info for a rosbag2 MCAP bag')
     p.add_argument('--json', action='store_true', help='print the facts as JSON')
+    p.add_argument('--quick', action='store_true',
+                   help="trust the summary: do not read every chunk to check its CRC")
     a = p.parse_args(list(rest))
     from robot_control.bag import bag_info, format_info
-    info = bag_info(bag)
+    from robot_control.bag.info import damage
+    info = bag_info(bag, verify=not a.quick)
     if a.json:
         print(json.dumps(info, indent=1, default=_json_default))
     else:
         sys.stdout.write(format_info(info))
+    if info['unreadable_chunks']:  # the facts are printed, but the bag is not whole
+        _err('info', f'{bag}: {damage(info)}')
+        return EXIT_BAD_INPUT
     return 0
 
 
@@ -90,6 +100,11 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
         for name, orig in zip(out['rewritten'], out['originals'] + [None] * len(out['rewritten'])):
             kept = f' (original kept as {orig})' if orig else ''
             print(f'rebuilt the summary of {name}{kept}')
+            lost = out['salvaged'].get(name)
+            if lost:
+                print(f"  salvaged: {lost['unreadable_chunks']} unreadable chunks dropped, "
+                      f"{'at least ' if lost['lost_unknown'] else ''}{lost['lost_messages']} "
+                      f"messages lost, {lost['kept']} kept")
     else:
         print('every file already had a valid summary; no file rewritten')
     print(f"rebuilt {out['metadata']}: {out['message_count']} messages, "
@@ -216,6 +231,10 @@ def main(args: argparse.Namespace) -> int:
             return 0
     from robot_control.bag import BagError, UnsafeBagError
     from robot_control.validation import ConfigError
+    if verb in ('info', 'reindex'):
+        # They print the reader's warnings themselves (stdout); logging's last-resort
+        # handler would repeat each one, unprefixed, on stderr.
+        logging.getLogger('robot_control.bag').addHandler(logging.NullHandler())
     try:
         return _VERBS[verb](bag, rest)
     except _UsageError as exc:

@@ -111,7 +111,16 @@ def _load(path: str, model: Any) -> Any:
     from robot_control.bag import one_line
     for m in collect.messages:
         print(f'robot-control report: warning: {one_line(m)}', file=sys.stderr)
+    if run.unreadable_chunks:
+        print(f'robot-control report: warning: {one_line(path)}: {_skipped(run)}; '
+              'the report covers the rest', file=sys.stderr)
     return run
+
+
+def _skipped(run: Any) -> str:
+    n = f"{'at least ' if run.skipped_at_least else ''}{run.skipped_messages}"
+    chunks = f"{run.unreadable_chunks} unreadable chunk{'s' if run.unreadable_chunks > 1 else ''}"
+    return f'skipped {n} messages in {chunks} (corrupt bag)'
 
 
 def _read(p: Path, model: Any) -> Any:
@@ -141,6 +150,8 @@ def summarize(run: Any, bag: Path, rate_hz: float) -> dict[str, Any]:
         'tracking': track, 'saturations': _saturations(bag),
         'timing': timing_summary(run, 1.0 / rate_hz), 'period_s': 1.0 / rate_hz,
         'message_counts': dict(run.counts),
+        'skipped_messages': run.skipped_messages, 'unreadable_chunks': run.unreadable_chunks,
+        'skipped_at_least': run.skipped_at_least,
     }
 
 
@@ -165,6 +176,10 @@ def format_run(s: dict[str, Any]) -> str:
         out.append('  tip error: n/a (no --config robot model)')
     sat = s['saturations']
     out.append(f"  saturations: {sat if sat is not None else 'n/a'}")
+    if s.get('unreadable_chunks'):
+        n = f"{'at least ' if s.get('skipped_at_least') else ''}{s['skipped_messages']}"
+        out.append(f"  skipped: {n} messages in {s['unreadable_chunks']} unreadable chunks "
+                   '(corrupt bag; everything above is from the readable rest)')
     jit, lat = tm.get('period_jitter_s'), tm.get('state_to_command_latency_s')
     on = tm.get('on_time_fraction')
     out.append(f"  timing (period {s['period_s'] * 1e3:g} ms, wall-clock log times): "

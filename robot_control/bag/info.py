@@ -11,14 +11,18 @@ from typing import Any
 
 from .reader import BagReader, one_line
 
-__all__ = ['bag_info', 'format_info']
+__all__ = ['bag_info', 'damage', 'format_info']
 
 _INDENT = ' ' * 19  # width of 'Topic information: ', as ros2 bag info aligns continuations
 
 
-def bag_info(path: str | Path) -> dict[str, Any]:
-    """Facts of a bag as plain data (``ros2 bag info``'s fields plus QoS and health)."""
-    with BagReader(path) as bag:
+def bag_info(path: str | Path, *, verify: bool = True) -> dict[str, Any]:
+    """Facts of a bag as plain data (``ros2 bag info``'s fields plus QoS and health).
+
+    ``verify`` reads every chunk and checks its CRC, so that counts are what can really be
+    read; without it the summary is trusted and ``chunks_verified`` is False.
+    """
+    with BagReader(path, verify_chunks=verify) as bag:
         start, end = bag.start_time_ns, bag.end_time_ns
         base = bag.directory
         return {
@@ -40,6 +44,11 @@ def bag_info(path: str | Path) -> dict[str, Any]:
             ],
             'indexed': bag.indexed,
             'complete': bag.complete,
+            'chunks_verified': bag.chunks_verified,
+            'chunk_count': bag.chunk_count,
+            'unreadable_chunks': bag.unreadable_chunks,
+            'lost_messages': bag.lost_messages,
+            'lost_unknown': bag.lost_unknown,
             'warnings': list(bag.warnings),
         }
 
@@ -98,8 +107,31 @@ def format_info(info: dict[str, Any]) -> str:
     lines += [_INDENT + line for line in topic_lines[1:]]
     lines.append('Services:          0')
     lines.append('Service information: ')
+    lines.append('Chunk CRCs:        ' + _crc_line(info))
     if not info.get('indexed', True):
         lines.append('')
         lines.append('Warning: bag not finalized (no MCAP summary); run reindex to repair it.')
     lines += [f'Warning: {one_line(w)}' for w in info.get('warnings', [])]
+    if info.get('unreadable_chunks'):
+        lines.append(f'Warning: {damage(info)}')
     return '\n'.join(lines) + '\n'
+
+
+def _crc_line(info: dict[str, Any]) -> str:
+    if not info.get('chunks_verified'):
+        return 'not verified (counts are what the summary says)'
+    bad, total = info.get('unreadable_chunks', 0), info.get('chunk_count', 0)
+    return f'verified, {total - bad} of {total} chunks readable'
+
+
+def damage(info: dict[str, Any]) -> str:
+    """One line on the unreadable chunks of a bag_info() result ('' if there are none)."""
+    bad = info.get('unreadable_chunks', 0)
+    if not bad:
+        return ''
+    lost = info.get('lost_messages', 0)
+    count = f'at least {lost}' if info.get('lost_unknown') else str(lost)
+    return (f'{bad} of {info.get("chunk_count", bad)} chunks unreadable (corrupt: CRC '
+            f'mismatch or bad compression); {count} messages lost, the '
+            f'{info["message_count"]} above are the readable ones; run reindex to keep '
+            'only those')

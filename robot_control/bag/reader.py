@@ -32,7 +32,7 @@ import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
-from mcap.records import ChunkIndex, MetadataIndex
+from mcap.records import ChunkIndex, MessageIndex, MetadataIndex
 from mcap.stream_reader import breakup_chunk
 
 from .writer import BagError, QosProfile, load_qos_profiles
@@ -44,6 +44,8 @@ _log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _RECORD_HEAD = struct.Struct('<BQ')
+#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB).
+_CHUNK_MAX_BYTES = 1 << 30
 # Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
 _FOOTER = struct.Struct('<BQQQI')
 _FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
@@ -156,6 +158,8 @@ class _ChunkRef:
     offset: int                      # start of the Chunk record
     start: int                       # earliest log time inside
     channels: frozenset[int] | None  # None: unknown (no message index), read it anyway
+    #: channel -> offset of its MessageIndex record (summary files): counts a lost chunk.
+    index_offsets: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -210,6 +214,15 @@ class _McapFile:
     warnings: list[str] = field(default_factory=list)
     #: Offset where a scan stopped (end of the last good record).
     good_until: int = 0
+    #: Chunks whose CRC failed or that would not decompress: offset -> reason.
+    bad_chunks: dict[int, str] = field(default_factory=dict)
+    #: Messages in those chunks (from their message indexes, or summary minus readable).
+    lost_messages: int = 0
+    #: Bad chunks whose message count is unknown (no readable message index).
+    uncounted: set[int] = field(default_factory=set)
+    #: Every chunk was read and its CRC checked (:meth:`verify`).
+    verified: bool = False
+    _after_bad: int | None = None    # scan: the bad chunk whose message indexes follow
 
     @classmethod
     def open(cls, path: Path) -> _McapFile:
@@ -316,7 +329,7 @@ class _McapFile:
                 raise ValueError('chunk index points outside the data section')
             channels = frozenset(index.message_index_offsets) or None
             self.chunks.append(_ChunkRef(index.chunk_start_offset, index.message_start_time,
-                                         channels))
+                                         channels, dict(index.message_index_offsets)))
             self.chunk_compression = self.chunk_compression or index.compression
         self.counts = {cid: n for cid, n in stats.channel_message_counts.items() if n}
         if stats.message_count:
@@ -405,7 +418,22 @@ class _McapFile:
             self._count(message)
             self.loose.append(_LooseRef(pos, message.log_time, message.channel_id))
         elif opcode == Opcode.CHUNK:
-            self._scan_chunk(Chunk.read(stream), pos)
+            chunk = Chunk.read(stream)
+            if not _chunk_framed(body):
+                raise ValueError('chunk fields disagree with its record length')
+            try:
+                self._scan_chunk(chunk, pos)
+            except Exception as exc:
+                # Its length adds up, so the next record starts where it says: lose only
+                # this chunk (a flipped bit), not everything after it.
+                self._mark_bad(pos, exc)
+                self._after_bad = pos
+                return False
+        elif opcode == Opcode.MESSAGE_INDEX and self._after_bad is not None:
+            # The bad chunk's own index (written right after it) says what was in it.
+            self.lost_messages += len(MessageIndex.read(stream).records)
+            self.uncounted.discard(self._after_bad)
+            return False
         elif opcode == Opcode.METADATA:
             record = Metadata.read(stream)
             if record.name == 'rosbag2':
@@ -413,11 +441,80 @@ class _McapFile:
                     record, self.warnings, str(self.path)) or self.rosbag2
         elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
             return True
+        self._after_bad = None
         return False
+
+    @property
+    def lost_unknown(self) -> bool:
+        """Some bad chunk's count is unknown: lost_messages is a lower bound."""
+        return bool(self.uncounted)
+
+    def _mark_bad(self, offset: int, exc: BaseException, lost: int | None = None) -> None:
+        """Note an unreadable chunk once (however often it is met), with what it held."""
+        if offset in self.bad_chunks:
+            return
+        reason = one_line(exc, 80) or type(exc).__name__
+        self.bad_chunks[offset] = reason
+        held = 'its messages skipped' if lost is None else f'{lost} messages in it skipped'
+        self.warnings.append(f'{self.path}: chunk at byte {offset} is unreadable ({reason}); '
+                             f'{held}')
+        _log.warning('%s', self.warnings[-1])
+        if lost is None:
+            self.uncounted.add(offset)
+        else:
+            self.lost_messages += lost
+
+    def verify(self) -> None:
+        """Read every chunk and check its CRC; drop the unreadable ones and recount from the
+        rest, so counts and times are what can really be read."""
+        if self.verified:
+            return
+        before = self.message_count
+        counts: dict[int, int] = {}
+        times: list[int] = []
+        good: list[_ChunkRef] = []
+        for ref in self.chunks:
+            try:
+                records = self._read_chunk(ref)
+            except Exception as exc:
+                self._mark_bad(ref.offset, exc, self._indexed_count(ref))
+                continue
+            good.append(ref)
+            for r in records:
+                if isinstance(r, Message):
+                    counts[r.channel_id] = counts.get(r.channel_id, 0) + 1
+                    times.append(r.log_time)
+        for loose in self.loose:
+            counts[loose.channel] = counts.get(loose.channel, 0) + 1
+            times.append(loose.log_time)
+        self.chunks, self.counts = good, counts
+        self.start, self.end = (min(times), max(times)) if times else (None, None)
+        if self.indexed and self.bad_chunks:
+            # The summary's count minus what was read: exact, whatever the indexes say.
+            self.lost_messages = before - self.message_count
+            self.uncounted.clear()
+        self.verified = True
+
+    def _indexed_count(self, ref: _ChunkRef) -> int | None:
+        """Messages a chunk held, from its message index records; None if unknown."""
+        if not ref.index_offsets:
+            return None
+        total = 0
+        try:
+            for offset in ref.index_offsets.values():
+                self.stream.seek(offset)
+                opcode, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
+                if opcode != Opcode.MESSAGE_INDEX or offset + _RECORD_HEAD.size + length > self.size:
+                    return None
+                body = self.stream.read(length)
+                total += len(MessageIndex.read(ReadDataStream(io.BytesIO(body))).records)
+        except Exception:
+            return None
+        return total
 
     def _scan_chunk(self, chunk: Chunk, pos: int) -> None:
         # Parse the whole chunk before keeping anything from it: all or nothing.
-        records = breakup_chunk(chunk, validate_crc=True)
+        records = _chunk_records(chunk)
         schemas = [r for r in records if isinstance(r, Schema)]
         channels = [r for r in records if isinstance(r, Channel)]
         messages = [r for r in records if isinstance(r, Message)]
@@ -483,9 +580,7 @@ class _McapFile:
                 try:
                     records = self._read_chunk(item)
                 except Exception as exc:
-                    self.warnings.append(f'{self.path}: skipped unreadable chunk at byte '
-                                         f'{offset} ({exc!s:.60})')
-                    _log.warning('%s', self.warnings[-1])
+                    self._mark_bad(offset, exc, self._indexed_count(item))
                     continue
                 for index, record in enumerate(records):
                     if isinstance(record, Message) and (
@@ -498,12 +593,31 @@ class _McapFile:
         if opcode != Opcode.CHUNK or ref.offset + _RECORD_HEAD.size + length > self.size:
             raise ValueError('not a complete chunk record')
         chunk = Chunk.read(ReadDataStream(io.BytesIO(self.stream.read(length))))
-        return breakup_chunk(chunk, validate_crc=True)
+        return _chunk_records(chunk)
 
     def _read_loose(self, ref: _LooseRef) -> Message:
         self.stream.seek(ref.offset)
         _, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
         return Message.read(ReadDataStream(io.BytesIO(self.stream.read(length))), length)
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of a chunk, its CRC checked; ValueError (or a codec's error) if bad."""
+    if chunk.uncompressed_size > _CHUNK_MAX_BYTES:
+        raise ValueError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
+    return breakup_chunk(chunk, validate_crc=True)
+
+
+def _chunk_framed(body: bytes) -> bool:
+    """A Chunk record body whose own fields add up to its length (so that skipping it
+    lands on the next record): start, end, size (3 x u64), crc, compression, records."""
+    if len(body) < 40:
+        return False
+    (compression_length,) = struct.unpack_from('<I', body, 28)
+    if 32 + compression_length + 8 > len(body):
+        return False
+    (records_length,) = struct.unpack_from('<Q', body, 32 + compression_length)
+    return 40 + compression_length + records_length == len(body)
 
 
 def _opcode_name(opcode: int) -> str:
@@ -617,7 +731,10 @@ class BagReader:
     ...         print(msg.log_time_ns, len(msg.data))
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, verify_chunks: bool = False) -> None:
+        """``verify_chunks``: read every chunk now and check its CRC, so that counts and
+        times are what can be read (a summary is trusted otherwise; a bad chunk is then
+        found, skipped and counted while reading messages)."""
         self.path = Path(path)
         self._warnings: list[str] = []
         self.directory, self.metadata, paths = resolve_bag_files(self.path, self._warnings)
@@ -625,6 +742,8 @@ class BagReader:
         try:
             for p in paths:
                 self._files.append(_McapFile.open(p))
+                if verify_chunks:
+                    self._files[-1].verify()
         except BaseException:
             self.close()
             raise
@@ -650,6 +769,32 @@ class BagReader:
     def complete(self) -> bool:
         """Every file's data section ends properly (no truncation found)."""
         return all(f.complete for f in self._files)
+
+    @property
+    def chunks_verified(self) -> bool:
+        """Every chunk was read and its CRC checked (``verify_chunks=True``)."""
+        return all(f.verified for f in self._files)
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks found, readable or not."""
+        return sum(len(f.chunks) + sum(o not in {c.offset for c in f.chunks}
+                                       for o in f.bad_chunks) for f in self._files)
+
+    @property
+    def unreadable_chunks(self) -> int:
+        """Chunks found unreadable so far (CRC mismatch, bad compression)."""
+        return sum(len(f.bad_chunks) for f in self._files)
+
+    @property
+    def lost_messages(self) -> int:
+        """Messages in the unreadable chunks found so far (a lower bound when
+        :attr:`lost_unknown`)."""
+        return sum(f.lost_messages for f in self._files)
+
+    @property
+    def lost_unknown(self) -> bool:
+        return any(f.lost_unknown for f in self._files)
 
     @property
     def bag_size(self) -> int:

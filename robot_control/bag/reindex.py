@@ -1,11 +1,12 @@
 """Repair a bag whose writer died: rebuild its MCAP summary and its ``metadata.yaml``.
 
-For every ``.mcap`` file of the bag that lacks a valid summary, the messages of all complete
-chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
+Every chunk of every file is read and its CRC checked first.  For every ``.mcap`` file of
+the bag that lacks a valid summary or holds an unreadable chunk (a flipped bit), the
+messages of all complete, readable chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
 a new file in the same directory, which gets a full summary.  The new file is written to a
 temporary name, fsynced and read back; only when it holds exactly the messages found in the
 old one does it take the old file's name (an atomic rename, so the name always refers to a
-whole file).  Files that already have a valid summary are left untouched.
+whole file).  Files with a valid summary and only readable chunks are left untouched.
 
 Originals are kept by default as ``<name>.mcap.orig``: the bytes of the chunk the writer was
 in the middle of are unreadable for us but may be salvageable by other tools, and keeping
@@ -46,8 +47,9 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
 
     Returns a summary: ``path`` (bag directory), ``metadata`` (metadata.yaml path),
     ``message_count``, ``topics`` (name -> count), ``start_ns``, ``duration_ns``,
-    ``rewritten`` (file names given a new summary), ``originals`` (kept copies) and
-    ``warnings``.
+    ``rewritten`` (file names given a new summary), ``originals`` (kept copies),
+    ``salvaged`` (file name -> ``unreadable_chunks``, ``kept``, ``lost_messages``,
+    ``lost_unknown`` for files with corrupt chunks) and ``warnings``.
     """
     given = Path(path)
     warnings: list[str] = []
@@ -75,18 +77,24 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
     try:
         for p in paths:
             sources.append(_McapFile.open(p))
+            sources[-1].verify()  # a valid summary does not vouch for the chunks' bytes
         for src in sources:
             warnings += src.warnings
         info = _metadata_for(sources, old_meta)
         rewritten: list[str] = []
         originals: list[str] = []
+        salvaged: dict[str, dict[str, Any]] = {}
         for src in sources:
-            if src.indexed:
+            if src.indexed and not src.bad_chunks:
                 continue
             original = _rewrite(src, info, keep_original)
             rewritten.append(src.path.name)
             if original is not None:
                 originals.append(original.name)
+            if src.bad_chunks:
+                salvaged[src.path.name] = {
+                    'unreadable_chunks': len(src.bad_chunks), 'kept': src.message_count,
+                    'lost_messages': src.lost_messages, 'lost_unknown': src.lost_unknown}
     finally:
         for src in sources:
             src.close()
@@ -102,6 +110,7 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
         'duration_ns': info['duration']['nanoseconds'],
         'rewritten': rewritten,
         'originals': originals,
+        'salvaged': salvaged,
         'warnings': warnings,
     }
 

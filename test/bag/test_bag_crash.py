@@ -200,8 +200,11 @@ def test_zero_filled_tail_stops_cleanly(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize('compression', ['zstd', None])
-def test_corrupt_chunk_stops_at_it(tmp_path: Path, compression: str | None) -> None:
-    # Uncompressed, only the chunk CRC reveals the flipped bits.
+def test_corrupt_chunk_is_skipped_and_later_chunks_kept(tmp_path: Path,
+                                                        compression: str | None) -> None:
+    # Uncompressed, only the chunk CRC reveals the flipped bits.  The chunk's record length
+    # still adds up, so the walk skips it and keeps the complete chunks after it (issue 9,
+    # item 7: it used to stop there and drop them).
     write_bag(tmp_path / 'full', 60, compression=compression)
     source = tmp_path / 'full' / 'full_0.mcap'
     layout = chunk_layout(source)
@@ -211,10 +214,12 @@ def test_corrupt_chunk_stops_at_it(tmp_path: Path, compression: str | None) -> N
     bag = tmp_path / 'rot'
     bag.mkdir()
     (bag / 'rot_0.mcap').write_bytes(bytes(data))
-    expected = [m for msgs in (layout[0][2], layout[1][2]) for m in msgs]
+    expected = [m for i in (0, 1, 3, 4) for m in layout[i][2]]
     with BagReader(bag) as reader:
         assert reader.message_count == len(expected)
-        assert any('corrupt chunk' in w for w in reader.warnings)
+        assert reader.unreadable_chunks == 1
+        assert reader.lost_messages == len(layout[2][2]) and not reader.lost_unknown
+        assert any(f'chunk at byte {start} is unreadable' in w for w in reader.warnings)
     assert read_all(bag) == in_time_order(expected)
 
 

@@ -13,6 +13,7 @@ Ground truth comes from the ``mcap`` library and ``rosbags``, not from our reade
 """
 from __future__ import annotations
 
+import io
 import shutil
 import sys
 from dataclasses import dataclass
@@ -110,6 +111,16 @@ def chunks(mcap: Path) -> list[tuple[int, int, int]]:
     return out
 
 
+def chunk_readable(data: bytes, start: int) -> bool:
+    """Does the mcap library read the chunk record at ``start`` of ``data`` (CRC checked)?"""
+    try:
+        breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(data[start + 9:]))),
+                      validate_crc=True)
+    except Exception:
+        return False
+    return True
+
+
 def _copy_bag(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     return dst
@@ -158,6 +169,7 @@ def build(root: Path) -> Corpus:
     fmcap = flipped / 'clean_0.mcap'
     raw = bytearray(fmcap.read_bytes())
     raw[start + length // 2] ^= 0x10       # inside the chunk's compressed records
+    assert not chunk_readable(bytes(raw), start)  # some flips decode to the same bytes
     fmcap.write_bytes(bytes(raw))
 
     truncated = _copy_bag(clean, root / 'truncated')

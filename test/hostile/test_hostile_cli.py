@@ -54,3 +54,45 @@ def test_hostile_bag_is_refused_with_exit_2(corpus: Corpus, tmp_path: Path, kind
     assert sorted(p.name for p in corpus.victim.parent.iterdir()) == listing  # no .orig
     if kind == 'bomb':
         assert (bag / 'metadata.yaml').read_text() == BOMB
+
+
+def test_flipped_bit_info_reindex_report(corpus: Corpus, tmp_path: Path) -> None:
+    """info says what is lost (exit 1, one line); report says what it skipped; reindex
+    salvages the rest, which rosbags then reads in full."""
+    readable = corpus.total - corpus.flipped_lost
+    info = robot_control('bag', 'info', str(corpus.flipped), cwd=tmp_path)
+    assert info.returncode == 1
+    line = one_short_line(info)
+    assert f'{corpus.flipped_lost} messages lost' in line, line
+    assert f'Messages:          {readable}\n' in info.stdout
+
+    quick = robot_control('bag', 'info', str(corpus.flipped), '--quick', cwd=tmp_path)
+    assert quick.returncode == 0 and 'Chunk CRCs:        not verified' in quick.stdout
+
+    report = robot_control('report', str(corpus.flipped), '--out', str(tmp_path / 'r'),
+                           cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    assert f'skipped {corpus.flipped_lost} messages in 1 unreadable chunk' in report.stderr
+    assert f'skipped: {corpus.flipped_lost} messages' in report.stdout
+    assert 'Traceback' not in report.stderr
+
+    done = robot_control('bag', 'reindex', str(corpus.flipped), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert 'every file already had a valid summary' not in done.stdout
+    assert f'{corpus.flipped_lost} messages lost, {readable} kept' in done.stdout
+    assert (corpus.flipped / 'clean_0.mcap.orig').exists()
+    from hostile.corpus import rosbags_count
+    assert rosbags_count(corpus.flipped) == readable
+    again = robot_control('bag', 'info', str(corpus.flipped), cwd=tmp_path)
+    assert again.returncode == 0 and 'Warning' not in again.stdout, again.stdout
+
+
+def test_truncated_bag_is_reported_and_repaired(corpus: Corpus, tmp_path: Path) -> None:
+    from hostile.corpus import chunks, rosbags_count
+    complete = sum(n for _, _, n in chunks(corpus.clean / 'clean_0.mcap')[:-2])
+    info = robot_control('bag', 'info', str(corpus.truncated), cwd=tmp_path)
+    assert info.returncode == 0 and 'bag not finalized' in info.stdout
+    assert f'Messages:          {complete}\n' in info.stdout
+    done = robot_control('bag', 'reindex', str(corpus.truncated), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert rosbags_count(corpus.truncated) == complete
