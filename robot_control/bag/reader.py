@@ -449,6 +449,12 @@ class _McapFile:
         """Some bad chunk's count is unknown: lost_messages is a lower bound."""
         return bool(self.uncounted)
 
+    @property
+    def chunk_total(self) -> int:
+        """Chunks found, readable or not (verify() drops bad ones from ``chunks``)."""
+        kept = {c.offset for c in self.chunks}
+        return len(kept) + sum(offset not in kept for offset in self.bad_chunks)
+
     def _mark_bad(self, offset: int, exc: BaseException, lost: int | None = None) -> None:
         """Note an unreadable chunk once (however often it is met), with what it held."""
         if offset in self.bad_chunks:
@@ -504,7 +510,8 @@ class _McapFile:
             for offset in ref.index_offsets.values():
                 self.stream.seek(offset)
                 opcode, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
-                if opcode != Opcode.MESSAGE_INDEX or offset + _RECORD_HEAD.size + length > self.size:
+                end = offset + _RECORD_HEAD.size + length
+                if opcode != Opcode.MESSAGE_INDEX or end > self.size:
                     return None
                 body = self.stream.read(length)
                 total += len(MessageIndex.read(ReadDataStream(io.BytesIO(body))).records)
@@ -696,7 +703,7 @@ def resolve_bag_files(path: Path, warnings: list[str]
 
 
 def _inside(directory: Path, candidate: Path, shown: str) -> Path:
-    """``candidate`` if it resolves (symlinks followed) to a file under ``directory``."""
+    """``candidate`` if it resolves (symlinks followed) to a path under ``directory``."""
     base = directory.resolve()
     real = candidate.resolve()
     if real == base or not real.is_relative_to(base):
@@ -778,8 +785,7 @@ class BagReader:
     @property
     def chunk_count(self) -> int:
         """Chunks found, readable or not."""
-        return sum(len(f.chunks) + sum(o not in {c.offset for c in f.chunks}
-                                       for o in f.bad_chunks) for f in self._files)
+        return sum(f.chunk_total for f in self._files)
 
     @property
     def unreadable_chunks(self) -> int:

@@ -51,3 +51,17 @@ def test_symlinked_bag_directory_is_fine(corpus: Corpus, tmp_path: Path) -> None
     link.symlink_to(corpus.clean)
     with BagReader(link) as reader:
         assert reader.message_count == corpus.total
+
+
+def test_metadata_yaml_symlinked_outside_is_refused(corpus: Corpus, tmp_path: Path) -> None:
+    """A metadata.yaml that is a link out of the bag is neither read nor replaced."""
+    outside = tmp_path / 'secret.yaml'
+    outside.write_text('not yours\n')
+    bag = corpus.root / 'linked_meta'
+    shutil.copytree(corpus.clean, bag)
+    (bag / 'metadata.yaml').unlink()
+    (bag / 'metadata.yaml').symlink_to(outside)
+    for call in (BagReader, reindex):
+        with pytest.raises(UnsafeBagError, match='metadata.yaml'):
+            call(bag)
+    assert outside.read_text() == 'not yours\n' and (bag / 'metadata.yaml').is_symlink()
