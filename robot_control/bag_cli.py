@@ -1,8 +1,11 @@
 """``robot-control bag info|reindex|play BAG [options]``.
 
 * ``info BAG [--json]``: what ``ros2 bag info`` prints (counts, times, sizes, QoS, health);
+* ``info BAG [--quick]``: reads every chunk and checks its CRC (``--quick`` trusts the
+  summary and says so); a bag with unreadable chunks exits 1, after the facts;
 * ``reindex BAG [--no-keep-original] [--json]``: rebuild the MCAP summary of files whose
-  writer died and the bag's ``metadata.yaml``, and say what was rebuilt;
+  writer died or that hold unreadable chunks (salvaging every readable chunk) and the
+  bag's ``metadata.yaml``, and say what was rebuilt and what was lost;
 * ``play BAG [--rate R] [--start-offset S] [--duration D] [--loop] [--topics T ...]
   [--remap OLD:=NEW ...] [--delay S] [--clock] [--wait-for-subscribers N] [--wait-timeout S]
   [--stats-file F] [--ros-args ...]``: run the ``bag_replay`` node
@@ -13,13 +16,16 @@
   (:func:`robot_control.ros_env.ros_environment`).
 
 Bad input (not a bag, unreadable MCAP, unknown topic, uninstalled message type, bad flag)
-gives one line on stderr and a non-zero exit code, never a traceback (set
-``ROBOT_CONTROL_DEBUG=1`` to get one for an unexpected error).
+gives one line on stderr (at most 300 characters) and a non-zero exit code, never a
+traceback (set ``ROBOT_CONTROL_DEBUG=1`` to get one for an unexpected error).  A hostile
+bag (a listed file that resolves outside the bag directory, a YAML bomb as metadata) is
+refused with exit code 2 before any of its files is opened.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -46,9 +52,10 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
-def _err(verb: str, message: str) -> None:
-    text = ' '.join(str(message).split())  # one line, whatever the exception text holds
-    print(f'robot-control bag {verb}: {text}', file=sys.stderr)
+def _err(verb: str, message: object) -> None:
+    from robot_control.bag import one_line
+    # One short line, whatever the exception holds (a hostile bag's values can be megabytes).
+    print(f'robot-control bag {verb}: {one_line(message)}', file=sys.stderr)
 
 
 def _json_default(value: Any) -> Any:
@@ -60,13 +67,19 @@ def _json_default(value: Any) -> Any:
 def _info(bag: str, rest: Sequence[str]) -> int:
     p = _Parser(prog='robot-control bag info', description='ros2 bag info for a rosbag2 MCAP bag')
     p.add_argument('--json', action='store_true', help='print the facts as JSON')
+    p.add_argument('--quick', action='store_true',
+                   help="trust the summary: do not read every chunk to check its CRC")
     a = p.parse_args(list(rest))
     from robot_control.bag import bag_info, format_info
-    info = bag_info(bag)
+    from robot_control.bag.info import damage
+    info = bag_info(bag, verify=not a.quick)
     if a.json:
         print(json.dumps(info, indent=1, default=_json_default))
     else:
         sys.stdout.write(format_info(info))
+    if info['unreadable_chunks']:  # the facts are printed, but the bag is not whole
+        _err('info', f'{bag}: {damage(info)}')
+        return EXIT_BAD_INPUT
     return 0
 
 
@@ -87,14 +100,20 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
         for name, orig in zip(out['rewritten'], out['originals'] + [None] * len(out['rewritten'])):
             kept = f' (original kept as {orig})' if orig else ''
             print(f'rebuilt the summary of {name}{kept}')
+            lost = out['salvaged'].get(name)
+            if lost:
+                print(f"  salvaged: {lost['unreadable_chunks']} unreadable chunks dropped, "
+                      f"{'at least ' if lost['lost_unknown'] else ''}{lost['lost_messages']} "
+                      f"messages lost, {lost['kept']} kept")
     else:
         print('every file already had a valid summary; no file rewritten')
     print(f"rebuilt {out['metadata']}: {out['message_count']} messages, "
           f"{out['duration_ns'] / 1e9:.3f} s, {len(out['topics'])} topics")
     for topic, count in out['topics'].items():
         print(f'  {topic}: {count}')
+    from robot_control.bag import one_line
     for w in out['warnings']:
-        print(f'warning: {w}')
+        print(f'warning: {one_line(w)}')
     return 0
 
 
@@ -210,12 +229,19 @@ def main(args: argparse.Namespace) -> int:
         if parser is not None:
             parser.print_help()
             return 0
-    from robot_control.bag import BagError
+    from robot_control.bag import BagError, UnsafeBagError
     from robot_control.validation import ConfigError
+    if verb in ('info', 'reindex'):
+        # They print the reader's warnings themselves (stdout); logging's last-resort
+        # handler would repeat each one, unprefixed, on stderr.
+        logging.getLogger('robot_control.bag').addHandler(logging.NullHandler())
     try:
         return _VERBS[verb](bag, rest)
     except _UsageError as exc:
         _err(verb, f'{exc} (see robot-control bag {verb} BAG --help)' if verb == 'play' else exc)
+        return EXIT_USAGE
+    except UnsafeBagError as exc:  # refused before any of its files was opened
+        _err(verb, exc)
         return EXIT_USAGE
     except (BagError, ConfigError) as exc:
         _err(verb, exc)

@@ -14,7 +14,8 @@ The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay
 read as a robot description: tip errors come only from ``--config``.
 
 Bad input (not a bag, corrupt MCAP, no tracking error topic) gives one line on stderr and
-exit code 1, never a traceback.
+exit code 1, never a traceback; a hostile bag (a file outside the bag directory, a YAML bomb)
+is refused with exit code 2.
 """
 from __future__ import annotations
 
@@ -31,7 +32,11 @@ DEFAULT_RATE_HZ = 200.0
 
 
 class ReportError(Exception):
-    """One-line message for the user."""
+    """One-line message for the user; ``code`` is the exit code (2: a refused, hostile bag)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def _model_and_rate(config: str | None) -> tuple[Any, float, str]:
@@ -100,20 +105,32 @@ def _load(path: str, model: Any) -> Any:
         run = _read(p, model)
     except ReportError as exc:
         note = f' ({collect.messages[0]})' if collect.messages else ''
-        raise ReportError(f'{exc}{note}') from None
+        raise ReportError(f'{exc}{note}', exc.code) from None
     finally:
         bag_log.removeHandler(collect)
+    from robot_control.bag import one_line
     for m in collect.messages:
-        print(f'robot-control report: warning: {m}', file=sys.stderr)
+        print(f'robot-control report: warning: {one_line(m)}', file=sys.stderr)
+    if run.unreadable_chunks:
+        print(f'robot-control report: warning: {one_line(path)}: {_skipped(run)}; '
+              'the report covers the rest', file=sys.stderr)
     return run
+
+
+def _skipped(run: Any) -> str:
+    n = f"{'at least ' if run.skipped_at_least else ''}{run.skipped_messages}"
+    chunks = f"{run.unreadable_chunks} unreadable chunk{'s' if run.unreadable_chunks > 1 else ''}"
+    return f'skipped {n} messages in {chunks} (corrupt bag)'
 
 
 def _read(p: Path, model: Any) -> Any:
     from robot_control.analysis import load_run
-    from robot_control.bag import BagError
+    from robot_control.bag import BagError, UnsafeBagError
     path = str(p)
     try:
         return load_run(p, model, label=p.resolve().name if p.name in ('', '.', '..') else p.name)
+    except UnsafeBagError as exc:
+        raise ReportError(str(exc), 2) from None
     except (BagError, ValueError) as exc:
         raise ReportError(str(exc).splitlines()[0] if str(exc) else f'{path}: unreadable bag') from None
     except (KeyError, IndexError, TypeError, AssertionError, EOFError, OSError) as exc:
@@ -133,6 +150,8 @@ def summarize(run: Any, bag: Path, rate_hz: float) -> dict[str, Any]:
         'tracking': track, 'saturations': _saturations(bag),
         'timing': timing_summary(run, 1.0 / rate_hz), 'period_s': 1.0 / rate_hz,
         'message_counts': dict(run.counts),
+        'skipped_messages': run.skipped_messages, 'unreadable_chunks': run.unreadable_chunks,
+        'skipped_at_least': run.skipped_at_least,
     }
 
 
@@ -157,6 +176,10 @@ def format_run(s: dict[str, Any]) -> str:
         out.append('  tip error: n/a (no --config robot model)')
     sat = s['saturations']
     out.append(f"  saturations: {sat if sat is not None else 'n/a'}")
+    if s.get('unreadable_chunks'):
+        n = f"{'at least ' if s.get('skipped_at_least') else ''}{s['skipped_messages']}"
+        out.append(f"  skipped: {n} messages in {s['unreadable_chunks']} unreadable chunks "
+                   '(corrupt bag; everything above is from the readable rest)')
     jit, lat = tm.get('period_jitter_s'), tm.get('state_to_command_latency_s')
     on = tm.get('on_time_fraction')
     out.append(f"  timing (period {s['period_s'] * 1e3:g} ms, wall-clock log times): "
@@ -197,8 +220,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         return _main(args)
     except ReportError as exc:
-        print(f'robot-control report: {exc}', file=sys.stderr)
-        return 1
+        from robot_control.bag import one_line
+        print(f'robot-control report: {one_line(exc)}', file=sys.stderr)
+        return exc.code
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -32,20 +32,101 @@ import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
-from mcap.records import ChunkIndex, MetadataIndex
+from mcap.records import ChunkIndex, MessageIndex, MetadataIndex
 from mcap.stream_reader import breakup_chunk
 
 from .writer import BagError, QosProfile, load_qos_profiles
 
-__all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'MCAP_MAGIC']
+__all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'UnsafeBagError', 'MCAP_MAGIC',
+           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles']
 
 _log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _RECORD_HEAD = struct.Struct('<BQ')
+#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB).
+_CHUNK_MAX_BYTES = 1 << 30
 # Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
 _FOOTER = struct.Struct('<BQQQI')
 _FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
+
+
+#: Cap on a metadata.yaml (and on any YAML text inside a file): rosbag2's are a few KiB, a
+#: thousand topics with QoS stay under 2 MiB; past this the file is not a bag's metadata.
+METADATA_MAX_BYTES = 4 * 1024 * 1024
+#: Nesting deeper than this is no rosbag2 metadata (it has 5 levels) and would only recurse.
+_YAML_MAX_DEPTH = 32
+#: Longest error or warning line the bag tools print.
+MESSAGE_MAX_CHARS = 300
+
+
+class UnsafeBagError(BagError):
+    """A bag refused as hostile (a file outside its directory, a YAML bomb): never opened."""
+
+
+def one_line(message: object, limit: int = MESSAGE_MAX_CHARS) -> str:
+    """``message`` on one line of at most ``limit`` characters (a hostile bag can put
+    megabytes into a path or a value that ends up in an error)."""
+    text = str(message)
+    # Cut before splitting: whitespace-splitting a 300 MB string is itself the problem.
+    head = ' '.join(text[:limit * 2].split())
+    if len(head) <= limit and len(text) <= limit * 2:
+        return head
+    return head[:limit - 24].rstrip() + f' ... ({len(text)} chars)'
+
+
+class _BagYamlLoader(yaml.SafeLoader):
+    """SafeLoader without aliases and without deep nesting.
+
+    rosbag2 never writes aliases; they are how a 437-byte file expands into gigabytes.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            raise UnsafeBagError('YAML aliases are refused (rosbag2 never writes them)')
+        self._depth += 1
+        try:
+            if self._depth > _YAML_MAX_DEPTH:
+                raise UnsafeBagError(f'YAML nested deeper than {_YAML_MAX_DEPTH} levels')
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def load_bag_yaml(text: str | bytes, where: str) -> Any:
+    """Parse YAML from a bag: safe tags only, no aliases, bounded size and depth.
+
+    UnsafeBagError for a hostile document, BagError for one that is merely not YAML.
+    """
+    if len(text) > METADATA_MAX_BYTES:
+        raise UnsafeBagError(f'{where}: {len(text)} bytes of YAML, more than the '
+                             f'{METADATA_MAX_BYTES // (1024 * 1024)} MiB a bag\'s metadata may hold')
+    if isinstance(text, bytes):
+        try:
+            text = text.decode('utf-8')
+        except UnicodeDecodeError:
+            raise BagError(f'{where}: not UTF-8 text') from None
+    loader = _BagYamlLoader(text)
+    try:
+        return loader.get_single_data()
+    except UnsafeBagError as exc:
+        raise UnsafeBagError(f'{where}: {exc}') from None
+    except yaml.YAMLError as exc:
+        raise BagError(f'{where}: not valid YAML ({one_line(exc, 80)})') from None
+    finally:
+        loader.dispose()
+
+
+def parse_qos_profiles(value: Any, where: str) -> list[QosProfile]:
+    """``offered_qos_profiles`` (a YAML string or a list), the string parsed by
+    :func:`load_bag_yaml` so that channel metadata cannot carry a bomb either."""
+    if isinstance(value, (str, bytes)) and value:
+        value = load_bag_yaml(value, where) or []
+    return load_qos_profiles(value)
 
 
 class BagMessage(NamedTuple):
@@ -77,6 +158,8 @@ class _ChunkRef:
     offset: int                      # start of the Chunk record
     start: int                       # earliest log time inside
     channels: frozenset[int] | None  # None: unknown (no message index), read it anyway
+    #: channel -> offset of its MessageIndex record (summary files): counts a lost chunk.
+    index_offsets: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -96,9 +179,9 @@ def _parse_serialized_metadata(record: Metadata, warnings: list[str], where: str
         distro = record.metadata.get('ROS_DISTRO')
         return {'ros_distro': distro} if distro else None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
-        warnings.append(f'{where}: rosbag2 metadata record is not valid YAML; ignored')
+        data = load_bag_yaml(text, f'{where}: rosbag2 metadata record')
+    except BagError as exc:
+        warnings.append(f'{one_line(exc)}; ignored')
         return None
     if not isinstance(data, dict):
         return None
@@ -131,6 +214,15 @@ class _McapFile:
     warnings: list[str] = field(default_factory=list)
     #: Offset where a scan stopped (end of the last good record).
     good_until: int = 0
+    #: Chunks whose CRC failed or that would not decompress: offset -> reason.
+    bad_chunks: dict[int, str] = field(default_factory=dict)
+    #: Messages in those chunks (from their message indexes, or summary minus readable).
+    lost_messages: int = 0
+    #: Bad chunks whose message count is unknown (no readable message index).
+    uncounted: set[int] = field(default_factory=set)
+    #: Every chunk was read and its CRC checked (:meth:`verify`).
+    verified: bool = False
+    _after_bad: int | None = None    # scan: the bad chunk whose message indexes follow
 
     @classmethod
     def open(cls, path: Path) -> _McapFile:
@@ -237,7 +329,7 @@ class _McapFile:
                 raise ValueError('chunk index points outside the data section')
             channels = frozenset(index.message_index_offsets) or None
             self.chunks.append(_ChunkRef(index.chunk_start_offset, index.message_start_time,
-                                         channels))
+                                         channels, dict(index.message_index_offsets)))
             self.chunk_compression = self.chunk_compression or index.compression
         self.counts = {cid: n for cid, n in stats.channel_message_counts.items() if n}
         if stats.message_count:
@@ -326,7 +418,22 @@ class _McapFile:
             self._count(message)
             self.loose.append(_LooseRef(pos, message.log_time, message.channel_id))
         elif opcode == Opcode.CHUNK:
-            self._scan_chunk(Chunk.read(stream), pos)
+            chunk = Chunk.read(stream)
+            if not _chunk_framed(body):
+                raise ValueError('chunk fields disagree with its record length')
+            try:
+                self._scan_chunk(chunk, pos)
+            except Exception as exc:
+                # Its length adds up, so the next record starts where it says: lose only
+                # this chunk (a flipped bit), not everything after it.
+                self._mark_bad(pos, exc)
+                self._after_bad = pos
+                return False
+        elif opcode == Opcode.MESSAGE_INDEX and self._after_bad is not None:
+            # The bad chunk's own index (written right after it) says what was in it.
+            self.lost_messages += len(MessageIndex.read(stream).records)
+            self.uncounted.discard(self._after_bad)
+            return False
         elif opcode == Opcode.METADATA:
             record = Metadata.read(stream)
             if record.name == 'rosbag2':
@@ -334,11 +441,87 @@ class _McapFile:
                     record, self.warnings, str(self.path)) or self.rosbag2
         elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
             return True
+        self._after_bad = None
         return False
+
+    @property
+    def lost_unknown(self) -> bool:
+        """Some bad chunk's count is unknown: lost_messages is a lower bound."""
+        return bool(self.uncounted)
+
+    @property
+    def chunk_total(self) -> int:
+        """Chunks found, readable or not (verify() drops bad ones from ``chunks``)."""
+        kept = {c.offset for c in self.chunks}
+        return len(kept) + sum(offset not in kept for offset in self.bad_chunks)
+
+    def _mark_bad(self, offset: int, exc: BaseException, lost: int | None = None) -> None:
+        """Note an unreadable chunk once (however often it is met), with what it held."""
+        if offset in self.bad_chunks:
+            return
+        reason = one_line(exc, 80) or type(exc).__name__
+        self.bad_chunks[offset] = reason
+        held = 'its messages skipped' if lost is None else f'{lost} messages in it skipped'
+        self.warnings.append(f'{self.path}: chunk at byte {offset} is unreadable ({reason}); '
+                             f'{held}')
+        _log.warning('%s', self.warnings[-1])
+        if lost is None:
+            self.uncounted.add(offset)
+        else:
+            self.lost_messages += lost
+
+    def verify(self) -> None:
+        """Read every chunk and check its CRC; drop the unreadable ones and recount from the
+        rest, so counts and times are what can really be read."""
+        if self.verified:
+            return
+        before = self.message_count
+        counts: dict[int, int] = {}
+        times: list[int] = []
+        good: list[_ChunkRef] = []
+        for ref in self.chunks:
+            try:
+                records = self._read_chunk(ref)
+            except Exception as exc:
+                self._mark_bad(ref.offset, exc, self._indexed_count(ref))
+                continue
+            good.append(ref)
+            for r in records:
+                if isinstance(r, Message):
+                    counts[r.channel_id] = counts.get(r.channel_id, 0) + 1
+                    times.append(r.log_time)
+        for loose in self.loose:
+            counts[loose.channel] = counts.get(loose.channel, 0) + 1
+            times.append(loose.log_time)
+        self.chunks, self.counts = good, counts
+        self.start, self.end = (min(times), max(times)) if times else (None, None)
+        if self.indexed and self.bad_chunks:
+            # The summary's count minus what was read: exact, whatever the indexes say.
+            self.lost_messages = before - self.message_count
+            self.uncounted.clear()
+        self.verified = True
+
+    def _indexed_count(self, ref: _ChunkRef) -> int | None:
+        """Messages a chunk held, from its message index records; None if unknown."""
+        if not ref.index_offsets:
+            return None
+        total = 0
+        try:
+            for offset in ref.index_offsets.values():
+                self.stream.seek(offset)
+                opcode, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
+                end = offset + _RECORD_HEAD.size + length
+                if opcode != Opcode.MESSAGE_INDEX or end > self.size:
+                    return None
+                body = self.stream.read(length)
+                total += len(MessageIndex.read(ReadDataStream(io.BytesIO(body))).records)
+        except Exception:
+            return None
+        return total
 
     def _scan_chunk(self, chunk: Chunk, pos: int) -> None:
         # Parse the whole chunk before keeping anything from it: all or nothing.
-        records = breakup_chunk(chunk, validate_crc=True)
+        records = _chunk_records(chunk)
         schemas = [r for r in records if isinstance(r, Schema)]
         channels = [r for r in records if isinstance(r, Channel)]
         messages = [r for r in records if isinstance(r, Message)]
@@ -404,9 +587,7 @@ class _McapFile:
                 try:
                     records = self._read_chunk(item)
                 except Exception as exc:
-                    self.warnings.append(f'{self.path}: skipped unreadable chunk at byte '
-                                         f'{offset} ({exc!s:.60})')
-                    _log.warning('%s', self.warnings[-1])
+                    self._mark_bad(offset, exc, self._indexed_count(item))
                     continue
                 for index, record in enumerate(records):
                     if isinstance(record, Message) and (
@@ -419,12 +600,31 @@ class _McapFile:
         if opcode != Opcode.CHUNK or ref.offset + _RECORD_HEAD.size + length > self.size:
             raise ValueError('not a complete chunk record')
         chunk = Chunk.read(ReadDataStream(io.BytesIO(self.stream.read(length))))
-        return breakup_chunk(chunk, validate_crc=True)
+        return _chunk_records(chunk)
 
     def _read_loose(self, ref: _LooseRef) -> Message:
         self.stream.seek(ref.offset)
         _, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
         return Message.read(ReadDataStream(io.BytesIO(self.stream.read(length))), length)
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of a chunk, its CRC checked; ValueError (or a codec's error) if bad."""
+    if chunk.uncompressed_size > _CHUNK_MAX_BYTES:
+        raise ValueError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
+    return breakup_chunk(chunk, validate_crc=True)
+
+
+def _chunk_framed(body: bytes) -> bool:
+    """A Chunk record body whose own fields add up to its length (so that skipping it
+    lands on the next record): start, end, size (3 x u64), crc, compression, records."""
+    if len(body) < 40:
+        return False
+    (compression_length,) = struct.unpack_from('<I', body, 28)
+    if 32 + compression_length + 8 > len(body):
+        return False
+    (records_length,) = struct.unpack_from('<Q', body, 32 + compression_length)
+    return 40 + compression_length + records_length == len(body)
 
 
 def _opcode_name(opcode: int) -> str:
@@ -439,11 +639,19 @@ def _natural_key(path: Path) -> list[Any]:
 
 
 def load_metadata_yaml(path: Path) -> dict[str, Any]:
-    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable."""
+    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable,
+    UnsafeBagError if hostile (too big, aliases)."""
     try:
-        data = yaml.safe_load(path.read_text('utf-8'))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        with open(path, 'rb') as f:
+            raw = f.read(METADATA_MAX_BYTES + 1)  # never read more than the cap
+    except OSError as exc:
         raise BagError(f'{path}: unreadable metadata.yaml ({type(exc).__name__})') from None
+    try:
+        data = load_bag_yaml(raw, f'{path}')
+    except UnsafeBagError:
+        raise
+    except BagError:
+        raise BagError(f'{path}: unreadable metadata.yaml (not valid YAML)') from None
     info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise BagError(f'{path}: not a rosbag2 metadata.yaml')
@@ -464,30 +672,62 @@ def resolve_bag_files(path: Path, warnings: list[str]
     meta_path = path / 'metadata.yaml'
     metadata: dict[str, Any] | None = None
     if meta_path.is_file():
+        _inside(path, meta_path, 'metadata.yaml')
         try:
             metadata = load_metadata_yaml(meta_path)
+        except UnsafeBagError:
+            raise  # a hostile bag is refused whole, not read around
         except BagError as exc:
             warnings.append(f'{exc}; using the .mcap files found instead')
     if metadata is not None:
         storage = metadata.get('storage_identifier', 'mcap')
         if storage != 'mcap':
-            raise BagError(f'{path}: storage {storage!r} is not supported (only mcap)')
+            raise BagError(f'{path}: storage {one_line(repr(storage), 60)} is not supported '
+                           '(only mcap)')
         if metadata.get('compression_mode'):
             raise BagError(f'{path}: file/message-compressed bags are not supported')
         files = []
-        for rel in metadata.get('relative_file_paths') or []:
-            candidate = path / str(rel)
-            if not candidate.is_file() and (path / Path(str(rel)).name).is_file():
-                candidate = path / Path(str(rel)).name  # old bags: '<bag>/<file>'
-            if not candidate.is_file():
-                raise BagError(f'{path}: file {rel} listed in metadata.yaml is missing')
-            files.append(candidate)
+        listed = metadata.get('relative_file_paths') or []
+        if not isinstance(listed, list):
+            raise BagError(f'{path}: relative_file_paths in metadata.yaml is not a list')
+        for rel in listed:
+            files.append(_listed_file(path, rel))
         if files:
             return path, metadata, files
     files = sorted((p for p in path.glob('*.mcap') if p.is_file()), key=_natural_key)
     if not files:
         raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml and no .mcap file)')
+    for p in files:
+        _inside(path, p, p.name)  # a symlink named x.mcap may point anywhere
     return path, metadata, files
+
+
+def _inside(directory: Path, candidate: Path, shown: str) -> Path:
+    """``candidate`` if it resolves (symlinks followed) to a path under ``directory``."""
+    base = directory.resolve()
+    real = candidate.resolve()
+    if real == base or not real.is_relative_to(base):
+        raise UnsafeBagError(f'{directory}: refusing {one_line(shown, 120)}: it resolves '
+                             f'outside the bag directory')
+    return candidate
+
+
+def _listed_file(directory: Path, rel: object) -> Path:
+    """The file a ``relative_file_paths`` entry names, refused unless inside the bag."""
+    if not isinstance(rel, str) or not rel or '\0' in rel:
+        raise BagError(f'{directory}: metadata.yaml lists a file name that is not a path '
+                       f'({one_line(repr(rel), 60)})')
+    if Path(rel).is_absolute():
+        raise UnsafeBagError(f'{directory}: refusing {one_line(rel, 120)}: metadata.yaml '
+                             'lists an absolute path; a bag lists files relative to itself')
+    # Checked before the old-bag fallback below, so '../x/b_0.mcap' never reaches b_0.mcap.
+    candidate = _inside(directory, directory / rel, rel)
+    if not candidate.is_file() and (directory / Path(rel).name).is_file():
+        candidate = _inside(directory, directory / Path(rel).name, rel)  # old: '<bag>/<file>'
+    if not candidate.is_file():
+        raise BagError(f'{directory}: file {one_line(rel, 120)} listed in metadata.yaml '
+                       'is missing')
+    return candidate
 
 
 class BagReader:
@@ -498,7 +738,10 @@ class BagReader:
     ...         print(msg.log_time_ns, len(msg.data))
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, verify_chunks: bool = False) -> None:
+        """``verify_chunks``: read every chunk now and check its CRC, so that counts and
+        times are what can be read (a summary is trusted otherwise; a bad chunk is then
+        found, skipped and counted while reading messages)."""
         self.path = Path(path)
         self._warnings: list[str] = []
         self.directory, self.metadata, paths = resolve_bag_files(self.path, self._warnings)
@@ -506,6 +749,8 @@ class BagReader:
         try:
             for p in paths:
                 self._files.append(_McapFile.open(p))
+                if verify_chunks:
+                    self._files[-1].verify()
         except BaseException:
             self.close()
             raise
@@ -531,6 +776,31 @@ class BagReader:
     def complete(self) -> bool:
         """Every file's data section ends properly (no truncation found)."""
         return all(f.complete for f in self._files)
+
+    @property
+    def chunks_verified(self) -> bool:
+        """Every chunk was read and its CRC checked (``verify_chunks=True``)."""
+        return all(f.verified for f in self._files)
+
+    @property
+    def chunk_count(self) -> int:
+        """Chunks found, readable or not."""
+        return sum(f.chunk_total for f in self._files)
+
+    @property
+    def unreadable_chunks(self) -> int:
+        """Chunks found unreadable so far (CRC mismatch, bad compression)."""
+        return sum(len(f.bad_chunks) for f in self._files)
+
+    @property
+    def lost_messages(self) -> int:
+        """Messages in the unreadable chunks found so far (a lower bound when
+        :attr:`lost_unknown`)."""
+        return sum(f.lost_messages for f in self._files)
+
+    @property
+    def lost_unknown(self) -> bool:
+        return any(f.lost_unknown for f in self._files)
 
     @property
     def bag_size(self) -> int:
@@ -607,12 +877,13 @@ class BagReader:
         topics: dict[str, TopicInfo] = {}
         for name in list(declared) + [n for n in found if n not in declared]:
             meta, chan = declared.get(name, {}), found.get(name, {})
-            # A v9 list, or a v4..8 YAML string (integers); load_qos_profiles takes both.
+            # A v9 list, or a v4..8 YAML string (integers); parse_qos_profiles takes both.
             qos_source = meta.get('offered_qos_profiles') or chan.get('qos', '')
             try:
-                qos = tuple(load_qos_profiles(qos_source))
+                qos = tuple(parse_qos_profiles(qos_source, 'offered_qos_profiles'))
             except BagError as exc:
-                self._warnings.append(f'topic {name}: {exc}; QoS left empty')
+                self._warnings.append(f'topic {one_line(name, 80)}: {one_line(exc)}; '
+                                      'QoS left empty')
                 qos = ()
             topics[name] = TopicInfo(
                 name=name,

@@ -1,11 +1,12 @@
 """Repair a bag whose writer died: rebuild its MCAP summary and its ``metadata.yaml``.
 
-For every ``.mcap`` file of the bag that lacks a valid summary, the messages of all complete
-chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
+Every chunk of every file is read and its CRC checked first.  For every ``.mcap`` file of
+the bag that lacks a valid summary or holds an unreadable chunk (a flipped bit), the
+messages of all complete, readable chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
 a new file in the same directory, which gets a full summary.  The new file is written to a
 temporary name, fsynced and read back; only when it holds exactly the messages found in the
 old one does it take the old file's name (an atomic rename, so the name always refers to a
-whole file).  Files that already have a valid summary are left untouched.
+whole file).  Files with a valid summary and only readable chunks are left untouched.
 
 Originals are kept by default as ``<name>.mcap.orig``: the bytes of the chunk the writer was
 in the middle of are unreadable for us but may be salvageable by other tools, and keeping
@@ -30,10 +31,10 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .reader import _McapFile, resolve_bag_files
+from .reader import UnsafeBagError, _McapFile, parse_qos_profiles, resolve_bag_files
 from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
                      bag_metadata, dump_yaml, fsync_directory, is_being_written,
-                     load_qos_profiles, write_metadata_file)
+                     write_metadata_file)
 
 __all__ = ['reindex']
 
@@ -46,8 +47,9 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
 
     Returns a summary: ``path`` (bag directory), ``metadata`` (metadata.yaml path),
     ``message_count``, ``topics`` (name -> count), ``start_ns``, ``duration_ns``,
-    ``rewritten`` (file names given a new summary), ``originals`` (kept copies) and
-    ``warnings``.
+    ``rewritten`` (file names given a new summary), ``originals`` (kept copies),
+    ``salvaged`` (file name -> ``unreadable_chunks``, ``kept``, ``lost_messages``,
+    ``lost_unknown`` for files with corrupt chunks) and ``warnings``.
     """
     given = Path(path)
     warnings: list[str] = []
@@ -60,6 +62,8 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
         if (directory / 'metadata.yaml').is_file():
             try:
                 _, listed_meta, listed = resolve_bag_files(directory, warnings)
+            except UnsafeBagError:
+                raise  # never repair a file beside a hostile metadata.yaml
             except BagError as exc:
                 warnings.append(str(exc))
             else:
@@ -73,18 +77,24 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
     try:
         for p in paths:
             sources.append(_McapFile.open(p))
+            sources[-1].verify()  # a valid summary does not vouch for the chunks' bytes
         for src in sources:
             warnings += src.warnings
         info = _metadata_for(sources, old_meta)
         rewritten: list[str] = []
         originals: list[str] = []
+        salvaged: dict[str, dict[str, Any]] = {}
         for src in sources:
-            if src.indexed:
+            if src.indexed and not src.bad_chunks:
                 continue
             original = _rewrite(src, info, keep_original)
             rewritten.append(src.path.name)
             if original is not None:
                 originals.append(original.name)
+            if src.bad_chunks:
+                salvaged[src.path.name] = {
+                    'unreadable_chunks': len(src.bad_chunks), 'kept': src.message_count,
+                    'lost_messages': src.lost_messages, 'lost_unknown': src.lost_unknown}
     finally:
         for src in sources:
             src.close()
@@ -100,6 +110,7 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
         'duration_ns': info['duration']['nanoseconds'],
         'rewritten': rewritten,
         'originals': originals,
+        'salvaged': salvaged,
         'warnings': warnings,
     }
 
@@ -118,7 +129,8 @@ def _metadata_for(sources: list[_McapFile], old: Mapping[str, Any] | None) -> di
             if record is None:
                 schema = src.schemas.get(channel.schema_id)
                 try:
-                    qos = load_qos_profiles(channel.metadata.get('offered_qos_profiles', ''))
+                    qos = parse_qos_profiles(channel.metadata.get('offered_qos_profiles', ''),
+                                             f'{src.path}: offered_qos_profiles')
                 except BagError:
                     qos = []
                 record = TopicRecord(
