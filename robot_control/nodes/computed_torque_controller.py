@@ -61,14 +61,14 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'traject
 class ComputedTorqueController:
     def __init__(self, node: Node) -> None:
         self.node = node
-        declare(node, 'wait_for_subscribers', 1, 'Send no command until this many subscribers match the command topic')
-        declare(node, 'wait_for_tracking_subscribers', 0, 'And this many on ~/tracking_error (a recorder)')
-        declare(node, 'setpoint_timeout', 0.05, 'A state newer than the newest setpoint by more than this (s) gets no command')
-        declare(node, 'max_setpoint_ahead', 10.0, 'Drop setpoints stamped more than this (s) after the newest state')
-        declare(node, 'max_setpoints', 10000, 'Keep at most this many setpoints (a flood cannot grow memory)')
-        declare(node, 'stats_file', '', 'Write message counts and timing here (JSON) on exit')
-        declare(node, 'announce_ready', False, 'Publish ~/ready once states and setpoints have a matched publisher')
-        params = node_params(node)
+        declare(node, 'wait_for_subscribers')
+        declare(node, 'wait_for_tracking_subscribers')
+        declare(node, 'setpoint_timeout')
+        declare(node, 'max_setpoint_ahead')
+        declare(node, 'max_setpoints')
+        declare(node, 'stats_file')
+        declare(node, 'announce_ready')
+        params = node_params(node, 'computed_torque_controller')
         self.params = params
         self.true_model = true_model = build_model(params)
         self.model = estimate_model(params, true_model)

@@ -55,16 +55,16 @@ NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabil
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
         self.node = node
-        declare(node, 'case', '', 'Trajectory case from trajectory.cases (empty: trajectory.duration)')
-        declare(node, 'lookahead', 0.2, 'Publish setpoints this many seconds ahead of the newest state')
-        declare(node, 'start_delay', 0.0, 'Hold the start point this long (s) after the first state, then move')
-        declare(node, 'publish_effort', False, 'Fill effort with the model torque (forced on for the feed-forward law)')
-        declare(node, 'poll_period', 0.01, 'Once streaming, top up this often (s, wall time); 0: on every state')
-        declare(node, 'resume_ramp', 0.5, 'After a feed hold, ramp trajectory time back to full rate over this (s)')
-        declare(node, 'resume_delay', 0.05, 'After a feed hold, start the ramp this long (s) after the newest state')
-        declare(node, 'stats_file', '', 'Write message counts here (JSON) on exit')
-        declare(node, 'announce_ready', False, 'Publish ~/ready once the states have a matched publisher')
-        params = node_params(node)
+        declare(node, 'case')
+        declare(node, 'lookahead')
+        declare(node, 'start_delay')
+        declare(node, 'publish_effort')
+        declare(node, 'poll_period')
+        declare(node, 'resume_ramp')
+        declare(node, 'resume_delay')
+        declare(node, 'stats_file')
+        declare(node, 'announce_ready')
+        params = node_params(node, 'trajectory_publisher')
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
         self.trajectory = build_trajectory(params, model, case)
