@@ -37,6 +37,7 @@ from robot_control import ros_env
 from robot_control.analysis import load_run, sim_run_data, timing_summary, tracking_summary
 from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
                                   load_params, merge_params, param)
+from robot_control.schema import check_params_file
 from robot_control.simulate import simulate
 from robot_control.validation import ConfigError
 
@@ -205,14 +206,21 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     params = load_params(opts.config)
+    check_params_file(opts.config)  # every node's parameters, by the nodes' own schema, before any process starts
     duration = case_duration(params, opts.case)
     # default name: to the millisecond and with the runner's pid, so two runs started together never collide
     stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
     bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}'
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
-    bag.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f'--bag: cannot create {str(bag.parent)!r}: {exc.strerror or exc}') from None
+    if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
+        raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
     # validate the effective configuration here, so a bad option fails before any process starts
+    check_params_file(_overrides(opts, duration, Path('.'), bag.resolve()), 'the run\'s overrides')
     eff = _effective_params(opts, _overrides(opts, duration, Path('.'), bag.resolve()))
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)

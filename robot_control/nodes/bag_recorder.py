@@ -58,15 +58,14 @@ def _msg_class(type_name: str) -> Any:
 class BagRecorder:
     def __init__(self, node: Node) -> None:
         self.node = node
-        declare(node, 'bag_path', '', 'Bag directory to create (must not exist)')
-        declare(node, 'topics', DEFAULT_TOPICS,
-                'Topics to record: stack topics, relative (resolved in this node\'s namespace) or absolute')
-        declare(node, 'controller_name', CONTROLLER_NAME, 'Node name of the controller whose ~/tracking_error to record')
-        declare(node, 'flush_period', 0.25, 'Close the open chunk this often (s): what a SIGKILL can lose')
-        declare(node, 'stats_file', '', 'Write per-topic message counts here (JSON) on exit')
-        declare(node, 'batch_period', 0.01, 'Take queued messages this often (s); 0: as each arrives')
-        declare(node, 'announce_ready', False, 'Publish ~/ready once every topic has a matched publisher')
-        params = node_params(node)
+        declare(node, 'bag_path')
+        declare(node, 'topics', DEFAULT_TOPICS)
+        declare(node, 'controller_name', CONTROLLER_NAME)
+        declare(node, 'flush_period')
+        declare(node, 'stats_file')
+        declare(node, 'batch_period')
+        declare(node, 'announce_ready')
+        params = node_params(node, 'bag_recorder')
         path = str(param(params, 'bag_path', '', str))
         if not path:
             raise ConfigError('bag_path: missing (the bag directory to create)')
@@ -98,6 +97,8 @@ class BagRecorder:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
         except ValueError as exc:
             raise ConfigError(f'bag_path: {exc}') from None
+        except OSError as exc:  # unwritable, or under a file: the user's parameter, not a crash
+            raise ConfigError(f'bag_path: cannot create {path!r}: {exc.strerror or exc}') from None
         self.last_log: dict[str, int] = {}  # newest log time per topic; a topic in it has its channel
         self.subs: dict[str, Any] = {}
         for topic in topics:
