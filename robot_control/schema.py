@@ -26,8 +26,8 @@ import yaml
 from robot_control.config import flatten, load_params
 from robot_control.validation import ConfigError
 
-__all__ = ['Spec', 'SCHEMA', 'STACK_NODES', 'spec', 'check_value', 'check_flat', 'check_robot_section',
-           'check_params_file', 'ROS_BUILTIN']
+__all__ = ['Spec', 'SCHEMA', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'names_for', 'check_value', 'check_flat',
+           'check_robot_section', 'check_params', 'section_nodes', 'check_params_file']
 
 STACK_NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
 
@@ -109,14 +109,16 @@ plant:
     description: 'Take only commands that name a published state (false: any valid command answers the newest
       state, as a plain forward command controller)'}
   start_timeout: {type: double, default_value: 10.0, nodes: [*plant],
-    description: 'Realtime: wait this long (s) for the command for state 0', validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
+    description: 'Realtime: wait this long (s) for the command for state 0',
+    validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
   safe_action: {type: string, default_value: brake, nodes: [*plant], description: 'brake | zero_effort | damping',
     validation: {one_of<>: [[brake, zero_effort, damping]]}}
   damping: {type: double, default_value: 10.0, nodes: [*plant],
     description: 'Damping (N m s/rad) for the damping safe action', validation: {bounds<>: [0.0, 1.0e6]}}
   friction: {type: bool, default_value: true, nodes: [*plant], description: 'Include the model friction in the plant'}
   effort_limits: {type: double_array, default_value: [0.0], nodes: [*plant],
-    description: "Actuator limits (N m) per joint; [0.0]: the model's limits", validation: {element_bounds<>: [0.0, 1.0e9]}}
+    description: "Actuator limits (N m) per joint; [0.0]: the model's limits",
+    validation: {element_bounds<>: [0.0, 1.0e9]}}
   initial_positions: {type: double_array, nodes: [*plant], description: 'Initial joint positions (instead of the
       trajectory start)', validation: {element_bounds<>: [-1.0e6, 1.0e6]}}
 wait_for_subscribers: {type: int, default_value: 1, nodes: [*plant, *ctl],
@@ -132,28 +134,35 @@ setpoint_timeout: {type: double, default_value: 0.05, nodes: [*ctl],
   description: 'A state newer than the newest setpoint by more than this (s) gets no command',
   validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
 max_setpoint_ahead: {type: double, default_value: 10.0, nodes: [*ctl],
-  description: 'Drop setpoints stamped more than this (s) after the newest state', validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
+  description: 'Drop setpoints stamped more than this (s) after the newest state',
+  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
 max_setpoints: {type: int, default_value: 10000, nodes: [*ctl],
   description: 'Keep at most this many setpoints (a flood cannot grow memory)', validation: {bounds<>: [2, 10000000]}}
 lookahead: {type: double, default_value: 0.2, nodes: [*traj],
-  description: 'Publish setpoints this many seconds ahead of the newest state', validation: {gt<>: [0.0], bounds<>: [0.0, 60.0]}}
+  description: 'Publish setpoints this many seconds ahead of the newest state',
+  validation: {gt<>: [0.0], bounds<>: [0.0, 60.0]}}
 start_delay: {type: double, default_value: 0.0, nodes: [*traj],
-  description: 'Hold the start point this long (s) after the first state, then move', validation: {bounds<>: [0.0, 3600.0]}}
+  description: 'Hold the start point this long (s) after the first state, then move',
+  validation: {bounds<>: [0.0, 3600.0]}}
 publish_effort: {type: bool, default_value: false, nodes: [*traj],
   description: 'Fill effort with the model torque (forced on for the feed-forward law)'}
 poll_period: {type: double, default_value: 0.01, nodes: [*traj],
-  description: 'Once streaming, top up this often (s, wall time); 0: on every state', validation: {bounds<>: [0.0, 15.0]}}
+  description: 'Once streaming, top up this often (s, wall time); 0: on every state',
+  validation: {bounds<>: [0.0, 15.0]}}
 resume_ramp: {type: double, default_value: 0.5, nodes: [*traj],
-  description: 'After a feed hold, ramp trajectory time back to full rate over this (s)', validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
+  description: 'After a feed hold, ramp trajectory time back to full rate over this (s)',
+  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
 resume_delay: {type: double, default_value: 0.05, nodes: [*traj],
-  description: 'After a feed hold, start the ramp this long (s) after the newest state', validation: {bounds<>: [0.0, 60.0]}}
+  description: 'After a feed hold, start the ramp this long (s) after the newest state',
+  validation: {bounds<>: [0.0, 60.0]}}
 bag_path: {type: string, default_value: '', nodes: [*rec], description: 'Bag directory to create (must not exist)'}
 topics: {type: string_array, nodes: [*rec],
   description: "Topics to record: stack topics, relative (resolved in this node's namespace) or absolute"}
 controller_name: {type: string, default_value: computed_torque_controller, nodes: [*rec],
   description: 'Node name of the controller whose ~/tracking_error to record'}
 flush_period: {type: double, default_value: 0.25, nodes: [*rec],
-  description: 'Close the open chunk this often (s): what a SIGKILL can lose', validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
+  description: 'Close the open chunk this often (s): what a SIGKILL can lose',
+  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
 batch_period: {type: double, default_value: 0.01, nodes: [*rec],
   description: 'Take queued messages this often (s); 0: as each arrives', validation: {bounds<>: [0.0, 10.0]}}
 stats_file: {type: string, default_value: '', nodes: [*plant, *ctl, *traj, *rec],
@@ -211,7 +220,9 @@ class Spec:
             return ''
         lo = '-inf' if self.lo is None else _num(self.lo)
         hi = 'inf' if self.hi is None else _num(self.hi)
-        return f'{"(" if self.lo_open or self.lo is None else "["}{lo}, {hi}{")" if self.hi_open or self.hi is None else "]"}'
+        left = '(' if self.lo_open or self.lo is None else '['
+        right = ')' if self.hi_open or self.hi is None else ']'
+        return f'{left}{lo}, {hi}{right}'
 
     def expected(self) -> str:
         what, rng = _TYPES[self.type], self.range_text()
