@@ -220,8 +220,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
         raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
     # validate the effective configuration here, so a bad option fails before any process starts
-    check_params_file(_overrides(opts, duration, Path('.'), bag.resolve()), 'the run\'s overrides')
-    eff = _effective_params(opts, _overrides(opts, duration, Path('.'), bag.resolve()))
+    planned = _overrides(opts, duration, Path('.'), bag.resolve())
+    check_params_file(planned, 'the run\'s overrides')
+    eff = _effective_params(opts, planned)
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
