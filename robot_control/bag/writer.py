@@ -22,11 +22,20 @@ kernel as soon as it is complete.  After a SIGKILL every finished chunk is reada
 :class:`robot_control.bag.reader.BagReader`, and :func:`robot_control.bag.reindex.reindex`
 rebuilds the summary and ``metadata.yaml``.
 
+A full disk (or any failed write): the file is cut back to the end of the last whole chunk,
+the writer stops and raises :class:`BagWriteError` (what failed, when, what was saved), and
+:meth:`BagWriter.close` then finishes the file in place: the space it needs for the summary
+and ``metadata.yaml`` is held from the start in a preallocated ``.reserve`` file that grows
+with the chunk count and is released at close.  Where even that does not fit, the file stays
+a valid prefix without summary and ``reindex`` recovers it once there is room.
+
 This module also holds what reader, info and reindex share: :class:`BagError`,
 :class:`QosProfile` and the metadata.yaml layout.
 """
 from __future__ import annotations
 
+import copy
+import errno
 import fcntl
 import os
 import threading
@@ -44,6 +53,7 @@ from .msgdefs import message_definition, type_description_hash
 
 __all__ = [
     'BagError',
+    'BagWriteError',
     'BagWriter',
     'QosProfile',
     'QosTime',
@@ -66,6 +76,23 @@ LIBRARY = 'robot_control.bag'
 
 class BagError(ValueError):
     """A bag cannot be read or written; the message is one line meant for users."""
+
+
+class BagWriteError(BagError):
+    """Writing stopped (the disk is full, or another OSError): the text says what failed, at
+    which log time and what was saved; the writer takes no more messages."""
+
+    def __init__(self, message: str, *, errno_: int | None, at_log_time_ns: int | None,
+                 saved_messages: int, saved_end_ns: int | None) -> None:
+        super().__init__(message)
+        self.errno = errno_
+        self.at_log_time_ns = at_log_time_ns
+        self.saved_messages = saved_messages
+        self.saved_end_ns = saved_end_ns
+
+    @property
+    def disk_full(self) -> bool:
+        return self.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
 # ---------------------------------------------------------------------------------------
@@ -400,14 +427,22 @@ class _UnbufferedSink:
         # to refuse rewriting a file that a live writer is still appending to.
         fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         self._pos = 0
+        self._os_write = os.write  # a seam: tests put a disk that fills up here
 
     def write(self, data: bytes | bytearray | memoryview) -> int:
         view = memoryview(data)
         while view:
-            n = os.write(self._fd, view)
+            n = self._os_write(self._fd, view)
             view = view[n:]
             self._pos += n
         return len(data)
+
+    def truncate(self, pos: int) -> None:
+        """Cut the file back to ``pos`` (a record boundary): drops a half-written chunk and
+        gives its space back."""
+        os.ftruncate(self._fd, pos)
+        os.lseek(self._fd, pos, os.SEEK_SET)
+        self._pos = pos
 
     def tell(self) -> int:
         return self._pos
@@ -426,6 +461,28 @@ class _UnbufferedSink:
 
 _COMPRESSION = {None: CompressionType.NONE, 'none': CompressionType.NONE,
                 'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4}
+
+#: The preallocated file that keeps room for finishing a bag on a full disk.
+RESERVE_NAME = '.reserve'
+#: Its size: schemas and channels (about 10 KiB for the stack's five types), the rosbag2 record
+#: and metadata.yaml (about 5 KiB each) with room to spare, plus each chunk's index entry
+#: (about 120 B measured), grown in pages as chunks are written.
+RESERVE_BASE = 48 * 1024
+RESERVE_PER_CHUNK = 160
+_PAGE = 4096
+
+
+@dataclass
+class _Saved:
+    """What is whole on disk: the state at the end of the last complete chunk."""
+
+    pos: int = 0
+    count: int = 0
+    topics: dict[str, int] = field(default_factory=dict)
+    start: int | None = None
+    end: int | None = None
+    stats: Any = None   # the mcap writer's Statistics at that point
+    chunks: int = 0
 
 
 class BagWriter:
@@ -461,9 +518,20 @@ class BagWriter:
         self._closed = False
         self._chunk_since: float | None = None
         self._chunk_pos = 0
+        self._saved = _Saved()
+        self.failure: BagWriteError | None = None
+        #: After close: True when the file got its summary (after a failure too, if it fit).
+        self.finalised = False
+        self._reserve_path = self.path / RESERVE_NAME
+        self._reserved = 0
 
         self.path.mkdir(parents=True)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
+        try:
+            self._grow_reserve(RESERVE_BASE)
+        except OSError as exc:
+            raise BagError(f'{self.path}: cannot reserve {RESERVE_BASE // 1024} KiB to finish the bag: '
+                           f'{exc.strerror or exc}') from None
         self._sink = _UnbufferedSink(self.mcap_path)
         self._mcap = Writer(self._sink, chunk_size=chunk_size,  # type: ignore[arg-type]
                             compression=_COMPRESSION[compression])
@@ -471,6 +539,7 @@ class BagWriter:
         # rosbag2 records the (still empty) metadata at open: a crashed bag keeps
         # ros_distro and custom_data this way.
         self._write_rosbag2_record()
+        self._commit()
 
     # -- public API ----------------------------------------------------------------------
 
@@ -495,11 +564,15 @@ class BagWriter:
                 schema_id = self._mcap.register_schema(type_name, SCHEMA_ENCODING,
                                                        text.encode('utf-8'))
                 self._schemas[type_name] = schema_id
-            self._channels[name] = self._mcap.register_channel(
-                name, SERIALIZATION_FORMAT, schema_id,
-                {'offered_qos_profiles': dump_qos_profiles(profiles),
-                 'topic_type_hash': digest})
+            try:
+                self._channels[name] = self._mcap.register_channel(
+                    name, SERIALIZATION_FORMAT, schema_id,
+                    {'offered_qos_profiles': dump_qos_profiles(profiles),
+                     'topic_type_hash': digest})
+            except OSError as exc:  # a chunk closed on size and did not fit
+                self._fail(exc, None)
             self._topics[name] = TopicRecord(name, type_name, profiles, digest)
+            self._check_saved()
 
     def write(self, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
@@ -512,12 +585,15 @@ class BagWriter:
             channel = self._channels.get(topic)
             if channel is None:
                 raise BagError(f'topic {topic} was not added')
-            self._mcap.add_message(channel, log_time_ns, bytes(data), publish)
             self._topics[topic].message_count += 1
             self._count += 1
             self._start = log_time_ns if self._start is None else min(self._start, log_time_ns)
             self._end = log_time_ns if self._end is None else max(self._end, log_time_ns)
-            self._age_check()
+            try:
+                self._mcap.add_message(channel, log_time_ns, bytes(data), publish)
+                self._age_check()
+            except OSError as exc:
+                self._fail(exc, log_time_ns)
 
     def flush(self, fsync: bool = False) -> None:
         """Close the current chunk so everything written so far survives a crash.
@@ -525,26 +601,51 @@ class BagWriter:
         A no-op once closed, so a periodic timer may outlive the writer harmlessly.
         """
         with self._lock:
-            if self._closed:
+            if self._closed or self.failure is not None:
                 return
-            self._flush_chunk()
-            if fsync:
-                self._sink.fsync()
+            try:
+                self._flush_chunk()
+                if fsync:
+                    self._sink.fsync()
+            except OSError as exc:
+                self._fail(exc, None)
 
     def close(self) -> None:
-        """Finish the MCAP file (summary, footer) and write metadata.yaml.  Idempotent."""
+        """Finish the MCAP file (summary, footer) and write metadata.yaml.  Idempotent.
+
+        After a failed write it finishes what was saved, in the space the reserve held; if
+        even that fails the file is left a valid prefix (``reindex`` recovers it) and the
+        error is raised as :class:`BagWriteError`.  ``finalised`` says which.
+        """
         with self._lock:
             if self._closed:
                 return
             self._closed = True
+            self._release_reserve()  # its room is what the summary and metadata.yaml need
             try:
-                self._mcap.flush()
+                if self.failure is not None:
+                    self._back_to_saved()
+                else:
+                    self._flush_chunk()  # the last chunk counts as saved once it is written
                 self._write_rosbag2_record()
                 self._mcap.finish()
                 self._sink.fsync()
+                self.finalised = True
+            except OSError as exc:
+                if self.failure is None:
+                    self._record_failure(exc, None)
+                self._sink.truncate(self._saved.pos)
+                self._back_to_saved()
             finally:
                 self._sink.close()
-            write_metadata_file(self.path, self.metadata())
+            try:
+                write_metadata_file(self.path, self.metadata())
+            except OSError as exc:
+                if self.failure is None:
+                    self._record_failure(exc, None)
+                self.finalised = False
+            if self.failure is not None and not self.finalised:
+                raise self.failure
 
     def metadata(self) -> dict[str, Any]:
         """The ``rosbag2_bagfile_information`` mapping for what has been written so far."""
@@ -575,6 +676,8 @@ class BagWriter:
     # -- internals -----------------------------------------------------------------------
 
     def _check_open(self) -> None:
+        if self.failure is not None:
+            raise self.failure
         if self._closed:
             raise BagError(f'bag {self.path} is closed')
 
@@ -587,15 +690,84 @@ class BagWriter:
         self._mcap.flush()
         self._chunk_since = None
         self._chunk_pos = self._sink.tell()
+        self._check_saved()
 
     def _age_check(self) -> None:
         pos = self._sink.tell()
         if pos != self._chunk_pos:
-            # The mcap writer closed a chunk on size; this message opened a new one.
+            # The mcap writer closed a chunk on size (with this message in it).
             self._chunk_pos = pos
             self._chunk_since = None
+            self._check_saved()
         now = time.monotonic()
         if self._chunk_since is None:
             self._chunk_since = now
         elif self._max_age_s is not None and now - self._chunk_since >= self._max_age_s:
             self._flush_chunk()
+
+    # -- a full disk ---------------------------------------------------------------------
+
+    def _check_saved(self) -> None:
+        """Called when the file grew: every message given so far is in a whole chunk."""
+        if self._sink.tell() != self._saved.pos:
+            self._commit()
+            chunks = self._saved.chunks
+            want = RESERVE_BASE + RESERVE_PER_CHUNK * chunks
+            if want > self._reserved and not self._closed:  # closing: the reserve is spent
+                try:
+                    self._grow_reserve(-(-want // _PAGE) * _PAGE)
+                except OSError as exc:  # the disk is full, before a message was lost
+                    self._fail(exc, self._end)
+
+    def _commit(self) -> None:
+        stats = self._mcap._Writer__statistics  # type: ignore[attr-defined]  # mcap 1.6 (pinned)
+        self._saved = _Saved(self._sink.tell(), self._count,
+                             {n: t.message_count for n, t in self._topics.items()},
+                             self._start, self._end, copy.deepcopy(stats), stats.chunk_count)
+
+    def _grow_reserve(self, size: int) -> None:
+        fd = os.open(self._reserve_path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o600)
+        try:
+            os.posix_fallocate(fd, 0, size)  # real blocks: a sparse file would reserve nothing
+        finally:
+            os.close(fd)
+        self._reserved = size
+
+    def _release_reserve(self) -> None:
+        self._reserve_path.unlink(missing_ok=True)
+        self._reserved = 0
+
+    def _record_failure(self, exc: OSError, log_time_ns: int | None) -> None:
+        saved = self._saved
+        what = exc.strerror or str(exc)
+        at = '' if log_time_ns is None else f' at log time {log_time_ns / 1e9:.3f} s'
+        self.failure = BagWriteError(
+            f'bag {self.path}: {what}{at}; stopped recording, {saved.count} messages saved',
+            errno_=exc.errno, at_log_time_ns=log_time_ns, saved_messages=saved.count,
+            saved_end_ns=saved.end)
+
+    def _fail(self, exc: OSError, log_time_ns: int | None) -> None:
+        """A write failed: cut the file back to its last whole chunk, take no more messages."""
+        self._record_failure(exc, log_time_ns)
+        try:
+            self._sink.truncate(self._saved.pos)
+        except OSError:
+            pass  # the reader still stops at the half-written chunk
+        self._back_to_saved()
+        assert self.failure is not None
+        raise self.failure
+
+    def _back_to_saved(self) -> None:
+        """Counts, and the mcap writer's state, as of the last whole chunk (the rest is lost)."""
+        s = self._saved
+        self._count, self._start, self._end = s.count, s.start, s.end
+        for name, topic in self._topics.items():
+            topic.message_count = s.topics.get(name, 0)
+        w = self._mcap
+        # private state of mcap 1.6's Writer (pinned): the lost chunk's messages and counts go
+        w._Writer__chunk_builder.reset()  # type: ignore[attr-defined]
+        stats = copy.deepcopy(s.stats)
+        # a channel registered inside the lost chunk is still in the summary's channel list
+        stats.channel_count = len(w._Writer__channels)  # type: ignore[attr-defined]
+        stats.schema_count = len(w._Writer__schemas)  # type: ignore[attr-defined]
+        w._Writer__statistics = stats  # type: ignore[attr-defined]
