@@ -40,7 +40,7 @@ import fcntl
 import os
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -421,7 +421,8 @@ class _UnbufferedSink:
     an ``io.RawIOBase``: the mcap library would wrap that in a BufferedWriter.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, on_full: Callable[[OSError], bool] | None = None) -> None:
+        self._on_full = on_full  # called on ENOSPC: True if it made room, and the write goes on
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
         # Held while recording (the kernel drops it when the process dies): reindex uses it
         # to refuse rewriting a file that a live writer is still appending to.
@@ -432,7 +433,12 @@ class _UnbufferedSink:
     def write(self, data: bytes | bytearray | memoryview) -> int:
         view = memoryview(data)
         while view:
-            n = self._os_write(self._fd, view)
+            try:
+                n = self._os_write(self._fd, view)
+            except OSError as exc:
+                if exc.errno in (errno.ENOSPC, errno.EDQUOT) and self._on_full is not None and self._on_full(exc):
+                    continue  # the record goes on where the short write stopped
+                raise
             view = view[n:]
             self._pos += n
         return len(data)
@@ -464,7 +470,8 @@ _COMPRESSION = {None: CompressionType.NONE, 'none': CompressionType.NONE,
 
 #: The preallocated file that keeps room for finishing a bag on a full disk.
 RESERVE_NAME = '.reserve'
-#: Its size: schemas and channels (about 10 KiB for the stack's five types), the rosbag2 record
+#: Its size: one chunk (``chunk_size``: the chunk being written when the disk fills is finished
+#: in it), schemas and channels (about 10 KiB for the stack's five types), the rosbag2 record
 #: and metadata.yaml (about 5 KiB each) with room to spare, plus each chunk's index entry
 #: (about 120 B measured), grown in pages as chunks are written.
 RESERVE_BASE = 48 * 1024
@@ -524,15 +531,17 @@ class BagWriter:
         self.finalised = False
         self._reserve_path = self.path / RESERVE_NAME
         self._reserved = 0
+        self._reserve_base = RESERVE_BASE + chunk_size
+        self._full: OSError | None = None  # the disk filled; the reserve's room finished the write
 
         self.path.mkdir(parents=True)
         self.mcap_path = self.path / f'{self.path.name}_0.mcap'
         try:
-            self._grow_reserve(RESERVE_BASE)
+            self._grow_reserve(self._reserve_base)
         except OSError as exc:
-            raise BagError(f'{self.path}: cannot reserve {RESERVE_BASE // 1024} KiB to finish the bag: '
+            raise BagError(f'{self.path}: cannot reserve {self._reserve_base // 1024} KiB to finish the bag: '
                            f'{exc.strerror or exc}') from None
-        self._sink = _UnbufferedSink(self.mcap_path)
+        self._sink = _UnbufferedSink(self.mcap_path, self._on_full)
         self._mcap = Writer(self._sink, chunk_size=chunk_size,  # type: ignore[arg-type]
                             compression=_COMPRESSION[compression])
         self._mcap.start(profile=MCAP_PROFILE, library=LIBRARY)
@@ -573,6 +582,7 @@ class BagWriter:
                 self._fail(exc, None)
             self._topics[name] = TopicRecord(name, type_name, profiles, digest)
             self._check_saved()
+            self._stop_if_full(None)
 
     def write(self, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
@@ -594,6 +604,7 @@ class BagWriter:
                 self._age_check()
             except OSError as exc:
                 self._fail(exc, log_time_ns)
+            self._stop_if_full(log_time_ns)
 
     def flush(self, fsync: bool = False) -> None:
         """Close the current chunk so everything written so far survives a crash.
@@ -609,6 +620,7 @@ class BagWriter:
                     self._sink.fsync()
             except OSError as exc:
                 self._fail(exc, None)
+            self._stop_if_full(None)
 
     def close(self) -> None:
         """Finish the MCAP file (summary, footer) and write metadata.yaml.  Idempotent.
@@ -712,12 +724,35 @@ class BagWriter:
         if self._sink.tell() != self._saved.pos:
             self._commit()
             chunks = self._saved.chunks
-            want = RESERVE_BASE + RESERVE_PER_CHUNK * chunks
-            if want > self._reserved and not self._closed:  # closing: the reserve is spent
+            want = self._reserve_base + RESERVE_PER_CHUNK * chunks
+            if want > self._reserved and not self._closed and self._full is None:  # else it is spent
                 try:
                     self._grow_reserve(-(-want // _PAGE) * _PAGE)
                 except OSError as exc:  # the disk is full, before a message was lost
                     self._fail(exc, self._end)
+
+    def _on_full(self, exc: OSError) -> bool:
+        """The disk filled in the middle of a record: give it the reserve's room, so the record
+        (a chunk) is whole and nothing given so far is lost; the writer stops after it."""
+        if self._reserved == 0 or self._closed:
+            return False
+        self._release_reserve()
+        self._full = exc
+        return True
+
+    def _stop_if_full(self, log_time_ns: int | None) -> None:
+        """After a write that the reserve finished: close the open chunk in what room is left,
+        and stop with everything given so far saved."""
+        if self._full is None or self.failure is not None:
+            return
+        try:
+            self._flush_chunk()
+        except OSError as exc:
+            self._fail(exc, log_time_ns)
+        self._commit()
+        self._record_failure(self._full, log_time_ns)
+        assert self.failure is not None
+        raise self.failure
 
     def _commit(self) -> None:
         stats = self._mcap._Writer__statistics  # type: ignore[attr-defined]  # mcap 1.6 (pinned)

@@ -26,6 +26,7 @@ class FakeDisk:
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch, capacity: int) -> None:
         self.capacity, self.bag = capacity, None
+        self.frozen = False  # someone else takes every byte that is freed
         real_fallocate = os.posix_fallocate
 
         def fallocate(fd: int, offset: int, size: int) -> None:
@@ -46,7 +47,7 @@ class FakeDisk:
         return size + (0 if exclude_reserve or not reserve.exists() else reserve.stat().st_size)
 
     def write(self, fd: int, data: memoryview) -> int:
-        free = self.capacity - self.used()
+        free = 0 if self.frozen else self.capacity - self.used()
         if free <= 0:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return os.write(fd, data[:free])  # a short write; the next call raises
@@ -60,14 +61,15 @@ def payload(i: int) -> bytes:
 
 
 def fill(bag: BagWriter, limit: int = 100_000) -> tuple[list[bytes], BagWriteError]:
+    """Write until the writer stops; every message given to it, the one it stopped at too."""
     sent: list[bytes] = []
     for i in range(limit):
         data = payload(i)
+        sent.append(data)
         try:
             bag.write('/s', data, 1_000_000_000 + i * 5_000_000)
         except BagWriteError as exc:
             return sent, exc
-        sent.append(data)
     raise AssertionError('the fake disk never filled')
 
 
@@ -78,7 +80,7 @@ def open_bag(tmp_path: Path, disk: FakeDisk) -> BagWriter:
     return bag
 
 
-def test_full_disk_stops_keeps_every_whole_chunk_and_finishes_in_the_reserve(
+def test_full_disk_stops_loses_nothing_and_finishes_in_the_reserve(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     disk = FakeDisk(monkeypatch, 200 * 1024)
     bag = open_bag(tmp_path, disk)
@@ -86,7 +88,8 @@ def test_full_disk_stops_keeps_every_whole_chunk_and_finishes_in_the_reserve(
     assert exc.disk_full and 'No space left on device' in str(exc) and '\n' not in str(exc)
     assert exc.at_log_time_ns is not None and 'stopped recording' in str(exc)
     saved = exc.saved_messages
-    assert 0 < saved <= len(sent) and bag.message_count == saved
+    # the chunk in flight was finished in the reserve's room: the message it stopped at is in it
+    assert saved == len(sent) > 100 and bag.message_count == saved
     assert f'{saved} messages saved' in str(exc)
     with pytest.raises(BagWriteError):  # no more messages once stopped
         bag.write('/s', payload(0), 2_000_000_000)
@@ -108,18 +111,23 @@ def test_full_disk_stops_keeps_every_whole_chunk_and_finishes_in_the_reserve(
 
 def test_full_disk_with_no_room_left_leaves_a_prefix_that_reindex_recovers(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    disk = FakeDisk(monkeypatch, 200 * 1024)
+    disk = FakeDisk(monkeypatch, 10**9)
     bag = open_bag(tmp_path, disk)
+    for i in range(40):
+        bag.write('/s', payload(i), 1_000 + i)
+    bag.flush()
+    disk.frozen = True  # the disk is full, and the reserve's room is taken as soon as it is freed
     sent, exc = fill(bag)
     saved = exc.saved_messages
-    disk.capacity = 0  # someone else takes the reserve's room too
+    assert exc.disk_full and 40 <= saved < len(sent) + 40  # the chunk in flight is lost, no more
     with pytest.raises(BagWriteError) as closing:
         bag.close()
     assert closing.value is exc and not bag.finalised
     with BagReader(bag.path) as r:   # a valid prefix: every whole chunk reads back
         assert r.indexed is False
-        assert [m.data for m in r.messages()] == sent[:saved]
-    disk.capacity = 10**9  # room again
+        got = [m.data for m in r.messages()]
+    assert len(got) == saved and got[40:] == sent[:saved - 40]
+    disk.frozen = False  # room again
     out = reindex(bag.path)
     assert out['message_count'] == saved and out['topics'] == {'/s': saved}
     with RbReader(bag.path) as rb:
@@ -139,7 +147,7 @@ def test_reserve_that_cannot_grow_stops_before_a_message_is_lost(
     sent, exc = fill(bag)
     assert exc.disk_full
     # the message that closed the chunk raised, but it is in that chunk: nothing was lost
-    assert exc.saved_messages == 50 + len(sent) + 1
+    assert exc.saved_messages == 50 + len(sent)
     bag.close()
     assert bag.finalised
     with BagReader(bag.path) as r:
