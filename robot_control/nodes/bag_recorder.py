@@ -10,6 +10,11 @@ control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL
 most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
 metadata.yaml.
 
+A full disk (any failed write): the recorder stops recording, finishes what was saved (see
+BagWriter), logs one error line (what failed, the newest state stamp it had taken, what was
+saved) and exits with code 1. It is off the control loop: a hand-started stack keeps
+controlling; the runner ends its run.
+
 Start barrier (`announce_ready`, see spin.ReadyAnnouncer): once every recorded topic's
 subscription has a matched publisher on the recorder's side, it publishes one latched
 std_msgs/String on `~/ready`; the plant's `wait_for_ready` waits for it before its first
@@ -18,13 +23,15 @@ controller had matched it, and lost the first 31 commands).
 """
 from __future__ import annotations
 
+import struct
 import time
 from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from robot_control.bag import BagWriter, QosProfile
+from robot_control.bag import BagReader, BagWriter, QosProfile
+from robot_control.bag.writer import BagWriteError
 from robot_control.config import param
 from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_NAME,
@@ -107,11 +114,34 @@ class BagRecorder:
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
         self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
-        node.create_timer(flush, self.writer.flush)
+        node.create_timer(flush, self.flush)
         self.spinner: Any = None
+        self.state_topic = resolve(STATE_NAME)
+        self.first_state_ns: int | None = None   # header stamps of the first and newest state given to the writer
+        self.newest_state_ns: int | None = None
+        self.failure: BagWriteError | None = None
+        self.dropped = 0  # messages not recorded once writing had stopped
         node.get_logger().info(f'recording {topics} to {path}')
 
     def on_message(self, topic: str, data: bytes, info: dict[str, Any] | None = None) -> None:
+        if self.failure is not None:
+            self.dropped += 1
+            return
+        try:
+            self._record(topic, data, info)
+        except BagWriteError as exc:
+            self._stop_recording(exc)
+
+    def flush(self) -> None:
+        try:
+            self.writer.flush()
+        except BagWriteError as exc:
+            self._stop_recording(exc)
+
+    def _stop_recording(self, exc: BagWriteError) -> None:
+        self.failure = exc  # spin() returns, run() calls close(), which finishes the bag
+
+    def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
         if topic not in self.last_log:
             try:
                 offered = [QosProfile.from_rclpy(pub.qos_profile)
@@ -125,15 +155,21 @@ class BagRecorder:
         # them: keep each topic's log times in delivery (sequence) order
         log_time = max(received or time.time_ns(), self.last_log.get(topic, 0))
         self.last_log[topic] = log_time
+        if topic == self.state_topic and len(data) >= 12:  # CDR header, then header.stamp (sec, nanosec)
+            sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+            self.newest_state_ns = sec * 1_000_000_000 + nsec
+            if self.first_state_ns is None:
+                self.first_state_ns = self.newest_state_ns
         self.writer.write(topic, data, log_time, sent or log_time)
 
     def spin(self, spinner: Any) -> int:
         self.spinner = spinner
-        while True:
+        while self.failure is None:
             self.ready.poll()
             spinner.drain(timeout_sec=0.1)
             if self.batch_period:
                 time.sleep(self.batch_period)
+        return 1
 
     def close(self) -> None:
         def finish() -> None:
@@ -142,11 +178,53 @@ class BagRecorder:
                     self.spinner.take_queued()
                 except Exception as exc:  # noqa: BLE001 - the bag must still be finished
                     self.node.get_logger().warning(f'could not take the last queued messages: {exc}')
-            self.writer.close()
-            write_stats(self.stats_file, {'topics': self.writer.topic_counts,
-                                          'messages': self.writer.message_count})
+            try:
+                self.writer.close()
+            except BagWriteError as exc:  # not even the summary fitted: the file is a valid prefix
+                self.failure = self.failure or exc
+            stats: dict[str, Any] = {'topics': self.writer.topic_counts, 'messages': self.writer.message_count,
+                                     'finalised': self.writer.finalised}
+            if self.failure is not None:
+                stats.update(failure=self.failure_line(), dropped_after_failure=self.dropped)
+            try:
+                write_stats(self.stats_file, stats)
+            except OSError as exc:  # e.g. on the same full disk: the bag matters more
+                self.node.get_logger().warning(f'stats_file: {exc.strerror or exc}')
         ignore_sigint_during(finish)
+        if self.failure is not None:
+            self.node.get_logger().error(self.failure_line())
         self.node.get_logger().info(f'bag closed: {self.writer.message_count} messages')
+
+    def failure_line(self) -> str:
+        """One line: what stopped the recording, when (state stamps), what the bag holds."""
+        exc = self.failure
+        assert exc is not None
+        what = 'out of disk space' if exc.disk_full else f'write failed ({exc})'
+        at = '' if self.newest_state_ns is None else f' at state stamp {self._stamp(self.newest_state_ns)}'
+        saved = self._newest_saved_state()
+        upto = '' if saved is None else f', states up to stamp {self._stamp(saved)}'
+        state = ('finalised' if self.writer.finalised else
+                 f'not finalised: `robot-control bag reindex {self.writer.path}` recovers it once there is room')
+        return (f'{what}{at}: stopped recording; saved {exc.saved_messages} messages{upto} in '
+                f'{self.writer.path} ({state}); {self.dropped} later messages not recorded')
+
+    def _stamp(self, ns: int) -> str:
+        """'1797398173.516 s (4.210 s after the first state)': realtime stamps are wall clock."""
+        first = self.first_state_ns
+        return f'{ns / 1e9:.3f} s' + ('' if first is None else f' ({(ns - first) / 1e9:.3f} s after the first state)')
+
+    def _newest_saved_state(self) -> int | None:
+        """The newest state stamp the bag holds (read back: only on a failure)."""
+        try:
+            with BagReader(self.writer.path) as reader:
+                newest = None
+                for m in reader.messages():
+                    if m.topic == self.state_topic and len(m.data) >= 12:
+                        sec, nsec = struct.unpack_from('<iI' if m.data[1] == 1 else '>iI', m.data, 4)
+                        newest = max(newest or 0, sec * 1_000_000_000 + nsec)
+                return newest
+        except Exception:  # noqa: BLE001 - the line is still worth saying without it
+            return None
 
 
 def main(args: list[str] | None = None) -> int:
