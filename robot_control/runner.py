@@ -19,6 +19,7 @@ order and finalises the bag.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 import signal
@@ -151,22 +152,65 @@ def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, 
     return params
 
 
-def _tail(path: Path, n: int = 5) -> str:
+def _last_line(path: Path, limit: int = 300) -> str:
+    """A node's last log line, capped: the one line that says why it ended ('' if none)."""
     try:
-        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
+        lines = [ln.strip() for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
     except OSError:
         return ''
+    line = lines[-1] if lines else ''
+    return line if len(line) <= limit else line[:limit] + '...'
 
 
-def _stop(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+def _reason(name: str, log: Path) -> str:
+    """Why a node that exited by itself did: the failure its stats name (the recorder's full
+    disk), else its last log line."""
+    try:
+        failure = json.loads(log.with_name(f'{name}.json').read_text()).get('failure')
+    except (OSError, ValueError, AttributeError):
+        failure = None
+    return str(failure) if failure else _last_line(log)
+
+
+def _how(code: int) -> str:
+    """'killed by SIGKILL' or 'exited with code 1'."""
+    if code < 0:
         try:
-            proc.wait(timeout)
+            return f'killed by {signal.Signals(-code).name}'
+        except ValueError:
+            return f'killed by signal {-code}'
+    return f'exited with code {code}'
+
+
+#: How long a node may take to stop on SIGINT, then on SIGTERM, before SIGKILL. The recorder
+#: gets longer: it takes what is queued and finishes the bag.
+STOP_WAIT = 10.0
+RECORDER_STOP_WAIT = 30.0
+TERM_WAIT = 5.0
+#: Stop order in every ending: the plant first (the run ends; while it runs without commands it
+#: holds its safe action), then the helpers, the recorder last so it records all of it.
+STOP_ORDER = ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder')
+
+
+def _stop(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
+    """SIGINT, a bounded wait, SIGTERM, a bounded wait, then SIGKILL; returns the exit code."""
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, TERM_WAIT)):
+        if proc.poll() is not None:
+            break
+        proc.send_signal(sig)
+        try:
+            proc.wait(wait)
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+            continue
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
     return int(proc.returncode)
+
+
+def _stop_all(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
+    return {name: _stop(procs[name], RECORDER_STOP_WAIT if name == 'bag_recorder' else STOP_WAIT)
+            for name in STOP_ORDER if name in procs}
 
 
 def _die_with_parent() -> None:
@@ -181,15 +225,64 @@ def _die_with_parent() -> None:
 
 
 def _bag_state(bag: Path) -> str:
-    """One phrase on whether the bag was finalised, for an interrupted run."""
-    from robot_control.bag import BagReader
+    """One phrase on the bag once every node has stopped: finalised by the recorder, or
+    repaired here (reindex) when the recorder could not finish it, or what to do."""
+    # the reader logs what it finds in an unfinished file; the phrase says it in one line
+    log = logging.getLogger('robot_control.bag')
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return _check_or_repair(bag)
+    finally:
+        log.setLevel(level)
+
+
+def _check_or_repair(bag: Path) -> str:
+    from robot_control.bag import BagReader, reindex
+    from robot_control.bag.writer import RESERVE_NAME
+    if not bag.is_dir():
+        return f'no bag was written at {bag}'
+    (bag / RESERVE_NAME).unlink(missing_ok=True)  # a killed recorder's reserve: room for the repair
     try:
         with BagReader(bag) as reader:
-            n = sum(1 for _ in reader.messages())
-    except Exception as exc:  # noqa: BLE001 - any failure to read is the answer
-        return (f'bag {bag} is not finalised ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); '
-                f'`robot-control bag reindex {bag}` recovers what was written')
-    return f'bag {bag} finalised with {n} messages'
+            if reader.indexed and (bag / 'metadata.yaml').is_file():
+                return f'bag {bag} finalised with {reader.message_count} messages'
+    except Exception:  # noqa: BLE001 - unreadable as it is: the repair says more
+        pass
+    try:
+        out = reindex(bag)
+    except Exception as exc:  # noqa: BLE001 - any failure to repair is the answer
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return (f'bag {bag} is not finalised and could not be repaired ({first}); '
+                f'`robot-control bag reindex {bag}` recovers what was written once there is room')
+    return f'bag {bag} was not finalised by the recorder; repaired by reindex: {out["message_count"]} messages'
+
+
+def _read_stats(work: Path) -> dict[str, Any]:
+    """Each node's stats file (written atomically at its exit); a node killed before it wrote one has none."""
+    stats: dict[str, Any] = {}
+    for name in NODES:
+        try:
+            stats[name] = json.loads((work / f'{name}.json').read_text())
+        except (OSError, ValueError):
+            pass
+    return stats
+
+
+def _save_logs(work: Path, bag: Path) -> str:
+    """Copy the node logs and stats into <bag>/run; '' or the phrase saying why not."""
+    if not bag.is_dir():
+        return ''
+    dest = bag / 'run'
+    try:
+        dest.mkdir(exist_ok=True)
+        for f in sorted(work.iterdir()):
+            shutil.copy(f, dest / f.name)
+    except OSError as exc:  # e.g. the bag's disk is full: say so, never instead of why the run ended
+        # all or nothing: no half-copied log, and the room stays free for `bag reindex`
+        shutil.rmtree(dest, ignore_errors=True)
+        return f'node logs not saved in {dest} ({exc.strerror or exc})'
+    return ''
 
 
 def run(opts: RunOptions) -> dict[str, Any]:
@@ -220,76 +313,70 @@ def run(opts: RunOptions) -> dict[str, Any]:
     trajectory = build_trajectory(eff, true_model, opts.case)
     plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
     work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
-    overrides = _overrides(opts, duration, work, bag.resolve())
-    (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
-    domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
-    env = ros_env.ros_environment(domain)
-    if opts.on_start is not None:
-        opts.on_start(domain)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: dict[str, Path] = {}
-    wall0 = time.monotonic()
+    stats: dict[str, Any] = {}
+    failure = ''       # why the run did not complete, one phrase; '' when it did
+    bag_note = logs_note = ''
     interrupted = False
+    domain: int | None = None
     try:
-        for name, module in NODES.items():
-            logs[name] = work / f'{name}.log'
-            cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', str(Path(opts.config).resolve()),
-                   '--params-file', str(work / 'overrides.yaml')]
-            if opts.mode == 'lockstep' and name != 'sim_plant':
-                cmd += ['-p', 'use_sim_time:=true']
-            if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
-                cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
-            for remap in opts.remaps:
-                cmd += ['-r', remap]
-            with open(logs[name], 'wb') as log:
-                procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
-        limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
-        plant = procs['sim_plant']
-        while plant.poll() is None:
-            for name, p in procs.items():
-                if name != 'sim_plant' and p.poll() is not None:
-                    raise RunError(f'{name} exited early with code {p.returncode}: {_tail(logs[name])}')
-            if time.monotonic() - wall0 > limit:
-                raise RunError(f'sim_plant did not finish within {limit:.0f} s: {_tail(logs["sim_plant"])}')
-            time.sleep(0.02)
-        if plant.returncode != 0:
-            raise RunError(f'sim_plant exited with code {plant.returncode}: {_tail(logs["sim_plant"])}')
-        run_wall = time.monotonic() - wall0
-        time.sleep(0.3)  # let the last messages reach the recorder
-        codes = {n: _stop(procs[n]) for n in ('trajectory_publisher', 'computed_torque_controller')}
-        codes['bag_recorder'] = _stop(procs['bag_recorder'], 30.0)
+        overrides = _overrides(opts, duration, work, bag.resolve())
+        (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
+        domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
+        env = ros_env.ros_environment(domain)
+        if opts.on_start is not None:
+            opts.on_start(domain)
+        wall0 = time.monotonic()
+        run_wall = 0.0
+        try:
+            for name, module in NODES.items():
+                logs[name] = work / f'{name}.log'
+                cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', str(Path(opts.config).resolve()),
+                       '--params-file', str(work / 'overrides.yaml')]
+                if opts.mode == 'lockstep' and name != 'sim_plant':
+                    cmd += ['-p', 'use_sim_time:=true']
+                if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
+                    cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
+                for remap in opts.remaps:
+                    cmd += ['-r', remap]
+                with open(logs[name], 'wb') as log:
+                    procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                                   stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+            limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
+            failure = _watch(procs, logs, wall0, limit)
+            run_wall = time.monotonic() - wall0
+            if not failure:
+                time.sleep(0.3)  # let the last messages reach the recorder
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            codes = _stop_all(procs)  # every ending: in order, gracefully first, the recorder last
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
-        if bad:
-            raise RunError(f'nodes exited with errors {bad}: ' +
-                           '; '.join(_tail(logs[n], 2) for n in bad))
-    except KeyboardInterrupt:
-        interrupted = True
-        for name in ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder'):
-            if name in procs:  # the recorder last: it finalises the bag on SIGINT
-                _stop(procs[name], 30.0 if name == 'bag_recorder' else 10.0)
+        if not failure and not interrupted and bad:
+            failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
+        bag_note = _bag_state(bag)
+        stats = _read_stats(work)
+        logs_note = _save_logs(work, bag)
     finally:
-        for p in procs.values():
+        for p in procs.values():  # only if stopping itself was cut short (a second Ctrl-C)
             if p.poll() is None:
                 p.kill()
                 p.wait()
-        if opts.domain_id is None:
+        if domain is not None and opts.domain_id is None:
             ros_env.release_domain_id(domain)
-        if bag.exists():
-            dest = bag / 'run'
-            dest.mkdir(exist_ok=True)
-            for f in work.iterdir():
-                shutil.copy(f, dest / f.name)
         shutil.rmtree(work, ignore_errors=True)
-    stats = {n: json.loads((bag / 'run' / f'{n}.json').read_text()) for n in NODES
-             if (bag / 'run' / f'{n}.json').is_file()}
     plant_stats = stats.get('sim_plant', {})
+    notes = '; '.join(n for n in (bag_note, logs_note) if n)
     if interrupted:
-        raise RunInterrupted(f'interrupted after {plant_stats.get("states", 0)} states; {_bag_state(bag)}')
+        raise RunInterrupted(f'interrupted after {plant_stats.get("states", 0)} states; {notes}')
+    if failure:
+        states = f' after {plant_stats["states"]} states' if 'states' in plant_stats else ''
+        raise RunError(f'{failure}; run stopped{states}; {notes}')
     if not plant_stats.get('completed', False):
         # the plant exited 0 without running the case: its own SIGINT/SIGTERM, not the runner's
         raise RunInterrupted(f'sim_plant was stopped from outside after {plant_stats.get("states", 0)} states '
-                             f'of {int(plant_stats.get("steps_planned") or 0) + 1}; {_bag_state(bag)}')
+                             f'of {int(plant_stats.get("steps_planned") or 0) + 1}; {notes}')
     try:
         data = load_run(bag, true_model)
     except ValueError as exc:
@@ -316,8 +403,26 @@ def run(opts: RunOptions) -> dict[str, Any]:
             'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
         summary['offline_tracking'] = tracking_summary(off)
         summary['offline_saturations'] = offline.saturations
+    if logs_note:
+        summary['warning'] = logs_note
     summary['health'] = health(summary)
     return summary
+
+
+def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float, limit: float) -> str:
+    """Wait for the plant to finish the case; '' if it did, else one phrase naming the node
+    that ended the run and how (a recorder that stopped says why in its stats)."""
+    plant = procs['sim_plant']
+    while plant.poll() is None:
+        for name, p in procs.items():
+            if name != 'sim_plant' and p.poll() is not None:
+                return f'{name} {_how(p.returncode)}' + (f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
+        if time.monotonic() - wall0 > limit:
+            return f'sim_plant did not finish within {limit:.0f} s: {_last_line(logs["sim_plant"])}'
+        time.sleep(0.02)
+    if plant.returncode != 0:
+        return f'sim_plant {_how(plant.returncode)}: {_last_line(logs["sim_plant"])}'
+    return ''
 
 
 def health(s: dict[str, Any]) -> dict[str, Any]:
