@@ -420,8 +420,9 @@ def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wal
         if time.monotonic() - wall0 > limit:
             return f'sim_plant did not finish within {limit:.0f} s: {_last_line(logs["sim_plant"])}'
         time.sleep(0.02)
-    if plant.returncode != 0:
-        return f'sim_plant {_how(plant.returncode)}: {_last_line(logs["sim_plant"])}'
+    if plant.returncode != 0:  # a signal says it all; an exit code comes with the plant's last line
+        return f'sim_plant {_how(plant.returncode)}' + (
+            f': {_last_line(logs["sim_plant"])}' if plant.returncode > 0 else '')
     return ''
 
 
