@@ -80,7 +80,22 @@ def _cmd_bag(a: argparse.Namespace) -> int:
     return bag_main(a)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _run_epilog(config: str | None) -> str:
+    """What `run --help` lists: the laws, and the cases of the params file named before --help."""
+    from robot_control.config import load_params, param  # here: pinocchio loads only for --help
+    from robot_control.control import LAWS
+    text = f'laws: {", ".join(LAWS)}'
+    if config is None:
+        return text + '\ncases: name a params file before --help to list its cases (run CONFIG --help)'
+    try:
+        cases = param(load_params(config, 'trajectory_publisher'), 'trajectory.cases', {})
+        law = param(load_params(config, 'computed_torque_controller'), 'controller.law', '')
+    except (ConfigError, OSError, ValueError) as exc:
+        return text + f'\ncases: cannot read {config}: {exc}'
+    return text + f' (default in {config}: {law or "none"})\ncases in {config}: {", ".join(sorted(cases)) or "none"}'
+
+
+def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='robot-control', description=__doc__)
     sub = p.add_subparsers(dest='command', required=True)
 
@@ -93,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--json', action='store_true', help='print the numbers as JSON')
     s.set_defaults(func=_cmd_study)
 
-    r = sub.add_parser('run', help='run a case on the ROS 2 stack (four processes over DDS) and record it')
+    r = sub.add_parser('run', help='run a case on the ROS 2 stack (four processes over DDS) and record it',
+                       epilog=_run_epilog(run_config), formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument('config', help='params file, e.g. config/lecture_2r.yaml')
     r.add_argument('--law', default=None, help='control law (default: controller.law)')
     r.add_argument('--case', default=None, help='trajectory case, e.g. fast or slow')
@@ -142,7 +158,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['topic']:  # its own parser, --help included (argparse would take --help for ours)
         from robot_control.nodes.topic_tool import main as topic_main
         return topic_main(argv[1:])
-    args = build_parser().parse_args(argv)
+    run_config = None
+    if argv[:1] == ['run'] and {'-h', '--help'} & set(argv):
+        run_config = next((a for a in argv[1:] if not a.startswith('-')), None)
+    args = build_parser(run_config).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (ConfigError, ModelError, ValueError, OSError, RuntimeError) as exc:

@@ -24,6 +24,18 @@ def test_bag_info_help_prints_a_usage() -> None:
     assert r.returncode == 0 and 'usage: robot-control bag' in r.stdout, r.stdout + r.stderr
 
 
+def test_run_help_lists_the_laws_and_the_given_configs_cases() -> None:
+    from robot_control.control import LAWS
+    r = cli('run', 'config/lecture_2r.yaml', '--help')
+    assert r.returncode == 0, r.stderr
+    assert all(law in r.stdout for law in LAWS) and 'default in config/lecture_2r.yaml: computed_torque' in r.stdout
+    assert 'cases in config/lecture_2r.yaml: fast, slow' in r.stdout
+    r = cli('run', 'config/five_axis.yaml', '--help')
+    assert 'cases in config/five_axis.yaml: experiment' in r.stdout
+    r = cli('run', '--help')
+    assert r.returncode == 0 and 'name a params file before --help' in r.stdout
+
+
 def test_run_refuses_a_bad_namespace_remap_and_domain_in_one_line() -> None:
     for args, needle in ((['--namespace', '9bad'], '--namespace'), (['--remap', '__ns:=/x'], '--remap'),
                          (['--domain-id', '0'], '--domain-id')):
