@@ -39,7 +39,7 @@ from robot_control.analysis import load_run, sim_run_data, timing_summary, track
 from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
                                   load_params, merge_params, param)
 from robot_control.schema import check_params_file
-from robot_control.simulate import simulate
+from robot_control.simulate import period_ns, simulate
 from robot_control.validation import ConfigError
 
 NODES = {
@@ -405,11 +405,14 @@ def run(opts: RunOptions) -> dict[str, Any]:
     elif opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
                            substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward')
-        n = min(len(offline.q), len(data.q))
+        # row k of the bag is paired with offline step k by its stamp, not by its position: a
+        # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
+        ks = offline_steps(data, rate)
+        rows = ks < len(offline.q)
         off = sim_run_data(offline, list(true_model.joint_names))
         summary['offline_max_abs_diff'] = {
-            'q': float(np.max(np.abs(offline.q[:n] - data.q[:n]))),
-            'tau': float(np.max(np.abs(offline.tau[:n] - data.tau[:n]))), 'steps_compared': n,
+            'q': float(np.max(np.abs(offline.q[ks[rows]] - data.q[rows]))),
+            'tau': float(np.max(np.abs(offline.tau[ks[rows]] - data.tau[rows]))), 'steps_compared': int(rows.sum()),
             'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
         summary['offline_tracking'] = tracking_summary(off)
         summary['offline_saturations'] = offline.saturations
@@ -417,6 +420,13 @@ def run(opts: RunOptions) -> dict[str, Any]:
         summary['warning'] = logs_note
     summary['health'] = health(summary)
     return summary
+
+
+def offline_steps(data: Any, rate_hz: float) -> np.ndarray:
+    """The offline step index of each row of a stack run, from its state stamps."""
+    if data.state_stamp_ns is None:
+        return np.arange(len(data.q))
+    return np.rint((data.state_stamp_ns - data.state_stamp_ns[0]) / period_ns(rate_hz)).astype(np.int64)
 
 
 def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float, limit: float) -> str:

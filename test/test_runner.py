@@ -1,0 +1,25 @@
+"""robot_control.runner's pure parts (no DDS)."""
+from __future__ import annotations
+
+import numpy as np
+
+from robot_control.analysis import RunData
+from robot_control.runner import offline_steps
+
+
+def _run(stamps: list[int]) -> RunData:
+    n = len(stamps)
+    z = np.zeros((n, 2))
+    return RunData(np.zeros(n), z, z, z, z, ['a', 'b'], state_stamp_ns=np.array(stamps, dtype=np.int64))
+
+
+def test_rows_pair_with_offline_steps_by_stamp_across_a_missed_tick() -> None:
+    t0, p = 1_797_000_000_000_000_000, 5_000_000   # 200 Hz, wall-clock stamps as in realtime
+    stamps = [t0, t0 + p, t0 + 2 * p, t0 + 5 * p, t0 + 6 * p]   # ticks 3 and 4 were missed
+    assert offline_steps(_run(stamps), 200.0).tolist() == [0, 1, 2, 5, 6]
+
+
+def test_without_stamps_rows_are_steps() -> None:
+    d = _run([0, 1, 2])
+    d.state_stamp_ns = None
+    assert offline_steps(d, 200.0).tolist() == [0, 1, 2]
