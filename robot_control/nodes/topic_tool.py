@@ -214,8 +214,27 @@ def _out(text: str) -> None:
     sys.stdout.flush()
 
 
+#: The tool's own node makes these; a graph with only them has not been discovered yet.
+OWN_TOPICS = {'/rosout', '/parameter_events'}
+#: After the spin time, list once the graph has not changed for this long.
+LIST_SETTLE_S = 0.5
+#: ... but wait no longer than this for a graph that is still growing or empty.
+LIST_MAX_WAIT_S = 6.0
+
+
 def cmd_list(s: _Session, args) -> int:
+    # discovery is not instant on a loaded machine (seen: 1 of 20 lists empty at load 14 after
+    # a fixed 1.5 s), so go on while the graph still grows or shows only our own topics
+    start = time.monotonic()
     s.spin_for(args.spin_time)
+    seen, changed = set(s.topic_types()), time.monotonic()
+    while time.monotonic() - start < max(args.spin_time, LIST_MAX_WAIT_S):
+        if seen - OWN_TOPICS and time.monotonic() - changed >= LIST_SETTLE_S:
+            break
+        s.spin_for(0.1)
+        now = set(s.topic_types())
+        if now != seen:
+            seen, changed = now, time.monotonic()
     for name, types in sorted(s.topic_types().items()):
         _out(f"{name} [{', '.join(types)}]" if args.show_types else name)
     return 0
@@ -330,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser('list', help='list the topics in the graph')
     sp.add_argument('-t', '--show-types', action='store_true', help='also print the types')
     sp.add_argument('--spin-time', type=_positive_float, default=1.5, metavar='S',
-                    help='discovery time before listing (default 1.5 s)')
+                    help='discovery time before listing (default 1.5 s; longer while the graph still grows)')
 
     sp = sub.add_parser('echo', help='print the messages of a topic as YAML')
     sp.add_argument('topic')

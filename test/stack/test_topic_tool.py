@@ -182,6 +182,9 @@ def test_usage_error_is_one_line(domain_env):
     assert_one_line_error(res)
 
 
+TRIES = 20
+
+
 def test_hand_started_node_is_listed_every_time_without_profile_variables(domain_env, tmp_path):
     """A node and the tool started with no Fast DDS variable, as the README starts them: both
     apply the project's profile themselves, and the node is found on every try."""
@@ -193,10 +196,10 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
                             stdout=log, stderr=subprocess.STDOUT)
     try:
         found = 0
-        for _ in range(5):
+        for _ in range(TRIES):  # issue 8 asks for 20 of 20: a 3-of-6 discovery was the bug
             res = run_tool(env, 'list')
             found += '/effort_controller/commands' in res.stdout
-        assert found == 5, (found, res.stdout, res.stderr)
+        assert found == TRIES, (found, res.stdout, res.stderr)
     finally:
         node.terminate()
         node.wait(timeout=15)
