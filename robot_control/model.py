@@ -104,6 +104,10 @@ class RobotModel:
         self.joint_names: tuple[str, ...] = tuple(model.names[1:])
         self.dof: int = model.nv
         self.effort_limits: np.ndarray = np.array(model.effortLimit, dtype=float).copy()
+        # a URDF's <limit lower upper velocity>; +-inf for a YAML chain (it states none)
+        self.position_lower: np.ndarray = np.array(model.lowerPositionLimit, dtype=float).copy()
+        self.position_upper: np.ndarray = np.array(model.upperPositionLimit, dtype=float).copy()
+        self.velocity_limits: np.ndarray = np.array(model.velocityLimit, dtype=float).copy()
         self.tip_frame = tip_frame
         self._tip_id: int | None = None
         if tip_frame is not None:

@@ -35,6 +35,11 @@ class Plant:
         self.qd = np.zeros(n) if qd0 is None else as_vector('qd0', qd0, n).copy()
         self.effort_limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits, float)
         self.applied = np.zeros(n)
+        # steps that ended beyond the model's position / velocity limits (not enforced: counted)
+        self.position_limit_steps = 0
+        self.velocity_limit_steps = 0
+        self._lo, self._hi, self._vmax = model.position_lower, model.position_upper, model.velocity_limits
+        self._check_limits = bool(np.any(np.isfinite(np.concatenate([self._lo, self._hi, self._vmax]))))
 
     @property
     def state(self) -> PlantState:
@@ -67,4 +72,7 @@ class Plant:
         if not np.all(np.isfinite(x)):
             raise FloatingPointError('plant state became non-finite; step not taken')
         self.q, self.qd = x[:n].copy(), x[n:].copy()
+        if self._check_limits:
+            self.position_limit_steps += bool(np.any((self.q < self._lo) | (self.q > self._hi)))
+            self.velocity_limit_steps += bool(np.any(np.abs(self.qd) > self._vmax))
         return self.state

@@ -425,6 +425,8 @@ class SimPlant:
         stats['tick_lateness_us'] = percentiles(self.tick_late_us)
         stats['late_at_states'] = self.late_at
         stats['off_beat_steps_at'] = self.off_beat_at
+        stats['position_limit_steps'] = self.plant.position_limit_steps  # beyond the URDF's limits
+        stats['velocity_limit_steps'] = self.plant.velocity_limit_steps
         stats['on_time_fraction'] = self.counts['on_time_commands'] / max(self.counts['states'], 1)
         stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
         stats['completed'] = self.completed
