@@ -19,7 +19,7 @@ from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedL
 from robot_control.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
-           'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes']
+           'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes']
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
@@ -184,6 +184,8 @@ def case_duration(params: Mapping[str, Any], case: str | None) -> float:
         if case not in cases:
             raise ConfigError(f'trajectory.cases: unknown case {case!r}; expected one of {sorted(cases)}')
         d = cases[case]
+        if isinstance(d, Mapping):  # a case with its own trajectory keys
+            d = param(params, f'trajectory.cases.{case}.duration')
     if isinstance(d, bool) or not isinstance(d, (int, float)) or not np.isfinite(d) or d <= 0:
         raise ConfigError(f'trajectory.duration: must be a positive number, got {d!r}')
     return float(d)
@@ -196,13 +198,25 @@ def _task_axes(params: Mapping[str, Any]) -> list[int]:
     return axes
 
 
+def case_params(params: Mapping[str, Any], case: str | None) -> Mapping[str, Any]:
+    """`params` with a case's own trajectory keys (a case given as a mapping: kind, points, ...)
+    over `trajectory`; unchanged for a case that is only a duration."""
+    own = param(params, 'trajectory.cases', {}).get(case) if case else None
+    if not isinstance(own, Mapping):
+        return params
+    out = dict(params)
+    out['trajectory'] = {**params['trajectory'], **{k: v for k, v in own.items() if k != 'duration'}}
+    return out
+
+
 def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | None = None) -> Trajectory:
+    total = case_duration(params, case)
+    params = case_params(params, case)
     kind = param(params, 'trajectory.kind', kind=str)
     scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
     if scaling_name not in TIME_SCALINGS:
         raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got {scaling_name!r}')
     scaling = TIME_SCALINGS[scaling_name]
-    total = case_duration(params, case)
     if kind == 'joint':
         dim = model.dof
         units = param(params, 'trajectory.units', 'rad', str)
@@ -251,11 +265,21 @@ def build_gains(params: Mapping[str, Any], dof: int, prefix: str = 'controller')
                                         float_list(params, f'{prefix}.damping_ratio', dof))
 
 
+#: Laws with alpha = I: their gains act on the real joint inertia (controller.joint_inertia scales them).
+UNIT_ALPHA_LAWS = ('pd', 'pd_gravity', 'reference_shaping', 'reference_shaping_model')
+
+
 def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | None = None) -> ControlLaw:
     name = law if law is not None else param(params, 'controller.law', kind=str)
     if name not in LAWS:
         raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')
     gains = build_gains(params, model_estimate.dof)
+    if name in UNIT_ALPHA_LAWS and 'joint_inertia' in param(params, 'controller', {}):
+        # w and zeta are the loop's at this inertia: alpha = I laws need Kp J, Kv J (as computed torque's M_hat)
+        inertia = float_list(params, 'controller.joint_inertia', model_estimate.dof)
+        if np.any(inertia <= 0):
+            raise ConfigError(f'controller.joint_inertia: must be > 0, got {inertia.tolist()}')
+        gains = Gains(gains.kp * inertia, gains.kv * inertia)
     axes = _task_axes(params)
     task_gains = None
     ctl = param(params, 'controller', {})

@@ -56,7 +56,8 @@ trajectory:
     validation: {one_of<>: [[cubic, quintic]]}}
   duration: {type: double, nodes: [*plant, *traj], description: 'Total duration (s) without a case',
     validation: {gt<>: [0.0], bounds<>: [0.0, 1.0e7]}}
-  cases: {type: mapping, nodes: [*plant, *traj], description: 'Case name -> total duration (s)',
+  cases: {type: mapping, nodes: [*plant, *traj], description: 'Case name -> total duration (s), or -> a mapping
+      of trajectory keys for that case (duration required; kind, points, ik_seed, ... override trajectory.*)',
     validation: {gt<>: [0.0], bounds<>: [0.0, 1.0e7]}}
   units: {type: string, default_value: rad, nodes: [*plant, *traj], description: 'Joint via point units',
     validation: {one_of<>: [[rad, deg]]}}
@@ -74,6 +75,9 @@ controller:
   kp: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint position gains (instead of w, zeta)',
     validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e9]}}
   kv: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint velocity gains',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
+  joint_inertia: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint (kg m^2): the inertia the
+      gains are designed at; laws with alpha = I (pd, pd_gravity, reference_shaping*) use Kp J and Kv J',
     validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
   task_natural_frequency: {type: double_array, nodes: [*ctl, *traj], description: 'Per task axis (rad/s)',
     validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
@@ -188,6 +192,9 @@ ROBOT_KEYS = ('joints', 'gravity', 'tip', 'payload', 'friction_smoothing', 'urdf
 JOINT_KEYS = ('type', 'origin', 'rpy', 'axis', 'mass', 'com', 'inertia', 'friction_viscous', 'friction_coulomb',
               'effort_limit')
 PAYLOAD_KEYS = ('mass', 'position')
+#: The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as trajectory.<key>);
+#: not task_axes, which the controller reads without knowing the case.
+CASE_KEYS = ('duration', 'kind', 'ik', 'elbow', 'points', 'time_scaling', 'units', 'segment_durations', 'ik_seed')
 
 _TYPES = {'double': 'a double', 'int': 'an integer', 'bool': 'true or false', 'string': 'a string',
           'double_array': 'a list of doubles', 'int_array': 'a list of integers', 'string_array': 'a list of strings',
@@ -275,6 +282,9 @@ def spec(name: str) -> Spec | None:
     """The Spec of a dotted name, also for a key inside a mapping (robot.joint1.mass -> robot)."""
     if name in SCHEMA:
         return SCHEMA[name]
+    case_key = name.split('.')[3:] if name.startswith('trajectory.cases.') else []
+    if case_key:  # a case's own trajectory key: trajectory.cases.<case>.<key>
+        return SCHEMA[f'trajectory.{case_key[0]}'] if case_key[0] in CASE_KEYS and len(case_key) == 1 else None
     for parent in ('robot', 'trajectory.cases'):
         if name.startswith(parent + '.'):
             return SCHEMA[parent]
