@@ -96,8 +96,15 @@
       # < 0.7 so the 5 ms hold stays well damped; xi makes every loop over-damped
       # (1.45-2.3), as in the lecture. Joint 1 is the softest loop (largest inertia,
       # no gravity to hold) and carries the most gear friction.
-      natural_frequency: [12.0, 20.0, 16.0, 4.9, 4.9]
-      damping_ratio: [2.0, 2.0, 1.5, 0.2, 0.2]
+      # Stated per unit inertia (computed torque's meaning), with joint_inertia giving the servo
+      # laws Kp J, Kv J: the servo keeps exactly its old gains (4.9 / 0.2 on the wrist, J = 1 on
+      # joints 1-3), while computed torque gets w / sqrt(M_ii), zeta / sqrt(M_ii) on the wrist
+      # (M44 0.014, M55 0.019 kg m^2 all along the case). Before, computed torque read the
+      # servo's 4.9 rad/s, zeta 0.2 as unit-inertia gains (53x softer): joint 5 sagged 7.28 deg
+      # under the model error (test/test_five_axis_joint5.py). Kv dt <= 0.70 of the limit 2.
+      natural_frequency: [12.0, 20.0, 16.0, 41.41255848, 35.54833626]
+      damping_ratio: [2.0, 2.0, 1.5, 1.69030851, 1.4509525]
+      joint_inertia: [1.0, 1.0, 1.0, 0.014, 0.019]
       model_error:                        # the "CAD model" used for V_mdl is not exact
         mass: 0.10
         com: 0.05
