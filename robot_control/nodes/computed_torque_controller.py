@@ -12,7 +12,7 @@ Safe state: on a bad or unmatched message it sends nothing for that state, so th
 Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
 `controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
 params file gives them: then they set the gains), `controller.task_natural_frequency`/
-`task_damping_ratio` (when given) and `controller.model_error.*`. A set is checked by the
+`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`. A set is checked by the
 start-up rules (the law is rebuilt from the merged parameters) and, if valid, the new law
 answers the very next state; if not, it is refused with a one-line reason and nothing
 changes. The robot, `plant.rate_hz`, `trajectory.task_axes` and the node's own start-up
@@ -50,7 +50,7 @@ from robot_control.validation import ConfigError
 #: Settable while running: validated by rebuilding the law (config.build_law), in force at the next state.
 LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller.damping_ratio', 'controller.kp',
                    'controller.kv', 'controller.task_natural_frequency', 'controller.task_damping_ratio',
-                   'controller.model_error.')
+                   'controller.joint_inertia', 'controller.model_error.')
 #: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
 READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
