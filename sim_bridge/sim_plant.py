@@ -66,6 +66,7 @@ from robot_control.nodes.live_params import LiveParameters
 from robot_control.pairing import LATE, PAIRED, CommandPairing
 from robot_control.plant import Plant
 from robot_control.simulate import period_ns
+from robot_control.stats import StreamingStats
 from robot_control.validation import ConfigError
 
 SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
@@ -207,10 +208,10 @@ class SimPlant:
         self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
                        'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
                        'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
-        self.step_wall: list[float] = []
+        self.step_wall = StreamingStats()       # bounded summaries, not lists: a plant runs for days
         self.sent_wall: dict[int, float] = {}   # state stamp -> monotonic time it was published
-        self.latency_us: list[float] = []       # state published -> its command received (plant's clock)
-        self.tick_late_us: list[float] = []     # realtime: how late each tick woke
+        self.latency_us = StreamingStats()      # state published -> its command received (plant's clock)
+        self.tick_late_us = StreamingStats()    # realtime: how late each tick woke
         self.late_at: list[int] = []            # realtime: the first 1000 states whose command came late
         self.off_beat_at: list[int] = []        # realtime: the first 1000 steps not driven by their own answer
         self.k = 0
@@ -254,7 +255,7 @@ class SimPlant:
             self.counts['commands'] += 1
             sent = self.sent_wall.get(stamp) if stamp is not None else None
             if sent is not None and stamp != self.start_ns:  # state 0's wait is the start handshake
-                self.latency_us.append((time.monotonic() - sent) * 1e6)
+                self.latency_us.add((time.monotonic() - sent) * 1e6)
             if verdict == LATE:
                 self.counts['late_commands'] += 1
                 if len(self.late_at) < 1000:
@@ -318,7 +319,7 @@ class SimPlant:
                 self._set_hold(False, 'on-time command again')
             t0 = time.perf_counter()
             self.plant.step(tau, dt)
-            self.step_wall.append((time.perf_counter() - t0) * 1e6)
+            self.step_wall.add((time.perf_counter() - t0) * 1e6)
             if np.any(np.abs(tau) > self.plant.effort_limits):
                 self.counts['saturated_steps'] += 1
         self.k += 1
@@ -390,7 +391,7 @@ class SimPlant:
             if remaining > 0:
                 spinner.spin_once(timeout_sec=remaining)
                 continue
-            self.tick_late_us.append(-remaining * 1e6)
+            self.tick_late_us.add(-remaining * 1e6)
             spinner.take_queued()  # what arrived while we were late counts for this tick
             # every elapsed period is integrated (the world does not stop), only the newest is published
             ticks = 1 + int(-remaining // period_s)

@@ -56,6 +56,7 @@ from robot_control.nodes.messages import ns_stamp
 from robot_control.nodes.names import CLOCK_QOS, PUBLISHER_DEPTH
 from robot_control.nodes.params import declare, str_list
 from robot_control.nodes.spin import percentiles, run, write_stats
+from robot_control.stats import StreamingStats
 from robot_control.validation import ConfigError
 
 __all__ = ['ReplayOptions', 'ReplayTopic', 'ReplayPlan', 'plan_replay', 'replay_qos', 'message_class',
@@ -310,7 +311,7 @@ class BagReplay:
             self.clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
         self.counts = {name: 0 for name in self.plan.topics}
         self.clock_count = 0
-        self.lateness_us: list[float] = []
+        self.lateness_us = StreamingStats()  # bounded: a looping replay runs for as long as it is let
         self.loops = 0
         self.wall_s = 0.0
         self.first_publish: float | None = None
@@ -379,7 +380,7 @@ class BagReplay:
                 last_clock = m.log_time_ns
             self.pubs[m.topic].publish(m.data)
             now = time.monotonic_ns()
-            self.lateness_us.append((now - target) / 1e3)
+            self.lateness_us.add((now - target) / 1e3)
             self.counts[m.topic] += 1
             self.first_publish = now / 1e9 if self.first_publish is None else self.first_publish
             self.last_publish = now / 1e9

@@ -43,6 +43,7 @@ from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
 from robot_control.nodes.live_params import LiveParameters
 from robot_control.nodes.logs import Throttle
+from robot_control.stats import StreamingStats
 from robot_control.trajectory import Setpoint
 from robot_control.validation import ConfigError
 
@@ -103,7 +104,7 @@ class ComputedTorqueController:
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0}
-        self.compute_us: list[float] = []
+        self.compute_us = StreamingStats()      # bounded: a controller runs for days
         self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
 
@@ -227,7 +228,7 @@ class ComputedTorqueController:
         self.counts['states'] += 1
         t0 = time.perf_counter()
         tau = self.law.update(sp.t, q, qd, sp)
-        self.compute_us.append((time.perf_counter() - t0) * 1e6)
+        self.compute_us.add((time.perf_counter() - t0) * 1e6)
         self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))

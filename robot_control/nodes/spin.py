@@ -20,6 +20,7 @@ from rclpy.node import Node
 from robot_control.analysis import percentile_summary
 from robot_control.nodes.names import READY_QOS
 from robot_control.nodes.realtime import realtime_scheduling
+from robot_control.stats import StreamingStats
 from robot_control.ros_env import require_loopback, use_profile_by_default
 from robot_control.validation import ConfigError, ModelError
 
@@ -33,8 +34,14 @@ def write_stats(path: str, stats: dict[str, Any]) -> None:
         tmp.replace(path)
 
 
-def percentiles(samples: Sequence[float]) -> dict[str, float]:
-    """The core's p50/p99/max summary plus the sample count, for node stats."""
+def percentiles(samples: StreamingStats | Sequence[float]) -> dict[str, float]:
+    """p50/p99/max plus the sample count, for node stats ({} with no sample).
+
+    A StreamingStats (what the nodes keep: bounded memory) gives its summary, with the
+    mean as well and percentiles within its stated error; a sequence is summarised exactly.
+    """
+    if isinstance(samples, StreamingStats):
+        return samples.summary()
     if not samples:
         return {}
     return dict(percentile_summary(samples), n=len(samples))
