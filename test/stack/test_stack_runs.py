@@ -214,6 +214,21 @@ def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None
     assert setpoints[-1] >= states[-1]
 
 
+def test_node_stats_keep_the_summary_keys(api_run) -> None:
+    """The nodes keep bounded summaries (robot_control.stats), and their stats files keep the keys
+    that the runner, the benches and users read: p50/p99/max/n per timing, one sample per step."""
+    stats = api_run['node_stats']
+    plant, ctl = stats['sim_plant'], stats['computed_torque_controller']
+    for name, summary, n in (('step_us', plant['step_us'], plant['states'] - 1),
+                             ('command_latency_us', plant['command_latency_us'], plant['commands'] - 1),
+                             ('compute_us', ctl['compute_us'], ctl['commands'])):
+        assert {'p50', 'p99', 'max', 'n'} <= set(summary), (name, summary)
+        assert summary['n'] == n, (name, summary)
+        assert 0 < summary['p50'] <= summary['p99'] <= summary['max'], (name, summary)
+    assert plant['tick_lateness_us'] == {}  # lockstep has no ticks
+    assert api_run['steps_per_second'] > 0 and api_run['health']['verdict'] == 'ok'
+
+
 def test_two_lockstep_runs_give_identical_numbers(cli_run, api_run) -> None:
     a, b = arrays(cli_run['bag']), arrays(api_run['bag'])
     assert cli_run['bag'] != api_run['bag']
