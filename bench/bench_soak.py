@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -41,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.bench_stack import _realtime_params  # noqa: E402
 from robot_control import ros_env  # noqa: E402
 from robot_control.config import case_duration, load_params  # noqa: E402
-from robot_control.runner import NODES, RunOptions, _die_with_parent, _overrides  # noqa: E402
+from robot_control.runner import NODES, RunOptions, _die_with_parent, _overrides, _stop_all  # noqa: E402
 
 RATE_HZ = 200.0
 FLAT = 0.05
@@ -73,17 +72,6 @@ class Sampler(threading.Thread):
         while not self.stop_event.is_set():
             self.samples.append((time.monotonic(), {n: rss_kib(p) for n, p in self.pids.items()}))
             self.stop_event.wait(self.period)
-
-
-def _stop(proc: subprocess.Popen[bytes], timeout: float) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return int(proc.returncode)
 
 
 def _tail(path: Path, n: int = 5) -> str:
@@ -135,8 +123,7 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
         time.sleep(0.3)  # let the last messages reach the recorder
         sampler.stop_event.set()
         sampler.join()
-        codes = {n: _stop(procs[n], 10.0) for n in ('trajectory_publisher', 'computed_torque_controller')}
-        codes['bag_recorder'] = _stop(procs['bag_recorder'], 300.0)  # an hour's bag takes a while to close
+        codes = _stop_all(procs)  # the runner's ending: SIGINT in its order, the recorder last
         wall = time.monotonic() - wall0
     finally:
         if sampler is not None:
