@@ -263,9 +263,15 @@ class TrajectoryClock:
         u = dt / D
         return tau0 + D * (u**3 - u**4 / 2), 3 * u**2 - 2 * u**3, (6 * u - 6 * u**2) / D
 
+    #: Pieces that ended this long before a hold or resume are forgotten: nothing asks for
+    #: setpoints that old, and a node that runs for days would keep two pieces per feed hold.
+    KEEP_NS = 60_000_000_000
+
     def _truncate(self, s_ns: int) -> float:
         tau = self.at(s_ns)[0]
         self.pieces = [p for p in self.pieces if p[0] < s_ns] or self.pieces[:1]
+        while len(self.pieces) > 1 and self.pieces[1][0] < s_ns - self.KEEP_NS:
+            del self.pieces[0]
         return tau
 
     def hold(self, s_ns: int) -> None:

@@ -246,3 +246,16 @@ def test_a_hold_before_earlier_pieces_truncates_them() -> None:
     assert clock.held and clock.at(3_000_000_000)[0] == pytest.approx(1.0)
     with pytest.raises(ValueError):
         TrajectoryClock(0, ramp=0.0)
+
+
+def test_trajectory_clock_forgets_pieces_older_than_a_minute() -> None:
+    """A node that runs for days: two pieces per feed hold would grow without bound."""
+    from robot_control.trajectory import TrajectoryClock
+    c = TrajectoryClock(0)
+    s = 10**9
+    for i in range(1000):           # a hold and a resume every 10 s for about 3 hours
+        c.hold(i * 10 * s)
+        c.resume(i * 10 * s + s)
+    assert len(c.pieces) <= 14
+    tau, rate, _ = c.at(999 * 10 * s + 2 * s)
+    assert tau > 0 and 0 < rate <= 1  # still on the ramp after the newest resume, time moving on
