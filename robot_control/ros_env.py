@@ -11,6 +11,14 @@ Rules enforced here (this machine forbids multicast on its network interface):
 * each run gets its own domain id from :func:`allocate_domain_id`;
 * child processes get a complete environment from :func:`ros_environment`.
 
+Networking is opt-in: with ``ROBOT_CONTROL_ALLOW_NETWORK=1`` in a node's environment (the
+runner's and CLI's ``--allow-network`` sets it for the nodes they start), :func:`require_loopback`
+also accepts ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (or unset: ROS's default, SUBNET),
+non-loopback ``ROS_STATIC_PEERS`` and domain 0, and prints one warning line naming the range,
+the domain, the peers and this host's interfaces (:func:`network_warning`).  Such a node uses
+``config/fastdds_profile_network.xml`` (UDPv4 on every interface, no shared memory) unless
+the user chose a profile.
+
 Bootstrap of the PyPI ROS wheels: the ``ros_wheels_bootstrapper`` ``.pth`` re-executes Python
 with ``LD_LIBRARY_PATH`` extended and ``_ROS_WHEELS_BOOTSTRAP_COMPLETE=1`` unless that flag is
 already set.  Tested here: a child that inherits the flag but not a matching
@@ -28,7 +36,7 @@ import fcntl
 import ipaddress
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 __all__ = [
@@ -42,6 +50,11 @@ __all__ = [
     'profile_path',
     'require_loopback',
     'check_loopback',
+    'ALLOW_NETWORK_VAR',
+    'network_allowed',
+    'network_warning',
+    'interface_addresses',
+    'ignored_settings',
 ]
 
 #: Lock files of the domain ids taken by runs on this machine (one ``<id>.lock`` each).
@@ -57,6 +70,12 @@ _BOOTSTRAP_FLAG = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
 # Variables that would widen discovery beyond this host, or conflict with the range we set.
 _DROPPED_VARS = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER',
                  'ROS_SUPER_CLIENT', 'FASTDDS_ENVIRONMENT_FILE')
+
+#: Set to 1 (or true/yes/on) in a node's environment to let it discover beyond this host.
+ALLOW_NETWORK_VAR = 'ROBOT_CONTROL_ALLOW_NETWORK'
+#: The shipped profiles: loopback-only UDP (the default) and UDP on every interface (opt-in).
+LOOPBACK_PROFILE = 'fastdds_profile.xml'
+NETWORK_PROFILE = 'fastdds_profile_network.xml'
 
 # domain id -> open lock file (the flock lives as long as the file stays open).
 _held_locks: dict[int, object] = {}
@@ -157,15 +176,16 @@ def release_domain_id(domain_id: int) -> None:
             f.close()
 
 
-def profile_path() -> Path:
-    """Path of ``config/fastdds_profile.xml``, from the source tree or an installed prefix.
+def profile_path(name: str = LOOPBACK_PROFILE) -> Path:
+    """Path of ``config/<name>`` (default ``fastdds_profile.xml``), from the source tree or an
+    installed prefix.
 
     Looked up in order: the source tree next to this package, ``<sys.prefix>/share/robot_control/
     config`` (pip install), and ``<prefix>/share/robot_control/config`` for each prefix in
     ``AMENT_PREFIX_PATH`` (colcon install).  Raises FileNotFoundError if none has it.
     """
-    rel = Path('share', 'robot_control', 'config', 'fastdds_profile.xml')
-    candidates = [Path(__file__).resolve().parent.parent / 'config' / 'fastdds_profile.xml',
+    rel = Path('share', 'robot_control', 'config', name)
+    candidates = [Path(__file__).resolve().parent.parent / 'config' / name,
                   Path(sys.prefix) / rel]
     for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
         if prefix:
@@ -174,7 +194,7 @@ def profile_path() -> Path:
         if candidate.is_file():
             return candidate
     raise FileNotFoundError(
-        'fastdds_profile.xml not found; looked in: ' + ', '.join(str(c) for c in candidates))
+        f'{name} not found; looked in: ' + ', '.join(str(c) for c in candidates))
 
 
 def use_profile_by_default(env: dict[str, str] | os._Environ[str] | None = None) -> str | None:
@@ -183,12 +203,15 @@ def use_profile_by_default(env: dict[str, str] | os._Environ[str] | None = None)
     A node started by hand, as the README says, then discovers and is discovered as fast as
     one the runner starts (issue 8's probe: `topic list` saw a hand-started node 3 of 6 times
     without the profile, 6 of 6 with it). Call before rclpy.init: Fast DDS reads it then.
+    A node allowed on the network (``ROBOT_CONTROL_ALLOW_NETWORK=1``) whose settings go beyond
+    loopback gets the network profile (the loopback one listens on 127.0.0.1 only).
     """
     env = os.environ if env is None else env
     if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
         return None
+    name = NETWORK_PROFILE if network_allowed(env) and _beyond_host(env) else LOOPBACK_PROFILE
     try:
-        path = str(profile_path())
+        path = str(profile_path(name))
     except FileNotFoundError:
         return None
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
@@ -211,7 +234,8 @@ def _prepend_path(value: str | None, entries: list[str]) -> str:
     return os.pathsep.join(entries + [p for p in old if p not in entries])
 
 
-def ros_environment(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+def ros_environment(domain_id: int, base: Mapping[str, str] | None = None,
+                    allow_network: bool = False) -> dict[str, str]:
     """A complete environment for a child process that uses ROS 2 / DDS.
 
     ``base`` defaults to ``os.environ``; it is copied, never modified.  Sets loopback-only
@@ -220,10 +244,21 @@ def ros_environment(domain_id: int, base: Mapping[str, str] | None = None) -> di
     and one-line, colourless rcutils logs.  Drops variables that widen discovery
     (``ROS_LOCALHOST_ONLY``, ``ROS_STATIC_PEERS``, ``ROS_DISCOVERY_SERVER``, ...) and the wheels'
     bootstrap flag (see the module docstring).
+
+    ``allow_network=True`` (the runner's ``--allow-network``) keeps the user's
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (unset: SUBNET, ROS's default) and ``ROS_STATIC_PEERS``,
+    accepts domain 0, sets ``ROBOT_CONTROL_ALLOW_NETWORK=1`` so the nodes accept it, and, unless
+    the user chose a profile or the result is loopback-only anyway, uses the network profile
+    (UDPv4 on every interface, no shared memory).
     """
-    domain_id = _validate_domain_id(domain_id)
+    domain_id = _validate_domain_id(domain_id, allow_zero=allow_network)
     env = {str(k): str(v) for k, v in (os.environ if base is None else base).items()}
-    for var in _DROPPED_VARS + (_BOOTSTRAP_FLAG,):
+    keep = {}
+    if allow_network:
+        keep = {k: env[k] for k in ('ROS_STATIC_PEERS',) if env.get(k, '').strip()}
+        keep['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'SUBNET'
+        user_profile = env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE')
+    for var in _DROPPED_VARS + (_BOOTSTRAP_FLAG, ALLOW_NETWORK_VAR):
         env.pop(var, None)
     profile = str(profile_path())
     env.update({
@@ -238,21 +273,33 @@ def ros_environment(domain_id: int, base: Mapping[str, str] | None = None) -> di
         'RCUTILS_COLORIZED_OUTPUT': '0',
         'RCUTILS_CONSOLE_OUTPUT_FORMAT': CONSOLE_OUTPUT_FORMAT,
     })
+    if allow_network:
+        env.update(keep)
+        env[ALLOW_NETWORK_VAR] = '1'
+        if user_profile:
+            profile = user_profile
+        elif _beyond_host(env):
+            profile = str(profile_path(NETWORK_PROFILE))
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = env['FASTDDS_DEFAULT_PROFILES_FILE'] = profile
     return env
 
 
-def validate_domain_id(domain_id: object) -> int:
-    """The domain id as an int in 1..232, or ValueError (0 is the shared default)."""
-    return _validate_domain_id(domain_id)
+def validate_domain_id(domain_id: object, allow_zero: bool = False) -> int:
+    """The domain id as an int in 1..232 (0 too with ``allow_zero``), or ValueError (0 is the
+    shared default)."""
+    return _validate_domain_id(domain_id, allow_zero)
 
 
-def _validate_domain_id(domain_id: object) -> int:
+def _validate_domain_id(domain_id: object, allow_zero: bool = False) -> int:
     try:
         value = int(str(domain_id).strip())
     except ValueError:
         raise ValueError(f'ROS domain id must be an integer, got {domain_id!r}') from None
+    if value == 0 and allow_zero:
+        return value
     if not 1 <= value <= 232:
-        raise ValueError(f'ROS domain id must be in 1..232 (0 is the shared default), got {value}')
+        raise ValueError(f'ROS domain id must be in 1..232 (0 is the shared default; '
+                         f'--allow-network / {ALLOW_NETWORK_VAR}=1 accept it), got {value}')
     return value
 
 
@@ -264,6 +311,14 @@ def _is_loopback_peer(peer: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _beyond_host(env: Mapping[str, str]) -> bool:
+    """True if ``env`` asks DDS to discover beyond this host (range or static peers)."""
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() != 'LOCALHOST':
+        return True
+    peers = [p for p in env.get('ROS_STATIC_PEERS', '').split(';') if p.strip()]
+    return any(not _is_loopback_peer(p) for p in peers)
 
 
 def check_loopback(env: Mapping[str, str] | None = None) -> list[str]:
@@ -290,12 +345,103 @@ def check_loopback(env: Mapping[str, str] | None = None) -> list[str]:
     return problems
 
 
-def require_loopback(env: Mapping[str, str] | None = None) -> None:
+def network_allowed(env: Mapping[str, str] | None = None) -> bool:
+    """True if ``env`` (default ``os.environ``) opts in to discovery beyond this host."""
+    env = os.environ if env is None else env
+    return env.get(ALLOW_NETWORK_VAR, '').strip().lower() in ('1', 'true', 'yes', 'on')
+
+
+def interface_addresses() -> list[tuple[str, str]]:
+    """(name, IPv4 address or 'no IPv4') of every interface this process's network namespace has."""
+    import socket
+    import struct
+    out = []
+    try:
+        names = [n for _, n in socket.if_nameindex()]
+    except OSError:
+        return out
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for name in names:
+            try:  # SIOCGIFADDR
+                req = struct.pack('256s', name.encode()[:15])
+                addr = socket.inet_ntoa(fcntl.ioctl(s.fileno(), 0x8915, req)[20:24])
+            except OSError:
+                addr = 'no IPv4'
+            out.append((name, addr))
+    return out
+
+
+def _network_problems(env: Mapping[str, str]) -> list[str]:
+    """What stays refused with the network allowed: malformed values and discovery servers."""
+    problems = []
+    rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip()
+    if rng and rng not in ('LOCALHOST', 'SUBNET', 'SYSTEM_DEFAULT', 'OFF'):
+        problems.append(f'ROS_AUTOMATIC_DISCOVERY_RANGE is {rng!r}, expected LOCALHOST, SUBNET, '
+                        'SYSTEM_DEFAULT or OFF')
+    dom = env.get('ROS_DOMAIN_ID', '').strip()
+    if dom:
+        try:
+            _validate_domain_id(dom, allow_zero=True)
+        except ValueError as exc:
+            problems.append(f'ROS_DOMAIN_ID={dom!r}: {exc}')
+    if env.get('ROS_DISCOVERY_SERVER', '').strip():
+        problems.append('ROS_DISCOVERY_SERVER is set; robot_control supports automatic discovery '
+                        'and ROS_STATIC_PEERS only')
+    return problems
+
+
+def ignored_settings(env: Mapping[str, str] | None = None) -> list[str]:
+    """The user's settings that would widen discovery and that a loopback-only run overrides,
+    as ``NAME=value`` (for the one line that says so); [] if none."""
+    env = os.environ if env is None else env
+    out = []
+    rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip()
+    if rng and rng != 'LOCALHOST':
+        out.append(f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng}')
+    peers = [p.strip() for p in env.get('ROS_STATIC_PEERS', '').split(';') if p.strip()]
+    if any(not _is_loopback_peer(p) for p in peers):
+        out.append(f'ROS_STATIC_PEERS={";".join(peers)}')
+    for var in ('ROS_DISCOVERY_SERVER', 'ROS_LOCALHOST_ONLY'):
+        if env.get(var, '').strip() and not (var == 'ROS_LOCALHOST_ONLY' and env[var].strip() == '1'):
+            out.append(f'{var}={env[var].strip()}')
+    return out
+
+
+def network_warning(env: Mapping[str, str] | None = None) -> str:
+    """The one line a process allowed on the network says: range, domain, peers, interfaces."""
+    env = os.environ if env is None else env
+    rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'SUBNET (unset: the ROS default)'
+    dom = env.get('ROS_DOMAIN_ID', '').strip() or '0 (unset)'
+    if dom.split()[0] == '0':
+        dom += ', the shared default domain'
+    peers = ';'.join(p.strip() for p in env.get('ROS_STATIC_PEERS', '').split(';') if p.strip()) or 'none'
+    ifaces = ', '.join(f'{n} {a}' for n, a in interface_addresses()) or 'unknown'
+    return (f'[WARN] robot_control: network discovery allowed ({ALLOW_NETWORK_VAR}=1): range {rng}, '
+            f'domain {dom}, static peers {peers}; interfaces {ifaces}; no DDS security: whoever '
+            f'reaches these interfaces on this domain can command the arm')
+
+
+def require_loopback(env: Mapping[str, str] | None = None,
+                     warn: Callable[[str], None] | None = None) -> str | None:
     """Raise RuntimeError unless ``env`` (default: this process's) is loopback-only on a private
-    domain.  Every node's ``main()`` calls this before ``rclpy.init``."""
+    domain.  Every node's ``main()`` calls this before ``rclpy.init``.
+
+    With ``ROBOT_CONTROL_ALLOW_NETWORK=1`` in ``env`` a wider setting (SUBNET, static peers,
+    domain 0) is accepted: then the one warning line of :func:`network_warning` goes to ``warn``
+    (default: stderr) and is returned.  Returns None when ``env`` is loopback-only."""
+    env = os.environ if env is None else env
     problems = check_loopback(env)
-    if problems:
-        raise RuntimeError(
-            'refusing to start DDS: ' + '; '.join(problems) + '. Set e.g. '
-            '`export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=57` '
-            '(any id in 1..101 not used by another run).')
+    if not problems:
+        return None
+    if network_allowed(env):
+        hard = _network_problems(env)
+        if hard:
+            raise RuntimeError('refusing to start DDS: ' + '; '.join(hard))
+        line = network_warning(env)
+        (warn or (lambda m: print(m, file=sys.stderr, flush=True)))(line)
+        return line
+    raise RuntimeError(
+        'refusing to start DDS: ' + '; '.join(problems) + '. Set e.g. '
+        '`export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=57` '
+        '(any id in 1..101 not used by another run), or, to use the network on purpose, '
+        f'{ALLOW_NETWORK_VAR}=1 (robot-control run --allow-network).')

@@ -246,3 +246,109 @@ def test_profile_is_used_by_default_but_never_over_the_users() -> None:
     mine = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
     assert use_profile_by_default(mine) is None
     assert mine == {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
+
+
+# -- opt-in networking (issue 12) --------------------------------------------------------------
+
+NET = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '57', 'ROBOT_CONTROL_ALLOW_NETWORK': '1'}
+
+
+def test_wide_settings_are_refused_without_the_opt_in_and_say_how():
+    with pytest.raises(RuntimeError, match='ROBOT_CONTROL_ALLOW_NETWORK=1') as exc:
+        ros_env.require_loopback({**NET, 'ROBOT_CONTROL_ALLOW_NETWORK': '0'})
+    assert '\n' not in str(exc.value) and 'must be LOCALHOST' in str(exc.value)
+    assert not ros_env.network_allowed({'ROBOT_CONTROL_ALLOW_NETWORK': 'no'})
+
+
+@pytest.mark.parametrize('override, needles', [
+    ({}, ['range SUBNET', 'domain 57', 'static peers none']),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': None}, ['range SUBNET (unset', 'domain 57']),
+    ({'ROS_DOMAIN_ID': '0'}, ['domain 0, the shared default domain']),
+    ({'ROS_DOMAIN_ID': None}, ['domain 0 (unset), the shared default']),
+    ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'ROS_STATIC_PEERS': '192.168.1.5;10.0.0.7'},
+     ['range LOCALHOST', 'static peers 192.168.1.5;10.0.0.7']),
+])
+def test_opted_in_wide_settings_are_accepted_with_one_warning_line(override, needles):
+    env = dict(NET)
+    for k, v in override.items():
+        if v is None:
+            env.pop(k)
+        else:
+            env[k] = v
+    said: list[str] = []
+    line = ros_env.require_loopback(env, warn=said.append)
+    assert said == [line] and '\n' not in line
+    assert 'network discovery allowed (ROBOT_CONTROL_ALLOW_NETWORK=1)' in line
+    for needle in needles:
+        assert needle in line, line
+    names = [n for n, _ in ros_env.interface_addresses()]
+    assert 'lo' in names and 'interfaces lo 127.0.0.1' in line  # the interfaces it may use, by name
+
+
+def test_opt_in_still_refuses_malformed_values_and_discovery_servers():
+    for bad, needle in (({'ROS_DOMAIN_ID': 'x'}, 'must be an integer'), ({'ROS_DOMAIN_ID': '233'}, '1..232'),
+                        ({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'WORLD'}, 'expected LOCALHOST, SUBNET'),
+                        ({'ROS_DISCOVERY_SERVER': '10.0.0.1:11811'}, 'ROS_DISCOVERY_SERVER')):
+        with pytest.raises(RuntimeError, match=needle):
+            ros_env.require_loopback({**NET, **bad}, warn=lambda m: None)
+
+
+def test_loopback_env_with_the_opt_in_says_nothing():
+    said: list[str] = []
+    assert ros_env.require_loopback({**GOOD, 'ROBOT_CONTROL_ALLOW_NETWORK': '1'}, warn=said.append) is None
+    assert said == []
+
+
+def test_ros_environment_with_allow_network_keeps_the_users_range_peers_and_domain_0():
+    base = {'PATH': '/usr/bin', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '10.0.0.7'}
+    env = ros_env.ros_environment(0, base, allow_network=True)
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and env['ROS_STATIC_PEERS'] == '10.0.0.7'
+    assert env['ROS_DOMAIN_ID'] == '0' and env['ROBOT_CONTROL_ALLOW_NETWORK'] == '1'
+    net = str(ros_env.profile_path('fastdds_profile_network.xml'))
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE'] == net
+    ros_env.require_loopback(env, warn=lambda m: None)  # what the nodes will accept
+    # unset range: SUBNET (ROS's default: that is what allowing the network means)
+    assert ros_env.ros_environment(5, {}, allow_network=True)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    # the user's own profile is kept; LOCALHOST stays on the loopback profile
+    mine = ros_env.ros_environment(5, {**base, 'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/p.xml'}, allow_network=True)
+    assert mine['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/p.xml'
+    local = ros_env.ros_environment(5, {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, allow_network=True)
+    assert local['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(ros_env.profile_path())
+    # without the opt-in nothing of it survives, and the opt-in variable is dropped too
+    plain = ros_env.ros_environment(5, {**base, 'ROBOT_CONTROL_ALLOW_NETWORK': '1'})
+    assert plain['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and 'ROS_STATIC_PEERS' not in plain
+    assert 'ROBOT_CONTROL_ALLOW_NETWORK' not in plain
+    with pytest.raises(ValueError, match='--allow-network'):
+        ros_env.ros_environment(0, base)
+
+
+def test_hand_started_node_allowed_on_the_network_gets_the_network_profile():
+    env = dict(NET)
+    assert ros_env.use_profile_by_default(env) == str(ros_env.profile_path('fastdds_profile_network.xml'))
+    env = {**GOOD, 'ROBOT_CONTROL_ALLOW_NETWORK': '1'}
+    assert ros_env.use_profile_by_default(env) == str(ros_env.profile_path())
+    env = {**NET, 'ROBOT_CONTROL_ALLOW_NETWORK': ''}  # refused anyway by require_loopback
+    assert ros_env.use_profile_by_default(env) == str(ros_env.profile_path())
+
+
+def test_network_profile_is_udp_only_without_shared_memory():
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(ros_env.profile_path('fastdds_profile_network.xml')).getroot()
+    rtps = root.find("p:participant[@is_default_profile='true']/p:rtps", ns)
+    assert rtps.findtext('p:useBuiltinTransports', namespaces=ns) == 'false'
+    used = [t.text for t in rtps.findall('p:userTransports/p:transport_id', ns)]
+    types = {d.findtext('p:transport_id', namespaces=ns): d.findtext('p:type', namespaces=ns)
+             for d in root.findall('p:transport_descriptors/p:transport_descriptor', ns)}
+    assert used and [types[t] for t in used] == ['UDPv4'] * len(used)
+    assert root.find('.//p:interfaceWhiteList', ns) is None  # every interface: the point of it
+    for tag in ('initialPeersList', 'metatrafficUnicastLocatorList', 'defaultUnicastLocatorList'):
+        assert rtps.find(f'.//p:{tag}', ns) is None, tag
+
+
+def test_ignored_settings_name_what_a_loopback_run_overrides():
+    assert ros_env.ignored_settings(GOOD) == []
+    assert ros_env.ignored_settings({'ROS_LOCALHOST_ONLY': '1', 'ROS_STATIC_PEERS': '127.0.0.1'}) == []
+    assert ros_env.ignored_settings({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '10.0.0.7',
+                                     'ROS_DISCOVERY_SERVER': 'x:1'}) == [
+        'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET', 'ROS_STATIC_PEERS=10.0.0.7', 'ROS_DISCOVERY_SERVER=x:1']
+
