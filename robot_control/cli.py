@@ -18,16 +18,35 @@ def _cmd_study(a: argparse.Namespace) -> int:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    import os
+    from robot_control import ros_env
     from robot_control.runner import RunError, RunInterrupted, RunOptions, format_summary, run
+    ignored = [] if a.allow_network else ros_env.ignored_settings()
+    if ignored:  # the one line: what the user set, and that the run stays on this host anyway
+        print(f'robot-control run: {", ".join(ignored)} ignored: the nodes stay on this host '
+              f'(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); pass --allow-network to use the network',
+              file=sys.stderr, flush=True)
+
+    def on_start(d: int) -> None:
+        ns = " namespace /" + a.namespace.strip("/") if a.namespace else ""
+        if a.allow_network:
+            rng = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'SUBNET'
+            env = dict(os.environ, ROS_DOMAIN_ID=str(d), ROS_AUTOMATIC_DISCOVERY_RANGE=rng)
+            print(f'robot-control run: domain {d}{ns}; inspect it with: ROS_DOMAIN_ID={d} '
+                  f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng} {ros_env.ALLOW_NETWORK_VAR}=1 robot-control topic list\n'
+                  f'robot-control run: {ros_env.network_warning(env).removeprefix("[WARN] robot_control: ")}',
+                  file=sys.stderr, flush=True)
+            return
+        print(f'robot-control run: domain {d}{ns}; inspect it with: ROS_DOMAIN_ID={d} '
+              f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list', file=sys.stderr, flush=True)
+
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
                       bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
                       error_sign=a.error_sign, command_timeout=a.command_timeout,
                       compare_offline=not a.no_compare, realtime_priority=a.realtime_priority, rate_hz=a.rate,
-                      namespace=a.namespace, remaps=tuple(a.remap), domain_id=_domain(a.domain_id),
-                      on_start=lambda d: print(
-                          f'robot-control run: domain {d}{" namespace /" + a.namespace.strip("/") if a.namespace else ""};'
-                          f' inspect it with: ROS_DOMAIN_ID={d} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
-                          f'robot-control topic list', file=sys.stderr, flush=True))
+                      namespace=a.namespace, remaps=tuple(a.remap),
+                      domain_id=_domain(a.domain_id, a.allow_network), allow_network=a.allow_network,
+                      on_start=on_start)
     import signal
 
     def _terminate(signum: int, frame: object) -> None:  # SIGTERM: stop as on Ctrl-C, bag finalised
@@ -57,15 +76,16 @@ def _cmd_run(a: argparse.Namespace) -> int:
 EXIT_DEGRADED = 3
 
 
-def _domain(flag: int | None) -> int | None:
-    """--domain-id, else the user's ROS_DOMAIN_ID (never 0), else None: the runner allocates one."""
+def _domain(flag: int | None, allow_network: bool = False) -> int | None:
+    """--domain-id, else the user's ROS_DOMAIN_ID (0 only with --allow-network), else None: the
+    runner allocates one."""
     import os
     from robot_control import ros_env
     value = flag if flag is not None else os.environ.get('ROS_DOMAIN_ID', '').strip() or None
     if value is None:
         return None
     try:
-        return ros_env.validate_domain_id(value)
+        return ros_env.validate_domain_id(value, allow_zero=allow_network)
     except ValueError as exc:
         raise ConfigError(f'{"--domain-id" if flag is not None else "ROS_DOMAIN_ID"}: {exc}') from None
 
@@ -114,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--remap', action='append', default=[], metavar='FROM:=TO', help='a remap for every node')
     r.add_argument('--domain-id', type=int, default=None,
                    help='DDS domain (default: $ROS_DOMAIN_ID if set, else a free one); 0 is refused')
+    r.add_argument('--allow-network', action='store_true',
+                   help='let DDS leave this host: keep $ROS_AUTOMATIC_DISCOVERY_RANGE (unset: SUBNET) and '
+                        '$ROS_STATIC_PEERS, accept domain 0, UDP on every interface (one warning line names them); '
+                        'default: loopback only on a private domain')
     r.add_argument('--json', action='store_true')
     r.set_defaults(func=_cmd_run)
 

@@ -72,6 +72,7 @@ class RunOptions:
     namespace: str | None = None           # e.g. 'arm1': every node in /arm1, topics and /clock with it
     remaps: tuple[str, ...] = ()           # 'from:=to', passed to every node as -r
     on_start: Any = None                   # called with the domain id once it is chosen
+    allow_network: bool = False            # keep the user's discovery range / static peers, accept domain 0
 
 
 #: Health thresholds (see the module docstring).
@@ -334,7 +335,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
         overrides = _overrides(opts, duration, work, bag.resolve())
         (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
         domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
-        env = ros_env.ros_environment(domain)
+        env = ros_env.ros_environment(domain, allow_network=opts.allow_network)
         if opts.on_start is not None:
             opts.on_start(domain)
         wall0 = time.monotonic()

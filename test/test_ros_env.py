@@ -352,3 +352,36 @@ def test_ignored_settings_name_what_a_loopback_run_overrides():
                                      'ROS_DISCOVERY_SERVER': 'x:1'}) == [
         'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET', 'ROS_STATIC_PEERS=10.0.0.7', 'ROS_DISCOVERY_SERVER=x:1']
 
+
+def test_cli_allow_network_flag_and_domain_0(monkeypatch):
+    from robot_control import cli
+    from robot_control.validation import ConfigError
+    a = cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml', '--allow-network', '--domain-id', '0'])
+    assert a.allow_network and cli._domain(a.domain_id, a.allow_network) == 0
+    assert not cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml']).allow_network
+    with pytest.raises(ConfigError, match='--domain-id: .*--allow-network'):
+        cli._domain(0)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '0')
+    assert cli._domain(None, True) == 0
+    with pytest.raises(ConfigError, match='ROS_DOMAIN_ID'):
+        cli._domain(None)
+
+
+def test_cli_says_in_one_line_that_wide_settings_are_ignored(monkeypatch, capsys):
+    from robot_control import cli, runner
+
+    def fake_run(opts):
+        opts.on_start(41)
+        raise runner.RunError('stop here')
+    monkeypatch.setattr(runner, 'run', fake_run)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    assert cli.main(['run', 'config/lecture_2r.yaml']) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == ('robot-control run: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET ignored: the nodes stay on this '
+                      'host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); pass --allow-network to use the network')
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list' in err[1]
+    assert cli.main(['run', 'config/lecture_2r.yaml', '--allow-network']) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET ROBOT_CONTROL_ALLOW_NETWORK=1 robot-control topic list' in err[0]
+    assert 'network discovery allowed' in err[1] and 'range SUBNET' in err[1] and 'domain 41' in err[1]
