@@ -67,6 +67,20 @@ def netns_unavailable() -> str:
     return ''
 
 
+def remove_stale(prefix: str = 'rc2h') -> list[str]:
+    """Remove namespaces a killed earlier run of this test left (``<prefix>_<pid>_*``, that pid
+    gone); returns their names. A teardown that ran removed them already."""
+    removed = []
+    for line in _ip('netns', 'list', check=False).stdout.splitlines():
+        name = line.split()[0] if line.split() else ''
+        parts = name.split('_')
+        if len(parts) == 3 and parts[0] in (prefix, prefix + 'b') and parts[1].isdigit() and parts[2] in ('plant', 'ctl'):
+            if not Path(f'/proc/{parts[1]}').exists():
+                _ip('netns', 'del', name, check=False)
+                removed.append(name)
+    return removed
+
+
 class NetnsPair:
     """Two namespaces ``<tag>_plant`` and ``<tag>_ctl`` joined by a veth pair, nothing else."""
 
@@ -341,7 +355,7 @@ def two_hosts(tmp_path_factory: pytest.TempPathFactory):
     why = netns_unavailable()
     if why:
         pytest.skip(f'two-host test needs network namespaces: {why}')
-    before = _ip('netns', 'list', check=False).stdout
+    remove_stale()
     domain = ros_env.allocate_domain_id()  # private and non-zero, held by this process
     sniffer = None
     pair = NetnsPair()
@@ -360,8 +374,7 @@ def two_hosts(tmp_path_factory: pytest.TempPathFactory):
             sniffer.close()
         ros_env.release_domain_id(domain)
         after = _ip('netns', 'list', check=False).stdout
-        assert not left, f'left behind: {left}'
-        assert sorted(after.split()) == sorted(before.split()) or not any(pair.tag in x for x in after.split()), after
+        assert not left and pair.tag not in after, f'left behind: {left}; ip netns list: {after}'
 
 
 def _run_split(h: dict[str, Any], name: str, mode: str, config: Path = CONFIG, case: str = 'fast',
@@ -417,6 +430,23 @@ def test_namespaces_hold_only_the_link(two_hosts):
     assert s.total() > n0, 'the root-namespace packet filter saw its own probe datagram'
     s.counts.clear()
     s.samples.clear()
+
+
+def test_shm_probe_sees_fast_dds_shared_memory_on_loopback(two_hosts):
+    """The control for 'no /dev/shm segment' below: a node with the default loopback settings
+    (where rmw_fastrtps adds shared memory) does map Fast DDS segments, and the probe sees them."""
+    from conftest import CHILD_ENV  # the session's loopback domain, not the two-host one
+    talker = subprocess.Popen([sys.executable, str(Path(__file__).with_name('_talker.py')), '--timeout', '30'],
+                              env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and 'READY' not in (talker.stdout.readline() or 'READY'):
+            pass
+        found = shm_maps(talker.pid)
+    finally:
+        talker.kill()
+        talker.wait()
+    assert any(f.startswith('/dev/shm/fastrtps_') for f in found), found
 
 
 def test_lockstep_across_the_link_equals_offline(two_hosts):
@@ -541,6 +571,12 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert len(stamps) == len(set(stamps)), 'a state recorded twice'
     model = build_model(load_params(cfg))
     data = load_run(out['bag'], model)
+    # otherwise intact: everything published on the controller's side is in its bag
+    counts = runner._check_counts(out['stats'], data.counts, 'realtime')['topics']
+    for topic in ('/effort_controller/commands', '/computed_torque_controller/tracking_error',
+                  '/desired_trajectory'):
+        assert counts[topic]['published'] == counts[topic]['recorded'], counts
+    assert counts['/joint_states']['published'] - counts['/joint_states']['recorded'] == lost
     on = plant['on_time_fraction']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
     print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step {k_down:.0f}, '
@@ -551,4 +587,5 @@ def test_link_cut_safe_action_and_resume(two_hosts):
           f'unpaired {plant["unpaired_commands"]}, feed holds {plant["feed_holds"]}, saturated steps '
           f'{plant["saturated_steps"]}; bag misses states {in_cut} ({lost} of {plant["states"]} published), '
           f'elsewhere {outside} (missed ticks {plant["missed_ticks"]}), '
-          f'{len(data.t)} tracking rows; on time {on * 100:.2f} %')
+          f'{len(data.t)} tracking rows; on time {on * 100:.2f} %; published/recorded '
+          f'{ {t: (c["published"], c["recorded"]) for t, c in counts.items()} }')
