@@ -365,7 +365,8 @@ def two_hosts(tmp_path_factory: pytest.TempPathFactory):
             pair.create()
         except (subprocess.CalledProcessError, PermissionError, OSError) as exc:
             err = getattr(exc, 'stderr', '') or str(exc)
-            pytest.skip(f'two-host test: cannot create network namespaces here: {err.strip()}')
+            pytest.skip(f'two-host test: cannot create network namespaces and a veth pair, or the root '
+                        f'namespace packet socket, here: {err.strip()}')
         yield {'pair': pair, 'domain': domain, 'sniffer': sniffer, 'env': network_env(domain),
                'work': tmp_path_factory.mktemp('two_hosts')}
     finally:
