@@ -43,7 +43,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from robot_control import ros_env, runner  # noqa: E402
-from robot_control.analysis import load_run, timing_summary, tracking_summary  # noqa: E402
+from robot_control.analysis import load_run, sim_run_data, tracking_summary  # noqa: E402
 from robot_control.config import (build_law, build_model, build_trajectory, case_duration,  # noqa: E402
                                   estimate_model, load_params, param)
 from robot_control.simulate import simulate  # noqa: E402
@@ -494,9 +494,8 @@ def test_realtime_across_the_link(two_hosts):
     data = load_run(out['bag'], model)
     counts = runner._check_counts(out['stats'], data.counts, 'realtime')
     assert counts['all_recorded'], counts
-    ratio = tracking_summary(data)['max_tip_error'] / tracking_summary(
-        __import__('robot_control.analysis', fromlist=['sim_run_data']).sim_run_data(off, list(model.joint_names))
-    )['max_tip_error']
+    ratio = (tracking_summary(data)['max_tip_error']
+             / tracking_summary(sim_run_data(off, list(model.joint_names)))['max_tip_error'])
     assert not any(out['shm'].values()), out['shm']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
     print(f'\ntwo hosts, realtime 200 Hz: latency p50 {lat["p50"] / 1e3:.2f} ms p99 {lat["p99"] / 1e3:.2f} ms '
