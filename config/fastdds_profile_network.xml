@@ -13,6 +13,12 @@
     without static peers. test/stack/test_two_hosts.py checks it (no /dev/shm segment opened,
     and the data stops when the link is down).
   * maxInitialPeersRange 32: a static peer covers 32 participants on its host.
+  * writers announce a heartbeat every 100 ms (default 3 s): over a network a lost datagram
+    of a reliable topic, or the samples a reader missed during a link cut, are repaired
+    (or declared gone) within about 0.1 s; until then a reliable reader holds back every
+    later sample. Measured in test_two_hosts.py: with the default, a recorder once lost the
+    last 64 states of a run after a link cut, the plant having exited before the next
+    heartbeat.
   * discovery timings as fastdds_profile.xml (10 initial announcements 50 ms apart, announce
     every 0.5 s, lease 5 s): a peer that comes back after a link cut is found within about
     0.5 s; one that is gone leaves the graph after 5 s.
@@ -52,4 +58,13 @@
       </builtin>
     </rtps>
   </participant>
+
+  <data_writer profile_name="robot_control_writer_network" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

@@ -334,8 +334,8 @@ def offline_of(opts: runner.RunOptions, work: Path) -> tuple[Any, Any, float]:
     return true_model, off, rate
 
 
-def state_stamps(bag: Path) -> list[int]:
-    """Every recorded joint_states stamp (ns), in bag order."""
+def state_stamps(bag: Path) -> list[tuple[int, int]]:
+    """(stamp, log time) of every recorded joint_states (ns), in bag order."""
     from robot_control.analysis import _typestore
     from robot_control.bag import BagReader
     store = _typestore()
@@ -344,7 +344,7 @@ def state_stamps(bag: Path) -> list[int]:
         for m in reader.messages():
             if m.topic.endswith('/joint_states'):
                 msg = store.deserialize_cdr(m.data, m.type_name)
-                out.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                out.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, m.log_time_ns))
     return out
 
 
@@ -512,12 +512,13 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     timeline: dict[str, float] = {}
 
     def cut(procs: dict[str, subprocess.Popen[bytes]], work: Path) -> dict[str, float]:
+        # each time taken just before its `ip` call (which may take tens of ms to start here)
         time.sleep(2.0)
         timeline['down_ns'] = time.time_ns()
         pair.set_link(False)
         time.sleep(2.0)
-        pair.set_link(True)
         timeline['up_ns'] = time.time_ns()
+        pair.set_link(True)
         return timeline
 
     out = _run_split(two_hosts, 'cut', 'realtime', config=cfg, case='long', during=cut, timeout=60)
@@ -531,7 +532,8 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     from robot_control.bag import BagReader
     with BagReader(out['bag']) as reader:
         assert reader.indexed and reader.lost_messages == 0 and reader.unreadable_chunks == 0
-    stamps = state_stamps(out['bag'])
+    received = state_stamps(out['bag'])
+    stamps = [st for st, _ in received]
     ks = sorted({(s - stamps[0]) // period_ns for s in stamps})
     planned = int(plant['steps_planned']) + 1
     missing = sorted(set(range(planned)) - set(ks))
@@ -543,9 +545,12 @@ def test_link_cut_safe_action_and_resume(two_hosts):
             gaps.append([k, k])
     assert missing, 'states published while the link was down cannot be in the controller-side bag'
     # control resumed: states after the cut are recorded up to the end, answered by the controller
-    assert ks[-1] == planned - 1, (ks[-1], planned)
-    k_down = (timeline['down_ns'] - stamps[0]) / period_ns  # realtime stamps are the plant's wall clock
-    k_up = (timeline['up_ns'] - stamps[0]) / period_ns
+    assert ks[-1] == planned - 1, (ks[-1], planned, gaps, {k: v for k, v in plant.items() if 'us' not in k})
+    # wall time -> plant step: the recorder's reception time minus the stamp before the cut
+    # (the plant's clock started at the handshake; this also takes the link's latency out)
+    offset = float(np.median([lt - st for st, lt in received if lt < timeline['down_ns']]))
+    k_down = (timeline['down_ns'] - offset - stamps[0]) / period_ns
+    k_up = (timeline['up_ns'] - offset - stamps[0]) / period_ns
     off_beat = plant.get('off_beat_steps_at', [])
     runs: list[list[int]] = []
     for k in off_beat:
@@ -557,8 +562,9 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert cut_runs, (runs, k_down, k_up)
     main = max(cut_runs, key=lambda r: r[1] - r[0])  # the outage: held, then safe, until on-time commands
     first_safe, resumed = main[0], main[1] + 1
-    assert main[1] >= k_up - 5, (main, k_up)  # the plant stayed in its safe action until the link was back
-    assert resumed - k_up <= 200, (resumed, k_up)  # and control resumed within 1 s of it
+    why = (runs, k_down, k_up, {k: v for k, v in plant.items() if 'us' not in k and 'at' not in k})
+    assert main[1] >= k_up - 1, why  # the plant stayed in its safe action until the link was back
+    assert resumed - k_up <= 200, why  # and control resumed within 1 s of it
     # within its command timeout (50 ms = 10 periods), give or take the 2-core machine's scheduling
     assert first_safe - k_down <= 10 + 20, (first_safe, k_down)
     # what the bag misses: the cut (states sent while the link was down, beyond what the reliable
@@ -568,6 +574,8 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     lost = plant['states'] - len(stamps)  # published by the plant, not in the bag
     assert in_cut and sum(g[1] - g[0] + 1 for g in in_cut) >= lost > 0, (gaps, lost, k_down, k_up)
     assert sum(g[1] - g[0] + 1 for g in outside) <= plant['missed_ticks'], (outside, plant['missed_ticks'])
+    # the first state that did not cross is the first the plant had no on-time answer for
+    assert abs(in_cut[0][0] - first_safe) <= 2, (in_cut, main)
     assert len(stamps) == len(set(stamps)), 'a state recorded twice'
     model = build_model(load_params(cfg))
     data = load_run(out['bag'], model)
@@ -580,8 +588,9 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     on = plant['on_time_fraction']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
     print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step {k_down:.0f}, '
-          f'up at {k_up:.0f}; plant off beat (held or safe) over {cut_runs} -> first safe step '
-          f'{first_safe - k_down:+.0f} steps after the cut, commands on time again {resumed - k_up:+.0f} steps '
+          f'up at {k_up:.0f}; plant off beat (held or safe) over {cut_runs} -> off beat from '
+          f'{first_safe - k_down:+.0f} steps after the `ip link set down` call '
+          f'(first state lost {in_cut[0][0]}), commands on time again {resumed - k_up:+.0f} steps '
           f'after the link came back; other off-beat runs {[r for r in runs if r not in cut_runs]}; '
           f'safe steps {plant["safe_steps"]}, timeouts {plant["timeouts"]}, late {plant["late_commands"]}, '
           f'unpaired {plant["unpaired_commands"]}, feed holds {plant["feed_holds"]}, saturated steps '
