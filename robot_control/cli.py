@@ -32,8 +32,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
         if a.allow_network:
             rng = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'SUBNET'
             env = dict(os.environ, ROS_DOMAIN_ID=str(d), ROS_AUTOMATIC_DISCOVERY_RANGE=rng)
-            print(f'robot-control run: domain {d}{ns}; inspect it with: ROS_DOMAIN_ID={d} '
-                  f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng} {ros_env.ALLOW_NETWORK_VAR}=1 robot-control topic list\n'
+            # `robot-control topic` stays loopback-only: no inspect command to offer here
+            print(f'robot-control run: domain {d}{ns}, discovery range {rng}\n'
                   f'robot-control run: {ros_env.network_warning(env).removeprefix("[WARN] robot_control: ")}',
                   file=sys.stderr, flush=True)
             return

@@ -383,5 +383,5 @@ def test_cli_says_in_one_line_that_wide_settings_are_ignored(monkeypatch, capsys
     assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list' in err[1]
     assert cli.main(['run', 'config/lecture_2r.yaml', '--allow-network']) == 1
     err = capsys.readouterr().err.splitlines()
-    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET ROBOT_CONTROL_ALLOW_NETWORK=1 robot-control topic list' in err[0]
+    assert err[0] == 'robot-control run: domain 41, discovery range SUBNET'
     assert 'network discovery allowed' in err[1] and 'range SUBNET' in err[1] and 'domain 41' in err[1]
