@@ -1,4 +1,4 @@
-"""Message conversion for the thin nodes: JointState, setpoints, paired commands, feed hold.
+"""Message conversion for the thin nodes: JointState, setpoints, trajectory goals, paired commands, feed hold.
 
 Every parser checks lengths, names and finiteness first and raises InputError with a
 one-line reason; nothing here logs.
@@ -15,6 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from robot_control.joint_trajectory import MAX_GOAL_POINTS, JointGoal, Waypoint
 from robot_control.pairing import label_stamp, stamp_label
 from robot_control.trajectory import Setpoint
 
@@ -111,6 +112,37 @@ def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int,
         effort = None if effort is None else effort[idx]
     ns = stamp_ns(msg.header.stamp)
     return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
+
+
+def goal_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, JointGoal]:
+    """(start stamp ns, 0 = now; the goal in model indices) of a multi-point goal, or InputError.
+
+    JTC's checks: known joint names (any order, a subset), at least one point, one position
+    per name, velocities and accelerations empty or one per name, no efforts (the publisher
+    computes the model torque), time_from_start strictly increasing, finite values.
+    """
+    names = list(msg.joint_names)
+    if len(names) > 2 * len(joints) + 8:  # cheap, before anything that grows with a hostile message
+        raise InputError(f'goal has {len(names)} joint names for {len(joints)} joints')
+    if len(set(names)) != len(names):
+        raise InputError(f'goal has duplicate joint names {_short(names)}')
+    unknown = [n for n in names if n not in joints]
+    if unknown:
+        raise InputError(f'goal has unknown joints {_short(unknown)} (the controller has {_short(joints)})')
+    if len(msg.points) > MAX_GOAL_POINTS:
+        raise InputError(f'goal has {len(msg.points)} points; at most {MAX_GOAL_POINTS}')
+    points = []
+    for i, pt in enumerate(msg.points):
+        if len(pt.effort):
+            raise InputError(f'goal point {i} has efforts: not supported (the model torque is computed here)')
+        t = int(pt.time_from_start.sec) + int(pt.time_from_start.nanosec) * 1e-9
+        opt = lambda v: np.asarray(v, dtype=float) if len(v) else None  # noqa: E731
+        points.append(Waypoint(t, np.asarray(pt.positions, dtype=float), opt(pt.velocities), opt(pt.accelerations)))
+    try:
+        goal = JointGoal.checked([joints.index(n) for n in names], len(joints), points)
+    except ValueError as exc:
+        raise InputError(f'goal: {exc}') from None
+    return stamp_ns(msg.header.stamp), goal
 
 
 def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:

@@ -18,6 +18,18 @@ Off the feedback loop, it need not wake for every state: once streaming, it wake
 `poll_period` seconds of wall time, takes what is queued (only the newest state matters)
 and tops the stream up to the horizon in one burst. Before the first state it waits on it,
 so the first setpoints follow the first state at once.
+
+Trajectory goals: a multi-point JointTrajectory on `~/joint_trajectory` (QoS reliable,
+volatile, depth 10: what `ros2 topic pub` sends), as joint_trajectory_controller takes them
+(robot_control/joint_trajectory.py): header.stamp 0 starts it at the newest state, another
+stamp at that stamp; its spline starts from the streamed setpoint at the start and replaces
+the rest of the plan from there. The setpoints already streamed for stamps from the start
+(or the newest state, if that is later) on are re-sent, as for a feed hold, and the controller
+takes the newest one per stamp. Goals run in trajectory time, so a feed hold stops them too.
+The goal is taken here, not in the controller, because this node owns the stream: the
+controller keeps one input (streamed setpoints) and the feed-forward torque along a goal
+is computed here off the loop, as for the built-in cases. A bad goal is refused with one
+line and changes nothing; `goals` and `rejected_goals` are in the stats.
 """
 from __future__ import annotations
 
@@ -26,7 +38,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -34,7 +46,8 @@ from trajectory_msgs.msg import JointTrajectory
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
 from robot_control.nodes.logs import Throttle
-from robot_control.nodes.messages import InputError, parse_feed_hold, setpoint_msg, stamp_ns
+from robot_control.joint_trajectory import JointSpline, Plan
+from robot_control.nodes.messages import InputError, goal_from_msg, parse_feed_hold, setpoint_msg, stamp_ns
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
 )
@@ -51,6 +64,11 @@ MAX_STATE_JUMP_NS = 10_000_000_000
 #: Only the newest state matters here (its stamp sets the horizon): keep one, not ten.
 NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
                               durability=STATE_QOS.durability)
+
+#: Goals, private as JTC's `~/joint_trajectory`; `ros2 topic pub`'s defaults (reliable, volatile, 10).
+GOAL_NAME = '~/joint_trajectory'
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 class TrajectoryPublisher:
@@ -72,6 +90,7 @@ class TrajectoryPublisher:
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
         self.trajectory = build_trajectory(params, model, case)
+        self.plan = Plan(self.trajectory)   # the built-in case, then any goals
         self.joints = list(model.joint_names)
         rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         if not (np.isfinite(rate) and rate > 0):
@@ -111,6 +130,8 @@ class TrajectoryPublisher:
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
         sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
+        # not among the ready subscriptions: nobody need send a goal
+        node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
                                     [(self.pub, wait_for)])
@@ -119,11 +140,12 @@ class TrajectoryPublisher:
         self.newest = 0
         self.next_k = 0
         self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0}
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
+                       'goals': 0, 'rejected_goals': 0}
 
     def setpoint(self, k: int) -> Setpoint:
         assert self.t0 is not None and self.clock is not None
-        sp = self.clock.sample(self.trajectory, self.t0 + k * self.period)
+        sp = self.clock.sample(self.plan, self.t0 + k * self.period)
         if self.model_torque is not None:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
@@ -168,6 +190,29 @@ class TrajectoryPublisher:
                      f't={start / 1e9:.3f} s over a {self.ramp:g} s ramp')
             self.resend(start)
 
+    def on_goal(self, msg: JointTrajectory) -> None:
+        try:
+            stamp, goal = goal_from_msg(msg, self.joints)
+            if self.clock is None:
+                raise InputError('no joint state yet (a goal starts from the streamed setpoint)')
+            start = self.newest if stamp == 0 else stamp
+            end = start + int(round(goal.duration * 1e9))
+            if stamp != 0 and end < self.newest:
+                raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s is before '
+                                 f'the newest state t={self.newest / 1e9:.3f} s')
+        except InputError as exc:
+            self.counts['rejected_goals'] += 1
+            self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
+            return
+        tau = self.clock.at(start)[0]
+        self.plan.replace(tau, JointSpline(self.plan.sample(tau), goal))
+        self.counts['goals'] += 1
+        names = [self.joints[j] for j in goal.joints]
+        self.node.get_logger().info(
+            f'goal accepted: {len(goal.points)} points for {names} from t={start / 1e9:.3f} s to t={end / 1e9:.3f} s'
+            f' ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), replacing the rest')
+        self.resend(max(start, self.newest))
+
     def publish(self, k: int) -> None:
         """Setpoint k of the control grid, stamped with the time it is for."""
         assert self.t0 is not None
@@ -202,6 +247,19 @@ class TrajectoryPublisher:
 
     def close(self) -> None:
         write_stats(self.stats_file, dict(self.counts, setpoints=self.published))
+
+
+def goal_kinds(plan: Plan) -> list[str]:
+    """The newest goal's segment kinds, run-length coded for a log line (e.g. ['quintic x3'])."""
+    kinds = getattr(plan.goals[-1], 'kinds', [])
+    out: list[str] = []
+    for k in kinds:
+        if out and out[-1].split(' x')[0] == k:
+            name, _, n = out[-1].partition(' x')
+            out[-1] = f'{name} x{int(n or 1) + 1}'
+        else:
+            out.append(k)
+    return out
 
 
 def main(args: list[str] | None = None) -> int:

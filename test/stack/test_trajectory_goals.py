@@ -1,0 +1,234 @@
+"""Trajectory goals on the trajectory publisher's `~/joint_trajectory`, with real nodes over DDS.
+
+A lockstep plant, the controller (feed-forward law, exact model) and the trajectory publisher
+run as processes behind the ready barrier; the test node sends goals as `ros2 topic pub`
+would (reliable, volatile, depth 10), records states, setpoints and tracking errors, and
+computes the expected setpoints with the core (Plan, JointSpline) from the same messages.
+Lockstep without use_sim_time: stamps are sim time, log throttling is wall time.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Duration as DurationMsg
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, class_rig, wait_until
+from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.joint_trajectory import JointSpline, Plan
+from robot_control.nodes.messages import goal_from_msg, ns_stamp, stamp_ns
+from robot_control.nodes.names import SETPOINT_SUB_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
+from robot_control.trajectory import TrajectoryClock
+
+JOINTS = ['joint1', 'joint2']
+GOAL_TOPIC = '/trajectory_publisher/joint_trajectory'
+#: `ros2 topic pub`'s defaults
+PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+RUN_WAIT = 120.0          # wall seconds for a stretch of sim time on a loaded 2-core machine
+THROTTLE_WAIT = 1.2       # the publisher logs one line per kind per second (wall, no sim time)
+REACHED = 1e-3            # rad: the arm at a goal's final point
+TRACKING = 5e-3           # rad: the largest tracking error along a goal
+ACCEPTED = 'goal accepted'
+REJECTED = 'goal rejected, the running trajectory continues'
+
+
+def goal_msg(names, points, stamp_ns_: int = 0) -> JointTrajectory:
+    """points: (t, positions, velocities or None, accelerations or None), in `names` order."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_stamp(stamp_ns_)
+    msg.joint_names = list(names)
+    for t, q, qd, qdd in points:
+        pt = JointTrajectoryPoint()
+        pt.positions = [float(x) for x in q]
+        if qd is not None:
+            pt.velocities = [float(x) for x in qd]
+        if qdd is not None:
+            pt.accelerations = [float(x) for x in qdd]
+        sec = math.floor(t)
+        pt.time_from_start = DurationMsg(sec=int(sec), nanosec=int(round((t - sec) * 1e9)))
+        msg.points.append(pt)
+    return msg
+
+
+class GoalRig:
+    def __init__(self, launcher: Launcher, node: TestNode, stats: Path) -> None:
+        self.node, self.stats = node, stats.with_name('trajectory_publisher.json')
+        self.states = node.collect(JointState, STATE_TOPIC, STATE_QOS)
+        self.setpoints = node.collect(JointTrajectory, SETPOINT_TOPIC, SETPOINT_SUB_QOS)
+        self.errs = node.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
+        self.goal_pub = node.publisher(JointTrajectory, GOAL_TOPIC, PUB_QOS)
+        law = ['-p', 'controller.law:=feedforward']
+        self.plant = launcher.start(
+            'sim_plant', PLANT, '-p', 'plant.timing:=lockstep', '-p', 'plant.command_timeout:=5.0', '-p', 'case:=fast',
+            '-p', 'wait_for_subscribers:=3',
+            '-p', 'wait_for_ready:=[/computed_torque_controller/ready, /trajectory_publisher/ready]')
+        self.traj = launcher.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', *law,
+                                   '-p', 'announce_ready:=true', '-p', 'wait_for_setpoint_subscribers:=2',
+                                   '-p', f'stats_file:={self.stats}')
+        self.ctl = launcher.start('computed_torque_controller', CONTROLLER, *law, '-p', 'announce_ready:=true',
+                                  '-p', 'wait_for_subscribers:=1')
+        wait_until(lambda: self.goal_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the goal subscription')
+        self.states.wait_count(1, START_TIMEOUT, 'the first state')
+        # the core's view of what the publisher streams: t0 = 0 (lockstep), no start delay, no feed holds
+        params = load_params(CONFIG)
+        model = build_model(params)
+        self.law = build_law(params, estimate_model(params, model), 'feedforward')
+        self.plan = Plan(build_trajectory(params, model, 'fast'))
+        self.clock = TrajectoryClock(0)
+        self.accepted = 0
+        self.rejected = 0
+
+    # -- what the test node saw ----------------------------------------------------------
+    def newest(self) -> int:
+        return stamp_ns(self.states.msgs[-1].header.stamp)
+
+    def wait_state(self, ns: int) -> JointState:
+        return self.states.wait(lambda m: next((x for x in reversed(m) if stamp_ns(x.header.stamp) >= ns), None),
+                                RUN_WAIT, f'a state stamped t >= {ns / 1e9:.3f} s')
+
+    def streamed(self) -> dict[int, JointTrajectoryPoint]:
+        """The newest setpoint per stamp (re-sent ones replace earlier ones, as in the controller)."""
+        return {stamp_ns(m.header.stamp): m.points[0] for m in self.setpoints.msgs}
+
+    # -- goals ---------------------------------------------------------------------------
+    def send(self, msg: JointTrajectory) -> int:
+        """Send a goal that must be accepted; mirror it in the core plan; returns its start stamp."""
+        n = len(self.traj.lines(ACCEPTED))
+        self.goal_pub.publish(msg)
+        line = self.traj.wait_log(ACCEPTED, 30.0, count=n + 1)[n]
+        start = int(round(float(re.search(r'from t=([0-9.]+) s', line).group(1)) * 1e3)) * 1_000_000
+        if stamp_ns(msg.header.stamp):
+            assert start == stamp_ns(msg.header.stamp), line
+        _, goal = goal_from_msg(msg, JOINTS)
+        tau = self.clock.at(start)[0]
+        self.plan.replace(tau, JointSpline(self.plan.sample(tau), goal))
+        self.accepted += 1
+        return start
+
+    def check_stream(self, lo: int, hi: int) -> int:
+        """Every streamed setpoint in [lo, hi] is the core plan's, effort = model torque; returns how many."""
+        got = {s: p for s, p in self.streamed().items() if lo <= s <= hi}
+        assert got, f'no setpoints in [{lo / 1e9}, {hi / 1e9}]'
+        for s, p in sorted(got.items()):
+            sp = self.clock.sample(self.plan, s)
+            np.testing.assert_allclose(p.positions, sp.q, atol=1e-9, err_msg=f't={s / 1e9}')
+            np.testing.assert_allclose(p.velocities, sp.qd, atol=1e-9, err_msg=f't={s / 1e9}')
+            np.testing.assert_allclose(p.accelerations, sp.qdd, atol=1e-8, err_msg=f't={s / 1e9}')
+            np.testing.assert_allclose(p.effort, self.law.model_torque(sp), atol=1e-7, err_msg=f't={s / 1e9}')
+        return len(got)
+
+    def max_error(self, lo: int, hi: int) -> float:
+        return max(float(np.max(np.abs(e.position))) for e in self.errs.msgs if lo <= stamp_ns(e.header.stamp) <= hi)
+
+
+@pytest.fixture(scope='class')
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GoalRig]:
+    yield from class_rig(tmp_path_factory, 'goal_rig', GoalRig)
+
+
+def q_end(rig: GoalRig) -> np.ndarray:
+    return rig.plan.base.sample(rig.plan.base.duration + 1.0).q
+
+
+class TestTrajectoryGoals:
+    def test_three_point_goal_now_in_another_joint_order(self, rig: GoalRig) -> None:
+        rig.wait_state(2_300_000_000)  # the built-in case (2 s) is over: the arm rests at its end
+        q0 = q_end(rig)
+        pts = [(0.6, q0 + [0.3, -0.2], [0.4, -0.3], [0.0, 0.0]),
+               (1.2, q0 + [0.6, -0.5], [0.2, -0.1], [-0.5, 0.3]),
+               (2.0, q0 + [0.5, -0.6], [0.0, 0.0], [0.0, 0.0])]
+        rev = [(t, q[::-1], v[::-1], a[::-1]) for t, q, v, a in pts]   # joint2 first
+        start = rig.send(goal_msg(['joint2', 'joint1'], rev))
+        assert 'quintic x3' in rig.traj.lines(ACCEPTED)[-1]
+        end = start + 2_000_000_000
+        final = rig.wait_state(end + 500_000_000)
+        np.testing.assert_allclose(final.position, pts[-1][1], atol=REACHED)
+        assert np.max(np.abs(final.velocity)) < 1e-2
+        n = rig.check_stream(start, end + 200_000_000)
+        assert n >= 440
+        assert rig.max_error(start, end + 500_000_000) < TRACKING
+        # the stream's setpoints already sent for stamps after the start were re-sent
+        stamps = [stamp_ns(m.header.stamp) for m in rig.setpoints.msgs]
+        assert any(stamps.count(s) > 1 for s in set(stamps) if s >= start)
+
+    def test_replacement_mid_run_is_followed_from_its_start(self, rig: GoalRig) -> None:
+        q0 = np.asarray(rig.states.msgs[-1].position)
+        s_a = rig.newest() + 300_000_000
+        a = [(1.0, q0 + [-0.4, 0.3], [-0.3, 0.2], None), (2.0, q0 + [-0.8, 0.5], [-0.2, 0.1], None),
+             (3.0, q0 + [-1.0, 0.6], [0.0, 0.0], None)]
+        assert rig.send(goal_msg(JOINTS, a, s_a)) == s_a
+        assert 'cubic x3' in rig.traj.lines(ACCEPTED)[-1]
+        rig.wait_state(s_a + 1_200_000_000)
+        # replacement: joint2 only (joint1 held where A has it at B's start), positions only
+        s_b = rig.newest() + 400_000_000
+        assert s_b < s_a + 3_000_000_000
+        q2 = float(rig.clock.sample(rig.plan, s_b).q[1])
+        assert rig.send(goal_msg(['joint2'], [(0.8, [q2 - 0.2], [0.0], None), (1.6, [q2 - 0.3], [0.0], None)],
+                                 s_b)) == s_b
+        held_q1 = float(rig.clock.sample(rig.plan, s_b).q[0])
+        end = s_b + 1_600_000_000
+        final = rig.wait_state(end + 600_000_000)
+        np.testing.assert_allclose(final.position, [held_q1, q2 - 0.3], atol=REACHED)
+        rig.check_stream(s_a, s_b - 1)              # A up to B's start
+        rig.check_stream(s_b, end + 200_000_000)    # B from its start on
+        a_end = a[-1][1]
+        assert abs(held_q1 - a_end[0]) > 0.1, 'B must visibly cut A short'
+        assert rig.max_error(s_a, end + 600_000_000) < TRACKING
+
+    def test_bad_goals_are_rejected_with_one_line_and_tracking_continues(self, rig: GoalRig) -> None:
+        q0 = np.asarray(rig.states.msgs[-1].position)
+        s_c = rig.newest() + 300_000_000
+        c = [(10.0, q0 + [0.5, 0.4], None, None), (20.0, q0 + [0.6, 0.5], None, None),
+             (30.0, q0, None, None)]
+        rig.send(goal_msg(JOINTS, c, s_c))
+        good = (1.0, [0.1, 0.2], None, None)
+        bad = {
+            'decreasing times': (goal_msg(JOINTS, [(1.0, [0.1, 0.2], None, None), (0.5, [0.2, 0.2], None, None)]),
+                                 'not strictly increasing: point 0 at 1 s, point 1 at 0.5 s'),
+            'repeated times': (goal_msg(JOINTS, [good, (1.0, [0.2, 0.2], None, None)]),
+                               'not strictly increasing: point 0 at 1 s, point 1 at 1 s'),
+            'NaN': (goal_msg(JOINTS, [(1.0, [math.nan, 0.2], None, None)]), 'positions contain NaN or inf'),
+            'inf': (goal_msg(JOINTS, [(1.0, [0.1, 0.2], [0.0, math.inf], None)]), 'velocities contain NaN or inf'),
+            'unknown joint': (goal_msg(['joint1', 'elbow'], [good]), "unknown joints ['elbow']"),
+            'mismatched lengths': (goal_msg(JOINTS, [(1.0, [0.1, 0.2, 0.3], None, None)]),
+                                   'point 0: 3 positions for 2 joint names'),
+            'end in the past': (goal_msg(JOINTS, [(0.5, [0.1, 0.2], None, None)], 1_000_000_000),
+                                'goal ends in the past: start t=1.000 s + 0.5 s'),
+            'no points': (goal_msg(JOINTS, []), 'no points'),
+        }
+        t_sent = rig.newest()
+        n_accepted = len(rig.traj.lines(ACCEPTED))
+        for kind, (msg, reason) in bad.items():
+            before = len(rig.traj.lines(REJECTED))
+            time.sleep(THROTTLE_WAIT)
+            rig.goal_pub.publish(msg)
+            lines = rig.traj.wait_log(REJECTED, 30.0, count=before + 1)
+            time.sleep(0.2)   # and no second line for it
+            new = rig.traj.lines(REJECTED)[before:]
+            assert len(new) == 1, (kind, new)
+            assert reason in new[0], (kind, new[0])
+            assert '[WARN]' in new[0] and '+' not in new[0].split(reason)[-1], new[0]
+            rig.rejected += 1
+        assert len(rig.traj.lines(ACCEPTED)) == n_accepted
+        # C runs on untouched: the stream is still C's, the arm follows it
+        now = rig.newest()
+        assert now > t_sent + 1_000_000_000, 'the run must go on while the bad goals come in'
+        rig.wait_state(now + 200_000_000)
+        rig.check_stream(s_c, now)
+        assert rig.max_error(s_c, now) < TRACKING
+
+    def test_stats_count_goals(self, rig: GoalRig) -> None:
+        assert rig.traj.stop(signal.SIGINT) == 0, rig.traj.tail()
+        s = json.loads(rig.stats.read_text())
+        assert (s['goals'], s['rejected_goals']) == (rig.accepted, rig.rejected), s
