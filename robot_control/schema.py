@@ -158,6 +158,19 @@ resume_ramp: {type: double, default_value: 0.5, nodes: [*traj],
 resume_delay: {type: double, default_value: 0.05, nodes: [*traj],
   description: 'After a feed hold, start the ramp this long (s) after the newest state',
   validation: {bounds<>: [0.0, 60.0]}}
+constraints:  # joint_trajectory_controller's constraints, for goals on ~/joint_trajectory
+  goal_time: {type: double, default_value: 0.0, nodes: [*traj],
+    description: 'A goal fails unless within goal_tolerance this long (s) after its end; 0: wait for ever',
+    validation: {bounds<>: [0.0, 3600.0]}}
+  stopped_velocity_tolerance: {type: double, default_value: 0.01, nodes: [*traj],
+    description: 'A goal succeeds only with every |qd| at most this (rad/s or m/s); 0: not checked',
+    validation: {bounds<>: [0.0, 1.0e6]}}
+  goal_tolerance: {type: double_array, default_value: [0.0], nodes: [*traj],
+    description: 'Per joint in model order: |q - final point| for success; 0: not checked; [0.0]: none',
+    validation: {element_bounds<>: [0.0, 1.0e6]}}
+  path_tolerance: {type: double_array, default_value: [0.0], nodes: [*traj],
+    description: 'Per joint in model order: |q - q_d| along a goal, else it is aborted and the arm holds where
+      it is; 0: not checked; [0.0]: none', validation: {element_bounds<>: [0.0, 1.0e6]}}
 bag_path: {type: string, default_value: '', nodes: [*rec], description: 'Bag directory to create (must not exist)'}
 topics: {type: string_array, nodes: [*rec],
   description: "Topics to record: stack topics, relative (resolved in this node's namespace) or absolute"}

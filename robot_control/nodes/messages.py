@@ -145,6 +145,14 @@ def goal_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Joi
     return stamp_ns(msg.header.stamp), goal
 
 
+def goal_status_msg(goal: int, state: str, level: bytes, text: str, values: dict[str, Any]) -> DiagnosticStatus:
+    """A goal event for scripts: name 'goal', message the state, values goal id, state and `values`."""
+    st = DiagnosticStatus(level=level, name='goal', message=f'{state}: {text}'[:2000], hardware_id=str(goal))
+    st.values = [KeyValue(key='goal', value=str(int(goal))), KeyValue(key='state', value=state)]
+    st.values += [KeyValue(key=k, value=str(v)[:2000]) for k, v in values.items()]
+    return st
+
+
 def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:
     """An effort command that says which state (stamp, ns) it was computed for."""
     n = len(tau)

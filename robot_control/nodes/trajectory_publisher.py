@@ -30,24 +30,37 @@ The goal is taken here, not in the controller, because this node owns the stream
 controller keeps one input (streamed setpoints) and the feed-forward torque along a goal
 is computed here off the loop, as for the built-in cases. A bad goal is refused with one
 line and changes nothing; `goals` and `rejected_goals` are in the stats.
+
+Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
+`path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
+(JTC's hold position); after its end the goal succeeds once every joint is within its
+`goal_tolerance` of the final point and every speed within `stopped_velocity_tolerance`,
+and fails if that has not happened `goal_time` s after the end (0: wait for ever). Checked
+on the newest state at every poll (this node keeps one state), not on every state. Each
+goal's events (accepted, rejected, preempted, succeeded, aborted, failed) are published
+as a diagnostic_msgs/DiagnosticStatus on `~/goal_status` (latched, the last 10), for a
+script to wait on.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
+from robot_control.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
 from robot_control.control import FeedForward
-from robot_control.nodes.logs import Throttle
-from robot_control.joint_trajectory import JointSpline, Plan
-from robot_control.nodes.messages import InputError, goal_from_msg, parse_feed_hold, setpoint_msg, stamp_ns
+from robot_control.nodes.logs import Throttle, capped
+from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.nodes.messages import (
+    InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, setpoint_msg, stamp_ns
+)
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
 )
@@ -70,6 +83,21 @@ GOAL_NAME = '~/joint_trajectory'
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+#: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
+GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class ActiveGoal:
+    """The goal being checked against the constraints: its trajectory times and final point."""
+
+    id: int
+    tau_start: float
+    tau_end: float
+    final: np.ndarray
+    end_ns: int | None = None   # the state stamp at which trajectory time passed the end
+
 
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
@@ -86,6 +114,8 @@ class TrajectoryPublisher:
         declare(node, 'stats_file')
         declare(node, 'announce_ready')
         declare(node, 'wait_for_setpoint_subscribers')
+        for name in ('goal_time', 'stopped_velocity_tolerance', 'goal_tolerance', 'path_tolerance'):
+            declare(node, f'constraints.{name}')
         params = node_params(node, 'trajectory_publisher')
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
@@ -126,7 +156,12 @@ class TrajectoryPublisher:
         elif want_effort:
             est = law.model
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
+        self.goal_time_ns = int(float(param(params, 'constraints.goal_time', 0.0, (int, float))) * 1e9)
+        self.stopped_velocity = float(param(params, 'constraints.stopped_velocity_tolerance', 0.01, (int, float)))
+        self.goal_tol = self._tolerances(params, 'constraints.goal_tolerance')
+        self.path_tol = self._tolerances(params, 'constraints.path_tolerance')
         self.stats_file = str(param(params, 'stats_file', '', str))
+        self.status_pub = node.create_publisher(DiagnosticStatus, '~/goal_status', GOAL_STATUS_QOS)
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
         sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
@@ -138,10 +173,23 @@ class TrajectoryPublisher:
         self.t0: int | None = None
         self.clock: TrajectoryClock | None = None
         self.newest = 0
+        self.newest_msg: JointState | None = None
+        self.active: ActiveGoal | None = None
+        self.goal_ids = 0
         self.next_k = 0
         self.published = 0
         self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
-                       'goals': 0, 'rejected_goals': 0}
+                       'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
+                       'failed_goals': 0}
+
+    def _tolerances(self, params: Any, name: str) -> np.ndarray:
+        tol = float_list(params, name, default=[0.0])
+        if tol.shape == (1,) and tol[0] == 0.0:
+            return np.zeros(len(self.joints))
+        if tol.shape != (len(self.joints),) or np.any(tol < 0):
+            raise ConfigError(f'{name}: expected {len(self.joints)} values >= 0 (model order {self.joints}) or [0.0], '
+                              f'got {tol.tolist()}')
+        return tol
 
     def setpoint(self, k: int) -> Setpoint:
         assert self.t0 is not None and self.clock is not None
@@ -164,7 +212,8 @@ class TrajectoryPublisher:
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
             self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
-        self.newest = max(self.newest, ns)
+        if ns >= self.newest:
+            self.newest, self.newest_msg = ns, msg
 
     def on_feed_hold(self, msg: DiagnosticArray) -> None:
         try:
@@ -191,6 +240,7 @@ class TrajectoryPublisher:
             self.resend(start)
 
     def on_goal(self, msg: JointTrajectory) -> None:
+        self.goal_ids += 1
         try:
             stamp, goal = goal_from_msg(msg, self.joints)
             if self.clock is None:
@@ -203,15 +253,81 @@ class TrajectoryPublisher:
         except InputError as exc:
             self.counts['rejected_goals'] += 1
             self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
+            self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc))
             return
         tau = self.clock.at(start)[0]
-        self.plan.replace(tau, JointSpline(self.plan.sample(tau), goal))
+        spline = JointSpline(self.plan.sample(tau), goal)
+        self.plan.replace(tau, spline)
         self.counts['goals'] += 1
+        if self.active is not None:
+            self.status(self.active.id, 'preempted', DiagnosticStatus.WARN, f'replaced by goal {self.goal_ids}')
+        self.active = ActiveGoal(self.goal_ids, tau, tau + spline.duration, spline.final.copy())
+        self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
+                    start_ns=start, end_ns=end)
         names = [self.joints[j] for j in goal.joints]
         self.node.get_logger().info(
-            f'goal accepted: {len(goal.points)} points for {names} from t={start / 1e9:.3f} s to t={end / 1e9:.3f} s'
+            f'goal accepted: {len(goal.points)} point{"s" if len(goal.points) > 1 else ""} for {names} from t={start / 1e9:.3f} s to t={end / 1e9:.3f} s'
             f' ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), replacing the rest')
         self.resend(max(start, self.newest))
+
+    def status(self, goal: int, state: str, level: bytes, text: str, **values: Any) -> None:
+        self.status_pub.publish(goal_status_msg(goal, state, level, text, values))
+
+    def check_goal(self) -> None:
+        """The active goal against the constraints, on the newest state (JTC's tolerance checks)."""
+        g, msg = self.active, self.newest_msg
+        if g is None or msg is None or self.clock is None:
+            return
+        ns = stamp_ns(msg.header.stamp)
+        tau, rate, _ = self.clock.at(ns)
+        if tau < g.tau_start:
+            return
+        try:
+            q, qd = joint_state_arrays(msg, self.joints)
+        except InputError:
+            return  # the controller says why; nothing to judge here
+        if tau < g.tau_end:
+            err = q - self.clock.sample(self.plan, ns).q
+            bad = (self.path_tol > 0) & (np.abs(err) > self.path_tol)
+            if np.any(bad):
+                self.hold(ns, q)
+                j = int(np.argmax(bad))
+                self.finish(g, 'aborted', 'aborted_goals', f'path tolerance violated at t={ns / 1e9:.3f} s: '
+                            f'{self.joints[j]} is {err[j]:+.4g} from its setpoint (tolerance {self.path_tol[j]:g}); '
+                            'holding position', ns, err)
+            return
+        if g.end_ns is None:
+            g.end_ns = ns - int(round((tau - g.tau_end) * 1e9 / max(rate, 1e-9))) if rate > 0 else ns
+        err = q - g.final
+        at_goal = np.all((self.goal_tol == 0) | (np.abs(err) <= self.goal_tol))
+        stopped = self.stopped_velocity == 0 or np.all(np.abs(qd) <= self.stopped_velocity)
+        if at_goal and stopped:
+            self.finish(g, 'succeeded', 'succeeded_goals', f'within tolerance at t={ns / 1e9:.3f} s', ns, err)
+        elif self.goal_time_ns and ns > g.end_ns + self.goal_time_ns:
+            what = 'goal tolerance' if not at_goal else 'stopped velocity tolerance'
+            self.finish(g, 'failed', 'failed_goals', f'{what} violated {self.goal_time_ns / 1e9:g} s after the end '
+                        f'(t={ns / 1e9:.3f} s): error {np.round(err, 6).tolist()}, velocity '
+                        f'{np.round(qd, 6).tolist()}', ns, err)
+
+    def finish(self, g: ActiveGoal, state: str, count: str, text: str, ns: int, err: np.ndarray) -> None:
+        self.active = None
+        self.counts[count] += 1
+        line = capped(f'goal {g.id} {state}: {text}')
+        if state == 'succeeded':   # one severity per call site (rclpy refuses a change)
+            self.node.get_logger().info(line)
+        else:
+            self.node.get_logger().error(line)
+        self.status(g.id, state, DiagnosticStatus.OK if state == 'succeeded' else DiagnosticStatus.ERROR, text,
+                    stamp_ns=ns, error=err.tolist())
+
+    def hold(self, ns: int, q: np.ndarray) -> None:
+        """From stamp ns on, hold the measured position q at rest (JTC's hold on a path violation)."""
+        assert self.clock is not None
+        tau = self.clock.at(ns)[0]
+        n = len(self.joints)
+        here = JointGoal.checked(range(n), n, [Waypoint(0.0, q, np.zeros(n), np.zeros(n))])
+        self.plan.replace(tau, JointSpline(self.plan.sample(tau), here))
+        self.resend(ns)
 
     def publish(self, k: int) -> None:
         """Setpoint k of the control grid, stamped with the time it is for."""
@@ -243,6 +359,7 @@ class TrajectoryPublisher:
             else:
                 time.sleep(self.poll_period)
                 spinner.drain(timeout_sec=0.0)
+            self.check_goal()
             self.top_up()
 
     def close(self) -> None:
