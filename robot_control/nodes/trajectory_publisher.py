@@ -35,8 +35,10 @@ Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
 `path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
 (JTC's hold position); after its end the goal succeeds once every joint is within its
 `goal_tolerance` of the final point and every speed within `stopped_velocity_tolerance`,
-and fails if that has not happened `goal_time` s after the end (0: wait for ever). Checked
-on the newest state at every poll (this node keeps one state), not on every state. Each
+and fails if that has not happened `goal_time` s after the end (0: wait for ever). With any
+tolerance or a goal time set, every state is checked (a second state subscription, 100
+deep, taken in the same batches); without, only the newest state at each poll (then nothing
+can fail, and a goal succeeds once the arm is still after its end). Each
 goal's events (accepted, rejected, preempted, succeeded, aborted, failed) are published
 as a diagnostic_msgs/DiagnosticStatus on `~/goal_status` (latched, the last 10), for a
 script to wait on.
@@ -83,6 +85,9 @@ GOAL_NAME = '~/joint_trajectory'
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+#: States for the constraints: every one, in batches (lockstep can step many states per poll).
+CHECK_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=STATE_QOS.reliability,
+                             durability=STATE_QOS.durability)
 #: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
 GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -167,6 +172,9 @@ class TrajectoryPublisher:
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         # not among the ready subscriptions: nobody need send a goal
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
+        self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
+        if self.check_every_state:
+            node.create_subscription(JointState, STATE_NAME, self.check_goal, CHECK_STATE_QOS)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
                                     [(self.pub, wait_for)])
@@ -273,9 +281,9 @@ class TrajectoryPublisher:
     def status(self, goal: int, state: str, level: bytes, text: str, **values: Any) -> None:
         self.status_pub.publish(goal_status_msg(goal, state, level, text, values))
 
-    def check_goal(self) -> None:
-        """The active goal against the constraints, on the newest state (JTC's tolerance checks)."""
-        g, msg = self.active, self.newest_msg
+    def check_goal(self, msg: JointState | None) -> None:
+        """The active goal against the constraints at a state (JTC's tolerance checks)."""
+        g = self.active
         if g is None or msg is None or self.clock is None:
             return
         ns = stamp_ns(msg.header.stamp)
@@ -327,7 +335,7 @@ class TrajectoryPublisher:
         n = len(self.joints)
         here = JointGoal.checked(range(n), n, [Waypoint(0.0, q, np.zeros(n), np.zeros(n))])
         self.plan.replace(tau, JointSpline(self.plan.sample(tau), here))
-        self.resend(ns)
+        self.resend(max(ns, self.newest))   # a batch may hold newer states: theirs are answered already
 
     def publish(self, k: int) -> None:
         """Setpoint k of the control grid, stamped with the time it is for."""
@@ -359,7 +367,8 @@ class TrajectoryPublisher:
             else:
                 time.sleep(self.poll_period)
                 spinner.drain(timeout_sec=0.0)
-            self.check_goal()
+            if not self.check_every_state:
+                self.check_goal(self.newest_msg)
             self.top_up()
 
     def close(self) -> None:

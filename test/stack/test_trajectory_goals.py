@@ -43,6 +43,9 @@ THROTTLE_WAIT = 1.2       # the publisher logs one line per kind per second (wal
 REACHED = 1e-3            # rad: the arm at a goal's final point
 TRACKING = 5e-3           # rad: the largest tracking error along a goal
 ACCEPTED = 'goal accepted'
+#: Stamped goals start this far (sim time) after the newest state the test saw: after the one the
+#: publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start is the goal's
+AHEAD = 1_000_000_000
 REJECTED = 'goal rejected, the running trajectory continues'
 
 
@@ -115,6 +118,11 @@ class GoalRig:
         return self.states.wait(lambda m: next((x for x in reversed(m) if stamp_ns(x.header.stamp) >= ns), None),
                                 RUN_WAIT, f'a state stamped t >= {ns / 1e9:.3f} s')
 
+    def wait_setpoint(self, ns: int) -> None:
+        """Until the test node has the streamed setpoint for stamp ns (its reader may lag the states')."""
+        self.setpoints.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= ns, RUN_WAIT,
+                            f'a setpoint stamped t >= {ns / 1e9:.3f} s')
+
     def streamed(self) -> dict[int, JointTrajectoryPoint]:
         """The newest setpoint per stamp (re-sent ones replace earlier ones, as in the controller)."""
         return {stamp_ns(m.header.stamp): m.points[0] for m in self.setpoints.msgs}
@@ -136,6 +144,7 @@ class GoalRig:
 
     def check_stream(self, lo: int, hi: int) -> int:
         """Every streamed setpoint in [lo, hi] is the core plan's, effort = model torque; returns how many."""
+        self.wait_setpoint(hi)
         got = {s: p for s, p in self.streamed().items() if lo <= s <= hi}
         assert got, f'no setpoints in [{lo / 1e9}, {hi / 1e9}]'
         for s, p in sorted(got.items()):
@@ -182,15 +191,15 @@ class TestTrajectoryGoals:
 
     def test_replacement_mid_run_is_followed_from_its_start(self, rig: GoalRig) -> None:
         q0 = np.asarray(rig.states.msgs[-1].position)
-        s_a = rig.newest() + 300_000_000
-        a = [(1.0, q0 + [-0.4, 0.3], [-0.3, 0.2], None), (2.0, q0 + [-0.8, 0.5], [-0.2, 0.1], None),
-             (3.0, q0 + [-1.0, 0.6], [0.0, 0.0], None)]
+        s_a = rig.newest() + AHEAD
+        a = [(1.3, q0 + [-0.4, 0.3], [-0.3, 0.2], None), (2.6, q0 + [-0.8, 0.5], [-0.2, 0.1], None),
+             (4.0, q0 + [-1.0, 0.6], [0.0, 0.0], None)]
         assert rig.send(goal_msg(JOINTS, a, s_a)) == s_a
         assert 'cubic x3' in rig.traj.lines(ACCEPTED)[-1]
-        rig.wait_state(s_a + 1_200_000_000)
-        # replacement: joint2 only (joint1 held where A has it at B's start), positions only
-        s_b = rig.newest() + 400_000_000
-        assert s_b < s_a + 3_000_000_000
+        rig.wait_state(s_a + 1_000_000_000)
+        # replacement: joint2 only (joint1 held where A has it at B's start), velocities too
+        s_b = rig.newest() + AHEAD
+        assert s_b < s_a + 3_500_000_000
         q2 = float(rig.clock.sample(rig.plan, s_b).q[1])
         assert rig.send(goal_msg(['joint2'], [(0.8, [q2 - 0.2], [0.0], None), (1.6, [q2 - 0.3], [0.0], None)],
                                  s_b)) == s_b
@@ -206,7 +215,7 @@ class TestTrajectoryGoals:
 
     def test_bad_goals_are_rejected_with_one_line_and_tracking_continues(self, rig: GoalRig) -> None:
         q0 = np.asarray(rig.states.msgs[-1].position)
-        s_c = rig.newest() + 300_000_000
+        s_c = rig.newest() + AHEAD
         c = [(10.0, q0 + [0.5, 0.4], None, None), (20.0, q0 + [0.6, 0.5], None, None),
              (30.0, q0, None, None)]
         rig.send(goal_msg(JOINTS, c, s_c))
@@ -289,7 +298,7 @@ class TestConstraints:
         states = [(g, st) for g, st, _ in ok]
         assert states == [(1, 'accepted'), (1, 'preempted'), (2, 'accepted'), (2, 'succeeded')], states
         done = int(ok[-1][2]['stamp_ns'])
-        assert start + 1_500_000_000 <= done <= start + 1_500_000_000 + 200_000_000   # at the end, not before
+        assert start + 1_500_000_000 <= done <= start + 1_500_000_000 + 100_000_000   # at the end, not before
         assert [m.level for m in rig.status.msgs] == [DiagnosticStatus.OK, DiagnosticStatus.WARN] + [DiagnosticStatus.OK] * 2
 
     def test_goal_tolerance_fails_after_goal_time(self, tol_rig: ToleranceRig) -> None:
@@ -320,6 +329,7 @@ class TestConstraints:
         held = next(np.asarray(m.position) for m in rig.states.msgs if stamp_ns(m.header.stamp) == at)
         assert 0.0 < abs(held[0] - q0[0]) < 0.3
         final = rig.wait_state(at + 1_000_000_000)
+        rig.wait_setpoint(at + 1_000_000_000)
         after = {s: p for s, p in rig.streamed().items() if at <= s <= at + 1_000_000_000}
         assert len(after) > 150
         for p in after.values():   # the stream holds the measured position, at rest
