@@ -33,9 +33,10 @@ line and changes nothing; `goals` and `rejected_goals` are in the stats.
 
 Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
 `path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
-(JTC's hold position); after its end the goal succeeds once every joint is within its
-`goal_tolerance` of the final point and every speed within `stopped_velocity_tolerance`,
-and fails if that has not happened `goal_time` s after the end (0: wait for ever). With any
+(JTC's hold position; not judged during a feed hold, when the plant's safe action has the
+arm); after its end the goal succeeds once every joint is within its `goal_tolerance` of the
+final point and every speed within `stopped_velocity_tolerance`, and fails if that has not
+happened `goal_time` s after the end (0: wait for ever). With any
 tolerance or a goal time set, every state is checked (a second state subscription, 100
 deep, taken in the same batches); without, only the newest state at each poll (then nothing
 can fail, and a goal succeeds once the arm is still after its end). Each
@@ -98,6 +99,7 @@ class ActiveGoal:
     """The goal being checked against the constraints: its trajectory times and final point."""
 
     id: int
+    start_ns: int
     tau_start: float
     tau_end: float
     final: np.ndarray
@@ -269,7 +271,7 @@ class TrajectoryPublisher:
         self.counts['goals'] += 1
         if self.active is not None:
             self.status(self.active.id, 'preempted', DiagnosticStatus.WARN, f'replaced by goal {self.goal_ids}')
-        self.active = ActiveGoal(self.goal_ids, tau, tau + spline.duration, spline.final.copy())
+        self.active = ActiveGoal(self.goal_ids, start, tau, tau + spline.duration, spline.final.copy())
         self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
                     start_ns=start, end_ns=end)
         names = [self.joints[j] for j in goal.joints]
@@ -288,13 +290,15 @@ class TrajectoryPublisher:
             return
         ns = stamp_ns(msg.header.stamp)
         tau, rate, _ = self.clock.at(ns)
-        if tau < g.tau_start:
-            return
+        if ns < g.start_ns or tau < g.tau_start:
+            return  # a state from before the goal (a batch, or trajectory time held at the start)
         try:
             q, qd = joint_state_arrays(msg, self.joints)
         except InputError:
             return  # the controller says why; nothing to judge here
         if tau < g.tau_end:
+            if rate == 0.0:
+                return  # feed hold: the plant's safe action has the arm, not the trajectory
             err = q - self.clock.sample(self.plan, ns).q
             bad = (self.path_tol > 0) & (np.abs(err) > self.path_tol)
             if np.any(bad):
