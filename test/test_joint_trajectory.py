@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
-from robot_control.trajectory import JointViaPoints, Setpoint, quintic
+from robot_control.trajectory import JointViaPoints, Setpoint, TrajectoryClock, quintic
 
 A = np.array
 
@@ -158,3 +158,21 @@ def test_plan_replaces_the_rest_from_the_new_start() -> None:
     assert plan.duration == pytest.approx(3.2)
     plan.replace(0.5, g1)   # an earlier start drops every later goal
     assert plan.starts == [0.5]
+
+
+def test_a_feed_hold_stops_a_goal_and_the_resume_continues_it() -> None:
+    # the publisher samples the plan through the feed hold's clock: goal time stands still too
+    base = JointViaPoints([[0.0, 0.0], [0.0, 0.0]], [1.0])
+    plan = Plan(base)
+    plan.replace(0.0, JointSpline(base.sample(0.0), goal([Waypoint(2.0, A([1.0, -1.0]), A([0.0, 0.0]),
+                                                                   A([0.0, 0.0]))])))
+    clock = TrajectoryClock(0, ramp=0.5)
+    clock.hold(500_000_000)
+    frozen = [clock.sample(plan, s) for s in (500_000_000, 700_000_000, 900_000_000)]
+    for sp in frozen:
+        np.testing.assert_array_equal(sp.q, plan.sample(0.5).q)
+        np.testing.assert_array_equal(sp.qd, [0.0, 0.0])
+    clock.resume(1_000_000_000)
+    later = clock.sample(plan, 1_100_000_000)
+    assert 0.0 < later.qd[0] < plan.sample(0.5).qd[0]   # ramping back up from where it stopped
+    np.testing.assert_allclose(clock.sample(plan, 10_000_000_000).q, [1.0, -1.0])

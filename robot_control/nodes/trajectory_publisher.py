@@ -275,9 +275,11 @@ class TrajectoryPublisher:
         self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
                     start_ns=start, end_ns=end)
         names = [self.joints[j] for j in goal.joints]
+        n = len(goal.points)
         self.node.get_logger().info(
-            f'goal accepted: {len(goal.points)} point{"s" if len(goal.points) > 1 else ""} for {names} from t={start / 1e9:.3f} s to t={end / 1e9:.3f} s'
-            f' ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), replacing the rest')
+            f'goal accepted: {n} point{"s" if n > 1 else ""} for {names} from t={start / 1e9:.3f} s to '
+            f't={end / 1e9:.3f} s ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), '
+            'replacing the rest')
         self.resend(max(start, self.newest))
 
     def status(self, goal: int, state: str, level: bytes, text: str, **values: Any) -> None:

@@ -270,7 +270,8 @@ PATH_TOL, GOAL_TOL, GOAL_TIME = 0.05, 1e-3, 0.01
 
 class ToleranceRig(GoalRig):
     TRAJ_ARGS = ('-p', f'constraints.path_tolerance:=[{PATH_TOL}, {PATH_TOL}]',
-                 '-p', f'constraints.goal_tolerance:=[{GOAL_TOL}, {GOAL_TOL}]', '-p', f'constraints.goal_time:={GOAL_TIME}')
+                 '-p', f'constraints.goal_tolerance:=[{GOAL_TOL}, {GOAL_TOL}]',
+                 '-p', f'constraints.goal_time:={GOAL_TIME}')
 
     def events(self) -> list[tuple[int, str, dict[str, str]]]:
         return [(int(m.hardware_id), m.values[1].value, {v.key: v.value for v in m.values}) for m in self.status.msgs]
@@ -299,7 +300,8 @@ class TestConstraints:
         assert states == [(1, 'accepted'), (1, 'preempted'), (2, 'accepted'), (2, 'succeeded')], states
         done = int(ok[-1][2]['stamp_ns'])
         assert start + 1_500_000_000 <= done <= start + 1_500_000_000 + 100_000_000   # at the end, not before
-        assert [m.level for m in rig.status.msgs] == [DiagnosticStatus.OK, DiagnosticStatus.WARN] + [DiagnosticStatus.OK] * 2
+        ok, warn = DiagnosticStatus.OK, DiagnosticStatus.WARN
+        assert [m.level for m in rig.status.msgs] == [ok, warn, ok, ok]
 
     def test_goal_tolerance_fails_after_goal_time(self, tol_rig: ToleranceRig) -> None:
         rig = tol_rig
