@@ -332,7 +332,9 @@ class TestConstraints:
         assert 0.0 < abs(held[0] - q0[0]) < 0.3
         final = rig.wait_state(at + 1_000_000_000)
         rig.wait_setpoint(at + 1_000_000_000)
-        after = {s: p for s, p in rig.streamed().items() if at <= s <= at + 1_000_000_000}
+        # setpoints from the newest state the publisher had then on are re-sent (the violating
+        # state may be older, in the same batch; those in between were answered already)
+        after = {s: p for s, p in rig.streamed().items() if at + 200_000_000 <= s <= at + 1_000_000_000}
         assert len(after) > 150
         for p in after.values():   # the stream holds the measured position, at rest
             np.testing.assert_array_equal(p.positions, held)
