@@ -332,11 +332,14 @@ class TestConstraints:
         assert 0.0 < abs(held[0] - q0[0]) < 0.3
         final = rig.wait_state(at + 1_000_000_000)
         rig.wait_setpoint(at + 1_000_000_000)
-        # setpoints from the newest state the publisher had then on are re-sent (the violating
-        # state may be older, in the same batch; those in between were answered already)
-        after = {s: p for s, p in rig.streamed().items() if at + 200_000_000 <= s <= at + 1_000_000_000}
-        assert len(after) > 150
-        for p in after.values():   # the stream holds the measured position, at rest
+        # setpoints from the newest state the publisher had then on are re-sent with the hold; the
+        # violating state may be older (same batch), and the ones in between were answered already
+        after = sorted((s, p) for s, p in rig.streamed().items() if at < s <= at + 1_000_000_000)
+        first = next(i for i, (_, p) in enumerate(after) if np.array_equal(p.positions, held))
+        assert after[first][0] - at < 500_000_000, 'the hold came late'
+        assert all(np.array_equal(p.positions, q0 + [0.3, 0.0]) for _, p in after[:first])   # goal 4's jump
+        assert len(after) - first > 100
+        for _, p in after[first:]:   # the stream holds the measured position, at rest
             np.testing.assert_array_equal(p.positions, held)
             np.testing.assert_array_equal(p.velocities, [0.0, 0.0])
         np.testing.assert_allclose(final.position, held, atol=PATH_TOL)
