@@ -18,23 +18,52 @@ Off the feedback loop, it need not wake for every state: once streaming, it wake
 `poll_period` seconds of wall time, takes what is queued (only the newest state matters)
 and tops the stream up to the horizon in one burst. Before the first state it waits on it,
 so the first setpoints follow the first state at once.
+
+Trajectory goals: a multi-point JointTrajectory on `~/joint_trajectory` (QoS reliable,
+volatile, depth 10: what `ros2 topic pub` sends), as joint_trajectory_controller takes them
+(robot_control/joint_trajectory.py): header.stamp 0 starts it at the newest state, another
+stamp at that stamp; its spline starts from the streamed setpoint at the start and replaces
+the rest of the plan from there. The setpoints already streamed for stamps from the start
+(or the newest state, if that is later) on are re-sent, as for a feed hold, and the controller
+takes the newest one per stamp. Goals run in trajectory time, so a feed hold stops them too.
+The goal is taken here, not in the controller, because this node owns the stream: the
+controller keeps one input (streamed setpoints) and the feed-forward torque along a goal
+is computed here off the loop, as for the built-in cases. A bad goal is refused with one
+line and changes nothing; `goals` and `rejected_goals` are in the stats.
+
+Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
+`path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
+(JTC's hold position; not judged during a feed hold, when the plant's safe action has the
+arm); after its end the goal succeeds once every joint is within its `goal_tolerance` of the
+final point and every speed within `stopped_velocity_tolerance`, and fails if that has not
+happened `goal_time` s after the end (0: wait for ever). With any
+tolerance or a goal time set, every state is checked (a second state subscription, 100
+deep, taken in the same batches); without, only the newest state at each poll (then nothing
+can fail, and a goal succeeds once the arm is still after its end). Each
+goal's events (accepted, rejected, preempted, succeeded, aborted, failed) are published
+as a diagnostic_msgs/DiagnosticStatus on `~/goal_status` (latched, the last 10), for a
+script to wait on.
 """
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
-from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
+from robot_control.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
 from robot_control.control import FeedForward
-from robot_control.nodes.logs import Throttle
-from robot_control.nodes.messages import InputError, parse_feed_hold, setpoint_msg, stamp_ns
+from robot_control.nodes.logs import Throttle, capped
+from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.nodes.messages import (
+    InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, setpoint_msg, stamp_ns
+)
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
 )
@@ -52,6 +81,30 @@ MAX_STATE_JUMP_NS = 10_000_000_000
 NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
                               durability=STATE_QOS.durability)
 
+#: Goals, private as JTC's `~/joint_trajectory`; `ros2 topic pub`'s defaults (reliable, volatile, 10).
+GOAL_NAME = '~/joint_trajectory'
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+#: States for the constraints: every one, in batches (lockstep can step many states per poll).
+CHECK_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=STATE_QOS.reliability,
+                             durability=STATE_QOS.durability)
+#: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
+GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class ActiveGoal:
+    """The goal being checked against the constraints: its trajectory times and final point."""
+
+    id: int
+    start_ns: int
+    tau_start: float
+    tau_end: float
+    final: np.ndarray
+    end_ns: int | None = None   # the state stamp at which trajectory time passed the end
+
 
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
@@ -68,10 +121,13 @@ class TrajectoryPublisher:
         declare(node, 'stats_file')
         declare(node, 'announce_ready')
         declare(node, 'wait_for_setpoint_subscribers')
+        for name in ('goal_time', 'stopped_velocity_tolerance', 'goal_tolerance', 'path_tolerance'):
+            declare(node, f'constraints.{name}')
         params = node_params(node, 'trajectory_publisher')
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None
         self.trajectory = build_trajectory(params, model, case)
+        self.plan = Plan(self.trajectory)   # the built-in case, then any goals
         self.joints = list(model.joint_names)
         rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         if not (np.isfinite(rate) and rate > 0):
@@ -107,23 +163,47 @@ class TrajectoryPublisher:
         elif want_effort:
             est = law.model
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
+        self.goal_time_ns = int(float(param(params, 'constraints.goal_time', 0.0, (int, float))) * 1e9)
+        self.stopped_velocity = float(param(params, 'constraints.stopped_velocity_tolerance', 0.01, (int, float)))
+        self.goal_tol = self._tolerances(params, 'constraints.goal_tolerance')
+        self.path_tol = self._tolerances(params, 'constraints.path_tolerance')
         self.stats_file = str(param(params, 'stats_file', '', str))
+        self.status_pub = node.create_publisher(DiagnosticStatus, '~/goal_status', GOAL_STATUS_QOS)
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
         sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
+        # not among the ready subscriptions: nobody need send a goal
+        node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
+        self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
+        if self.check_every_state:
+            node.create_subscription(JointState, STATE_NAME, self.check_goal, CHECK_STATE_QOS)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
                                     [(self.pub, wait_for)])
         self.t0: int | None = None
         self.clock: TrajectoryClock | None = None
         self.newest = 0
+        self.newest_msg: JointState | None = None
+        self.active: ActiveGoal | None = None
+        self.goal_ids = 0
         self.next_k = 0
         self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0}
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
+                       'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
+                       'failed_goals': 0}
+
+    def _tolerances(self, params: Any, name: str) -> np.ndarray:
+        tol = float_list(params, name, default=[0.0])
+        if tol.shape == (1,) and tol[0] == 0.0:
+            return np.zeros(len(self.joints))
+        if tol.shape != (len(self.joints),) or np.any(tol < 0):
+            raise ConfigError(f'{name}: expected {len(self.joints)} values >= 0 (model order {self.joints}) or [0.0], '
+                              f'got {tol.tolist()}')
+        return tol
 
     def setpoint(self, k: int) -> Setpoint:
         assert self.t0 is not None and self.clock is not None
-        sp = self.clock.sample(self.trajectory, self.t0 + k * self.period)
+        sp = self.clock.sample(self.plan, self.t0 + k * self.period)
         if self.model_torque is not None:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
@@ -142,7 +222,8 @@ class TrajectoryPublisher:
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
             self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
-        self.newest = max(self.newest, ns)
+        if ns >= self.newest:
+            self.newest, self.newest_msg = ns, msg
 
     def on_feed_hold(self, msg: DiagnosticArray) -> None:
         try:
@@ -167,6 +248,100 @@ class TrajectoryPublisher:
             log.info(f'feed hold released at t={(until or since) / 1e9:.3f} s: trajectory resumes at '
                      f't={start / 1e9:.3f} s over a {self.ramp:g} s ramp')
             self.resend(start)
+
+    def on_goal(self, msg: JointTrajectory) -> None:
+        self.goal_ids += 1
+        try:
+            stamp, goal = goal_from_msg(msg, self.joints)
+            if self.clock is None:
+                raise InputError('no joint state yet (a goal starts from the streamed setpoint)')
+            start = self.newest if stamp == 0 else stamp
+            end = start + int(round(goal.duration * 1e9))
+            if stamp != 0 and end < self.newest:
+                raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s is before '
+                                 f'the newest state t={self.newest / 1e9:.3f} s')
+        except InputError as exc:
+            self.counts['rejected_goals'] += 1
+            self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
+            self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc))
+            return
+        tau = self.clock.at(start)[0]
+        spline = JointSpline(self.plan.sample(tau), goal)
+        self.plan.replace(tau, spline)
+        self.counts['goals'] += 1
+        if self.active is not None:
+            self.status(self.active.id, 'preempted', DiagnosticStatus.WARN, f'replaced by goal {self.goal_ids}')
+        self.active = ActiveGoal(self.goal_ids, start, tau, tau + spline.duration, spline.final.copy())
+        self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
+                    start_ns=start, end_ns=end)
+        names = [self.joints[j] for j in goal.joints]
+        n = len(goal.points)
+        self.node.get_logger().info(
+            f'goal accepted: {n} point{"s" if n > 1 else ""} for {names} from t={start / 1e9:.3f} s to '
+            f't={end / 1e9:.3f} s ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), '
+            'replacing the rest')
+        self.resend(max(start, self.newest))
+
+    def status(self, goal: int, state: str, level: bytes, text: str, **values: Any) -> None:
+        self.status_pub.publish(goal_status_msg(goal, state, level, text, values))
+
+    def check_goal(self, msg: JointState | None) -> None:
+        """The active goal against the constraints at a state (JTC's tolerance checks)."""
+        g = self.active
+        if g is None or msg is None or self.clock is None:
+            return
+        ns = stamp_ns(msg.header.stamp)
+        tau, rate, _ = self.clock.at(ns)
+        if ns < g.start_ns or tau < g.tau_start:
+            return  # a state from before the goal (a batch, or trajectory time held at the start)
+        try:
+            q, qd = joint_state_arrays(msg, self.joints)
+        except InputError:
+            return  # the controller says why; nothing to judge here
+        if tau < g.tau_end:
+            if rate == 0.0:
+                return  # feed hold: the plant's safe action has the arm, not the trajectory
+            err = q - self.clock.sample(self.plan, ns).q
+            bad = (self.path_tol > 0) & (np.abs(err) > self.path_tol)
+            if np.any(bad):
+                self.hold(ns, q)
+                j = int(np.argmax(bad))
+                self.finish(g, 'aborted', 'aborted_goals', f'path tolerance violated at t={ns / 1e9:.3f} s: '
+                            f'{self.joints[j]} is {err[j]:+.4g} from its setpoint (tolerance {self.path_tol[j]:g}); '
+                            'holding position', ns, err)
+            return
+        if g.end_ns is None:
+            g.end_ns = ns - int(round((tau - g.tau_end) * 1e9 / max(rate, 1e-9))) if rate > 0 else ns
+        err = q - g.final
+        at_goal = np.all((self.goal_tol == 0) | (np.abs(err) <= self.goal_tol))
+        stopped = self.stopped_velocity == 0 or np.all(np.abs(qd) <= self.stopped_velocity)
+        if at_goal and stopped:
+            self.finish(g, 'succeeded', 'succeeded_goals', f'within tolerance at t={ns / 1e9:.3f} s', ns, err)
+        elif self.goal_time_ns and ns > g.end_ns + self.goal_time_ns:
+            what = 'goal tolerance' if not at_goal else 'stopped velocity tolerance'
+            self.finish(g, 'failed', 'failed_goals', f'{what} violated {self.goal_time_ns / 1e9:g} s after the end '
+                        f'(t={ns / 1e9:.3f} s): error {np.round(err, 6).tolist()}, velocity '
+                        f'{np.round(qd, 6).tolist()}', ns, err)
+
+    def finish(self, g: ActiveGoal, state: str, count: str, text: str, ns: int, err: np.ndarray) -> None:
+        self.active = None
+        self.counts[count] += 1
+        line = capped(f'goal {g.id} {state}: {text}')
+        if state == 'succeeded':   # one severity per call site (rclpy refuses a change)
+            self.node.get_logger().info(line)
+        else:
+            self.node.get_logger().error(line)
+        self.status(g.id, state, DiagnosticStatus.OK if state == 'succeeded' else DiagnosticStatus.ERROR, text,
+                    stamp_ns=ns, error=err.tolist())
+
+    def hold(self, ns: int, q: np.ndarray) -> None:
+        """From stamp ns on, hold the measured position q at rest (JTC's hold on a path violation)."""
+        assert self.clock is not None
+        tau = self.clock.at(ns)[0]
+        n = len(self.joints)
+        here = JointGoal.checked(range(n), n, [Waypoint(0.0, q, np.zeros(n), np.zeros(n))])
+        self.plan.replace(tau, JointSpline(self.plan.sample(tau), here))
+        self.resend(max(ns, self.newest))   # a batch may hold newer states: theirs are answered already
 
     def publish(self, k: int) -> None:
         """Setpoint k of the control grid, stamped with the time it is for."""
@@ -198,10 +373,25 @@ class TrajectoryPublisher:
             else:
                 time.sleep(self.poll_period)
                 spinner.drain(timeout_sec=0.0)
+            if not self.check_every_state:
+                self.check_goal(self.newest_msg)
             self.top_up()
 
     def close(self) -> None:
         write_stats(self.stats_file, dict(self.counts, setpoints=self.published))
+
+
+def goal_kinds(plan: Plan) -> list[str]:
+    """The newest goal's segment kinds, run-length coded for a log line (e.g. ['quintic x3'])."""
+    kinds = getattr(plan.goals[-1], 'kinds', [])
+    out: list[str] = []
+    for k in kinds:
+        if out and out[-1].split(' x')[0] == k:
+            name, _, n = out[-1].partition(' x')
+            out[-1] = f'{name} x{int(n or 1) + 1}'
+        else:
+            out.append(k)
+    return out
 
 
 def main(args: list[str] | None = None) -> int:
