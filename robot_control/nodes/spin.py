@@ -224,8 +224,10 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
                 spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        if node.context.ok():  # else: an rcl call raced the signal handler's shutdown
+    except (RCLError, RuntimeError):
+        # else: an rcl call raced the signal handler's shutdown (seen: RCLError from a wait set,
+        # and pybind's "Unable to convert call argument" from a take in mid-shutdown)
+        if node.context.ok():
             raise
     finally:
         if profiler is not None:
