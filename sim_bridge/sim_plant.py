@@ -54,6 +54,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
+from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
 from robot_control.nodes.logs import Throttle
 from robot_control.nodes.messages import command_stamp, feed_hold_msg, joint_state_msg, ns_stamp
 from robot_control.nodes.names import (
@@ -222,8 +223,32 @@ class SimPlant:
         self.rejected_for: int | None = None  # the state whose answer was invalid (lockstep: safe step now)
         self.completed = False
         self.live = LiveParameters(node, tuple(LIVE_PARAMETERS), READ_ONLY_PARAMETERS, self.apply_parameters)
+        period_us = self.period / 1e3
+        self.window = Window()
+        self.diagnostics = Diagnostics(node, self.health, [
+            Threshold('on_time_fraction', 0.999, 0.95, below=True), Threshold('safe_steps', 0, 20),
+            Threshold('saturated_steps', 0, 20), Threshold('missed_ticks', 0, 20),
+            Threshold('rejected_commands', 0, 100), Threshold('unpaired_commands', 0, 100),
+            Threshold('command_latency_p99_us', 0.6 * period_us, period_us)])
         node.get_logger().info(f'{self.timing} plant, {len(self.joints)} joints, {rate:g} Hz, '
                                f'safe action {self.safe_action}')
+
+    def health(self) -> dict[str, Any]:
+        """/diagnostics figures: counts over the last period (wall), and the state now."""
+        w, c = self.window, self.counts
+        w.tick()
+        states = w.delta('states', c['states'])
+        on_time = w.delta('on_time', c['on_time_commands'])
+        out: dict[str, Any] = {'timing': self.timing, 'stepping': self.k > 0 and not self.completed,
+                               'in_safe_action': self.in_safe, 'state_rate_hz': states / w.seconds if w.seconds else 0.0}
+        if self.timing == 'realtime' and states:
+            out['on_time_fraction'] = on_time / states
+        for key in ('safe_steps', 'saturated_steps', 'missed_ticks', 'rejected_commands', 'unpaired_commands'):
+            out[key] = w.delta(key, c[key])
+        if self.latency_us.count:
+            out['command_latency_p99_us'] = self.latency_us.percentile(99)
+        out['states_total'], out['safe_steps_total'] = c['states'], c['safe_steps']
+        return out
 
     def apply_parameters(self, changes: Mapping[str, Any]) -> str:
         """Validate every change with the start-up rules, then set them all (or none: ConfigError).

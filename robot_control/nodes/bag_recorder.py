@@ -33,6 +33,7 @@ from rclpy.qos import QoSProfile
 from robot_control.bag import BagReader, BagWriter, QosProfile
 from robot_control.bag.writer import BagWriteError
 from robot_control.config import param
+from robot_control.nodes.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
 from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_NAME,
     SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
@@ -51,6 +52,7 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
+    DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
 }
 #: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes.
 DEFAULT_TOPICS = [t for t in STACK_TOPICS if t != '/clock']
@@ -122,7 +124,17 @@ class BagRecorder:
         self.newest_state_ns: int | None = None
         self.failure: BagWriteError | None = None
         self.dropped = 0  # messages not recorded once writing had stopped
+        self.window = Window()
+        self.diagnostics = Diagnostics(node, self.health, [
+            Threshold('out_of_space', 0, 0.5), Threshold('dropped', 0, 0.5)])
         node.get_logger().info(f'recording {topics} to {path}')
+
+    def health(self) -> dict[str, Any]:
+        """/diagnostics figures: messages written per second (wall); out of space is an ERROR."""
+        self.window.tick()
+        return {'message_rate_hz': self.window.rate('messages', self.writer.message_count),
+                'messages_total': self.writer.message_count, 'out_of_space': int(self.failure is not None),
+                'dropped': self.window.delta('dropped', self.dropped)}
 
     def on_message(self, topic: str, data: bytes, info: dict[str, Any] | None = None) -> None:
         if self.failure is not None:

@@ -42,6 +42,7 @@ from robot_control.nodes.names import (
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
 from robot_control.nodes.live_params import LiveParameters
+from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
 from robot_control.nodes.logs import Throttle
 from robot_control.stats import StreamingStats
 from robot_control.trajectory import Setpoint
@@ -105,8 +106,27 @@ class ComputedTorqueController:
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
+        period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
+        self.window = Window()
+        self.diagnostics = Diagnostics(node, self.health, [
+            Threshold('compute_p99_us', 0.5 * period_us, period_us), Threshold('saturations', 0, 20),
+            Threshold('rejected_states', 0, 100), Threshold('rejected_setpoints', 0, 100),
+            Threshold('stale', 0, 20), Threshold('implausible_states', 0, 100)])
         self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
+
+    def health(self) -> dict[str, Any]:
+        """/diagnostics figures: counts over the last period (wall), compute time so far."""
+        w, c = self.window, self.counts
+        w.tick()
+        out: dict[str, Any] = {'law': self.law.name, 'command_rate_hz': w.rate('commands', c['commands'])}
+        if self.compute_us.count:
+            out['compute_p99_us'] = self.compute_us.percentile(99)
+        out['saturations'] = w.delta('saturations', self.retired_saturations + self.law.saturations)
+        for key in ('rejected_states', 'rejected_setpoints', 'stale', 'implausible_states'):
+            out[key] = w.delta(key, c[key])
+        out['commands_total'] = c['commands']
+        return out
 
     # -- live parameters ---------------------------------------------------------------
     def apply_parameters(self, changes: dict[str, Any]) -> str:

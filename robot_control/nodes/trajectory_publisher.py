@@ -59,6 +59,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
 from robot_control.control import FeedForward
+from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
 from robot_control.nodes.logs import Throttle, capped
 from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
 from robot_control.nodes.messages import (
@@ -191,6 +192,21 @@ class TrajectoryPublisher:
         self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
                        'failed_goals': 0}
+        self.window = Window()
+        self.diagnostics = Diagnostics(node, self.health, [
+            Threshold('feed_hold', 0, 0.5), Threshold('rejected_goals', 0, 100),
+            Threshold('implausible_states', 0, 100), Threshold('rejected_feed_holds', 0, 100)])
+
+    def health(self) -> dict[str, Any]:
+        """/diagnostics figures: counts over the last period (wall); a feed hold is an ERROR while on."""
+        w, c = self.window, self.counts
+        w.tick()
+        out: dict[str, Any] = {'setpoint_rate_hz': w.rate('setpoints', self.published),
+                               'feed_hold': int(self.clock is not None and self.clock.held),
+                               'goal_active': int(self.active is not None)}
+        for key in ('rejected_goals', 'implausible_states', 'rejected_feed_holds'):
+            out[key] = w.delta(key, c[key])
+        return out
 
     def _tolerances(self, params: Any, name: str) -> np.ndarray:
         tol = float_list(params, name, default=[0.0])

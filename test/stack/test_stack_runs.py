@@ -37,7 +37,8 @@ PERIOD_NS = 5_000_000
 STEPS = 401               # 2 s at 200 Hz, states 0..400
 RUN_TIMEOUT = 240.0
 TYPES = {STATE_TOPIC: JointState, COMMAND_TOPIC: Float64MultiArray, TRACKING_ERROR_TOPIC: JointState,
-         SETPOINT_TOPIC: JointTrajectory, '/clock': Clock, '/feed_hold': DiagnosticArray}
+         SETPOINT_TOPIC: JointTrajectory, '/clock': Clock, '/feed_hold': DiagnosticArray,
+         '/diagnostics': DiagnosticArray}
 
 
 def options(bag: Path, mode: str) -> RunOptions:
@@ -171,6 +172,9 @@ def check_all_recorded(summary: dict[str, Any], lockstep: bool) -> None:
         assert topics[COMMAND_TOPIC]['recorded'] == topics[STATE_TOPIC]['recorded']
     # the bag itself holds what the summary says
     counts = {t: len(v) for t, v in decoded(summary['bag']).items()}
+    # /diagnostics comes at 1 Hz of wall time from every node: recorded, but no node can say how
+    # many the recorder should hold (the last ones may come after it stopped)
+    assert counts.pop('/diagnostics', 0) > 0
     assert counts == {t: v['recorded'] for t, v in topics.items()}
 
 
@@ -204,6 +208,12 @@ def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None
         assert all(b >= a for a, b in zip(logs, logs[1:])), f'{topic}: log times go back'
         if topic == COMMAND_TOPIC:
             continue  # no header
+        if topic == '/diagnostics':  # four publishers, each on its own clock: in order per node
+            by_node: dict[str, list[int]] = {}
+            for _, m in items:
+                by_node.setdefault(m.status[0].name, []).append(stamp_ns(m.header.stamp))
+            assert all(b >= a for v in by_node.values() for a, b in zip(v, v[1:])), by_node
+            continue
         stamps = [stamp_ns(m.clock) if topic == '/clock' else stamp_ns(m.header.stamp) for _, m in items]
         assert all(b > a for a, b in zip(stamps, stamps[1:])), f'{topic}: stamps not strictly increasing'
     states = [stamp_ns(m.header.stamp) for _, m in d[STATE_TOPIC]]

@@ -1,0 +1,46 @@
+"""/diagnostics from every node of a real stack run, recorded in its bag."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import CONFIG, REPO
+from robot_control.analysis import _typestore
+from robot_control.bag import BagReader
+
+KEYS = {'/sim_plant': {'state_rate_hz', 'in_safe_action', 'safe_steps', 'command_latency_p99_us'},
+        '/computed_torque_controller': {'command_rate_hz', 'compute_p99_us', 'saturations', 'rejected_states'},
+        '/trajectory_publisher': {'setpoint_rate_hz', 'feed_hold', 'rejected_goals'},
+        '/bag_recorder': {'message_rate_hz', 'out_of_space', 'messages_total'}}
+
+
+def test_every_node_reports_its_health_at_one_hertz_and_the_bag_has_it(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'fast',
+                        '--mode', 'realtime', '--allow-degraded', '--bag', str(bag)],
+                       cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    store = _typestore()
+    statuses: dict[str, list] = {}
+    with BagReader(bag) as reader:
+        for m in reader.messages():
+            if m.topic == '/diagnostics':
+                for st in store.deserialize_cdr(m.data, m.type_name).status:
+                    statuses.setdefault(st.name, []).append(st)
+    assert set(KEYS) <= set(statuses), sorted(statuses)
+    for name, keys in KEYS.items():
+        got = statuses[name]
+        assert len(got) >= 2, (name, len(got))   # 1 Hz over a run of several seconds
+        assert keys <= {kv.key for st in got for kv in st.values}, (name, [kv.key for kv in got[-1].values])
+        for st in got:
+            assert st.level in (0, 1, 2) and st.message and st.hardware_id == 'robot_control'
+            if st.level == 0:
+                assert st.message == 'ok'
+            else:  # the message names the threshold that was crossed
+                assert any(f'{kv.key} ' in st.message for kv in st.values), st.message
+    stepping = [{kv.key: kv.value for kv in st.values} for st in statuses['/sim_plant']]
+    rates = [float(v['state_rate_hz']) for v in stepping if v['stepping'] == 'True']
+    assert rates and max(rates) > 100.0, stepping   # 200 Hz while stepping (a period may be partial)
