@@ -504,6 +504,8 @@ def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, 
         out['topics'][topic] = {'published': sent, 'recorded': got}
         if sent is None or sent != got:
             out['all_recorded'] = False
+    # recorded but not checkable: /diagnostics is on wall time, and its last may follow the recorder's stop
+    out['also_recorded'] = {t: n for t, n in bag_counts.items() if t not in expected}
     return out
 
 

@@ -49,7 +49,7 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[s
                              mass_error=0.1, com_error=0.05, compare_offline=False))
     topics = summary['messages']['topics']
     assert all(topics[t]['published'] == topics[t]['recorded'] for t in NEEDED), topics
-    return bag, {t: c['recorded'] for t, c in topics.items()}
+    return bag, {**{t: c['recorded'] for t, c in topics.items()}, **summary['messages']['also_recorded']}
 
 
 @pytest.fixture(scope='module')
@@ -171,7 +171,8 @@ def metadata(bag: Path) -> dict:
 
 def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path, stack_topics: dict[str, int]) -> None:
     with BagReader(truncated) as reader:
-        readable = {name: t.count for name, t in reader.topics.items()}
+        # a topic whose channel record was cut off is listed (from the stale metadata) with 0
+        readable = {name: t.count for name, t in reader.topics.items() if t.count}
         first = [m.data for m in reader.messages()]
     assert metadata(truncated)['message_count'] == sum(stack_topics.values())  # stale, from the full run
     done = cli('reindex', str(truncated))

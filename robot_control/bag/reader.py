@@ -57,7 +57,7 @@ METADATA_MAX_BYTES = 4 * 1024 * 1024
 #: Nesting deeper than this is no rosbag2 metadata (it has 5 levels) and would only recurse.
 _YAML_MAX_DEPTH = 32
 #: Longest error or warning line the bag tools print.
-MESSAGE_MAX_CHARS = 300
+MESSAGE_MAX_CHARS = 1000
 
 
 class UnsafeBagError(BagError):

@@ -47,6 +47,7 @@ from types import TracebackType
 from typing import Any, Literal
 
 import yaml
+from mcap.data_stream import RecordBuilder
 from mcap.writer import CompressionType, Writer
 
 from .msgdefs import message_definition, type_description_hash
@@ -492,6 +493,41 @@ class _Saved:
     chunks: int = 0
 
 
+class _PackedRecord:
+    """A summary record kept as its serialized bytes: writes them as they were."""
+
+    __slots__ = ('data',)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def write(self, builder: RecordBuilder) -> None:
+        builder.write(self.data)
+
+
+class _PackedChunkIndexes:
+    """mcap.Writer's chunk-index list, kept as one buffer of the indexes' record bytes (about
+    150 B a chunk for the stack's seven topics, against 510 B as ChunkIndex objects). mcap
+    1.6 only appends to it and, at finish, iterates it to write each index into the summary:
+    one packed record writes them all, in order."""
+
+    def __init__(self) -> None:
+        self.buffer = bytearray()
+        self.count = 0
+
+    def append(self, index: Any) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self.buffer += builder.end()
+        self.count += 1
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self) -> Any:
+        return iter([_PackedRecord(bytes(self.buffer))] if self.buffer else [])
+
+
 class BagWriter:
     """Write a rosbag2 Jazzy MCAP bag directory.  Thread-safe; use as a context manager.
 
@@ -544,6 +580,9 @@ class BagWriter:
         self._sink = _UnbufferedSink(self.mcap_path, self._on_full)
         self._mcap = Writer(self._sink, chunk_size=chunk_size,  # type: ignore[arg-type]
                             compression=_COMPRESSION[compression])
+        # mcap keeps one ChunkIndex object per chunk until the summary (about 945 B each, a chunk
+        # per 0.25 s: 13 MB an hour, measured in bench_soak); keep their record bytes instead
+        self._mcap._Writer__chunk_indices = _PackedChunkIndexes()  # type: ignore[attr-defined]  # mcap 1.6 (pinned)
         self._mcap.start(profile=MCAP_PROFILE, library=LIBRARY)
         # rosbag2 records the (still empty) metadata at open: a crashed bag keeps
         # ros_distro and custom_data this way.

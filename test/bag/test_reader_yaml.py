@@ -10,7 +10,7 @@ from hostile.corpus import BOMB, Corpus
 from mcap.writer import Writer
 
 from robot_control.bag import BagError, BagReader, UnsafeBagError, one_line, reindex
-from robot_control.bag.reader import METADATA_MAX_BYTES, load_bag_yaml, load_metadata_yaml
+from robot_control.bag.reader import MESSAGE_MAX_CHARS, METADATA_MAX_BYTES, load_bag_yaml, load_metadata_yaml
 
 
 def test_aliases_are_refused_before_expansion() -> None:
@@ -61,13 +61,13 @@ def test_bomb_in_channel_metadata_only_loses_that_qos(tmp_path: Path) -> None:
         assert bag.topics['/bomb'].qos == ()
         assert bag.message_count == 1
         assert any('aliases' in w for w in bag.warnings)
-        assert all(len(w) <= 300 for w in bag.warnings)
+        assert all(len(w) <= MESSAGE_MAX_CHARS for w in bag.warnings)
 
 
 def test_one_line_caps_length_and_joins_lines() -> None:
     huge = 'x' * 30_000_000
     line = one_line(f'bad\nthing: {huge}')
-    assert len(line) <= 300 and '\n' not in line and line.startswith('bad thing: xxx')
+    assert len(line) <= MESSAGE_MAX_CHARS and '\n' not in line and line.startswith('bad thing: xxx')
     assert line.endswith('(30000011 chars)')
     assert one_line('short\n message') == 'short message'
 

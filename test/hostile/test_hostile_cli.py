@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from hostile.corpus import BOMB, Corpus
+from robot_control.bag.reader import MESSAGE_MAX_CHARS
 
 REPO = Path(__file__).resolve().parents[2]
 REFUSED = ('traversal_rel', 'traversal_abs', 'traversal_symlink', 'bomb')
@@ -30,7 +31,7 @@ def one_short_line(done: subprocess.CompletedProcess) -> str:
     assert 'Traceback' not in done.stderr + done.stdout, done.stderr[-2000:]
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr[-2000:]
-    assert len(lines[0]) <= 300 + PREFIX_MAX, len(lines[0])
+    assert len(lines[0]) <= MESSAGE_MAX_CHARS + PREFIX_MAX, len(lines[0])
     return lines[0]
 
 
