@@ -6,10 +6,13 @@ one-line reason; nothing here logs.
 
 from __future__ import annotations
 
+import struct
+from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.serialization import deserialize_message, serialize_message
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -64,15 +67,209 @@ def _order(names: Sequence[str], joints: Sequence[str], what: str) -> list[int] 
     return [names.index(j) for j in joints]
 
 
-def joint_state_arrays(msg: JointState, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """(q, qd) in model joint order, or InputError with the reason."""
-    idx = _order(msg.name, joints, 'JointState')
-    n = len(msg.name)
-    q = _finite('JointState.position', msg.position, n)
-    qd = _finite('JointState.velocity', msg.velocity, n)
+#: Room in a serialized message beyond what its joints need (a header's frame_id, a command's
+#: layout label, CDR padding): a valid message is never near it, a hostile one is cut off cheaply.
+SIZE_SLACK = 1024
+
+
+@lru_cache(maxsize=8)
+def max_state_bytes(joints: tuple[str, ...]) -> int:
+    """The serialized size a JointState of these joints can need (every array full), plus SIZE_SLACK."""
+    n = len(joints)
+    return len(serialize_message(JointState(name=list(joints), position=[0.0] * n, velocity=[0.0] * n,
+                                            effort=[0.0] * n))) + SIZE_SLACK
+
+
+@lru_cache(maxsize=8)
+def max_setpoint_bytes(joints: tuple[str, ...]) -> int:
+    """The serialized size a one-point setpoint of these joints can need, plus SIZE_SLACK."""
+    sp = Setpoint(0.0, *(np.zeros(len(joints)),) * 3, np.zeros(len(joints)))
+    return len(serialize_message(setpoint_msg(0, joints, sp))) + SIZE_SLACK
+
+
+@lru_cache(maxsize=8)
+def max_command_bytes(n: int) -> int:
+    """The serialized size a paired command of n joints can need, plus SIZE_SLACK."""
+    return len(serialize_message(command_msg(2**63 - 1, np.zeros(n)))) + SIZE_SLACK
+
+
+def deserialize(raw: bytes, msg_type: Any, limit: int, what: str) -> Any:
+    """The message in `raw` (serialized, as a raw subscription takes it), or InputError.
+
+    The size is checked first: deserialising costs in proportion to the message (measured: a
+    2.8 MB JointState of 10^5 names, 24 ms, five periods), the check costs nothing."""
+    if len(raw) > limit:
+        raise InputError(f'{what} of {len(raw)} bytes, more than the {limit} bytes a valid one can need')
+    try:
+        return deserialize_message(raw, msg_type)
+    except RuntimeError as exc:  # rclpy's RMWError: bytes that are not a valid message of this type
+        raise InputError(f'{what} cannot be deserialized: {str(exc)[:100]}') from None
+
+
+class _Unsure(Exception):
+    """Bytes the peek cannot be sure of: the full deserialisation decides."""
+
+
+_U32 = {e: struct.Struct(e + 'I').unpack_from for e in '<>'}
+
+
+class _Cdr:
+    """A reader of the plain CDR (XCDR1) that Fast DDS writes for ROS 2 messages: just enough to
+    see names and array lengths without building the Python message (deserialising a small
+    JointState costs 20-50 us here; most of a rejection under a flood)."""
+
+    def __init__(self, raw: bytes) -> None:
+        if len(raw) < 8 or raw[0] != 0 or raw[1] not in (0, 1):  # CDR_BE or CDR_LE, else unsure
+            raise _Unsure
+        self.raw, self.o, self.e = raw, 4, '<' if raw[1] == 1 else '>'
+        self._u32 = _U32[self.e]
+
+    def _align(self, n: int) -> None:
+        self.o += -(self.o - 4) % n  # aligned from the end of the encapsulation header
+
+    def u32(self) -> int:
+        self._align(4)
+        (v,) = self._u32(self.raw, self.o)
+        self.o += 4
+        return int(v)
+
+    def string(self) -> str:
+        n = self.u32()
+        end = self.o + n
+        if n == 0 or end > len(self.raw) or self.raw[end - 1] != 0:
+            raise _Unsure
+        text = self.raw[self.o:end - 1].decode()
+        self.o = end
+        return text
+
+    def strings(self, most: int) -> list[str]:
+        n = self.u32()
+        if n > most:
+            raise _Unsure
+        return [self.string() for _ in range(n)]
+
+    def doubles(self) -> np.ndarray:
+        n = self.u32()
+        if n == 0:
+            return np.empty(0)
+        self._align(8)
+        end = self.o + 8 * n
+        if end > len(self.raw):
+            raise _Unsure
+        arr = np.frombuffer(self.raw, dtype=self.e + 'f8', count=n, offset=self.o)
+        self.o = end
+        return arr
+
+    def end(self) -> None:
+        if not 0 <= len(self.raw) - self.o < 32:  # the serializer pads the end; more means a misread
+            raise _Unsure
+
+
+_PEEK_ERRORS = (_Unsure, struct.error, ValueError)  # ValueError: bad UTF-8, a bad buffer
+
+
+def _peek_state(raw: bytes, n: int) -> tuple[list[str], np.ndarray, np.ndarray] | None:
+    """(names, position, velocity) of a serialized JointState, or None when unsure."""
+    try:
+        c = _Cdr(raw)
+        c.u32(), c.u32(), c.string()
+        names = c.strings(2 * n + 8)
+        pos, vel = c.doubles(), c.doubles()
+        c.doubles()
+        c.end()
+        return names, pos, vel
+    except _PEEK_ERRORS:
+        return None
+
+
+def _peek_setpoint(raw: bytes, n: int) -> tuple[list[str], list[tuple[np.ndarray, ...]]] | None:
+    """(joint names, points as (positions, velocities, accelerations, effort)) of a serialized
+    JointTrajectory, or None when unsure."""
+    try:
+        c = _Cdr(raw)
+        c.u32(), c.u32(), c.string()
+        names = c.strings(2 * n + 8)
+        count = c.u32()
+        if count > 16:
+            raise _Unsure
+        points = []
+        for _ in range(count):
+            points.append((c.doubles(), c.doubles(), c.doubles(), c.doubles()))
+            c.u32(), c.u32()  # time_from_start
+        c.end()
+        return names, points
+    except _PEEK_ERRORS:
+        return None
+
+
+def _peek_command(raw: bytes) -> tuple[str | None, np.ndarray] | None:
+    """(label of the first layout dimension or None, data) of a serialized Float64MultiArray, or None when unsure."""
+    try:
+        c = _Cdr(raw)
+        dims = c.u32()
+        if dims > 8:
+            raise _Unsure
+        labels = []
+        for _ in range(dims):
+            labels.append(c.string())
+            c.u32(), c.u32()
+        c.u32()  # data_offset
+        data = c.doubles()
+        c.end()
+        return (labels[0] if labels else None), data
+    except _PEEK_ERRORS:
+        return None
+
+
+def receive_joint_state(raw: bytes, joints: Sequence[str]) -> tuple[JointState, np.ndarray, np.ndarray]:
+    """(message, q, qd in model order) from a serialized JointState, or InputError.
+
+    Cheapest first: the size, then the names and arrays as the bytes have them (the same checks
+    and reasons as joint_state_arrays); only a message that passes them is deserialised."""
+    limit = max_state_bytes(tuple(joints))
+    peek = _peek_state(raw, len(joints)) if len(raw) <= limit else None
+    if peek is not None:
+        _state_arrays(*peek, joints)
+    msg = deserialize(raw, JointState, limit, 'JointState')
+    return (msg, *joint_state_arrays(msg, joints))
+
+
+def receive_setpoint(raw: bytes, joints: Sequence[str]) -> tuple[int, Setpoint]:
+    """(stamp ns, Setpoint in model order) from a serialized setpoint, or InputError; checked as
+    receive_joint_state (size, then a peek with setpoint_from_msg's checks, then deserialised)."""
+    limit = max_setpoint_bytes(tuple(joints))
+    peek = _peek_setpoint(raw, len(joints)) if len(raw) <= limit else None
+    if peek is not None:
+        _setpoint_from(0, *peek, joints)
+    return setpoint_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
+
+
+def receive_command(raw: bytes, n: int) -> tuple[int | None, np.ndarray]:
+    """(the state stamp it names or None, data) of a serialized effort command, or InputError when
+    it is larger than a command of n joints can be or not deserialisable. Data that are not n
+    finite values (the plant rejects them) come from the peek, without deserialising."""
+    limit = max_command_bytes(n)
+    peek = _peek_command(raw) if len(raw) <= limit else None
+    if peek is not None and (peek[1].shape != (n,) or not np.all(np.isfinite(peek[1]))):
+        return (None if peek[0] is None else label_stamp(peek[0])), np.asarray(peek[1], dtype=float)
+    msg = deserialize(raw, Float64MultiArray, limit, 'effort command')
+    return command_stamp(msg), np.asarray(msg.data, dtype=float)
+
+
+def _state_arrays(names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
+                  joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    idx = _order(names, joints, 'JointState')
+    n = len(names)
+    q = _finite('JointState.position', position, n)
+    qd = _finite('JointState.velocity', velocity, n)
     if idx is not None:
         q, qd = q[idx], qd[idx]
     return q, qd
+
+
+def joint_state_arrays(msg: JointState, joints: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(q, qd) in model joint order, or InputError with the reason."""
+    return _state_arrays(msg.name, msg.position, msg.velocity, joints)
 
 
 def joint_state_msg(ns: int, joints: Sequence[str], q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> JointState:
@@ -98,18 +295,24 @@ def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajector
 
 def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Setpoint]:
     """(stamp ns, Setpoint in model order) from a one-point JointTrajectory, or InputError."""
-    if len(msg.points) != 1:
-        raise InputError(f'setpoint has {len(msg.points)} points; expected exactly 1')
-    idx = _order(msg.joint_names, joints, 'setpoint')
-    n, pt = len(msg.joint_names), msg.points[0]
-    q = _finite('setpoint.positions', pt.positions, n)
-    qd = _finite('setpoint.velocities', pt.velocities, n)
-    qdd = _finite('setpoint.accelerations', pt.accelerations, n)
-    effort = _finite('setpoint.effort', pt.effort, n) if len(pt.effort) else None
+    points = [(pt.positions, pt.velocities, pt.accelerations, pt.effort) for pt in msg.points[:2]]
+    return _setpoint_from(stamp_ns(msg.header.stamp), msg.joint_names, points, joints, len(msg.points))
+
+
+def _setpoint_from(ns: int, names: Sequence[str], points: Sequence[tuple[Sequence[float], ...]],
+                   joints: Sequence[str], count: int | None = None) -> tuple[int, Setpoint]:
+    count = len(points) if count is None else count
+    if count != 1:
+        raise InputError(f'setpoint has {count} points; expected exactly 1')
+    idx = _order(names, joints, 'setpoint')
+    n, (pos, vel, acc, eff) = len(names), points[0]
+    q = _finite('setpoint.positions', pos, n)
+    qd = _finite('setpoint.velocities', vel, n)
+    qdd = _finite('setpoint.accelerations', acc, n)
+    effort = _finite('setpoint.effort', eff, n) if len(eff) else None
     if idx is not None:
         q, qd, qdd = q[idx], qd[idx], qdd[idx]
         effort = None if effort is None else effort[idx]
-    ns = stamp_ns(msg.header.stamp)
     return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
 
 

@@ -1,0 +1,113 @@
+"""The nodes' receive path on serialized messages (nodes/messages.py receive_*): the size check
+and the CDR peek reject exactly what the deserialised checks reject, with the same reason, and
+take every valid message as deserialising it would. No DDS: bytes from rclpy's serializer."""
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from robot_control.nodes import messages as m
+
+JOINTS = ['joint1', 'joint2']
+VALUES = [0.1, -2.5, 1e300, math.nan, math.inf, 0.0]
+
+
+def _names(rng: random.Random) -> list[str]:
+    pool = [['joint1', 'joint2'], ['joint2', 'joint1'], ['joint1'], ['a', 'b'], ['joint1', 'joint1'],
+            ['joint1', 'joint2', 'joint3'], [], ['x' * rng.randrange(0, 9)] * 2, ['jöint1', 'joint2']]
+    return list(rng.choice(pool))
+
+
+def _vals(rng: random.Random, n: int) -> list[float]:
+    k = rng.choice([n, n, n, 0, n + 1, max(n - 1, 0)])
+    return [rng.choice(VALUES[:2]) if rng.random() < 0.8 else rng.choice(VALUES) for _ in range(k)]
+
+
+def _outcome(fn, *args):  # noqa: ANN001, ANN202
+    try:
+        return 'ok', fn(*args)
+    except m.InputError as exc:
+        return 'rejected', str(exc)
+
+
+def _same(a, b) -> bool:  # noqa: ANN001
+    if a[0] != b[0]:
+        return False
+    if a[0] == 'rejected':
+        return a[1] == b[1]
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a[1][1:], b[1][1:]))
+
+
+def test_joint_state_receive_matches_deserialised_checks() -> None:
+    rng = random.Random(1)
+    for _ in range(3000):
+        names = _names(rng)
+        msg = JointState(name=names, position=_vals(rng, len(names)), velocity=_vals(rng, len(names)),
+                         effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
+        msg.header.frame_id = 'f' * rng.randrange(0, 6)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-5, 5), rng.randrange(0, 10**9)
+        raw = serialize_message(msg)
+        new = _outcome(m.receive_joint_state, raw, JOINTS)
+        old = _outcome(lambda x: (x, *m.joint_state_arrays(x, JOINTS)), msg)
+        assert _same(new, old), (msg, new, old)
+
+
+def test_setpoint_receive_matches_deserialised_checks() -> None:
+    rng = random.Random(2)
+    for _ in range(3000):
+        names = _names(rng)
+        msg = JointTrajectory(joint_names=names)
+        msg.header.stamp.sec = rng.randrange(0, 100)
+        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)), velocities=_vals(rng, len(names)),
+                                           accelerations=_vals(rng, len(names)),
+                                           effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
+                      for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+        raw = serialize_message(msg)
+        new = _outcome(m.receive_setpoint, raw, JOINTS)
+        old = _outcome(m.setpoint_from_msg, msg, JOINTS)
+        assert new[0] == old[0] and (new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0]), (new, old)
+        if new[0] == 'ok':
+            for f in ('q', 'qd', 'qdd', 'effort'):
+                np.testing.assert_array_equal(getattr(new[1][1], f), getattr(old[1][1], f))
+
+
+def test_command_receive_matches_deserialised_message() -> None:
+    rng = random.Random(3)
+    for _ in range(3000):
+        data = _vals(rng, 2)
+        msg = Float64MultiArray(data=data, data_offset=rng.randrange(0, 3))
+        labels = rng.choice([[], ['state_stamp_ns=5000000'], ['garbage', 'x'], ['state_stamp_ns='], ['']])
+        msg.layout.dim = [MultiArrayDimension(label=lb, size=2, stride=2) for lb in labels]
+        stamp, got = m.receive_command(serialize_message(msg), 2)
+        assert stamp == m.command_stamp(msg)
+        np.testing.assert_array_equal(got, np.asarray(msg.data, dtype=float))
+
+
+@pytest.mark.parametrize('make', [
+    lambda n: JointState(name=[f'j{i}' for i in range(n)]),
+    lambda n: JointState(name=JOINTS, position=[0.0] * n, velocity=[0.0, 0.0]),
+])
+def test_a_huge_state_is_rejected_by_its_size(make) -> None:  # noqa: ANN001
+    with pytest.raises(m.InputError, match=r'JointState of \d+ bytes, more than the \d+ bytes'):
+        m.receive_joint_state(serialize_message(make(100_000)), JOINTS)
+
+
+def test_the_largest_valid_messages_pass_the_size_check() -> None:
+    state = JointState(name=JOINTS, position=[1.0, 2.0], velocity=[3.0, 4.0], effort=[5.0, 6.0])
+    state.header.frame_id = 'base_link' * 50
+    assert m.receive_joint_state(serialize_message(state), JOINTS)[0] == state
+    stamp, data = m.receive_command(serialize_message(m.command_msg(2**62, np.array([1.0, 2.0]))), 2)
+    assert stamp == 2**62 and data.tolist() == [1.0, 2.0]
+
+
+def test_bytes_that_are_no_message_are_rejected() -> None:
+    raw = serialize_message(JointState(name=JOINTS, position=[1.0, 2.0], velocity=[3.0, 4.0]))
+    with pytest.raises(m.InputError, match='cannot be deserialized'):
+        m.receive_joint_state(raw[:30], JOINTS)
