@@ -54,10 +54,12 @@ from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
-from robot_control.nodes.logs import Throttle
-from robot_control.nodes.messages import command_stamp, feed_hold_msg, joint_state_msg, ns_stamp
+from robot_control.nodes.logs import Throttle, capped
+from robot_control.nodes.messages import (
+    InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command
+)
 from robot_control.nodes.names import (
-    CLOCK_QOS, COMMAND_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
+    CLOCK_QOS, COMMAND_SUB_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
     STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params, str_list
@@ -196,7 +198,8 @@ class SimPlant:
         self.state_pub = node.create_publisher(JointState, STATE_NAME, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
-        node.create_subscription(Float64MultiArray, COMMAND_NAME, self.on_command, COMMAND_QOS)
+        # raw, size-checked before it is deserialised; deep, so a flood does not push the answer out
+        node.create_subscription(Float64MultiArray, COMMAND_NAME, self.on_command, COMMAND_SUB_QOS, raw=True)
         self.not_ready = set(ready_topics)
         for topic in ready_topics:
             try:
@@ -239,16 +242,21 @@ class SimPlant:
             self.pairing.window = pairing_window(self.max_late)
         return ''
 
-    def on_command(self, msg: Float64MultiArray) -> None:
-        data = np.asarray(msg.data, dtype=float)
+    def on_command(self, raw: bytes) -> None:
+        try:
+            named, data = receive_command(raw, len(self.joints))  # the stamp it names, its efforts
+        except InputError as exc:  # too large to be a command of these joints, or not deserialisable
+            self.counts['rejected_commands'] += 1
+            self.warn.warning('command', f'effort command rejected ({exc}); the last valid command stands')
+            return
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
             why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
                    else 'NaN or inf values')
             self.warn.warning('command', f'effort command rejected ({why}); the last valid command stands')
-            self.rejected_for = command_stamp(msg) if self.pairing_on else self.t_ns
+            self.rejected_for = named if self.pairing_on else self.t_ns
             return
-        stamp = command_stamp(msg) if self.pairing_on else self.t_ns
+        stamp = named if self.pairing_on else self.t_ns
         verdict = self.pairing.receive(stamp, data)
         if verdict == PAIRED or verdict == LATE:
             self.counts['commands'] += 1
@@ -270,7 +278,7 @@ class SimPlant:
     def on_ready(self, topic: str, msg: String) -> None:
         if topic in self.not_ready:
             self.not_ready.discard(topic)
-            self.node.get_logger().info(f'{topic}: {msg.data or "ready"}')
+            self.node.get_logger().info(capped(f'{topic}: {msg.data or "ready"}'))  # any process may publish it
 
     def publish_state(self) -> None:
         if self.clock_pub is not None:
@@ -359,7 +367,7 @@ class SimPlant:
             left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            spinner.spin_once(timeout_sec=min(0.1, left))
+            spinner.spin_all(timeout_sec=min(0.1, left))  # a flood's queue in one wake-up
         return self.pairing.answered(self.t_ns)
 
     def spin_lockstep(self, spinner: Any) -> int:
@@ -388,7 +396,7 @@ class SimPlant:
         while self.last_step is None or self.k < self.last_step:
             remaining = next_tick - time.monotonic()
             if remaining > 0:
-                spinner.spin_once(timeout_sec=remaining)
+                spinner.spin_all(timeout_sec=remaining)
                 continue
             self.tick_late_us.append(-remaining * 1e6)
             spinner.take_queued()  # what arrived while we were late counts for this tick

@@ -34,10 +34,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param, with_changes
 from robot_control.nodes.messages import (
-    InputError, command_msg, joint_state_arrays, joint_state_msg, setpoint_from_msg, stamp_ns
+    InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns
 )
 from robot_control.nodes.names import (
-    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_QOS, STATE_PUB_QOS, STATE_NAME
+    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
@@ -92,8 +92,11 @@ class ComputedTorqueController:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_NAME, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
-        subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_QOS),
-                node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_SUB_QOS)]
+        # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
+        # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
+        subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_SUB_QOS, raw=True),
+                node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_SUB_QOS,
+                                         raw=True)]
         self.setpoint_sub = subs[1]
         self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
@@ -131,9 +134,9 @@ class ComputedTorqueController:
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'
 
     # -- setpoints ---------------------------------------------------------------------
-    def on_setpoint(self, msg: JointTrajectory) -> None:
+    def on_setpoint(self, raw: bytes) -> None:
         try:
-            ns, sp = setpoint_from_msg(msg, self.joints)
+            ns, sp = receive_setpoint(raw, self.joints)
         except InputError as exc:
             self.counts['rejected_setpoints'] += 1
             self.warn.warning('setpoint', f'setpoint rejected: {exc}')
@@ -176,13 +179,9 @@ class ComputedTorqueController:
         del self.stamps[:keep_from]
 
     # -- states ------------------------------------------------------------------------
-    def on_state(self, msg: JointState) -> None:
-        if self.spinner is not None:
-            # every setpoint that has arrived counts for this state (after a stall or a feed hold
-            # the replacements are queued behind the states)
-            self.spinner.take_all(self.setpoint_sub)
+    def on_state(self, raw: bytes) -> None:
         try:
-            q, qd = joint_state_arrays(msg, self.joints)
+            msg, q, qd = receive_joint_state(raw, self.joints)
         except InputError as exc:
             self.counts['rejected_states'] += 1
             self.warn.warning('state', f'JointState rejected, no command sent: {exc}')
@@ -194,6 +193,11 @@ class ComputedTorqueController:
                 'state stamp', f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than max_setpoint_ahead '
                 f'after the newest state (t={self.newest_state / 1e9:.3f} s)')
             return
+        if self.spinner is not None:
+            # every setpoint that has arrived counts for this state (after a stall or a feed hold
+            # the replacements are queued behind the states); taken after the checks, so a rejected
+            # state costs no take, and before newest_state moves, which judges them
+            self.spinner.take_all(self.setpoint_sub)
         self.newest_state = ns if self.newest_state is None else max(self.newest_state, ns)
         self._drop_implausible()
         self.handle(ns, q, qd, first=True)
@@ -240,10 +244,12 @@ class ComputedTorqueController:
     def spin(self, executor: SingleThreadedExecutor) -> int:
         if hasattr(executor, 'take_all'):
             self.spinner = executor
+        # every queued state at each wake-up (each answered in order): under a flood, a wake-up per message costs most
+        spin = getattr(executor, 'spin_all', executor.spin_once)
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()
-            executor.spin_once(timeout_sec=0.05)
+            spin(timeout_sec=0.05)
             if self.pending is not None and self.outputs_matched():
                 self.handle(*self.pending, first=False)
 

@@ -15,6 +15,12 @@ QoS:
 - Publishers keep 100 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
   unacknowledged sample once its history is full, and the recorder must get every one.
   Subscribers that act on the newest state keep 10.
+- The control loop's own readers (the controller's states, the plant's commands, the trajectory
+  publisher's states) keep 100 (`STATE_SUB_QOS`, `COMMAND_SUB_QOS`): under a flood of 3000
+  malformed messages a second, 10 samples are 3.3 ms, less than a period, so garbage pushed
+  valid states out before they were taken; 100 are 33 ms, beyond max_late_periods. Their nodes
+  take every queued message at each wake-up; valid messages alone fill more than 10 samples
+  only in a stall of over 10 periods (50 ms), when the plant is in its safe action anyway.
 """
 
 from __future__ import annotations
@@ -40,6 +46,10 @@ FEED_HOLD_TOPIC = 'feed_hold'
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
+#: The loop's readers: deep enough that a flood of garbage does not push valid messages out (see above).
+STATE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+COMMAND_SUB_QOS = STATE_SUB_QOS
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,

@@ -85,6 +85,17 @@ class Spinner:
                 if taken is not None:
                     self._deliver(sub, taken)
 
+    def spin_all(self, timeout_sec: float = 0.1) -> None:
+        """As spin_once, but take every queued message of each ready subscription: under a
+        flood, one wake-up (wait set and all) per message would be most of the cost."""
+        if self.plain or not self.subs:
+            self.executor.spin_once(timeout_sec=timeout_sec)
+            return
+        ready = self._wait(timeout_sec)
+        for sub in self.subs:
+            if sub.handle.pointer in ready:
+                self.take_all(sub)
+
     def drain(self, timeout_sec: float = 0.1) -> int:
         """Wait up to timeout_sec for a message, then take every queued message of every
         subscription, in subscription order; returns how many. For nodes off the control

@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -34,9 +33,9 @@ from trajectory_msgs.msg import JointTrajectory
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
 from robot_control.nodes.logs import Throttle
-from robot_control.nodes.messages import InputError, parse_feed_hold, setpoint_msg, stamp_ns
+from robot_control.nodes.messages import InputError, parse_feed_hold, receive_joint_state, setpoint_msg, stamp_ns
 from robot_control.nodes.names import (
-    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
+    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
@@ -47,10 +46,6 @@ from robot_control.validation import ConfigError
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000
-
-#: Only the newest state matters here (its stamp sets the horizon): keep one, not ten.
-NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
-                              durability=STATE_QOS.durability)
 
 
 class TrajectoryPublisher:
@@ -109,7 +104,10 @@ class TrajectoryPublisher:
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
-        sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
+        # Only the newest valid state matters (its stamp sets the horizon). Raw and deep: a flood cannot
+        # push every state out between two polls, and only the newest few are deserialised (take_newest).
+        self.inbox: list[bytes] = []  # serialized states taken since the last take_newest
+        sub = node.create_subscription(JointState, STATE_NAME, self.on_raw_state, STATE_SUB_QOS, raw=True)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
@@ -119,7 +117,8 @@ class TrajectoryPublisher:
         self.newest = 0
         self.next_k = 0
         self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0}
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
+                       'rejected_states': 0}
 
     def setpoint(self, k: int) -> Setpoint:
         assert self.t0 is not None and self.clock is not None
@@ -128,7 +127,27 @@ class TrajectoryPublisher:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
 
-    def on_state(self, msg: JointState) -> None:
+    def on_raw_state(self, raw: bytes) -> None:
+        self.inbox.append(raw)
+        if self.t0 is None:  # the first state starts the stream at once
+            self.take_newest()
+
+    def take_newest(self) -> None:
+        """Act on the newest valid, plausible state taken since the last call; older ones are dropped
+        unread (as the depth-1 queue of before did), the rejected ones counted."""
+        inbox, self.inbox = self.inbox, []
+        for raw in reversed(inbox):
+            try:
+                msg = receive_joint_state(raw, self.joints)[0]
+            except InputError as exc:
+                self.counts['rejected_states'] += 1
+                self.warn.warning('state', f'JointState ignored: {exc}')
+                continue
+            if self.on_state(msg):
+                return
+
+    def on_state(self, msg: JointState) -> bool:
+        """Take the state's stamp as the newest; False (counted) if it is implausible."""
         ns = stamp_ns(msg.header.stamp)
         if self.t0 is not None and not self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
             # a stamp before the start or decades ahead would stream towards a far horizon
@@ -136,13 +155,14 @@ class TrajectoryPublisher:
             self.warn.warning(
                 'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
                 f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
-            return
+            return False
         if self.t0 is None:
             self.t0 = ns
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
             self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
                                         f'{self.trajectory.duration:.3f} s long')
         self.newest = max(self.newest, ns)
+        return True
 
     def on_feed_hold(self, msg: DiagnosticArray) -> None:
         try:
@@ -198,6 +218,7 @@ class TrajectoryPublisher:
             else:
                 time.sleep(self.poll_period)
                 spinner.drain(timeout_sec=0.0)
+            self.take_newest()
             self.top_up()
 
     def close(self) -> None:
