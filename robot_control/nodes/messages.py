@@ -221,13 +221,34 @@ def _peek_command(raw: bytes) -> tuple[str | None, np.ndarray] | None:
         return None
 
 
+def _name_count(raw: bytes) -> int | None:
+    """The length of the first string sequence after the header (a JointState's or a
+    JointTrajectory's joint names), read without the rest, or None when unsure."""
+    try:
+        c = _Cdr(raw)
+        c.u32(), c.u32(), c.string()
+        return c.u32()
+    except _PEEK_ERRORS:
+        return None
+
+
+def _too_large(raw: bytes, limit: int, n: int, what: str) -> None:
+    """InputError if raw is larger than limit, saying why in _order's words when the names are too many."""
+    if len(raw) > limit:
+        count = _name_count(raw)
+        if count is not None and count > 2 * n + 8:
+            raise InputError(f'{what} has {count} joint names for {n} joints')
+        raise InputError(f'{what} of {len(raw)} bytes, more than the {limit} bytes a valid one can need')
+
+
 def receive_joint_state(raw: bytes, joints: Sequence[str]) -> tuple[JointState, np.ndarray, np.ndarray]:
     """(message, q, qd in model order) from a serialized JointState, or InputError.
 
     Cheapest first: the size, then the names and arrays as the bytes have them (the same checks
     and reasons as joint_state_arrays); only a message that passes them is deserialised."""
     limit = max_state_bytes(tuple(joints))
-    peek = _peek_state(raw, len(joints)) if len(raw) <= limit else None
+    _too_large(raw, limit, len(joints), 'JointState')
+    peek = _peek_state(raw, len(joints))
     if peek is not None:
         _state_arrays(*peek, joints)
     msg = deserialize(raw, JointState, limit, 'JointState')
@@ -238,7 +259,8 @@ def receive_setpoint(raw: bytes, joints: Sequence[str]) -> tuple[int, Setpoint]:
     """(stamp ns, Setpoint in model order) from a serialized setpoint, or InputError; checked as
     receive_joint_state (size, then a peek with setpoint_from_msg's checks, then deserialised)."""
     limit = max_setpoint_bytes(tuple(joints))
-    peek = _peek_setpoint(raw, len(joints)) if len(raw) <= limit else None
+    _too_large(raw, limit, len(joints), 'setpoint')
+    peek = _peek_setpoint(raw, len(joints))
     if peek is not None:
         _setpoint_from(0, *peek, joints)
     return setpoint_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)

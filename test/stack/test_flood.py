@@ -3,7 +3,7 @@
 The test node floods the controller with garbage (wrong names, wrong lengths, NaN) from a
 thread while it sends valid states one at a time: each valid state must still get its
 command, and the garbage is counted as rejected. A huge JointState (10^6 names, about 16 MB)
-is rejected from its size, before it is deserialised, with one short line. No timing asserts:
+is rejected from its size and name count, before it is deserialised, with one short line. No timing asserts:
 the waits are bounds.
 """
 from __future__ import annotations
@@ -110,7 +110,7 @@ def test_controller_answers_every_valid_state_through_a_flood(launch: Launcher, 
     huge = JointState(name=[f'j{i}' for i in range(n)])
     huge.header.stamp = ns_stamp(T0)
     st_pub.publish(huge)
-    lines = ctl.wait_log('bytes, more than the', REPLY_TIMEOUT)
+    lines = ctl.wait_log(f'{n} joint names for 2 joints', REPLY_TIMEOUT)
     assert len(lines) == 1 and len(lines[0]) < 2100, lines[0][:300]
     assert 'JointState rejected, no command sent' in lines[0], lines[0][:300]
     assert ctl.stop() == 0, ctl.tail()
