@@ -56,7 +56,7 @@ from robot_control.config import float_list
 from robot_control.config import build_model, build_trajectory, param
 from robot_control.nodes.logs import Throttle, capped
 from robot_control.nodes.messages import (
-    InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command
+    InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command, warm_up
 )
 from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_SUB_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
@@ -155,6 +155,7 @@ class SimPlant:
                 replace(j, friction_viscous=0.0, friction_coulomb=0.0) for j in desc.joints)))
         self.model = model
         self.joints = list(model.joint_names)
+        warm_up(self.joints)  # before the first command: the receive path's one-off start-up cost
         self.timing = str(param(params, 'plant.timing', 'realtime', str))
         if self.timing not in ('realtime', 'lockstep'):
             raise ConfigError(f'plant.timing: expected realtime or lockstep, got {self.timing!r}')

@@ -34,7 +34,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param, with_changes
 from robot_control.nodes.messages import (
-    InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns
+    InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
     COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
@@ -77,6 +77,7 @@ class ComputedTorqueController:
         self.law = build_law(params, self.model)
         self.retired_saturations = 0  # saturations of the laws that live parameter changes replaced
         self.joints = list(self.model.joint_names)
+        warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
         self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
         self.wait_for_err = int(param(params, 'wait_for_tracking_subscribers', 0, int))
         self.setpoint_timeout_ns = int(float(param(params, 'setpoint_timeout', 0.05, (int, float))) * 1e9)

@@ -33,7 +33,9 @@ from trajectory_msgs.msg import JointTrajectory
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, param
 from robot_control.control import FeedForward
 from robot_control.nodes.logs import Throttle
-from robot_control.nodes.messages import InputError, parse_feed_hold, receive_joint_state, setpoint_msg, stamp_ns
+from robot_control.nodes.messages import (
+    InputError, parse_feed_hold, receive_joint_state, setpoint_msg, stamp_ns, warm_up
+)
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
@@ -68,6 +70,7 @@ class TrajectoryPublisher:
         case = str(param(params, 'case', '', str)) or None
         self.trajectory = build_trajectory(params, model, case)
         self.joints = list(model.joint_names)
+        warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
         rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         if not (np.isfinite(rate) and rate > 0):
             raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
