@@ -63,10 +63,11 @@ from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
 from robot_control.nodes.logs import Throttle, capped
 from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
 from robot_control.nodes.messages import (
-    InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, setpoint_msg, stamp_ns
+    InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, receive_joint_state,
+    setpoint_msg, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
-    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_NAME
+    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
@@ -77,10 +78,6 @@ from robot_control.validation import ConfigError
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000
-
-#: Only the newest state matters here (its stamp sets the horizon): keep one, not ten.
-NEWEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=STATE_QOS.reliability,
-                              durability=STATE_QOS.durability)
 
 #: Goals, private as JTC's `~/joint_trajectory`; `ros2 topic pub`'s defaults (reliable, volatile, 10).
 GOAL_NAME = '~/joint_trajectory'
@@ -130,6 +127,7 @@ class TrajectoryPublisher:
         self.trajectory = build_trajectory(params, model, case)
         self.plan = Plan(self.trajectory)   # the built-in case, then any goals
         self.joints = list(model.joint_names)
+        warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
         rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         if not (np.isfinite(rate) and rate > 0):
             raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
@@ -171,7 +169,10 @@ class TrajectoryPublisher:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.status_pub = node.create_publisher(DiagnosticStatus, '~/goal_status', GOAL_STATUS_QOS)
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
-        sub = node.create_subscription(JointState, STATE_NAME, self.on_state, NEWEST_STATE_QOS)
+        # Only the newest valid state matters (its stamp sets the horizon). Raw and deep: a flood cannot
+        # push every state out between two polls, and only the newest few are deserialised (take_newest).
+        self.inbox: list[bytes] = []  # serialized states taken since the last take_newest
+        sub = node.create_subscription(JointState, STATE_NAME, self.on_raw_state, STATE_SUB_QOS, raw=True)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         # not among the ready subscriptions: nobody need send a goal
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
@@ -191,7 +192,7 @@ class TrajectoryPublisher:
         self.published = 0
         self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
-                       'failed_goals': 0}
+                       'failed_goals': 0, 'rejected_states': 0}
         self.window = Window()
         self.diagnostics = Diagnostics(node, self.health, [
             Threshold('feed_hold', 0, 0.5), Threshold('rejected_goals', 0, 100),
@@ -224,7 +225,27 @@ class TrajectoryPublisher:
             sp = Setpoint(sp.t, sp.q, sp.qd, sp.qdd, self.model_torque(sp))
         return sp
 
-    def on_state(self, msg: JointState) -> None:
+    def on_raw_state(self, raw: bytes) -> None:
+        self.inbox.append(raw)
+        if self.t0 is None:  # the first state starts the stream at once
+            self.take_newest()
+
+    def take_newest(self) -> None:
+        """Act on the newest valid, plausible state taken since the last call; older ones are dropped
+        unread (as the depth-1 queue of before did), the rejected ones counted."""
+        inbox, self.inbox = self.inbox, []
+        for raw in reversed(inbox):
+            try:
+                msg = receive_joint_state(raw, self.joints)[0]
+            except InputError as exc:
+                self.counts['rejected_states'] += 1
+                self.warn.warning('state', f'JointState ignored: {exc}')
+                continue
+            if self.on_state(msg):
+                return
+
+    def on_state(self, msg: JointState) -> bool:
+        """Take the state's stamp as the newest; False (counted) if it is implausible."""
         ns = stamp_ns(msg.header.stamp)
         if self.t0 is not None and not self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
             # a stamp before the start or decades ahead would stream towards a far horizon
@@ -232,7 +253,7 @@ class TrajectoryPublisher:
             self.warn.warning(
                 'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
                 f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
-            return
+            return False
         if self.t0 is None:
             self.t0 = ns
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
@@ -240,6 +261,7 @@ class TrajectoryPublisher:
                                         f'{self.trajectory.duration:.3f} s long')
         if ns >= self.newest:
             self.newest, self.newest_msg = ns, msg
+        return True
 
     def on_feed_hold(self, msg: DiagnosticArray) -> None:
         try:
@@ -389,6 +411,7 @@ class TrajectoryPublisher:
             else:
                 time.sleep(self.poll_period)
                 spinner.drain(timeout_sec=0.0)
+            self.take_newest()
             if not self.check_every_state:
                 self.check_goal(self.newest_msg)
             self.top_up()
