@@ -289,6 +289,7 @@ class TrajectoryPublisher:
 
     def on_goal(self, msg: JointTrajectory) -> None:
         self.goal_ids += 1
+        self.take_newest()  # "now" is the newest state taken so far, not the one of the last poll
         try:
             stamp, goal = goal_from_msg(msg, self.joints)
             if self.clock is None:
