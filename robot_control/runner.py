@@ -215,6 +215,48 @@ def _stop_all(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
             for name in STOP_ORDER if name in procs}
 
 
+def stack_overrides(opts: RunOptions, duration: float, stats_dir: Path, bag: Path) -> dict[str, Any]:
+    """The parameter overrides the runner gives the nodes (a params-file document, node keys
+    ``/**/<name>``): the run's options, the start barrier's waits, stats files in ``stats_dir``,
+    the recorder's ``bag``. Written to a file, it goes after the params file on every node."""
+    return _overrides(opts, duration, stats_dir, bag)
+
+
+def node_command(name: str, opts: RunOptions, overrides_file: Path) -> list[str]:
+    """The command line of stack node ``name`` (a key of NODES), as the runner starts it."""
+    cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file', str(Path(opts.config).resolve()),
+           '--params-file', str(overrides_file)]
+    if opts.mode == 'lockstep' and name != 'sim_plant':
+        cmd += ['-p', 'use_sim_time:=true']
+    ns = namespace_prefix(opts.namespace)
+    if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
+        cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
+    for remap in opts.remaps:
+        cmd += ['-r', remap]
+    return cmd
+
+
+def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path,
+               env: dict[str, str]) -> subprocess.Popen[bytes]:
+    """Start one node as the runner does: its output in ``log_path``, in its own session, and
+    SIGTERM should this process die (so no node outlives it)."""
+    with open(log_path, 'wb') as log:
+        return subprocess.Popen(node_command(name, opts, overrides_file), env=env, stdout=log,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+
+
+def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
+    """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
+    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes."""
+    return _stop_all(procs)
+
+
+def bag_state(bag: Path) -> str:
+    """Once every node has stopped: one phrase saying the bag is finalised (with its message
+    count), or repairing it (reindex) when the recorder could not finish it."""
+    return _bag_state(bag)
+
+
 def _die_with_parent() -> None:
     """In the child: its own session (a terminal's Ctrl-C reaches only the runner, which stops the
     nodes in order), and SIGTERM should the runner die, so no node outlives it."""
@@ -340,19 +382,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
         wall0 = time.monotonic()
         run_wall = 0.0
         try:
-            for name, module in NODES.items():
+            for name in NODES:
                 logs[name] = work / f'{name}.log'
-                cmd = [sys.executable, '-m', module, '--ros-args', '--params-file', str(Path(opts.config).resolve()),
-                       '--params-file', str(work / 'overrides.yaml')]
-                if opts.mode == 'lockstep' and name != 'sim_plant':
-                    cmd += ['-p', 'use_sim_time:=true']
-                if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
-                    cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
-                for remap in opts.remaps:
-                    cmd += ['-r', remap]
-                with open(logs[name], 'wb') as log:
-                    procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                                   stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                procs[name] = start_node(name, opts, work / 'overrides.yaml', logs[name], env)
             limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
             failure = _watch(procs, logs, wall0, limit)
             run_wall = time.monotonic() - wall0
