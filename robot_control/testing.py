@@ -319,6 +319,17 @@ class TestNode:
         col.subscription = self.node.create_subscription(msg_type, topic, col, qos)
         return col
 
+    def wait_matched(self, *endpoints: Any, timeout: float = START_TIMEOUT) -> None:
+        """Wait until each publisher has a matched subscription and each :class:`Collector` a
+        matched publisher, on this side: a volatile reader drops what was sent before that."""
+        def matched(e: Any) -> bool:
+            if isinstance(e, Collector):
+                return e.subscription is not None and e.subscription.get_publisher_count() >= 1
+            return bool(e.get_subscription_count() >= 1)
+        wait_until(lambda: all(matched(e) for e in endpoints), timeout,
+                   'a match for ' + ', '.join(getattr(getattr(e, 'subscription', e), 'topic_name', '?')
+                                              for e in endpoints))
+
     def call(self, srv_type: Any, service: str, request: Any, timeout: float = REPLY_TIMEOUT) -> Any:
         """Call a service (the client is made once and kept) and return its response."""
         key = (srv_type.__name__, service)
@@ -401,21 +412,24 @@ class RosHarness:
 # --- the stack ------------------------------------------------------------------------------
 
 def _fit_waits(overrides: dict[str, Any], nodes: Sequence[str], lockstep: bool, test_ready: str) -> None:
-    """The runner's start barrier, counted for the nodes started (the runner's own numbers for
-    all four), and the plant waits for the test node's ``~/ready`` too: its subscriptions then
-    get every message from the first state on, as the recorder's do."""
+    """The runner's start barrier, counted for the nodes started and for the test node's own
+    subscriptions (states, commands, tracking errors), on both sides of each match: the plant
+    and the controller wait until their writers have matched the test node's readers, and the
+    plant waits for the test node's ``~/ready`` (its readers have matched them). A volatile
+    reader drops what was published before *its* side matched, so without both the test node
+    missed the first states now and then (1-3 of 401, under load)."""
     def n(*names: str) -> int:
         return sum(1 for x in names if x in nodes)
 
     def p(name: str) -> dict[str, Any]:
         return overrides[f'/**/{name}']['ros__parameters']
 
-    p(_PLANT)['wait_for_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER)  # joint_states readers
+    p(_PLANT)['wait_for_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER) + 1  # joint_states readers
     # /clock: the time source of every sim-time node, and the recorder's own subscription
     p(_PLANT)['wait_for_clock_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER) + n(_RECORDER) if lockstep else 0
     p(_PLANT)['wait_for_ready'] = [f'/{x}/ready' for x in STACK_NODES if x != _PLANT and x in nodes] + [test_ready]
-    p(_CONTROLLER)['wait_for_subscribers'] = n(_PLANT, _RECORDER)            # command readers
-    p(_CONTROLLER)['wait_for_tracking_subscribers'] = n(_RECORDER)
+    p(_CONTROLLER)['wait_for_subscribers'] = n(_PLANT, _RECORDER) + 1            # command readers
+    p(_CONTROLLER)['wait_for_tracking_subscribers'] = n(_RECORDER) + 1
     p(_TRAJECTORY)['wait_for_setpoint_subscribers'] = n(_CONTROLLER, _RECORDER)
 
 
