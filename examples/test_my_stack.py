@@ -18,6 +18,7 @@ from trajectory_msgs.msg import JointTrajectory
 from robot_control.nodes.messages import command_stamp, ns_stamp, setpoint_msg
 from robot_control.nodes.names import SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
 from robot_control.testing import Stack, wait_until
+from robot_control.testing import ros_stack  # noqa: F401  (the fixture; in your conftest.py as a rule)
 from robot_control.trajectory import Setpoint
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
@@ -41,7 +42,7 @@ def test_computed_torque_tracks_the_fast_case(tmp_path: Path) -> None:
     assert (tmp_path / 'bag' / 'metadata.yaml').is_file()
 
 
-def test_the_controller_answers_my_state(ros_stack: Callable[..., Stack]) -> None:
+def test_the_controller_answers_my_state(ros_stack: Callable[..., Stack]) -> None:  # noqa: F811
     """One node of the stack (the controller); this test plays the trajectory publisher and the plant."""
     stack = ros_stack(CONFIG, mode='realtime', realtime_priority=0, nodes=[CONTROLLER])
     joints = list(stack.model.joint_names)

@@ -18,16 +18,21 @@ stack stops with the runner's own ending (the plant first, the recorder last: a 
             assert stack.tracking()['max_joint_error'] < 0.01   # rad, from the bag (analysis.load_run)
             assert stack.stats['sim_plant']['safe_steps'] == 0
 
-Talking to a running stack (``hold=True``: the plant takes its first step at ``release()``)::
+Talking to the stack (``hold=True``: the plant takes its first step at ``release()``)::
 
-    with Stack('config/lecture_2r.yaml', case='slow', hold=True) as stack:
-        stack.node.set_parameters('computed_torque_controller', {'controller.law': 'pd_gravity'})
+    with Stack('config/lecture_2r.yaml', case='fast', hold=True) as stack:
+        (result,) = stack.node.set_parameters('computed_torque_controller', {'controller.law': 'pd'})
+        assert result.successful, result.reason
+        assert stack.node.get_parameters('computed_torque_controller', ['controller.law']) == {
+            'controller.law': 'pd'}
         stack.release()
         stack.states.wait_count(50, timeout=30)           # JointState messages, as received
-        assert stack.node.get_parameters('computed_torque_controller', ['controller.law']) == {
-            'controller.law': 'pd_gravity'}
         stack.wait_done()
-        assert stack.tracking(source='topic')['max_joint_error'] < 0.05  # ~/tracking_error
+        assert stack.tracking(source='topic')['max_joint_error'] < 0.04  # ~/tracking_error; PD: 0.027 rad
+
+The test node's collectors get every message from state 0 on (the plant and the controller
+wait for them, as for the recorder); they keep what the test node received, while the bag is
+the stack's complete record.
 
 A pytest fixture form: ``from robot_control.testing import ros_stack`` in your ``conftest.py``,
 then ``def test_x(ros_stack): stack = ros_stack('config/lecture_2r.yaml', case='fast')``
@@ -551,9 +556,9 @@ class Stack:
         from std_msgs.msg import Float64MultiArray, String
 
         from robot_control.nodes.names import COMMAND_TOPIC, READY_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
-        self.states = self.node.collect(JointState, STATE_TOPIC, _COLLECT_QOS())
-        self.commands = self.node.collect(Float64MultiArray, COMMAND_TOPIC, _COLLECT_QOS())
-        self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, _COLLECT_QOS())
+        self.states = self.node.collect(JointState, STATE_TOPIC, _collect_qos())
+        self.commands = self.node.collect(Float64MultiArray, COMMAND_TOPIC, _collect_qos())
+        self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, _collect_qos())
         self._ready_pub = self.node.node.create_publisher(String, '~/ready', READY_QOS)
 
     def _make_overrides(self, duration: float) -> dict[str, Any]:
@@ -728,7 +733,7 @@ class Stack:
             raise StackError(str(exc)) from None
 
 
-def _COLLECT_QOS() -> Any:
+def _collect_qos() -> Any:
     """Reliable and volatile, as the stack's readers, with room for a whole burst: the test
     node's executor is a Python thread beside your test."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

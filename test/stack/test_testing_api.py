@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CONFIG, DOMAIN_ID
 from robot_control import ros_env, runner
@@ -149,9 +152,7 @@ def test_controller_alone_answers_the_test_nodes_state() -> None:
                nodes=['computed_torque_controller']) as stack:
         assert list(stack.procs) == ['computed_torque_controller']
         joints = list(stack.model.joint_names)
-        sp_pub = stack.node.publisher(type(setpoint_msg(0, joints, Setpoint(0.0, *[np.zeros(2)] * 3))),
-                                      SETPOINT_TOPIC, SETPOINT_QOS)
-        from sensor_msgs.msg import JointState
+        sp_pub = stack.node.publisher(JointTrajectory, SETPOINT_TOPIC, SETPOINT_QOS)
         state_pub = stack.node.publisher(JointState, STATE_TOPIC, STATE_QOS)
         stack.node.wait_matched(sp_pub, state_pub, stack.commands)
         t_ns = 1_000_000_000
@@ -174,7 +175,6 @@ def test_plant_alone_with_the_test_node_as_controller(ros_stack) -> None:  # noq
         pub.publish(command_msg(stamp_ns(state.header.stamp), np.zeros(2)))  # type: ignore[attr-defined]
 
     stack = ros_stack(CONFIG, case='fast', nodes=['sim_plant'], duration=0.1, hold=True)
-    from std_msgs.msg import Float64MultiArray
     pub = stack.node.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_PUB_QOS)
     stack.states.on_message = answer
     stack.node.wait_matched(pub)
