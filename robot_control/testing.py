@@ -456,7 +456,9 @@ class Stack:
     * ``duration``: the plant's run length in s (default: the case's; 0: until stopped).
     * ``hold``: start the nodes but keep the plant waiting until :meth:`release`.
     * ``harness``: an existing :class:`RosHarness` (its domain and context) instead of a new
-      domain and context of the stack's own.
+      domain and context of the stack's own. Without one, :meth:`start` puts the loopback DDS
+      settings into this process's ``os.environ`` (:func:`process_environment`, before its
+      ``rclpy.init``); a ``ROS_DOMAIN_ID`` already set is left alone.
 
     ``with Stack(...) as stack`` calls :meth:`start` and, however the block ends, :meth:`close`.
     While it runs: ``stack.node`` (:class:`TestNode`), ``stack.states`` / ``stack.commands`` /
