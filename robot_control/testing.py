@@ -335,12 +335,17 @@ class TestNode:
                    'a match for ' + ', '.join(getattr(getattr(e, 'subscription', e), 'topic_name', '?')
                                               for e in endpoints))
 
-    def call(self, srv_type: Any, service: str, request: Any, timeout: float = REPLY_TIMEOUT) -> Any:
-        """Call a service (the client is made once and kept) and return its response."""
+    def client(self, srv_type: Any, service: str) -> Any:
+        """A client of ``service``, made once and kept with the node (destroying one while the
+        executor thread waits on it can kill that thread)."""
         key = (srv_type.__name__, service)
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv_type, service)
-        cli = self._clients[key]
+        return self._clients[key]
+
+    def call(self, srv_type: Any, service: str, request: Any, timeout: float = REPLY_TIMEOUT) -> Any:
+        """Call a service and return its response."""
+        cli = self.client(srv_type, service)
         if not cli.wait_for_service(timeout_sec=timeout):
             raise AssertionError(f'no service {service} within {timeout:g} s')
         fut = cli.call_async(request)
@@ -549,7 +554,9 @@ class Stack:
         for name in self.nodes:
             self.logs[name] = self.work_dir / f'{name}.log'
             self.procs[name] = runner.start_node(name, opts, path, self.logs[name], env)
-        if not self.hold:
+        if self.hold:
+            self.wait_ready()  # every node up; the plant waits for release()
+        else:
             self.release()
         return self
 
@@ -576,6 +583,7 @@ class Stack:
         """Let the plant take its first step: the test node says it is ready once its
         subscriptions have matched the started nodes' publishers; then wait until ready."""
         if not self._released:
+            self.wait_ready()  # every node up first (its clients made): nothing is created while the plant steps
             subs = ([self.states] if _PLANT in self.nodes else []) + (
                 [self.commands, self.errors] if _CONTROLLER in self.nodes else [])
             self._wait(lambda: all(c.subscription.get_publisher_count() >= 1 for c in subs), self.start_timeout,
@@ -591,11 +599,8 @@ class Stack:
         timeout = self.start_timeout if timeout is None else timeout
         from rcl_interfaces.srv import GetParameters
         for name in self.nodes:
-            cli = self.node.node.create_client(GetParameters, f'/{name}/get_parameters')
-            try:
-                self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), timeout, f'{name} to serve parameters')
-            finally:
-                self.node.node.destroy_client(cli)
+            cli = self.node.client(GetParameters, f'/{name}/get_parameters')
+            self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), timeout, f'{name} to serve parameters')
         if _PLANT in self.nodes and self._released:
             self._wait(lambda: len(self.states) > 0 or self.procs[_PLANT].poll() is not None, timeout,
                        'the first state')
@@ -654,10 +659,10 @@ class Stack:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
-            if self.node is not None:
-                self.node.destroy()
             if self._own_domain and self.harness is not None:
-                self.harness.shutdown()
+                self.harness.shutdown()  # its thread first: a node destroyed under a waiting executor kills it
+            elif self.node is not None:
+                self.node.destroy()
             if self._own_domain and self.domain_id is not None:
                 ros_env.release_domain_id(self.domain_id)
             if self._own_work and self.work_dir is not None:
