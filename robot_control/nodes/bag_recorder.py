@@ -54,8 +54,9 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
 }
-#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes.
-DEFAULT_TOPICS = [t for t in STACK_TOPICS if t != '/clock']
+#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes, and
+#: diagnostics, which come on wall time (the runner asks for them: its bags have them).
+DEFAULT_TOPICS = [t for t in STACK_TOPICS if t not in ('/clock', DIAGNOSTICS_NAME)]
 
 
 def _msg_class(type_name: str) -> Any:

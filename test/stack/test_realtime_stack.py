@@ -334,7 +334,7 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
         # interrupt mid-run: once the recorder has flushed some chunks of it
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=150)  # the runner's stop waits are bounded: 10 s a node, 30 s the recorder
     finally:
         if proc.poll() is None:
             proc.kill()
