@@ -327,9 +327,12 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
 
 def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
+    # SIGINT as from a terminal: a shell that starts the suite in the background (`.ci/run &`)
+    # leaves SIGINT ignored in its children, and Python then keeps it ignored
     proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'slow',
                              '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=_user_env())
+                            stderr=subprocess.PIPE, text=True, env=_user_env(),
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # interrupt mid-run: once the recorder has flushed some chunks of it
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
