@@ -311,9 +311,10 @@ def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
 
 
 def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_path: Path) -> None:
-    """A lockstep command timeout of 0.1 ms: no Python controller answers that fast, so steps
-    are taken in the safe action. The summary says so, and the exit code says it too."""
-    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.0001',
+    """A lockstep command timeout of 0.5 ms, about the controller's median reply: many steps
+    are taken in the safe action, but not all (0.1 ms left some runs with no tracking data at
+    all, exit 1). The summary says so, and the exit code says it too."""
+    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.0005',
             '--no-compare']
     r = _cli(*args, '--bag', str(tmp_path / 'bag1'))
     assert r.returncode == 3, r.stdout + r.stderr
