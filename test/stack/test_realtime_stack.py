@@ -310,18 +310,51 @@ def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=timeout, env=_user_env())
 
 
+def _child_pid(parent: int, name: str) -> int | None:
+    """The pid of the parent's child process whose command line names `name`."""
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            ppid = int(stat.read_text().rsplit(')', 1)[1].split()[1])
+            cmd = (stat.parent / 'cmdline').read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and name.encode() in cmd:
+            return int(stat.parent.name)
+    return None
+
+
+def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.CompletedProcess[str]:
+    """A lockstep run whose controller is stopped (SIGSTOP) for 0.5 s once the bag fills: the
+    plant times out and takes its safe action for the states it gets meanwhile, then the
+    controller answers again. Deterministic under any load: the pause is wall time, and the
+    states before and after it are tracked."""
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', *args, '--bag', str(bag)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_user_env())
+    try:
+        wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
+        pid = _child_pid(proc.pid, 'computed_torque_controller')
+        assert pid is not None, 'no controller process under the runner'
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.5)
+        os.kill(pid, signal.SIGCONT)
+        out, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
 def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_path: Path) -> None:
-    """A lockstep command timeout of 0.5 ms, about the controller's median reply: many steps
-    are taken in the safe action, but not all (0.1 ms left some runs with no tracking data at
-    all, exit 1). The summary says so, and the exit code says it too."""
-    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.0005',
-            '--no-compare']
-    r = _cli(*args, '--bag', str(tmp_path / 'bag1'))
+    """A controller that stops answering for 0.5 s mid-run: the plant steps those states in its
+    safe action, which the offline reference does not. The summary says so, and the exit code
+    says it too; --allow-degraded accepts the run."""
+    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.02', '--no-compare']
+    r = _run_with_a_paused_controller(*args, bag=tmp_path / 'bag1')
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
     err = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith('robot-control run: domain')]
     assert len(err) == 1 and 'degraded' in err[0] and '--allow-degraded' in err[0], r.stderr
-    r2 = _cli(*args, '--bag', str(tmp_path / 'bag2'), '--allow-degraded')
+    r2 = _run_with_a_paused_controller(*args, '--allow-degraded', bag=tmp_path / 'bag2')
     assert r2.returncode == 0, r2.stdout + r2.stderr
     assert 'verdict: degraded' in r2.stdout
 
