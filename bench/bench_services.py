@@ -16,8 +16,10 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -25,7 +27,22 @@ from bench.bench_stack import _realtime_params  # noqa: E402
 from robot_control import ros_env  # noqa: E402
 
 NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder', 'bare_rclpy_node')
-BARE = 'import rclpy; rclpy.init(); n = rclpy.create_node("bare_rclpy_node"); rclpy.spin(n)'
+ONE_SHOT = 'bare (spin_until_future_complete)'
+BARE = ('import rclpy\nfrom rclpy.executors import ExternalShutdownException\nrclpy.init()\n'
+        'n = rclpy.create_node("bare_rclpy_node")\ntry:\n    rclpy.spin(n)\n'
+        'except (KeyboardInterrupt, ExternalShutdownException):\n    pass\n')
+
+
+def _round_trip(client: Any) -> float:
+    """One get_parameters round trip in ms (2000 when no answer within 2 s): the request is
+    sent from this thread, the response taken by the executor spinning in the background."""
+    from rcl_interfaces.srv import GetParameters
+    done = threading.Event()
+    t0 = time.perf_counter()
+    fut = client.call_async(GetParameters.Request(names=['use_sim_time']))
+    fut.add_done_callback(lambda _f: done.set())
+    ok = done.wait(2.0)
+    return (time.perf_counter() - t0) * 1e3 if ok else 2000.0
 
 
 def main() -> int:
@@ -49,9 +66,13 @@ def main() -> int:
     from rclpy.executors import SingleThreadedExecutor
     rclpy.init()
     node = rclpy.create_node('bench_services_client')
-    executor = SingleThreadedExecutor()  # one for the run: a new one per call costs ~10 ms itself
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
-    lat: dict[str, list[float]] = {n: [] for n in NODES}
+    one_shot_node = rclpy.create_node('bench_services_one_shot_client')
+    one_shot = SingleThreadedExecutor()
+    one_shot.add_node(one_shot_node)
+    one_shot_client = one_shot_node.create_client(GetParameters, '/bare_rclpy_node/get_parameters')
+    lat: dict[str, list[float]] = {n: [] for n in (*NODES, ONE_SHOT)}
     try:
         clients = {n: node.create_client(GetParameters, f'/{n}/get_parameters') for n in NODES}
         deadline = time.monotonic() + 60
@@ -59,17 +80,27 @@ def main() -> int:
             while not c.wait_for_service(timeout_sec=0.5):
                 if time.monotonic() > deadline:
                     raise SystemExit(f'no {n}/get_parameters service within 60 s')
+        one_shot_client.wait_for_service(timeout_sec=10.0)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
         time.sleep(2.0)  # the run is moving by now
         end = time.monotonic() + a.seconds
         while time.monotonic() < end and stack.poll() is None:
             for n, c in clients.items():
-                t0 = time.perf_counter()
-                fut = c.call_async(GetParameters.Request(names=['use_sim_time']))
-                executor.spin_until_future_complete(fut, timeout_sec=2.0)
-                lat[n].append((time.perf_counter() - t0) * 1e3 if fut.done() else 2000.0)
+                lat[n].append(_round_trip(c))
+                time.sleep(0.005)
             time.sleep(0.02)
+            # the one-shot client, on the bare node: one spin_until_future_complete per request
+            t0 = time.perf_counter()
+            fut = one_shot_client.call_async(GetParameters.Request(names=['use_sim_time']))
+            one_shot.spin_until_future_complete(fut, timeout_sec=2.0)
+            lat[ONE_SHOT].append((time.perf_counter() - t0) * 1e3 if fut.done() else 2000.0)
+            time.sleep(0.02)
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=2.0)
     finally:
         node.destroy_node()
+        one_shot_node.destroy_node()
         rclpy.try_shutdown()
         for p in (stack, bare):
             p.send_signal(__import__('signal').SIGINT)
@@ -89,9 +120,9 @@ def main() -> int:
         return 0
     print(f"get_parameters round trip while a realtime stack runs ({a.seconds:g} s), ms:")
     for n, r in res.items():
-        print(f"  {n:<28} p50 {r['p50']:6.2f}  p99 {r['p99']:6.2f}  max {r['max']:7.2f}  "
+        print(f"  {n:<34} p50 {r['p50']:6.2f}  p99 {r['p99']:6.2f}  max {r['max']:7.2f}  "
               f"(p99 {r['p99_ratio_to_bare']:.1f}x bare, n={r['n']})")
-    ok = all(r['p99'] < 20.0 for n, r in res.items() if n != 'bare_rclpy_node')
+    ok = all(r['p99'] < 20.0 for n, r in res.items() if n in NODES and n != 'bare_rclpy_node')
     print(f'target p99 < 20 ms on every stack node: {"PASS" if ok else "FAIL"}')
     return 0
 
