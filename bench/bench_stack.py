@@ -9,7 +9,8 @@
   (SCHED_FIFO 50, the runner's default); and 1 kHz with priority. Each row: max tip error
   and its ratio to the lockstep run of the same case measured in the same run, peak torque,
   commands on time at the plant (target 99.9 %), state-to-command latency p50/p99 and tick
-  lateness (jitter) p50/p99/max, both on the plant's own clock, safe steps, missed ticks.
+  lateness (jitter) p50/p99/max, both on the plant's own clock, safe steps, missed ticks,
+  and the CPU time the hypervisor stole from this VM during the row (/proc/stat steal).
 
     .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz] [--json]
 """
@@ -17,9 +18,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -50,6 +53,14 @@ HOG = 'while True: pass'
 def _hogs(n: int) -> list[subprocess.Popen[bytes]]:
     """n CPU-bound processes at normal priority: 'a busy process beside it'."""
     return [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(n)]
+
+
+def steal_ms() -> float:
+    """CPU time the hypervisor took from this VM's vCPUs so far (steal, /proc/stat), in ms of
+    all CPUs together: a process at SCHED_FIFO is late by whatever the host steals."""
+    fields = Path('/proc/stat').read_text().split('\n', 1)[0].split()
+    hz = os.sysconf('SC_CLK_TCK')
+    return int(fields[8]) * 1e3 / hz if len(fields) > 8 else 0.0
 
 
 def _row(summary: dict, lock_tip: float) -> dict:
@@ -106,6 +117,7 @@ def main() -> int:
     for name in rows:
         hogs, prio, rate = ROWS[name]
         procs = _hogs(hogs)
+        steal0, wall0 = steal_ms(), time.monotonic()
         try:
             s = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='realtime',
                                bag=work / name, mass_error=0.10, com_error=0.05, realtime_priority=prio,
@@ -114,7 +126,9 @@ def main() -> int:
             for p in procs:
                 p.kill()
                 p.wait()
+        steal = (steal_ms() - steal0) / (time.monotonic() - wall0)
         out_rows[name] = _row(s, lock_tip if rate == 200.0 else s['offline_tracking']['max_tip_error'])
+        out_rows[name]['steal_ms_per_s'] = steal
         out_rows[name]['reference'] = 'lockstep' if rate == 200.0 else 'offline sampled at 1 kHz (= lockstep)'
     rate = (ping_before + ping_after) / 2
     res = {
@@ -141,12 +155,13 @@ def main() -> int:
           f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| {res['lockstep_offline_max_abs_diff_q']:.1e}")
     print(f"realtime rows, {a.seconds:.0f} s each; lockstep reference max tip error {lock_tip:.3e} m")
     print(f"{'row':<8} {'tip err m':>10} {'x lock':>7} {'peak tau1':>9} {'on time':>8} {'lat p50/p99 ms':>15} "
-          f"{'tick p50/p99/max ms':>20} {'safe':>5} {'missed':>6}  verdict")
+          f"{'tick p50/p99/max ms':>20} {'safe':>5} {'missed':>6} {'steal ms/s':>10}  verdict")
     for name, r in out_rows.items():
         lat, tk = r['latency_ms'], r['tick_lateness_ms']
         print(f"{name:<8} {r['max_tip_error']:>10.3e} {r['tip_ratio_to_lockstep']:>7.2f} {r['peak_torque'][0]:>9.1f} "
               f"{(r['on_time'] or 0) * 100:>7.2f}% {lat['p50']:>7.2f}/{lat['p99']:<7.2f} "
-              f"{tk['p50']:>6.2f}/{tk['p99']:.2f}/{tk['max']:<7.2f} {r['safe_steps']:>5} {r['missed_ticks']:>6}  "
+              f"{tk['p50']:>6.2f}/{tk['p99']:.2f}/{tk['max']:<7.2f} {r['safe_steps']:>5} {r['missed_ticks']:>6} "
+              f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')
