@@ -107,6 +107,8 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
                       f"messages lost, {lost['kept']} kept")
     else:
         print('every file already had a valid summary; no file rewritten')
+    if out.get('removed_reserve'):
+        print('removed the disk-full reserve (.reserve) the recorder left')
     print(f"rebuilt {out['metadata']}: {out['message_count']} messages, "
           f"{out['duration_ns'] / 1e9:.3f} s, {len(out['topics'])} topics")
     for topic, count in out['topics'].items():

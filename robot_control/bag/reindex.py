@@ -34,7 +34,7 @@ from mcap.writer import CompressionType, Writer
 from .reader import UnsafeBagError, _McapFile, parse_qos_profiles, resolve_bag_files
 from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
                      bag_metadata, dump_yaml, fsync_directory, is_being_written,
-                     write_metadata_file)
+                     RESERVE_NAME, write_metadata_file)
 
 __all__ = ['reindex']
 
@@ -49,7 +49,8 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
     ``message_count``, ``topics`` (name -> count), ``start_ns``, ``duration_ns``,
     ``rewritten`` (file names given a new summary), ``originals`` (kept copies),
     ``salvaged`` (file name -> ``unreadable_chunks``, ``kept``, ``lost_messages``,
-    ``lost_unknown`` for files with corrupt chunks) and ``warnings``.
+    ``lost_unknown`` for files with corrupt chunks), ``removed_reserve`` (a crashed
+    recorder's disk-full reserve was deleted) and ``warnings``.
     """
     given = Path(path)
     warnings: list[str] = []
@@ -100,6 +101,11 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
             src.close()
 
     meta_file = write_metadata_file(directory, info)
+    # a crashed recorder leaves its disk-full reserve behind; no writer is live (checked above)
+    reserve = directory / RESERVE_NAME
+    removed_reserve = reserve.is_file() and not reserve.is_symlink()
+    if removed_reserve:
+        reserve.unlink()
     return {
         'path': directory,
         'metadata': meta_file,
@@ -111,6 +117,7 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
         'rewritten': rewritten,
         'originals': originals,
         'salvaged': salvaged,
+        'removed_reserve': removed_reserve,
         'warnings': warnings,
     }
 

@@ -22,6 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
 from robot_control.bag import BagError, BagReader, BagWriter, QosProfile, reindex
+from robot_control.bag.writer import RESERVE_NAME
 
 REPO = Path(__file__).resolve().parents[2]
 JS = 'sensor_msgs/msg/JointState'
@@ -157,6 +158,7 @@ time.sleep(120)
     assert flushed == {'/a': 150, '/b': 50}
     bag = tmp_path / 'killed'
     assert not (bag / 'metadata.yaml').exists()
+    assert (bag / RESERVE_NAME).is_file(), 'the killed writer left no disk-full reserve'
 
     with BagReader(bag) as reader:
         assert not reader.indexed
@@ -169,6 +171,7 @@ time.sleep(120)
     summary = reindex(bag)
     assert summary['message_count'] == 200 and summary['topics'] == flushed
     assert summary['originals'] == ['killed_0.mcap.orig']
+    assert summary['removed_reserve'] and not (bag / RESERVE_NAME).exists()
     meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['message_count'] == 200
     assert meta['starting_time']['nanoseconds_since_epoch'] == 1_000
