@@ -8,7 +8,7 @@
 # joint 1 vertical, joints 2-3 horizontal (shoulder, elbow) with motors on the platform
 # turned by joint 1, large gear reduction with significant backlash and friction, encoders
 # and tachos, 200 Hz set-points, and the trajectory and servo law below.
-# Not modelled: backlash, the four-bar drive of joint 3 (treated as a serial joint), motor
+# Not modelled in effort mode: backlash (see servo below), the four-bar drive of joint 3 (treated as a serial joint), motor
 # armature (the wrist links' inertias about their axes include a reflected motor inertia
 # instead). Gear friction is lumped into friction_viscous / friction_coulomb (N m s/rad,
 # N m, at the joint), assumed. friction_smoothing is raised from the 1e-3 default to
@@ -109,6 +109,30 @@
         mass: 0.10
         com: 0.05
         sign: 1.0
+    # The servo as hardware (`plant.mode: servo`, the servo_* laws): the existing voltage loop
+    # V = Kp (theta* - theta) - Kv thetadot of every joint, inside the plant at its substep rate
+    # (2 kHz here), driving a DC motor through a gear (robot_control/servo.py). The lecture
+    # gives NONE of these numbers: every value is ASSUMED, for small 24 V DC servo motors with
+    # large gear reductions (stated: large reduction, significant backlash and friction):
+    #   joints 1-3: Kt 0.05 N m/A, R 1.5 ohm, N 100, J_m 3e-5 kg m^2 -> 3.33 N m/V, 80 N m at
+    #     stall, back-EMF damping 16.7 N m s/rad, reflected rotor inertia 0.30 kg m^2;
+    #   wrist 4-5: Kt 0.02 N m/A, R 4 ohm, N 50, J_m 2e-6 kg m^2 -> 0.25 N m/V, 6 N m at stall,
+    #     back-EMF damping 0.25 N m s/rad, reflected rotor inertia 0.005 kg m^2;
+    #   backlash 0.5 deg at the joint (a dead zone on the servo's position error).
+    # Gear friction is the robot's friction_viscous / friction_coulomb above (at the joint).
+    # kp, kv give the same loop, in N m, as the legacy servo law `reference_shaping` has from
+    # controller.* (Kp J = 144, 400, 256, 24, 24 N m/rad; Kv J = 48, 80, 48, 1.96, 1.96
+    # N m s/rad, back-EMF damping included): kp = Kp J / (N Kt / R), kv = (Kv J - N^2 Kt^2 / R)
+    # / (N Kt / R).
+    servo:
+      kp: [43.2, 120.0, 76.8, 96.0, 96.0]                 # V/rad
+      kv: [9.4, 19.0, 9.4, 6.84, 6.84]                    # V s/rad
+      motor_constant: [0.05, 0.05, 0.05, 0.02, 0.02]      # N m/A (= V s/rad)
+      resistance: [1.5, 1.5, 1.5, 4.0, 4.0]               # ohm
+      gear_ratio: [100.0, 100.0, 100.0, 50.0, 50.0]
+      rotor_inertia: [3.0e-5, 3.0e-5, 3.0e-5, 2.0e-6, 2.0e-6]   # kg m^2 at the motor
+      backlash: [0.008727, 0.008727, 0.008727, 0.008727, 0.008727]   # rad at the joint (0.5 deg)
+      voltage_limit: [24.0, 24.0, 24.0, 24.0, 24.0]       # V
     plant:
       rate_hz: 200.0                      # stated: 5 ms sampling
       substeps: 10

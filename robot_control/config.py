@@ -12,14 +12,15 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from robot_control.control import LAWS, ControlLaw, Gains, make_law
+from robot_control.control import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
 from robot_control.model import RobotModel
 from robot_control.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints,
                                       PlanarTwoLinkIK, Trajectory)
 from robot_control.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
-           'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes']
+           'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
+           'plant_mode', 'build_servo']
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
@@ -273,6 +274,10 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
     name = law if law is not None else param(params, 'controller.law', kind=str)
     if name not in LAWS:
         raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')
+    if name in SERVO_LAWS:  # the hardware's gains: controller.* gains do not apply
+        from robot_control.servo import ServoDrive
+        drive = ServoDrive.from_params(params, model_estimate.dof)
+        return make_law(name, model_estimate, Gains(drive.kp, drive.kv), servo=drive)
     gains = build_gains(params, model_estimate.dof)
     if name in UNIT_ALPHA_LAWS and 'joint_inertia' in param(params, 'controller', {}):
         # w and zeta are the loop's at this inertia: alpha = I laws need Kp J, Kv J (as computed torque's M_hat)
@@ -288,3 +293,20 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
             float_list(params, 'controller.task_natural_frequency', len(axes)),
             float_list(params, 'controller.task_damping_ratio', len(axes)))
     return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)
+
+
+def plant_mode(params: Mapping[str, Any]) -> str:
+    """plant.mode: effort (commands are joint efforts) or servo (position references to the servo)."""
+    from robot_control.plant import PLANT_MODES
+    mode = param(params, 'plant.mode', 'effort', str)
+    if mode not in PLANT_MODES:
+        raise ConfigError(f'plant.mode: expected one of {", ".join(PLANT_MODES)}, got {mode!r}')
+    return mode
+
+
+def build_servo(params: Mapping[str, Any], dof: int) -> Any:
+    """The plant's servo hardware (a ServoDrive) in servo mode, else None."""
+    if plant_mode(params) != 'servo':
+        return None
+    from robot_control.servo import ServoDrive
+    return ServoDrive.from_params(params, dof)

@@ -12,11 +12,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from robot_control.model import RobotModel
+from robot_control.servo import ServoDrive
 from robot_control.trajectory import Setpoint, _solve_task
 from robot_control.validation import ConfigError, as_vector
 
 __all__ = ['Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward',
-           'CartesianComputedTorque', 'ReferenceShapedServo', 'shape_reference', 'LAWS', 'make_law']
+           'CartesianComputedTorque', 'ReferenceShapedServo', 'ServoReference', 'shape_reference', 'LAWS',
+           'SERVO_LAWS', 'make_law']
 
 
 @dataclass(frozen=True)
@@ -202,13 +204,58 @@ class ReferenceShapedServo(ControlLaw):
         return voltage / self.volts_per_nm
 
 
+class ServoReference(ControlLaw):
+    """The lecture's reference shaping for servo hardware (slides 20-21): the command is the
+    position reference theta_d* sent to the plant's legacy servo, not a torque.
+
+    - `servo_plain`: theta_d (what the existing servo was given);
+    - `servo_pd_equivalent`: theta_d + thetadd_d / Kp + (Kv / Kp) thetad_d;
+    - `servo_model_based`: and + V_mdl / Kp, V_mdl the motor voltage (characteristic chart,
+      ServoDrive.model_voltage) for tau_mdl = M(theta_d) thetadd_d + C(theta_d, thetad_d) +
+      G(theta_d) of the controller's (CAD) model, along the desired trajectory. No friction
+      term: the lecture's tau_mdl has none, and a CAD model does not know the gears'.
+
+    Kp, Kv are the servo's own gains (V/rad, V s/rad: `servo.kp`, `servo.kv`), which the
+    shaping must know; nothing here saturates (the servo clips its voltage).
+    """
+
+    SHAPINGS = {'servo_plain': 'plain', 'servo_pd_equivalent': 'pd_equivalent', 'servo_model_based': 'model_based'}
+
+    def __init__(self, model: RobotModel, drive: ServoDrive, name: str = 'servo_model_based') -> None:
+        if name not in self.SHAPINGS:
+            raise ConfigError(f'controller.law: expected one of {", ".join(self.SHAPINGS)}, got {name!r}')
+        super().__init__(model, Gains(drive.kp, drive.kv), np.full(model.dof, np.inf))
+        self.name, self.shaping, self.drive = name, self.SHAPINGS[name], drive
+
+    def reference(self, desired: Setpoint) -> np.ndarray:
+        if self.shaping == 'plain':
+            return np.array(desired.q, dtype=float)
+        v_mdl = None
+        if self.shaping == 'model_based':
+            tau_mdl = self.model.inverse_dynamics(desired.q, desired.qd, desired.qdd, friction=False)
+            v_mdl = self.drive.model_voltage(tau_mdl, desired.qd)
+        return shape_reference(desired, self.gains.kp, self.gains.kv, v_mdl)
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
+        return self.reference(desired)  # a position reference, by name kept from the base class
+
+
+#: Laws whose command is a position reference for the plant's servo mode (plant.mode servo).
+SERVO_LAWS = tuple(ServoReference.SHAPINGS)
+
 LAWS = ('pd', 'pd_gravity', 'computed_torque', 'feedforward', 'cartesian_computed_torque',
-        'reference_shaping', 'reference_shaping_model')
+        'reference_shaping', 'reference_shaping_model') + SERVO_LAWS
 
 
 def make_law(name: str, model: RobotModel, gains: Gains, *, task_gains: Gains | None = None,
-             task_axes: Sequence[int] = (0, 1, 2), effort_limits: np.ndarray | None = None) -> ControlLaw:
-    """A law by its name in LAWS, on the controller's model estimate."""
+             task_axes: Sequence[int] = (0, 1, 2), effort_limits: np.ndarray | None = None,
+             servo: ServoDrive | None = None) -> ControlLaw:
+    """A law by its name in LAWS, on the controller's model estimate (the servo_* laws need
+    the servo hardware, whose gains they use instead of `gains`)."""
+    if name in SERVO_LAWS:
+        if servo is None:
+            raise ConfigError(f'controller.law: {name} needs the servo section (the servo hardware)')
+        return ServoReference(model, servo, name)
     simple = {'pd': PD, 'pd_gravity': PDGravity, 'computed_torque': ComputedTorque, 'feedforward': FeedForward}
     if name in simple:
         return simple[name](model, gains, effort_limits)

@@ -212,6 +212,13 @@ class RobotModel:
         est = RobotModel(model, self.tip_frame, copy.deepcopy(self._friction), None, self.source)
         return est
 
+    def with_armature(self, armature: Any) -> RobotModel:
+        """This model with `armature` (kg m^2 per joint) added to the diagonal of M: a motor's
+        rotor inertia reflected through its gear (Pinocchio's ABA and CRBA include it)."""
+        model = copy.deepcopy(self._model)
+        model.armature = as_vector('armature', armature, self.dof).copy()
+        return RobotModel(model, self.tip_frame, copy.deepcopy(self._friction), self.description, self.source)
+
     # -- dynamics -----------------------------------------------------------------------
     def _q(self, name: str, x: Any) -> np.ndarray:
         return as_vector(name, x, self.dof)
@@ -240,11 +247,11 @@ class RobotModel:
     def has_friction(self) -> bool:
         return self._has_friction
 
-    def inverse_dynamics(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
-        """tau = M(q) qdd + C(q, qd) + G(q) + F(qd), by one RNEA pass."""
+    def inverse_dynamics(self, q: Any, qd: Any, qdd: Any, friction: bool = True) -> np.ndarray:
+        """tau = M(q) qdd + C(q, qd) + G(q) + F(qd), by one RNEA pass (without F if not `friction`)."""
         q, qd, qdd = self._q('q', q), self._q('qd', qd), self._q('qdd', qdd)
         tau = pin.rnea(self._model, self._data, q, qd, qdd)
-        return tau + self.friction(qd) if self.has_friction else tau.copy()
+        return tau + self.friction(qd) if friction and self.has_friction else tau.copy()
 
     def forward_dynamics(self, q: Any, qd: Any, tau: Any) -> np.ndarray:
         """qdd = M(q)^-1 (tau - C - G - F), by ABA."""

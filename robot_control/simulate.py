@@ -18,6 +18,7 @@ from scipy.integrate import solve_ivp
 from robot_control.control import ControlLaw
 from robot_control.model import RobotModel
 from robot_control.plant import Plant
+from robot_control.servo import ServoDrive
 from robot_control.trajectory import Setpoint, Trajectory
 
 __all__ = ['SimResult', 'period_ns', 'step_time', 'simulate', 'MODES']
@@ -60,14 +61,18 @@ def _tips(plant_model: RobotModel, q: np.ndarray, q_d: np.ndarray) -> tuple[np.n
 
 def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, duration: float | None = None,
              rate_hz: float = 200.0, mode: str = 'sampled', substeps: int = 10,
-             q0: np.ndarray | None = None, feedforward: bool = False) -> SimResult:
+             q0: np.ndarray | None = None, feedforward: bool = False, servo: ServoDrive | None = None) -> SimResult:
     """Run `law` on `plant_model` along `trajectory`, starting at its first point unless q0.
 
     With `feedforward`, setpoints carry the model torque precomputed by the law (as the
-    trajectory publisher does for the feed-forward law).
+    trajectory publisher does for the feed-forward law). With `servo`, the plant is the
+    servo hardware (plant.mode servo, sampled mode only): `law` gives position references,
+    and `tau` holds them.
     """
     if mode not in MODES:
         raise ValueError(f'mode: expected one of {MODES}, got {mode!r}')
+    if servo is not None and mode != 'sampled':
+        raise ValueError('mode: the servo plant runs in sampled mode only (its servo is digital, at the substep rate)')
     T = trajectory.duration if duration is None else duration
     per = period_ns(rate_hz)
     n = int(round(T * 1e9 / per))
@@ -84,14 +89,16 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
     sps = [desired(t) for t in ts]
     dof = plant_model.dof
     q, qd, tau = np.zeros((n + 1, dof)), np.zeros((n + 1, dof)), np.zeros((n + 1, dof))
+    servo_saturated = 0
     if mode == 'sampled':
         plant = Plant(plant_model, q_init, start.qd if q0 is None else None, substeps=substeps,
-                      effort_limits=law.effort_limits)
+                      effort_limits=None if servo is not None else law.effort_limits, servo=servo)
         for k, t in enumerate(ts):
             q[k], qd[k] = plant.q, plant.qd
             tau[k] = law.update(t, plant.q, plant.qd, sps[k])
             if k < n:
                 plant.step(tau[k], per / 1e9)  # the same dt as the sim_plant node
+                servo_saturated += plant.saturated
     else:
         def rhs(t: float, x: np.ndarray) -> np.ndarray:
             qq, vv = x[:dof], x[dof:]
@@ -109,5 +116,8 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
             tau[k] = law.update(t, q[k], qd[k], sps[k])
     q_d = np.array([s.q for s in sps])
     tip, tip_d = _tips(plant_model, q, q_d)
+    info = {'mode': mode, 'rate_hz': rate_hz, 'substeps': substeps}
+    if servo is not None:
+        info['servo_saturated_steps'] = servo_saturated
     return SimResult(ts, q, qd, q_d, np.array([s.qd for s in sps]), np.array([s.qdd for s in sps]),
-                     tau, tip, tip_d, law.saturations, {'mode': mode, 'rate_hz': rate_hz, 'substeps': substeps})
+                     tau, tip, tip_d, law.saturations, info)
