@@ -20,6 +20,8 @@ ERROR = '/computed_torque_controller/tracking_error'
 SETPOINT = '/desired_trajectory'
 # the names relative to a stack's namespace (a bag of `--namespace arm1` holds /arm1/joint_states)
 STATE_NAME, COMMAND_NAME, ERROR_NAME = 'joint_states', 'effort_controller/commands', 'tracking_error'
+#: a plant.mode servo run's commands: the servo's position references (`tau` then holds them)
+POSITION_COMMAND_NAME = 'position_controller/commands'
 
 
 def _stack_topic(topics: Any, name: str) -> str:
@@ -40,7 +42,7 @@ class RunData:
     q: np.ndarray
     qd: np.ndarray
     q_d: np.ndarray
-    tau: np.ndarray               # command for state k
+    tau: np.ndarray               # command for state k (servo runs: the position reference theta*)
     joints: list[str]
     tip: np.ndarray | None = None
     tip_d: np.ndarray | None = None
@@ -73,6 +75,8 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     joints: list[str] = []
     with BagReader(path) as bag:
         STATE, COMMAND, ERROR = (_stack_topic(bag.topics, t) for t in (STATE_NAME, COMMAND_NAME, ERROR_NAME))
+        if COMMAND not in bag.topics:   # a servo run: its commands are position references
+            COMMAND = _stack_topic(bag.topics, POSITION_COMMAND_NAME)
         for m in bag.messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
             if m.topic == STATE:

@@ -36,8 +36,9 @@ import yaml
 
 from robot_control import ros_env
 from robot_control.analysis import load_run, sim_run_data, timing_summary, tracking_summary
-from robot_control.config import (build_law, build_model, build_trajectory, case_duration, estimate_model,
-                                  load_params, merge_params, param)
+from robot_control.config import (build_law, build_model, build_servo, build_trajectory, case_duration,
+                                  estimate_model, load_params, merge_params, param, plant_mode)
+from robot_control.control import SERVO_LAWS
 from robot_control.schema import check_params_file
 from robot_control.simulate import period_ns, simulate
 from robot_control.validation import ConfigError
@@ -90,10 +91,26 @@ class RunInterrupted(RuntimeError):
     """The run was stopped before the plant finished; the text says what happened to the bag."""
 
 
+def run_plant_mode(opts: RunOptions) -> str:
+    """The plant mode of a run: servo for the servo_* laws (their commands are the servo's
+    position references), else the params file's plant.mode (effort by default)."""
+    params = load_params(opts.config)
+    law = opts.law or param(params, 'controller.law', '', str)
+    return 'servo' if law in SERVO_LAWS else plant_mode(params)
+
+
+def command_topic(opts: RunOptions) -> str:
+    """The run's command topic (relative): efforts, or the servo's position references."""
+    from robot_control.nodes.names import command_name  # no rclpy at import time in the core
+    return command_name(run_plant_mode(opts))
+
+
 def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
     common: dict[str, Any] = {'case': opts.case or ''}
+    mode = run_plant_mode(opts)
+    common['plant'] = {'mode': mode}   # every node: the controller checks its law against it
     if opts.rate_hz is not None:
-        common['plant'] = {'rate_hz': float(opts.rate_hz)}
+        common['plant']['rate_hz'] = float(opts.rate_hz)
     ctl: dict[str, Any] = {}
     if opts.law:
         ctl['law'] = opts.law
@@ -109,7 +126,7 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
     # run the same steps as the offline simulation
     plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
     # relative: the recorder resolves them in its namespace, so it records its own stack's topics
-    topics = ['joint_states', 'effort_controller/commands', 'desired_trajectory', 'tracking_error',
+    topics = ['joint_states', command_topic(opts), 'desired_trajectory', 'tracking_error',
               'feed_hold', 'diagnostics'] + (['/clock'] if lockstep else [])
     ns = namespace_prefix(opts.namespace)
     prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
@@ -426,18 +443,20 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise RunError(f'the run recorded no usable tracking data ({exc}); node logs are in {bag / "run"}') from None
     rate = float(param(eff, 'plant.rate_hz', 200.0))
     summary: dict[str, Any] = {
-        'bag': str(bag), 'mode': opts.mode, 'law': law.name, 'case': opts.case, 'duration_s': duration,
+        'bag': str(bag), 'mode': opts.mode, 'plant_mode': plant_mode(eff), 'law': law.name, 'case': opts.case,
+        'duration_s': duration,
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': _check_counts(stats, data.counts, opts.mode, ns),
+        'messages': _check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts)),
         'namespace': ns or '/', 'node_stats': stats,
     }
     if opts.compare_offline and plant_overrides:
         summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
     elif opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
-                           substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward')
+                           substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward',
+                           servo=build_servo(eff, true_model.dof))
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
         ks = offline_steps(data, rate)
@@ -517,12 +536,13 @@ def _steps_per_second(plant: dict[str, Any]) -> float:
     return plant.get('states', 0) / wall if wall > 0 else 0.0
 
 
-def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '') -> dict[str, Any]:
+def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '',
+                  commands: str = '/effort_controller/commands') -> dict[str, Any]:
     """Published (per node stats) vs recorded (bag) message counts, per topic."""
     plant = stats.get('sim_plant', {})
     ctl = stats.get('computed_torque_controller', {})
     pub = stats.get('trajectory_publisher', {})
-    expected = {'/joint_states': plant.get('states'), '/effort_controller/commands': ctl.get('commands'),
+    expected = {'/joint_states': plant.get('states'), commands: ctl.get('commands'),
                 '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
                 '/desired_trajectory': pub.get('setpoints')}
     if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
@@ -551,7 +571,10 @@ def format_summary(s: dict[str, Any]) -> str:
     if 'max_tip_error' in tr:
         lines.append(f"  max tip error {tr['max_tip_error']:.3e} m   |e_x| {tr['max_tip_error_x']:.3e}  "
                      f"|e_y| {tr['max_tip_error_y']:.3e}")
-    lines.append('  peak |tau| ' + ' '.join(f'{v:.1f}' for v in tr['peak_torque']) + ' N m')
+    if s.get('plant_mode') == 'servo':   # the commands are the servo's position references
+        lines.append('  peak |theta*| ' + ' '.join(f'{v:.3f}' for v in tr['peak_torque']) + ' rad (position references)')
+    else:
+        lines.append('  peak |tau| ' + ' '.join(f'{v:.1f}' for v in tr['peak_torque']) + ' N m')
     if 'state_to_command_latency_s' in tm:
         lat = tm['state_to_command_latency_s']
         lines.append(f"  state->command latency p50 {lat['p50'] * 1e3:.2f} ms  p99 {lat['p99'] * 1e3:.2f} ms")
@@ -563,7 +586,8 @@ def format_summary(s: dict[str, Any]) -> str:
         ('' if msgs['all_recorded'] else '   MISMATCH'))
     if 'offline_max_abs_diff' in s:
         d = s['offline_max_abs_diff']
-        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} N m "
+        unit = 'rad (theta*)' if s.get('plant_mode') == 'servo' else 'N m'
+        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} {unit} "
                      f"over {d['steps_compared']} steps")
     for key in ('warning', 'offline_comparison'):
         if key in s:

@@ -67,7 +67,8 @@ trajectory:
 controller:
   law: {type: string, nodes: [*ctl, *traj], description: 'Control law',
     validation: {one_of<>: [[pd, pd_gravity, computed_torque, feedforward, cartesian_computed_torque,
-                             reference_shaping, reference_shaping_model]]}}
+                             reference_shaping, reference_shaping_model, servo_plain, servo_pd_equivalent,
+                             servo_model_based]]}}
   natural_frequency: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint (rad/s): Kp = w^2',
     validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
   damping_ratio: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint: Kv = 2 zeta w',
@@ -92,7 +93,32 @@ controller:
       validation: {one_of<>: [[-1.0, 1.0]]}}
     seed: {type: int, nodes: [*ctl, *traj], description: 'Draw a sign per body from this seed',
       validation: {bounds<>: [0, 2147483647]}}
+servo:  # the servo hardware of plant.mode servo (robot_control/servo.py); the servo_* laws shape its reference
+  kp: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: the legacy servo position gain
+      (V/rad), V = Kp (theta* - theta) - Kv thetadot', validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
+  kv: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: its velocity gain (V s/rad)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
+  motor_constant: {type: double_array, nodes: [*plant, *ctl, *traj],
+    description: 'Per joint: DC motor torque constant Kt (N m/A, = back-EMF constant V s/rad)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 100.0]}}
+  resistance: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: armature resistance (ohm)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
+  gear_ratio: {type: double_array, nodes: [*plant, *ctl, *traj],
+    description: 'Per joint: gear reduction N (motor turns per joint turn)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e5]}}
+  rotor_inertia: {type: double_array, nodes: [*plant, *ctl, *traj],
+    description: 'Per joint: rotor inertia at the motor (kg m^2); the joint sees N^2 J_m',
+    validation: {element_bounds<>: [0.0, 1.0]}}
+  backlash: {type: double_array, nodes: [*plant, *ctl, *traj],
+    description: 'Per joint: gear backlash at the joint (rad), a dead zone on the position error; 0: none',
+    validation: {element_bounds<>: [0.0, 0.5]}}
+  voltage_limit: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: amplifier limit (V)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
 plant:
+  mode: {type: string, default_value: effort, nodes: [*plant, *ctl, *traj],
+    description: 'effort: commands are joint efforts (effort_controller/commands); servo: position references
+      (position_controller/commands) to the servo hardware (servo.*) inside the plant',
+    validation: {one_of<>: [[effort, servo]]}}
   timing: {type: string, default_value: realtime, nodes: [*plant],
     description: 'realtime (wall-clock timer) or lockstep (waits for each command)',
     validation: {one_of<>: [[realtime, lockstep]]}}

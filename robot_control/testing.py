@@ -467,7 +467,8 @@ class Stack:
 
     ``with Stack(...) as stack`` calls :meth:`start` and, however the block ends, :meth:`close`.
     While it runs: ``stack.node`` (:class:`TestNode`), ``stack.states`` / ``stack.commands`` /
-    ``stack.errors`` (:class:`Collector` of ``joint_states``, ``effort_controller/commands``,
+    ``stack.errors`` (:class:`Collector` of ``joint_states``, ``effort_controller/commands`` (servo
+    laws: ``position_controller/commands``),
     the controller's ``~/tracking_error``, from the first step on), ``stack.domain_id``.
     After :meth:`stop` (which :meth:`wait_done` calls): ``stack.exit_codes``, ``stack.stats``
     (each node's stats file), ``stack.bag_note`` and :meth:`tracking` / :meth:`run_data`.
@@ -564,9 +565,10 @@ class Stack:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
 
-        from robot_control.nodes.names import COMMAND_TOPIC, READY_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
+        from robot_control.nodes.names import READY_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
         self.states = self.node.collect(JointState, STATE_TOPIC, _collect_qos())
-        self.commands = self.node.collect(Float64MultiArray, COMMAND_TOPIC, _collect_qos())
+        # efforts, or a servo run's position references (position_controller/commands)
+        self.commands = self.node.collect(Float64MultiArray, '/' + runner.command_topic(self.options), _collect_qos())
         self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, _collect_qos())
         self._ready_pub = self.node.node.create_publisher(String, '~/ready', READY_QOS)
 

@@ -5,6 +5,14 @@ applied over the step that led to this state) and takes std_msgs/Float64MultiArr
 /effort_controller/commands in model joint order, as ros2_control's effort forwarding
 controller does.
 
+Servo mode (`plant.mode: servo`): the plant is the five-axis servo hardware of the lecture
+(robot_control/servo.py, the `servo.*` parameters): it takes position references theta* on
+/position_controller/commands (as ros2_control's forward position controller), and each
+joint's legacy loop V = Kp (theta* - theta) - Kv thetadot runs inside it at the substep
+rate, driving a DC motor through a gear. Pairing, timing, safe actions (0 V on the motor for
+zero_effort and damping) and stats are those of effort mode; `saturated_steps` counts steps
+in which a voltage hit its limit, and the published effort is the motor's joint torque.
+
 Command pairing (robot_control.pairing): a command names the state it answers in its
 first layout dimension (`state_stamp_ns=<stamp>`). A command for no published state, or a
 second one for the same state, is counted as unpaired and ignored.
@@ -53,15 +61,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.config import float_list
-from robot_control.config import build_model, build_trajectory, param
+from robot_control.config import build_model, build_servo, build_trajectory, param, plant_mode
 from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
 from robot_control.nodes.logs import Throttle, capped
 from robot_control.nodes.messages import (
     InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command, warm_up
 )
 from robot_control.nodes.names import (
-    CLOCK_QOS, COMMAND_SUB_QOS, COMMAND_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS,
-    STATE_NAME
+    CLOCK_QOS, COMMAND_SUB_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_NAME,
+    command_name
 )
 from robot_control.nodes.params import declare, node_params, str_list
 from robot_control.nodes.spin import percentiles, run, write_stats
@@ -119,7 +127,8 @@ LIVE_PARAMETERS = {'plant.safe_action': ('safe_action', check_safe_action),
                    'plant.command_timeout': ('timeout', check_command_timeout),
                    'plant.max_late_periods': ('max_late', check_max_late_periods)}
 #: Read once at start-up: refused at runtime.
-READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.timing', 'plant.rate_hz', 'plant.substeps',
+READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.timing', 'plant.rate_hz',
+                        'plant.substeps',
                         'plant.duration', 'plant.command_pairing', 'plant.start_timeout', 'plant.friction',
                         'plant.effort_limits', 'plant.initial_positions', 'case', 'trajectory.',
                         'wait_for_subscribers', 'wait_for_clock_subscribers', 'wait_for_ready', 'stats_file',
@@ -137,6 +146,7 @@ class SimPlant:
         declare(node, 'wait_for_ready')
         declare(node, 'stats_file')
         declare(node, 'plant.timing')
+        declare(node, 'plant.mode')
         declare(node, 'plant.rate_hz')
         declare(node, 'plant.substeps')
         declare(node, 'plant.duration')
@@ -193,16 +203,19 @@ class SimPlant:
             limits = model.effort_limits
         elif limits.shape != (model.dof,) or not np.all(limits > 0):
             raise ConfigError(f'plant.effort_limits: expected {model.dof} positive values, got {limits.tolist()}')
+        self.mode = plant_mode(params)
+        self.what = 'position' if self.mode == 'servo' else 'effort'   # for the log lines
         try:
             self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)),
-                               effort_limits=limits)
+                               effort_limits=limits, servo=build_servo(params, model.dof))
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
         self.state_pub = node.create_publisher(JointState, STATE_NAME, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
         self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
         # raw, size-checked before it is deserialised; deep, so a flood does not push the answer out
-        node.create_subscription(Float64MultiArray, COMMAND_NAME, self.on_command, COMMAND_SUB_QOS, raw=True)
+        node.create_subscription(Float64MultiArray, command_name(self.mode), self.on_command, COMMAND_SUB_QOS,
+                                 raw=True)
         self.not_ready = set(ready_topics)
         for topic in ready_topics:
             try:
@@ -234,7 +247,7 @@ class SimPlant:
             Threshold('saturated_steps', 0, 20), Threshold('missed_ticks', 0, 20),
             Threshold('rejected_commands', 0, 100), Threshold('unpaired_commands', 0, 100),
             Threshold('command_latency_p99_us', 0.6 * period_us, period_us)])
-        node.get_logger().info(f'{self.timing} plant, {len(self.joints)} joints, {rate:g} Hz, '
+        node.get_logger().info(f'{self.timing} {self.mode} plant, {len(self.joints)} joints, {rate:g} Hz, '
                                f'safe action {self.safe_action}')
 
     def health(self) -> dict[str, Any]:
@@ -274,13 +287,13 @@ class SimPlant:
             named, data = receive_command(raw, len(self.joints))  # the stamp it names, its efforts
         except InputError as exc:  # too large to be a command of these joints, or not deserialisable
             self.counts['rejected_commands'] += 1
-            self.warn.warning('command', f'effort command rejected ({exc}); the last valid command stands')
+            self.warn.warning('command', f'{self.what} command rejected ({exc}); the last valid command stands')
             return
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
             why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
                    else 'NaN or inf values')
-            self.warn.warning('command', f'effort command rejected ({why}); the last valid command stands')
+            self.warn.warning('command', f'{self.what} command rejected ({why}); the last valid command stands')
             self.rejected_for = named if self.pairing_on else self.t_ns
             return
         stamp = named if self.pairing_on else self.t_ns
@@ -299,7 +312,7 @@ class SimPlant:
             return
         self.counts['unpaired_commands'] += 1
         self.warn.warning(
-            'unpaired', 'effort command ignored: it answers no pending state '
+            'unpaired', f'{self.what} command ignored: it answers no pending state '
             + ('(no state_stamp_ns in layout.dim[0].label)' if stamp is None else f'(state stamp {stamp})'))
 
     def on_ready(self, topic: str, msg: String) -> None:
@@ -347,14 +360,14 @@ class SimPlant:
                 self.plant.applied = np.zeros_like(self.plant.q)
             else:
                 effort = -self.damping * self.plant.qd if self.safe_action == 'damping' else np.zeros_like(self.plant.q)
-                self.plant.step(effort, dt)
+                self.plant.step_effort(effort, dt)   # servo mode: the motors at 0 V
         else:
             if self.in_safe:
                 self._set_hold(False, 'on-time command again')
             t0 = time.perf_counter()
             self.plant.step(tau, dt)
             self.step_wall.add((time.perf_counter() - t0) * 1e6)
-            if np.any(np.abs(tau) > self.plant.effort_limits):
+            if self.plant.saturated:   # an effort beyond its limit, or (servo) a voltage
                 self.counts['saturated_steps'] += 1
         self.k += 1
         self.t_ns = self.start_ns + self.k * self.period
@@ -460,6 +473,7 @@ class SimPlant:
         stats['tick_lateness_us'] = percentiles(self.tick_late_us)
         stats['late_at_states'] = self.late_at
         stats['off_beat_steps_at'] = self.off_beat_at
+        stats['plant_mode'] = self.mode
         stats['position_limit_steps'] = self.plant.position_limit_steps  # beyond the URDF's limits
         stats['velocity_limit_steps'] = self.plant.velocity_limit_steps
         stats['on_time_fraction'] = self.counts['on_time_commands'] / max(self.counts['states'], 1)

@@ -35,8 +35,8 @@ from robot_control.bag.writer import BagWriteError
 from robot_control.config import param
 from robot_control.nodes.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
 from robot_control.nodes.names import (
-    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_NAME,
-    SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
+    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
+    SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
@@ -48,6 +48,7 @@ from robot_control.validation import ConfigError
 STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     STATE_NAME: ('sensor_msgs/msg/JointState', STATE_QOS),
     COMMAND_NAME: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
+    POSITION_COMMAND_NAME: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
     SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_SUB_QOS),
     'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
@@ -55,8 +56,9 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
 }
 #: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes, and
-#: diagnostics, which come on wall time (the runner asks for them: its bags have them).
-DEFAULT_TOPICS = [t for t in STACK_TOPICS if t not in ('/clock', DIAGNOSTICS_NAME)]
+#: diagnostics, which come on wall time (the runner asks for them: its bags have them), and the
+#: servo's position references, which only a plant.mode servo run has (the runner asks for them).
+DEFAULT_TOPICS = [t for t in STACK_TOPICS if t not in ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME)]
 
 
 def _msg_class(type_name: str) -> Any:

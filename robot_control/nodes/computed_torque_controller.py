@@ -6,6 +6,13 @@ dimension names the state it answers, `state_stamp_ns=<stamp>`) and its tracking
 error as sensor_msgs/JointState on ~/tracking_error (position = e, velocity = e',
 effort = the command), stamped with the state's stamp.
 
+Servo laws (`servo_plain`, `servo_pd_equivalent`, `servo_model_based`; plant.mode servo): the
+command is the shaped position reference theta_d* for the plant's servo hardware, published
+on /position_controller/commands (ros2_control's forward position controller; paired the
+same way), and ~/tracking_error's effort holds that reference. This node publishes the
+references, not the trajectory publisher, so that each one answers a state and lockstep
+pairs them as it pairs efforts.
+
 Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
 (or a ros2_control hardware interface) applies its own timeout action.
 
@@ -32,12 +39,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, estimate_model, param, with_changes
+from robot_control.config import build_law, build_model, estimate_model, param, plant_mode, with_changes
+from robot_control.control import SERVO_LAWS
 from robot_control.nodes.messages import (
     InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
-    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
+    COMMAND_PUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME, command_name
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
@@ -54,10 +62,18 @@ LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller
                    'controller.kv', 'controller.task_natural_frequency', 'controller.task_damping_ratio',
                    'controller.joint_inertia', 'controller.model_error.')
 #: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
-READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
+READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.rate_hz', 'trajectory.task_axes',
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
                         'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
                         'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
+
+
+def check_law_mode(law: str, mode: str) -> None:
+    """The servo_* laws command the servo plant's positions; the others, an effort plant."""
+    if (law in SERVO_LAWS) != (mode == 'servo'):
+        raise ConfigError(f'controller.law: {law} ' + (
+            'commands positions: it needs plant.mode servo' if law in SERVO_LAWS else
+            f'commands efforts; plant.mode {mode} takes position references (use one of {", ".join(SERVO_LAWS)})'))
 
 
 class ComputedTorqueController:
@@ -77,6 +93,8 @@ class ComputedTorqueController:
         self.true_model = true_model = build_model(params)
         self.model = estimate_model(params, true_model)
         self.law = build_law(params, self.model)
+        self.mode = plant_mode(params)
+        check_law_mode(self.law.name, self.mode)
         self.retired_saturations = 0  # saturations of the laws that live parameter changes replaced
         self.joints = list(self.model.joint_names)
         warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
@@ -93,7 +111,7 @@ class ComputedTorqueController:
         if self.wait_for < 0 or self.wait_for_err < 0 or self.setpoint_timeout_ns <= 0:
             raise ConfigError('wait_for_subscribers and wait_for_tracking_subscribers must be >= 0, setpoint_timeout > 0')
         self.stats_file = str(param(params, 'stats_file', '', str))
-        self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_NAME, COMMAND_PUB_QOS)
+        self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
@@ -151,6 +169,7 @@ class ComputedTorqueController:
         if any(n.startswith('controller.model_error.') for n in changes):
             model = estimate_model(params, self.true_model)
         law = build_law(params, model)
+        check_law_mode(law.name, self.mode)   # the command topic is fixed at start-up
         self.retired_saturations += self.law.saturations
         self.params, self.model, self.law = params, model, law
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'

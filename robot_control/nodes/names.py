@@ -32,12 +32,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 #: moves a whole stack and remaps work. The controller publishes its error on `~/tracking_error`.
 STATE_NAME = 'joint_states'
 COMMAND_NAME = 'effort_controller/commands'
+#: plant.mode servo: position references, as ros2_control's forward position controller takes them
+POSITION_COMMAND_NAME = 'position_controller/commands'
 SETPOINT_NAME = 'desired_trajectory'
 CONTROLLER_NAME = 'computed_torque_controller'
 TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'   # how a peer names the controller's ~/tracking_error
 #: The same names resolved in the root namespace: what a stack without `__ns` uses, and its bag holds.
 STATE_TOPIC = '/' + STATE_NAME
 COMMAND_TOPIC = '/' + COMMAND_NAME
+POSITION_COMMAND_TOPIC = '/' + POSITION_COMMAND_NAME
 SETPOINT_TOPIC = '/' + SETPOINT_NAME
 TRACKING_ERROR_TOPIC = '/' + TRACKING_ERROR_NAME
 #: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
@@ -66,3 +69,8 @@ FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliabilit
 #: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def command_name(plant_mode: str) -> str:
+    """The command topic (relative) of a plant mode: efforts, or the servo's position references."""
+    return POSITION_COMMAND_NAME if plant_mode == 'servo' else COMMAND_NAME
