@@ -11,6 +11,11 @@ from robot_control.validation import ConfigError, ModelError
 
 
 def _cmd_study(a: argparse.Namespace) -> int:
+    if a.name == 'five_axis_servo':  # through the stack (lockstep runs), not offline
+        from robot_control.servo_study import format_servo_table, run_servo_study
+        servo = run_servo_study(out=None if a.no_plots else Path(a.out), config=a.config, bags=a.bags)
+        print(json.dumps(servo, indent=1) if a.json else format_servo_table(servo))
+        return 0
     from robot_control.study import format_table, run_study
     result = run_study(a.name, modes=a.modes, out=None if a.no_plots else Path(a.out), config=a.config)
     print(json.dumps(result, indent=1) if a.json else format_table(result))
@@ -119,12 +124,14 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='robot-control', description=__doc__)
     sub = p.add_subparsers(dest='command', required=True)
 
-    s = sub.add_parser('study', help="reproduce the lecture's results table (offline), with plots")
-    s.add_argument('name', choices=['lecture_2r'], help='which study')
+    s = sub.add_parser('study', help="reproduce the lecture's results tables, with plots (lecture_2r offline; "
+                       "five_axis_servo: plain / PD-equivalent / model-based reference shaping through the stack)")
+    s.add_argument('name', choices=['lecture_2r', 'five_axis_servo'], help='which study')
     s.add_argument('--config', default=None, help='params file (default: config/<name>.yaml)')
     s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'])
     s.add_argument('--out', default='out/study', help='folder for the PNG plots')
     s.add_argument('--no-plots', action='store_true')
+    s.add_argument('--bags', default=None, help='five_axis_servo: keep the runs\' bags in this folder')
     s.add_argument('--json', action='store_true', help='print the numbers as JSON')
     s.set_defaults(func=_cmd_study)
 
