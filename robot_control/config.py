@@ -20,7 +20,7 @@ from robot_control.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
-           'plant_mode', 'build_servo']
+           'plant_mode', 'build_servo', 'check_law_mode']
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
@@ -310,3 +310,11 @@ def build_servo(params: Mapping[str, Any], dof: int) -> Any:
         return None
     from robot_control.servo import ServoDrive
     return ServoDrive.from_params(params, dof)
+
+
+def check_law_mode(law: str, mode: str) -> None:
+    """The servo_* laws command the servo plant's positions; the others, an effort plant."""
+    if (law in SERVO_LAWS) != (mode == 'servo'):
+        raise ConfigError(f'controller.law: {law} ' + (
+            'commands positions: it needs plant.mode servo' if law in SERVO_LAWS else
+            f'commands efforts; plant.mode {mode} takes position references (use one of {", ".join(SERVO_LAWS)})'))

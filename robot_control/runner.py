@@ -37,7 +37,7 @@ import yaml
 from robot_control import ros_env
 from robot_control.analysis import load_run, sim_run_data, timing_summary, tracking_summary
 from robot_control.config import (build_law, build_model, build_servo, build_trajectory, case_duration,
-                                  estimate_model, load_params, merge_params, param, plant_mode)
+                                  check_law_mode, estimate_model, load_params, merge_params, param, plant_mode)
 from robot_control.control import SERVO_LAWS
 from robot_control.schema import check_params_file
 from robot_control.simulate import period_ns, simulate
@@ -380,6 +380,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
+    check_law_mode(law.name, plant_mode(eff))  # before any process: the controller would refuse it
     trajectory = build_trajectory(eff, true_model, opts.case)
     plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
     work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))

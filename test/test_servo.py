@@ -160,3 +160,37 @@ def test_reference_shaping_reduces_the_five_axis_error() -> None:
     for j in range(3):   # joints 1-3: each step of shaping helps
         assert err['servo_plain'][j] > err['servo_pd_equivalent'][j] > err['servo_model_based'][j], err
     assert err['servo_model_based'][0] < 0.7 * err['servo_pd_equivalent'][0], err
+
+
+def test_laws_and_plant_modes_must_match(tmp_path) -> None:
+    from robot_control.config import check_law_mode, plant_mode
+    from robot_control.runner import RunOptions, command_topic, run, run_plant_mode
+    check_law_mode('servo_model_based', 'servo')
+    check_law_mode('computed_torque', 'effort')
+    with pytest.raises(ConfigError, match='servo_plain commands positions: it needs plant.mode servo'):
+        check_law_mode('servo_plain', 'effort')
+    with pytest.raises(ConfigError, match='pd commands efforts; plant.mode servo'):
+        check_law_mode('pd', 'servo')
+    with pytest.raises(ConfigError, match='plant.mode: expected one of effort, servo'):
+        plant_mode({'plant': {'mode': 'torque'}})
+    # the runner picks the servo plant for a servo law, and its topic
+    opts = RunOptions(config=FIVE_AXIS, law='servo_pd_equivalent', case='experiment')
+    assert run_plant_mode(opts) == 'servo' and command_topic(opts) == 'position_controller/commands'
+    assert command_topic(RunOptions(config=FIVE_AXIS, law='pd')) == 'effort_controller/commands'
+    # a params file that asks for the servo plant with an effort law: refused before any process
+    cfg = tmp_path / 'servo_effort.yaml'
+    text = open(FIVE_AXIS).read().replace('      substeps: 10\n', '      substeps: 10\n      mode: servo\n')
+    cfg.write_text(text)
+    with pytest.raises(ConfigError, match='computed_torque commands efforts'):
+        run(RunOptions(config=cfg, law='computed_torque', case='experiment', bag=tmp_path / 'bag'))
+    assert not (tmp_path / 'bag').exists()
+
+
+def test_servo_schema_ranges() -> None:
+    from robot_control import schema
+    schema.check_params_file(FIVE_AXIS)   # the shipped servo section is in range
+    for name, value, hint in (('servo.gear_ratio', [100.0, 100.0, 100.0, 50.0, -1.0], 'servo.gear_ratio'),
+                              ('servo.backlash', [0.0, 0.0, 0.0, 0.0, 1.0], 'servo.backlash'),
+                              ('plant.mode', 'torque', 'plant.mode')):
+        with pytest.raises(ConfigError, match=hint.replace('.', r'\.')):
+            schema.check_flat({name: value})

@@ -39,8 +39,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, estimate_model, param, plant_mode, with_changes
-from robot_control.control import SERVO_LAWS
+from robot_control.config import (build_law, build_model, check_law_mode, estimate_model, param, plant_mode,
+                                  with_changes)
 from robot_control.nodes.messages import (
     InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns, warm_up
 )
@@ -66,14 +66,6 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', '
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
                         'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
                         'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
-
-
-def check_law_mode(law: str, mode: str) -> None:
-    """The servo_* laws command the servo plant's positions; the others, an effort plant."""
-    if (law in SERVO_LAWS) != (mode == 'servo'):
-        raise ConfigError(f'controller.law: {law} ' + (
-            'commands positions: it needs plant.mode servo' if law in SERVO_LAWS else
-            f'commands efforts; plant.mode {mode} takes position references (use one of {", ".join(SERVO_LAWS)})'))
 
 
 class ComputedTorqueController:
