@@ -194,3 +194,17 @@ def test_servo_schema_ranges() -> None:
                               ('plant.mode', 'torque', 'plant.mode')):
         with pytest.raises(ConfigError, match=hint.replace('.', r'\.')):
             schema.check_flat({name: value})
+
+
+def test_safe_action_efforts_in_servo_mode_leave_the_motor_at_zero_volts() -> None:
+    """step_effort (the plant's zero_effort / damping safe actions): the amplifier gives 0 V, so
+    a moving joint is braked by its motor's back-EMF alone, b = N^2 Kt^2 / R, with J = link + N^2 J_m."""
+    d = drive()
+    _, _, J = linear_servo(d)
+    b = float(d.back_emf_damping[0])
+    plant = Plant(one_joint(), [0.0], qd0=[1.0], substeps=10, servo=d)
+    plant.step_effort([0.0], 0.005)
+    assert plant.voltage[0] == 0.0 and plant.applied[0] == 0.0 and not plant.saturated
+    assert plant.qd[0] == pytest.approx(math.exp(-b / J * 0.005), rel=1e-9)   # x' = -b/J x, exactly
+    plant.step_effort([-0.5], 0.005)   # the damping action's effort adds to the back-EMF's
+    assert plant.qd[0] < math.exp(-b / J * 0.01)
