@@ -208,3 +208,12 @@ def test_safe_action_efforts_in_servo_mode_leave_the_motor_at_zero_volts() -> No
     assert plant.qd[0] == pytest.approx(math.exp(-b / J * 0.005), rel=1e-9)   # x' = -b/J x, exactly
     plant.step_effort([-0.5], 0.005)   # the damping action's effort adds to the back-EMF's
     assert plant.qd[0] < math.exp(-b / J * 0.01)
+
+
+def test_the_study_is_a_robot_control_study() -> None:
+    from robot_control.cli import build_parser
+    a = build_parser().parse_args(['study', 'five_axis_servo', '--bags', 'b', '--no-plots'])
+    assert a.name == 'five_axis_servo' and a.bags == 'b'
+    from robot_control.servo_study import run_servo_study
+    with pytest.raises(ValueError, match='laws must be some of'):
+        run_servo_study(laws=['computed_torque'])
