@@ -37,8 +37,8 @@ Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
 arm); after its end the goal succeeds once every joint is within its `goal_tolerance` of the
 final point and every speed within `stopped_velocity_tolerance`, and fails if that has not
 happened `goal_time` s after the end (0: wait for ever). With any
-tolerance or a goal time set, every state is checked (a second state subscription, 100
-deep, taken in the same batches); without, only the newest state at each poll (then nothing
+tolerance or a goal time set, every plausible state taken while a goal runs is checked, in
+order (the state subscription is 100 deep); without, only the newest state at each poll (then nothing
 can fail, and a goal succeeds once the arm is still after its end). Each
 goal's events (accepted, rejected, preempted, succeeded, aborted, failed) are published
 as a diagnostic_msgs/DiagnosticStatus on `~/goal_status` (latched, the last 10), for a
@@ -67,7 +67,7 @@ from robot_control.nodes.messages import (
     setpoint_msg, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
-    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_QOS, STATE_SUB_QOS, STATE_NAME
+    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
@@ -84,9 +84,6 @@ GOAL_NAME = '~/joint_trajectory'
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
-#: States for the constraints: every one, in batches (lockstep can step many states per poll).
-CHECK_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=STATE_QOS.reliability,
-                             durability=STATE_QOS.durability)
 #: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
 GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -177,8 +174,6 @@ class TrajectoryPublisher:
         # not among the ready subscriptions: nobody need send a goal
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
         self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
-        if self.check_every_state:
-            node.create_subscription(JointState, STATE_NAME, self.check_goal, CHECK_STATE_QOS)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
                                     [(self.pub, wait_for)])
@@ -232,28 +227,48 @@ class TrajectoryPublisher:
 
     def take_newest(self) -> None:
         """Act on the newest valid, plausible state taken since the last call; older ones are dropped
-        unread (as the depth-1 queue of before did), the rejected ones counted."""
+        unread (as the depth-1 queue of before did), the rejected ones counted. With constraints and
+        a goal running, every state is read instead, and each plausible one is judged in order."""
         inbox, self.inbox = self.inbox, []
+        if self.check_every_state and self.active is not None:
+            states = [m for m in map(self.receive, inbox) if m is not None and self.plausible(m)]
+            for msg in states:
+                self.check_goal(msg)
+            inbox = []
+            for msg in reversed(states):
+                if self.on_state(msg):
+                    return
         for raw in reversed(inbox):
-            try:
-                msg = receive_joint_state(raw, self.joints)[0]
-            except InputError as exc:
-                self.counts['rejected_states'] += 1
-                self.warn.warning('state', f'JointState ignored: {exc}')
-                continue
-            if self.on_state(msg):
+            msg = self.receive(raw)
+            if msg is not None and self.on_state(msg):
                 return
+
+    def receive(self, raw: bytes) -> JointState | None:
+        """A serialized state, checked (None, counted and logged, when it is not valid)."""
+        try:
+            return receive_joint_state(raw, self.joints)[0]
+        except InputError as exc:
+            self.counts['rejected_states'] += 1
+            self.warn.warning('state', f'JointState ignored: {exc}')
+            return None
+
+    def plausible(self, msg: JointState) -> bool:
+        """False (counted) for a stamp before the start or far after the newest state: it would
+        stream setpoints towards a far horizon, or judge a goal at a time that has not come."""
+        ns = stamp_ns(msg.header.stamp)
+        if self.t0 is None or self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
+            return True
+        self.counts['implausible_states'] += 1
+        self.warn.warning(
+            'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
+            f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
+        return False
 
     def on_state(self, msg: JointState) -> bool:
         """Take the state's stamp as the newest; False (counted) if it is implausible."""
-        ns = stamp_ns(msg.header.stamp)
-        if self.t0 is not None and not self.t0 <= ns <= self.newest + MAX_STATE_JUMP_NS:
-            # a stamp before the start or decades ahead would stream towards a far horizon
-            self.counts['implausible_states'] += 1
-            self.warn.warning(
-                'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
-                f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
+        if not self.plausible(msg):
             return False
+        ns = stamp_ns(msg.header.stamp)
         if self.t0 is None:
             self.t0 = ns
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)

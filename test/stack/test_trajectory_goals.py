@@ -345,13 +345,35 @@ class TestConstraints:
         np.testing.assert_allclose(final.position, held, atol=PATH_TOL)
         assert np.max(np.abs(final.velocity)) < 0.05
 
+    def test_a_far_future_state_does_not_judge_the_goal(self, tol_rig: ToleranceRig) -> None:
+        """A state stamped 1000 s ahead, far from the goal, sent by another participant while a
+        goal runs: it is ignored as implausible (counted), and the goal succeeds at its end. Judged
+        by it, the goal would have failed at once: its time is long past the end plus goal_time."""
+        rig = tol_rig
+        q0 = np.asarray(rig.states.msgs[-1].position)
+        z = [0.0, 0.0]
+        pub = rig.node.publisher(JointState, STATE_TOPIC, STATE_QOS)
+        # the trajectory publisher, the controller and the test node's own reader
+        wait_until(lambda: pub.get_subscription_count() >= 3, START_TIMEOUT, 'the state readers')
+        start = rig.send(goal_msg(JOINTS, [(1.0, q0 + [0.1, -0.1], z, z)]))
+        fake = JointState(name=JOINTS, position=(q0 + 1.0).tolist(), velocity=[0.0, 0.0], effort=[0.0, 0.0])
+        fake.header.stamp = ns_stamp(rig.newest() + 1000 * 1_000_000_000)
+        pub.publish(fake)
+        ev = rig.wait_event('succeeded', count=2)
+        g, st, v = ev[-1]
+        assert (g, st) == (5, 'succeeded'), ev
+        assert start + 1_000_000_000 <= int(v['stamp_ns']) <= start + 1_100_000_000
+        assert not [e for e in rig.events() if e[0] == 5 and e[1] == 'failed']
+        rig.traj.wait_log('ignored: before the start', THROTTLE_WAIT + 30.0)
+
     def test_rejected_goal_event_and_stats(self, tol_rig: ToleranceRig) -> None:
         rig = tol_rig
         rig.goal_pub.publish(goal_msg(JOINTS, [(1.0, [math.nan, 0.0], None, None)]))
         ev = rig.wait_event('rejected')
-        assert ev[-1][:2] == (5, 'rejected') and rig.status.msgs[-1].level == DiagnosticStatus.WARN
+        assert ev[-1][:2] == (6, 'rejected') and rig.status.msgs[-1].level == DiagnosticStatus.WARN
         assert 'NaN' in rig.status.msgs[-1].message
         stop_for_stats(rig.traj)
         s = json.loads(rig.stats.read_text())
         assert (s['goals'], s['rejected_goals'], s['succeeded_goals'], s['failed_goals'], s['aborted_goals']) == (
-            4, 1, 1, 1, 1), s
+            5, 1, 2, 1, 1), s
+        assert s['implausible_states'] >= 1, s
