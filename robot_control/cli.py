@@ -11,8 +11,17 @@ from robot_control.validation import ConfigError, ModelError
 
 
 def _cmd_study(a: argparse.Namespace) -> int:
+    if a.name == 'robustness':
+        from robot_control.robustness import LAWS, LEVELS, format_robustness, run_robustness
+        from robot_control.study import _config_path
+        out = Path(a.out or 'out/robustness')
+        result = run_robustness(_config_path('lecture_2r', a.config), levels=a.levels or LEVELS, runs=a.runs,
+                                seed=a.seed, laws=a.laws or LAWS, out=None if a.no_plots else out, method=a.method)
+        print(json.dumps(result, indent=1) if a.json else format_robustness(result))
+        return 0
     from robot_control.study import format_table, run_study
-    result = run_study(a.name, modes=a.modes, out=None if a.no_plots else Path(a.out), config=a.config)
+    result = run_study(a.name, modes=a.modes, out=None if a.no_plots else Path(a.out or 'out/study'),
+                       config=a.config)
     print(json.dumps(result, indent=1) if a.json else format_table(result))
     return 0
 
@@ -119,11 +128,20 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='robot-control', description=__doc__)
     sub = p.add_subparsers(dest='command', required=True)
 
-    s = sub.add_parser('study', help="reproduce the lecture's results table (offline), with plots")
-    s.add_argument('name', choices=['lecture_2r'], help='which study')
-    s.add_argument('--config', default=None, help='params file (default: config/<name>.yaml)')
-    s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'])
-    s.add_argument('--out', default='out/study', help='folder for the PNG plots')
+    s = sub.add_parser('study', help="reproduce the lecture's results table (offline), with plots; or the "
+                                     "robustness study (error against model uncertainty, per law)")
+    s.add_argument('name', choices=['lecture_2r', 'robustness'], help='which study')
+    s.add_argument('--config', default=None, help='params file (default: config/lecture_2r.yaml)')
+    s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'],
+                   help='lecture_2r only (robustness is sampled)')
+    s.add_argument('--out', default=None, help='folder for the PNG plots (default: out/study, out/robustness)')
+    s.add_argument('--levels', nargs='+', type=float, default=None,
+                   help='robustness: uncertainty levels as fractions (default: 0 0.05 ... 0.30)')
+    s.add_argument('--runs', type=int, default=30, help='robustness: seeded random models per level (default 30)')
+    s.add_argument('--seed', type=int, default=0, help='robustness: seed of the draws')
+    s.add_argument('--laws', nargs='+', default=None, help='robustness: laws (default: the five)')
+    s.add_argument('--method', default='batched', choices=['batched', 'serial'],
+                   help='robustness: vectorised across runs, or one run at a time (the baseline)')
     s.add_argument('--no-plots', action='store_true')
     s.add_argument('--json', action='store_true', help='print the numbers as JSON')
     s.set_defaults(func=_cmd_study)

@@ -3,6 +3,9 @@
 Each law is a small object with `update(t, q, qd, desired) -> tau`. The only state a law
 keeps is its saturation counter (`saturations`, `last_saturated`). Models passed to laws
 are the controller's *estimates* (M_hat, C_hat, G_hat, F_hat).
+
+`torque` is written for any batch shape: with a batched model (robot_control.batch) and
+q, qd of shape (runs, n), one call computes every run's torque (`update_batch`).
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from robot_control.model import RobotModel
-from robot_control.trajectory import Setpoint, _solve_task
+from robot_control.trajectory import Setpoint, _solve_task, matvec
 from robot_control.validation import ConfigError, as_vector
 
 __all__ = ['Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward',
@@ -67,13 +70,23 @@ class ControlLaw:
             as_vector(f'desired.{name}', getattr(desired, name), n)
         if desired.effort is not None:
             as_vector('desired.effort', desired.effort, n)
-        tau = self.torque(t, q, qd, desired)
-        sat = np.abs(tau) > self.effort_limits
-        self.last_saturated = bool(np.any(sat))
-        if self.last_saturated:
-            self.saturations += 1
-            tau = np.clip(tau, -self.effort_limits, self.effort_limits)
+        tau, sat = self.clip(self.torque(t, q, qd, desired))
+        self.last_saturated = bool(sat)
+        self.saturations += self.last_saturated
         return tau
+
+    def update_batch(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """update() for a batch of runs (rows of q, qd) on a batched model: the clipped
+        torques and which runs saturated. Unchecked, and counts nothing (the caller does)."""
+        return self.clip(self.torque(t, q, qd, desired))
+
+    def clip(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """tau clipped at the effort limits, and whether it was beyond them (per run)."""
+        sat = np.any(np.abs(tau) > self.effort_limits, axis=-1)
+        if np.any(sat):
+            tau = np.clip(tau, -self.effort_limits, self.effort_limits)
+        return tau, sat
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         raise NotImplementedError
@@ -121,7 +134,7 @@ class FeedForward(ControlLaw):
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         pd = self.gains.kv * (desired.qd - qd) + self.gains.kp * (desired.q - q)
         model_torque = desired.effort if desired.effort is not None else self.model_torque(desired)
-        return model_torque + self.model.mass_matrix(desired.q) @ pd
+        return model_torque + matvec(self.model.mass_matrix(desired.q), pd)
 
     def model_torque(self, desired: Setpoint) -> np.ndarray:
         """tau_mdl = M_hat(q_d) qdd_d + C_hat(q_d, qd_d) + G_hat(q_d) + F_hat(qd_d)."""
@@ -152,16 +165,16 @@ class CartesianComputedTorque(ControlLaw):
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         m, ax = self.model, self.axes
-        x, J = m.tip_position(q)[ax], m.jacobian(q)[ax]
-        x_d, J_d = m.tip_position(desired.q)[ax], m.jacobian(desired.q)[ax]
-        xd_d = J_d @ desired.qd
-        xdd_d = J_d @ desired.qdd + m.jacobian_dot_qd(desired.q, desired.qd)[ax]
+        x, J = m.tip_position(q)[..., ax], m.jacobian(q)[..., ax, :]
+        x_d, J_d = m.tip_position(desired.q)[..., ax], m.jacobian(desired.q)[..., ax, :]
+        xd_d = matvec(J_d, desired.qd)
+        xdd_d = matvec(J_d, desired.qdd) + m.jacobian_dot_qd(desired.q, desired.qd)[..., ax]
         g = self.task_gains
-        xdd_cmd = xdd_d + g.kv * (xd_d - J @ qd) + g.kp * (x_d - x)
-        qdd = _solve_task(J, xdd_cmd - m.jacobian_dot_qd(q, qd)[ax])
-        if J.shape[0] < J.shape[1]:
+        xdd_cmd = xdd_d + g.kv * (xd_d - matvec(J, qd)) + g.kp * (x_d - x)
+        qdd = _solve_task(J, xdd_cmd - m.jacobian_dot_qd(q, qd)[..., ax])
+        if J.shape[-2] < J.shape[-1]:
             null = np.eye(m.dof) - np.linalg.pinv(J) @ J
-            qdd = qdd + null @ self.gains.servo(desired, q, qd)
+            qdd = qdd + matvec(null, self.gains.servo(desired, q, qd))
         return m.inverse_dynamics(q, qd, qdd)
 
 

@@ -17,7 +17,7 @@ import pinocchio as pin
 
 from robot_control.validation import ModelError, as_vector
 
-__all__ = ['JointSpec', 'Payload', 'ChainDescription', 'RobotModel', 'ModelError']
+__all__ = ['JointSpec', 'Payload', 'ChainDescription', 'RobotModel', 'ModelError', 'chain_friction']
 
 JOINT_TYPES = ('revolute', 'prismatic')
 
@@ -57,20 +57,24 @@ class ChainDescription:
     payload: Payload | None = None
     friction_smoothing: float = 1e-3  # m/s or rad/s: Coulomb term is tanh(qd / this)
 
-    def perturbed(self, mass: float, com: float, sign: float | Sequence[float]) -> ChainDescription:
+    def perturbed(self, mass: float | Sequence[float], com: float | Sequence[float],
+                  sign: float | Sequence[float]) -> ChainDescription:
         """Scale every mass by (1 + sign mass) and every CG offset by (1 + sign com).
 
-        `sign` is one sign for all links or one per link. Inertias about the CG scale with
-        the mass. The payload's mass is scaled with the last link's sign; its position is
-        the tip, which is kinematics and stays exact (as in the lecture).
+        `mass`, `com` and `sign` are each one value for all links or one per link (the
+        robustness study draws a mass and a CG error per link). Inertias about the CG scale
+        with the mass. The payload's mass is scaled with the last link's mass factor; its
+        position is the tip, which is kinematics and stays exact (as in the lecture).
         """
-        signs = [float(sign)] * len(self.joints) if np.isscalar(sign) else [float(s) for s in sign]
-        joints = tuple(
-            replace(j, mass=j.mass * (1.0 + s * mass), com=j.com * (1.0 + s * com),
-                    inertia=j.inertia * (1.0 + s * mass))
-            for j, s in zip(self.joints, signs, strict=True))
-        payload = None if self.payload is None else replace(
-            self.payload, mass=self.payload.mass * (1.0 + signs[-1] * mass))
+        n = len(self.joints)
+
+        def per_link(v: float | Sequence[float]) -> list[float]:
+            return [float(v)] * n if np.isscalar(v) else [float(x) for x in v]
+        km = [1.0 + s * m for s, m in zip(per_link(sign), per_link(mass), strict=True)]
+        kc = [1.0 + s * c for s, c in zip(per_link(sign), per_link(com), strict=True)]
+        joints = tuple(replace(j, mass=j.mass * a, com=j.com * b, inertia=j.inertia * a)
+                       for j, a, b in zip(self.joints, km, kc, strict=True))
+        payload = None if self.payload is None else replace(self.payload, mass=self.payload.mass * km[-1])
         return replace(self, joints=joints, payload=payload)
 
     @staticmethod
@@ -83,6 +87,10 @@ class _Friction:
     viscous: np.ndarray
     coulomb: np.ndarray
     smoothing: float
+
+    def torque(self, qd: np.ndarray) -> np.ndarray:
+        """F(qd): viscous plus Coulomb, the latter smoothed by tanh near zero speed (any batch shape)."""
+        return self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing)
 
 
 class RobotModel:
@@ -155,9 +163,7 @@ class RobotModel:
             tip = 'tip'
             model.addFrame(pin.Frame(tip, parent, len(model.frames) - 1,
                                      pin.SE3(np.eye(3), np.asarray(desc.tip, dtype=float)), pin.FrameType.OP_FRAME))
-        friction = _Friction(np.array([j.friction_viscous for j in desc.joints]),
-                             np.array([j.friction_coulomb for j in desc.joints]), desc.friction_smoothing)
-        return cls(model, tip, friction, desc, source)
+        return cls(model, tip, chain_friction(desc), desc, source)
 
     @classmethod
     def from_urdf(cls, urdf: str | Path, tip_frame: str | None = None, joints: list[str] | None = None,
@@ -232,9 +238,7 @@ class RobotModel:
 
     def friction(self, qd: Any) -> np.ndarray:
         """F(qd): viscous plus Coulomb friction, the latter smoothed by tanh near zero speed."""
-        qd = self._q('qd', qd)
-        f = self._friction
-        return f.viscous * qd + f.coulomb * np.tanh(qd / f.smoothing)
+        return self._friction.torque(self._q('qd', qd))
 
     @property
     def has_friction(self) -> bool:
@@ -253,8 +257,7 @@ class RobotModel:
     def forward_dynamics_unchecked(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """forward_dynamics without input checks, for integrators that checked once per step."""
         if self._has_friction:
-            f = self._friction
-            tau = tau - (f.viscous * qd + f.coulomb * np.tanh(qd / f.smoothing))
+            tau = tau - self._friction.torque(qd)
         return pin.aba(self._model, self._data, q, qd, tau).copy()
 
     # -- kinematics ---------------------------------------------------------------------
@@ -383,6 +386,12 @@ def _parse_chain(data: Mapping[str, Any]) -> ChainDescription:
                           as_vector('robot.payload.position', pos, 3, error=ModelError))
     smoothing = _number('robot.friction_smoothing', data.get('friction_smoothing', 1e-3), positive=True)
     return ChainDescription(tuple(specs), gravity, tip_v, payload, smoothing)
+
+
+def chain_friction(desc: ChainDescription) -> _Friction:
+    """The joint friction of a YAML chain (also the batched models' F)."""
+    return _Friction(np.array([j.friction_viscous for j in desc.joints]),
+                     np.array([j.friction_coulomb for j in desc.joints]), desc.friction_smoothing)
 
 
 def _missing(name: str) -> np.ndarray:

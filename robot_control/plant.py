@@ -2,20 +2,33 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from robot_control.model import RobotModel
 from robot_control.validation import as_vector
 
-__all__ = ['PlantState', 'Plant']
+__all__ = ['PlantState', 'Plant', 'rk4']
 
 
 @dataclass(frozen=True)
 class PlantState:
     q: np.ndarray
     qd: np.ndarray
+
+
+def rk4(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    """`substeps` classical RK4 steps of x' = f(x) over dt (x may be a batch of states, one per row)."""
+    h = dt / substeps
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + half * k1)
+        k3 = f(x + half * k2)
+        k4 = f(x + h * k3)
+        x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+    return x
 
 
 class Plant:
@@ -51,8 +64,6 @@ class Plant:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f'dt: must be > 0, got {dt}')
         self.applied = tau
-        h = dt / self.substeps
-        half, sixth = 0.5 * h, h / 6.0
         fd = self.model.forward_dynamics_unchecked  # inputs checked above
         n = self.model.dof
         concat = np.concatenate
@@ -62,13 +73,7 @@ class Plant:
 
         # one stacked state: half the small-array operations of separate q and qd (this
         # step is on the lockstep loop's critical path)
-        x = concat((self.q, self.qd))
-        for _ in range(self.substeps):
-            k1 = f(x)
-            k2 = f(x + half * k1)
-            k3 = f(x + half * k2)
-            k4 = f(x + h * k3)
-            x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+        x = rk4(f, concat((self.q, self.qd)), dt, self.substeps)
         if not np.all(np.isfinite(x)):
             raise FloatingPointError('plant state became non-finite; step not taken')
         self.q, self.qd = x[:n].copy(), x[n:].copy()

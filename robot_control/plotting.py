@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 from robot_control.analysis import RunData  # noqa: E402
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
-           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'LINK2_ASSUMED']
+           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES', 'LINK2_ASSUMED']
 
 #: Short form of the lecture 2R assumption, for figure titles.
 LINK2_ASSUMED = 'link 2 assumed'
@@ -240,3 +240,38 @@ def plot_runs(runs: Sequence[RunData], out: str | Path, *, log: bool = False, ti
     paths += plot_torques(runs, out, name=f'{pre}torques', **kw)
     paths += plot_joint_angles(runs, out, name=f'{pre}joint_angles', **kw)
     return paths
+
+
+#: Law names as the figures write them.
+LAW_TITLES = {'pd': 'PD', 'pd_gravity': 'PD + gravity', 'feedforward': 'feed-forward',
+              'computed_torque': 'computed torque', 'cartesian_computed_torque': 'Cartesian computed torque',
+              'reference_shaping': 'reference shaping (PD-equivalent)',
+              'reference_shaping_model': 'reference shaping (model-based)'}
+
+
+def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'robustness') -> list[Path]:
+    """Max tip error against model uncertainty, per law: the median (line) and a band from
+    the median up to the worst case of the draws (log scale)."""
+    levels = np.asarray(result['levels'], dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    for i, (law, per) in enumerate(result['laws'].items()):
+        med = np.array([per[f'{u:g}']['median'] for u in levels])
+        worst = np.array([per[f'{u:g}']['worst'] for u in levels])
+        c = colors[i % len(colors)]
+        title = LAW_TITLES.get(law, law)
+        # laws whose medians coincide (feed-forward and computed torque at 200 Hz) stay apart by style
+        ax.plot(100 * levels, med, marker='osD^v'[i % 5], linestyle=('-', '--', ':', '-.')[i % 4], color=c,
+                linewidth=1.5, label=f'{title}: median')
+        ax.plot(100 * levels, worst, linestyle=':', color=c, linewidth=0.8)
+        ax.fill_between(100 * levels, med, worst, color=c, alpha=0.15, label=f'{title}: median to worst')
+    ax.set_yscale('log')
+    ax.set_xlabel('model uncertainty u: masses and CG offsets each off by up to u (%)')
+    ax.set_ylabel('max tip error |x_d - x| (m)')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    context = (f"lecture 2R, {result['case']} case, {mode_text('sampled', result.get('rate_hz', 200.0))}; "
+               f"{result['runs_per_level']} seeded draws per level; {LINK2_ASSUMED}")
+    _title(fig, 'Robustness to model error', 'max tip error per law', context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]

@@ -211,11 +211,19 @@ class CartesianViaPoints:
     NULL_SPACE_STEP = 1e-4  # s: truncation ~h^2, rounding ~eps/h^2, both near 1e-8
 
 
+def matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A x for a matrix or a stack of matrices and a vector or a stack of vectors (`A @ x`
+    would read a stack of vectors as one matrix)."""
+    return (A @ x[..., None])[..., 0]
+
+
 def _solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """J^-1 v for a square task Jacobian, the minimum-norm solution otherwise."""
-    if J.shape[0] == J.shape[1]:
-        return np.linalg.solve(J, v)
-    return np.linalg.lstsq(J, v, rcond=None)[0]
+    """J^-1 v for a square task Jacobian, the minimum-norm solution otherwise (either may be a stack)."""
+    if J.shape[-2] == J.shape[-1]:
+        return np.linalg.solve(J, v[..., None])[..., 0]
+    if J.ndim == 2 and v.ndim == 1:
+        return np.linalg.lstsq(J, v, rcond=None)[0]
+    return matvec(np.linalg.pinv(J), v)
 
 
 class TrajectoryClock:
