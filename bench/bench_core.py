@@ -1,7 +1,9 @@
 """Core benchmark (not a test): control-law update time and offline simulation speed.
 
-Each figure is printed with Pinocchio's bare RNEA call on the same model, measured in the
-same run, as the baseline. Targets: computed torque update on the Panda under 50 us
+The controller's per-step compute in the core is the law's `update()` (checks, the law,
+saturation); it is timed for every law with each params file's own model and gains: the
+lecture 2R, the five-axis arm and the Panda (URDF). Each figure is printed with
+Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline. Targets: computed torque update on the Panda under 50 us
 (1 % of the 5 ms period); the lecture's 2 s fast case, sampled, in under 0.5 s wall.
 
     .venv/bin/python bench/bench_core.py [--json]
@@ -17,8 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from robot_control.config import build_law, build_model, build_trajectory, load_params
-from robot_control.control import Gains, make_law
-from robot_control.model import RobotModel
+from robot_control.control import LAWS
 from robot_control.simulate import simulate
 from robot_control.trajectory import Setpoint
 
@@ -35,7 +36,15 @@ def per_call_us(fn: Callable[[], object], repeat: int = 2000) -> float:
     return best * 1e6
 
 
-def bench_laws(name: str, model: RobotModel, axes: list[int]) -> dict[str, dict[str, float]]:
+#: The arms whose controller update is measured: params file, and which laws apply.
+CONFIGS = {'2r': 'config/lecture_2r.yaml', 'five_axis': 'config/five_axis.yaml', 'panda': 'config/panda.yaml'}
+
+
+def bench_laws(config: str) -> dict[str, dict[str, float]]:
+    """Each law's update() with the params file's own gains and model, against a bare
+    pin.rnea on the same model in the same run (ratio = law / rnea)."""
+    params = load_params(config)
+    model = build_model(params)
     rng = np.random.default_rng(0)
     n = model.dof
     q, qd = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
@@ -43,13 +52,11 @@ def bench_laws(name: str, model: RobotModel, axes: list[int]) -> dict[str, dict[
     pm, pd = model._model, model._model.createData()  # bare Pinocchio, no wrapper
     zero = np.zeros(n)
     base = per_call_us(lambda: pin.rnea(pm, pd, q, qd, zero))
-    gains = Gains.from_natural_frequency([20.0] * n, [1.0] * n)
-    task = Gains.from_natural_frequency([20.0] * len(axes), [1.0] * len(axes))
     out = {'rnea_baseline': {'us': base, 'ratio': 1.0}}
-    for law_name in ('pd', 'pd_gravity', 'computed_torque', 'feedforward', 'cartesian_computed_torque'):
+    for law_name in LAWS:
         if law_name == 'cartesian_computed_torque' and not model.has_tip:
             continue
-        law = make_law(law_name, model, gains, task_gains=task, task_axes=axes)
+        law = build_law(params, model, law_name)
         us = per_call_us(lambda: law.update(0.0, q, qd, sp))
         out[law_name] = {'us': us, 'ratio': us / base}
     return out
@@ -79,21 +86,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
-    lecture = build_model(load_params('config/lecture_2r.yaml'))
-    panda = RobotModel.from_urdf(
-        __import__('robot_control.model', fromlist=['_resolve_urdf'])._resolve_urdf(
-            'example-robot-data:panda_description/urdf/panda.urdf'),
-        tip_frame='panda_hand', joints=[f'panda_joint{i}' for i in range(1, 8)])
-    res = {'laws_2r': bench_laws('2r', lecture, [0, 1]), 'laws_panda': bench_laws('panda', panda, [0, 1, 2]),
-           'sim_lecture_fast_sampled': bench_sim()}
+    res: dict[str, dict] = {f'laws_{name}': bench_laws(path) for name, path in CONFIGS.items()}
+    res['sim_lecture_fast_sampled'] = bench_sim()
     ct = res['laws_panda']['computed_torque']['us']
     sim = res['sim_lecture_fast_sampled']['wall_s']
     res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0, 'lecture_fast_sampled_under_0.5s': sim < 0.5}
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
-    for key in ('laws_2r', 'laws_panda'):
-        print(f'{key}: update() per call (ratio to bare pin.rnea in the same run)')
+    for key in (f'laws_{name}' for name in CONFIGS):
+        print(f'{key} ({CONFIGS[key[5:]]}): update() per call (ratio to bare pin.rnea in the same run)')
         for law, v in res[key].items():
             print(f'  {law:28s} {v["us"]:8.2f} us   x{v["ratio"]:.1f}')
     s = res['sim_lecture_fast_sampled']

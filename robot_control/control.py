@@ -83,10 +83,10 @@ class ControlLaw:
 
     def clip(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """tau clipped at the effort limits, and whether it was beyond them (per run)."""
-        sat = np.any(np.abs(tau) > self.effort_limits, axis=-1)
-        if np.any(sat):
-            tau = np.clip(tau, -self.effort_limits, self.effort_limits)
-        return tau, sat
+        over = np.abs(tau) > self.effort_limits
+        if not over.any():   # the common case, kept cheap: this is on every control step
+            return tau, (np.False_ if tau.ndim == 1 else np.zeros(tau.shape[:-1], dtype=bool))
+        return np.clip(tau, -self.effort_limits, self.effort_limits), over.any(axis=-1)
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         raise NotImplementedError
