@@ -9,10 +9,11 @@ from typing import Any
 import numpy as np
 
 from robot_control.model import RobotModel
-from robot_control.pairing import label_stamp
+from robot_control.pairing import feed_hold_stamps, label_stamp
 from robot_control.simulate import SimResult
 
-__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data', 'percentile_summary']
+__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data', 'percentile_summary',
+           'align_on_trajectory_time', 'saturated_rows', 'intervals']
 
 STATE = '/joint_states'
 COMMAND = '/effort_controller/commands'
@@ -20,6 +21,7 @@ ERROR = '/computed_torque_controller/tracking_error'
 SETPOINT = '/desired_trajectory'
 # the names relative to a stack's namespace (a bag of `--namespace arm1` holds /arm1/joint_states)
 STATE_NAME, COMMAND_NAME, ERROR_NAME = 'joint_states', 'effort_controller/commands', 'tracking_error'
+SETPOINT_NAME, FEED_HOLD_NAME = 'desired_trajectory', 'feed_hold'
 
 
 def _stack_topic(topics: Any, name: str) -> str:
@@ -54,6 +56,17 @@ class RunData:
     skipped_messages: int = 0
     unreadable_chunks: int = 0
     skipped_at_least: bool = False
+    #: Trajectory time 0: the stamp of the first setpoint (the trajectory publisher starts its
+    #: grid at the first state it sees), None if the bag holds no setpoint.
+    setpoint_t0_ns: int | None = None
+    #: The plant's safe-action intervals (feed holds), as state stamps (since, until or None: open).
+    feed_holds_ns: list[tuple[int, int | None]] = field(default_factory=list)
+    #: The same intervals on the axis of `t` (seconds), and the effort limits the commands
+    #: were clipped at; set for the report's figures (None or [] when unknown).
+    safe_intervals: list[tuple[float, float]] = field(default_factory=list)
+    effort_limits: np.ndarray | None = None
+    #: What `t` is: 'run' (from the first recorded step) or 'trajectory' (trajectory time).
+    time_axis: str = 'run'
 
 
 def _typestore() -> Any:
@@ -71,11 +84,23 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     command_by_stamp: dict[int, int] = {}   # state stamp -> log time of the first command that answers it
     counts: dict[str, int] = {}
     joints: list[str] = []
+    setpoint_t0: int | None = None
+    holds: list[tuple[int, int | None]] = []
     with BagReader(path) as bag:
-        STATE, COMMAND, ERROR = (_stack_topic(bag.topics, t) for t in (STATE_NAME, COMMAND_NAME, ERROR_NAME))
+        STATE, COMMAND, ERROR, SETPOINT, HOLD = (_stack_topic(bag.topics, t) for t in (
+            STATE_NAME, COMMAND_NAME, ERROR_NAME, SETPOINT_NAME, FEED_HOLD_NAME))
         for m in bag.messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
-            if m.topic == STATE:
+            if m.topic == SETPOINT and setpoint_t0 is None:  # only the first: 100k setpoints cost time
+                msg = store.deserialize_cdr(m.data, m.type_name)
+                setpoint_t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            elif m.topic == HOLD:
+                try:
+                    held, since, until = feed_hold_stamps(store.deserialize_cdr(m.data, m.type_name))
+                except ValueError:
+                    continue   # the trajectory publisher refuses it too
+                holds = [h for h in holds if h[0] != since] + [(since, None if held else until)]
+            elif m.topic == STATE:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 states[ns] = (np.asarray(msg.position, float), np.asarray(msg.velocity, float), m.log_time_ns)
@@ -113,7 +138,50 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
         cmd_log = np.array([c[1] for c in commands[:len(errors)]]) if commands else None
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
-                   state_log, cmd_log, stamps, label or Path(path).name, *skipped)
+                   state_log, cmd_log, stamps, label or Path(path).name, *skipped,
+                   setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds))
+
+
+def align_on_trajectory_time(run: RunData, start_delay: float = 0.0, period_s: float = 0.005) -> RunData:
+    """`run` with `t` in trajectory time: 0 where the motion starts, negative during the
+    trajectory publisher's start hold (`start_delay`), and its feed holds in the same time.
+
+    The origin is the first setpoint's stamp (the first state the trajectory publisher saw),
+    so a lockstep run (sim time from 0) and a realtime one (wall-clock stamps, a start hold
+    or a first state the recorder missed) share one axis. Feed holds stop trajectory time
+    on the stack; here they keep the stamps' time and are marked (`safe_intervals`) instead,
+    so no step is drawn on top of another.
+    """
+    if run.state_stamp_ns is None or not len(run.state_stamp_ns):
+        return run
+    t0 = run.setpoint_t0_ns if run.setpoint_t0_ns is not None else int(run.state_stamp_ns[0])
+    last = int(run.state_stamp_ns[-1]) + int(round(period_s * 1e9))
+
+    def at(ns: int) -> float:
+        return (ns - t0) / 1e9 - start_delay
+    run.t = (run.state_stamp_ns - t0) / 1e9 - start_delay
+    run.safe_intervals = [(at(a), at(b if b is not None else last)) for a, b in run.feed_holds_ns]
+    run.time_axis = 'trajectory'
+    return run
+
+
+def saturated_rows(tau: np.ndarray, limits: np.ndarray | None) -> np.ndarray:
+    """Rows whose command is at an effort limit (the law clips to the limit exactly)."""
+    if limits is None or not np.any(np.isfinite(limits)):
+        return np.zeros(len(tau), dtype=bool)
+    return np.any(np.abs(tau) >= np.asarray(limits, dtype=float) * (1.0 - 1e-12), axis=1)
+
+
+def intervals(t: np.ndarray, mask: np.ndarray, period_s: float) -> list[tuple[float, float]]:
+    """The spans [t_first, t_last + period) of consecutive True rows."""
+    out: list[tuple[float, float]] = []
+    idx = np.flatnonzero(mask)
+    if not len(idx):
+        return out
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, len(idx) - 1]):
+        out.append((float(t[idx[a]]), float(t[idx[b]]) + period_s))
+    return out
 
 
 def sim_run_data(result: SimResult, joints: list[str], label: str = '') -> RunData:

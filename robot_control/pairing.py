@@ -15,10 +15,12 @@ decides, with no ROS in sight:
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 
-__all__ = ['CommandPairing', 'PAIRED', 'LATE', 'UNPAIRED', 'STAMP_LABEL_PREFIX', 'stamp_label', 'label_stamp']
+__all__ = ['CommandPairing', 'PAIRED', 'LATE', 'UNPAIRED', 'STAMP_LABEL_PREFIX', 'stamp_label', 'label_stamp',
+           'feed_hold_stamps']
 
 PAIRED, LATE, UNPAIRED = 'paired', 'late', 'unpaired'
 
@@ -86,3 +88,22 @@ class CommandPairing:
             return None
         assert self.best is not None
         return self.best[1]
+
+
+def feed_hold_stamps(msg: Any) -> tuple[bool, int, int | None]:
+    """(held, since_ns, until_ns) of a feed hold DiagnosticArray (an rclpy message or a bag's
+    decoded one), or ValueError."""
+    for st in msg.status:
+        if st.name != 'feed_hold':
+            continue
+        kv = {v.key: v.value for v in st.values}
+        try:
+            held = {'true': True, 'false': False}[kv.get('held', '')]
+            since = int(kv['since_ns'])
+            until = int(kv['until_ns']) if kv.get('until_ns') else None
+        except (KeyError, ValueError):
+            raise ValueError('feed_hold status without held/since_ns/until_ns') from None
+        if since < 0 or (until is not None and until < since):
+            raise ValueError(f'feed_hold stamps out of order: since {since}, until {until}')
+        return held, since, until
+    raise ValueError('no feed_hold status in the message')

@@ -14,6 +14,7 @@ Matplotlib runs on the Agg backend: no display is needed or used.
 from __future__ import annotations
 
 import re
+import textwrap
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -23,7 +24,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robot_control.analysis import RunData  # noqa: E402
+from robot_control.analysis import RunData, intervals, saturated_rows  # noqa: E402
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
            'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES', 'LINK2_ASSUMED']
@@ -60,7 +61,7 @@ def _check(runs: Sequence[RunData]) -> None:
 
 
 def _title(fig: plt.Figure, what: str, title: str, context: str) -> None:
-    head = f'{what}: {title}' if title else what
+    head = textwrap.fill(f'{what}: {title}' if title else what, 110)   # a report of several runs names each
     fig.suptitle(f'{head}\n{context}' if context else head, fontsize=10)
 
 
@@ -100,6 +101,38 @@ def _legend(ax: plt.Axes, n: int) -> None:
         ax.legend(fontsize=8, loc='best')
 
 
+def _xlabel(runs: Sequence[RunData]) -> str:
+    return 'trajectory time (s)' if all(r.time_axis == 'trajectory' for r in runs) else 't (s)'
+
+
+def _period(run: RunData) -> float:
+    return float(np.median(np.diff(run.t))) if len(run.t) > 1 else 0.005
+
+
+def _mark_events(axes: Sequence[Any], runs: Sequence[RunData], st: Sequence[Mapping[str, Any]]) -> None:
+    """Shade each run's saturated steps (its colour, hatched) and the plant's safe-action
+    intervals (grey) on every axis; the first axis carries their legend entries."""
+    for i, run in enumerate(runs):
+        sat = intervals(run.t, saturated_rows(run.tau, run.effort_limits), _period(run))
+        for k, ax in enumerate(axes):
+            for n, (a, b) in enumerate(sat):
+                ax.axvspan(a, b, facecolor=st[i]['color'], alpha=0.18, hatch='//', edgecolor=st[i]['color'],
+                           linewidth=0, label=f'{_label(run, i)}: saturated' if k == 0 and n == 0 else None)
+            for n, (a, b) in enumerate(run.safe_intervals):
+                ax.axvspan(a, b, facecolor='0.4', alpha=0.25, linewidth=0,
+                           label=f'{_label(run, i)}: safe action' if k == 0 and n == 0 else None)
+
+
+def _effort_limit_lines(ax: plt.Axes, runs: Sequence[RunData], j: int, labelled: bool) -> None:
+    """Dashed lines at +-the effort limit of joint j (each distinct limit once)."""
+    limits = sorted({float(r.effort_limits[j]) for r in runs
+                     if r.effort_limits is not None and j < len(r.effort_limits) and np.isfinite(r.effort_limits[j])})
+    for n, lim in enumerate(limits):
+        for sign in (1.0, -1.0):
+            ax.axhline(sign * lim, color='tab:red', linestyle='--', linewidth=0.9,
+                       label='effort limit' if labelled and n == 0 and sign > 0 else None)
+
+
 def _joint_names(runs: Sequence[RunData]) -> list[str]:
     dof = max(r.q.shape[1] for r in runs)
     names = list(runs[0].joints) if runs[0].joints and len(runs[0].joints) == dof else []
@@ -118,7 +151,7 @@ def _joint_figure(runs: Sequence[RunData], styles: Sequence[Mapping[str, Any]] |
 def _finish_joint_figure(fig: Any, axes: Any, runs: Sequence[RunData], heading: str, title: str, context: str,
                          out: str | Path, name: str) -> list[Path]:
     _legend(axes[0, 0], len(runs))
-    axes[-1, 0].set_xlabel('t (s)')
+    axes[-1, 0].set_xlabel(_xlabel(runs))
     _title(fig, heading, title, context)
     fig.tight_layout()
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
@@ -136,6 +169,7 @@ def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = F
         ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
     return _finish_joint_figure(fig, axes, runs, 'Joint error q_d - q' + (' (magnitude)' if log else ''), title, context, out, name)
 
 
@@ -156,8 +190,9 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
         ax.set_ylabel(f'|e_{axis}| (m)' if log else f'e_{axis} = {axis}_d - {axis} (m)')
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes, [r for _, r in pairs], [st[i] for i, _ in pairs])
     _legend(axes[0], len(pairs))
-    axes[-1].set_xlabel('t (s)')
+    axes[-1].set_xlabel(_xlabel(runs))
     _title(fig, 'Tip error' + (' (magnitude)' if log else ''), title, context)
     fig.tight_layout()
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
@@ -171,8 +206,10 @@ def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', c
         for i, run in enumerate(runs):
             if j < run.tau.shape[1]:
                 ax.plot(run.t, run.tau[:, j], label=_label(run, i), **st[i])
+        _effort_limit_lines(ax, runs, j, labelled=j == 0)
         ax.set_ylabel(f'tau {names[j]} (N m)')
         ax.grid(True, alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
     return _finish_joint_figure(fig, axes, runs, 'Joint torque', title, context, out, name)
 
 
@@ -223,8 +260,9 @@ def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool
     for ax in axes[:, 0]:
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
     axes[0, 0].legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
-    axes[-1, 0].set_xlabel('t (s)')
+    axes[-1, 0].set_xlabel(_xlabel(runs))
     _title(fig, 'Tracking error' + (' (magnitude, log scale)' if log else ''), title, context)
     fig.tight_layout()
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]

@@ -11,7 +11,14 @@ Timing uses the recorder's log times (wall clock). In lockstep runs the plant do
 keep real time, so period jitter there measures the stack's speed, not a deadline.
 
 The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay; it is not
-read as a robot description: tip errors come only from ``--config``.
+read as a robot description: tip errors come only from ``--config``. It names the run for
+the legends (law, model error, case, lockstep or realtime; the bag folder only when it
+says nothing) and gives the trajectory publisher's start hold (``start_delay``, else the
+``--config`` value): every run is drawn on trajectory time (0 where the motion starts, see
+``analysis.align_on_trajectory_time``), so lockstep and realtime runs line up. Saturated
+steps (commands at the effort limit of ``--config``'s model) and the plant's safe-action
+intervals (``feed_hold``) are shaded on the error and torque figures, and torque figures
+draw the effort limit.
 
 Bad input (not a bag, corrupt MCAP, no tracking error topic) gives one line on stderr and
 exit code 1, never a traceback; a hostile bag (a file outside the bag directory, a YAML bomb)
@@ -39,14 +46,15 @@ class ReportError(Exception):
         self.code = code
 
 
-def _model_and_rate(config: str | None) -> tuple[Any, float, str]:
-    """(true model or None, control rate, assumption note for figure titles)."""
+def _model_and_rate(config: str | None) -> tuple[Any, float, str, dict[str, Any]]:
+    """(true model or None, control rate, assumption note for figure titles, the trajectory
+    publisher's parameters of the params file)."""
     if not config:
-        return None, DEFAULT_RATE_HZ, ''
+        return None, DEFAULT_RATE_HZ, '', {}
     from robot_control.config import build_model, load_params
     from robot_control.validation import ConfigError, ModelError
     try:
-        params = load_params(config)
+        params = load_params(config, 'trajectory_publisher')
         model = build_model(params)
     except (ConfigError, ModelError) as exc:
         raise ReportError(f'--config {config}: {exc}') from None
@@ -57,7 +65,57 @@ def _model_and_rate(config: str | None) -> tuple[Any, float, str]:
         rate = DEFAULT_RATE_HZ
     if not rate > 0:
         rate = DEFAULT_RATE_HZ
-    return model, rate, _assumption(config)
+    return model, rate, _assumption(config), params
+
+
+def _overrides(bag: Path) -> dict[str, Any]:
+    """The runner's overlay in the bag (``run/overrides.yaml``), or {} when there is none
+    or it is unusable; read as bag YAML (no aliases, bounded) and only from inside the bag."""
+    from robot_control.bag import BagError
+    from robot_control.bag.reader import load_bag_yaml
+    base = bag if bag.is_dir() else bag.parent
+    path = base / 'run' / 'overrides.yaml'
+    try:
+        if not path.resolve().is_relative_to(base.resolve()) or path.stat().st_size > 1 << 20:
+            return {}
+        data = load_bag_yaml(path.read_bytes(), str(path))
+    except (OSError, BagError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _section(overrides: dict[str, Any], key: str) -> dict[str, Any]:
+    value = (overrides.get(key) or {}).get('ros__parameters') if isinstance(overrides.get(key), dict) else None
+    return value if isinstance(value, dict) else {}
+
+
+def run_info(bag: Path, params: dict[str, Any]) -> dict[str, Any]:
+    """Law, model error, case, timing mode and start hold of a stack run: the bag's
+    overrides over the params file's values (either may be missing)."""
+    ov = _overrides(bag)
+    common, plant = _section(ov, '/**'), _section(ov, '/**/sim_plant').get('plant') or {}
+    traj = _section(ov, '/**/trajectory_publisher')
+    ctl = {**(params.get('controller') or {}), **(common.get('controller') or {})}
+    err = ctl.get('model_error') if isinstance(ctl.get('model_error'), dict) else {}
+    delay = traj.get('start_delay', common.get('start_delay', params.get('start_delay', 0.0)))
+    # the params file's law only for a runner's bag (its overlay names --law when given)
+    return {'law': ctl.get('law') if ov else None, 'case': common.get('case') or None,
+            'mode': plant.get('timing') or None,
+            'model_error': {k: float(err[k]) for k in ('mass', 'com') if isinstance(err.get(k), (int, float))},
+            'start_delay': float(delay) if isinstance(delay, (int, float)) and not isinstance(delay, bool) else 0.0}
+
+
+def run_label(info: dict[str, Any], fallback: str) -> str:
+    """'computed torque (10 %/5 % model error), fast case, realtime' (the bag name if nothing is known)."""
+    from robot_control.plotting import LAW_TITLES
+    if not info.get('law'):
+        return fallback
+    err = info.get('model_error') or {}
+    text = LAW_TITLES.get(info['law'], info['law'])
+    if any(err.values()):
+        text += f" ({err.get('mass', 0.0):.0%}/{err.get('com', 0.0):.0%} model error)"
+    parts = [text] + ([f"{info['case']} case"] if info.get('case') else []) + ([info['mode']] if info.get('mode') else [])
+    return ', '.join(parts)
 
 
 def _assumption(config: str) -> str:
@@ -139,13 +197,18 @@ def _read(p: Path, model: Any) -> Any:
         raise ReportError(f'{path}: cannot decode the run ({type(exc).__name__}: {exc})'.splitlines()[0]) from None
 
 
-def summarize(run: Any, bag: Path, rate_hz: float) -> dict[str, Any]:
-    from robot_control.analysis import timing_summary, tracking_summary
+def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None = None) -> dict[str, Any]:
+    from robot_control.analysis import intervals, saturated_rows, timing_summary, tracking_summary
     if len(run.t) == 0:
         raise ReportError(f'{bag}: no controller steps with a matching joint state')
     track = tracking_summary(run)
+    sat = saturated_rows(run.tau, run.effort_limits)
     return {
-        'label': run.label, 'bag': str(bag), 'joints': list(run.joints),
+        'label': run.label, 'bag': str(bag), 'joints': list(run.joints), 'run': info or {},
+        'time_axis': run.time_axis,
+        'saturated_steps': int(sat.sum()) if run.effort_limits is not None else None,
+        'saturated_intervals_s': intervals(run.t, sat, 1.0 / rate_hz),
+        'safe_intervals_s': [list(iv) for iv in run.safe_intervals],
         'duration_s': float(run.t[-1] - run.t[0]) if len(run.t) else 0.0,
         'tracking': track, 'saturations': _saturations(bag),
         'timing': timing_summary(run, 1.0 / rate_hz), 'period_s': 1.0 / rate_hz,
@@ -230,10 +293,16 @@ def _main(args: argparse.Namespace) -> int:
     if not bags:
         raise ReportError('no bags given')
     out = Path(getattr(args, 'out', None) or 'out/report')
-    model, rate, assumption = _model_and_rate(getattr(args, 'config', None))
+    model, rate, assumption, params = _model_and_rate(getattr(args, 'config', None))
+    from robot_control.analysis import align_on_trajectory_time
     runs = [_load(b, model) for b in bags]
+    infos = [run_info(Path(b), params) for b in bags]
+    for r, info in zip(runs, infos):
+        r.label = run_label(info, r.label)
+        r.effort_limits = None if model is None else model.effort_limits
+        align_on_trajectory_time(r, info['start_delay'], 1.0 / rate)
     _unique_labels(runs)
-    summaries = [summarize(r, Path(b), rate) for r, b in zip(runs, bags)]
+    summaries = [summarize(r, Path(b), rate, info) for r, b, info in zip(runs, bags, infos)]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -19,7 +19,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_control.joint_trajectory import MAX_GOAL_POINTS, JointGoal, Waypoint
-from robot_control.pairing import label_stamp, stamp_label
+from robot_control.pairing import feed_hold_stamps, label_stamp, stamp_label
 from robot_control.trajectory import Setpoint
 
 
@@ -416,17 +416,7 @@ def feed_hold_msg(held: bool, since_ns: int, until_ns: int | None, why: str, sou
 
 def parse_feed_hold(msg: DiagnosticArray) -> tuple[bool, int, int | None]:
     """(held, since_ns, until_ns) of a feed hold message, or InputError."""
-    for st in msg.status:
-        if st.name != 'feed_hold':
-            continue
-        kv = {v.key: v.value for v in st.values}
-        try:
-            held = {'true': True, 'false': False}[kv.get('held', '')]
-            since = int(kv['since_ns'])
-            until = int(kv['until_ns']) if kv.get('until_ns') else None
-        except (KeyError, ValueError):
-            raise InputError('feed_hold status without held/since_ns/until_ns') from None
-        if since < 0 or (until is not None and until < since):
-            raise InputError(f'feed_hold stamps out of order: since {since}, until {until}')
-        return held, since, until
-    raise InputError('no feed_hold status in the message')
+    try:
+        return feed_hold_stamps(msg)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
