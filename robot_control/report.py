@@ -14,7 +14,8 @@ The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay
 read as a robot description: tip errors come only from ``--config``. It names the run for
 the legends (law, model error, case, lockstep or realtime; the bag folder only when it
 says nothing) and gives the trajectory publisher's start hold (``start_delay``, else the
-``--config`` value): every run is drawn on trajectory time (0 where the motion starts, see
+``--config`` value; the trajectory publisher's stats in ``run/`` say what it used, and win):
+every run is drawn on trajectory time (0 where the motion starts, see
 ``analysis.align_on_trajectory_time``), so lockstep and realtime runs line up. Saturated
 steps (commands at the effort limit of ``--config``'s model) and the plant's safe-action
 intervals (``feed_hold``) are shaded on the error and torque figures, and torque figures
@@ -97,7 +98,10 @@ def run_info(bag: Path, params: dict[str, Any]) -> dict[str, Any]:
     traj = _section(ov, '/**/trajectory_publisher')
     ctl = {**(params.get('controller') or {}), **(common.get('controller') or {})}
     err = ctl.get('model_error') if isinstance(ctl.get('model_error'), dict) else {}
-    delay = traj.get('start_delay', common.get('start_delay', params.get('start_delay', 0.0)))
+    # the hold the trajectory publisher used (its stats), else what it was given
+    delay = _stat(bag, 'trajectory_publisher', 'start_delay_s')
+    if delay is None:
+        delay = traj.get('start_delay', common.get('start_delay', params.get('start_delay', 0.0)))
     # the params file's law only for a runner's bag (its overlay names --law when given)
     return {'law': ctl.get('law') if ov else None, 'case': common.get('case') or None,
             'mode': plant.get('timing') or None,
@@ -132,13 +136,19 @@ def _assumption(config: str) -> str:
     return ''
 
 
-def _saturations(bag: Path) -> int | None:
-    stats = (bag if bag.is_dir() else bag.parent) / 'run' / 'computed_torque_controller.json'
+def _stat(bag: Path, node: str, key: str) -> float | None:
+    """A number from a node's stats in the bag (``run/<node>.json``, written by the runner)."""
+    stats = (bag if bag.is_dir() else bag.parent) / 'run' / f'{node}.json'
     try:
-        value = json.loads(stats.read_text()).get('saturations')
+        value = json.loads(stats.read_text()).get(key)
     except (OSError, ValueError, AttributeError):
         return None
-    return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _saturations(bag: Path) -> int | None:
+    value = _stat(bag, 'computed_torque_controller', 'saturations')
+    return None if value is None else int(value)
 
 
 class _Collect(logging.Handler):

@@ -87,25 +87,28 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
             bag.write('/effort_controller/commands', bytes(store.serialize_cdr(
                 ty[arr](layout=ty['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0), data=tau), arr)),
                 log + 300_000)
-    if overrides is not None:
+    if overrides is not None:   # what the runner leaves in the bag: its overlay and the nodes' stats
         (path / 'run').mkdir()
         (path / 'run' / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
+        (path / 'run' / 'trajectory_publisher.json').write_text(json.dumps(
+            {'setpoints': hold + STEPS, 't0_ns': t0, 'start_delay_s': hold * PERIOD / 1e9}))
     return path
 
 
-def overlay(mode: str, delay: float) -> dict:
+def overlay(mode: str) -> dict:
+    """The runner's overlay (it names the law, the error, the case and the timing; the start
+    hold comes from the params file, and the trajectory publisher's stats say what it used)."""
     return {'/**': {'ros__parameters': {'case': 'fast', 'controller': {
         'law': 'computed_torque', 'model_error': {'mass': 0.10, 'com': 0.05}}}},
-        '/**/sim_plant': {'ros__parameters': {'plant': {'timing': mode, 'duration': 2.0}}},
-        '/**/trajectory_publisher': {'ros__parameters': {'start_delay': delay}}}
+        '/**/sim_plant': {'ros__parameters': {'plant': {'timing': mode, 'duration': 2.0}}}}
 
 
 @pytest.fixture(scope='module')
 def bags(tmp_path_factory):
     root = tmp_path_factory.mktemp('bags')
-    lock = write_bag(root / 'bag_20261216_a', t0=0, hold=0, overrides=overlay('lockstep', 0.0))
+    lock = write_bag(root / 'bag_20261216_a', t0=0, hold=0, overrides=overlay('lockstep'))
     rt = write_bag(root / 'bag_20261216_b', t0=T0, hold=HOLD, skip=3, saturate=range(40, 50),
-                   feed_hold=(80, 90), overrides=overlay('realtime', 1.0))
+                   feed_hold=(80, 90), overrides=overlay('realtime'))
     return lock, rt
 
 
@@ -135,6 +138,9 @@ def test_saturated_rows_and_intervals(bags):
 def reported(bags, tmp_path_factory):
     """`robot-control report` on both bags, every figure kept open for inspection."""
     out = tmp_path_factory.mktemp('report')
+    # a params file whose start hold (1 s) is the realtime run's, not the lockstep one's
+    config = out / 'lecture_2r_hold.yaml'
+    config.write_text(CONFIG.read_text() + '/**/trajectory_publisher:\n  ros__parameters:\n    start_delay: 1.0\n')
     figures: dict[str, object] = {}
     finish = plotting._finish
 
@@ -144,7 +150,7 @@ def reported(bags, tmp_path_factory):
         return Path(path)
     plotting._finish = keep
     try:
-        rc = report.main(argparse.Namespace(bags=[str(b) for b in bags], out=str(out), config=str(CONFIG),
+        rc = report.main(argparse.Namespace(bags=[str(b) for b in bags], out=str(out), config=str(config),
                                             log=False, json=False))
     finally:
         plotting._finish = finish
@@ -168,6 +174,15 @@ def test_legends_name_law_and_case_not_the_bag_folder(reported):
         assert LOCK in texts and RT in texts and 'bag_20261216' not in texts, (name, texts)
     assert data['runs'][1]['run'] == {'law': 'computed_torque', 'case': 'fast', 'mode': 'realtime',
                                       'model_error': {'mass': 0.10, 'com': 0.05}, 'start_delay': 1.0}
+    assert data['runs'][0]['run']['start_delay'] == 0.0   # the stats' hold, not the params file's
+
+
+def test_the_report_draws_both_runs_on_one_trajectory_time_axis(reported):
+    figures, _ = reported
+    lines = {line.get_label(): line for line in figures['torques'].axes[0].get_lines()}
+    lock, rt = lines[LOCK].get_xdata(), lines[RT].get_xdata()
+    assert lock[0] == 0.0 and rt[0] == pytest.approx(-1.0 + 3 * PERIOD / 1e9)
+    np.testing.assert_allclose(rt[rt >= 0], lock, atol=1e-12)
 
 
 def spans(ax, label: str) -> list[tuple[float, float]]:

@@ -418,7 +418,10 @@ class TrajectoryPublisher:
             self.top_up()
 
     def close(self) -> None:
-        write_stats(self.stats_file, dict(self.counts, setpoints=self.published))
+        # the start hold and trajectory time 0, for the report's trajectory-time axis
+        t0 = None if self.clock is None else self.clock.t0_ns
+        write_stats(self.stats_file, dict(self.counts, setpoints=self.published, t0_ns=t0,
+                                          start_delay_s=self.delay_steps * self.period / 1e9))
 
 
 def goal_kinds(plan: Plan) -> list[str]:
