@@ -51,15 +51,31 @@ def bench_laws(config: str) -> dict[str, dict[str, float]]:
     sp = Setpoint(0.0, q + 0.01, qd, rng.uniform(-1, 1, n))
     pm, pd = model._model, model._model.createData()  # bare Pinocchio, no wrapper
     zero = np.zeros(n)
-    base = per_call_us(lambda: pin.rnea(pm, pd, q, qd, zero))
-    out = {'rnea_baseline': {'us': base, 'ratio': 1.0}}
+    rnea = lambda: pin.rnea(pm, pd, q, qd, zero)  # noqa: E731
+    out = {'rnea_baseline': {'us': per_call_us(rnea), 'ratio': 1.0}}
     for law_name in LAWS:
         if law_name == 'cartesian_computed_torque' and not model.has_tip:
             continue
         law = build_law(params, model, law_name)
-        us = per_call_us(lambda: law.update(0.0, q, qd, sp))
-        out[law_name] = {'us': us, 'ratio': us / base}
+        # the baseline is re-measured next to each law: on a shared machine the load changes
+        # between laws, and a ratio of two figures taken seconds apart would carry that change
+        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))
+        out[law_name] = {'us': us, 'ratio': us / base, 'rnea_us': base}
     return out
+
+
+def paired_us(base: Callable[[], object], fn: Callable[[], object], repeat: int = 1000,
+              rounds: int = 7) -> tuple[float, float]:
+    """Best per-call us of `base` and of `fn`, measured in alternating batches."""
+    best = [np.inf, np.inf]
+    for _ in range(rounds):
+        for i, f in enumerate((base, fn)):
+            f()
+            t0 = time.perf_counter()
+            for _ in range(repeat):
+                f()
+            best[i] = min(best[i], (time.perf_counter() - t0) / repeat)
+    return best[0] * 1e6, best[1] * 1e6
 
 
 def bench_sim() -> dict[str, float]:
