@@ -85,3 +85,19 @@ def test_stamp_label_round_trips_and_rejects_what_names_no_stamp() -> None:
     assert label_stamp(stamp_label(12345)) == 12345
     for bad in ('', 'joints', 'state_stamp_ns=', 'state_stamp_ns=-5', 'state_stamp_ns=1e9', 'state_stamp_ns=' + '9' * 21):
         assert label_stamp(bad) is None, bad
+
+
+def test_feed_hold_stamps_read_any_message_shape() -> None:
+    """The feed hold's key/values, from an rclpy message or a bag's decoded one (duck-typed)."""
+    from types import SimpleNamespace as NS
+
+    from robot_control.pairing import feed_hold_stamps
+
+    def msg(**kv: str) -> NS:
+        return NS(status=[NS(name='other', values=[]),
+                          NS(name='feed_hold', values=[NS(key=k, value=v) for k, v in kv.items()])])
+    assert feed_hold_stamps(msg(held='true', since_ns='5', until_ns='')) == (True, 5, None)
+    assert feed_hold_stamps(msg(held='false', since_ns='5', until_ns='9')) == (False, 5, 9)
+    for bad in (msg(held='maybe', since_ns='5'), msg(held='false', since_ns='9', until_ns='5'), NS(status=[])):
+        with pytest.raises(ValueError):
+            feed_hold_stamps(bad)
