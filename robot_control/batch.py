@@ -20,11 +20,11 @@ one entry per run, so a q of shape (n,) or (runs, n) broadcasts against them.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from robot_control.model import ChainDescription, ModelError, chain_friction
+from robot_control.model import ChainDescription, JointSpec, ModelError, chain_friction
 
 __all__ = ['PlanarTwoLinkBatch']
 
@@ -70,19 +70,24 @@ class PlanarTwoLinkBatch:
             if not same:
                 raise ModelError('batch: the models differ in friction, effort limits or tip')
 
-        def col(f: object) -> np.ndarray:
-            return np.array([f(d) for d in descriptions], dtype=float)  # type: ignore[operator]
-        j1, j2 = (lambda d: d.joints[0]), (lambda d: d.joints[1])
+        def col(f: Callable[[ChainDescription], Any]) -> np.ndarray:   # one entry per run
+            return np.array([f(d) for d in descriptions], dtype=float)
+
+        def j1(d: ChainDescription) -> JointSpec:
+            return d.joints[0]
+
+        def j2(d: ChainDescription) -> JointSpec:
+            return d.joints[1]
         pm = col(lambda d: d.payload.mass if d.payload is not None else 0.0)
-        pp = np.array([d.payload.position[:2] if d.payload is not None else np.zeros(2) for d in descriptions])
-        m1, c1 = col(lambda d: j1(d).mass), np.array([j1(d).com[:2] for d in descriptions])
-        m2l, c2 = col(lambda d: j2(d).mass), np.array([j2(d).com[:2] for d in descriptions])
+        pp = col(lambda d: d.payload.position[:2] if d.payload is not None else np.zeros(2))
+        m1, c1 = col(lambda d: j1(d).mass), col(lambda d: j1(d).com[:2])
+        m2l, c2 = col(lambda d: j2(d).mass), col(lambda d: j2(d).com[:2])
         self._m2 = m2l + pm
         h1 = m1[:, None] * c1
         h2 = m2l[:, None] * c2 + pm[:, None] * pp
         self._J1 = col(lambda d: j1(d).inertia[2, 2]) + m1 * np.sum(c1**2, axis=1)
         self._J2 = col(lambda d: j2(d).inertia[2, 2]) + m2l * np.sum(c2**2, axis=1) + pm * np.sum(pp**2, axis=1)
-        o = np.array([j2(d).origin[:2] for d in descriptions])
+        o = col(lambda d: j2(d).origin[:2])
         self._o2 = np.sum(o**2, axis=1)
         # d(q2) = A cos q2 + B sin q2
         self._A = o[:, 0] * h2[:, 0] + o[:, 1] * h2[:, 1]
@@ -91,10 +96,10 @@ class PlanarTwoLinkBatch:
         self._h2 = h2
         self._g = col(lambda d: d.gravity[0]), col(lambda d: d.gravity[1])
         self._o = o
-        self._base = np.array([j1(d).origin for d in descriptions])
-        tips = np.array([d.tip if d.tip is not None else np.zeros(3) for d in descriptions])
+        self._base = col(lambda d: j1(d).origin)
+        tips = col(lambda d: d.tip if d.tip is not None else np.zeros(3))
         self._tip = tips[:, :2]
-        self._z = self._base[:, 2] + np.array([j2(d).origin[2] for d in descriptions]) + tips[:, 2]
+        self._z = self._base[:, 2] + col(lambda d: j2(d).origin[2]) + tips[:, 2]
 
     @classmethod
     def of(cls, description: ChainDescription) -> PlanarTwoLinkBatch:
@@ -107,8 +112,8 @@ class PlanarTwoLinkBatch:
         return self._A * c2 + self._B * s2, self._B * c2 - self._A * s2   # d, d'
 
     def _mass(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        m22 = self._J2 + 0.0 * d
-        return self._J1 + self._m2 * self._o2 + self._J2 + 2.0 * d, self._J2 + d, m22
+        """M11, M12, M22 (M22 broadcast to d's shape, for np.stack)."""
+        return self._J1 + self._m2 * self._o2 + self._J2 + 2.0 * d, self._J2 + d, self._J2 + 0.0 * d
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         m11, m12, m22 = self._mass(self._d(q)[0])
