@@ -248,7 +248,12 @@ def format_run(s: dict[str, Any]) -> str:
     else:
         out.append('  tip error: n/a (no --config robot model)')
     sat = s['saturations']
-    out.append(f"  saturations: {sat if sat is not None else 'n/a'}")
+    at_limit = s.get('saturated_steps')
+    safe = s.get('safe_intervals_s') or []
+    out.append(f"  saturations: {sat if sat is not None else 'n/a'} (controller); commands at the effort limit: "
+               f"{at_limit if at_limit is not None else 'n/a (no --config)'} steps in "
+               f"{len(s.get('saturated_intervals_s') or [])} interval(s); safe action: "
+               + (', '.join(f'{a:.3f}-{b:.3f} s' for a, b in safe) if safe else 'none'))
     if s.get('unreadable_chunks'):
         n = f"{'at least ' if s.get('skipped_at_least') else ''}{s['skipped_messages']}"
         out.append(f"  skipped: {n} messages in {s['unreadable_chunks']} unreadable chunks "
