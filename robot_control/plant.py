@@ -7,7 +7,7 @@ robot_control.servo turns it into motor voltage at every substep: the servo's ow
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -15,7 +15,7 @@ from robot_control.model import RobotModel
 from robot_control.servo import ServoDrive
 from robot_control.validation import as_vector
 
-__all__ = ['PlantState', 'Plant', 'PLANT_MODES']
+__all__ = ['PlantState', 'Plant', 'PLANT_MODES', 'rk4']
 
 PLANT_MODES = ('effort', 'servo')
 
@@ -24,6 +24,19 @@ PLANT_MODES = ('effort', 'servo')
 class PlantState:
     q: np.ndarray
     qd: np.ndarray
+
+
+def rk4(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, dt: float, substeps: int) -> np.ndarray:
+    """`substeps` classical RK4 steps of x' = f(x) over dt (x may be a batch of states, one per row)."""
+    h = dt / substeps
+    half, sixth = 0.5 * h, h / 6.0
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + half * k1)
+        k3 = f(x + half * k2)
+        k4 = f(x + h * k3)
+        x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+    return x
 
 
 class Plant:
@@ -111,8 +124,6 @@ class Plant:
     def _integrate(self, torque: Any, tau: np.ndarray | None, dt: float, per_substep: bool = False) -> PlantState:
         """RK4 over dt in `substeps` steps, with the joint torque tau (constant), or torque(qd)
         (inside the stages), or per_substep: torque(x) -> torque(qd) made at each substep."""
-        h = dt / self.substeps
-        half, sixth = 0.5 * h, h / 6.0
         fd = self.model.forward_dynamics_unchecked  # inputs checked above
         n = self.model.dof
         concat = np.concatenate
@@ -125,14 +136,13 @@ class Plant:
         # one stacked state: half the small-array operations of separate q and qd (this
         # step is on the lockstep loop's critical path)
         x = concat((self.q, self.qd))
-        for _ in range(self.substeps):
-            if per_substep:
+        if per_substep:
+            h = dt / self.substeps
+            for _ in range(self.substeps):
                 law = torque(x)
-            k1 = f(x)
-            k2 = f(x + half * k1)
-            k3 = f(x + half * k2)
-            k4 = f(x + h * k3)
-            x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+                x = rk4(f, x, h, 1)
+        else:
+            x = rk4(f, x, dt, self.substeps)
         if not np.all(np.isfinite(x)):
             raise FloatingPointError('plant state became non-finite; step not taken')
         self.q, self.qd = x[:n].copy(), x[n:].copy()
