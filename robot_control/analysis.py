@@ -67,6 +67,8 @@ class RunData:
     #: were clipped at; set for the report's figures (None or [] when unknown).
     safe_intervals: list[tuple[float, float]] = field(default_factory=list)
     effort_limits: np.ndarray | None = None
+    #: What `tau` holds: 'effort' (N m) or 'reference' (a servo run's theta*, rad).
+    command_kind: str = 'effort'
     #: What `t` is: 'run' (from the first recorded step) or 'trajectory' (trajectory time).
     time_axis: str = 'run'
 
@@ -91,8 +93,10 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     with BagReader(path) as bag:
         STATE, COMMAND, ERROR, SETPOINT, HOLD = (_stack_topic(bag.topics, t) for t in (
             STATE_NAME, COMMAND_NAME, ERROR_NAME, SETPOINT_NAME, FEED_HOLD_NAME))
+        kind = 'effort'
         if COMMAND not in bag.topics:   # a servo run: its commands are position references
             COMMAND = _stack_topic(bag.topics, POSITION_COMMAND_NAME)
+            kind = 'reference' if COMMAND in bag.topics else kind
         for m in bag.messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
             if m.topic == SETPOINT and setpoint_t0 is None:  # only the first: 100k setpoints cost time
@@ -143,7 +147,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name, *skipped,
-                   setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds))
+                   setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds), command_kind=kind)
 
 
 def align_on_trajectory_time(run: RunData, start_delay: float = 0.0, period_s: float = 0.005) -> RunData:

@@ -200,17 +200,21 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
 
 def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
                  name: str = 'torques', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
-    """Commanded joint torques, one subplot per joint."""
+    """Commanded joint torques, one subplot per joint; for servo runs (every run's commands
+    are position references), the references theta* in rad, without effort limits."""
     names, st, fig, axes = _joint_figure(runs, styles)
+    servo = all(r.command_kind == 'reference' for r in runs)
     for j, ax in enumerate(axes[:, 0]):
         for i, run in enumerate(runs):
             if j < run.tau.shape[1]:
                 ax.plot(run.t, run.tau[:, j], label=_label(run, i), **st[i])
-        _effort_limit_lines(ax, runs, j, labelled=j == 0)
-        ax.set_ylabel(f'tau {names[j]} (N m)')
+        if not servo:
+            _effort_limit_lines(ax, runs, j, labelled=j == 0)
+        ax.set_ylabel(f'theta* {names[j]} (rad)' if servo else f'tau {names[j]} (N m)')
         ax.grid(True, alpha=0.3)
     _mark_events(axes[:, 0], runs, st)
-    return _finish_joint_figure(fig, axes, runs, 'Joint torque', title, context, out, name)
+    return _finish_joint_figure(fig, axes, runs, 'Servo reference' if servo else 'Joint torque', title, context,
+                                out, name)
 
 
 def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',

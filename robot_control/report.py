@@ -215,6 +215,7 @@ def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None =
     sat = saturated_rows(run.tau, run.effort_limits)
     return {
         'label': run.label, 'bag': str(bag), 'joints': list(run.joints), 'run': info or {},
+        'command_kind': run.command_kind,
         'time_axis': run.time_axis,
         'saturated_steps': int(sat.sum()) if run.effort_limits is not None else None,
         'saturated_intervals_s': intervals(run.t, sat, 1.0 / rate_hz),
@@ -236,8 +237,11 @@ def format_run(s: dict[str, Any]) -> str:
     tr, tm = s['tracking'], s['timing']
     names = s['joints'] or [f'joint{j + 1}' for j in range(len(tr['peak_torque']))]
     head = ['joint', 'max |e| (rad)', 'rms e (rad)', 'peak |tau| (N m)', 'rms tau (N m)']
+    if s.get('command_kind') == 'reference':   # a servo run: its commands are theta*
+        head[3:] = ['peak |theta*| (rad)', 'rms theta* (rad)']
+    f = '.4f' if s.get('command_kind') == 'reference' else '.1f'
     rows = [[n, f"{tr['max_joint_error_per_joint'][j]:.3e}", f"{tr['rms_joint_error_per_joint'][j]:.3e}",
-             f"{tr['peak_torque'][j]:.1f}", f"{tr['rms_torque'][j]:.1f}"] for j, n in enumerate(names)]
+             format(tr['peak_torque'][j], f), format(tr['rms_torque'][j], f)] for j, n in enumerate(names)]
     w = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
     out = [f"run {s['label']}  ({s['bag']}): {tr['steps']} steps, {s['duration_s']:.3f} s"]
     out += ['  ' + '  '.join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))
@@ -274,9 +278,11 @@ def format_overview(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         tr, tm = s['tracking'], s['timing']
         on = tm.get('on_time_fraction')
+        servo = s.get('command_kind') == 'reference'
         rows.append([s['label'], f"{tr['max_joint_error']:.3e}",
                      f"{tr['max_tip_error']:.3e}" if 'max_tip_error' in tr else 'n/a',
-                     ' '.join(f'{v:.1f}' for v in tr['peak_torque']),
+                     ' '.join(f'{v:.3f}' if servo else f'{v:.1f}' for v in tr['peak_torque'])
+                     + (' rad (theta*)' if servo else ''),
                      str(s['saturations']) if s['saturations'] is not None else 'n/a',
                      _ms(tm.get('state_to_command_latency_s'), 'p99'),
                      f'{on * 100:.1f} %' if on is not None else 'n/a'])

@@ -52,6 +52,20 @@ def test_the_bag_holds_position_references(study: tuple[dict[str, Any], Path]) -
         assert '/position_controller/commands' in bag.topics and '/effort_controller/commands' not in bag.topics
 
 
+def test_report_labels_a_servo_run_s_commands_as_references(study: tuple[dict[str, Any], Path]) -> None:
+    """`robot-control report` on a servo bag: the command column is theta* in rad, not torque."""
+    import subprocess
+    import sys
+    result, out = study
+    bag = result['laws']['servo_model_based']['bag']
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli', 'report', str(bag), '--config', str(FIVE_AXIS),
+                        '--out', str(out / 'report')], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert 'peak |theta*| (rad)' in r.stdout and 'peak |tau|' not in r.stdout, r.stdout
+    from robot_control.analysis import load_run
+    assert load_run(bag).command_kind == 'reference'
+
+
 def test_shaping_reduces_the_error_through_the_stack(study: tuple[dict[str, Any], Path]) -> None:
     result, out = study
     err = {law: np.array(r['max_error_deg']) for law, r in result['laws'].items()}
