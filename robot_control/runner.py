@@ -122,8 +122,9 @@ def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dic
                                           'wait_for_clock_subscribers': 4 if lockstep else 0,
                                           'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
                                           'stats_file': str(stats / 'sim_plant.json')}},
+        # autostart: the runner's controller is configured and activated at start-up (lifecycle)
         '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
-                                                           'announce_ready': True,
+                                                           'announce_ready': True, 'autostart': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
         # ready once its setpoints reach the controller and the recorder (both volatile readers)
         '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),

@@ -143,6 +143,11 @@ setpoint_timeout: {type: double, default_value: 0.05, nodes: [*ctl],
 max_setpoint_ahead: {type: double, default_value: 10.0, nodes: [*ctl],
   description: 'Drop setpoints stamped more than this (s) after the newest state',
   validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
+autostart: {type: bool, default_value: true, nodes: [*ctl],
+  description: 'Lifecycle: configure and activate at start-up (false: configure only, inactive until activated)'}
+activation_blend: {type: double, default_value: 0.5, nodes: [*ctl],
+  description: 'On activation, start from the measured position and blend into the setpoints over this (s)',
+  validation: {gt<>: [0.0], bounds<>: [0.0, 60.0]}}
 max_setpoints: {type: int, default_value: 10000, nodes: [*ctl],
   description: 'Keep at most this many setpoints (a flood cannot grow memory)', validation: {bounds<>: [2, 10000000]}}
 lookahead: {type: double, default_value: 0.2, nodes: [*traj],

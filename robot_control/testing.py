@@ -374,6 +374,21 @@ class TestNode:
             out[name] = v if v is None or isinstance(v, (str, bool, int, float)) else list(v)
         return out
 
+    def lifecycle_state(self, node_name: str, timeout: float = REPLY_TIMEOUT) -> str:
+        """A managed node's lifecycle state label (``lifecycle_msgs/GetState``): 'unconfigured',
+        'inactive', 'active', 'finalized'."""
+        from lifecycle_msgs.srv import GetState
+        return str(self.call(GetState, f'{_node_path(node_name)}/get_state', GetState.Request(),
+                             timeout).current_state.label)
+
+    def change_state(self, node_name: str, transition: str, timeout: float = REPLY_TIMEOUT) -> bool:
+        """Ask a managed node for a transition by label ('configure', 'activate', 'deactivate',
+        'cleanup', 'shutdown'; ``lifecycle_msgs/ChangeState``); True if it succeeded."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        req = ChangeState.Request(transition=Transition(label=transition))
+        return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req, timeout).success)
+
     def destroy(self) -> None:
         self.harness.executor.remove_node(self.node)
         self.node.destroy_node()
@@ -501,6 +516,8 @@ class Stack:
         self.node: TestNode = None  # type: ignore[assignment]  # set by start()
         self.states = self.commands = self.errors = Collector()
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.extra: list[str] = []   # controllers started by add_controller
+        self._env: dict[str, str] = {}
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int] = {}
         self.stats: dict[str, Any] = {}
@@ -545,6 +562,7 @@ class Stack:
             self._own_domain = True
             env = process_environment(self.domain_id, set_domain=False)
             self.harness = RosHarness(self.domain_id)
+        self._env = env
         self.node = self.harness.node('stack_test')
         self._subscribe()
         self._overrides = self._make_overrides(duration)
@@ -605,6 +623,37 @@ class Stack:
             self._wait(lambda: len(self.states) > 0 or self.procs[_PLANT].poll() is not None, timeout,
                        'the first state')
 
+    def add_controller(self, name: str, law: str | None = None, *, autostart: bool = False,
+                       params: Mapping[str, Any] | None = None) -> subprocess.Popen[bytes]:
+        """Start one more controller process on the stack's domain, as node ``name`` (``-r
+        __node:=name``): the params file and the stack's common overrides, ``law`` (default: the
+        stack's), inactive unless ``autostart`` (lifecycle: activate it with
+        ``stack.node.change_state(name, 'activate')``), ``params`` nested overrides of its own.
+        It publishes on the same command topic as the stack's controller, only while active. It
+        is stopped after the stack's nodes; its stats are ``stats[name]`` after :meth:`stop`."""
+        if self.work_dir is None or self.domain_id is None:
+            raise StackError('add_controller: start the stack first')
+        if name in self.procs:
+            raise ConfigError(f'add_controller: a node named {name} is already running')
+        own: dict[str, Any] = {'autostart': bool(autostart), 'stats_file': str(self.work_dir / f'{name}.json')}
+        if law:
+            own['controller'] = {'law': law}
+        merge_params(own, dict(params or {}))
+        path = self.work_dir / f'{name}.yaml'
+        path.write_text(yaml.safe_dump({f'/**/{name}': {'ros__parameters': own}}))
+        cmd = runner.node_command(_CONTROLLER, self.options, self.work_dir / 'overrides.yaml')
+        cmd += ['--params-file', str(path), '-r', f'__node:={name}']
+        self.logs[name] = self.work_dir / f'{name}.log'
+        with open(self.logs[name], 'wb') as log:
+            proc = subprocess.Popen(cmd, env=self._env, stdout=log,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        self.procs[name] = proc
+        self.extra.append(name)
+        from rcl_interfaces.srv import GetParameters
+        cli = self.node.client(GetParameters, f'/{name}/get_parameters')
+        self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), self.start_timeout, f'{name} to serve parameters')
+        return proc
+
     def wait_done(self, timeout: float | None = None) -> dict[str, int]:
         """Wait for the plant to finish the case, then stop the stack (:meth:`stop`); returns
         the exit codes. Fails (:class:`StackError`) when a node died or failed, or the bag
@@ -636,9 +685,11 @@ class Stack:
             return self.exit_codes
         self._stopped = True
         self.exit_codes = runner.stop_nodes(self.procs)
+        for name in self.extra:  # controllers added by add_controller, after the stack's nodes
+            self.exit_codes[name] = runner._stop(self.procs[name])
         if _RECORDER in self.nodes and self.bag is not None:
             self.bag_note = runner.bag_state(self.bag)
-        for name in self.nodes:
+        for name in self.nodes + self.extra:
             assert self.work_dir is not None
             try:
                 self.stats[name] = json.loads((self.work_dir / f'{name}.json').read_text())

@@ -9,6 +9,22 @@ effort = the command), stamped with the state's stamp.
 Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
 (or a ros2_control hardware interface) applies its own timeout action.
 
+Lifecycle (a managed node, as ros2_control's controllers): `~/change_state`, `~/get_state`,
+`~/get_available_transitions` ... (lifecycle_msgs). Unconfigured: messages are ignored.
+Configured (inactive): states and setpoints are taken (so that an activation answers at
+once) but nothing is published: no command, no tracking error, no controller state; the
+plant applies its safe action. Active: one command per state. `autostart` (default true)
+configures and activates at start-up; false configures only. On activation the controller
+starts from the measured position: at the first state it answers, q_d is the measured q,
+and the offset to the setpoint stream (q - setpoint) fades out over `activation_blend` s
+(quintic, so reference velocity and acceleration stay continuous): it never chases a
+setpoint the arm has left. While it was inactive the plant braked and sent a feed hold, so
+the stream is held at rest there, and the start is a hold of the measured position.
+Activated before any state (autostart) the offset is zero, and the run is unchanged.
+
+~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
+reference, feedback, error and output of each answered state, stamped with it.
+
 Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
 `controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
 params file gives them: then they set the gains), `controller.task_natural_frequency`/
@@ -27,6 +43,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -34,7 +51,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param, with_changes
 from robot_control.nodes.messages import (
-    InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns, warm_up
+    InputError, command_msg, controller_state_msg, joint_state_msg, receive_joint_state, receive_setpoint,
+    stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
     COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
@@ -57,7 +75,48 @@ LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller
 READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'trajectory.task_axes',
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
                         'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
-                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
+                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory', 'autostart',
+                        'activation_blend')
+
+
+def blend(tau: float) -> tuple[float, float, float]:
+    """Quintic fade 1 -> 0 over tau in [0, 1]: (value, d/dtau, d2/dtau2); 0 beyond."""
+    if tau >= 1.0:
+        return 0.0, 0.0, 0.0
+    tau = max(tau, 0.0)
+    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    ds = 30 * tau ** 2 * (1 - tau) ** 2
+    dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
+    return 1.0 - s, -ds, -dds
+
+
+class ControllerNode(LifecycleNode):
+    """The managed node: its transitions go to the adapter (ComputedTorqueController), logged."""
+
+    adapter: Any = None
+
+    def _transition(self, what: str, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            ok = self.adapter is not None and getattr(self.adapter, f'on_{what}')()
+        except Exception as exc:  # rclpy would turn it into a silent ERROR: say why, in one line
+            self.get_logger().error(f'{what} failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}')
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS if ok else TransitionCallbackReturn.FAILURE
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('configure', state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('activate', state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('deactivate', state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('cleanup', state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('shutdown', state)
 
 
 class ComputedTorqueController:
@@ -72,6 +131,8 @@ class ComputedTorqueController:
         declare(node, 'max_setpoints')
         declare(node, 'stats_file')
         declare(node, 'announce_ready')
+        declare(node, 'autostart')
+        declare(node, 'activation_blend')
         params = node_params(node, 'computed_torque_controller')
         self.params = params
         self.true_model = true_model = build_model(params)
@@ -95,6 +156,15 @@ class ComputedTorqueController:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.cmd_pub = node.create_publisher(Float64MultiArray, COMMAND_NAME, COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
+        self.state_pub = node.create_publisher(JointTrajectory, '~/controller_state', STATE_PUB_QOS)
+        self.blend_ns = int(float(param(params, 'activation_blend', 0.5, (int, float))) * 1e9)
+        if self.blend_ns <= 0:
+            raise ConfigError('activation_blend: must be > 0 s')
+        self.autostart = bool(param(params, 'autostart', True, bool))
+        self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
+        self.start: tuple[int, np.ndarray] | None = None  # (stamp, offset q - q_d) of the first answer after activation
+        self.arm_start = False  # activated: the next answered state sets self.start
+        self.period_ns = int(round(1e9 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
         subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_SUB_QOS, raw=True),
@@ -108,7 +178,8 @@ class ComputedTorqueController:
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
-                       'implausible_states': 0}
+                       'implausible_states': 0, 'activations': 0, 'deactivations': 0,
+                       'states_inactive': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         self.window = Window()
@@ -118,12 +189,64 @@ class ComputedTorqueController:
             Threshold('stale', 0, 20), Threshold('implausible_states', 0, 100)])
         self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
+        if isinstance(node, ControllerNode):
+            node.adapter = self
+            node.trigger_configure()
+            if self.autostart:
+                node.trigger_activate()
+            else:
+                node.get_logger().info('autostart false: inactive until activated (lifecycle ~/change_state)')
+        else:  # a plain node (tests of the adapter): always active
+            self.lifecycle = 'active'
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def on_configure(self) -> bool:
+        """Unconfigured -> inactive: the law from the current parameters, an empty setpoint store."""
+        self.retired_saturations += self.law.saturations
+        self.law = build_law(self.params, self.model)
+        self.stamps, self.setpoints, self.pending = [], {}, None
+        self.lifecycle = 'inactive'
+        self.node.get_logger().info(f'configured: law {self.law.name}; inactive (no commands)')
+        return True
+
+    def on_activate(self) -> bool:
+        """Inactive -> active: the next state answered starts from its measured position."""
+        self.lifecycle, self.arm_start, self.start = 'active', True, None
+        self.counts['activations'] += 1
+        self.node.get_logger().info(
+            f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
+            f'(blend into the setpoints over {self.blend_ns / 1e9:g} s)')
+        if self.pending is not None:
+            # the newest state is still waiting (lockstep: the plant waits for it): answer it now,
+            # unless it is already a period old on our clock (realtime: the next state comes soon)
+            age = self.node.get_clock().now().nanoseconds - self.pending[0]
+            if age <= self.period_ns:
+                self.handle(*self.pending, first=False)
+        return True
+
+    def on_deactivate(self) -> bool:
+        self.lifecycle = 'inactive'
+        self.counts['deactivations'] += 1
+        self.node.get_logger().info(
+            f'deactivated after {self.counts["commands"]} commands: no commands now (the plant applies its safe action)')
+        return True
+
+    def on_cleanup(self) -> bool:
+        self.lifecycle = 'unconfigured'
+        self.stamps, self.setpoints, self.pending = [], {}, None
+        self.node.get_logger().info('cleaned up: unconfigured (states and setpoints ignored)')
+        return True
+
+    def on_shutdown(self) -> bool:
+        self.lifecycle = 'finalized'
+        return True
 
     def health(self) -> dict[str, Any]:
         """/diagnostics figures: counts over the last period (wall), compute time so far."""
         w, c = self.window, self.counts
         w.tick()
-        out: dict[str, Any] = {'law': self.law.name, 'command_rate_hz': w.rate('commands', c['commands'])}
+        out: dict[str, Any] = {'law': self.law.name, 'lifecycle': self.lifecycle,
+                               'command_rate_hz': w.rate('commands', c['commands'])}
         if self.compute_us.count:
             out['compute_p99_us'] = self.compute_us.percentile(99)
         out['saturations'] = w.delta('saturations', self.retired_saturations + self.law.saturations)
@@ -157,6 +280,8 @@ class ComputedTorqueController:
 
     # -- setpoints ---------------------------------------------------------------------
     def on_setpoint(self, raw: bytes) -> None:
+        if self.lifecycle not in ('active', 'inactive'):
+            return
         try:
             ns, sp = receive_setpoint(raw, self.joints)
         except InputError as exc:
@@ -176,7 +301,7 @@ class ComputedTorqueController:
         if ns not in self.setpoints:
             bisect.insort(self.stamps, ns)
         self.setpoints[ns] = sp
-        if self.pending is not None and ns >= self.pending[0]:
+        if self.pending is not None and ns >= self.pending[0] and self.lifecycle == 'active':
             self.handle(*self.pending, first=False)
 
     def setpoint_for(self, ns: int) -> Setpoint | None:
@@ -202,6 +327,8 @@ class ComputedTorqueController:
 
     # -- states ------------------------------------------------------------------------
     def on_state(self, raw: bytes) -> None:
+        if self.lifecycle not in ('active', 'inactive'):
+            return
         try:
             msg, q, qd = receive_joint_state(raw, self.joints)
         except InputError as exc:
@@ -222,6 +349,11 @@ class ComputedTorqueController:
             self.spinner.take_all(self.setpoint_sub)
         self.newest_state = ns if self.newest_state is None else max(self.newest_state, ns)
         self._drop_implausible()
+        if self.lifecycle != 'active':
+            self.counts['states_inactive'] += 1
+            self.pending = (ns, q, qd)  # the newest: what an activation answers first
+            self._prune(ns)
+            return
         self.handle(ns, q, qd, first=True)
 
     def _drop_implausible(self) -> None:
@@ -252,12 +384,36 @@ class ComputedTorqueController:
         self.pending = None
         self.counts['states'] += 1
         t0 = time.perf_counter()
+        sp = self.reference(ns, q, sp)
         tau = self.law.update(sp.t, q, qd, sp)
         self.compute_us.add((time.perf_counter() - t0) * 1e6)
         self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
+        self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
         self._prune(ns)
+
+    def reference(self, ns: int, q: np.ndarray, sp: Setpoint) -> Setpoint:
+        """The setpoint, or after an activation the setpoint plus the fading offset to where the
+        arm was measured at the first answered state (exactly the setpoint when that offset is 0)."""
+        if self.arm_start:
+            self.arm_start = False
+            offset = q - sp.q
+            self.start = (ns, offset) if np.any(offset != 0.0) else None
+            if self.start is not None:
+                self.node.get_logger().info(
+                    f'start at t={ns / 1e9:.3f} s from the measured position: offset to the setpoint '
+                    f'{np.round(offset, 6).tolist()} rad, fading over {self.blend_ns / 1e9:g} s')
+        if self.start is None:
+            return sp
+        t0, offset = self.start
+        T = self.blend_ns / 1e9
+        w, dw, ddw = blend((ns - t0) / self.blend_ns)
+        if w == 0.0 and dw == 0.0:
+            self.start = None
+            return sp
+        # effort None: a feed-forward law takes the model torque at this reference, not the stream's
+        return Setpoint(sp.t, sp.q + w * offset, sp.qd + dw / T * offset, sp.qdd + ddw / T ** 2 * offset, None)
 
     def outputs_matched(self) -> bool:
         return (self.cmd_pub.get_subscription_count() >= self.wait_for
@@ -272,7 +428,7 @@ class ComputedTorqueController:
         while True:
             self.ready.poll()
             spin(timeout_sec=0.05)
-            if self.pending is not None and self.outputs_matched():
+            if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.handle(*self.pending, first=False)
 
     def close(self) -> None:
@@ -280,11 +436,13 @@ class ComputedTorqueController:
         stats['tracking_error_messages'] = self.counts['commands']
         stats['saturations'] = self.retired_saturations + self.law.saturations
         stats['compute_us'] = percentiles(self.compute_us)
+        stats['controller_state_messages'] = self.counts['commands']
+        stats['lifecycle'] = self.lifecycle
         write_stats(self.stats_file, stats)
 
 
 def main(args: list[str] | None = None) -> int:
-    return run('computed_torque_controller', ComputedTorqueController, args)
+    return run('computed_torque_controller', ComputedTorqueController, args, node_class=ControllerNode)
 
 
 if __name__ == '__main__':

@@ -325,6 +325,32 @@ def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajector
     return msg
 
 
+#: The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's fields).
+CONTROLLER_STATE_POINTS = ('reference', 'feedback', 'error', 'output')
+
+
+def controller_state_msg(ns: int, joints: Sequence[str], ref: Setpoint, q: np.ndarray, qd: np.ndarray,
+                         tau: np.ndarray) -> JointTrajectory:
+    """The controller's state for the state at stamp ns, as JTC's JointTrajectoryControllerState laid
+    out in a trajectory_msgs/JointTrajectory (control_msgs is not available as a wheel): header.stamp the
+    state's stamp, joint_names the joints, points = [reference, feedback, error, output]:
+    reference positions/velocities/accelerations q_d, qd_d, qdd_d (effort: the feed-forward torque when
+    the setpoint carries one); feedback positions/velocities q, qd; error positions/velocities
+    q_d - q, qd_d - qd (the sign of ~/tracking_error); output effort the command. Unused fields are empty."""
+    msg = JointTrajectory()
+    msg.header.stamp = ns_stamp(ns)
+    msg.joint_names = list(joints)
+    r, f, e, o = JointTrajectoryPoint(), JointTrajectoryPoint(), JointTrajectoryPoint(), JointTrajectoryPoint()
+    r.positions, r.velocities, r.accelerations = ref.q.tolist(), ref.qd.tolist(), ref.qdd.tolist()
+    if ref.effort is not None:
+        r.effort = ref.effort.tolist()
+    f.positions, f.velocities = q.tolist(), qd.tolist()
+    e.positions, e.velocities = (ref.q - q).tolist(), (ref.qd - qd).tolist()
+    o.effort = tau.tolist()
+    msg.points = [r, f, e, o]
+    return msg
+
+
 def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Setpoint]:
     """(stamp ns, Setpoint in model order) from a one-point JointTrajectory, or InputError."""
     points = [(pt.positions, pt.velocities, pt.accelerations, pt.effort) for pt in msg.points[:2]]

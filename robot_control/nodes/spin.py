@@ -47,8 +47,8 @@ def percentiles(samples: StreamingStats | Sequence[float]) -> dict[str, float]:
     return dict(percentile_summary(samples), n=len(samples))
 
 
-def make_node(name: str) -> Node:
-    return Node(name, automatically_declare_parameters_from_overrides=True)
+def make_node(name: str, node_class: type[Node] = Node) -> Node:
+    return node_class(name, automatically_declare_parameters_from_overrides=True)
 
 
 class Spinner:
@@ -173,7 +173,8 @@ class Spinner:
         self._stack.close()
 
 
-def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = None) -> int:
+def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = None,
+        node_class: type[Node] = Node) -> int:
     """Init rclpy on loopback, build the node's adapter, spin, and clean up.
 
     Invalid parameters end the process with exit code 2 and one line naming the parameter.
@@ -182,14 +183,15 @@ def run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None = 
     """
     stage = ['start-up']
     try:
-        return _run(name, factory, args, stage)
+        return _run(name, factory, args, stage, node_class)
     except KeyboardInterrupt:
         rclpy.try_shutdown()
         print(f'[INFO] [{name}]: interrupted during {stage[0]}', file=sys.stderr)
         return 130
 
 
-def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, stage: list[str]) -> int:
+def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, stage: list[str],
+         node_class: type[Node] = Node) -> int:
     try:
         require_loopback()
     except RuntimeError as exc:
@@ -198,7 +200,7 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
     use_profile_by_default()
     try:
         rclpy.init(args=list(sys.argv if args is None else args))
-        node = make_node(name)
+        node = make_node(name, node_class)  # a LifecycleNode for the controller
     except RCLError as exc:  # e.g. a params file rcl cannot parse
         print(f'[FATAL] [{name}]: invalid parameter or arguments: {str(exc).splitlines()[0]}', file=sys.stderr)
         return 2

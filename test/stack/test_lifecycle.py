@@ -1,0 +1,157 @@
+"""The controller as a managed (lifecycle) node, with real nodes over DDS (robot_control.testing).
+
+Lockstep stacks on the lecture's 2R arm, fast case: deactivating the controller stops its
+commands (the plant times out each state and brakes, with a feed hold); activating it again
+starts from the measured position, not the setpoint the arm left; a second controller
+(pd_gravity, another node name) takes over and hands back on the running plant with no
+safe step and one command per state; ~/controller_state carries reference, feedback, error
+and output.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from conftest import CONFIG
+from robot_control.config import build_trajectory, load_params
+from robot_control.nodes.messages import command_stamp, stamp_ns
+from robot_control.testing import Stack, _collect_qos
+
+CTL = 'computed_torque_controller'
+SECOND = 'pd_gravity_controller'
+STATE_WAIT = 120.0   # wall seconds for a stretch of sim time on a loaded 2-core machine
+PERIOD_NS = 5_000_000
+
+
+def _stamps(msgs) -> list[int]:
+    return [stamp_ns(m.header.stamp) for m in msgs]
+
+
+def _controller_states(stack: Stack, name: str):
+    return stack.node.collect(JointTrajectory, f'/{name}/controller_state', _collect_qos())
+
+
+def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_position(tmp_path) -> None:
+    # command_timeout 0.2 s: while inactive the lockstep plant times out every state (5 states/s of wall time)
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
+               command_timeout=0.2, duration=2.0, hold=True, work_dir=tmp_path / 'w') as stack:
+        cs = _controller_states(stack, CTL)
+        node = stack.node
+        assert node.lifecycle_state(CTL) == 'active'          # the runner's autostart
+        assert not node.change_state(CTL, 'activate')           # not a transition of 'active': refused
+        assert node.lifecycle_state(CTL) == 'active'
+        stack.release()
+        stack.states.wait_count(100, STATE_WAIT, 'states')      # t = 0.5 s: the arm moves fast
+        assert node.change_state(CTL, 'deactivate')
+        assert node.lifecycle_state(CTL) == 'inactive'
+        n_off = len(stack.commands)
+        last_cmd = max(command_stamp(c) for c in stack.commands.msgs)
+        stack.states.wait_count(len(stack.states) + 8, STATE_WAIT, 'states while inactive')
+        off_states = [s for s in stack.states.msgs if stamp_ns(s.header.stamp) > last_cmd]
+        assert len(stack.commands) == n_off                     # no command while inactive
+        braked = off_states[2:]                                 # the plant's first safe step, then braked
+        assert len(braked) >= 5 and all(np.all(np.array(s.velocity) == 0.0) for s in braked)
+        assert all(np.array_equal(s.position, braked[0].position) for s in braked)   # held where it stopped
+        n_cs = len(cs)
+        # cleanup and configure again on the running plant, then activate
+        assert node.change_state(CTL, 'cleanup') and node.lifecycle_state(CTL) == 'unconfigured'
+        assert not node.change_state(CTL, 'activate')           # unconfigured: configure first
+        assert node.change_state(CTL, 'configure') and node.lifecycle_state(CTL) == 'inactive'
+        assert len(stack.commands) == n_off and len(cs) == n_cs
+        assert node.change_state(CTL, 'activate') and node.lifecycle_state(CTL) == 'active'
+        first = cs.wait(lambda m: m[n_cs:] and m[n_cs], STATE_WAIT, 'a controller state after activation')
+        ref, fb = first.points[0], first.points[1]
+        here = next(s for s in stack.states.msgs if s.header.stamp == first.header.stamp)
+        # the first answer after activation holds the measured position, at rest (the stream is in feed hold)
+        assert np.array_equal(ref.positions, here.position) and np.array_equal(fb.positions, here.position)
+        assert np.all(np.abs(ref.velocities) < 1e-12) and np.all(np.abs(ref.accelerations) < 1e-9)
+        stack.wait_done()
+        plant, ctl = stack.stats['sim_plant'], stack.stats[CTL]
+    assert plant['timeouts'] >= 8 and plant['safe_steps'] >= 8 and plant['feed_holds'] >= 1
+    assert plant['unpaired_commands'] == 0 and plant['saturated_steps'] == 0
+    assert (ctl['activations'], ctl['deactivations'], ctl['lifecycle']) == (2, 1, 'active')
+    assert ctl['states_inactive'] >= 8
+    log = stack_log = (tmp_path / 'w' / f'{CTL}.log').read_text()
+    assert 'deactivated after' in log and 'start at t=' in stack_log
+    # after the restart the arm is brought back to the (resumed) trajectory: no saturation, bounded error
+    e = np.array([m.points[2].positions for m in cs.msgs[n_cs:]])
+    assert np.max(np.abs(e)) < 0.05
+
+
+def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_path) -> None:
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
+               command_timeout=2.0, hold=True, work_dir=tmp_path / 'w') as stack:
+        node = stack.node
+        stack.add_controller(SECOND, 'pd_gravity')
+        assert node.lifecycle_state(SECOND) == 'inactive'       # autostart false: configured, no commands
+        cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
+        node.wait_matched(*cs.values())
+        stack.release()
+        stack.states.wait_count(150, STATE_WAIT, 'states')      # t = 0.75 s, after the second's setpoints began
+        assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
+        stack.states.wait_count(300, STATE_WAIT, 'states')
+        assert node.change_state(SECOND, 'deactivate') and node.change_state(CTL, 'activate')
+        stack.wait_done()
+        plant = stack.stats['sim_plant']
+        commands = stack.commands.msgs
+        states = stack.states.msgs
+        ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
+    # one command per state, from one controller at a time, and the plant never waited out a state
+    assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0
+    assert sorted(command_stamp(c) for c in commands) == _stamps(states)
+    assert not set(ctl_stamps) & set(second_stamps)
+    assert sorted(ctl_stamps + second_stamps) == _stamps(states)
+    assert len(second_stamps) >= 50 and second_stamps == sorted(second_stamps)
+    handover = [second_stamps[0], ctl_stamps[ctl_stamps.index(second_stamps[-1] + PERIOD_NS)]]
+    tau = {command_stamp(c): np.array(c.data) for c in commands}
+    k = sorted(tau)
+    dtau = {b: np.abs(tau[b] - tau[a]) for a, b in zip(k, k[1:])}
+    normal = max(float(np.max(v)) for s, v in dtau.items()
+                 if all(abs(s - h) > 10 * PERIOD_NS for h in handover))
+    for h in handover:
+        # the new law's first command may differ from the old one's last; after it, no jump: each change
+        # from step to step is within what either law does on its own along the trajectory
+        after = [float(np.max(dtau[s])) for s in k if h < s <= h + 40 * PERIOD_NS]
+        assert max(after) <= normal, (h, max(after), normal)
+    # the taking-over controller started from where the arm was measured
+    cs_first = cs[SECOND].msgs[0]
+    first = next(s for s in states if s.header.stamp == cs_first.header.stamp)
+    assert np.array_equal(cs_first.points[0].positions, first.position)
+    print(f'handover stamps {handover}; step-to-step |dtau| max elsewhere {normal:.2f} N m; '
+          f'first-command jumps {[float(np.max(dtau[h])) for h in handover]} N m')
+
+
+def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) -> None:
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
+               hold=True, work_dir=tmp_path / 'w') as stack:
+        cs = _controller_states(stack, CTL)
+        stack.node.wait_matched(cs)
+        stack.release()
+        stack.wait_done()
+        states = {stamp_ns(s.header.stamp): s for s in stack.states.msgs}
+        errors = {stamp_ns(e.header.stamp): e for e in stack.errors.msgs}
+        commands = {command_stamp(c): c for c in stack.commands.msgs}
+        msgs = cs.msgs
+    params = load_params(CONFIG, 'trajectory_publisher')
+    from robot_control.config import build_model
+    traj = build_trajectory(params, build_model(params), 'fast')
+    assert len(msgs) == len(states) == 401
+    for m in msgs:
+        ns = stamp_ns(m.header.stamp)
+        ref, fb, err, out = m.points
+        s, e = states[ns], errors[ns]
+        assert list(m.joint_names) == list(s.name)
+        assert np.array_equal(fb.positions, s.position) and np.array_equal(fb.velocities, s.velocity)
+        assert np.array_equal(err.positions, e.position) and np.array_equal(err.velocities, e.velocity)
+        assert np.array_equal(out.effort, commands[ns].data) and np.array_equal(out.effort, e.effort)
+        assert np.array_equal(np.subtract(ref.positions, fb.positions), err.positions)
+        want = traj.sample(ns / 1e9)
+        assert np.allclose(ref.positions, want.q, atol=1e-9) and np.allclose(ref.velocities, want.qd, atol=1e-9)
+        assert np.allclose(ref.accelerations, want.qdd, atol=1e-6)
+        assert not len(fb.accelerations) and not len(out.positions)
+
+
+if __name__ == '__main__':
+    raise SystemExit(pytest.main([__file__, '-x', '-q']))
