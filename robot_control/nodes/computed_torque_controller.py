@@ -15,11 +15,13 @@ Configured (inactive): states and setpoints are taken (so that an activation ans
 once) but nothing is published: no command, no tracking error, no controller state; the
 plant applies its safe action. Active: one command per state. `autostart` (default true)
 configures and activates at start-up; false configures only. On activation the controller
-starts from the measured position: at the first state it answers, q_d is the measured q,
-and the offset to the setpoint stream (q - setpoint) fades out over `activation_blend` s
+starts from the measured state: at the first state it answers, q_d and qd_d are the measured
+q and qd, and the offsets to the setpoint stream fade out over `activation_blend` s
 (quintic, so reference velocity and acceleration stay continuous): it never chases a
 setpoint the arm has left. While it was inactive the plant braked and sent a feed hold, so
-the stream is held at rest there, and the start is a hold of the measured position.
+the stream is held at rest there, and the start is a hold of the measured position. The
+velocity offset (measured qd - setpoint qd) fades too, so a controller that takes over a
+moving arm from another starts with zero error, not with a velocity step.
 Activated before any state (autostart) the offset is zero, and the run is unchanged.
 
 ~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
@@ -79,15 +81,18 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'traject
                         'activation_blend')
 
 
-def blend(tau: float) -> tuple[float, float, float]:
-    """Quintic fade 1 -> 0 over tau in [0, 1]: (value, d/dtau, d2/dtau2); 0 beyond."""
+def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Quintic Hermite fades over tau in [0, 1]: h0 (1 -> 0) for a position offset and h1 (slope 1 at 0)
+    for a velocity offset, each as (value, d/dtau, d2/dtau2); zero slope and curvature at both ends
+    otherwise, all zero beyond 1."""
     if tau >= 1.0:
-        return 0.0, 0.0, 0.0
-    tau = max(tau, 0.0)
-    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
-    ds = 30 * tau ** 2 * (1 - tau) ** 2
-    dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
-    return 1.0 - s, -ds, -dds
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    t = max(tau, 0.0)
+    h0 = (1 - 10 * t ** 3 + 15 * t ** 4 - 6 * t ** 5, -30 * t ** 2 + 60 * t ** 3 - 30 * t ** 4,
+          -60 * t + 180 * t ** 2 - 120 * t ** 3)
+    h1 = (t - 6 * t ** 3 + 8 * t ** 4 - 3 * t ** 5, 1 - 18 * t ** 2 + 32 * t ** 3 - 15 * t ** 4,
+          -36 * t + 96 * t ** 2 - 60 * t ** 3)
+    return h0, h1
 
 
 class ControllerNode(LifecycleNode):
@@ -384,7 +389,7 @@ class ComputedTorqueController:
         self.pending = None
         self.counts['states'] += 1
         t0 = time.perf_counter()
-        sp = self.reference(ns, q, sp)
+        sp = self.reference(ns, q, qd, sp)
         tau = self.law.update(sp.t, q, qd, sp)
         self.compute_us.add((time.perf_counter() - t0) * 1e6)
         self.cmd_pub.publish(command_msg(ns, tau))
@@ -393,27 +398,31 @@ class ComputedTorqueController:
         self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
         self._prune(ns)
 
-    def reference(self, ns: int, q: np.ndarray, sp: Setpoint) -> Setpoint:
-        """The setpoint, or after an activation the setpoint plus the fading offset to where the
-        arm was measured at the first answered state (exactly the setpoint when that offset is 0)."""
+    def reference(self, ns: int, q: np.ndarray, qd: np.ndarray, sp: Setpoint) -> Setpoint:
+        """The setpoint; after an activation, the setpoint plus offsets that make the first answered
+        state's reference its measured position and velocity, fading out over activation_blend
+        (quintic Hermite: reference velocity and acceleration continuous). Exactly the setpoint
+        when both offsets are 0 (autostart: the arm starts on the trajectory)."""
         if self.arm_start:
             self.arm_start = False
-            offset = q - sp.q
-            self.start = (ns, offset) if np.any(offset != 0.0) else None
+            dq, dv = q - sp.q, qd - sp.qd
+            self.start = (ns, dq, dv) if np.any(dq != 0.0) or np.any(dv != 0.0) else None
             if self.start is not None:
                 self.node.get_logger().info(
-                    f'start at t={ns / 1e9:.3f} s from the measured position: offset to the setpoint '
-                    f'{np.round(offset, 6).tolist()} rad, fading over {self.blend_ns / 1e9:g} s')
+                    f'start at t={ns / 1e9:.3f} s from the measured state: offset to the setpoint '
+                    f'{np.round(dq, 6).tolist()} rad, {np.round(dv, 6).tolist()} rad/s, fading over '
+                    f'{self.blend_ns / 1e9:g} s')
         if self.start is None:
             return sp
-        t0, offset = self.start
+        t0, dq, dv = self.start
         T = self.blend_ns / 1e9
-        w, dw, ddw = blend((ns - t0) / self.blend_ns)
-        if w == 0.0 and dw == 0.0:
+        h0, h1 = blend((ns - t0) / self.blend_ns)
+        if h0 == (0.0, 0.0, 0.0):
             self.start = None
             return sp
         # effort None: a feed-forward law takes the model torque at this reference, not the stream's
-        return Setpoint(sp.t, sp.q + w * offset, sp.qd + dw / T * offset, sp.qdd + ddw / T ** 2 * offset, None)
+        return Setpoint(sp.t, sp.q + h0[0] * dq + h1[0] * T * dv, sp.qd + h0[1] / T * dq + h1[1] * dv,
+                        sp.qdd + h0[2] / T ** 2 * dq + h1[2] / T * dv, None)
 
     def outputs_matched(self) -> bool:
         return (self.cmd_pub.get_subscription_count() >= self.wait_for

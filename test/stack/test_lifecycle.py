@@ -100,9 +100,12 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
         ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
     # one command per state, from one controller at a time, and the plant never waited out a state
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0
-    assert sorted(command_stamp(c) for c in commands) == _stamps(states)
+    assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
+    # as the test node received them (it may miss the tail, received as the stack stops)
+    assert len(set(command_stamp(c) for c in commands)) == len(commands)
     assert not set(ctl_stamps) & set(second_stamps)
-    assert sorted(ctl_stamps + second_stamps) == _stamps(states)
+    got = _stamps(states)
+    assert sorted(ctl_stamps + second_stamps)[:len(got)] == got and len(got) >= 300
     assert len(second_stamps) >= 50 and second_stamps == sorted(second_stamps)
     handover = [second_stamps[0], ctl_stamps[ctl_stamps.index(second_stamps[-1] + PERIOD_NS)]]
     tau = {command_stamp(c): np.array(c.data) for c in commands}
@@ -134,13 +137,19 @@ def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) ->
         errors = {stamp_ns(e.header.stamp): e for e in stack.errors.msgs}
         commands = {command_stamp(c): c for c in stack.commands.msgs}
         msgs = cs.msgs
+        published = stack.stats[CTL]['controller_state_messages']
     params = load_params(CONFIG, 'trajectory_publisher')
     from robot_control.config import build_model
     traj = build_trajectory(params, build_model(params), 'fast')
-    assert len(msgs) == len(states) == 401
+    # one per state; the test node's collectors may miss the tail (received as the stack stops)
+    assert published == 401 and len(msgs) >= 300 and _stamps(msgs) == sorted(_stamps(msgs))
+    checked = 0
     for m in msgs:
         ns = stamp_ns(m.header.stamp)
         ref, fb, err, out = m.points
+        if ns not in states or ns not in errors or ns not in commands:
+            continue
+        checked += 1
         s, e = states[ns], errors[ns]
         assert list(m.joint_names) == list(s.name)
         assert np.array_equal(fb.positions, s.position) and np.array_equal(fb.velocities, s.velocity)
@@ -151,6 +160,7 @@ def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) ->
         assert np.allclose(ref.positions, want.q, atol=1e-9) and np.allclose(ref.velocities, want.qd, atol=1e-9)
         assert np.allclose(ref.accelerations, want.qdd, atol=1e-6)
         assert not len(fb.accelerations) and not len(out.positions)
+    assert checked >= 300
 
 
 if __name__ == '__main__':
