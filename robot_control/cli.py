@@ -1,4 +1,4 @@
-"""robot-control: the user-facing command (study, run, report, bag, topic)."""
+"""robot-control: the user-facing command (study, run, report, bag, topic, controller)."""
 from __future__ import annotations
 
 import argparse
@@ -174,6 +174,11 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     t = sub.add_parser('topic', help='list, echo, hz, info (like ros2 topic)', add_help=False)
     t.add_argument('rest', nargs=argparse.REMAINDER)
     t.set_defaults(func=lambda a: __import__('robot_control.nodes.topic_tool', fromlist=['main']).main(a.rest))
+
+    c = sub.add_parser('controller', help='list | activate NAME | deactivate NAME | send-trajectory FILE.yaml',
+                       add_help=False)
+    c.add_argument('rest', nargs=argparse.REMAINDER)
+    c.set_defaults(func=lambda a: __import__('robot_control.nodes.controller_tool', fromlist=['main']).main(a.rest))
     return p
 
 
@@ -182,6 +187,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['topic']:  # its own parser, --help included (argparse would take --help for ours)
         from robot_control.nodes.topic_tool import main as topic_main
         return topic_main(argv[1:])
+    if argv[:1] == ['controller']:  # the same: its own parser and exit codes (2: bad arguments or file)
+        from robot_control.nodes.controller_tool import main as controller_main
+        return controller_main(argv[1:])
     run_config = None
     if argv[:1] == ['run'] and {'-h', '--help'} & set(argv):
         run_config = next((a for a in argv[1:] if not a.startswith('-')), None)
