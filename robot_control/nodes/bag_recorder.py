@@ -50,13 +50,16 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     COMMAND_NAME: ('std_msgs/msg/Float64MultiArray', COMMAND_QOS),
     SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_SUB_QOS),
     'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
+    'controller_state': ('trajectory_msgs/msg/JointTrajectory', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
 }
-#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes, and
-#: diagnostics, which come on wall time (the runner asks for them: its bags have them).
-DEFAULT_TOPICS = [t for t in STACK_TOPICS if t not in ('/clock', DIAGNOSTICS_NAME)]
+#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes,
+#: diagnostics, which come on wall time (the runner asks for them: its bags have them), and the
+#: controller's ~/controller_state, whose every field the bag holds already (reference: the
+#: setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
+DEFAULT_TOPICS = [t for t in STACK_TOPICS if t not in ('/clock', DIAGNOSTICS_NAME, 'controller_state')]
 
 
 def _msg_class(type_name: str) -> Any:
@@ -83,7 +86,7 @@ class BagRecorder:
         ctl = str(param(params, 'controller_name', CONTROLLER_NAME, str))
 
         def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
-            return node.resolve_topic_name(f'{ctl}/tracking_error' if name == 'tracking_error' else name)
+            return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error', 'controller_state') else name)
 
         try:
             stack = {resolve(k): v for k, v in STACK_TOPICS.items()}

@@ -22,7 +22,8 @@ setpoint the arm has left. While it was inactive the plant braked and sent a fee
 the stream is held at rest there, and the start is a hold of the measured position. The
 velocity offset (measured qd - setpoint qd) fades too, so a controller that takes over a
 moving arm from another starts with zero error, not with a velocity step.
-Activated before any state (autostart) the offset is zero, and the run is unchanged.
+Activated before it has seen any state (autostart, or a held stack) it answers as before,
+setpoint as given: a run from the trajectory's start is unchanged (equal to offline).
 
 ~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
 reference, feedback, error and output of each answered state, stamped with it.
@@ -216,7 +217,9 @@ class ComputedTorqueController:
 
     def on_activate(self) -> bool:
         """Inactive -> active: the next state answered starts from its measured position."""
-        self.lifecycle, self.arm_start, self.start = 'active', True, None
+        # on a running arm (a state seen) the first answer starts from the measured state; activated
+        # before any state (autostart, or a held stack) the controller answers as it always has
+        self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
         self.counts['activations'] += 1
         self.node.get_logger().info(
             f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
@@ -402,7 +405,7 @@ class ComputedTorqueController:
         """The setpoint; after an activation, the setpoint plus offsets that make the first answered
         state's reference its measured position and velocity, fading out over activation_blend
         (quintic Hermite: reference velocity and acceleration continuous). Exactly the setpoint
-        when both offsets are 0 (autostart: the arm starts on the trajectory)."""
+        when both offsets are 0."""
         if self.arm_start:
             self.arm_start = False
             dq, dv = q - sp.q, qd - sp.qd

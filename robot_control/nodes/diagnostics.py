@@ -7,9 +7,12 @@ naming what crossed which threshold. The topic is `diagnostics`, relative, so it
 namespace and moves with `__ns` like the stack's other topics (two arms, two bags).
 The period is wall time (steady clock): it reports the machine, not the simulation. The
 timer is served by the Spinner's housekeeping (every 0.1 s), never on the control path.
+`ROBOT_CONTROL_DIAGNOSTICS=off` in a node's environment makes no timer (a benchmark's
+baseline, bench/bench_diagnostics.py); the publisher stays, silent.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
@@ -66,7 +69,9 @@ class Diagnostics:
         self.node, self.report, self.thresholds, self.hardware_id = node, report, thresholds, hardware_id
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_NAME, DIAGNOSTICS_QOS)
         self.published = 0
-        self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.timer = None
+        if os.environ.get('ROBOT_CONTROL_DIAGNOSTICS', 'on') != 'off':
+            self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def status(self) -> DiagnosticStatus:
         values = self.report()
