@@ -82,6 +82,10 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'traject
                         'activation_blend')
 
 
+#: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
+ACTIVATION_GRACE = 0.02
+
+
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Quintic Hermite fades over tau in [0, 1]: h0 (1 -> 0) for a position offset and h1 (slope 1 at 0)
     for a velocity offset, each as (value, d/dtau, d2/dtau2); zero slope and curvature at both ends
@@ -170,6 +174,7 @@ class ComputedTorqueController:
         self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
         self.start: tuple[int, np.ndarray] | None = None  # (stamp, offset q - q_d) of the first answer after activation
         self.arm_start = False  # activated: the next answered state sets self.start
+        self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
         self.period_ns = int(round(1e9 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
@@ -225,11 +230,11 @@ class ComputedTorqueController:
             f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
             f'(blend into the setpoints over {self.blend_ns / 1e9:g} s)')
         if self.pending is not None:
-            # the newest state is still waiting (lockstep: the plant waits for it): answer it now,
-            # unless it is already a period old on our clock (realtime: the next state comes soon)
-            age = self.node.get_clock().now().nanoseconds - self.pending[0]
-            if age <= self.period_ns:
-                self.handle(*self.pending, first=False)
+            # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
+            # controller deactivated just before may have answered it: then the plant's next state is
+            # on its way. Answer the pending one only if no newer state comes within ACTIVATION_GRACE
+            # (answering at once sent a second command for an answered state in 1 of 3 switches).
+            self.grace_until = time.monotonic() + ACTIVATION_GRACE
         return True
 
     def on_deactivate(self) -> bool:
@@ -362,6 +367,7 @@ class ComputedTorqueController:
             self.pending = (ns, q, qd)  # the newest: what an activation answers first
             self._prune(ns)
             return
+        self.grace_until = None  # a newer state than the one pending at activation: answer it
         self.handle(ns, q, qd, first=True)
 
     def _drop_implausible(self) -> None:
@@ -439,7 +445,18 @@ class ComputedTorqueController:
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()
-            spin(timeout_sec=0.05)
+            wait = 0.05 if self.grace_until is None else min(0.05, max(self.grace_until - time.monotonic(), 0.0))
+            spin(timeout_sec=wait)
+            if self.grace_until is not None:
+                if time.monotonic() < self.grace_until:
+                    continue
+                self.grace_until = None
+                if self.pending is not None and self.lifecycle == 'active':
+                    # no newer state within the grace: the plant still waits for this one (lockstep: our
+                    # sim time is still its stamp), unless our clock is a period past it (lockstep: /clock
+                    # of the next state came first; realtime: the plant has moved on)
+                    if self.node.get_clock().now().nanoseconds - self.pending[0] >= self.period_ns:
+                        continue
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.handle(*self.pending, first=False)
 
