@@ -54,11 +54,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.config import build_law, build_model, estimate_model, param, with_changes
 from robot_control.nodes.messages import (
-    InputError, command_msg, controller_state_msg, joint_state_msg, receive_joint_state, receive_setpoint,
-    stamp_ns, warm_up
+    InputError, command_msg, controller_state_msg, joint_state_msg, receive_command, receive_joint_state,
+    receive_setpoint, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
-    COMMAND_PUB_QOS, COMMAND_NAME, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
+    COMMAND_PUB_QOS, COMMAND_NAME, COMMAND_SUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
@@ -83,7 +83,7 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'plant.rate_hz', 'traject
 
 
 #: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
-ACTIVATION_GRACE = 0.02
+ACTIVATION_GRACE = 0.05
 
 
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -175,13 +175,16 @@ class ComputedTorqueController:
         self.start: tuple[int, np.ndarray] | None = None  # (stamp, offset q - q_d) of the first answer after activation
         self.arm_start = False  # activated: the next answered state sets self.start
         self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
+        self.peer_sub: Any = None              # our reader of the command topic (made in spin)
+        self.answered: int | None = None       # the newest state stamp a command on the topic answered
+        self.lockstep = bool(node.get_parameter('use_sim_time').value)
         self.period_ns = int(round(1e9 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
         subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_SUB_QOS, raw=True),
                 node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_SUB_QOS,
                                          raw=True)]
-        self.setpoint_sub = subs[1]
+        self.state_sub, self.setpoint_sub = subs
         self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
@@ -222,6 +225,12 @@ class ComputedTorqueController:
 
     def on_activate(self) -> bool:
         """Inactive -> active: the next state answered starts from its measured position."""
+        if self.spinner is not None:
+            # States queued while we were busy or descheduled are old: take them as inactive first (the
+            # newest becomes the pending one), or each would be answered, late, after another
+            # controller had answered it (seen: 15 unpaired commands after one switch under load 9)
+            self.spinner.take_all(self.state_sub)
+            self._drop_answered()
         # on a running arm (a state seen) the first answer starts from the measured state; activated
         # before any state (autostart, or a held stack) the controller answers as it always has
         self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
@@ -232,10 +241,27 @@ class ComputedTorqueController:
         if self.pending is not None:
             # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
             # controller deactivated just before may have answered it: then the plant's next state is
-            # on its way. Answer the pending one only if no newer state comes within ACTIVATION_GRACE
-            # (answering at once sent a second command for an answered state in 1 of 3 switches).
+            # on its way. Answer the pending one only if no newer state comes within ACTIVATION_GRACE and
+            # no command for it is seen (answering at once sent a second command for an answered state
+            # in about 1 of 3 switches).
             self.grace_until = time.monotonic() + ACTIVATION_GRACE
         return True
+
+    def on_peer_command(self, raw: bytes) -> None:
+        """A command on our command topic (another controller's, or ours): the newest state answered."""
+        try:
+            named = receive_command(raw, len(self.joints))[0]
+        except InputError:
+            return
+        if named is not None and (self.answered is None or named > self.answered):
+            self.answered = named
+
+    def _drop_answered(self) -> None:
+        """Forget the pending state if a command for it (or a newer one) is on the command topic."""
+        if self.peer_sub is not None and self.spinner is not None:
+            self.spinner.take_all(self.peer_sub)
+        if self.pending is not None and self.answered is not None and self.pending[0] <= self.answered:
+            self.pending = None
 
     def on_deactivate(self) -> bool:
         self.lifecycle = 'inactive'
@@ -434,12 +460,17 @@ class ComputedTorqueController:
                         sp.qdd + h0[2] / T ** 2 * dq + h1[2] / T * dv, None)
 
     def outputs_matched(self) -> bool:
-        return (self.cmd_pub.get_subscription_count() >= self.wait_for
+        own = 1 if self.peer_sub is not None else 0  # our own reader of the command topic is no consumer
+        return (self.cmd_pub.get_subscription_count() - own >= self.wait_for
                 and self.err_pub.get_subscription_count() >= self.wait_for_err)
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
         if hasattr(executor, 'take_all'):
             self.spinner = executor
+            # made after the Spinner, so not in its wait set (no wake-up per command): taken at activation
+            # only (and by the executor's housekeeping, one at a time), it says which states were answered
+            self.peer_sub = self.node.create_subscription(Float64MultiArray, COMMAND_NAME, self.on_peer_command,
+                                                          COMMAND_SUB_QOS, raw=True)
         # every queued state at each wake-up (each answered in order): under a flood, a wake-up per message costs most
         spin = getattr(executor, 'spin_all', executor.spin_once)
         # The command topic may match after the first state: retry a pending state then.
@@ -452,10 +483,15 @@ class ComputedTorqueController:
                     continue
                 self.grace_until = None
                 if self.pending is not None and self.lifecycle == 'active':
-                    # no newer state within the grace: the plant still waits for this one (lockstep: our
-                    # sim time is still its stamp), unless our clock is a period past it (lockstep: /clock
-                    # of the next state came first; realtime: the plant has moved on)
-                    if self.node.get_clock().now().nanoseconds - self.pending[0] >= self.period_ns:
+                    # no newer state within the grace: the plant still waits for this one (lockstep),
+                    # unless a command for it came meanwhile (from the controller deactivated just
+                    # before), or it is a period old on our clock (realtime: the plant has moved on;
+                    # in lockstep our /clock is served every 0.1 s only, so it decides nothing there)
+                    self._drop_answered()
+                    if self.pending is None:
+                        continue
+                    age = self.node.get_clock().now().nanoseconds - self.pending[0]
+                    if not self.lockstep and self.period_ns <= age < 10_000_000_000:  # (else: other time bases)
                         continue
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.handle(*self.pending, first=False)

@@ -104,7 +104,8 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, logs
     assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
     # as the test node received them (it may miss the tail, received as the stack stops)
-    assert len(set(command_stamp(c) for c in commands)) == len(commands)
+    seen_stamps = [command_stamp(c) for c in commands]
+    assert len(set(seen_stamps)) == len(seen_stamps), ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
     assert not set(ctl_stamps) & set(second_stamps)
     got = _stamps(states)
     assert sorted(ctl_stamps + second_stamps)[:len(got)] == got and len(got) >= 300
