@@ -628,14 +628,18 @@ class Stack:
         """Start one more controller process on the stack's domain, as node ``name`` (``-r
         __node:=name``): the params file and the stack's common overrides, ``law`` (default: the
         stack's), inactive unless ``autostart`` (lifecycle: activate it with
-        ``stack.node.change_state(name, 'activate')``), ``params`` nested overrides of its own.
+        ``stack.node.change_state(name, 'activate')``), the stack controller's real-time scheduling,
+        ``params`` nested overrides of its own.
         It publishes on the same command topic as the stack's controller, only while active. It
         is stopped after the stack's nodes; its stats are ``stats[name]`` after :meth:`stop`."""
         if self.work_dir is None or self.domain_id is None:
             raise StackError('add_controller: start the stack first')
         if name in self.procs:
             raise ConfigError(f'add_controller: a node named {name} is already running')
+        ctl = self._overrides.get(f'/**/{_CONTROLLER}', {}).get('ros__parameters', {})
         own: dict[str, Any] = {'autostart': bool(autostart), 'stats_file': str(self.work_dir / f'{name}.json')}
+        # scheduled as the stack's controller (the runner's SCHED_FIFO in realtime): a loop node too
+        own.update({k: v for k, v in ctl.items() if k.startswith('realtime_')})
         if law:
             own['controller'] = {'law': law}
         merge_params(own, dict(params or {}))
