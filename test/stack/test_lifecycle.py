@@ -130,8 +130,12 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
 
 
 def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) -> None:
+    # the recorder records it when asked (not by default: its fields are in the bag already)
+    topics = ['joint_states', 'effort_controller/commands', 'desired_trajectory', 'tracking_error', 'controller_state',
+              'feed_hold', '/clock']
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
-               hold=True, work_dir=tmp_path / 'w') as stack:
+               hold=True, work_dir=tmp_path / 'w', bag=tmp_path / 'bag',
+               params={'bag_recorder': {'topics': topics}}) as stack:
         cs = _controller_states(stack, CTL)
         stack.node.wait_matched(cs)
         stack.release()
@@ -164,6 +168,9 @@ def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) ->
         assert np.allclose(ref.accelerations, want.qdd, atol=1e-6)
         assert not len(fb.accelerations) and not len(out.positions)
     assert checked >= 300
+    from robot_control.bag.info import bag_info
+    counts = {t['name']: (t['type'], t['count']) for t in bag_info(tmp_path / 'bag')['topics']}
+    assert counts[f'/{CTL}/controller_state'] == ('trajectory_msgs/msg/JointTrajectory', 401)
 
 
 if __name__ == '__main__':
