@@ -34,6 +34,11 @@ The test node's collectors get every message from state 0 on (the plant and the 
 wait for them, as for the recorder); they keep what the test node received, while the bag is
 the stack's complete record.
 
+Lifecycle and a second controller: ``stack.node.change_state('computed_torque_controller',
+'deactivate')`` and ``stack.node.lifecycle_state(name)`` drive a controller's lifecycle;
+``stack.add_controller('pd_controller', 'pd_gravity')`` starts another, inactive, on the same
+plant (activate it, deactivate the first: a controller switch).
+
 A pytest fixture form: ``from robot_control.testing import ros_stack`` in your ``conftest.py``,
 then ``def test_x(ros_stack): stack = ros_stack('config/lecture_2r.yaml', case='fast')``
 (started, closed at teardown, its files under the test's ``tmp_path``).
