@@ -172,7 +172,8 @@ class ComputedTorqueController:
             raise ConfigError('activation_blend: must be > 0 s')
         self.autostart = bool(param(params, 'autostart', True, bool))
         self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
-        self.start: tuple[int, np.ndarray] | None = None  # (stamp, offset q - q_d) of the first answer after activation
+        # (stamp, q - q_d, qd - qd_d) at the first answer after an activation on a running arm
+        self.start: tuple[int, np.ndarray, np.ndarray] | None = None
         self.arm_start = False  # activated: the next answered state sets self.start
         self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
@@ -340,7 +341,8 @@ class ComputedTorqueController:
         if ns not in self.setpoints:
             bisect.insort(self.stamps, ns)
         self.setpoints[ns] = sp
-        if self.pending is not None and ns >= self.pending[0] and self.lifecycle == 'active':
+        if (self.pending is not None and ns >= self.pending[0] and self.lifecycle == 'active'
+                and self.grace_until is None):  # (in the activation grace the spin loop decides)
             self.handle(*self.pending, first=False)
 
     def setpoint_for(self, ns: int) -> Setpoint | None:
@@ -492,6 +494,7 @@ class ComputedTorqueController:
                         continue
                     age = self.node.get_clock().now().nanoseconds - self.pending[0]
                     if not self.lockstep and self.period_ns <= age < 10_000_000_000:  # (else: other time bases)
+                        self.pending = None   # too old to answer: the next state is answered
                         continue
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.handle(*self.pending, first=False)
