@@ -46,6 +46,9 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
         stack.states.wait_count(100, STATE_WAIT, 'states')      # t = 0.5 s: the arm moves fast
         assert node.change_state(CTL, 'deactivate')
         assert node.lifecycle_state(CTL) == 'inactive'
+        # the test node may still be receiving commands sent before: wait until states go unanswered
+        stack.states.wait(lambda m: sum(stamp_ns(s.header.stamp) > max(command_stamp(c) for c in stack.commands.msgs)
+                                        for s in m) >= 3, STATE_WAIT, 'unanswered states')
         n_off = len(stack.commands)
         last_cmd = max(command_stamp(c) for c in stack.commands.msgs)
         stack.states.wait_count(len(stack.states) + 8, STATE_WAIT, 'states while inactive')
@@ -55,11 +58,13 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
         assert len(braked) >= 5 and all(np.all(np.array(s.velocity) == 0.0) for s in braked)
         assert all(np.array_equal(s.position, braked[0].position) for s in braked)   # held where it stopped
         n_cs = len(cs)
+        assert all(stamp_ns(m.header.stamp) <= last_cmd for m in cs.msgs)   # controller_state: only while active
         # cleanup and configure again on the running plant, then activate
         assert node.change_state(CTL, 'cleanup') and node.lifecycle_state(CTL) == 'unconfigured'
         assert not node.change_state(CTL, 'activate')           # unconfigured: configure first
         assert node.change_state(CTL, 'configure') and node.lifecycle_state(CTL) == 'inactive'
         assert len(stack.commands) == n_off and len(cs) == n_cs
+        assert all(command_stamp(c) <= last_cmd for c in stack.commands.msgs)
         assert node.change_state(CTL, 'activate') and node.lifecycle_state(CTL) == 'active'
         first = cs.wait(lambda m: m[n_cs:] and m[n_cs], STATE_WAIT, 'a controller state after activation')
         ref, fb = first.points[0], first.points[1]
