@@ -70,7 +70,8 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
         ref, fb = first.points[0], first.points[1]
         here = next(s for s in stack.states.msgs if s.header.stamp == first.header.stamp)
         # the first answer after activation holds the measured position, at rest (the stream is in feed hold)
-        assert np.array_equal(ref.positions, here.position) and np.array_equal(fb.positions, here.position)
+        assert np.allclose(ref.positions, here.position, rtol=0, atol=1e-12)   # to rounding: sp + (q - sp)
+        assert np.array_equal(fb.positions, here.position)
         assert np.all(np.abs(ref.velocities) < 1e-12) and np.all(np.abs(ref.accelerations) < 1e-9)
         stack.wait_done()
         plant, ctl = stack.stats['sim_plant'], stack.stats[CTL]
@@ -129,9 +130,36 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     # the taking-over controller started from where the arm was measured
     cs_first = cs[SECOND].msgs[0]
     first = next(s for s in states if s.header.stamp == cs_first.header.stamp)
-    assert np.array_equal(cs_first.points[0].positions, first.position)
+    assert np.allclose(cs_first.points[0].positions, first.position, rtol=0, atol=1e-12)
     print(f'handover stamps {handover}; step-to-step |dtau| max elsewhere {normal:.2f} N m; '
           f'first-command jumps {[float(np.max(dtau[h])) for h in handover]} N m')
+
+
+def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) -> None:
+    """Realtime (normal scheduling; timing is not judged here): whatever the gap between the two
+    calls, no state gets commands from both controllers, and the newcomer starts from the arm."""
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
+               realtime_priority=0, duration=3.0, hold=True, work_dir=tmp_path / 'w') as stack:
+        node = stack.node
+        stack.add_controller(SECOND, 'pd_gravity')
+        cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
+        node.wait_matched(*cs.values())
+        stack.release()
+        stack.states.wait_count(150, STATE_WAIT, 'states')
+        assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
+        cs[SECOND].wait_count(40, STATE_WAIT, 'commands of the second controller')
+        assert node.change_state(SECOND, 'deactivate') and node.change_state(CTL, 'activate')
+        stack.wait_done()
+        plant, first = stack.stats['sim_plant'], cs[SECOND].msgs[0]
+        stamps = [command_stamp(c) for c in stack.commands.msgs]
+        here = next(s for s in stack.states.msgs if s.header.stamp == first.header.stamp)
+        ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
+    assert plant['unpaired_commands'] == 0
+    assert len(set(stamps)) == len(stamps)
+    assert not set(ctl_stamps) & set(second_stamps) and len(second_stamps) >= 40
+    # (setpoint + (measured - setpoint): equal to rounding)
+    assert np.allclose(first.points[0].positions, here.position, rtol=0, atol=1e-12)
+    assert np.allclose(first.points[0].velocities, here.velocity, rtol=0, atol=1e-12)
 
 
 def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) -> None:
