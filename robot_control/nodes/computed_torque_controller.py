@@ -16,6 +16,25 @@ pairs them as it pairs efforts.
 Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
 (or a ros2_control hardware interface) applies its own timeout action.
 
+Lifecycle (a managed node, as ros2_control's controllers): `~/change_state`, `~/get_state`,
+`~/get_available_transitions` ... (lifecycle_msgs). Unconfigured: messages are ignored.
+Configured (inactive): states and setpoints are taken (so that an activation answers at
+once) but nothing is published: no command, no tracking error, no controller state; the
+plant applies its safe action. Active: one command per state. `autostart` (default true)
+configures and activates at start-up; false configures only. On activation the controller
+starts from the measured state: at the first state it answers, q_d and qd_d are the measured
+q and qd, and the offsets to the setpoint stream fade out over `activation_blend` s
+(quintic, so reference velocity and acceleration stay continuous): it never chases a
+setpoint the arm has left. While it was inactive the plant braked and sent a feed hold, so
+the stream is held at rest there, and the start is a hold of the measured position. The
+velocity offset (measured qd - setpoint qd) fades too, so a controller that takes over a
+moving arm from another starts with zero error, not with a velocity step.
+Activated before it has seen any state (autostart, or a held stack) it answers as before,
+setpoint as given: a run from the trajectory's start is unchanged (equal to offline).
+
+~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
+reference, feedback, error and output of each answered state, stamped with it.
+
 Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
 `controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
 params file gives them: then they set the gains), `controller.task_natural_frequency`/
@@ -34,6 +53,7 @@ from typing import Any
 
 import numpy as np
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -42,10 +62,12 @@ from trajectory_msgs.msg import JointTrajectory
 from robot_control.config import (build_law, build_model, check_law_mode, estimate_model, param, plant_mode,
                                   with_changes)
 from robot_control.nodes.messages import (
-    InputError, command_msg, joint_state_msg, receive_joint_state, receive_setpoint, stamp_ns, warm_up
+    InputError, command_msg, controller_state_msg, joint_state_msg, receive_command, receive_joint_state,
+    receive_setpoint, stamp_ns, warm_up
 )
 from robot_control.nodes.names import (
-    COMMAND_PUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME, command_name
+    COMMAND_PUB_QOS, COMMAND_SUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME,
+    command_name
 )
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, percentiles, run, write_stats
@@ -65,7 +87,55 @@ LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller
 READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.rate_hz', 'trajectory.task_axes',
                         'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
                         'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
-                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
+                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory', 'autostart',
+                        'activation_blend')
+
+
+#: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
+ACTIVATION_GRACE = 0.05
+
+
+def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Quintic Hermite fades over tau in [0, 1]: h0 (1 -> 0) for a position offset and h1 (slope 1 at 0)
+    for a velocity offset, each as (value, d/dtau, d2/dtau2); zero slope and curvature at both ends
+    otherwise, all zero beyond 1."""
+    if tau >= 1.0:
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    t = max(tau, 0.0)
+    h0 = (1 - 10 * t ** 3 + 15 * t ** 4 - 6 * t ** 5, -30 * t ** 2 + 60 * t ** 3 - 30 * t ** 4,
+          -60 * t + 180 * t ** 2 - 120 * t ** 3)
+    h1 = (t - 6 * t ** 3 + 8 * t ** 4 - 3 * t ** 5, 1 - 18 * t ** 2 + 32 * t ** 3 - 15 * t ** 4,
+          -36 * t + 96 * t ** 2 - 60 * t ** 3)
+    return h0, h1
+
+
+class ControllerNode(LifecycleNode):
+    """The managed node: its transitions go to the adapter (ComputedTorqueController), logged."""
+
+    adapter: Any = None
+
+    def _transition(self, what: str, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            ok = self.adapter is not None and getattr(self.adapter, f'on_{what}')()
+        except Exception as exc:  # rclpy would turn it into a silent ERROR: say why, in one line
+            self.get_logger().error(f'{what} failed: {type(exc).__name__}: {str(exc).splitlines()[0][:300]}')
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS if ok else TransitionCallbackReturn.FAILURE
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('configure', state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('activate', state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('deactivate', state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('cleanup', state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('shutdown', state)
 
 
 class ComputedTorqueController:
@@ -80,6 +150,8 @@ class ComputedTorqueController:
         declare(node, 'max_setpoints')
         declare(node, 'stats_file')
         declare(node, 'announce_ready')
+        declare(node, 'autostart')
+        declare(node, 'activation_blend')
         params = node_params(node, 'computed_torque_controller')
         self.params = params
         self.true_model = true_model = build_model(params)
@@ -105,12 +177,26 @@ class ComputedTorqueController:
         self.stats_file = str(param(params, 'stats_file', '', str))
         self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
+        self.state_pub = node.create_publisher(JointTrajectory, '~/controller_state', STATE_PUB_QOS)
+        self.blend_ns = int(float(param(params, 'activation_blend', 0.5, (int, float))) * 1e9)
+        if self.blend_ns <= 0:
+            raise ConfigError('activation_blend: must be > 0 s')
+        self.autostart = bool(param(params, 'autostart', True, bool))
+        self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
+        # (stamp, q - q_d, qd - qd_d) at the first answer after an activation on a running arm
+        self.start: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.arm_start = False  # activated: the next answered state sets self.start
+        self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
+        self.peer_sub: Any = None              # our reader of the command topic (made in spin)
+        self.answered: int | None = None       # the newest state stamp a command on the topic answered
+        self.lockstep = bool(node.get_parameter('use_sim_time').value)
+        self.period_ns = int(round(1e9 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
         subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_SUB_QOS, raw=True),
                 node.create_subscription(JointTrajectory, SETPOINT_NAME, self.on_setpoint, SETPOINT_SUB_QOS,
                                          raw=True)]
-        self.setpoint_sub = subs[1]
+        self.state_sub, self.setpoint_sub = subs
         self.spinner: Any = None
         self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
@@ -118,7 +204,8 @@ class ComputedTorqueController:
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
         self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
-                       'implausible_states': 0}
+                       'implausible_states': 0, 'activations': 0, 'deactivations': 0,
+                       'states_inactive': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         self.window = Window()
@@ -128,12 +215,89 @@ class ComputedTorqueController:
             Threshold('stale', 0, 20), Threshold('implausible_states', 0, 100)])
         self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
+        if isinstance(node, ControllerNode):
+            node.adapter = self
+            node.trigger_configure()
+            if self.autostart:
+                node.trigger_activate()
+            else:
+                node.get_logger().info('autostart false: inactive until activated (lifecycle ~/change_state)')
+        else:  # a plain node (tests of the adapter): always active
+            self.lifecycle = 'active'
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def on_configure(self) -> bool:
+        """Unconfigured -> inactive: the law from the current parameters, an empty setpoint store."""
+        self.retired_saturations += self.law.saturations
+        self.law = build_law(self.params, self.model)
+        self.stamps, self.setpoints, self.pending = [], {}, None
+        self.lifecycle = 'inactive'
+        self.node.get_logger().info(f'configured: law {self.law.name}; inactive (no commands)')
+        return True
+
+    def on_activate(self) -> bool:
+        """Inactive -> active: the next state answered starts from its measured position."""
+        if self.spinner is not None:
+            # States queued while we were busy or descheduled are old: take them as inactive first (the
+            # newest becomes the pending one), or each would be answered, late, after another
+            # controller had answered it (seen: 15 unpaired commands after one switch under load 9)
+            self.spinner.take_all(self.state_sub)
+            self._drop_answered()
+        # on a running arm (a state seen) the first answer starts from the measured state; activated
+        # before any state (autostart, or a held stack) the controller answers as it always has
+        self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
+        self.counts['activations'] += 1
+        self.node.get_logger().info(
+            f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
+            f'(blend into the setpoints over {self.blend_ns / 1e9:g} s)')
+        if self.pending is not None:
+            # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
+            # controller deactivated just before may have answered it: then the plant's next state is
+            # on its way. Answer the pending one only if no newer state comes within ACTIVATION_GRACE and
+            # no command for it is seen (answering at once sent a second command for an answered state
+            # in about 1 of 3 switches).
+            self.grace_until = time.monotonic() + ACTIVATION_GRACE
+        return True
+
+    def on_peer_command(self, raw: bytes) -> None:
+        """A command on our command topic (another controller's, or ours): the newest state answered."""
+        try:
+            named = receive_command(raw, len(self.joints))[0]
+        except InputError:
+            return
+        if named is not None and (self.answered is None or named > self.answered):
+            self.answered = named
+
+    def _drop_answered(self) -> None:
+        """Forget the pending state if a command for it (or a newer one) is on the command topic."""
+        if self.peer_sub is not None and self.spinner is not None:
+            self.spinner.take_all(self.peer_sub)
+        if self.pending is not None and self.answered is not None and self.pending[0] <= self.answered:
+            self.pending = None
+
+    def on_deactivate(self) -> bool:
+        self.lifecycle = 'inactive'
+        self.counts['deactivations'] += 1
+        self.node.get_logger().info(
+            f'deactivated after {self.counts["commands"]} commands: no commands now (the plant applies its safe action)')
+        return True
+
+    def on_cleanup(self) -> bool:
+        self.lifecycle = 'unconfigured'
+        self.stamps, self.setpoints, self.pending = [], {}, None
+        self.node.get_logger().info('cleaned up: unconfigured (states and setpoints ignored)')
+        return True
+
+    def on_shutdown(self) -> bool:
+        self.lifecycle = 'finalized'
+        return True
 
     def health(self) -> dict[str, Any]:
         """/diagnostics figures: counts over the last period (wall), compute time so far."""
         w, c = self.window, self.counts
         w.tick()
-        out: dict[str, Any] = {'law': self.law.name, 'command_rate_hz': w.rate('commands', c['commands'])}
+        out: dict[str, Any] = {'law': self.law.name, 'lifecycle': self.lifecycle,
+                               'command_rate_hz': w.rate('commands', c['commands'])}
         if self.compute_us.count:
             out['compute_p99_us'] = self.compute_us.percentile(99)
         out['saturations'] = w.delta('saturations', self.retired_saturations + self.law.saturations)
@@ -168,6 +332,8 @@ class ComputedTorqueController:
 
     # -- setpoints ---------------------------------------------------------------------
     def on_setpoint(self, raw: bytes) -> None:
+        if self.lifecycle not in ('active', 'inactive'):
+            return
         try:
             ns, sp = receive_setpoint(raw, self.joints)
         except InputError as exc:
@@ -187,7 +353,8 @@ class ComputedTorqueController:
         if ns not in self.setpoints:
             bisect.insort(self.stamps, ns)
         self.setpoints[ns] = sp
-        if self.pending is not None and ns >= self.pending[0]:
+        if (self.pending is not None and ns >= self.pending[0] and self.lifecycle == 'active'
+                and self.grace_until is None):  # (in the activation grace the spin loop decides)
             self.handle(*self.pending, first=False)
 
     def setpoint_for(self, ns: int) -> Setpoint | None:
@@ -213,6 +380,8 @@ class ComputedTorqueController:
 
     # -- states ------------------------------------------------------------------------
     def on_state(self, raw: bytes) -> None:
+        if self.lifecycle not in ('active', 'inactive'):
+            return
         try:
             msg, q, qd = receive_joint_state(raw, self.joints)
         except InputError as exc:
@@ -233,6 +402,12 @@ class ComputedTorqueController:
             self.spinner.take_all(self.setpoint_sub)
         self.newest_state = ns if self.newest_state is None else max(self.newest_state, ns)
         self._drop_implausible()
+        if self.lifecycle != 'active':
+            self.counts['states_inactive'] += 1
+            self.pending = (ns, q, qd)  # the newest: what an activation answers first
+            self._prune(ns)
+            return
+        self.grace_until = None  # a newer state than the one pending at activation: answer it
         self.handle(ns, q, qd, first=True)
 
     def _drop_implausible(self) -> None:
@@ -263,27 +438,77 @@ class ComputedTorqueController:
         self.pending = None
         self.counts['states'] += 1
         t0 = time.perf_counter()
+        sp = self.reference(ns, q, qd, sp)
         tau = self.law.update(sp.t, q, qd, sp)
         self.compute_us.add((time.perf_counter() - t0) * 1e6)
         self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
+        self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
         self._prune(ns)
 
+    def reference(self, ns: int, q: np.ndarray, qd: np.ndarray, sp: Setpoint) -> Setpoint:
+        """The setpoint; after an activation, the setpoint plus offsets that make the first answered
+        state's reference its measured position and velocity, fading out over activation_blend
+        (quintic Hermite: reference velocity and acceleration continuous). Exactly the setpoint
+        when both offsets are 0."""
+        if self.arm_start:
+            self.arm_start = False
+            dq, dv = q - sp.q, qd - sp.qd
+            self.start = (ns, dq, dv) if np.any(dq != 0.0) or np.any(dv != 0.0) else None
+            if self.start is not None:
+                self.node.get_logger().info(
+                    f'start at t={ns / 1e9:.3f} s from the measured state: offset to the setpoint '
+                    f'{np.round(dq, 6).tolist()} rad, {np.round(dv, 6).tolist()} rad/s, fading over '
+                    f'{self.blend_ns / 1e9:g} s')
+        if self.start is None:
+            return sp
+        t0, dq, dv = self.start
+        T = self.blend_ns / 1e9
+        h0, h1 = blend((ns - t0) / self.blend_ns)
+        if h0 == (0.0, 0.0, 0.0):
+            self.start = None
+            return sp
+        # effort None: a feed-forward law takes the model torque at this reference, not the stream's
+        return Setpoint(sp.t, sp.q + h0[0] * dq + h1[0] * T * dv, sp.qd + h0[1] / T * dq + h1[1] * dv,
+                        sp.qdd + h0[2] / T ** 2 * dq + h1[2] / T * dv, None)
+
     def outputs_matched(self) -> bool:
-        return (self.cmd_pub.get_subscription_count() >= self.wait_for
+        own = 1 if self.peer_sub is not None else 0  # our own reader of the command topic is no consumer
+        return (self.cmd_pub.get_subscription_count() - own >= self.wait_for
                 and self.err_pub.get_subscription_count() >= self.wait_for_err)
 
     def spin(self, executor: SingleThreadedExecutor) -> int:
         if hasattr(executor, 'take_all'):
             self.spinner = executor
+            # made after the Spinner, so not in its wait set (no wake-up per command): taken at activation
+            # only (and by the executor's housekeeping, one at a time), it says which states were answered
+            self.peer_sub = self.node.create_subscription(Float64MultiArray, command_name(self.mode), self.on_peer_command,
+                                                          COMMAND_SUB_QOS, raw=True)
         # every queued state at each wake-up (each answered in order): under a flood, a wake-up per message costs most
         spin = getattr(executor, 'spin_all', executor.spin_once)
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()
-            spin(timeout_sec=0.05)
-            if self.pending is not None and self.outputs_matched():
+            wait = 0.05 if self.grace_until is None else min(0.05, max(self.grace_until - time.monotonic(), 0.0))
+            spin(timeout_sec=wait)
+            if self.grace_until is not None:
+                if time.monotonic() < self.grace_until:
+                    continue
+                self.grace_until = None
+                if self.pending is not None and self.lifecycle == 'active':
+                    # no newer state within the grace: the plant still waits for this one (lockstep),
+                    # unless a command for it came meanwhile (from the controller deactivated just
+                    # before), or it is a period old on our clock (realtime: the plant has moved on;
+                    # in lockstep our /clock is served every 0.1 s only, so it decides nothing there)
+                    self._drop_answered()
+                    if self.pending is None:
+                        continue
+                    age = self.node.get_clock().now().nanoseconds - self.pending[0]
+                    if not self.lockstep and self.period_ns <= age < 10_000_000_000:  # (else: other time bases)
+                        self.pending = None   # too old to answer: the next state is answered
+                        continue
+            if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.handle(*self.pending, first=False)
 
     def close(self) -> None:
@@ -291,11 +516,13 @@ class ComputedTorqueController:
         stats['tracking_error_messages'] = self.counts['commands']
         stats['saturations'] = self.retired_saturations + self.law.saturations
         stats['compute_us'] = percentiles(self.compute_us)
+        stats['controller_state_messages'] = self.counts['commands']
+        stats['lifecycle'] = self.lifecycle
         write_stats(self.stats_file, stats)
 
 
 def main(args: list[str] | None = None) -> int:
-    return run('computed_torque_controller', ComputedTorqueController, args)
+    return run('computed_torque_controller', ComputedTorqueController, args, node_class=ControllerNode)
 
 
 if __name__ == '__main__':
