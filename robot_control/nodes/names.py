@@ -11,9 +11,11 @@ QoS:
   volatile (`SETPOINT_SUB_QOS`), so a `ros2 topic pub` with its defaults (reliable, volatile)
   matches them too. The start barrier makes sure the first setpoints are not lost: the
   trajectory publisher is ready only once its writer has matched its readers.
-- /clock: reliable keep-last 100 publisher, compatible with rclpy's best-effort time source.
-- Publishers keep 100 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
-  unacknowledged sample once its history is full, and the recorder must get every one.
+- /clock: reliable keep-last 1000 publisher, compatible with rclpy's best-effort time source.
+- Publishers keep 1000 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
+  unacknowledged sample once its history is full, and the recorder must get every one. 100
+  (0.5 s of lockstep) lost 2 of 720k commands and clock messages in an hour's soak beside
+  a load of 7, with the recorder niced; 1000 is 4.5 s of lockstep, 5 s of realtime.
   Subscribers that act on the newest state keep 10.
 - The control loop's own readers (the controller's states, the plant's commands, the trajectory
   publisher's states) keep 100 (`STATE_SUB_QOS`, `COMMAND_SUB_QOS`): under a flood of 3000
@@ -57,7 +59,7 @@ SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliabili
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
-PUBLISHER_DEPTH = 100
+PUBLISHER_DEPTH = 1000
 STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_PUB_QOS = STATE_PUB_QOS
