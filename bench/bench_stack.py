@@ -12,7 +12,10 @@
   lateness (jitter) p50/p99/max, both on the plant's own clock, safe steps, missed ticks,
   and the CPU time the hypervisor stole from this VM during the row (/proc/stat steal).
 
-    .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz] [--json]
+With `--config config/panda.yaml` (or ur5.yaml) the same rows run on that arm: its
+ready -> via -> ready moves repeated for the realtime rows, `via_fast` for the throughput.
+
+    .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz] [--config F] [--json]
 """
 from __future__ import annotations
 
@@ -34,14 +37,23 @@ from robot_control.runner import RunOptions, run  # noqa: E402
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
 
 
-def _realtime_params(seconds: float, work: Path) -> Path:
-    """The lecture file with a case as long as the benchmark (repeated up-and-down moves)."""
+def _realtime_params(seconds: float, work: Path, config: Path = CONFIG) -> Path:
+    """`config` with a case `bench` as long as the benchmark: its trajectory's moves, repeated
+    (the lecture's up-and-down moves; an arm's ready -> via -> ready, 2 s a segment)."""
     import yaml
-    data = yaml.safe_load(CONFIG.read_text())
-    p = data['/**']['ros__parameters']['trajectory']
-    moves = max(1, int(round(seconds / 2.0)))
-    pts = [0.0, 0.55] + [0.0, 1.45, 0.0, 0.55] * moves
-    p['points'], p['cases'] = pts, {'bench': 2.0 * moves}
+    data = yaml.safe_load(config.read_text())
+    params = data['/**']['ros__parameters']
+    p = params['trajectory']
+    if config == CONFIG:
+        moves = max(1, int(round(seconds / 2.0)))
+        pts = [0.0, 0.55] + [0.0, 1.45, 0.0, 0.55] * moves
+        p['points'], p['cases'] = pts, {'bench': 2.0 * moves}
+    else:  # a joint-space via-point trajectory: repeat everything after its start point
+        n = len(params['robot']['joints'])
+        start, rest = p['points'][:n], p['points'][n:]
+        segments = len(rest) // n
+        moves = max(1, int(round(seconds / (2.0 * segments))))
+        p['kind'], p['points'], p['cases'] = 'joint', start + rest * moves, {'bench': 2.0 * segments * moves}
     out = work / 'bench.yaml'
     out.write_text(yaml.safe_dump(data))
     return out
@@ -87,8 +99,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--rows', default=','.join(ROWS), help=f'comma-separated subset of {list(ROWS)}')
+    ap.add_argument('--config', type=Path, default=CONFIG,
+                    help='params file (default: the lecture 2R; e.g. config/panda.yaml: its via-point moves)')
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
+    config = a.config.resolve()
     rows = [r for r in a.rows.split(',') if r]
     unknown = [r for r in rows if r not in ROWS]
     if unknown:
@@ -105,10 +120,11 @@ def main() -> int:
     # the baseline either side of the lockstep run: this VM's ping-pong rate drifts (860 to
     # 2223 round trips/s seen in one evening), so one measurement can be far off the other
     ping_before = pingpong()
-    lock = run(RunOptions(config=CONFIG, law='computed_torque', case='fast', mode='lockstep',
+    fast = 'fast' if config == CONFIG else 'via_fast'   # the throughput case (the arms' stack-test case)
+    lock = run(RunOptions(config=config, law='computed_torque', case=fast, mode='lockstep',
                           bag=work / 'lockstep', mass_error=0.10, com_error=0.05))
     ping_after = pingpong()
-    rt_cfg = _realtime_params(a.seconds, work)
+    rt_cfg = _realtime_params(a.seconds, work, config)
     # the lockstep reference of the realtime rows: the same long case, in the same run
     ref = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='lockstep', bag=work / 'ref',
                          mass_error=0.10, com_error=0.05))
@@ -132,6 +148,7 @@ def main() -> int:
         out_rows[name]['reference'] = 'lockstep' if rate == 200.0 else 'offline sampled at 1 kHz (= lockstep)'
     rate = (ping_before + ping_after) / 2
     res = {
+        'config': str(config),
         'pingpong_round_trips_per_s': rate,
         'pingpong_before_after': [ping_before, ping_after],
         'lockstep_steps_per_s': lock['steps_per_second'],
@@ -149,6 +166,7 @@ def main() -> int:
     if a.json:
         print(json.dumps(res, indent=1, default=float))
         return 0
+    print(f"config {config.name}")
     print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
           f"{ping_after:.0f} after the lockstep run)")
     print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} of ping-pong, "
