@@ -611,7 +611,7 @@ def test_plant_waits_for_the_ready_message(launch: Launcher, ros: TestNode, tmp_
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS)
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.25, 0.2, tmp_path / 'plant.json'),
                          '-p', 'wait_for_ready:=[/test/a/ready, /test/b/ready]')
-    plant.wait_log('realtime plant')
+    plant.wait_log('realtime effort plant')
     wait_until(lambda: ros.node.count_publishers(STATE_TOPIC) >= 1, START_TIMEOUT, 'the plant')
     ros.publisher(String, '/test/a/ready', READY_QOS).publish(String(data='a'))
     wait_until(lambda: plant.lines('/test/a/ready: a'), START_TIMEOUT, 'the first ready message')

@@ -543,7 +543,6 @@ def test_link_cut_safe_action_and_resume(two_hosts):
             gaps[-1][1] = k
         else:
             gaps.append([k, k])
-    assert missing, 'states published while the link was down cannot be in the controller-side bag'
     # control resumed: states after the cut are recorded up to the end, answered by the controller
     assert ks[-1] == planned - 1, (ks[-1], planned, gaps, {k: v for k, v in plant.items() if 'us' not in k})
     # wall time -> plant step: the recorder's reception time minus the stamp before the cut
@@ -567,15 +566,13 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert resumed - k_up <= 200, why  # and control resumed within 1 s of it
     # within its command timeout (50 ms = 10 periods), give or take the 2-core machine's scheduling
     assert first_safe - k_down <= 10 + 20, (first_safe, k_down)
-    # what the bag misses: the cut (states sent while the link was down, beyond what the reliable
-    # writer's history resent), and elsewhere only the states no one published (missed ticks)
-    in_cut = [g for g in gaps if g[1] >= k_down - 5 and g[0] <= k_up + 200]
-    outside = [g for g in gaps if g not in in_cut]
+    # what the bag misses: nothing of the cut. The plant's writer keeps 1000 states of history
+    # (PUBLISHER_DEPTH, 5 s), more than the 2 s cut, and resends them once the link is back; the
+    # bag misses only the states no one published (missed ticks)
     lost = plant['states'] - len(stamps)  # published by the plant, not in the bag
-    assert in_cut and sum(g[1] - g[0] + 1 for g in in_cut) >= lost > 0, (gaps, lost, k_down, k_up)
-    assert sum(g[1] - g[0] + 1 for g in outside) <= plant['missed_ticks'], (outside, plant['missed_ticks'])
-    # the first state that did not cross is the first the plant had no on-time answer for
-    assert abs(in_cut[0][0] - first_safe) <= 2, (in_cut, main)
+    assert lost == 0, (gaps, lost, k_down, k_up)
+    assert sum(g[1] - g[0] + 1 for g in gaps) <= plant['missed_ticks'], (gaps, plant['missed_ticks'])
+    assert first_safe >= k_down - 5, (first_safe, k_down)   # the safe action came with the cut, not before
     assert len(stamps) == len(set(stamps)), 'a state recorded twice'
     model = build_model(load_params(cfg))
     data = load_run(out['bag'], model)
@@ -589,12 +586,12 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
     print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step {k_down:.0f}, '
           f'up at {k_up:.0f}; plant off beat (held or safe) over {cut_runs} -> off beat from '
-          f'{first_safe - k_down:+.0f} steps after the `ip link set down` call '
-          f'(first state lost {in_cut[0][0]}), commands on time again {resumed - k_up:+.0f} steps '
+          f'{first_safe - k_down:+.0f} steps after the `ip link set down` call, '
+          f'commands on time again {resumed - k_up:+.0f} steps '
           f'after the link came back; other off-beat runs {[r for r in runs if r not in cut_runs]}; '
           f'safe steps {plant["safe_steps"]}, timeouts {plant["timeouts"]}, late {plant["late_commands"]}, '
           f'unpaired {plant["unpaired_commands"]}, feed holds {plant["feed_holds"]}, saturated steps '
-          f'{plant["saturated_steps"]}; bag misses states {in_cut} ({lost} of {plant["states"]} published), '
-          f'elsewhere {outside} (missed ticks {plant["missed_ticks"]}), '
+          f'{plant["saturated_steps"]}; bag misses states {gaps} ({lost} of {plant["states"]} published; '
+          f'missed ticks {plant["missed_ticks"]}), '
           f'{len(data.t)} tracking rows; on time {on * 100:.2f} %; published/recorded '
           f'{ {t: (c["published"], c["recorded"]) for t, c in counts.items()} }')
