@@ -202,7 +202,7 @@ class ComputedTorqueController:
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
-        self.counts = {'states': 0, 'commands': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
+        self.counts = {'states': 0, 'commands': 0, 'controller_states': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
                        'states_inactive': 0}
@@ -444,7 +444,9 @@ class ComputedTorqueController:
         self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
-        self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
+        if self.state_pub.get_subscription_count():   # 1 us to ask; 32 us to build and publish
+            self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
+            self.counts['controller_states'] += 1
         self._prune(ns)
 
     def reference(self, ns: int, q: np.ndarray, qd: np.ndarray, sp: Setpoint) -> Setpoint:
@@ -516,7 +518,7 @@ class ComputedTorqueController:
         stats['tracking_error_messages'] = self.counts['commands']
         stats['saturations'] = self.retired_saturations + self.law.saturations
         stats['compute_us'] = percentiles(self.compute_us)
-        stats['controller_state_messages'] = self.counts['commands']
+        stats['controller_state_messages'] = stats.pop('controller_states')
         stats['lifecycle'] = self.lifecycle
         write_stats(self.stats_file, stats)
 
