@@ -188,7 +188,7 @@ class BagRecorder:
             self.ready.poll()
             spinner.drain(timeout_sec=0.1)
             if self.batch_period:
-                time.sleep(self.batch_period)
+                spinner.sleep(self.batch_period)   # services answered meanwhile
         return 1
 
     def close(self) -> None:

@@ -46,7 +46,6 @@ script to wait on.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -425,7 +424,7 @@ class TrajectoryPublisher:
             if self.t0 is None or not self.poll_period:
                 spinner.spin_once(timeout_sec=0.1)
             else:
-                time.sleep(self.poll_period)
+                spinner.sleep(self.poll_period)   # services answered meanwhile
                 spinner.drain(timeout_sec=0.0)
             self.take_newest()
             if not self.check_every_state:
