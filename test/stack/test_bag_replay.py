@@ -158,9 +158,12 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
     arrivals = np.array([t for t, _ in col.items])
     recorded_rel = (np.array(logs) - logs[0]) / 1e9 / rate
     replay_rel = arrivals - arrivals[0]
-    # robust to one stalled delivery (the first one would shift every offset): the fitted
-    # playback speed, and every arrival's offset from the median offset
-    slope = float(np.polyfit(recorded_rel, replay_rel, 1)[0])
+    # robust to a stalled stretch of deliveries (a burst after it would tilt a least-squares
+    # fit: 0.76x seen once under CI load): the playback speed from the medians of the two
+    # halves, and every arrival's offset from the median offset
+    h = len(recorded_rel) // 2
+    slope = float((np.median(replay_rel[h:]) - np.median(replay_rel[:h]))
+                  / (np.median(recorded_rel[h:]) - np.median(recorded_rel[:h])))
     assert 0.8 <= slope <= 1.2, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
     off = (replay_rel - recorded_rel) - float(np.median(replay_rel - recorded_rel))
     assert float(np.percentile(np.abs(off), 90)) < 0.03, f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
