@@ -119,6 +119,27 @@ def module_ros() -> Iterator[TestNode]:
         node.destroy()
 
 
+def runner_children(pid: int) -> dict[str, int]:
+    """The node processes a runner (pid) started: name -> pid, found in /proc by their module."""
+    from robot_control.runner import NODES
+    found: dict[str, int] = {}
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int(next(ln.split()[1] for ln in (entry / 'status').read_text().splitlines()
+                            if ln.startswith('PPid:')))
+            cmdline = (entry / 'cmdline').read_bytes().split(b'\0')
+        except (OSError, StopIteration, ValueError):
+            continue
+        if ppid != pid:
+            continue
+        for name, module in NODES.items():
+            if module.encode() in cmdline:
+                found[name] = int(entry.name)
+    return found
+
+
 def write_yaml(path: Path, data: Any) -> Path:
     import yaml
     path.write_text(yaml.safe_dump(data))

@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
-                      wait_until)
+                      runner_children, wait_until)
 from robot_control.nodes.messages import command_msg, parse_feed_hold, stamp_ns
 from robot_control.nodes.names import (
     COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
@@ -310,19 +310,6 @@ def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=timeout, env=_user_env())
 
 
-def _child_pid(parent: int, name: str) -> int | None:
-    """The pid of the parent's child process whose command line names `name`."""
-    for stat in Path('/proc').glob('[0-9]*/stat'):
-        try:
-            ppid = int(stat.read_text().rsplit(')', 1)[1].split()[1])
-            cmd = (stat.parent / 'cmdline').read_bytes()
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == parent and name.encode() in cmd:
-            return int(stat.parent.name)
-    return None
-
-
 def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.CompletedProcess[str]:
     """A lockstep run whose controller is stopped (SIGSTOP) for 0.5 s once the bag fills: the
     plant times out and takes its safe action for the states it gets meanwhile, then the
@@ -332,7 +319,7 @@ def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.Completed
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_user_env())
     try:
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
-        pid = _child_pid(proc.pid, 'computed_torque_controller')
+        pid = runner_children(proc.pid).get('computed_torque_controller')
         assert pid is not None, 'no controller process under the runner'
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.5)

@@ -26,16 +26,12 @@ from rosbags.rosbag2 import Reader as RbReader
 from sensor_msgs.msg import JointState
 from rclpy.qos import QoSProfile
 
-from conftest import CONFIG, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, wait_until
+from conftest import CONFIG, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, runner_children, wait_until
 from robot_control.bag import BagReader, reindex
 from robot_control.nodes.messages import ns_stamp
 from robot_control.nodes.names import STATE_QOS, STATE_TOPIC
 
 RUN_TIMEOUT = 150.0
-NODE_MODULES = {'computed_torque_controller': 'robot_control.nodes.computed_torque_controller',
-                'bag_recorder': 'robot_control.nodes.bag_recorder',
-                'trajectory_publisher': 'robot_control.nodes.trajectory_publisher',
-                'sim_plant': 'sim_bridge.sim_plant'}
 
 
 @pytest.fixture
@@ -78,26 +74,6 @@ def _finish(proc: subprocess.Popen[str]) -> tuple[str, list[str]]:
     return out, lines
 
 
-def _children(pid: int) -> dict[str, int]:
-    """The runner's node processes: name -> pid (from /proc)."""
-    found: dict[str, int] = {}
-    for entry in Path('/proc').iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int(next(ln.split()[1] for ln in (entry / 'status').read_text().splitlines()
-                            if ln.startswith('PPid:')))
-            cmdline = (entry / 'cmdline').read_bytes().split(b'\0')
-        except (OSError, StopIteration, ValueError):
-            continue
-        if ppid != pid:
-            continue
-        for name, module in NODE_MODULES.items():
-            if module.encode() in cmdline:
-                found[name] = int(entry.name)
-    return found
-
-
 def _mcap_size(bag: Path) -> int:
     return sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.is_dir() else 0
 
@@ -132,7 +108,7 @@ def test_a_killed_node_ends_the_run_with_one_line_and_a_bag_that_opens(tmp_path:
         # mid-run: once the recorder has written some chunks of it
         wait_until(lambda: _mcap_size(bag) > 50_000 or proc.poll() is not None, RUN_TIMEOUT, 'the bag to fill')
         assert proc.poll() is None, proc.communicate()
-        nodes = wait_until(lambda: (c := _children(proc.pid)) and victim in c and c, START_TIMEOUT, 'the nodes')
+        nodes = wait_until(lambda: (c := runner_children(proc.pid)) and victim in c and c, START_TIMEOUT, 'the nodes')
         os.kill(nodes[victim], signal.SIGKILL)
     finally:
         out, err = _finish(proc)
