@@ -36,6 +36,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from robot_control.nodes.topic_tool import ToolSession
+
 PROG = 'robot-control controller'
 #: A goal file is small: refuse anything bigger before parsing it.
 MAX_FILE_BYTES = 1 << 20
@@ -125,19 +127,11 @@ def load_goal(path: str) -> Any:
 
 # -- rclpy side ------------------------------------------------------------------------------
 
-class _Session:
-    def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+class _Session(ToolSession):
+    """The topic tool's session (context, node, executor), plus service calls."""
 
-        from robot_control.ros_env import use_profile_by_default
-        use_profile_by_default()
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(f'robot_control_controller_tool_{os.getpid()}', context=self.context,
-                                      start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+    def __init__(self) -> None:
+        super().__init__('controller_tool', enable_rosout=True)
 
     def spin_until(self, pred: Any, timeout: float) -> Any:
         end = time.monotonic() + timeout
@@ -159,13 +153,6 @@ class _Session:
             return fut.result()
         finally:
             self.node.destroy_client(cli)
-
-    def close(self) -> None:
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            self.context.try_shutdown()
 
 
 def _name(name: str) -> str:
@@ -205,7 +192,7 @@ def controllers(s: _Session, wait: float) -> list[str]:
                     if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
         topics = {n for n, _ in s.node.get_topic_names_and_types()}
         return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')] + '/controller_state' in topics)
-    s.spin_until(lambda: False, wait)  # discovery: the graph fills in over the first second or so
+    s.spin_for(wait)  # discovery: the graph fills in over the first second or so
     return found()
 
 

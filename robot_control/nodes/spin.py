@@ -123,22 +123,8 @@ class Spinner:
             time.sleep(seconds)
             return
         end = time.monotonic() + seconds
-        ws = self._service_wait_set
         while (left := end - time.monotonic()) > 0:
-            try:
-                ws.clear_entities()
-                for srv in self.services:
-                    ws.add_service(srv.handle)
-                ws.wait(int(left * 1e9))
-                ready = ws.get_ready_entities('service')
-                if ready:
-                    self._serve([srv for srv in self.services if srv.handle.pointer in ready])
-            except RCLError:
-                if self.context.ok():   # as in _wait: a shutdown between the checks
-                    raise
-                raise ExternalShutdownException() from None
-            if not self.context.ok():
-                raise ExternalShutdownException()
+            self._wait(left, services_only=True)
 
     def take_queued(self) -> int:
         """Take every queued message now (also after shutdown: what had arrived is kept)."""
@@ -152,15 +138,17 @@ class Spinner:
             n += 1
         return n
 
-    def _wait(self, timeout_sec: float) -> list[int]:
+    def _wait(self, timeout_sec: float, services_only: bool = False) -> list[int]:
+        """Wait on the subscriptions and services (or the services alone, without housekeeping),
+        answer the requests that came; the ready subscriptions' handles."""
         try:
             now = time.monotonic()
-            if now >= self._next:
+            if not services_only and now >= self._next:
                 self._next = now + self._housekeeping
                 self.executor.spin_once(timeout_sec=0.0)
-            ws = self._wait_set
+            ws = self._service_wait_set if services_only else self._wait_set
             ws.clear_entities()
-            for sub in self.subs:
+            for sub in () if services_only else self.subs:
                 ws.add_subscription(sub.handle)
             for srv in self.services:
                 ws.add_service(srv.handle)
@@ -176,7 +164,7 @@ class Spinner:
             raise ExternalShutdownException() from None
         if not self.context.ok():
             raise ExternalShutdownException()
-        return ws.get_ready_entities('subscription')
+        return [] if services_only else ws.get_ready_entities('subscription')
 
     @staticmethod
     def _serve(services: list[Any]) -> None:

@@ -132,10 +132,10 @@ def format_hz(stats: dict[str, float]) -> str:
 # rclpy side
 # ---------------------------------------------------------------------------------------------
 
-class _Session:
+class ToolSession:
     """A private rclpy context + node + SingleThreadedExecutor, torn down on exit."""
 
-    def __init__(self) -> None:
+    def __init__(self, tool: str = 'topic_tool', enable_rosout: bool = False) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         self.rclpy = rclpy
@@ -144,8 +144,8 @@ class _Session:
         use_profile_by_default()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(
-            f'robot_control_topic_tool_{os.getpid()}', context=self.context,
-            start_parameter_services=False, enable_rosout=False)
+            f'robot_control_{tool}_{os.getpid()}', context=self.context,
+            start_parameter_services=False, enable_rosout=enable_rosout)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -222,7 +222,7 @@ LIST_SETTLE_S = 0.5
 LIST_MAX_WAIT_S = 6.0
 
 
-def cmd_list(s: _Session, args) -> int:
+def cmd_list(s: ToolSession, args) -> int:
     # discovery is not instant on a loaded machine (seen: 1 of 20 lists empty at load 14 after
     # a fixed 1.5 s), so go on while the graph still grows or shows only our own topics
     start = time.monotonic()
@@ -240,7 +240,7 @@ def cmd_list(s: _Session, args) -> int:
     return 0
 
 
-def cmd_info(s: _Session, args) -> int:
+def cmd_info(s: ToolSession, args) -> int:
     topic = _resolve(args.topic)
     types = s.wait_for_topic(topic, args.discovery_timeout, need_publisher=False)
     s.spin_for(args.settle)  # let the remaining endpoints of the topic arrive
@@ -256,7 +256,7 @@ def cmd_info(s: _Session, args) -> int:
     return 0
 
 
-def cmd_echo(s: _Session, args) -> int:
+def cmd_echo(s: ToolSession, args) -> int:
     topic = _resolve(args.topic)
     type_name = _single_type(topic, s.wait_for_topic(topic, args.discovery_timeout, True))
     msg_type = import_message_type(type_name)
@@ -283,7 +283,7 @@ def cmd_echo(s: _Session, args) -> int:
     return 0
 
 
-def cmd_hz(s: _Session, args) -> int:
+def cmd_hz(s: ToolSession, args) -> int:
     topic = _resolve(args.topic)
     type_name = _single_type(topic, s.wait_for_topic(topic, args.discovery_timeout, True))
     msg_type = import_message_type(type_name)
@@ -405,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help
             return int(exc.code or 0)
         _prepare_environment()
-        session = _Session()
+        session = ToolSession()
         return COMMANDS[args.command](session, args)
     except ToolError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
