@@ -348,14 +348,25 @@ class TestNode:
             self._clients[key] = self.node.create_client(srv_type, service)
         return self._clients[key]
 
-    def call(self, srv_type: Any, service: str, request: Any, timeout: float = REPLY_TIMEOUT) -> Any:
-        """Call a service and return its response."""
+    def call(self, srv_type: Any, service: str, request: Any, timeout: float = REPLY_TIMEOUT,
+             idempotent: bool = False) -> Any:
+        """Call a service and return its response. An idempotent request (a read) is sent again
+        every 2 s until the timeout: rmw_fastrtps drops a reply whose writer has not yet matched
+        this client's reader (a server that has just started, on a loaded machine)."""
         cli = self.client(srv_type, service)
         if not cli.wait_for_service(timeout_sec=timeout):
             raise AssertionError(f'no service {service} within {timeout:g} s')
-        fut = cli.call_async(request)
-        wait_until(fut.done, timeout, f'a reply from {service}')
-        return fut.result()
+        deadline = time.monotonic() + timeout
+        while True:
+            fut = cli.call_async(request)
+            left = deadline - time.monotonic()
+            try:
+                wait_until(fut.done, min(left, 2.0) if idempotent and left > 2.0 else left, f'a reply from {service}')
+                return fut.result()
+            except AssertionError:
+                cli.remove_pending_request(fut)
+                if not idempotent or time.monotonic() >= deadline:
+                    raise
 
     def set_parameters(self, node_name: str, values: Mapping[str, Any],
                        timeout: float = REPLY_TIMEOUT) -> list[Any]:
@@ -372,7 +383,7 @@ class TestNode:
         from rclpy.parameter import parameter_value_to_python
         names = list(names)
         res = self.call(GetParameters, f'{_node_path(node_name)}/get_parameters', GetParameters.Request(names=names),
-                        timeout)
+                        timeout, idempotent=True)
         out: dict[str, Any] = {}
         for name, value in zip(names, res.values):
             v = parameter_value_to_python(value)
@@ -384,7 +395,7 @@ class TestNode:
         'inactive', 'active', 'finalized'."""
         from lifecycle_msgs.srv import GetState
         return str(self.call(GetState, f'{_node_path(node_name)}/get_state', GetState.Request(),
-                             timeout).current_state.label)
+                             timeout, idempotent=True).current_state.label)
 
     def change_state(self, node_name: str, transition: str, timeout: float = REPLY_TIMEOUT) -> bool:
         """Ask a managed node for a transition by label ('configure', 'activate', 'deactivate',
