@@ -109,6 +109,7 @@ class GoalRig:
         self.clock = TrajectoryClock(0)
         self.accepted = 0
         self.rejected = 0
+        self.sent = 0   # goals the publisher got (accepted or not): the next goal's id is sent + 1
 
     # -- what the test node saw ----------------------------------------------------------
     def newest(self) -> int:
@@ -129,11 +130,33 @@ class GoalRig:
 
     # -- goals ---------------------------------------------------------------------------
     def send(self, msg: JointTrajectory) -> int:
-        """Send a goal that must be accepted; mirror it in the core plan; returns its start stamp."""
+        """Send a goal that must be accepted; mirror it in the core plan; returns its start stamp.
+
+        A start-now goal (stamp 0) starts at the newest state the publisher has. In lockstep the
+        plant runs as fast as the CPUs allow, and on a loaded machine it ran 30+ ms of sim time
+        ahead of a starved publisher before the goal's setpoints reached the controller (CI: the
+        arm lagged a 1.5 rad/s goal beyond its 0.05 rad path tolerance). So the sim is held
+        (SIGSTOP on the plant) from the send until the goal's setpoints are out: "now" is then
+        the plant's time, as it is on a realtime plant, whatever the load.
+        """
         n = len(self.traj.lines(ACCEPTED))
-        self.goal_pub.publish(msg)
-        line = self.traj.wait_log(ACCEPTED, 30.0, count=n + 1)[n]
-        start = int(round(float(re.search(r'from t=([0-9.]+) s', line).group(1)) * 1e3)) * 1_000_000
+        now = not stamp_ns(msg.header.stamp)
+        if now:
+            self.plant.send(signal.SIGSTOP)
+            time.sleep(0.1)   # the plant's last state reaches the publisher
+        try:
+            seen = len(self.setpoints.msgs)
+            self.goal_pub.publish(msg)
+            line = self.traj.wait_log(ACCEPTED, 30.0, count=n + 1)[n]
+            start = int(round(float(re.search(r'from t=([0-9.]+) s', line).group(1)) * 1e3)) * 1_000_000
+            if now:   # the goal's setpoints (re-sent from its start), as the test node and the controller get them
+                self.setpoints.wait(lambda m: any(stamp_ns(x.header.stamp) >= start + 100_000_000 for x in m[seen:]),
+                                    RUN_WAIT, 'the goal\'s first setpoints')
+                time.sleep(0.2)
+        finally:
+            if now:
+                self.plant.send(signal.SIGCONT)
+        self.sent += 1
         if stamp_ns(msg.header.stamp):
             assert start == stamp_ns(msg.header.stamp), line
         _, goal = goal_from_msg(msg, JOINTS)
@@ -276,9 +299,11 @@ class ToleranceRig(GoalRig):
     def events(self) -> list[tuple[int, str, dict[str, str]]]:
         return [(int(m.hardware_id), m.values[1].value, {v.key: v.value for v in m.values}) for m in self.status.msgs]
 
-    def wait_event(self, state: str, count: int = 1) -> list[tuple[int, str, dict[str, str]]]:
-        return self.status.wait(lambda _: len([e for e in self.events() if e[1] == state]) >= count and self.events(),
-                                RUN_WAIT, f'{count} {state!r} goal events')
+    def wait_end(self, goal: int) -> tuple[str, dict[str, str]]:
+        """The first terminal event (anything but accepted) of goal id ``goal``: (state, values)."""
+        return self.status.wait(
+            lambda _: next(((st, v) for g, st, v in self.events() if g == goal and st != 'accepted'), None),
+            RUN_WAIT, f'the end of goal {goal}')
 
 
 @pytest.fixture(scope='class')
@@ -295,10 +320,10 @@ class TestConstraints:
         rig.send(goal_msg(JOINTS, [(3.0, q0 + [0.4, 0.4], z, z)]))
         rig.wait_state(rig.newest() + 500_000_000)
         start = rig.send(goal_msg(JOINTS, [(1.5, q0 + [0.2, -0.2], z, z)]))
-        ok = rig.wait_event('succeeded')
-        states = [(g, st) for g, st, _ in ok]
+        st, v = rig.wait_end(2)
+        states = [(g, st) for g, st, _ in rig.events()]
         assert states == [(1, 'accepted'), (1, 'preempted'), (2, 'accepted'), (2, 'succeeded')], states
-        done = int(ok[-1][2]['stamp_ns'])
+        done = int(v['stamp_ns'])
         assert start + 1_500_000_000 <= done <= start + 1_500_000_000 + 100_000_000   # at the end, not before
         ok, warn = DiagnosticStatus.OK, DiagnosticStatus.WARN
         assert [m.level for m in rig.status.msgs] == [ok, warn, ok, ok]
@@ -309,24 +334,23 @@ class TestConstraints:
         # positions only: linear at 1.5 rad/s, then the setpoint stops dead: the arm overshoots by
         # ~5e-3 rad (offline) and needs ~0.1 s to come within 1e-3, more than goal_time
         start = rig.send(goal_msg(JOINTS, [(0.3, q0 + [0.45, 0.0], None, None)]))
-        ev = rig.wait_event('failed')
-        g, st, v = ev[-1]
-        assert (g, st) == (3, 'failed')
+        g = rig.sent
+        st, v = rig.wait_end(g)
+        assert st == 'failed', (st, v)   # not aborted: within the path tolerance
         assert start + 300_000_000 + int(GOAL_TIME * 1e9) < int(v['stamp_ns']) < start + 600_000_000
         assert 'violated 0.01 s after the end' in rig.status.msgs[-1].message
-        assert rig.traj.lines('goal 3 failed')
-        assert not [e for e in rig.events() if e[0] == 3 and e[1] == 'aborted'], 'within the path tolerance'
+        assert rig.traj.lines(f'goal {g} failed')
 
     def test_path_tolerance_aborts_and_holds_position(self, tol_rig: ToleranceRig) -> None:
         rig = tol_rig
         q0 = np.asarray(rig.states.msgs[-1].position)
         # the first point at time 0: the setpoint jumps 0.3 rad (JTC does the same), beyond the path tolerance
         rig.send(goal_msg(JOINTS, [(0.0, q0 + [0.3, 0.0], None, None), (1.0, q0 + [0.3, 0.0], None, None)]))
-        ev = rig.wait_event('aborted')
-        g, st, v = ev[-1]
-        assert (g, st) == (4, 'aborted')
+        g = rig.sent
+        st, v = rig.wait_end(g)
+        assert st == 'aborted', (st, v)
         assert 'path tolerance violated' in rig.status.msgs[-1].message and 'holding position' in rig.traj.lines(
-            'goal 4 aborted')[0]
+            f'goal {g} aborted')[0]
         at = int(v['stamp_ns'])
         held = next(np.asarray(m.position) for m in rig.states.msgs if stamp_ns(m.header.stamp) == at)
         assert 0.0 < abs(held[0] - q0[0]) < 0.3
@@ -359,21 +383,23 @@ class TestConstraints:
         fake = JointState(name=JOINTS, position=(q0 + 1.0).tolist(), velocity=[0.0, 0.0], effort=[0.0, 0.0])
         fake.header.stamp = ns_stamp(rig.newest() + 1000 * 1_000_000_000)
         pub.publish(fake)
-        ev = rig.wait_event('succeeded', count=2)
-        g, st, v = ev[-1]
-        assert (g, st) == (5, 'succeeded'), ev
+        st, v = rig.wait_end(rig.sent)
+        assert st == 'succeeded', (st, v)
         assert start + 1_000_000_000 <= int(v['stamp_ns']) <= start + 1_100_000_000
-        assert not [e for e in rig.events() if e[0] == 5 and e[1] == 'failed']
         rig.traj.wait_log('ignored: before the start', THROTTLE_WAIT + 30.0)
 
     def test_rejected_goal_event_and_stats(self, tol_rig: ToleranceRig) -> None:
         rig = tol_rig
         rig.goal_pub.publish(goal_msg(JOINTS, [(1.0, [math.nan, 0.0], None, None)]))
-        ev = rig.wait_event('rejected')
-        assert ev[-1][:2] == (6, 'rejected') and rig.status.msgs[-1].level == DiagnosticStatus.WARN
+        rig.sent += 1
+        st, _ = rig.wait_end(rig.sent)
+        assert st == 'rejected' and rig.status.msgs[-1].level == DiagnosticStatus.WARN
         assert 'NaN' in rig.status.msgs[-1].message
         stop_for_stats(rig.traj)
         s = json.loads(rig.stats.read_text())
-        assert (s['goals'], s['rejected_goals'], s['succeeded_goals'], s['failed_goals'], s['aborted_goals']) == (
-            5, 1, 2, 1, 1), s
+        seen = [st for _, st, _ in rig.events()]
+        # the stats count what the events said, goal by goal (5 accepted, 1 rejected when the class ran whole)
+        assert (s['goals'], s['rejected_goals'], s['succeeded_goals'], s['failed_goals'], s['aborted_goals']) == tuple(
+            seen.count(k) for k in ('accepted', 'rejected', 'succeeded', 'failed', 'aborted')), (s, seen)
+        assert s['goals'] == rig.accepted and s['rejected_goals'] == 1, s
         assert s['implausible_states'] >= 1, s
