@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -268,11 +269,37 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
         close = getattr(adapter, 'close', None)
         if close is not None:
             close()
+        flush_publishers(node)
         spinner.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+#: wall seconds a node that ends waits, at most, for its readers to acknowledge what it published
+FLUSH_TIMEOUT_S = 1.0
+
+
+def flush_publishers(node: Node, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
+    """Before a node that ends on its own destroys its writers: wait (bounded) until every
+    reliable reader has acknowledged what they published. A writer that is gone cannot re-send,
+    so a starved reader loses the tail (seen under CI load: a recorder missed a plant's last 16
+    states). Skipped after a shutdown (SIGINT: the runner's ending). True when all were acked."""
+    if not node.context.ok():
+        return False
+    deadline = time.monotonic() + timeout_s
+    done = True
+    for pub in list(node.publishers):
+        left = max(deadline - time.monotonic(), 0.0)
+        try:
+            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        except Exception:  # noqa: BLE001 - a writer already invalid: nothing left to flush
+            continue
+        if not acked:
+            done = False
+            node.get_logger().info(f'{pub.topic_name}: not every message was acknowledged within {timeout_s:g} s')
+    return done
 
 
 class ReadyAnnouncer:
