@@ -28,6 +28,11 @@
     a domain whose participants are past their initial announcements is often only discovered
     at their next periodic announcement; that wait was up to ~1.8 s with the defaults and is
     below 0.5 s with this profile.  A dead process leaves the graph after 5 s instead of 20 s.
+  * reliable writers: a heartbeat every 0.1 s (default 3 s).  A reader that lost a sample asks
+    for it again only when a heartbeat comes; with the default, one datagram dropped under
+    load stalled a lockstep run for the plant's whole command timeout (2 s) and answered that
+    state after it had moved on.  rmw_fastrtps takes the default data_writer profile as the
+    base of every writer's QoS and sets the ROS QoS on top; the heartbeat is not among them.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -67,4 +72,13 @@
       </builtin>
     </rtps>
   </participant>
+
+  <data_writer profile_name="robot_control_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

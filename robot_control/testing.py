@@ -399,11 +399,26 @@ class TestNode:
 
     def change_state(self, node_name: str, transition: str, timeout: float = REPLY_TIMEOUT) -> bool:
         """Ask a managed node for a transition by label ('configure', 'activate', 'deactivate',
-        'cleanup', 'shutdown'; ``lifecycle_msgs/ChangeState``); True if it succeeded."""
+        'cleanup', 'shutdown'; ``lifecycle_msgs/ChangeState``); True if it succeeded. Without a
+        reply within 2 s, the node's state is asked: in the transition's goal state, the reply was
+        lost (True); otherwise the request is sent again, within ``timeout``."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
+        from robot_control.nodes.messages import TRANSITION_GOAL
         req = ChangeState.Request(transition=Transition(label=transition))
-        return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req, timeout).success)
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req,
+                                      min(left, 2.0) if left > 2.0 else left).success)
+            except AssertionError:
+                # no reply: lost, or the transition is slow; the state says whether it happened
+                if time.monotonic() >= deadline or transition not in TRANSITION_GOAL:
+                    raise
+                state = self.lifecycle_state(node_name, max(deadline - time.monotonic(), 0.1))
+                if state == TRANSITION_GOAL[transition]:
+                    return True
 
     def destroy(self) -> None:
         self.harness.executor.remove_node(self.node)

@@ -385,3 +385,13 @@ def test_cli_says_in_one_line_that_wide_settings_are_ignored(monkeypatch, capsys
     err = capsys.readouterr().err.splitlines()
     assert err[0] == 'robot-control run: domain 41, discovery range SUBNET'
     assert 'network discovery allowed' in err[1] and 'range SUBNET' in err[1] and 'domain 41' in err[1]
+
+
+@pytest.mark.parametrize('name', ['fastdds_profile.xml', 'fastdds_profile_network.xml'])
+def test_reliable_writers_heartbeat_every_tenth_of_a_second(name):
+    # a lost sample is re-sent only after the next heartbeat: Fast DDS's 3 s default stalled lockstep runs
+    ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ET.parse(ros_env.profile_path(name)).getroot()
+    hb = root.find("p:data_writer[@is_default_profile='true']/p:times/p:heartbeatPeriod", ns)
+    assert hb is not None
+    assert int(hb.findtext('p:sec', namespaces=ns)) + int(hb.findtext('p:nanosec', namespaces=ns)) * 1e-9 == 0.1

@@ -31,6 +31,8 @@ velocity offset (measured qd - setpoint qd) fades too, so a controller that take
 moving arm from another starts with zero error, not with a velocity step.
 Activated before it has seen any state (autostart, or a held stack) it answers as before,
 setpoint as given: a run from the trajectory's start is unchanged (equal to offline).
+Just after an activation, a state that a command on the topic already answers (the
+controller active before) is not answered again (counted `late_after_activation`).
 
 ~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
 reference, feedback, error and output of each answered state, stamped with it.
@@ -187,6 +189,7 @@ class ComputedTorqueController:
         self.start: tuple[int, np.ndarray, np.ndarray] | None = None
         self.arm_start = False  # activated: the next answered state sets self.start
         self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
+        self.fresh_only = False  # activated on a running arm: states a peer answered are skipped (on_state)
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
         self.answered: int | None = None       # the newest state stamp a command on the topic answered
         self.lockstep = bool(node.get_parameter('use_sim_time').value)
@@ -205,7 +208,7 @@ class ComputedTorqueController:
         self.counts = {'states': 0, 'commands': 0, 'controller_states': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
-                       'states_inactive': 0}
+                       'states_inactive': 0, 'late_after_activation': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         self.window = Window()
@@ -246,6 +249,7 @@ class ComputedTorqueController:
         # on a running arm (a state seen) the first answer starts from the measured state; activated
         # before any state (autostart, or a held stack) the controller answers as it always has
         self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
+        self.fresh_only = self.newest_state is not None
         self.counts['activations'] += 1
         self.node.get_logger().info(
             f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
@@ -407,6 +411,17 @@ class ComputedTorqueController:
             self.pending = (ns, q, qd)  # the newest: what an activation answers first
             self._prune(ns)
             return
+        if self.fresh_only:
+            # Just activated on a running arm: states queued behind a starved DDS thread arrive
+            # now, and the controller active before may have answered them (seen under CI load:
+            # 72 states answered twice after a switch). Its commands come in the same backlog:
+            # a state that one of them answers (or a newer one) is skipped. From the first state
+            # answered on, every later one is newer (one publisher, in order).
+            self._drop_answered()
+            if self.answered is not None and ns <= self.answered:
+                self.counts['late_after_activation'] += 1
+                return
+            self.fresh_only = False
         self.grace_until = None  # a newer state than the one pending at activation: answer it
         self.handle(ns, q, qd, first=True)
 

@@ -170,8 +170,17 @@ def get_state(s: _Session, node: str, timeout: float) -> str:
 def transition(s: _Session, node: str, label: str, timeout: float) -> None:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    res = s.call(ChangeState, f'{node}/change_state', ChangeState.Request(transition=Transition(label=label)),
-                 timeout)
+    from robot_control.nodes.messages import TRANSITION_GOAL
+    req = ChangeState.Request(transition=Transition(label=label))
+    try:
+        res = s.call(ChangeState, f'{node}/change_state', req, min(timeout, 2.0))
+    except Failure:
+        if timeout <= 2.0 or label not in TRANSITION_GOAL:
+            raise
+        # the reply may be lost (a new client's reader not matched yet): the state says whether it happened
+        if get_state(s, node, timeout) == TRANSITION_GOAL[label]:
+            return
+        res = s.call(ChangeState, f'{node}/change_state', req, timeout)
     if not res.success:
         raise Failure(f'{node}: transition {label} refused (state {get_state(s, node, timeout)})')
 

@@ -328,6 +328,12 @@ def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajector
 #: The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's fields).
 CONTROLLER_STATE_POINTS = ('reference', 'feedback', 'error', 'output')
 
+#: The lifecycle state a successful transition (by label) ends in. A change_state whose reply
+#: was lost (rmw_fastrtps drops a reply whose writer has not matched the client's reader yet,
+#: seen under CI load) is judged by the node's state instead: a transition cannot be re-sent blindly.
+TRANSITION_GOAL = {'configure': 'inactive', 'activate': 'active', 'deactivate': 'inactive',
+                   'cleanup': 'unconfigured', 'shutdown': 'finalized'}
+
 
 def controller_state_msg(ns: int, joints: Sequence[str], ref: Setpoint, q: np.ndarray, qd: np.ndarray,
                          tau: np.ndarray) -> JointTrajectory:
