@@ -116,17 +116,22 @@ def _cmd_bag(a: argparse.Namespace) -> int:
 
 def _run_epilog(config: str | None) -> str:
     """What `run --help` lists: the laws, and the cases of the params file named before --help."""
-    from robot_control.config import load_params, param  # here: pinocchio loads only for --help
-    from robot_control.control import LAWS
+    from robot_control.config import load_params, param, plant_mode  # here: pinocchio loads only for --help
+    from robot_control.control import LAWS, SERVO_LAWS
     text = f'laws: {", ".join(LAWS)}'
     if config is None:
         return text + '\ncases: name a params file before --help to list its cases (run CONFIG --help)'
     try:
         cases = param(load_params(config, 'trajectory_publisher'), 'trajectory.cases', {})
         law = param(load_params(config, 'computed_torque_controller'), 'controller.law', '')
+        mode = plant_mode(load_params(config, 'sim_plant'))
     except (ConfigError, OSError, ValueError) as exc:
         return text + f'\ncases: cannot read {config}: {exc}'
-    return text + f' (default in {config}: {law or "none"})\ncases in {config}: {", ".join(sorted(cases)) or "none"}'
+    # only the laws this file's plant takes: positions for the servo plant, efforts otherwise
+    laws = [n for n in LAWS if (n in SERVO_LAWS) == (mode == 'servo')]
+    other = '' if mode == 'servo' else f'; {", ".join(SERVO_LAWS)} need plant.mode servo in the params file'
+    return (f'laws for its {mode} plant: {", ".join(laws)} (default in {config}: {law or "none"}{other})\n'
+            f'cases in {config}: {", ".join(sorted(cases)) or "none"}')
 
 
 def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
