@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.bench_stack import _realtime_params  # noqa: E402
 from robot_control import ros_env  # noqa: E402
 from robot_control.config import case_duration, load_params  # noqa: E402
-from robot_control.runner import NODES, RunOptions, _die_with_parent, _overrides, _stop_all  # noqa: E402
+from robot_control.runner import NODES, RunOptions, die_with_parent, stack_overrides, stop_nodes  # noqa: E402
 
 RATE_HZ = 200.0
 FLAT = 0.05
@@ -89,7 +89,7 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
                       mass_error=0.10, com_error=0.05)
     stats_dir, bag = work / 'run', work / 'bag'
     stats_dir.mkdir()
-    overrides = _overrides(opts, duration, stats_dir, bag)
+    overrides = stack_overrides(opts, duration, stats_dir, bag)
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     domain = ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain)
@@ -104,7 +104,7 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
                 cmd += ['-p', 'use_sim_time:=true']
             with open(logs[name], 'wb') as log:
                 procs[name] = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+                                               stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
         wall0 = time.monotonic()
         sampler = Sampler({n: p.pid for n, p in procs.items()}, sample_period)
         sampler.start()
@@ -123,7 +123,7 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
         time.sleep(0.3)  # let the last messages reach the recorder
         sampler.stop_event.set()
         sampler.join()
-        codes = _stop_all(procs)  # the runner's ending: SIGINT in its order, the recorder last
+        codes = stop_nodes(procs)  # the runner's ending: SIGINT in its order, the recorder last
         wall = time.monotonic() - wall0
     finally:
         if sampler is not None:

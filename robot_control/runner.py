@@ -105,7 +105,10 @@ def command_topic(opts: RunOptions) -> str:
     return command_name(run_plant_mode(opts))
 
 
-def _overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+    """The parameter overrides the runner gives the nodes (a params-file document, node keys
+    ``/**/<name>``): the run's options, the start barrier's waits, stats files in ``stats``,
+    the recorder's ``bag``. Written to a file, it goes after the params file on every node."""
     common: dict[str, Any] = {'case': opts.case or ''}
     mode = run_plant_mode(opts)
     common['plant'] = {'mode': mode}   # every node: the controller checks its law against it
@@ -166,7 +169,7 @@ def namespace_prefix(namespace: str | None) -> str:
     return ns
 
 
-def _effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
+def effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
     """The params file with the run's `/**` overrides on top, as every node sees them."""
     params = load_params(opts.config)
     merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
@@ -193,7 +196,7 @@ def _reason(name: str, log: Path) -> str:
     return str(failure) if failure else _last_line(log)
 
 
-def _how(code: int) -> str:
+def how_it_ended(code: int) -> str:
     """'killed by SIGKILL' or 'exited with code 1'."""
     if code < 0:
         try:
@@ -213,7 +216,7 @@ TERM_WAIT = 5.0
 STOP_ORDER = ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder')
 
 
-def _stop(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
+def stop_node(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
     """SIGINT, a bounded wait, SIGTERM, a bounded wait, then SIGKILL; returns the exit code."""
     for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, TERM_WAIT)):
         if proc.poll() is not None:
@@ -229,16 +232,11 @@ def _stop(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
     return int(proc.returncode)
 
 
-def _stop_all(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
-    return {name: _stop(procs[name], RECORDER_STOP_WAIT if name == 'bag_recorder' else STOP_WAIT)
+def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
+    """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
+    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes."""
+    return {name: stop_node(procs[name], RECORDER_STOP_WAIT if name == 'bag_recorder' else STOP_WAIT)
             for name in STOP_ORDER if name in procs}
-
-
-def stack_overrides(opts: RunOptions, duration: float, stats_dir: Path, bag: Path) -> dict[str, Any]:
-    """The parameter overrides the runner gives the nodes (a params-file document, node keys
-    ``/**/<name>``): the run's options, the start barrier's waits, stats files in ``stats_dir``,
-    the recorder's ``bag``. Written to a file, it goes after the params file on every node."""
-    return _overrides(opts, duration, stats_dir, bag)
 
 
 def node_command(name: str, opts: RunOptions, overrides_file: Path) -> list[str]:
@@ -261,13 +259,7 @@ def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path
     SIGTERM should this process die (so no node outlives it)."""
     with open(log_path, 'wb') as log:
         return subprocess.Popen(node_command(name, opts, overrides_file), env=env, stdout=log,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
-
-
-def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
-    """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
-    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes."""
-    return _stop_all(procs)
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
 
 
 def bag_state(bag: Path) -> str:
@@ -276,7 +268,7 @@ def bag_state(bag: Path) -> str:
     return _bag_state(bag)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child: its own session (a terminal's Ctrl-C reaches only the runner, which stops the
     nodes in order), and SIGTERM should the runner die, so no node outlives it."""
     import ctypes
@@ -321,7 +313,7 @@ def _check_or_repair(bag: Path) -> str:
     return f'bag {bag} was not finalised by the recorder; repaired by reindex: {out["message_count"]} messages'
 
 
-def _read_stats(work: Path) -> dict[str, Any]:
+def read_stats(work: Path) -> dict[str, Any]:
     """Each node's stats file (written atomically at its exit); a node killed before it wrote one has none."""
     stats: dict[str, Any] = {}
     for name in NODES:
@@ -375,9 +367,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
         raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
     # validate the effective configuration here, so a bad option fails before any process starts
-    planned = _overrides(opts, duration, Path('.'), bag.resolve())
+    planned = stack_overrides(opts, duration, Path('.'), bag.resolve())
     check_params_file(planned, 'the run\'s overrides')
-    eff = _effective_params(opts, planned)
+    eff = effective_params(opts, planned)
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
@@ -393,7 +385,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     interrupted = False
     domain: int | None = None
     try:
-        overrides = _overrides(opts, duration, work, bag.resolve())
+        overrides = stack_overrides(opts, duration, work, bag.resolve())
         (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
         domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
         env = ros_env.ros_environment(domain, allow_network=opts.allow_network)
@@ -413,12 +405,12 @@ def run(opts: RunOptions) -> dict[str, Any]:
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            codes = _stop_all(procs)  # every ending: in order, gracefully first, the recorder last
+            codes = stop_nodes(procs)  # every ending: in order, gracefully first, the recorder last
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
         bag_note = _bag_state(bag)
-        stats = _read_stats(work)
+        stats = read_stats(work)
         logs_note = _save_logs(work, bag)
     finally:
         for p in procs.values():  # only if stopping itself was cut short (a second Ctrl-C)
@@ -450,7 +442,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': _check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts)),
+        'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts)),
         'namespace': ns or '/', 'node_stats': stats,
     }
     if opts.compare_offline and plant_overrides:
@@ -490,12 +482,12 @@ def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wal
     while plant.poll() is None:
         for name, p in procs.items():
             if name != 'sim_plant' and p.poll() is not None:
-                return f'{name} {_how(p.returncode)}' + (f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
+                return f'{name} {how_it_ended(p.returncode)}' + (f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
         if time.monotonic() - wall0 > limit:
             return f'sim_plant did not finish within {limit:.0f} s: {_last_line(logs["sim_plant"])}'
         time.sleep(0.02)
     if plant.returncode != 0:  # a signal says it all; an exit code comes with the plant's last line
-        return f'sim_plant {_how(plant.returncode)}' + (
+        return f'sim_plant {how_it_ended(plant.returncode)}' + (
             f': {_last_line(logs["sim_plant"])}' if plant.returncode > 0 else '')
     return ''
 
@@ -538,7 +530,7 @@ def _steps_per_second(plant: dict[str, Any]) -> float:
     return plant.get('states', 0) / wall if wall > 0 else 0.0
 
 
-def _check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '',
+def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '',
                   commands: str = '/effort_controller/commands') -> dict[str, Any]:
     """Published (per node stats) vs recorded (bag) message counts, per topic."""
     plant = stats.get('sim_plant', {})

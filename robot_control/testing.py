@@ -723,7 +723,7 @@ class Stack:
         self._stopped = True
         self.exit_codes = runner.stop_nodes(self.procs)
         for name in self.extra:  # controllers added by add_controller, after the stack's nodes
-            self.exit_codes[name] = runner._stop(self.procs[name])
+            self.exit_codes[name] = runner.stop_node(self.procs[name])
         if _RECORDER in self.nodes and self.bag is not None:
             self.bag_note = runner.bag_state(self.bag)
         for name in self.nodes + self.extra:
@@ -808,7 +808,7 @@ class Stack:
     def _died(self, name: str) -> str:
         p = self.procs[name]
         tail = '\n'.join(self.log(name).splitlines()[-15:])
-        return f'{name} {runner._how(int(p.returncode))}:\n{tail}'
+        return f'{name} {runner.how_it_ended(int(p.returncode))}:\n{tail}'
 
     def _wait(self, pred: Callable[[], Any], timeout: float, what: str) -> Any:
         """wait_until, failing at once (with the log) when a node other than a finished plant exits."""

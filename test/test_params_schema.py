@@ -12,7 +12,7 @@ import yaml
 
 from robot_control import schema
 from robot_control.nodes.params import check_overrides, ros_overrides
-from robot_control.runner import RunOptions, _overrides
+from robot_control.runner import RunOptions, stack_overrides
 from robot_control.validation import ConfigError
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
@@ -42,7 +42,7 @@ def test_shipped_params_files_pass(name: str) -> None:
 def test_the_runners_overrides_pass(tmp_path: Path, mode: str, ns: str | None) -> None:
     opts = RunOptions(config=CONFIG / 'lecture_2r.yaml', law='feedforward', case='fast', mode=mode, mass_error=0.1,
                       com_error=0.05, error_sign=-1.0, rate_hz=500.0, namespace=ns, realtime_priority=50)
-    schema.check_params_file(_overrides(opts, 2.0, tmp_path, tmp_path / 'bag'))
+    schema.check_params_file(stack_overrides(opts, 2.0, tmp_path, tmp_path / 'bag'))
 
 
 # item 10: every numeric parameter has a range (finite, and within sane bounds)

@@ -4,7 +4,7 @@ The test makes two network namespaces joined by one veth pair (10.231.<n>.1/30 a
 other interface but each namespace's own lo, no route out) and always removes them (module
 fixture teardown, on failure too). The plant runs in one; the controller, the trajectory
 publisher and the recorder run in the other, with the runner's own parameters and
-overrides (``runner._overrides``) and ``ROBOT_CONTROL_ALLOW_NETWORK=1``,
+overrides (``runner.stack_overrides``) and ``ROBOT_CONTROL_ALLOW_NETWORK=1``,
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` on a private non-zero domain: the exception the
 environment rules allow, since nothing but the two namespaces can hear it. Fast DDS runs with
 ``config/fastdds_profile_network.xml`` (UDPv4 only, no shared memory), checked: no node maps a
@@ -284,7 +284,7 @@ def start_split(pair: NetnsPair | None, opts: runner.RunOptions, work: Path, env
     """The runner's four nodes, as the runner starts them (same params files and overrides), the
     plant in ``pair.plant_ns`` and the rest in ``pair.ctl_ns``; ``pair=None``: all here."""
     duration = case_duration(load_params(opts.config), opts.case)
-    overrides = runner._overrides(opts, duration, work, Path(opts.bag).resolve())
+    overrides = runner.stack_overrides(opts, duration, work, Path(opts.bag).resolve())
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     procs = {}
     for name, module in runner.NODES.items():
@@ -295,7 +295,7 @@ def start_split(pair: NetnsPair | None, opts: runner.RunOptions, work: Path, env
             cmd += ['-p', 'use_sim_time:=true']
         with open(work / f'{name}.log', 'wb') as log:
             procs[name] = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL, preexec_fn=runner._die_with_parent)
+                                           stdin=subprocess.DEVNULL, preexec_fn=runner.die_with_parent)
     return procs
 
 
@@ -316,15 +316,15 @@ def finish_split(procs: dict[str, subprocess.Popen[bytes]], work: Path, timeout:
         pass
     else:
         time.sleep(0.3)  # the last messages reach the recorder, as in the runner
-    codes = runner._stop_all(procs)
+    codes = runner.stop_nodes(procs)
     logs = {n: (work / f'{n}.log').read_text(errors='replace') for n in procs}
-    return {'codes': codes, 'stats': runner._read_stats(work), 'logs': logs}
+    return {'codes': codes, 'stats': runner.read_stats(work), 'logs': logs}
 
 
 def offline_of(opts: runner.RunOptions, work: Path) -> tuple[Any, Any, float]:
     """The offline sampled simulation of the run's case, built as the runner builds it."""
     duration = case_duration(load_params(opts.config), opts.case)
-    eff = runner._effective_params(opts, runner._overrides(opts, duration, work, Path(opts.bag).resolve()))
+    eff = runner.effective_params(opts, runner.stack_overrides(opts, duration, work, Path(opts.bag).resolve()))
     true_model = build_model(eff)
     law = build_law(eff, estimate_model(eff, true_model))
     traj = build_trajectory(eff, true_model, opts.case)
@@ -462,7 +462,7 @@ def test_lockstep_across_the_link_equals_offline(two_hosts):
     assert n == len(off.q) == len(data.q) == 401
     assert float(np.max(np.abs(off.q[:n] - data.q[:n]))) == 0.0
     assert float(np.max(np.abs(off.tau[:n] - data.tau[:n]))) == 0.0
-    counts = runner._check_counts(out['stats'], data.counts, 'lockstep')
+    counts = runner.check_counts(out['stats'], data.counts, 'lockstep')
     assert counts['all_recorded'], counts
     assert plant['safe_steps'] == 0 and plant['unpaired_commands'] == 0
     # UDP only: no node opened a shared-memory segment; and the link carried the run
@@ -492,7 +492,7 @@ def test_realtime_across_the_link(two_hosts):
     on = plant['on_time_fraction']
     model, off, rate = offline_of(out['opts'], out['work'])
     data = load_run(out['bag'], model)
-    counts = runner._check_counts(out['stats'], data.counts, 'realtime')
+    counts = runner.check_counts(out['stats'], data.counts, 'realtime')
     assert counts['all_recorded'], counts
     ratio = (tracking_summary(data)['max_tip_error']
              / tracking_summary(sim_run_data(off, list(model.joint_names)))['max_tip_error'])
@@ -577,7 +577,7 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     model = build_model(load_params(cfg))
     data = load_run(out['bag'], model)
     # otherwise intact: everything published on the controller's side is in its bag
-    counts = runner._check_counts(out['stats'], data.counts, 'realtime')['topics']
+    counts = runner.check_counts(out['stats'], data.counts, 'realtime')['topics']
     for topic in ('/effort_controller/commands', '/computed_torque_controller/tracking_error',
                   '/desired_trajectory'):
         assert counts[topic]['published'] == counts[topic]['recorded'], counts
