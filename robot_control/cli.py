@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from robot_control.validation import ConfigError, ModelError
+from robot_control.validation import ConfigError, ModelError, capped
 
 
 def _cmd_study(a: argparse.Namespace) -> int:
@@ -70,10 +70,10 @@ def _cmd_run(a: argparse.Namespace) -> int:
     try:
         summary = run(opts)
     except RunInterrupted as exc:
-        print(f'robot-control run: {exc}', file=sys.stderr)
+        print(f'robot-control run: {capped(str(exc))}', file=sys.stderr)
         return 130
     except RunError as exc:
-        print(f'robot-control run: {exc}', file=sys.stderr)
+        print(f'robot-control run: {capped(str(exc))}', file=sys.stderr)
         return 1
     print(json.dumps(summary, indent=1) if a.json else format_summary(summary))
     if not summary['messages']['all_recorded']:
@@ -228,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (ConfigError, ModelError, ValueError, OSError, RuntimeError) as exc:
-        print(f'robot-control {args.command}: {exc}', file=sys.stderr)
+        print(f'robot-control {args.command}: {capped(str(exc))}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f'robot-control {args.command}: interrupted', file=sys.stderr)

@@ -9,12 +9,31 @@ import numpy as np
 __all__ = ['ModelError', 'ConfigError', 'as_vector']
 
 
+#: No log or error line is longer than this (a 10^6-name JointState once made a 10.9 MB line;
+#: a 200k-character unknown key, a 200k-character error).
+MAX_LINE = 2000
+
+
+def capped(text: str, limit: int = MAX_LINE) -> str:
+    """text, cut to `limit` characters with a note of how much was cut."""
+    if len(text) <= limit:
+        return text
+    return f'{text[:limit]}... ({len(text) - limit} more characters)'
+
+
 class ModelError(ValueError):
-    """A robot description (YAML or URDF) is missing a value or is not physical."""
+    """A robot description (YAML or URDF) is missing a value or is not physical (capped, as ConfigError)."""
+
+    def __init__(self, message: object = '') -> None:
+        super().__init__(capped(str(message)))
 
 
 class ConfigError(ValueError):
-    """A parameter or YAML file is invalid; the message names the parameter."""
+    """A parameter or YAML file is invalid; the message names the parameter (capped: it can
+    quote what the user gave)."""
+
+    def __init__(self, message: object = '') -> None:
+        super().__init__(capped(str(message)))
 
 
 def as_vector(name: str, value: Any, n: int, error: type[ValueError] = ValueError) -> np.ndarray:

@@ -12,17 +12,10 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from robot_control.validation import MAX_LINE, capped  # noqa: F401  (one cap for logs and errors)
+
 #: At most one line per this many seconds per kind of warning.
 THROTTLE_S = 1.0
-#: No log line is longer than this (a 10^6-name JointState once made a 10.9 MB line).
-MAX_LINE = 2000
-
-
-def capped(text: str, limit: int = MAX_LINE) -> str:
-    """text, cut to `limit` characters with a note of how much was cut."""
-    if len(text) <= limit:
-        return text
-    return f'{text[:limit]}... ({len(text) - limit} more characters)'
 
 
 class Throttle:

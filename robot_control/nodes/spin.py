@@ -23,7 +23,7 @@ from robot_control.nodes.names import READY_QOS
 from robot_control.nodes.realtime import realtime_scheduling
 from robot_control.stats import StreamingStats
 from robot_control.ros_env import require_loopback, use_profile_by_default
-from robot_control.validation import ConfigError, ModelError
+from robot_control.validation import ConfigError, ModelError, capped
 
 
 def write_stats(path: str, stats: dict[str, Any]) -> None:
@@ -218,7 +218,8 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
         rclpy.init(args=list(sys.argv if args is None else args))
         node = make_node(name, node_class)  # a LifecycleNode for the controller
     except RCLError as exc:  # e.g. a params file rcl cannot parse
-        print(f'[FATAL] [{name}]: invalid parameter or arguments: {str(exc).splitlines()[0]}', file=sys.stderr)
+        print(f'[FATAL] [{name}]: invalid parameter or arguments: {capped(str(exc).splitlines()[0])}',
+              file=sys.stderr)
         return 2
     try:
         adapter = factory(node)

@@ -85,7 +85,7 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize('what', ['misspelt_key', 'rate_2e9', 'bag_under_a_file'])
+@pytest.mark.parametrize('what', ['misspelt_key', 'rate_2e9', 'bag_under_a_file', 'huge_key'])
 def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp_path: Path, what: str) -> None:
     (tmp_path / 'a_file').write_text('')
     config, bag = CONFIG, tmp_path / 'bag'
@@ -93,6 +93,8 @@ def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp
         config = _config_with(tmp_path, 'typo', safe_acton='zero_effort')
     elif what == 'rate_2e9':
         config = _config_with(tmp_path, 'rate', rate_hz=2e9)
+    elif what == 'huge_key':   # the error quotes the key: capped (2000 characters) with a note
+        config = _config_with(tmp_path, 'huge', **{'k' * 200_000: 1})
     else:
         bag = tmp_path / 'a_file' / 'bag'
     r = _run_cli(str(config), '--case', 'fast', '--bag', str(bag))
@@ -102,8 +104,9 @@ def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp
     needle = {'misspelt_key': 'plant.safe_acton: unknown parameter (no node of the stack declares it); '
                               'did you mean plant.safe_action?',
               'rate_2e9': 'plant.rate_hz: expected a double in [1, 10000]',
-              'bag_under_a_file': "--bag: cannot create"}[what]
-    assert lines[0].startswith('robot-control run: ') and needle in lines[0], lines[0]
+              'bag_under_a_file': "--bag: cannot create", 'huge_key': 'more characters)'}[what]
+    assert lines[0].startswith('robot-control run: ') and needle in lines[0], lines[0][:300]
+    assert len(lines[0]) < 2100
     assert not bag.exists()
 
 
