@@ -362,7 +362,9 @@ class ComputedTorqueController:
             self.handle(*self.pending, first=False)
 
     def setpoint_for(self, ns: int) -> Setpoint | None:
-        """The setpoint for stamp ns: exact, or interpolated between its two neighbours."""
+        """The setpoint for stamp ns: exact, or interpolated between its two neighbours when the
+        one before is at most setpoint_timeout old. Across a wider hole the stream is stale: a
+        lone (fake) setpoint seconds ahead would otherwise be chased once the stream stops."""
         sp = self.setpoints.get(ns)
         if sp is not None:
             return sp
@@ -370,6 +372,8 @@ class ComputedTorqueController:
         if i == 0 or i == len(self.stamps):
             return None
         a, b = self.stamps[i - 1], self.stamps[i]
+        if ns - a > self.setpoint_timeout_ns:
+            return None
         w = (ns - a) / (b - a)
         sa, sb = self.setpoints[a], self.setpoints[b]
         mix = lambda x, y: (1 - w) * x + w * y  # noqa: E731
@@ -443,11 +447,12 @@ class ComputedTorqueController:
             if first:
                 if self.pending is not None:
                     self.counts['replaced_pending'] += 1
-                if sp is None and self.stamps and ns > self.stamps[-1] + self.setpoint_timeout_ns:
+                before = bisect.bisect_right(self.stamps, ns)   # the newest setpoint at or before ns
+                if sp is None and before and ns > self.stamps[before - 1] + self.setpoint_timeout_ns:
                     self.counts['stale'] += 1
                     self.warn.warning(
-                        'stale', f'no setpoint for t={ns / 1e9:.3f} s (newest {self.stamps[-1] / 1e9:.3f} s): '
-                        'setpoints are stale, no command sent')
+                        'stale', f'no setpoint for t={ns / 1e9:.3f} s (newest before it '
+                        f'{self.stamps[before - 1] / 1e9:.3f} s): setpoints are stale, no command sent')
             self.pending = (ns, q, qd)  # a newer state replaces it; lockstep start-up waits here
             return
         self.pending = None

@@ -80,9 +80,25 @@ def test_far_future_setpoint_is_dropped_and_staleness_still_reported(launch: Lau
     ctl.wait_log('more than max_setpoint_ahead after the newest state', 10.0)
     time.sleep(0.3)
     assert len(cmds) == 1
+    # a fake setpoint within max_setpoint_ahead (5 s on), then the stream stops: the controller
+    # does not chase it across the hole (interpolated, it would command towards it for 5 s)
+    n_stale = len(ctl.lines('setpoints are stale'))
+    sp_pub.publish(setpoint_msg(T0 + 800_000_000, JOINTS, hold))
+    sp_pub.publish(setpoint_msg(T0 + 5_800_000_000, JOINTS, Setpoint(5.8, np.array([2.0, -2.0]), np.zeros(2),
+                                                                        np.zeros(2))))
+    time.sleep(0.3)
+    st_pub.publish(state(T0 + 800_000_000))            # the real setpoint: answered
+    cmds.wait_count(2, 10.0, 'a command for the state at the last real setpoint')
+    time.sleep(1.2)                                    # past the stale line's throttle (1 s)
+    st_pub.publish(state(T0 + 1_000_000_000))          # 0.2 s into the hole: stale, no command
+    ctl.wait_log('setpoints are stale', 10.0, count=n_stale + 1)
+    assert 'newest before it 10.800 s' in ctl.lines('setpoints are stale')[-1]
+    time.sleep(0.3)
+    assert len(cmds) == 2
     ctl.stop()
     s = json.loads(stats.read_text())
     assert s['implausible_setpoints'] == 2 and s['implausible_states'] == 1, s
+    assert s['stale'] >= 2, s
 
 
 def test_a_huge_name_list_is_rejected_cheaply_with_a_short_line(launch: Launcher, ros: TestNode) -> None:
