@@ -185,6 +185,7 @@ class TrajectoryPublisher:
         self.next_k = 0
         self.published = 0
         self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
+                       'skipped_setpoints': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
                        'failed_goals': 0, 'rejected_states': 0}
         self.window = Window()
@@ -414,6 +415,13 @@ class TrajectoryPublisher:
         if self.t0 is None:
             return
         horizon = self.newest + int(self.lookahead * 1e9)
+        at_newest = (self.newest - self.t0) // self.period   # the grid point at or before the newest state
+        if at_newest > self.next_k:
+            # the newest state is ahead of the stream (a starved publisher, or a stamp up to
+            # MAX_STATE_JUMP ahead): setpoints behind it serve no state; a 10 s jump streamed
+            # 2000 at once, beyond the 1000-deep history. Never in lockstep, where the stream leads.
+            self.counts['skipped_setpoints'] += at_newest - self.next_k
+            self.next_k = at_newest
         while self.t0 + self.next_k * self.period <= horizon:
             self.publish(self.next_k)
             self.next_k += 1

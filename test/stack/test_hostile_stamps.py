@@ -51,8 +51,17 @@ def test_far_future_state_does_not_run_the_trajectory_stream_away(launch: Launch
     stamps = [stamp_ns(m.header.stamp) for m in sps.msgs]
     assert stamps and max(stamps) <= T0 + 40 * PERIOD + int(0.3e9), max(stamps) / 1e9
     assert len(stamps) < 200, len(stamps)
+    # a state 9 s ahead is within the plausible window: the stream jumps to it, it does not
+    # stream the 1800 setpoints in between (more than the 1000-deep history)
+    n = len(sps)
+    pub.publish(state(T0 + 40 * PERIOD + 9_000_000_000))
+    sps.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= T0 + 40 * PERIOD + 9_000_000_000, 10.0,
+             'the stream at the jump')
+    time.sleep(0.5)
+    assert len(sps) - n < 100, len(sps) - n
     traj.stop()
-    assert json.loads(stats.read_text())['implausible_states'] == 1
+    s = json.loads(stats.read_text())
+    assert s['implausible_states'] == 1 and s['skipped_setpoints'] >= 1700, s
 
 
 def test_far_future_setpoint_is_dropped_and_staleness_still_reported(launch: Launcher, ros: TestNode,
