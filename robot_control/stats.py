@@ -72,18 +72,20 @@ class StreamingStats:
         """One sample (NaN is ignored: it has no rank). About 1 us: fit for a control loop."""
         if x != x:
             return
-        self.count += 1
-        self._sum += x
-        if x < self.min:
-            self.min = x
-        if x > self.max:
-            self.max = x
         if x >= self.min_value:
             self._pos[self._bucket(x)] += 1
         elif x <= -self.min_value:
             self._neg[self._bucket(-x)] += 1
         else:
             self._zero += 1
+        # the count after the bucket: a SIGINT between the two (KeyboardInterrupt, then the
+        # node's close() reads the percentiles) once left the count one above the histogram
+        self.count += 1
+        self._sum += x
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
 
     def extend(self, xs: Iterable[float]) -> None:
         for x in xs:
@@ -112,11 +114,12 @@ class StreamingStats:
         pos_values = 2.0 * self._gamma ** (idx + self._offset) / (self._gamma + 1.0)
         values = np.concatenate([-pos_values[::-1], [0.0], pos_values])
         cum = np.cumsum(counts)
+        n = int(cum[-1])   # the histogram's own total: what the ranks index
         out = []
         for q in qs:
             if not 0.0 <= q <= 100.0:
                 raise ValueError(f'percentile must be in [0, 100], got {q}')
-            r = q / 100.0 * (self.count - 1)
+            r = q / 100.0 * (n - 1)
             lo, hi = math.floor(r), math.ceil(r)
             v_lo = self._order_statistic(lo, cum, values)
             v = v_lo if hi == lo else v_lo + (r - lo) * (self._order_statistic(hi, cum, values) - v_lo)

@@ -97,3 +97,22 @@ def test_node_percentiles_helper_keeps_its_keys() -> None:
     for k in ('p50', 'p99'):
         assert streamed[k] == pytest.approx(exact[k], rel=0.006)
     assert percentiles(StreamingStats()) == {} == percentiles([])
+
+
+def test_an_add_interrupted_mid_way_leaves_readable_percentiles() -> None:
+    """A SIGINT lands between bytecodes: KeyboardInterrupt inside add(), then the node's
+    close() reads the percentiles (seen under CI load: IndexError, the plant exited 1)."""
+    class Interrupted(StreamingStats):
+        boom = False
+
+        def _bucket(self, a: float) -> int:
+            if self.boom:
+                raise KeyboardInterrupt
+            return super()._bucket(a)
+    s = Interrupted()
+    s.extend([1.0, 2.0, 3.0])
+    s.boom = True
+    with pytest.raises(KeyboardInterrupt):
+        s.add(4.0)
+    p50, p99 = s.percentiles([50.0, 99.0])
+    assert s.count == 3 and abs(p50 - 2.0) < 0.05 and abs(p99 - 3.0) < 0.1
