@@ -22,7 +22,8 @@ def _bad_state(ns: int) -> JointState:
 
 
 def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> int:
-    """N_BAD rejected states within about 0.3 s of wall time (after the first), /clock 2 s further at each."""
+    """N_BAD rejected states, /clock 2 s further at each: within about 0.3 s of wall time (after
+    the first) without sim time; under it, each state 0.3 s after its clock."""
     ctl = launch.start('computed_torque_controller', CONTROLLER, '-r', f'__ns:={ns}', *extra)
     clock = ros.publisher(Clock, f'{ns}/clock', CLOCK_QOS)
     states = ros.publisher(JointState, f'{ns}/joint_states', STATE_QOS)
@@ -32,10 +33,14 @@ def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> i
     t0 = 100_000_000_000
     for i in range(N_BAD):
         clock.publish(Clock(clock=ns_stamp(t0 + i * 2_000_000_000)))
-        time.sleep(0.03)
+        # under sim time the clock must be taken before the state (two topics, no order between
+        # them: 30 ms was too little once under load); without it, all within 0.3 s of wall time
+        time.sleep(0.3 if sim else 0.03)
         states.publish(_bad_state(t0 + i * 2_000_000_000))
         if i == 0:  # the controller is up and taking messages as they come
             ctl.wait_log('JointState rejected', START_TIMEOUT)
+        elif sim:   # each line is in before the next clock
+            ctl.wait_log('JointState rejected', 10.0, count=i + 1)
         time.sleep(0.03)
     time.sleep(0.5)
     assert ctl.stop() == 0, ctl.tail()
