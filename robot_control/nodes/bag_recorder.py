@@ -28,7 +28,7 @@ import time
 from typing import Any
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
 from robot_control.bag.writer import BagWriteError
@@ -38,9 +38,16 @@ from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
     SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
+from robot_control.nodes.live_params import LiveParameters, read_only_for
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
 from robot_control.validation import ConfigError
+
+#: rclpy's parameter events (global, not namespaced). Only changes are recorded (a set at runtime: changed or
+#: deleted parameters), of the nodes in the recorder's own namespace: not every node's start-up
+#: declarations, and not another stack's sets on the same domain.
+PARAMETER_EVENTS = '/parameter_events'
+PARAMETER_EVENTS_QOS = qos_profile_parameter_events
 
 # The stack's topics, as its nodes name them (relative: resolved in the recorder's own namespace
 # and through its remaps, like the nodes' own): name -> (type, the QoS to subscribe with).
@@ -55,6 +62,7 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
+    PARAMETER_EVENTS: ('rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
 }
 #: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes,
 #: diagnostics, which come on wall time (the runner asks for them: its bags have them), the
@@ -123,6 +131,9 @@ class BagRecorder:
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
+        # nothing here is live: a runtime set of what this node read at start-up is refused
+        # ("read-only at runtime: restart the node"), not accepted and ignored
+        self.live = LiveParameters(node, (), read_only_for('bag_recorder'), lambda changes: '')
         self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
         node.create_timer(flush, self.flush)
         self.spinner: Any = None
@@ -147,10 +158,23 @@ class BagRecorder:
         if self.failure is not None:
             self.dropped += 1
             return
+        if topic == PARAMETER_EVENTS and not self._own_change(data):
+            return
         try:
             self._record(topic, data, info)
         except BagWriteError as exc:
             self._stop_recording(exc)
+
+    def _own_change(self, data: bytes) -> bool:
+        """A parameter event that changes or deletes parameters of a node in our namespace."""
+        from rcl_interfaces.msg import ParameterEvent
+        from rclpy.serialization import deserialize_message
+        try:
+            ev = deserialize_message(data, ParameterEvent)
+        except Exception:  # noqa: BLE001 - not ours to judge: a malformed one is not recorded
+            return False
+        ns = self.node.get_namespace().rstrip('/')
+        return bool(ev.changed_parameters or ev.deleted_parameters) and (not ns or ev.node.startswith(ns + '/'))
 
     def flush(self) -> None:
         try:

@@ -29,7 +29,7 @@ from rclpy.parameter import Parameter
 
 from robot_control.validation import ConfigError, ModelError
 
-__all__ = ['READ_ONLY', 'matches', 'plain', 'one_line', 'LiveParameters']
+__all__ = ['READ_ONLY', 'matches', 'plain', 'one_line', 'read_only_for', 'LiveParameters']
 
 READ_ONLY = 'read-only at runtime: restart the node'
 
@@ -37,6 +37,15 @@ READ_ONLY = 'read-only at runtime: restart the node'
 def matches(name: str, patterns: Iterable[str]) -> bool:
     """True when `name` is one of `patterns` or lies under one ending in '.'."""
     return any(name == p or (p.endswith('.') and name.startswith(p)) for p in patterns)
+
+
+def read_only_for(node_name: str, live: Sequence[str] = ()) -> tuple[str, ...]:
+    """Every parameter the schema says stack node `node_name` reads (a section as its prefix),
+    but the live ones: for a node that takes no runtime set, a set would otherwise be accepted
+    and ignored."""
+    from robot_control.schema import SCHEMA
+    return tuple(n + '.' if s.type == 'mapping' else n for n, s in SCHEMA.items()
+                 if node_name in s.nodes and not matches(n, live))
 
 
 def plain(value: Any) -> Any:

@@ -308,3 +308,33 @@ def test_plant_safe_action_and_timeout_change_live(launch: Launcher, ros: TestNo
     s = json.loads(stats.read_text())
     assert s['max_late_periods'] == 5, s
     assert s['commands'] == 0 and s['safe_steps'] > 0, s
+
+
+def test_a_set_mid_run_is_in_the_bag_as_a_parameter_event(tmp_path: Path) -> None:
+    """The runner's recorder keeps /parameter_events: the changes of its own stack's nodes (not
+    the start-up declarations, not the refused sets), so a bag says when the gains changed, and to what."""
+    from rcl_interfaces.msg import ParameterEvent
+    from rclpy.serialization import deserialize_message
+
+    from robot_control.bag import BagReader
+    from robot_control.testing import Stack
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', bag=tmp_path / 'bag', hold=True) as stack:
+        # the nodes without live parameters refuse a set of what they read, rather than ignore it
+        for node, name, value in (('trajectory_publisher', 'lookahead', 0.5), ('bag_recorder', 'flush_period', 1.0),
+                                  ('trajectory_publisher', 'controller.law', 'pd')):
+            (r,) = stack.node.set_parameters(node, {name: value})
+            assert not r.successful and r.reason == f'{name}: read-only at runtime: restart the node', (node, r)
+        stack.release()
+        stack.states.wait_count(100, 60.0, 'states before the set')
+        (r,) = stack.node.set_parameters('computed_torque_controller', {'controller.damping_ratio': [1.5, 1.5]})
+        assert r.successful, r.reason
+        (r,) = stack.node.set_parameters('computed_torque_controller', {'controller.damping_ratio': [-1.0, 1.0]})
+        assert not r.successful   # refused: no event
+        stack.wait_done()
+    with BagReader(tmp_path / 'bag') as reader:
+        events = [(m.log_time_ns, deserialize_message(m.data, ParameterEvent))
+                  for m in reader.messages('/parameter_events')]
+        states = [m.log_time_ns for m in reader.messages('/joint_states')]
+    assert [(e.node, [(p.name, list(p.value.double_array_value)) for p in e.changed_parameters])
+            for _, e in events] == [('/computed_torque_controller', [('controller.damping_ratio', [1.5, 1.5])])]
+    assert states[99] < events[0][0] < states[-1]   # recorded in the run, after the states before it
