@@ -251,6 +251,12 @@ class RobotModel:
     def has_friction(self) -> bool:
         return self._has_friction
 
+    @property
+    def total_mass(self) -> float:
+        """The mass the joints carry (kg): every link but the base fixed to the world, links
+        fixed to a moving one (a hand, a flange) included."""
+        return float(pin.computeTotalMass(self._model))
+
     def inverse_dynamics(self, q: Any, qd: Any, qdd: Any, friction: bool = True) -> np.ndarray:
         """tau = M(q) qdd + C(q, qd) + G(q) + F(qd), by one RNEA pass (without F if not `friction`)."""
         q, qd, qdd = self._q('q', q), self._q('qd', qd), self._q('qdd', qdd)

@@ -498,7 +498,7 @@ def health(s: dict[str, Any]) -> dict[str, Any]:
     ctl = s['node_stats'].get('computed_torque_controller', {})
     h: dict[str, Any] = {k: int(plant.get(k, 0)) for k in (
         'safe_steps', 'timeouts', 'late_commands', 'late_steps', 'unpaired_commands', 'rejected_commands',
-        'missed_ticks', 'saturated_steps', 'feed_holds')}
+        'missed_ticks', 'saturated_steps', 'feed_holds', 'position_limit_steps', 'velocity_limit_steps')}
     h['controller_saturations'] = int(ctl.get('saturations', 0))
     # judged at the plant (its own clock): the recorder's reception times are only what the recorder saw
     h['on_time_fraction'] = plant.get('on_time_fraction', s['timing'].get('on_time_fraction'))
@@ -594,6 +594,10 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"rejected {h['rejected_commands']}, missed ticks {h['missed_ticks']}, saturations "
                      f"{h['controller_saturations']}, feed holds {h['feed_holds']}"
                      + (f", on time {on * 100:.2f} %" if on is not None and s['mode'] == 'realtime' else ''))
+        if h.get('position_limit_steps') or h.get('velocity_limit_steps'):
+            # the URDF's limits are counted, not enforced (the law's doing, as offline): said, not judged
+            lines.append(f"  beyond the URDF's limits: position {h['position_limit_steps']} steps, "
+                         f"velocity {h['velocity_limit_steps']} steps")
         if 'tracking_ratio_to_offline' in h:
             lines.append(f"  tracking {h['tracking_ratio_to_offline']:.2f}x the offline simulation "
                          f"(bound {MAX_TRACKING_RATIO:g}x)")

@@ -71,6 +71,20 @@ def test_names_limits_and_tip_come_from_the_urdf(arm):
     np.testing.assert_array_equal(model.position_upper, ref.upperPositionLimit)
     assert np.all(np.isfinite(model.velocity_limits)) and np.all(model.position_lower < model.position_upper)
     np.testing.assert_array_equal(params['robot']['gravity'], [0.0, 0.0, -9.81])  # the URDF's -Z
+    # total mass: the URDF's <inertial><mass> (read here as XML) of every link that a joint
+    # moves, not the base (the root, and what is fixed to it: the world carries those)
+    import xml.etree.ElementTree as ET
+    root = ET.parse(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).getroot()
+    mass = {ln.get('name'): sum(float(m.get('value')) for m in ln.iter('mass')) for ln in root.findall('link')}
+    joints = [(j.find('parent').get('link'), j.find('child').get('link'), j.get('type'))
+              for j in root.findall('joint')]   # (not a transmission's)
+    (base,) = set(mass) - {c for _, c, _ in joints}
+    fixed = {base}
+    while grown := {c for p_, c, t in joints if p_ in fixed and t == 'fixed'} - fixed:
+        fixed |= grown
+    urdf_mass = sum(m for ln, m in mass.items() if ln not in fixed)
+    assert urdf_mass > 10.0 and abs(model.total_mass - urdf_mass) < 1e-9 * urdf_mass, sorted(fixed)
+    assert abs(model.total_mass - pin.computeTotalMass(ref)) < 1e-9 * urdf_mass
     q = np.random.default_rng(3).uniform(model.position_lower, model.position_upper)
     np.testing.assert_allclose(model.gravity(q), pin.computeGeneralizedGravity(ref, ref.createData(), q), atol=1e-12)
 

@@ -1,6 +1,7 @@
 """The Panda (7 joints, from its URDF) through the whole stack: four node processes over DDS
 (loopback, a private domain), lockstep, computed torque with the 10 %/5 % model error on the
-2 s joint via-point case (401 states, about 20 s of CI time).
+2 s joint via-point case (401 states, about 20 s of CI time); then PD, PD + gravity and the
+exact model on it, and the UR5 on its Cartesian line (about 20 s more).
 
 Lockstep must equal the offline sampled simulation (1e-9 rad; it is 0 bit for bit). The
 tracking bound: the model error leaves a torque residual the servo has to hold against, at
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from robot_control.runner import RunOptions, run
+from robot_control.runner import RunOptions, format_summary, run
 
 CONFIG = REPO / 'config' / 'panda.yaml'
 STEPS = 401
@@ -48,3 +49,31 @@ def test_panda_tracks_within_the_model_error_bound(panda_run):
     assert plant['saturated_steps'] == 0 and panda_run['health']['controller_saturations'] == 0
     assert plant['position_limit_steps'] == 0 and plant['velocity_limit_steps'] == 0
     assert np.all(np.array(tr['peak_torque']) < [87, 87, 87, 87, 12, 12, 12])
+
+
+# the other laws and the UR5 (its Cartesian straight line, through the core's IK) over the same
+# stack: lockstep equals offline under each, every message recorded, no saturation
+SWEEP = [('panda', 'pd', 'via_fast', 0.0, 0.0), ('panda', 'pd_gravity', 'via_fast', 0.0, 0.0),
+         ('panda', 'computed_torque', 'via_fast', 0.0, 0.0), ('ur5', 'computed_torque', 'line', 0.10, 0.05)]
+
+
+@pytest.mark.parametrize('arm, law, case, mass, com', SWEEP, ids=['-'.join(s[:3]) for s in SWEEP])
+def test_arm_lockstep_equals_offline_under_each_law(tmp_path: Path, arm: str, law: str, case: str,
+                                                    mass: float, com: float) -> None:
+    out = run(RunOptions(config=REPO / 'config' / f'{arm}.yaml', law=law, case=case, mode='lockstep',
+                         bag=tmp_path / 'bag', mass_error=mass, com_error=com))
+    d = out['offline_max_abs_diff']
+    assert d['steps_compared'] == d['steps_offline'] == d['steps_bag'] > 400
+    assert d['q'] <= 1e-9 and d['tau'] <= 1e-9 * 150, d
+    assert out['messages']['all_recorded'] and out['health']['verdict'] == 'ok', out['health']
+    plant, h = out['node_stats']['sim_plant'], out['health']
+    assert plant['saturated_steps'] == 0 and plant['position_limit_steps'] == 0
+    # PD lags and then overshoots: joint speeds above the URDF's limits, counted and shown in the summary
+    assert (plant['velocity_limit_steps'] > 0) == law.startswith('pd'), plant['velocity_limit_steps']
+    assert h['velocity_limit_steps'] == plant['velocity_limit_steps']
+    if law.startswith('pd'):
+        assert "beyond the URDF's limits: position 0 steps, velocity" in format_summary(out)
+    tr = out['tracking']
+    print(f"{arm} {law} {case}: max joint error {tr['max_joint_error']:.3g} rad, tip {tr['max_tip_error']:.3g} m")
+    if law == 'computed_torque' and mass == 0.0:
+        assert tr['max_joint_error'] < 1e-4   # the exact model: only the sampling is left
