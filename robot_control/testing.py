@@ -34,6 +34,14 @@ The test node's collectors get every message from state 0 on (the plant and the 
 wait for them, as for the recorder); they keep what the test node received, while the bag is
 the stack's complete record.
 
+Trajectory goals (the trajectory publisher's ``~/joint_trajectory``, JTC's semantics)::
+
+    goal = stack.send_goal(['joint1', 'joint2'], [(1.0, [0.3, 1.2], [0.0, 0.0], None)], start_ns)
+    state, status = stack.wait_goal(goal)      # 'succeeded', 'failed', 'aborted', 'preempted' or 'rejected'
+
+(``start_ns`` 0 starts it at the newest state the publisher has; in lockstep, where the plant
+runs as fast as it can, stamp it ahead of the newest state you saw.)
+
 Lifecycle and a second controller: ``stack.node.change_state('computed_torque_controller',
 'deactivate')`` and ``stack.node.lifecycle_state(name)`` drive a controller's lifecycle;
 ``stack.add_controller('pd_controller', 'pd_gravity')`` starts another, inactive, on the same
@@ -74,7 +82,7 @@ from robot_control.schema import check_params_file
 from robot_control.validation import ConfigError
 
 __all__ = ['Stack', 'StackError', 'TestNode', 'Collector', 'RosHarness', 'Launcher', 'NodeProcess',
-           'wait_until', 'process_environment', 'STACK_NODES', 'START_TIMEOUT', 'REPLY_TIMEOUT']
+           'wait_until', 'process_environment', 'goal_msg', 'STACK_NODES', 'START_TIMEOUT', 'REPLY_TIMEOUT']
 
 #: The stack's nodes, in the order the runner starts them.
 STACK_NODES: tuple[str, ...] = tuple(runner.NODES)
@@ -550,6 +558,8 @@ class Stack:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.extra: list[str] = []   # controllers started by add_controller
         self._env: dict[str, str] = {}
+        self._goal_pub: Any = None                  # made at the first send_goal
+        self._goal_events: Collector | None = None
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int] = {}
         self.stats: dict[str, Any] = {}
@@ -774,6 +784,56 @@ class Stack:
             raise StackError('run_data: needs a stopped stack with a recorder (call wait_done() or stop())')
         return load_run(self.bag, self.model)  # type: ignore[arg-type]
 
+    # -- trajectory goals -------------------------------------------------------------------
+    def send_goal(self, joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 0,
+                  timeout: float = REPLY_TIMEOUT) -> int:
+        """Send a goal to the trajectory publisher's ``~/joint_trajectory`` as ``ros2 topic pub``
+        would (reliable, volatile) and return its goal id once the publisher has answered it
+        (accepted or rejected: :meth:`goal_events`). ``points``: (time_from_start s, positions,
+        velocities or None, accelerations or None) in ``joint_names`` order; ``start_ns`` 0
+        starts it at the newest state (JTC's stamp 0), else at that stamp."""
+        from trajectory_msgs.msg import JointTrajectory
+
+        from robot_control.nodes.trajectory_publisher import GOAL_QOS
+        if _TRAJECTORY not in self.nodes:
+            raise StackError('send_goal: the stack has no trajectory publisher')
+        events = self._goal_status()
+        if self._goal_pub is None:
+            self._goal_pub = self.node.publisher(JointTrajectory, f'/{_TRAJECTORY}/joint_trajectory', GOAL_QOS)
+        self._wait(lambda: self._goal_pub.get_subscription_count() >= 1, timeout, 'the goal subscription')
+        before = max((g for g, _, _ in self.goal_events()), default=0)
+        self._goal_pub.publish(goal_msg(joint_names, points, start_ns))
+        found = events.wait(lambda _: next((g for g, st, _ in self.goal_events() if g > before
+                                            and st in ('accepted', 'rejected')), None), timeout, 'the goal\'s answer')
+        return int(found)
+
+    def goal_events(self) -> list[tuple[int, str, Any]]:
+        """Every goal event on ``~/goal_status`` so far: (goal id, state, the DiagnosticStatus);
+        states: accepted, rejected, preempted, succeeded, failed, aborted."""
+        out = []
+        for st in self._goal_status().msgs:
+            values = {kv.key: kv.value for kv in st.values}
+            try:
+                out.append((int(values.get('goal', '')), values.get('state', ''), st))
+            except ValueError:
+                continue
+        return out
+
+    def wait_goal(self, goal: int, timeout: float | None = None) -> tuple[str, Any]:
+        """Wait for the end of goal ``goal``: (its final state, the DiagnosticStatus saying it)."""
+        timeout = self.start_timeout * 4 if timeout is None else timeout
+        return self._goal_status().wait(
+            lambda _: next(((st, m) for g, st, m in self.goal_events() if g == goal and st != 'accepted'), None),
+            timeout, f'the end of goal {goal}')
+
+    def _goal_status(self) -> Collector:
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
+        if self._goal_events is None:
+            self._goal_events = self.node.collect(DiagnosticStatus, f'/{_TRAJECTORY}/goal_status', GOAL_STATUS_QOS)
+        return self._goal_events
+
     def tracking(self, source: str = 'bag') -> dict[str, Any]:
         """Tracking over the run: ``max_joint_error`` (rad, max |e| over every joint and step),
         ``max_joint_error_per_joint`` and ``steps``.
@@ -826,6 +886,31 @@ class Stack:
             raise
         except AssertionError as exc:
             raise StackError(str(exc)) from None
+
+
+def goal_msg(joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 0) -> Any:
+    """A trajectory_msgs/JointTrajectory goal: ``points`` as (time_from_start s, positions,
+    velocities or None, accelerations or None), in ``joint_names`` order."""
+    import math as _math
+
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from robot_control.nodes.messages import ns_stamp
+    msg = JointTrajectory()
+    msg.header.stamp = ns_stamp(int(start_ns))
+    msg.joint_names = [str(n) for n in joint_names]
+    for t, q, qd, qdd in points:
+        pt = JointTrajectoryPoint()
+        pt.positions = [float(x) for x in q]
+        if qd is not None:
+            pt.velocities = [float(x) for x in qd]
+        if qdd is not None:
+            pt.accelerations = [float(x) for x in qdd]
+        sec = _math.floor(t)
+        pt.time_from_start = Duration(sec=int(sec), nanosec=int(round((t - sec) * 1e9)))
+        msg.points.append(pt)
+    return msg
 
 
 def _collect_qos() -> Any:
