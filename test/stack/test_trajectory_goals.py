@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Duration as DurationMsg
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
@@ -30,6 +29,7 @@ from robot_control.joint_trajectory import JointSpline, Plan
 from robot_control.nodes.messages import goal_from_msg, ns_stamp, stamp_ns
 from robot_control.nodes.names import SETPOINT_SUB_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
 from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
+from robot_control.testing import goal_msg
 from robot_control.trajectory import TrajectoryClock
 
 JOINTS = ['joint1', 'joint2']
@@ -47,24 +47,6 @@ ACCEPTED = 'goal accepted'
 #: publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start is the goal's
 AHEAD = 1_000_000_000
 REJECTED = 'goal rejected, the running trajectory continues'
-
-
-def goal_msg(names, points, stamp_ns_: int = 0) -> JointTrajectory:
-    """points: (t, positions, velocities or None, accelerations or None), in `names` order."""
-    msg = JointTrajectory()
-    msg.header.stamp = ns_stamp(stamp_ns_)
-    msg.joint_names = list(names)
-    for t, q, qd, qdd in points:
-        pt = JointTrajectoryPoint()
-        pt.positions = [float(x) for x in q]
-        if qd is not None:
-            pt.velocities = [float(x) for x in qd]
-        if qdd is not None:
-            pt.accelerations = [float(x) for x in qdd]
-        sec = math.floor(t)
-        pt.time_from_start = DurationMsg(sec=int(sec), nanosec=int(round((t - sec) * 1e9)))
-        msg.points.append(pt)
-    return msg
 
 
 def stop_for_stats(proc) -> None:
