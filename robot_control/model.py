@@ -327,7 +327,16 @@ def _resolve_urdf(ref: str) -> str:
     raise ModelError(f'robot.urdf: {ref!r} not found (is example-robot-data installed?)')
 
 
-def _number(name: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+#: Upper bounds of a YAML chain's values: far beyond any arm, short of what overflows the
+#: dynamics (a 1e300 kg link passes a finiteness check and makes M(q) inf).
+MAX_MASS = 1.0e6          # kg
+MAX_LENGTH = 1.0e3        # m, |component| of origins, CGs, the tip, the payload position
+MAX_ACCELERATION = 1.0e3  # m/s^2, |component| of gravity
+MAX_TORQUE = 1.0e9        # N m, effort limits and friction
+
+
+def _number(name: str, value: Any, *, positive: bool = False, nonneg: bool = False,
+            hi: float = MAX_TORQUE) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ModelError(f'{name}: expected a number, got {value!r}')
     v = float(value)
@@ -337,11 +346,22 @@ def _number(name: str, value: Any, *, positive: bool = False, nonneg: bool = Fal
         raise ModelError(f'{name}: must be > 0, got {v}')
     if nonneg and v < 0:
         raise ModelError(f'{name}: must be >= 0, got {v}')
+    if abs(v) > hi:
+        raise ModelError(f'{name}: must be at most {hi:g} in magnitude, got {v:g}')
+    return v
+
+
+def _bounded_vector(name: str, value: Any, hi: float) -> np.ndarray:
+    v = as_vector(name, value, 3, error=ModelError)
+    if np.any(np.abs(v) > hi):
+        raise ModelError(f'{name}: each component must be at most {hi:g} in magnitude, got {v.tolist()}')
     return v
 
 
 def _inertia(name: str, value: Any) -> np.ndarray:
     v = as_vector(name, value, 6, error=ModelError)
+    if np.any(np.abs(v) > MAX_MASS * MAX_LENGTH ** 2):
+        raise ModelError(f'{name}: each value must be at most {MAX_MASS * MAX_LENGTH ** 2:g} kg m^2 in magnitude')
     ixx, iyy, izz, ixy, ixz, iyz = v
     mat = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     if np.min(np.linalg.eigvalsh(mat)) <= 0:
@@ -373,20 +393,20 @@ def _parse_chain(data: Mapping[str, Any]) -> ChainDescription:
             raise ModelError(f'{p}.mass: missing')
         specs.append(JointSpec(
             name=n, type=jtype,
-            origin=as_vector(f'{p}.origin', j.get('origin', [0.0, 0.0, 0.0]), 3, error=ModelError),
+            origin=_bounded_vector(f'{p}.origin', j.get('origin', [0.0, 0.0, 0.0]), MAX_LENGTH),
             rpy=as_vector(f'{p}.rpy', j.get('rpy', [0.0, 0.0, 0.0]), 3, error=ModelError),
             axis=axis / np.linalg.norm(axis),
-            mass=_number(f'{p}.mass', j['mass'], positive=True),
-            com=as_vector(f'{p}.com', j.get('com', [0.0, 0.0, 0.0]), 3, error=ModelError),
+            mass=_number(f'{p}.mass', j['mass'], positive=True, hi=MAX_MASS),
+            com=_bounded_vector(f'{p}.com', j.get('com', [0.0, 0.0, 0.0]), MAX_LENGTH),
             inertia=_inertia(f'{p}.inertia', j.get('inertia')) if 'inertia' in j
             else _missing(f'{p}.inertia'),
             friction_viscous=_number(f'{p}.friction_viscous', j.get('friction_viscous', 0.0), nonneg=True),
             friction_coulomb=_number(f'{p}.friction_coulomb', j.get('friction_coulomb', 0.0), nonneg=True),
             effort_limit=_number(f'{p}.effort_limit', j.get('effort_limit', 1e9), positive=True),
         ))
-    gravity = as_vector('robot.gravity', data.get('gravity', [0.0, 0.0, -9.81]), 3, error=ModelError)
+    gravity = _bounded_vector('robot.gravity', data.get('gravity', [0.0, 0.0, -9.81]), MAX_ACCELERATION)
     tip = data.get('tip')
-    tip_v = None if tip is None else as_vector('robot.tip', tip, 3, error=ModelError)
+    tip_v = None if tip is None else _bounded_vector('robot.tip', tip, MAX_LENGTH)
     payload = None
     if data.get('payload') is not None:
         pl = data['payload']
@@ -395,8 +415,8 @@ def _parse_chain(data: Mapping[str, Any]) -> ChainDescription:
         pos = pl.get('position', tip)
         if pos is None:
             raise ModelError('robot.payload.position: missing (and no robot.tip to default to)')
-        payload = Payload(_number('robot.payload.mass', pl.get('mass'), nonneg=True),
-                          as_vector('robot.payload.position', pos, 3, error=ModelError))
+        payload = Payload(_number('robot.payload.mass', pl.get('mass'), nonneg=True, hi=MAX_MASS),
+                          _bounded_vector('robot.payload.position', pos, MAX_LENGTH))
     smoothing = _number('robot.friction_smoothing', data.get('friction_smoothing', 1e-3), positive=True)
     return ChainDescription(tuple(specs), gravity, tip_v, payload, smoothing)
 

@@ -51,7 +51,8 @@ trajectory:
     validation: {one_of<>: [[-1, 1]]}}
   task_axes: {type: int_array, default_value: [0, 1, 2], nodes: [*plant, *ctl, *traj],
     description: 'Tip axes (0 x, 1 y, 2 z) of the cartesian task', validation: {element_bounds<>: [0, 2]}}
-  points: {type: double_array, nodes: [*plant, *traj], description: 'Via points, flattened (rad, deg or m)'}
+  points: {type: double_array, nodes: [*plant, *traj], description: 'Via points, flattened (rad, deg or m)',
+    validation: {element_bounds<>: [-1.0e4, 1.0e4]}}
   time_scaling: {type: string, default_value: cubic, nodes: [*plant, *traj], description: 'Time scaling per segment',
     validation: {one_of<>: [[cubic, quintic]]}}
   duration: {type: double, nodes: [*plant, *traj], description: 'Total duration (s) without a case',
@@ -62,8 +63,10 @@ trajectory:
   units: {type: string, default_value: rad, nodes: [*plant, *traj], description: 'Joint via point units',
     validation: {one_of<>: [[rad, deg]]}}
   segment_durations: {type: double_array, nodes: [*plant, *traj],
-    description: 'Relative segment durations (scaled to the total)', validation: {element_gt<>: [0.0]}}
-  ik_seed: {type: double_array, nodes: [*plant, *traj], description: 'Damped least-squares IK start (rad)'}
+    description: 'Relative segment durations (scaled to the total)',
+    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e7]}}
+  ik_seed: {type: double_array, nodes: [*plant, *traj], description: 'Damped least-squares IK start (rad)',
+    validation: {element_bounds<>: [-1.0e3, 1.0e3]}}
 controller:
   law: {type: string, nodes: [*ctl, *traj], description: 'Control law',
     validation: {one_of<>: [[pd, pd_gravity, computed_torque, feedforward, cartesian_computed_torque,

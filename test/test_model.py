@@ -266,6 +266,13 @@ BAD_DESCRIPTIONS = {
                           'robot.joint1.friction_viscous'),
     'negative payload': (lambda r: r['payload'].__setitem__('mass', -2.5), 'robot.payload.mass'),
     'bad gravity': (lambda r: r.__setitem__('gravity', [0.0, -9.81]), 'robot.gravity'),
+    # finite but absurd: M(q) would overflow or lose every digit
+    'huge mass': (lambda r: r['joint1'].__setitem__('mass', 1e300), 'robot.joint1.mass: must be at most 1e+06'),
+    'huge origin': (lambda r: r['joint2'].__setitem__('origin', [1e9, 0.0, 0.0]), 'robot.joint2.origin: each'),
+    'huge inertia': (lambda r: r['joint1'].__setitem__('inertia', [1e200, 1e200, 1e200, 0.0, 0.0, 0.0]),
+                     'robot.joint1.inertia: each value'),
+    'huge gravity': (lambda r: r.__setitem__('gravity', [0.0, -1e9, 0.0]), 'robot.gravity: each'),
+    'huge friction': (lambda r: r['joint1'].__setitem__('friction_coulomb', 1e12), 'robot.joint1.friction_coulomb'),
 }
 
 

@@ -56,7 +56,10 @@ def test_the_runners_overrides_pass(tmp_path: Path, mode: str, ns: str | None) -
     ('controller.natural_frequency', [85.0, float('nan')], 'controller.natural_frequency: expected a list of doubles'),
     ('controller.damping_ratio', [-2.0, 2.0], 'controller.damping_ratio: expected a list of doubles each in (0, 100]'),
     ('trajectory.cases.fast', -2.0, 'trajectory.cases.fast: expected a double in (0, 10000000]'),
-    ('trajectory.points', [0.0, float('inf')], 'trajectory.points: expected a list of finite doubles'),
+    ('trajectory.points', [0.0, float('inf')], 'trajectory.points: expected a list of doubles each in [-10000, 10000], got [0.0, inf]'),
+    ('trajectory.points', [0.0, 1e12], 'trajectory.points: expected a list of doubles each in [-10000, 10000]'),
+    ('trajectory.ik_seed', [0.0, 1e6], 'trajectory.ik_seed: expected a list of doubles each in [-1000, 1000]'),
+    ('trajectory.segment_durations', [1.0, 1e9], 'trajectory.segment_durations: expected a list of doubles each in'),
 ])
 def test_out_of_range_values_are_refused_naming_the_range(key: str, value: Any, needle: str) -> None:
     *parents, leaf = key.split('.')
