@@ -63,6 +63,16 @@ class StreamingStats:
         self.min = math.inf
         self.max = -math.inf
 
+    def reset(self) -> None:
+        """Forget every sample (the histogram keeps its size): a window starts again."""
+        self._pos[:] = 0
+        self._neg[:] = 0
+        self._zero = 0
+        self.count = 0
+        self._sum = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+
     # -- adding ------------------------------------------------------------------------
     def _bucket(self, a: float) -> int:
         i = math.ceil(math.log(a) * self._inv_log_gamma) - self._offset

@@ -229,6 +229,7 @@ class SimPlant:
         self.step_wall = StreamingStats()       # bounded summaries, not lists: a plant runs for days
         self.sent_wall: dict[int, float] = {}   # state stamp -> monotonic time it was published
         self.latency_us = StreamingStats()      # state published -> its command received (plant's clock)
+        self.latency_window = StreamingStats()  # the same since the last /diagnostics (its p99 is of now, not of the run)
         self.tick_late_us = StreamingStats()    # realtime: how late each tick woke
         self.late_at: list[int] = []            # realtime: the first 1000 states whose command came late
         self.off_beat_at: list[int] = []        # realtime: the first 1000 steps not driven by their own answer
@@ -262,8 +263,9 @@ class SimPlant:
             out['on_time_fraction'] = on_time / states
         for key in ('safe_steps', 'saturated_steps', 'missed_ticks', 'rejected_commands', 'unpaired_commands'):
             out[key] = w.delta(key, c[key])
-        if self.latency_us.count:
-            out['command_latency_p99_us'] = self.latency_us.percentile(99)
+        if self.latency_window.count:
+            out['command_latency_p99_us'] = self.latency_window.percentile(99)
+            self.latency_window.reset()
         out['states_total'], out['safe_steps_total'] = c['states'], c['safe_steps']
         return out
 
@@ -302,7 +304,9 @@ class SimPlant:
             self.counts['commands'] += 1
             sent = self.sent_wall.get(stamp) if stamp is not None else None
             if sent is not None and stamp != self.start_ns:  # state 0's wait is the start handshake
-                self.latency_us.add((time.monotonic() - sent) * 1e6)
+                latency = (time.monotonic() - sent) * 1e6
+                self.latency_us.add(latency)
+                self.latency_window.add(latency)
             if verdict == LATE:
                 self.counts['late_commands'] += 1
                 if len(self.late_at) < 1000:

@@ -116,3 +116,12 @@ def test_an_add_interrupted_mid_way_leaves_readable_percentiles() -> None:
         s.add(4.0)
     p50, p99 = s.percentiles([50.0, 99.0])
     assert s.count == 3 and abs(p50 - 2.0) < 0.05 and abs(p99 - 3.0) < 0.1
+
+
+def test_reset_starts_a_window_again() -> None:
+    s = StreamingStats()
+    s.extend([1e5] * 50)
+    s.reset()
+    assert s.count == 0 and math.isnan(s.percentile(99))
+    s.extend([2.0, 3.0])
+    assert s.count == 2 and s.max == 3.0 and abs(s.percentile(99) - 3.0) < 0.05

@@ -210,6 +210,7 @@ class ComputedTorqueController:
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
                        'states_inactive': 0, 'late_after_activation': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
+        self.compute_window = StreamingStats()  # the same since the last /diagnostics
         period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
         self.window = Window()
         self.diagnostics = Diagnostics(node, self.health, [
@@ -302,8 +303,9 @@ class ComputedTorqueController:
         w.tick()
         out: dict[str, Any] = {'law': self.law.name, 'lifecycle': self.lifecycle,
                                'command_rate_hz': w.rate('commands', c['commands'])}
-        if self.compute_us.count:
-            out['compute_p99_us'] = self.compute_us.percentile(99)
+        if self.compute_window.count:
+            out['compute_p99_us'] = self.compute_window.percentile(99)
+            self.compute_window.reset()
         out['saturations'] = w.delta('saturations', self.retired_saturations + self.law.saturations)
         for key in ('rejected_states', 'rejected_setpoints', 'stale', 'implausible_states'):
             out[key] = w.delta(key, c[key])
@@ -460,7 +462,9 @@ class ComputedTorqueController:
         t0 = time.perf_counter()
         sp = self.reference(ns, q, qd, sp)
         tau = self.law.update(sp.t, q, qd, sp)
-        self.compute_us.add((time.perf_counter() - t0) * 1e6)
+        dt_us = (time.perf_counter() - t0) * 1e6
+        self.compute_us.add(dt_us)
+        self.compute_window.add(dt_us)
         self.cmd_pub.publish(command_msg(ns, tau))
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))

@@ -44,3 +44,40 @@ def test_every_node_reports_its_health_at_one_hertz_and_the_bag_has_it(tmp_path:
     stepping = [{kv.key: kv.value for kv in st.values} for st in statuses['/sim_plant']]
     rates = [float(v['state_rate_hz']) for v in stepping if v['stepping'] == 'True']
     assert rates and max(rates) > 100.0, stepping   # 200 Hz while stepping (a period may be partial)
+
+
+def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp_path: Path) -> None:
+    """Through the testing module: the controller paused 0.6 s (SIGSTOP) mid-run; the plant brakes,
+    and its /diagnostics say so at ERROR, naming the threshold, then no longer once commands are back
+    (OK, or WARN for timing on this VM without real-time priority)."""
+    import signal
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from robot_control.nodes.diagnostics import DIAGNOSTICS_QOS
+    from robot_control.testing import Stack
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', realtime_priority=0, duration=6.0,
+               hold=True, work_dir=tmp_path / 'w') as stack:
+        diags = stack.node.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        stack.node.wait_matched(diags)
+        stack.release()
+        plant = lambda m: [st for a in m for st in a.status if st.name == '/sim_plant']  # noqa: E731
+        diags.wait(lambda m: len(plant(m)) >= 2, 30.0, 'two plant statuses')
+        ctl = stack.procs['computed_torque_controller']
+        ctl.send_signal(signal.SIGSTOP)
+        time.sleep(0.6)
+        ctl.send_signal(signal.SIGCONT)
+        err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR), None),
+                         30.0, 'an ERROR from the plant')
+        values = {kv.key: kv.value for kv in err.values}
+        assert 'safe_steps' in err.message and int(values['safe_steps']) > 20, (err.message, values)
+        assert 0.0 <= float(values['on_time_fraction']) < 0.95, values
+        n = len(plant(diags.msgs))
+
+        def recovered(st: DiagnosticStatus) -> bool:   # no safe step in its second: OK, or WARN for timing only
+            v = {kv.key: kv.value for kv in st.values}
+            return st.level < DiagnosticStatus.ERROR and int(v['safe_steps']) == 0
+        diags.wait(lambda m: next((st for st in plant(m)[n:] if recovered(st)), None), 30.0,
+                   'the plant without safe steps again (its latency p99 is of the last second, not of the run)')
+        stack.wait_done()
