@@ -171,3 +171,15 @@ def test_a_case_mapping_is_checked_key_by_key():
     del bad['trajectory']['cases']['line']['duration']
     with pytest.raises(ConfigError, match='trajectory.cases.line.duration: missing'):
         case_duration(bad, 'line')
+
+
+def test_robot_description_text_builds_the_same_model_as_the_urdf_file(arm):
+    """The `robot_description` convention: the URDF's text as a parameter, not its path."""
+    name, params, model = arm
+    text = Path(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).read_text()
+    robot = {k: v for k, v in params['robot'].items() if k != 'urdf'}
+    other = build_model({**params, 'robot': robot, 'robot_description': text})
+    assert other.joint_names == model.joint_names and other.tip_frame == model.tip_frame
+    q = np.random.default_rng(5).uniform(model.position_lower, model.position_upper)
+    np.testing.assert_array_equal(other.gravity(q), model.gravity(q))
+    np.testing.assert_array_equal(other.mass_matrix(q), model.mass_matrix(q))
