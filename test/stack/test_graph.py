@@ -141,3 +141,21 @@ def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: 
     got = cmds.wait_count(1, 10.0, 'a command answering the state')
     assert command_stamp(got[0]) == t0
     assert np.all(np.array(got[0].data) != 0.0)  # it tracks the 0.01 rad error: the setpoint was taken
+
+
+def test_a_renamed_controller_is_recorded_under_its_name(tmp_path: Path) -> None:
+    """`-r __node:=left_arm_controller` on the controller alone: the recorder, told its name
+    (`controller_name`), records that controller's ~/tracking_error, not the default's."""
+    from robot_control.testing import Stack
+    nodes = ['sim_plant', 'trajectory_publisher', 'bag_recorder']
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', nodes=nodes, hold=True,
+               bag=tmp_path / 'bag', work_dir=tmp_path / 'w',
+               params={'bag_recorder': {'controller_name': 'left_arm_controller'}}) as stack:
+        stack.add_controller('left_arm_controller', autostart=True)
+        stack.release()
+        stack.wait_done()
+    with BagReader(tmp_path / 'bag') as reader:
+        counts = {t: sum(1 for _ in reader.messages(t)) for t in reader.topics}
+    assert counts.get('/left_arm_controller/tracking_error', 0) >= 400, counts
+    assert '/computed_torque_controller/tracking_error' not in counts
+    assert counts['/joint_states'] == 401 and counts['/effort_controller/commands'] >= 400, counts
