@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from robot_control.testing import Stack, _collect_qos  # noqa: E402
+from robot_control.testing import Stack, collect_qos  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
 NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
@@ -31,7 +31,7 @@ def one_run(seconds: float, diagnostics: bool, priority: int) -> dict[str, float
     from diagnostic_msgs.msg import DiagnosticArray
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
                duration=seconds, realtime_priority=priority) as stack:
-        diag = stack.node.collect(DiagnosticArray, '/diagnostics', _collect_qos())
+        diag = stack.node.collect(DiagnosticArray, '/diagnostics', collect_qos())
         stack.wait_done()
         p, c = stack.stats['sim_plant'], stack.stats['computed_torque_controller']
         return {'on_time': p['on_time_fraction'], 'states': p['states'], 'safe_steps': p['safe_steps'],

@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from robot_control.testing import Stack, _collect_qos  # noqa: E402
+from robot_control.testing import Stack, collect_qos  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
 CTL = 'computed_torque_controller'
@@ -59,7 +59,7 @@ def main() -> int:
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
                duration=0.0, realtime_priority=a.priority, hold=True) as stack:
         node = stack.node
-        cs = node.collect(JointTrajectory, f'/{CTL}/controller_state', _collect_qos())
+        cs = node.collect(JointTrajectory, f'/{CTL}/controller_state', collect_qos())
         status = node.collect(DiagnosticStatus, '/trajectory_publisher/goal_status', GOAL_STATUS_QOS)
         pub = node.publisher(JointTrajectory, '/trajectory_publisher/joint_trajectory', GOAL_QOS)
         node.wait_matched(cs, pub)

@@ -82,7 +82,8 @@ from robot_control.schema import check_params_file
 from robot_control.validation import ConfigError
 
 __all__ = ['Stack', 'StackError', 'TestNode', 'Collector', 'RosHarness', 'Launcher', 'NodeProcess',
-           'wait_until', 'process_environment', 'goal_msg', 'STACK_NODES', 'START_TIMEOUT', 'REPLY_TIMEOUT']
+           'wait_until', 'process_environment', 'goal_msg', 'collect_qos', 'STACK_NODES', 'START_TIMEOUT',
+           'REPLY_TIMEOUT']
 
 #: The stack's nodes, in the order the runner starts them.
 STACK_NODES: tuple[str, ...] = tuple(runner.NODES)
@@ -625,10 +626,10 @@ class Stack:
         from std_msgs.msg import Float64MultiArray, String
 
         from robot_control.nodes.names import READY_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
-        self.states = self.node.collect(JointState, STATE_TOPIC, _collect_qos())
+        self.states = self.node.collect(JointState, STATE_TOPIC, collect_qos())
         # efforts, or a servo run's position references (position_controller/commands)
-        self.commands = self.node.collect(Float64MultiArray, '/' + runner.command_topic(self.options), _collect_qos())
-        self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, _collect_qos())
+        self.commands = self.node.collect(Float64MultiArray, '/' + runner.command_topic(self.options), collect_qos())
+        self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, collect_qos())
         self._ready_pub = self.node.node.create_publisher(String, '~/ready', READY_QOS)
 
     def _make_overrides(self, duration: float) -> dict[str, Any]:
@@ -639,6 +640,12 @@ class Stack:
             target = key if key.startswith('/') else f'/**/{key}'  # '/**', '/**/name' as given
             merge_params(ov.setdefault(target, {}).setdefault('ros__parameters', {}), value)
         return ov
+
+    @property
+    def env(self) -> dict[str, str]:
+        """The environment the stack's processes run in (its domain, loopback discovery, the
+        profile): for a tool you start beside it, e.g. ``robot-control topic list``."""
+        return dict(self._env)
 
     def release(self) -> None:
         """Let the plant take its first step: the test node says it is ready once its
@@ -913,7 +920,7 @@ def goal_msg(joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 
     return msg
 
 
-def _collect_qos() -> Any:
+def collect_qos() -> Any:
     """Reliable and volatile, as the stack's readers, with room for a whole burst: the test
     node's executor is a Python thread beside your test."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

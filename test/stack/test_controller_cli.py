@@ -18,7 +18,7 @@ SECOND = 'pd_gravity_controller'
 
 
 def cli(stack: Stack | None, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    env = dict(stack._env) if stack is not None else {}
+    env = stack.env if stack is not None else {}
     if stack is not None:
         env['ROS_DOMAIN_ID'] = str(stack.domain_id)
     return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'controller', *args], env=env or None,

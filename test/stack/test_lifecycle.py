@@ -17,7 +17,7 @@ from trajectory_msgs.msg import JointTrajectory
 from conftest import CONFIG
 from robot_control.config import build_trajectory, load_params
 from robot_control.nodes.messages import command_stamp, stamp_ns
-from robot_control.testing import Stack, _collect_qos
+from robot_control.testing import Stack, collect_qos
 
 CTL = 'computed_torque_controller'
 SECOND = 'pd_gravity_controller'
@@ -30,7 +30,7 @@ def _stamps(msgs) -> list[int]:
 
 
 def _controller_states(stack: Stack, name: str):
-    return stack.node.collect(JointTrajectory, f'/{name}/controller_state', _collect_qos())
+    return stack.node.collect(JointTrajectory, f'/{name}/controller_state', collect_qos())
 
 
 def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_position(tmp_path) -> None:
