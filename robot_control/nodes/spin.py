@@ -254,9 +254,11 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
                 spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (RCLError, RuntimeError):
+    except (RCLError, RuntimeError, TypeError):
         # else: an rcl call raced the signal handler's shutdown (seen: RCLError from a wait set,
-        # and pybind's "Unable to convert call argument" from a take in mid-shutdown)
+        # pybind's "Unable to convert call argument" from a take, and its TypeError "Unable to
+        # convert function return value" from a deserialisation that the KeyboardInterrupt hit:
+        # the plant exited 1 on Ctrl-C under load)
         if node.context.ok():
             raise
     finally:

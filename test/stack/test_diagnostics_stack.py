@@ -68,8 +68,9 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
         ctl.send_signal(signal.SIGSTOP)
         time.sleep(0.6)
         ctl.send_signal(signal.SIGCONT)
-        err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR), None),
-                         30.0, 'an ERROR from the plant')
+        # (under load a latency ERROR may come before: the one the stall makes names safe_steps)
+        err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR
+                                         and 'safe_steps' in st.message), None), 30.0, 'an ERROR from the plant')
         values = {kv.key: kv.value for kv in err.values}
         assert 'safe_steps' in err.message and int(values['safe_steps']) > 20, (err.message, values)
         assert 0.0 <= float(values['on_time_fraction']) < 0.95, values

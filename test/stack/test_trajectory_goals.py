@@ -335,7 +335,7 @@ class TestConstraints:
             f'goal {g} aborted')[0]
         at = int(v['stamp_ns'])
         held = next(np.asarray(m.position) for m in rig.states.msgs if stamp_ns(m.header.stamp) == at)
-        assert 0.0 < abs(held[0] - q0[0]) < 0.3
+        assert abs(held[0] - q0[0]) < 0.3   # the measured position (0 if judged at the goal's first state)
         final = rig.wait_state(at + 1_000_000_000)
         rig.wait_setpoint(at + 1_000_000_000)
         # setpoints from the newest state the publisher had then on are re-sent with the hold; the
