@@ -46,7 +46,6 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -55,7 +54,7 @@ from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
 from robot_control.nodes.messages import ns_stamp
 from robot_control.nodes.names import CLOCK_QOS, PUBLISHER_DEPTH
 from robot_control.nodes.params import declare, str_list
-from robot_control.nodes.spin import percentiles, run, write_stats
+from robot_control.nodes.spin import percentiles, run, unacknowledged, write_stats
 from robot_control.stats import StreamingStats
 from robot_control.validation import ConfigError
 
@@ -408,13 +407,9 @@ class BagReplay:
         return 0
 
     def _wait_acked(self) -> None:
-        deadline = time.monotonic() + ACK_TIMEOUT_S
         pubs = list(self.pubs.values()) + ([self.clock_pub] if self.clock_pub is not None else [])
-        for pub in pubs:
-            left = max(deadline - time.monotonic(), 0.0)
-            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
-                self.node.get_logger().warning(f'{pub.topic_name}: not every message was acknowledged '
-                                               f'within {ACK_TIMEOUT_S:g} s')
+        for topic in unacknowledged(pubs, ACK_TIMEOUT_S):
+            self.node.get_logger().warning(f'{topic}: not every message was acknowledged within {ACK_TIMEOUT_S:g} s')
 
     def close(self) -> None:
         self.bag.close()

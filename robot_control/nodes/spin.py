@@ -284,6 +284,22 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
 FLUSH_TIMEOUT_S = 1.0
 
 
+def unacknowledged(publishers: Sequence[Any], timeout_s: float) -> list[str]:
+    """Wait, all of them within one `timeout_s`, until every reliable reader has acknowledged
+    what each publisher sent; the topics where some reader had not by then."""
+    deadline = time.monotonic() + timeout_s
+    late = []
+    for pub in publishers:
+        left = max(deadline - time.monotonic(), 0.0)
+        try:
+            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        except Exception:  # noqa: BLE001 - a writer already invalid: nothing left to wait for
+            continue
+        if not acked:
+            late.append(pub.topic_name)
+    return late
+
+
 def flush_publishers(node: Node, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
     """Before a node that ends on its own destroys its writers: wait (bounded) until every
     reliable reader has acknowledged what they published. A writer that is gone cannot re-send,
@@ -291,18 +307,10 @@ def flush_publishers(node: Node, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
     states). Skipped after a shutdown (SIGINT: the runner's ending). True when all were acked."""
     if not node.context.ok():
         return False
-    deadline = time.monotonic() + timeout_s
-    done = True
-    for pub in list(node.publishers):
-        left = max(deadline - time.monotonic(), 0.0)
-        try:
-            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
-        except Exception:  # noqa: BLE001 - a writer already invalid: nothing left to flush
-            continue
-        if not acked:
-            done = False
-            node.get_logger().info(f'{pub.topic_name}: not every message was acknowledged within {timeout_s:g} s')
-    return done
+    late = unacknowledged(list(node.publishers), timeout_s)
+    for topic in late:
+        node.get_logger().info(f'{topic}: not every message was acknowledged within {timeout_s:g} s')
+    return not late
 
 
 class ReadyAnnouncer:
