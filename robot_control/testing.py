@@ -370,7 +370,7 @@ class TestNode:
             fut = cli.call_async(request)
             left = deadline - time.monotonic()
             try:
-                wait_until(fut.done, min(left, 2.0) if idempotent and left > 2.0 else left, f'a reply from {service}')
+                wait_until(fut.done, min(left, 2.0) if idempotent else left, f'a reply from {service}')
                 return fut.result()
             except AssertionError:
                 cli.remove_pending_request(fut)
@@ -419,8 +419,7 @@ class TestNode:
         while True:
             left = deadline - time.monotonic()
             try:
-                return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req,
-                                      min(left, 2.0) if left > 2.0 else left).success)
+                return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req, min(left, 2.0)).success)
             except AssertionError:
                 # no reply: lost, or the transition is slow; the state says whether it happened
                 if time.monotonic() >= deadline or transition not in TRANSITION_GOAL:
@@ -817,14 +816,8 @@ class Stack:
     def goal_events(self) -> list[tuple[int, str, Any]]:
         """Every goal event on ``~/goal_status`` so far: (goal id, state, the DiagnosticStatus);
         states: accepted, rejected, preempted, succeeded, failed, aborted."""
-        out = []
-        for st in self._goal_status().msgs:
-            values = {kv.key: kv.value for kv in st.values}
-            try:
-                out.append((int(values.get('goal', '')), values.get('state', ''), st))
-            except ValueError:
-                continue
-        return out
+        from robot_control.nodes.messages import goal_event
+        return [(*ev, st) for st in self._goal_status().msgs if (ev := goal_event(st)) is not None]
 
     def wait_goal(self, goal: int, timeout: float | None = None) -> tuple[str, Any]:
         """Wait for the end of goal ``goal``: (its final state, the DiagnosticStatus saying it)."""
@@ -898,12 +891,9 @@ class Stack:
 def goal_msg(joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 0) -> Any:
     """A trajectory_msgs/JointTrajectory goal: ``points`` as (time_from_start s, positions,
     velocities or None, accelerations or None), in ``joint_names`` order."""
-    import math as _math
-
-    from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from robot_control.nodes.messages import ns_stamp
+    from robot_control.nodes.messages import ns_stamp, seconds_duration
     msg = JointTrajectory()
     msg.header.stamp = ns_stamp(int(start_ns))
     msg.joint_names = [str(n) for n in joint_names]
@@ -914,8 +904,7 @@ def goal_msg(joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 
             pt.velocities = [float(x) for x in qd]
         if qdd is not None:
             pt.accelerations = [float(x) for x in qdd]
-        sec = _math.floor(t)
-        pt.time_from_start = Duration(sec=int(sec), nanosec=int(round((t - sec) * 1e9)))
+        pt.time_from_start = seconds_duration(t)
         msg.points.append(pt)
     return msg
 

@@ -112,3 +112,9 @@ def test_bytes_that_are_no_message_are_rejected() -> None:
     raw = serialize_message(JointState(name=JOINTS, position=[1.0, 2.0], velocity=[3.0, 4.0]))
     with pytest.raises(m.InputError, match='cannot be deserialized'):
         m.receive_joint_state(raw[:30], JOINTS)
+
+
+def test_seconds_duration_carries_a_rounded_up_second() -> None:
+    from robot_control.nodes.messages import seconds_duration
+    assert [(d.sec, d.nanosec) for d in map(seconds_duration, (0.0, 1.2, 0.9999999999, 10.25))] == [
+        (0, 0), (1, 200_000_000), (1, 0), (10, 250_000_000)]

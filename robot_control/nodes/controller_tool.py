@@ -67,11 +67,10 @@ def _numbers(value: Any, where: str) -> list[float]:
 def load_goal(path: str) -> Any:
     """The goal file as a JointTrajectory, checked as the trajectory publisher checks goals
     (messages.goal_from_msg against the file's own joint names); UsageError with one line."""
-    from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from robot_control.bag.reader import BagError, load_bag_yaml
-    from robot_control.nodes.messages import InputError, goal_from_msg, ns_stamp
+    from robot_control.nodes.messages import InputError, goal_from_msg, ns_stamp, seconds_duration
     p = Path(path)
     try:
         if p.stat().st_size > MAX_FILE_BYTES:
@@ -115,8 +114,7 @@ def load_goal(path: str) -> Any:
         for key in ('velocities', 'accelerations'):
             if key in pt:
                 setattr(out, key, _numbers(pt[key], f'{where}.{key}'))
-        sec = math.floor(t)
-        out.time_from_start = Duration(sec=int(sec), nanosec=min(int(round((t - sec) * 1e9)), 999_999_999))
+        out.time_from_start = seconds_duration(t)
         msg.points.append(out)
     try:
         goal_from_msg(msg, list(names))
@@ -258,16 +256,15 @@ def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
     from diagnostic_msgs.msg import DiagnosticStatus
     from trajectory_msgs.msg import JointTrajectory
 
+    from robot_control.nodes.messages import goal_event
     from robot_control.nodes.trajectory_publisher import GOAL_QOS, GOAL_STATUS_QOS
     node = _name(a.node)
     events: list[tuple[int, str, str]] = []
 
     def on_status(st: DiagnosticStatus) -> None:
-        values = {kv.key: kv.value for kv in st.values}
-        try:
-            events.append((int(values.get('goal', '')), values.get('state', ''), st.message))
-        except ValueError:
-            pass
+        ev = goal_event(st)
+        if ev is not None:
+            events.append((*ev, st.message))
     s.node.create_subscription(DiagnosticStatus, f'{node}/goal_status', on_status, GOAL_STATUS_QOS)
     pub = s.node.create_publisher(JointTrajectory, f'{node}/joint_trajectory', GOAL_QOS)
     if not s.spin_until(lambda: pub.get_subscription_count() >= 1, a.timeout):

@@ -6,12 +6,13 @@ one-line reason; nothing here logs.
 
 from __future__ import annotations
 
+import math
 import struct
 from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Duration, Time
 from rclpy.serialization import deserialize_message, serialize_message
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
@@ -33,6 +34,15 @@ def stamp_ns(stamp: Time) -> int:
 
 def ns_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def seconds_duration(t: float) -> Duration:
+    """A builtin_interfaces/Duration of `t` >= 0 seconds (a time_from_start), to the nanosecond."""
+    sec = math.floor(t)
+    nanosec = int(round((t - sec) * 1e9))
+    if nanosec == 1_000_000_000:   # t a hair below a whole second
+        sec, nanosec = sec + 1, 0
+    return Duration(sec=int(sec), nanosec=nanosec)
 
 
 def _finite(name: str, values: Sequence[float], n: int) -> np.ndarray:
@@ -417,6 +427,15 @@ def goal_status_msg(goal: int, state: str, level: bytes, text: str, values: dict
     st.values = [KeyValue(key='goal', value=str(int(goal))), KeyValue(key='state', value=state)]
     st.values += [KeyValue(key=k, value=str(v)[:2000]) for k, v in values.items()]
     return st
+
+
+def goal_event(st: DiagnosticStatus) -> tuple[int, str] | None:
+    """(goal id, state) of a goal event (goal_status_msg), or None for any other status."""
+    values = {kv.key: kv.value for kv in st.values}
+    try:
+        return int(values.get('goal', '')), values.get('state', '')
+    except ValueError:
+        return None
 
 
 def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:

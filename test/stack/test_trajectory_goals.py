@@ -26,7 +26,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, class_rig, wait_until
 from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.joint_trajectory import JointSpline, Plan
-from robot_control.nodes.messages import goal_from_msg, ns_stamp, stamp_ns
+from robot_control.nodes.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns
 from robot_control.nodes.names import SETPOINT_SUB_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
 from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
 from robot_control.testing import goal_msg
@@ -279,7 +279,7 @@ class ToleranceRig(GoalRig):
                  '-p', f'constraints.goal_time:={GOAL_TIME}')
 
     def events(self) -> list[tuple[int, str, dict[str, str]]]:
-        return [(int(m.hardware_id), m.values[1].value, {v.key: v.value for v in m.values}) for m in self.status.msgs]
+        return [(*goal_event(m), {v.key: v.value for v in m.values}) for m in self.status.msgs]
 
     def wait_end(self, goal: int) -> tuple[str, dict[str, str]]:
         """The first terminal event (anything but accepted) of goal id ``goal``: (state, values)."""
