@@ -262,12 +262,6 @@ def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
 
 
-def bag_state(bag: Path) -> str:
-    """Once every node has stopped: one phrase saying the bag is finalised (with its message
-    count), or repairing it (reindex) when the recorder could not finish it."""
-    return _bag_state(bag)
-
-
 def die_with_parent() -> None:
     """In the child: its own session (a terminal's Ctrl-C reaches only the runner, which stops the
     nodes in order), and SIGTERM should the runner die, so no node outlives it."""
@@ -279,9 +273,9 @@ def die_with_parent() -> None:
         pass
 
 
-def _bag_state(bag: Path) -> str:
-    """One phrase on the bag once every node has stopped: finalised by the recorder, or
-    repaired here (reindex) when the recorder could not finish it, or what to do."""
+def bag_state(bag: Path) -> str:
+    """Once every node has stopped: one phrase on the bag: finalised by the recorder (with its
+    message count), or repaired here (reindex) when the recorder could not finish it, or what to do."""
     # the reader logs what it finds in an unfinished file; the phrase says it in one line
     log = logging.getLogger('robot_control.bag')
     level = log.level
@@ -409,7 +403,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
-        bag_note = _bag_state(bag)
+        bag_note = bag_state(bag)
         stats = read_stats(work)
         logs_note = _save_logs(work, bag)
     finally:

@@ -21,19 +21,19 @@ def capped(text: str, limit: int = MAX_LINE) -> str:
     return f'{text[:limit]}... ({len(text) - limit} more characters)'
 
 
-class ModelError(ValueError):
-    """A robot description (YAML or URDF) is missing a value or is not physical (capped, as ConfigError)."""
+class _CappedError(ValueError):
+    """An input error whose message is capped: it can quote what the user gave."""
 
     def __init__(self, message: object = '') -> None:
         super().__init__(capped(str(message)))
 
 
-class ConfigError(ValueError):
-    """A parameter or YAML file is invalid; the message names the parameter (capped: it can
-    quote what the user gave)."""
+class ModelError(_CappedError):
+    """A robot description (YAML or URDF) is missing a value or is not physical."""
 
-    def __init__(self, message: object = '') -> None:
-        super().__init__(capped(str(message)))
+
+class ConfigError(_CappedError):
+    """A parameter or YAML file is invalid; the message names the parameter."""
 
 
 def as_vector(name: str, value: Any, n: int, error: type[ValueError] = ValueError) -> np.ndarray:
