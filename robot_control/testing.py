@@ -805,7 +805,7 @@ class Stack:
             raise StackError('send_goal: the stack has no trajectory publisher')
         events = self._goal_status()
         if self._goal_pub is None:
-            self._goal_pub = self.node.publisher(JointTrajectory, f'/{_TRAJECTORY}/joint_trajectory', GOAL_QOS)
+            self._goal_pub = self.node.publisher(JointTrajectory, f'{_TRAJECTORY}/joint_trajectory', GOAL_QOS)
         self._wait(lambda: self._goal_pub.get_subscription_count() >= 1, timeout, 'the goal subscription')
         before = max((g for g, _, _ in self.goal_events()), default=0)
         self._goal_pub.publish(goal_msg(joint_names, points, start_ns))
@@ -831,7 +831,7 @@ class Stack:
 
         from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
         if self._goal_events is None:
-            self._goal_events = self.node.collect(DiagnosticStatus, f'/{_TRAJECTORY}/goal_status', GOAL_STATUS_QOS)
+            self._goal_events = self.node.collect(DiagnosticStatus, f'{_TRAJECTORY}/goal_status', GOAL_STATUS_QOS)
         return self._goal_events
 
     def tracking(self, source: str = 'bag') -> dict[str, Any]:
