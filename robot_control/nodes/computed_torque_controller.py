@@ -427,6 +427,14 @@ class ComputedTorqueController:
             if self.answered is not None and ns <= self.answered:
                 self.counts['late_after_activation'] += 1
                 return
+            if not self.lockstep:
+                # realtime: only the newest state of what is queued now is of use to the plant
+                # (seen: 49 late answers to a backlog nobody had answered); the spin loop answers
+                # the newest pending one once the queue is taken
+                if self.pending is not None:
+                    self.counts['late_after_activation'] += 1
+                self.pending = (ns, q, qd)
+                return
             self.fresh_only = False
         self.grace_until = None  # a newer state than the one pending at activation: answer it
         self.handle(ns, q, qd, first=True)
@@ -535,6 +543,7 @@ class ComputedTorqueController:
                         self.pending = None   # too old to answer: the next state is answered
                         continue
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
+                self.fresh_only = False   # the newest of the backlog answered: from here on, state by state
                 self.handle(*self.pending, first=False)
 
     def close(self) -> None:
