@@ -41,12 +41,13 @@ def test_far_future_state_does_not_run_the_trajectory_stream_away(launch: Launch
     for k in range(20):
         pub.publish(state(T0 + k * PERIOD))
         time.sleep(0.005)
+    # judged before the next states are sent: a starved node takes its queue newest first and
+    # never reads a far-future state that a valid newer one follows
     pub.publish(state(FAR))
-    time.sleep(0.1)
+    traj.wait_log('ignored: before the start', 10.0)
     for k in range(20, 40):
         pub.publish(state(T0 + k * PERIOD))
         time.sleep(0.005)
-    traj.wait_log('ignored: before the start', 10.0)
     time.sleep(1.0)
     stamps = [stamp_ns(m.header.stamp) for m in sps.msgs]
     assert stamps and max(stamps) <= T0 + 40 * PERIOD + int(0.3e9), max(stamps) / 1e9

@@ -106,8 +106,8 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
         ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
     # one command per state, from one controller at a time, and the plant never waited out a state
     logs = ''.join(ln for n in ('sim_plant', CTL, SECOND) for ln in (tmp_path / 'w' / f'{n}.log').open()
-                   if 'ignored' in ln or 'activated' in ln or 'start at' in ln)
-    assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, logs
+                   if 'WARN' in ln or 'ERROR' in ln or 'activated' in ln or 'start at' in ln)
+    assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, (plant, logs)
     assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
     # as the test node received them (it may miss the tail, received as the stack stops)
     seen_stamps = [command_stamp(c) for c in commands]
