@@ -81,6 +81,8 @@ from robot_control.stats import StreamingStats
 from robot_control.validation import ConfigError
 
 SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
+#: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.
+LAST_WAIT_S = 0.02
 
 
 # -- the rules for the parameters that may change at runtime: used at start-up and by live sets --
@@ -410,7 +412,10 @@ class SimPlant:
         while not self.pairing.answered(self.t_ns) and self.rejected_for != self.t_ns:
             left = deadline - time.monotonic()
             if left <= 0:
-                return False
+                # a plant descheduled past its deadline (a stalled VM, SIGSTOP) would brake on an
+                # answer its DDS threads deliver just after it runs again: a last short wait first
+                spinner.spin_all(timeout_sec=LAST_WAIT_S)
+                break
             spinner.spin_all(timeout_sec=min(0.1, left))  # a flood's queue in one wake-up
         return self.pairing.answered(self.t_ns)
 

@@ -9,6 +9,9 @@ and output.
 """
 from __future__ import annotations
 
+import signal
+import time
+
 import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
@@ -34,9 +37,10 @@ def _controller_states(stack: Stack, name: str):
 
 
 def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_position(tmp_path) -> None:
-    # command_timeout 0.2 s: while inactive the lockstep plant times out every state (5 states/s of wall time)
+    # command_timeout 0.2 s: while inactive the lockstep plant times out every state (5 states/s of wall time);
+    # 4 s of sim time: a starved test node sees the states late, the deactivation must still come mid-run
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
-               command_timeout=0.2, duration=2.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               command_timeout=0.2, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
         cs = _controller_states(stack, CTL)
         node = stack.node
         assert node.lifecycle_state(CTL) == 'active'          # the runner's autostart
@@ -86,19 +90,33 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
     assert np.max(np.abs(e)) < 0.05
 
 
+def _switch(stack: Stack, off: str, on: str) -> None:
+    """Deactivate ``off`` and activate ``on`` while the lockstep sim is held (SIGSTOP on the plant):
+    a lockstep plant runs as fast as the CPUs allow, and a starved test node sees its states late
+    (seen under load: the first switch came after the plant's last state)."""
+    plant = stack.procs['sim_plant']
+    plant.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(0.1)   # what is in flight lands
+        assert stack.node.change_state(off, 'deactivate') and stack.node.change_state(on, 'activate')
+    finally:
+        plant.send_signal(signal.SIGCONT)
+
+
 def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_path) -> None:
+    # command_timeout 30 s: the plant may be held past it, and then takes its queue before it judges
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
-               command_timeout=2.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               command_timeout=30.0, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         assert node.lifecycle_state(SECOND) == 'inactive'       # autostart false: configured, no commands
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
         node.wait_matched(*cs.values())
         stack.release()
-        stack.states.wait_count(150, STATE_WAIT, 'states')      # t = 0.75 s, after the second's setpoints began
-        assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
-        stack.states.wait_count(300, STATE_WAIT, 'states')
-        assert node.change_state(SECOND, 'deactivate') and node.change_state(CTL, 'activate')
+        stack.states.wait_count(150, STATE_WAIT, 'states')      # t >= 0.75 s, after the second's setpoints began
+        _switch(stack, CTL, SECOND)
+        cs[SECOND].wait_count(100, STATE_WAIT, 'commands of the second controller')
+        _switch(stack, SECOND, CTL)
         stack.wait_done()
         plant = stack.stats['sim_plant']
         commands = stack.commands.msgs
@@ -108,14 +126,14 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     logs = ''.join(ln for n in ('sim_plant', CTL, SECOND) for ln in (tmp_path / 'w' / f'{n}.log').open()
                    if 'WARN' in ln or 'ERROR' in ln or 'activated' in ln or 'start at' in ln)
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, (plant, logs)
-    assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
+    assert plant['commands'] == plant['states'] == 801 and plant['late_commands'] == 0
     # as the test node received them (it may miss the tail, received as the stack stops)
     seen_stamps = [command_stamp(c) for c in commands]
     assert len(set(seen_stamps)) == len(seen_stamps), ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
     assert not set(ctl_stamps) & set(second_stamps)
     got = _stamps(states)
     assert sorted(ctl_stamps + second_stamps)[:len(got)] == got and len(got) >= 300
-    assert len(second_stamps) >= 50 and second_stamps == sorted(second_stamps)
+    assert len(second_stamps) >= 100 and second_stamps == sorted(second_stamps)
     handover = [second_stamps[0], ctl_stamps[ctl_stamps.index(second_stamps[-1] + PERIOD_NS)]]
     tau = {command_stamp(c): np.array(c.data) for c in commands}
     k = sorted(tau)

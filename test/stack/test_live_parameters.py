@@ -318,7 +318,9 @@ def test_a_set_mid_run_is_in_the_bag_as_a_parameter_event(tmp_path: Path) -> Non
 
     from robot_control.bag import BagReader
     from robot_control.testing import Stack
-    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', bag=tmp_path / 'bag', hold=True) as stack:
+    # 4 s of sim time: a starved test node sees the states late, the set must still come mid-run
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', bag=tmp_path / 'bag', hold=True,
+               duration=4.0) as stack:
         # the nodes without live parameters refuse a set of what they read, rather than ignore it
         for node, name, value in (('trajectory_publisher', 'lookahead', 0.5), ('bag_recorder', 'flush_period', 1.0),
                                   ('trajectory_publisher', 'controller.law', 'pd')):

@@ -388,6 +388,29 @@ def test_lockstep_plant_waits_at_most_the_timeout(launch: Launcher, ros: TestNod
     assert all(braked(m) for _, m in items)
 
 
+def test_lockstep_plant_held_past_its_timeout_takes_the_answer_that_came_meanwhile(
+        launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
+    """A plant descheduled past command_timeout (here SIGSTOP; on a VM, a stall) with its answer on
+    the way: it takes what its DDS threads deliver once it runs again, and does not brake."""
+    states = ros.collect(JointState, STATE_TOPIC, STATE_QOS)
+    cmd_pub = ros.publisher(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
+    stats = tmp_path / 'plant.json'
+    plant = launch.start('sim_plant', PLANT, *plant_args('lockstep', 0.01, 0.3, stats))  # steps 0, 1, 2
+    wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant\'s command reader')
+    for k in range(2):   # steps 0 and 1: the answer is sent while the plant is held, for 3 timeouts
+        states.wait_count(k + 1, START_TIMEOUT, f'state {k}')
+        plant.send(signal.SIGSTOP)
+        try:
+            cmd_pub.publish(command_msg(k * PERIOD_NS, np.zeros(2)))
+            time.sleep(1.0)
+        finally:
+            plant.send(signal.SIGCONT)
+    assert plant.wait(START_TIMEOUT + 10) == 0, plant.tail()
+    s = json.loads(stats.read_text())
+    # step 2 is the last (never applied): its timeout is the only one
+    assert (s['timeouts'], s['safe_steps'], s['commands'], s['states']) == (1, 0, 2, 3), (s, plant.tail())
+
+
 # =============================================================================================
 # invalid parameters: exit code 2 and one line naming the parameter
 # =============================================================================================
