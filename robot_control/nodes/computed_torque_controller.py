@@ -31,8 +31,11 @@ velocity offset (measured qd - setpoint qd) fades too, so a controller that take
 moving arm from another starts with zero error, not with a velocity step.
 Activated before it has seen any state (autostart, or a held stack) it answers as before,
 setpoint as given: a run from the trajectory's start is unchanged (equal to offline).
-Just after an activation, a state that a command on the topic already answers (the
-controller active before) is not answered again (counted `late_after_activation`).
+Just after an activation, a state that the controller active before may have answered is
+not answered again (counted `late_after_activation`): one that a command on the topic
+answers; in realtime, one stamped before the activation; in lockstep, one that a newer state
+follows within 50 ms, or before the command for the state before it is seen (up to 0.5 s:
+our reader of the command topic may lag the states).
 
 ~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
 reference, feedback, error and output of each answered state, stamped with it.
@@ -95,6 +98,12 @@ READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', '
 
 #: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
 ACTIVATION_GRACE = 0.05
+#: Lockstep, after an activation: how long (s, wall) to wait at most for our reader of the command
+#: topic to catch up with the states (a command for the state before the pending one seen)
+ACTIVATION_CATCH_UP = 0.5
+#: Realtime, after an activation: a state stamped this little (ns) before it was taken before
+#: (skipped); beyond, the plant's clock is another time base and the rule does not apply
+ACTIVATION_CLOCK_BOUND_NS = 1_000_000_000
 
 
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -190,6 +199,8 @@ class ComputedTorqueController:
         self.arm_start = False  # activated: the next answered state sets self.start
         self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
         self.fresh_only = False  # activated on a running arm: states a peer answered are skipped (on_state)
+        self.activated_ns = 0              # our clock at the last activation (realtime: older states are skipped)
+        self.catch_up_until = 0.0          # lockstep: wait for the peer commands until then (monotonic)
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
         self.answered: int | None = None       # the newest state stamp a command on the topic answered
         self.lockstep = bool(node.get_parameter('use_sim_time').value)
@@ -251,6 +262,11 @@ class ComputedTorqueController:
         # before any state (autostart, or a held stack) the controller answers as it always has
         self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
         self.fresh_only = self.newest_state is not None
+        self.activated_ns = self.node.get_clock().now().nanoseconds
+        self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
+        if self.fresh_only and not self.lockstep and self.pending is not None and self._before_activation(self.pending[0]):
+            self.pending = None   # realtime: taken before we were active; the controller before may have answered it
+            self.counts['late_after_activation'] += 1
         self.counts['activations'] += 1
         self.node.get_logger().info(
             f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
@@ -419,25 +435,31 @@ class ComputedTorqueController:
             return
         if self.fresh_only:
             # Just activated on a running arm: states queued behind a starved DDS thread arrive
-            # now, and the controller active before may have answered them (seen under CI load:
-            # 72 states answered twice after a switch). Its commands come in the same backlog:
-            # a state that one of them answers (or a newer one) is skipped. From the first state
-            # answered on, every later one is newer (one publisher, in order).
+            # now, and the controller active before may have answered them (seen under load: 72,
+            # then 40 states answered twice after a switch). A state that a command on the topic
+            # answers (or a newer one) is skipped; but our reader of those commands lags too, so:
+            # realtime: a state stamped before our activation is skipped (the controller before
+            # was deactivated first; one publisher, in order: every later state is newer), and
+            # only the newest of what is queued is answered (by the spin loop, once the queue is
+            # taken); lockstep: a state is answered once it has been the newest for
+            # ACTIVATION_GRACE and the commands have caught up (the spin loop).
             self._drop_answered()
-            if self.answered is not None and ns <= self.answered:
+            if (self.answered is not None and ns <= self.answered) or (
+                    not self.lockstep and self._before_activation(ns)):
                 self.counts['late_after_activation'] += 1
                 return
-            if not self.lockstep:
-                # realtime: only the newest state of what is queued now is of use to the plant
-                # (seen: 49 late answers to a backlog nobody had answered); the spin loop answers
-                # the newest pending one once the queue is taken
-                if self.pending is not None:
-                    self.counts['late_after_activation'] += 1
-                self.pending = (ns, q, qd)
-                return
-            self.fresh_only = False
+            if self.pending is not None:
+                self.counts['late_after_activation'] += 1
+            self.pending = (ns, q, qd)
+            if self.lockstep:
+                self.grace_until = time.monotonic() + ACTIVATION_GRACE
+            return
         self.grace_until = None  # a newer state than the one pending at activation: answer it
         self.handle(ns, q, qd, first=True)
+
+    def _before_activation(self, ns: int) -> bool:
+        """Realtime: a state stamped before our activation (on our clock, if it is the plant's time base)."""
+        return 0 < self.activated_ns - ns <= ACTIVATION_CLOCK_BOUND_NS
 
     def _drop_implausible(self) -> None:
         """Forget setpoints stamped beyond newest state + max_setpoint_ahead (e.g. taken before the
@@ -537,6 +559,12 @@ class ComputedTorqueController:
                     # in lockstep our /clock is served every 0.1 s only, so it decides nothing there)
                     self._drop_answered()
                     if self.pending is None:
+                        continue
+                    if (self.lockstep and self.fresh_only and time.monotonic() < self.catch_up_until
+                            and (self.answered is None or self.answered < self.pending[0] - self.period_ns)):
+                        # the command for the state before is not seen yet: our reader lags the
+                        # states, and the one pending may be answered already
+                        self.grace_until = time.monotonic() + ACTIVATION_GRACE / 5
                         continue
                     age = self.node.get_clock().now().nanoseconds - self.pending[0]
                     if not self.lockstep and self.period_ns <= age < 10_000_000_000:  # (else: other time bases)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import signal
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -90,33 +91,45 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
     assert np.max(np.abs(e)) < 0.05
 
 
-def _switch(stack: Stack, off: str, on: str) -> None:
-    """Deactivate ``off`` and activate ``on`` while the lockstep sim is held (SIGSTOP on the plant):
-    a lockstep plant runs as fast as the CPUs allow, and a starved test node sees its states late
-    (seen under load: the first switch came after the plant's last state)."""
-    plant = stack.procs['sim_plant']
-    plant.send_signal(signal.SIGSTOP)
-    try:
-        time.sleep(0.1)   # what is in flight lands
-        assert stack.node.change_state(off, 'deactivate') and stack.node.change_state(on, 'activate')
-    finally:
-        plant.send_signal(signal.SIGCONT)
+def _run_in_bursts(stack: Stack, name: str, done: Callable[[], bool]) -> None:
+    """Let controller ``name`` (SIGSTOPped) run in bursts of 10 ms until ``done()``, the test node
+    catching up after each; it stays stopped. The lockstep plant waits for its commands, so the
+    sim goes no further: a lockstep plant runs as fast as the CPUs allow, and a starved test node
+    sees its states late (seen under load: 150 states seen only after the plant's 700th)."""
+    proc = stack.procs[name]
+    deadline = time.monotonic() + STATE_WAIT
+    while not done():
+        assert time.monotonic() < deadline, f'{name} in bursts: not there within {STATE_WAIT:g} s'
+        proc.send_signal(signal.SIGCONT)
+        time.sleep(0.01)
+        proc.send_signal(signal.SIGSTOP)
+        seen = -1
+        while seen != len(stack.states):   # what is in flight lands
+            seen = len(stack.states)
+            time.sleep(0.05)
+    proc.send_signal(signal.SIGCONT)   # running again: the switch's lifecycle calls need it
 
 
 def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_path) -> None:
-    # command_timeout 30 s: the plant may be held past it, and then takes its queue before it judges
+    # command_timeout 30 s: a controller held in SIGSTOP holds the lockstep plant, not a timeout
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
-               command_timeout=30.0, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               command_timeout=30.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         assert node.lifecycle_state(SECOND) == 'inactive'       # autostart false: configured, no commands
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
         node.wait_matched(*cs.values())
-        stack.release()
-        stack.states.wait_count(150, STATE_WAIT, 'states')      # t >= 0.75 s, after the second's setpoints began
-        _switch(stack, CTL, SECOND)
-        cs[SECOND].wait_count(100, STATE_WAIT, 'commands of the second controller')
-        _switch(stack, SECOND, CTL)
+        stack.procs[CTL].send_signal(signal.SIGSTOP)
+        try:
+            stack.release()
+            _run_in_bursts(stack, CTL, lambda: len(stack.states) >= 150)   # t >= 0.75 s: the second's setpoints began
+            assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
+            stack.procs[SECOND].send_signal(signal.SIGSTOP)
+            _run_in_bursts(stack, SECOND, lambda: len(cs[SECOND]) >= 100)
+            assert node.change_state(SECOND, 'deactivate') and node.change_state(CTL, 'activate')
+        finally:
+            for name in (CTL, SECOND):
+                stack.procs[name].send_signal(signal.SIGCONT)
         stack.wait_done()
         plant = stack.stats['sim_plant']
         commands = stack.commands.msgs
@@ -126,7 +139,7 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     logs = ''.join(ln for n in ('sim_plant', CTL, SECOND) for ln in (tmp_path / 'w' / f'{n}.log').open()
                    if 'WARN' in ln or 'ERROR' in ln or 'activated' in ln or 'start at' in ln)
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, (plant, logs)
-    assert plant['commands'] == plant['states'] == 801 and plant['late_commands'] == 0
+    assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
     # as the test node received them (it may miss the tail, received as the stack stops)
     seen_stamps = [command_stamp(c) for c in commands]
     assert len(set(seen_stamps)) == len(seen_stamps), ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
@@ -157,7 +170,7 @@ def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) ->
     """Realtime (normal scheduling; timing is not judged here): whatever the gap between the two
     calls, no state gets commands from both controllers, and the newcomer starts from the arm."""
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
-               realtime_priority=0, duration=3.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               realtime_priority=0, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
