@@ -186,6 +186,10 @@ class Spinner:
             sub.callback(taken[0], taken[1])
 
     def close(self) -> None:
+        # our wait sets are finalised now, while the context and the entities they were given are
+        # still valid, not by the garbage collector at interpreter exit after rclpy's shutdown
+        for ws in (self._wait_set, self._service_wait_set):
+            ws.destroy_when_not_in_use()
         self._stack.close()
 
 
