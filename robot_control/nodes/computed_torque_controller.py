@@ -29,11 +29,13 @@ setpoint the arm has left. While it was inactive the plant braked and sent a fee
 the stream is held at rest there, and the start is a hold of the measured position. The
 velocity offset (measured qd - setpoint qd) fades too, so a controller that takes over a
 moving arm from another starts with zero error, not with a velocity step.
-Activated before it has seen any state (autostart, or a held stack) it answers as before,
-setpoint as given: a run from the trajectory's start is unchanged (equal to offline).
+Activated at start-up (autostart) before it has seen any state it answers as before, setpoint
+as given: a run from the trajectory's start is unchanged (equal to offline). Any later
+activation (a lifecycle call) is treated as one on a running arm, state seen or not.
 Just after an activation, a state that the controller active before may have answered is
 not answered again (counted `late_after_activation`): one that a command on the topic
-answers; in realtime, one stamped before the activation; in lockstep, one that a newer state
+answers; in realtime, one stamped before the activation (on every activation, also one
+before any state was seen); in lockstep, one that a newer state
 follows within 50 ms, or before the command for the state before it is seen (up to 0.5 s:
 our reader of the command topic may lag the states).
 
@@ -258,10 +260,14 @@ class ComputedTorqueController:
             # controller had answered it (seen: 15 unpaired commands after one switch under load 9)
             self.spinner.take_all(self.state_sub)
             self._drop_answered()
-        # on a running arm (a state seen) the first answer starts from the measured state; activated
-        # before any state (autostart, or a held stack) the controller answers as it always has
-        self.lifecycle, self.arm_start, self.start = 'active', self.newest_state is not None, None
-        self.fresh_only = self.newest_state is not None
+        # on a running arm the first answer starts from the measured state, and what the controller
+        # before may have answered is skipped: a state seen, or any activation while spinning (a
+        # lifecycle call; seen under load: a reader that had matched no state before the activation
+        # got the backlog after it, 68 states answered twice). Activated at start-up (autostart)
+        # before any state, the controller answers as it always has (lockstep equals offline)
+        running = self.newest_state is not None or self.spinner is not None
+        self.lifecycle, self.arm_start, self.start = 'active', running, None
+        self.fresh_only = running
         self.activated_ns = self.node.get_clock().now().nanoseconds
         self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
         if self.fresh_only and not self.lockstep and self.pending is not None and self._before_activation(self.pending[0]):
