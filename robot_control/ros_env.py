@@ -36,6 +36,7 @@ import fcntl
 import ipaddress
 import os
 import sys
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -79,6 +80,13 @@ NETWORK_PROFILE = 'fastdds_profile_network.xml'
 
 # domain id -> open lock file (the flock lives as long as the file stays open).
 _held_locks: dict[int, object] = {}
+#: domain id -> when (time.monotonic()) this process released it
+_released: dict[int, float] = {}
+#: A domain this process released is taken again only after this (s), unless no other is free:
+#: a participant that knew a peer there (a test node, a stack's last node) may go on sending to
+#: it until the peer's lease expires (seen: a two-host test's sniffer caught a packet to the
+#: domain the test before had just released)
+DOMAIN_COOLDOWN_S = 30.0
 
 # RTPS well-known ports (RTPS 2.x spec 9.6.1.1): PB + DG * domain_id; every participant of a
 # domain binds a UDP port within [PB + DG * d, PB + DG * (d + 1)).
@@ -140,7 +148,11 @@ def allocate_domain_id(lock_dir: Path | str | None = None) -> int:
     ids = list(DOMAIN_ID_RANGE)
     start = os.getpid() % len(ids)
     bound = _bound_udp_ports()
-    for domain_id in ids[start:] + ids[:start]:
+    now = time.monotonic()
+    cooling = sorted((t, d) for d, t in _released.items() if now - t < DOMAIN_COOLDOWN_S)
+    recent = {d for _, d in cooling}
+    order = [d for d in ids[start:] + ids[:start] if d not in recent] + [d for _, d in cooling]
+    for domain_id in order:
         if domain_id in _held_locks or domain_in_use(domain_id, bound):
             continue
         path = directory / f'{domain_id}.lock'
@@ -170,6 +182,7 @@ def release_domain_id(domain_id: int) -> None:
     """Give back an id taken by :func:`allocate_domain_id` in this process (no-op otherwise)."""
     f = _held_locks.pop(domain_id, None)
     if f is not None:
+        _released[domain_id] = time.monotonic()
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
         finally:

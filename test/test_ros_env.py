@@ -68,6 +68,20 @@ def test_allocate_skips_domains_with_bound_rtps_ports(tmp_path, monkeypatch):
         ros_env.allocate_domain_id(tmp_path)
 
 
+def test_a_released_domain_cools_down_before_it_is_taken_again(tmp_path, monkeypatch):
+    monkeypatch.setattr(ros_env, '_released', {})   # (the other tests' releases)
+    a = ros_env.allocate_domain_id(tmp_path)
+    ros_env.release_domain_id(a)
+    b = ros_env.allocate_domain_id(tmp_path)   # the same start offset (pid): a would come first
+    ros_env.release_domain_id(b)
+    assert b != a
+    clock = ros_env.time.monotonic() + ros_env.DOMAIN_COOLDOWN_S + 1.0
+    monkeypatch.setattr(ros_env.time, 'monotonic', lambda: clock)
+    c = ros_env.allocate_domain_id(tmp_path)   # cooled down: the first in order again
+    ros_env.release_domain_id(c)
+    assert c == a
+
+
 def test_domain_in_use_sees_a_real_bound_socket():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(('127.0.0.1', 0))
