@@ -38,7 +38,7 @@ from robot_control.nodes.names import (
     CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
     SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
-from robot_control.nodes.live_params import LiveParameters, read_only_for
+from robot_control.nodes.live_params import LiveParameters
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
 from robot_control.validation import ConfigError
@@ -131,9 +131,7 @@ class BagRecorder:
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
-        # nothing here is live: a runtime set of what this node read at start-up is refused
-        # ("read-only at runtime: restart the node"), not accepted and ignored
-        self.live = LiveParameters(node, (), read_only_for('bag_recorder'), lambda changes: '')
+        self.live = LiveParameters.none_live(node, 'bag_recorder')   # nothing here is live
         self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
         node.create_timer(flush, self.flush)
         self.spinner: Any = None

@@ -73,6 +73,12 @@ class LiveParameters:
         self.node, self.live, self.read_only, self.apply = node, tuple(live), tuple(read_only), apply
         node.add_on_set_parameters_callback(self.on_set)
 
+    @classmethod
+    def none_live(cls, node: Node, node_name: str) -> LiveParameters:
+        """For stack node `node_name` that reads its parameters at start-up only: a runtime set
+        of any of them is refused ("read-only at runtime: restart the node"), not accepted and ignored."""
+        return cls(node, (), read_only_for(node_name), lambda changes: '')
+
     def on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         changes: dict[str, Any] = {}
         for p in parameters:

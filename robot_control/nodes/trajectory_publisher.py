@@ -68,7 +68,7 @@ from robot_control.nodes.messages import (
 from robot_control.nodes.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
-from robot_control.nodes.live_params import LiveParameters, read_only_for
+from robot_control.nodes.live_params import LiveParameters
 from robot_control.nodes.params import declare, node_params
 from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
 from robot_control.simulate import period_ns
@@ -175,9 +175,7 @@ class TrajectoryPublisher:
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
         self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
         wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
-        # nothing here is live: a runtime set of what this node read at start-up is refused
-        # ("read-only at runtime: restart the node"), not accepted and ignored
-        self.live = LiveParameters(node, (), read_only_for('trajectory_publisher'), lambda changes: '')
+        self.live = LiveParameters.none_live(node, 'trajectory_publisher')   # nothing here is live
         self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
                                     [(self.pub, wait_for)])
         self.t0: int | None = None
