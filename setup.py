@@ -33,7 +33,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'robot-control = robot_control.cli:main',
+            'robot-control = robot_control.cli.main:main',
             'trajectory_publisher = robot_control.nodes.trajectory_publisher:main',
             'computed_torque_controller = robot_control.nodes.computed_torque_controller:main',
             'bag_recorder = robot_control.nodes.bag_recorder:main',

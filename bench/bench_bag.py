@@ -12,7 +12,7 @@ process and on the same file (best of ``--repeat`` interleaved runs, page cache 
 1. baseline: ``mcap.reader.make_reader(f).iter_messages()`` (log-time order, decompression, no
    decoding), the raw read speed of the file;
 2. ``BagReader.messages()``: our crash-tolerant reader (same work, plus BagMessage tuples);
-3. ``robot_control.analysis.load_run``: what ``robot-control report`` does per bag (read +
+3. ``robot_control.results.analysis.load_run``: what ``robot-control report`` does per bag (read +
    CDR decode of every message + arrays).
 
 and prints messages/s with the ratio to the baseline.  A fourth row measures a *proposal*,
@@ -109,7 +109,7 @@ def read_bag_reader(bag: Path) -> int:
 
 
 def read_load_run(bag: Path) -> int:
-    from robot_control.analysis import load_run
+    from robot_control.results.analysis import load_run
     data = load_run(bag)
     return sum(data.counts.values())
 
@@ -212,7 +212,7 @@ class FastFieldStore:
 
 def read_load_run_fast_fields(bag: Path) -> int:
     """load_run with FastFieldStore patched in (this process only): the proposed patch."""
-    from robot_control import analysis
+    from robot_control.results import analysis
     original = analysis._typestore
     store = FastFieldStore(original())
     analysis._typestore = lambda: store
@@ -226,7 +226,7 @@ def read_load_run_fast_fields(bag: Path) -> int:
 def check_fast_fields_match(bag: Path) -> None:
     """The proposal gives load_run the very same arrays."""
     import numpy as np
-    from robot_control import analysis
+    from robot_control.results import analysis
     ref = analysis.load_run(bag)
     original = analysis._typestore
     analysis._typestore = lambda: FastFieldStore(original())
@@ -254,7 +254,7 @@ def best_times(fns: dict[str, Callable[[], int]], repeat: int) -> dict[str, tupl
 
 
 def profile_load_run(bag: Path, top: int = 18) -> str:
-    from robot_control.analysis import load_run
+    from robot_control.results.analysis import load_run
     prof = cProfile.Profile()
     prof.enable()
     load_run(bag)

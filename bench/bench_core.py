@@ -18,10 +18,10 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from robot_control.config import build_law, build_model, build_trajectory, load_params
-from robot_control.control import LAWS
-from robot_control.simulate import simulate
-from robot_control.trajectory import Setpoint
+from robot_control.params.config import build_law, build_model, build_trajectory, load_params
+from robot_control.core.laws import LAWS
+from robot_control.core.simulate import simulate
+from robot_control.core.trajectory import Setpoint
 
 
 def per_call_us(fn: Callable[[], object], repeat: int = 2000) -> float:

@@ -1,6 +1,6 @@
 """Flood benchmark (not a test): what a flood of malformed messages costs the control loop.
 
-Each row is one runner stack (`robot_control.runner.run`: four node processes on a private
+Each row is one runner stack (`robot_control.launch.runner.run`: four node processes on a private
 loopback domain, the plant and the controller at SCHED_FIFO 50 in realtime), computed torque
 with the 10 % / 5 % model error on repeated lecture moves. A flooder process (this file with
 `--flooder KIND`, on the run's domain, started from the runner's `on_start`) waits for the
@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from robot_control import ros_env  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
 JOINTS = ['joint1', 'joint2']
@@ -98,7 +98,7 @@ def flooder(kind: str, rate: float, seconds: float) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
-    from robot_control.nodes.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC
+    from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC
     ros_env.require_loopback()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []  # the driver stops a flooder that outlives its run with SIGTERM: say what was sent
@@ -135,9 +135,9 @@ def flooder(kind: str, rate: float, seconds: float) -> int:
 
 def rejection_cost_us(n: int = 2000) -> dict[str, dict[str, float]]:
     """us per rejected message, from serialized bytes: the old path (deserialise, then check)
-    and the node's receive path as it is now (robot_control.nodes.messages), per kind."""
+    and the node's receive path as it is now (robot_control.ros.messages), per kind."""
     from rclpy.serialization import deserialize_message, serialize_message
-    from robot_control.nodes import messages as m
+    from robot_control.ros import messages as m
     out: dict[str, dict[str, float]] = {}
     checks: dict[str, Callable[[Any], Any]] = {
         'states': lambda msg: m.joint_state_arrays(msg, JOINTS),
@@ -187,7 +187,7 @@ def long_case(seconds: float, work: Path) -> Path:
 
 def stack_row(cfg: Path, mode: str, kind: str | None, work: Path, name: str, rate: float,
               flood_s: float) -> dict[str, Any]:
-    from robot_control.runner import RunError, RunOptions, run
+    from robot_control.launch.runner import RunError, RunOptions, run
     procs: list[subprocess.Popen[bytes]] = []
 
     def start_flooder(domain: int) -> None:

@@ -53,8 +53,8 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticStatus
     from trajectory_msgs.msg import JointTrajectory
 
-    from robot_control.nodes.messages import command_stamp, stamp_ns
-    from robot_control.nodes.trajectory_publisher import GOAL_QOS, GOAL_STATUS_QOS
+    from robot_control.ros.messages import command_stamp, stamp_ns
+    from robot_control.ros.names import GOAL_QOS, GOAL_STATUS_QOS
     res: dict[str, list[float]] = {'accepted_ms': [], 'first_command_ms': []}
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
                duration=0.0, realtime_priority=a.priority, hold=True) as stack:

@@ -26,7 +26,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.bench_stack import _realtime_params  # noqa: E402
-from robot_control import ros_env  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder', 'bare_rclpy_node')
 ONE_SHOT = 'bare (spin_until_future_complete)'
@@ -71,7 +71,7 @@ def main() -> int:
                                            'FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
     cfg = _realtime_params(a.seconds + 10.0, work)
     bare = subprocess.Popen([sys.executable, '-c', BARE], env=env)
-    stack = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', 'run', str(cfg), '--case', 'bench',
+    stack = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(cfg), '--case', 'bench',
                               '--mode', 'realtime', '--domain-id', str(domain), '--no-compare', '--allow-degraded',
                               '--bag', str(work / 'bag')], env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)

@@ -7,7 +7,7 @@ Message: std_msgs/Float64MultiArray with 2 doubles [seq, 0]; QoS reliable, keep_
 volatile, on topics ``pingpong/ping`` and ``pingpong/pong``.  Closed loop: one ping in flight;
 the next one is sent from the pong callback.  SingleThreadedExecutor on both sides.
 
-Process layout (every process gets its environment from ``robot_control.ros_env``):
+Process layout (every process gets its environment from ``robot_control.ros.env``):
 
 * ``measure_pingpong(seconds, env)`` (importable, no rclpy import in the caller) starts the
   *ping* side, ``python bench/pingpong.py --ping``, with exactly ``env``, and parses its JSON.
@@ -43,10 +43,10 @@ from pathlib import Path
 from typing import Any
 
 try:
-    from robot_control import ros_env
+    from robot_control.ros import env as ros_env
 except ImportError:  # run as a script from a source checkout: bench/ is sys.path[0]
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from robot_control import ros_env
+    from robot_control.ros import env as ros_env
 
 PING_TOPIC = 'pingpong/ping'
 PONG_TOPIC = 'pingpong/pong'

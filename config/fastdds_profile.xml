@@ -2,7 +2,7 @@
 <!--
   Fast DDS 2.14 (the version in the ros-jazzy-rclpy[fastrtps] wheels) default participant profile
   for robot_control.  Loaded through FASTRTPS_DEFAULT_PROFILES_FILE, which
-  robot_control.ros_env.ros_environment() sets for every child process.
+  robot_control.ros.env.ros_environment() sets for every child process.
 
   It complements ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, it does not replace it: rmw_fastrtps
   (Jazzy) loads this profile first and then, for LOCALHOST, clears the metatraffic multicast

@@ -2,7 +2,7 @@
 <!--
   Fast DDS 2.14 participant profile for robot_control nodes allowed on the network
   (ROBOT_CONTROL_ALLOW_NETWORK=1 with ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET or non-loopback
-  ROS_STATIC_PEERS; robot_control.ros_env picks it unless the user set a profile).
+  ROS_STATIC_PEERS; robot_control.ros.env picks it unless the user set a profile).
 
   * transports: one UDPv4 transport on every interface, builtin transports off, so no
     shared-memory transport: every message goes through a UDP socket, also between two

@@ -4,7 +4,7 @@
 # REPRESENTATIVE MODEL: the lecture gives NO masses, lengths or inertias for this robot.
 # Every value under `robot` below is our own choice for a small gear-driven pick-and-place
 # arm (about 0.95 m reach, 12.5 kg in all), NOT the real robot's data; results from it are
-# representative only (shared/lecture/README.md). What IS stated: five rotary joints,
+# representative only (docs/studies.md). What IS stated: five rotary joints,
 # joint 1 vertical, joints 2-3 horizontal (shoulder, elbow) with motors on the platform
 # turned by joint 1, large gear reduction with significant backlash and friction, encoders
 # and tachos, 200 Hz set-points, and the trajectory and servo law below.
@@ -111,7 +111,7 @@
         sign: 1.0
     # The servo as hardware (`plant.mode: servo`, the servo_* laws): the existing voltage loop
     # V = Kp (theta* - theta) - Kv thetadot of every joint, inside the plant at its substep rate
-    # (2 kHz here), driving a DC motor through a gear (robot_control/servo.py). The lecture
+    # (2 kHz here), driving a DC motor through a gear (robot_control/core/servo.py). The lecture
     # gives NONE of these numbers: every value is ASSUMED, for small 24 V DC servo motors with
     # large gear reductions (stated: large reduction, significant backlash and friction):
     #   joints 1-3: Kt 0.05 N m/A, R 1.5 ohm, N 100, J_m 3e-5 kg m^2 -> 3.33 N m/V, 80 N m at

@@ -2,7 +2,7 @@
 # in ROS 2 params-file form: `--ros-args --params-file config/lecture_2r.yaml`.
 # Link 1 and the 2.5 kg payload are stated in the lecture. Link 2 is NOT given there:
 # l2 = 1 m, r2 = 0.4 m, m2 = 8 kg, Izz2 = 8/12 kg m^2 are our ASSUMPTION
-# (shared/lecture/README.md). Gravity along -Y: the arm moves in a vertical plane.
+# (docs/studies.md). Gravity along -Y: the arm moves in a vertical plane.
 /**:
   ros__parameters:
     robot:

@@ -15,11 +15,11 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.nodes.messages import command_stamp, ns_stamp, setpoint_msg
-from robot_control.nodes.names import SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
+from robot_control.ros.messages import command_stamp, ns_stamp, setpoint_msg
+from robot_control.ros.names import SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
 from robot_control.testing import Stack, wait_until
 from robot_control.testing import ros_stack  # noqa: F401  (the fixture; in your conftest.py as a rule)
-from robot_control.trajectory import Setpoint
+from robot_control.core.trajectory import Setpoint
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 CONTROLLER = 'computed_torque_controller'
@@ -35,7 +35,7 @@ def test_computed_torque_tracks_the_fast_case(tmp_path: Path) -> None:
         assert not result.successful and 'read-only at runtime' in result.reason
         stack.release()
         stack.wait_done()               # the plant ran the case; every node stopped; the bag is finalised
-        tracking = stack.tracking()     # from the bag (robot_control.analysis.load_run)
+        tracking = stack.tracking()     # from the bag (robot_control.results.analysis.load_run)
         assert tracking['steps'] == 401
         assert tracking['max_tip_error'] < 5e-4        # m: 3.2e-4 sampled, the lecture's ~1e-4 order
         assert stack.stats['sim_plant']['safe_steps'] == 0

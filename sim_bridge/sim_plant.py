@@ -6,14 +6,14 @@ applied over the step that led to this state) and takes std_msgs/Float64MultiArr
 controller does.
 
 Servo mode (`plant.mode: servo`): the plant is the five-axis servo hardware of the lecture
-(robot_control/servo.py, the `servo.*` parameters): it takes position references theta* on
+(robot_control/core/servo.py, the `servo.*` parameters): it takes position references theta* on
 /position_controller/commands (as ros2_control's forward position controller), and each
 joint's legacy loop V = Kp (theta* - theta) - Kv thetadot runs inside it at the substep
 rate, driving a DC motor through a gear. Pairing, timing, safe actions (0 V on the motor for
 zero_effort and damping) and stats are those of effort mode; `saturated_steps` counts steps
 in which a voltage hit its limit, and the published effort is the motor's joint torque.
 
-Command pairing (robot_control.pairing): a command names the state it answers in its
+Command pairing (robot_control.core.pairing): a command names the state it answers in its
 first layout dimension (`state_stamp_ns=<stamp>`). A command for no published state, or a
 second one for the same state, is counted as unpaired and ignored.
 
@@ -60,25 +60,25 @@ from sensor_msgs.msg import JointState
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
-from robot_control.config import float_list
-from robot_control.config import build_model, build_servo, build_trajectory, param, plant_mode
-from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
-from robot_control.nodes.logs import Throttle, capped
-from robot_control.nodes.messages import (
+from robot_control.params.config import float_list
+from robot_control.params.config import build_model, build_servo, build_trajectory, param, plant_mode
+from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
+from robot_control.ros.logs import Throttle, capped
+from robot_control.ros.messages import (
     InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command, warm_up
 )
-from robot_control.nodes.names import (
+from robot_control.ros.names import (
     CLOCK_QOS, COMMAND_SUB_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_NAME,
     command_name
 )
-from robot_control.nodes.params import declare, node_params, str_list
-from robot_control.nodes.spin import percentiles, run, write_stats
-from robot_control.nodes.live_params import LiveParameters
-from robot_control.pairing import LATE, PAIRED, CommandPairing
-from robot_control.plant import Plant
-from robot_control.simulate import period_ns
-from robot_control.stats import StreamingStats
-from robot_control.validation import ConfigError
+from robot_control.ros.node_params import declare, node_params, str_list
+from robot_control.ros.spin import percentiles, run, write_stats
+from robot_control.ros.live_params import LiveParameters
+from robot_control.core.pairing import LATE, PAIRED, CommandPairing
+from robot_control.core.plant import Plant
+from robot_control.core.simulate import period_ns
+from robot_control.core.stats import StreamingStats
+from robot_control.core.validation import ConfigError
 
 SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
 #: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.

@@ -18,7 +18,7 @@ class TwoLinkParams:
     r1: float = 0.773       # stated
     l1: float = 1.0         # stated
     I1: float = 1.042       # stated (about the CG)
-    m2: float = 8.0         # assumed (shared/lecture/README.md)
+    m2: float = 8.0         # assumed (docs/studies.md)
     r2: float = 0.4         # assumed
     l2: float = 1.0         # assumed
     I2: float = 0.6666666667  # assumed m2/12 = 8/12, to the 10 digits config/lecture_2r.yaml and

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from robot_control import ros_env
+from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
-from robot_control.bag_cli import main as bag_main, play_command
+from robot_control.cli.bag import main as bag_main, play_command
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
@@ -26,7 +26,7 @@ NEEDED = ('/joint_states', '/effort_controller/commands', '/desired_trajectory')
 
 def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     """``robot-control bag ...`` as a user runs it (own process: real stderr, exit code)."""
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'bag', *args], cwd=REPO,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'bag', *args], cwd=REPO,
                           capture_output=True, text=True, timeout=60,
                           env=os.environ.copy() if env is None else env)
 
@@ -43,7 +43,7 @@ def one_line_error(done: subprocess.CompletedProcess) -> str:
 def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, int]]:
     """A lockstep stack run (the runner takes its own private loopback domain), and the
     per-topic counts the runner found by reading every message of the bag."""
-    from robot_control.runner import RunOptions, run
+    from robot_control.launch.runner import RunOptions, run
     bag = tmp_path_factory.mktemp('real') / 'lockstep'
     summary = run(RunOptions(config=CONFIG, law='computed_torque', case='fast', mode='lockstep', bag=bag,
                              mass_error=0.1, com_error=0.05, compare_offline=False))

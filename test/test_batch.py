@@ -1,4 +1,4 @@
-"""The batched closed-form 2R (robot_control.batch) against Pinocchio's model, and the
+"""The batched closed-form 2R (robot_control.core.batch) against Pinocchio's model, and the
 control laws on it against the same laws on RobotModel, for random states and estimates."""
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.batch import PlanarTwoLinkBatch
-from robot_control.config import build_law, build_model, load_params
-from robot_control.model import ModelError, RobotModel
-from robot_control.trajectory import Setpoint
+from robot_control.core.batch import PlanarTwoLinkBatch
+from robot_control.params.config import build_law, build_model, load_params
+from robot_control.core.model import ModelError, RobotModel
+from robot_control.core.trajectory import Setpoint
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 RUNS = 6

@@ -9,7 +9,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO, capture_output=True,
                           text=True, timeout=60)
 
 
@@ -25,7 +25,7 @@ def test_bag_info_help_prints_a_usage() -> None:
 
 
 def test_run_help_lists_the_laws_and_the_given_configs_cases() -> None:
-    from robot_control.control import LAWS
+    from robot_control.core.laws import LAWS
     r = cli('run', 'config/lecture_2r.yaml', '--help')
     assert r.returncode == 0, r.stderr
     assert all(law in r.stdout for law in LAWS) and 'default in config/lecture_2r.yaml: computed_torque' in r.stdout

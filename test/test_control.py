@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_model, load_params
-from robot_control.control import (PD, CartesianComputedTorque, ComputedTorque, FeedForward, Gains, PDGravity,
+from robot_control.params.config import load_model, load_params
+from robot_control.core.laws import (PD, CartesianComputedTorque, ComputedTorque, FeedForward, Gains, PDGravity,
                                    ReferenceShapedServo, make_law, shape_reference)
-from robot_control.model import RobotModel
-from robot_control.trajectory import Setpoint
-from robot_control.validation import ConfigError
+from robot_control.core.model import RobotModel
+from robot_control.core.trajectory import Setpoint
+from robot_control.core.validation import ConfigError
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 PANDA = {'urdf': 'example-robot-data:panda_description/urdf/panda.urdf',

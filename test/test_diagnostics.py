@@ -1,7 +1,7 @@
-"""robot_control.nodes.diagnostics: levels from stated thresholds (no DDS)."""
+"""robot_control.ros.diagnostics: levels from stated thresholds (no DDS)."""
 from __future__ import annotations
 
-from robot_control.nodes.diagnostics import ERROR, OK, WARN, Threshold, Window, evaluate
+from robot_control.ros.diagnostics import ERROR, OK, WARN, Threshold, Window, evaluate
 
 
 def test_levels_from_thresholds_above_and_below() -> None:

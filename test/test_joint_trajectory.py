@@ -1,11 +1,11 @@
-"""JointSpline and Plan against closed-form values (JTC's interpolation, robot_control/joint_trajectory.py)."""
+"""JointSpline and Plan against closed-form values (JTC's interpolation, robot_control/core/joint_trajectory.py)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
-from robot_control.trajectory import JointViaPoints, Setpoint, TrajectoryClock, quintic
+from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.core.trajectory import JointViaPoints, Setpoint, TrajectoryClock, quintic
 
 A = np.array
 

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_control.nodes import messages as m
+from robot_control.ros import messages as m
 
 JOINTS = ['joint1', 'joint2']
 VALUES = [0.1, -2.5, 1e300, math.nan, math.inf, 0.0]
@@ -115,6 +115,6 @@ def test_bytes_that_are_no_message_are_rejected() -> None:
 
 
 def test_seconds_duration_carries_a_rounded_up_second() -> None:
-    from robot_control.nodes.messages import seconds_duration
+    from robot_control.ros.messages import seconds_duration
     assert [(d.sec, d.nanosec) for d in map(seconds_duration, (0.0, 1.2, 0.9999999999, 10.25))] == [
         (0, 0), (1, 200_000_000), (1, 0), (10, 250_000_000)]

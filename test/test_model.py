@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_model, load_params
-from robot_control.model import RobotModel, _resolve_urdf
-from robot_control.validation import ModelError
+from robot_control.params.config import load_model, load_params
+from robot_control.core.model import RobotModel, _resolve_urdf
+from robot_control.core.validation import ModelError
 
 try:
     import oracle_2r as oracle

@@ -1,7 +1,7 @@
-"""robot_control.nodes.logs: throttled warnings that say what they held back, capped lines."""
+"""robot_control.ros.logs: throttled warnings that say what they held back, capped lines."""
 from __future__ import annotations
 
-from robot_control.nodes.logs import MAX_LINE, Throttle, capped
+from robot_control.ros.logs import MAX_LINE, Throttle, capped
 
 
 class _Logger:

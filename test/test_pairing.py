@@ -1,10 +1,10 @@
-"""robot_control.pairing: a command answers exactly one published state."""
+"""robot_control.core.pairing: a command answers exactly one published state."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from robot_control.pairing import LATE, PAIRED, UNPAIRED, CommandPairing
+from robot_control.core.pairing import LATE, PAIRED, UNPAIRED, CommandPairing
 
 
 def tau(x: float) -> np.ndarray:
@@ -80,7 +80,7 @@ def test_state_indices_must_increase() -> None:
 
 
 def test_stamp_label_round_trips_and_rejects_what_names_no_stamp() -> None:
-    from robot_control.pairing import label_stamp, stamp_label
+    from robot_control.core.pairing import label_stamp, stamp_label
     assert stamp_label(1_797_394_931_000_000_005) == 'state_stamp_ns=1797394931000000005'
     assert label_stamp(stamp_label(12345)) == 12345
     for bad in ('', 'joints', 'state_stamp_ns=', 'state_stamp_ns=-5', 'state_stamp_ns=1e9', 'state_stamp_ns=' + '9' * 21):
@@ -91,7 +91,7 @@ def test_feed_hold_stamps_read_any_message_shape() -> None:
     """The feed hold's key/values, from an rclpy message or a bag's decoded one (duck-typed)."""
     from types import SimpleNamespace as NS
 
-    from robot_control.pairing import feed_hold_stamps
+    from robot_control.core.pairing import feed_hold_stamps
 
     def msg(**kv: str) -> NS:
         return NS(status=[NS(name='other', values=[]),

@@ -1,4 +1,4 @@
-"""The parameter schema (robot_control/schema.py), offline: ranges, unknown keys, -p overrides.
+"""The parameter schema (robot_control/params/schema.py), offline: ranges, unknown keys, -p overrides.
 
 The same checks run in the nodes (test/stack/test_params_hardening.py) and in the runner."""
 from __future__ import annotations
@@ -10,10 +10,10 @@ from typing import Any, Callable
 import pytest
 import yaml
 
-from robot_control import schema
-from robot_control.nodes.params import check_overrides, ros_overrides
-from robot_control.runner import RunOptions, stack_overrides
-from robot_control.validation import ConfigError
+from robot_control.params import schema
+from robot_control.ros.node_params import check_overrides, ros_overrides
+from robot_control.launch.runner import RunOptions, stack_overrides
+from robot_control.core.validation import ConfigError
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 LECTURE = yaml.safe_load((CONFIG / 'lecture_2r.yaml').read_text())

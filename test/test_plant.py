@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_model, load_params
-from robot_control.model import RobotModel
-from robot_control.plant import Plant
+from robot_control.params.config import load_model, load_params
+from robot_control.core.model import RobotModel
+from robot_control.core.plant import Plant
 
 try:
     import oracle_2r as oracle

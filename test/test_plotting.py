@@ -1,11 +1,11 @@
-"""robot_control.plotting on synthetic runs: files written, log scale with exact zeros, no tip."""
+"""robot_control.studies.plotting on synthetic runs: files written, log scale with exact zeros, no tip."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from robot_control.analysis import RunData
-from robot_control.plotting import (LINK2_ASSUMED, context_text, mode_text, plot_error_comparison,
+from robot_control.results.analysis import RunData
+from robot_control.studies.plotting import (LINK2_ASSUMED, context_text, mode_text, plot_error_comparison,
                                     plot_joint_angles, plot_joint_errors, plot_runs, plot_tip_errors,
                                     plot_torques)
 

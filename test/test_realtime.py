@@ -1,4 +1,4 @@
-"""Tests of robot_control.nodes.realtime.
+"""Tests of robot_control.ros.realtime.
 
 Whatever really changes scheduling runs in a child process (`_child`), so this test process is
 never made real-time; the in-process tests replace os.sched_setscheduler and mlockall with spies.
@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from robot_control.nodes import realtime
+from robot_control.ros import realtime
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 # exist before a node applies it); then it reports the result and every thread's scheduling.
 CHILD = r'''
 import dataclasses, json, os, resource, sys, threading, time
-from robot_control.nodes import realtime
+from robot_control.ros import realtime
 args = json.loads(sys.argv[1])
 if args['no_rtprio']:  # an rtprio limit would let it through without CAP_SYS_NICE
     resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))

@@ -6,7 +6,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
 from robot_control.bag import QosProfile, TopicInfo
 from robot_control.nodes.bag_replay import DEFAULT_DEPTH, LATCHED_DEPTH, replay_qos
-from robot_control.nodes.names import PUBLISHER_DEPTH
+from robot_control.ros.names import PUBLISHER_DEPTH
 
 
 def topic(*offers: QosProfile) -> TopicInfo:

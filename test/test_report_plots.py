@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from robot_control import plotting, report
-from robot_control.analysis import align_on_trajectory_time, intervals, load_run, saturated_rows
+from robot_control.studies import plotting
+from robot_control.studies import report
+from robot_control.results.analysis import align_on_trajectory_time, intervals, load_run, saturated_rows
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 PERIOD = 5_000_000
@@ -36,7 +37,7 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
     from rosbags.typesys import Stores, get_typestore
 
     from robot_control.bag import BagWriter
-    from robot_control.pairing import stamp_label
+    from robot_control.core.pairing import stamp_label
     store = get_typestore(Stores.ROS2_JAZZY)
     ty = store.types
     js, arr, jt, da = ('sensor_msgs/msg/JointState', 'std_msgs/msg/Float64MultiArray',

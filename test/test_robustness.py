@@ -1,4 +1,4 @@
-"""The robustness study (robot_control.robustness): batched runs against the one-run
+"""The robustness study (robot_control.studies.robustness): batched runs against the one-run
 simulator, the nominal study at zero uncertainty, computed torque's trend, the CLI.
 Small batches (CI); `robot-control study robustness` runs the full one."""
 from __future__ import annotations
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.cli import main
-from robot_control.robustness import LAWS, draw_errors, estimates, run_batched, run_robustness, run_serial, setup
-from robot_control.study import run_study
+from robot_control.cli.main import main
+from robot_control.studies.robustness import LAWS, draw_errors, estimates, run_batched, run_robustness, run_serial, setup
+from robot_control.studies.study import run_study
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 

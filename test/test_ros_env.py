@@ -1,4 +1,4 @@
-"""Unit tests of robot_control.ros_env (no DDS: nothing here creates a participant)."""
+"""Unit tests of robot_control.ros.env (no DDS: nothing here creates a participant)."""
 import fcntl
 import os
 import socket
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from robot_control import ros_env
+from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -35,7 +35,7 @@ def test_allocate_gives_distinct_locked_ids(tmp_path):
 
 
 def test_allocate_skips_ids_locked_by_another_process(tmp_path):
-    code = ('import sys, time; sys.path.insert(0, sys.argv[1]); from robot_control import ros_env;'
+    code = ('import sys, time; sys.path.insert(0, sys.argv[1]); from robot_control.ros import env as ros_env;'
             'print(ros_env.allocate_domain_id(sys.argv[2]), flush=True); time.sleep(30)')
     other = subprocess.Popen([sys.executable, '-c', code, str(REPO), str(tmp_path)],
                              stdout=subprocess.PIPE, text=True)
@@ -245,7 +245,7 @@ def test_require_loopback_reads_process_env(monkeypatch):
 
 
 def test_module_does_not_import_rclpy():
-    code = ('import sys; sys.path.insert(0, sys.argv[1]); import robot_control.ros_env; '
+    code = ('import sys; sys.path.insert(0, sys.argv[1]); import robot_control.ros.env; '
             'print("rclpy" in sys.modules)')
     res = subprocess.run([sys.executable, '-c', code, str(REPO)], capture_output=True, text=True,
                          timeout=60)
@@ -253,7 +253,7 @@ def test_module_does_not_import_rclpy():
 
 
 def test_profile_is_used_by_default_but_never_over_the_users() -> None:
-    from robot_control.ros_env import profile_path, use_profile_by_default
+    from robot_control.ros.env import profile_path, use_profile_by_default
     env: dict[str, str] = {}
     assert use_profile_by_default(env) == str(profile_path())
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE'] == str(profile_path())
@@ -368,8 +368,8 @@ def test_ignored_settings_name_what_a_loopback_run_overrides():
 
 
 def test_cli_allow_network_flag_and_domain_0(monkeypatch):
-    from robot_control import cli
-    from robot_control.validation import ConfigError
+    from robot_control.cli import main as cli
+    from robot_control.core.validation import ConfigError
     a = cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml', '--allow-network', '--domain-id', '0'])
     assert a.allow_network and cli._domain(a.domain_id, a.allow_network) == 0
     assert not cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml']).allow_network
@@ -382,7 +382,8 @@ def test_cli_allow_network_flag_and_domain_0(monkeypatch):
 
 
 def test_cli_says_in_one_line_that_wide_settings_are_ignored(monkeypatch, capsys):
-    from robot_control import cli, runner
+    from robot_control.cli import main as cli
+    from robot_control.launch import runner
 
     def fake_run(opts):
         opts.on_start(41)

@@ -1,10 +1,10 @@
-"""robot_control.runner's pure parts (no DDS)."""
+"""robot_control.launch.runner's pure parts (no DDS)."""
 from __future__ import annotations
 
 import numpy as np
 
-from robot_control.analysis import RunData
-from robot_control.runner import offline_steps
+from robot_control.results.analysis import RunData
+from robot_control.launch.runner import offline_steps
 
 
 def _run(stamps: list[int]) -> RunData:

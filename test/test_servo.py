@@ -1,4 +1,4 @@
-"""The servo hardware in the plant (robot_control/servo.py, Plant(servo=...)) and the lecture's
+"""The servo hardware in the plant (robot_control/core/servo.py, Plant(servo=...)) and the lecture's
 reference shaping for it (control.ServoReference), offline.
 
 - On a single joint without gravity, friction, lash or voltage limit, the plant's closed loop
@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from robot_control.config import build_law, build_model, build_servo, build_trajectory, estimate_model, load_params
-from robot_control.control import ServoReference
-from robot_control.model import RobotModel
-from robot_control.plant import Plant
-from robot_control.servo import ServoDrive, dead_zone
-from robot_control.simulate import simulate
-from robot_control.trajectory import Setpoint
-from robot_control.validation import ConfigError
+from robot_control.params.config import build_law, build_model, build_servo, build_trajectory, estimate_model, load_params, servo_from_params
+from robot_control.core.laws import ServoReference
+from robot_control.core.model import RobotModel
+from robot_control.core.plant import Plant
+from robot_control.core.servo import ServoDrive, dead_zone
+from robot_control.core.simulate import simulate
+from robot_control.core.trajectory import Setpoint
+from robot_control.core.validation import ConfigError
 
 FIVE_AXIS = 'config/five_axis.yaml'
 IZZ = 0.05  # kg m^2: the link about its (vertical) axis, CG on the axis: M is constant
@@ -119,12 +119,12 @@ def test_bad_servo_parameters_and_commands() -> None:
     params = load_params(FIVE_AXIS)
     params['servo'] = dict(params['servo'], gear_ratio=[100.0])
     with pytest.raises(ConfigError, match='servo.gear_ratio: expected 5'):
-        ServoDrive.from_params(params, 5)
+        servo_from_params(params, 5)
     params['servo'] = dict(params['servo'], gear_ration=[1.0] * 5)
     with pytest.raises(ConfigError, match='servo.gear_ration: unknown key'):
-        ServoDrive.from_params(params, 5)
+        servo_from_params(params, 5)
     with pytest.raises(ConfigError, match='servo: missing section'):
-        ServoDrive.from_params({}, 5)
+        servo_from_params({}, 5)
     plant = Plant(one_joint(), [0.0], servo=drive())
     for bad in ([math.nan], [0.0, 0.0], []):
         with pytest.raises(ValueError, match='reference'):
@@ -135,7 +135,7 @@ def test_bad_servo_parameters_and_commands() -> None:
 def test_shaped_references_are_the_lectures() -> None:
     params = load_params(FIVE_AXIS)
     model = build_model(params)
-    d = ServoDrive.from_params(params, 5)
+    d = servo_from_params(params, 5)
     sp = Setpoint(0.3, np.array([0.1, 0.2, -1.4, 3.1, 0.05]), np.array([0.3, 0.4, 0.2, 0.0, 0.0]),
                   np.array([1.0, -0.5, 0.3, 0.0, 0.2]))
     refs = {n: ServoReference(model, d, n).update(0.3, sp.q, sp.qd, sp)
@@ -163,8 +163,8 @@ def test_reference_shaping_reduces_the_five_axis_error() -> None:
 
 
 def test_laws_and_plant_modes_must_match(tmp_path) -> None:
-    from robot_control.config import check_law_mode, plant_mode
-    from robot_control.runner import RunOptions, command_topic, run, run_plant_mode
+    from robot_control.params.config import check_law_mode, plant_mode
+    from robot_control.launch.runner import RunOptions, command_topic, run, run_plant_mode
     check_law_mode('servo_model_based', 'servo')
     check_law_mode('computed_torque', 'effort')
     with pytest.raises(ConfigError, match='servo_plain commands positions: it needs plant.mode servo'):
@@ -187,7 +187,7 @@ def test_laws_and_plant_modes_must_match(tmp_path) -> None:
 
 
 def test_servo_schema_ranges() -> None:
-    from robot_control import schema
+    from robot_control.params import schema
     schema.check_params_file(FIVE_AXIS)   # the shipped servo section is in range
     for name, value, hint in (('servo.gear_ratio', [100.0, 100.0, 100.0, 50.0, -1.0], 'servo.gear_ratio'),
                               ('servo.backlash', [0.0, 0.0, 0.0, 0.0, 1.0], 'servo.backlash'),
@@ -211,9 +211,9 @@ def test_safe_action_efforts_in_servo_mode_leave_the_motor_at_zero_volts() -> No
 
 
 def test_the_study_is_a_robot_control_study() -> None:
-    from robot_control.cli import build_parser
+    from robot_control.cli.main import build_parser
     a = build_parser().parse_args(['study', 'five_axis_servo', '--bags', 'b', '--no-plots'])
     assert a.name == 'five_axis_servo' and a.bags == 'b'
-    from robot_control.servo_study import run_servo_study
+    from robot_control.studies.servo import run_servo_study
     with pytest.raises(ValueError, match='laws must be some of'):
         run_servo_study(laws=['computed_torque'])

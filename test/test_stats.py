@@ -1,4 +1,4 @@
-"""robot_control.stats: bounded streaming summaries against numpy on seeded samples."""
+"""robot_control.core.stats: bounded streaming summaries against numpy on seeded samples."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from robot_control.stats import StreamingStats
+from robot_control.core.stats import StreamingStats
 
 QS = (0.0, 1.0, 10.0, 50.0, 90.0, 99.0, 99.9, 100.0)
 
@@ -87,7 +87,7 @@ def test_empty_and_bad_arguments() -> None:
 def test_node_percentiles_helper_keeps_its_keys() -> None:
     """spin.percentiles, what every node's stats file is written with: same keys for a list or a summary."""
     pytest.importorskip('rclpy')
-    from robot_control.nodes.spin import percentiles
+    from robot_control.ros.spin import percentiles
     x = list(np.random.default_rng(1).uniform(10.0, 20.0, 1000))
     s = StreamingStats()
     s.extend(x)

@@ -1,4 +1,4 @@
-"""The offline lecture study (robot_control.study), sampled mode, in loose bands.
+"""The offline lecture study (robot_control.studies.study), sampled mode, in loose bands.
 
 Link 2 is ASSUMED (config/lecture_2r.yaml). PD slow (120 s) is left out to keep this under
 10 s; `robot-control study lecture_2r` runs every case in both modes.
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from robot_control import study
-from robot_control.study import CASES, REPORTED, format_table, lecture_reported, run_study
+from robot_control.studies import study
+from robot_control.studies.study import CASES, REPORTED, format_table, lecture_reported, run_study
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 FAST = [c for c in CASES if CASES[c]['case'] == 'fast']
@@ -96,9 +96,9 @@ def test_table_side_by_side_both_modes():
     assert row.split()[-3:] == ['1e-10', '5.851e-06', '7.600e-15']
 
 
-def test_reported_constants_without_shared_folder(tmp_path):
-    values, source = lecture_reported(tmp_path / 'missing' / 'cases.yaml')
-    assert values == REPORTED and 'study.py' in source
+def test_reported_values_are_the_documented_constants():
+    values, source = lecture_reported()
+    assert values == REPORTED and 'docs/studies.md' in source
 
 
 def test_bad_arguments():

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.config import load_model, build_model, build_trajectory, load_params
-from robot_control.model import RobotModel
-from robot_control.trajectory import (CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints, PlanarTwoLinkIK,
+from robot_control.params.config import load_model, build_model, build_trajectory, load_params
+from robot_control.core.model import RobotModel
+from robot_control.core.trajectory import (CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints, PlanarTwoLinkIK,
                                       cubic, quintic)
-from robot_control.validation import ConfigError
+from robot_control.core.validation import ConfigError
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 H = 1e-5
@@ -182,13 +182,13 @@ def test_dls_joint_trajectory_is_self_consistent(panda_line):
 # --- TrajectoryClock: start hold, feed hold and smooth resume ----------------------------------
 
 def _line() -> "JointViaPoints":
-    from robot_control.trajectory import JointViaPoints
+    from robot_control.core.trajectory import JointViaPoints
     return JointViaPoints([[0.0, 0.0], [1.0, -2.0]], [2.0])
 
 
 def test_clock_without_holds_is_the_stamp_offset_exactly() -> None:
-    from robot_control.simulate import step_time
-    from robot_control.trajectory import TrajectoryClock
+    from robot_control.core.simulate import step_time
+    from robot_control.core.trajectory import TrajectoryClock
     clock = TrajectoryClock(7_000_000_000)
     traj = _line()
     for k in range(0, 400, 37):
@@ -199,7 +199,7 @@ def test_clock_without_holds_is_the_stamp_offset_exactly() -> None:
 
 
 def test_start_delay_holds_the_start_at_rest() -> None:
-    from robot_control.trajectory import TrajectoryClock
+    from robot_control.core.trajectory import TrajectoryClock
     clock = TrajectoryClock(0, start_delay_ns=1_000_000_000)
     traj = _line()
     for s in (0, 500_000_000, 999_999_999):
@@ -210,7 +210,7 @@ def test_start_delay_holds_the_start_at_rest() -> None:
 
 
 def test_feed_hold_stands_still_and_resumes_smoothly_from_where_it_stopped() -> None:
-    from robot_control.trajectory import TrajectoryClock
+    from robot_control.core.trajectory import TrajectoryClock
     clock = TrajectoryClock(0, ramp=0.5)
     traj = _line()
     clock.hold(800_000_000)
@@ -238,7 +238,7 @@ def test_feed_hold_stands_still_and_resumes_smoothly_from_where_it_stopped() -> 
 
 
 def test_a_hold_before_earlier_pieces_truncates_them() -> None:
-    from robot_control.trajectory import TrajectoryClock
+    from robot_control.core.trajectory import TrajectoryClock
     clock = TrajectoryClock(0)
     clock.hold(1_000_000_000)
     clock.resume(2_000_000_000)
@@ -250,7 +250,7 @@ def test_a_hold_before_earlier_pieces_truncates_them() -> None:
 
 def test_trajectory_clock_forgets_pieces_older_than_a_minute() -> None:
     """A node that runs for days: two pieces per feed hold would grow without bound."""
-    from robot_control.trajectory import TrajectoryClock
+    from robot_control.core.trajectory import TrajectoryClock
     c = TrajectoryClock(0)
     s = 10**9
     for i in range(1000):           # a hold and a resume every 10 s for about 3 hours

@@ -191,7 +191,7 @@ def _parse_serialized_metadata(record: Metadata, warnings: list[str], where: str
 
 
 @dataclass
-class _McapFile:
+class McapFile:
     """One MCAP file: what it holds and where, without message data in memory."""
 
     path: Path
@@ -225,7 +225,7 @@ class _McapFile:
     _after_bad: int | None = None    # scan: the bad chunk whose message indexes follow
 
     @classmethod
-    def open(cls, path: Path) -> _McapFile:
+    def open(cls, path: Path) -> McapFile:
         try:
             size = path.stat().st_size
             stream: IO[bytes] = open(path, 'rb')
@@ -745,10 +745,10 @@ class BagReader:
         self.path = Path(path)
         self._warnings: list[str] = []
         self.directory, self.metadata, paths = resolve_bag_files(self.path, self._warnings)
-        self._files: list[_McapFile] = []
+        self._files: list[McapFile] = []
         try:
             for p in paths:
-                self._files.append(_McapFile.open(p))
+                self._files.append(McapFile.open(p))
                 if verify_chunks:
                     self._files[-1].verify()
         except BaseException:
@@ -913,7 +913,7 @@ class BagReader:
             iterators.append(self._file_messages(f, ids))
         yield from heapq.merge(*iterators, key=lambda m: m.log_time_ns)
 
-    def _file_messages(self, f: _McapFile, ids: frozenset[int] | None) -> Iterator[BagMessage]:
+    def _file_messages(self, f: McapFile, ids: frozenset[int] | None) -> Iterator[BagMessage]:
         types = {cid: (f.schemas[ch.schema_id].name if ch.schema_id in f.schemas else '')
                  for cid, ch in f.channels.items()}
         for message in f.iter_messages(ids):

@@ -31,7 +31,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .reader import UnsafeBagError, _McapFile, parse_qos_profiles, resolve_bag_files
+from .reader import UnsafeBagError, McapFile, parse_qos_profiles, resolve_bag_files
 from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
                      bag_metadata, dump_yaml, fsync_directory, is_being_written,
                      RESERVE_NAME, write_metadata_file)
@@ -74,10 +74,10 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
     for p in paths:
         if is_being_written(p):
             raise BagError(f'{p}: still being recorded by a live process; not reindexing')
-    sources: list[_McapFile] = []
+    sources: list[McapFile] = []
     try:
         for p in paths:
-            sources.append(_McapFile.open(p))
+            sources.append(McapFile.open(p))
             sources[-1].verify()  # a valid summary does not vouch for the chunks' bytes
         for src in sources:
             warnings += src.warnings
@@ -122,7 +122,7 @@ def reindex(path: str | Path, *, keep_original: bool = True) -> dict[str, Any]:
     }
 
 
-def _metadata_for(sources: list[_McapFile], old: Mapping[str, Any] | None) -> dict[str, Any]:
+def _metadata_for(sources: list[McapFile], old: Mapping[str, Any] | None) -> dict[str, Any]:
     """metadata.yaml content for the messages the files really hold."""
     embedded: dict[str, Any] = {}
     for src in sources:
@@ -155,7 +155,7 @@ def _metadata_for(sources: list[_McapFile], old: Mapping[str, Any] | None) -> di
                         ros_distro=str(distro))
 
 
-def _rewrite(src: _McapFile, info: Mapping[str, Any], keep_original: bool) -> Path | None:
+def _rewrite(src: McapFile, info: Mapping[str, Any], keep_original: bool) -> Path | None:
     """Copy the readable part of ``src`` into a fully indexed file under the same name."""
     target = src.path
     tmp = target.with_name(f'.{target.name}.reindex.tmp')
@@ -189,8 +189,8 @@ def _rewrite(src: _McapFile, info: Mapping[str, Any], keep_original: bool) -> Pa
         tmp.unlink(missing_ok=True)
 
 
-def _verify(tmp: Path, src: _McapFile, written: int) -> None:
-    check = _McapFile.open(tmp)
+def _verify(tmp: Path, src: McapFile, written: int) -> None:
+    check = McapFile.open(tmp)
     try:
         if not check.indexed or not check.message_count == written == src.message_count:
             raise BagError(f'{src.path}: repaired copy failed verification; original kept')

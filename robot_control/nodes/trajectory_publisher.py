@@ -21,7 +21,7 @@ so the first setpoints follow the first state at once.
 
 Trajectory goals: a multi-point JointTrajectory on `~/joint_trajectory` (QoS reliable,
 volatile, depth 10: what `ros2 topic pub` sends), as joint_trajectory_controller takes them
-(robot_control/joint_trajectory.py): header.stamp 0 starts it at the newest state, another
+(robot_control/core/joint_trajectory.py): header.stamp 0 starts it at the newest state, another
 stamp at that stamp; its spline starts from the streamed setpoint at the start and replaces
 the rest of the plan from there. The setpoints already streamed for stamps from the start
 (or the newest state, if that is later) on are re-sent, as for a feed hold, and the controller
@@ -56,37 +56,30 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
-from robot_control.control import FeedForward
-from robot_control.nodes.diagnostics import Diagnostics, Threshold, Window
-from robot_control.nodes.logs import Throttle, capped
-from robot_control.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
-from robot_control.nodes.messages import (
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
+from robot_control.core.laws import FeedForward
+from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
+from robot_control.ros.logs import Throttle, capped
+from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.ros.messages import (
     InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, receive_joint_state,
     setpoint_msg, stamp_ns, warm_up
 )
-from robot_control.nodes.names import (
+from robot_control.ros.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
-from robot_control.nodes.live_params import LiveParameters
-from robot_control.nodes.params import declare, node_params
-from robot_control.nodes.spin import ReadyAnnouncer, run, write_stats
-from robot_control.simulate import period_ns
-from robot_control.trajectory import Setpoint, TrajectoryClock
-from robot_control.validation import ConfigError
+from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.node_params import declare, node_params
+from robot_control.ros.spin import ReadyAnnouncer, run, write_stats
+from robot_control.core.simulate import period_ns
+from robot_control.core.trajectory import Setpoint, TrajectoryClock
+from robot_control.core.validation import ConfigError
 
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000
 
-#: Goals, private as JTC's `~/joint_trajectory`; `ros2 topic pub`'s defaults (reliable, volatile, 10).
-GOAL_NAME = '~/joint_trajectory'
-GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-
-#: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
-GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from robot_control.ros.names import GOAL_NAME, GOAL_QOS, GOAL_STATUS_QOS  # noqa: E402,F401
 
 
 @dataclass

@@ -62,7 +62,7 @@ def write_run(path: Path, steps: int = STEPS) -> int:
     from rosbags.typesys import Stores, get_typestore
 
     from robot_control.bag import BagWriter
-    from robot_control.pairing import stamp_label
+    from robot_control.core.pairing import stamp_label
     store = get_typestore(Stores.ROS2_JAZZY)
     ty = store.types
     js_t, arr_t = 'sensor_msgs/msg/JointState', 'std_msgs/msg/Float64MultiArray'

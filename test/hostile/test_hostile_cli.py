@@ -23,7 +23,7 @@ def robot_control(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     # `bag play` checks for a private loopback domain first; nothing here reaches DDS.
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(random.randint(120, 230)))
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=cwd,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=cwd,
                           capture_output=True, text=True, timeout=120, env=env)
 
 

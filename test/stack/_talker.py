@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from robot_control import ros_env  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 
 def main() -> int:

@@ -24,7 +24,8 @@ from typing import Any
 
 import pytest
 
-from robot_control import ros_env, testing
+from robot_control.ros import env as ros_env
+from robot_control import testing
 from robot_control.testing import START_TIMEOUT, Collector, NodeProcess, TestNode, wait_until
 
 __all__ = ['REPO', 'CONFIG', 'CONTROLLER', 'PLANT', 'TRAJECTORY', 'RECORDER', 'START_TIMEOUT', 'DOMAIN_ID',
@@ -121,7 +122,7 @@ def module_ros() -> Iterator[TestNode]:
 
 def runner_children(pid: int) -> dict[str, int]:
     """The node processes a runner (pid) started: name -> pid, found in /proc by their module."""
-    from robot_control.runner import NODES
+    from robot_control.launch.runner import NODES
     found: dict[str, int] = {}
     for entry in Path('/proc').iterdir():
         if not entry.name.isdigit():

@@ -26,8 +26,8 @@ from std_msgs.msg import Float64MultiArray, String
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, NodeProcess, TestNode,
                       wait_until)
 from robot_control.bag import BagReader
-from robot_control.nodes.messages import stamp_ns
-from robot_control.nodes.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
+from robot_control.ros.messages import stamp_ns
+from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
 
 REPLAY = 'robot_control.nodes.bag_replay'
 #: Deep enough that the test side never drops what a replay sends.
@@ -44,7 +44,7 @@ STATE_RATE = 0.2
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A lockstep run of the lecture's fast case with model error, recorded by the stack."""
-    from robot_control.runner import RunOptions, run
+    from robot_control.launch.runner import RunOptions, run
     bag = tmp_path_factory.mktemp('recorded') / 'lockstep'
     summary = run(RunOptions(config=CONFIG, law='computed_torque', case='fast', mode='lockstep', bag=bag,
                              mass_error=0.1, com_error=0.05, compare_offline=False))
@@ -94,7 +94,7 @@ def cli_play(bag: Path, *flags: str, timeout: float = PLAY_TIMEOUT) -> subproces
     """``robot-control bag play``, with ``--delay 1.0`` unless given (see :func:`play`)."""
     if '--delay' not in flags:
         flags += ('--delay', '1.0')
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'bag', 'play', str(bag), *flags],
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'bag', 'play', str(bag), *flags],
                           env=CHILD_ENV, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 

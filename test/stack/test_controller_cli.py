@@ -21,7 +21,7 @@ def cli(stack: Stack | None, *args: str, timeout: float = 120.0) -> subprocess.C
     env = stack.env if stack is not None else {}
     if stack is not None:
         env['ROS_DOMAIN_ID'] = str(stack.domain_id)
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'controller', *args], env=env or None,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'controller', *args], env=env or None,
                           cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 

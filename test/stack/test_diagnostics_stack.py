@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from conftest import CONFIG, REPO
-from robot_control.analysis import _typestore
+from robot_control.results.analysis import _typestore
 from robot_control.bag import BagReader
 
 KEYS = {'/sim_plant': {'state_rate_hz', 'in_safe_action', 'safe_steps', 'command_latency_p99_us'},
@@ -19,7 +19,7 @@ KEYS = {'/sim_plant': {'state_rate_hz', 'in_safe_action', 'safe_steps', 'command
 def test_every_node_reports_its_health_at_one_hertz_and_the_bag_has_it(tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
-    r = subprocess.run([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'fast',
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'fast',
                         '--mode', 'realtime', '--allow-degraded', '--bag', str(bag)],
                        cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -55,7 +55,7 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
 
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from robot_control.nodes.diagnostics import DIAGNOSTICS_QOS
+    from robot_control.ros.diagnostics import DIAGNOSTICS_QOS
     from robot_control.testing import Stack
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', realtime_priority=0, duration=8.0,
                hold=True, work_dir=tmp_path / 'w') as stack:

@@ -20,12 +20,12 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_until
-from robot_control.nodes.logs import THROTTLE_S
-from robot_control.nodes.messages import ns_stamp, setpoint_msg, stamp_ns
-from robot_control.nodes.names import (
+from robot_control.ros.logs import THROTTLE_S
+from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
+from robot_control.ros.names import (
     COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
 )
-from robot_control.trajectory import Setpoint
+from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 T0 = 10_000_000_000

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from conftest import CONFIG, REPO, START_TIMEOUT, Launcher, TestNode, CONTROLLER, wait_until
-from robot_control import ros_env
+from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
-from robot_control.nodes.messages import command_stamp, setpoint_msg
-from robot_control.nodes.names import COMMAND_QOS, SETPOINT_QOS, STATE_QOS
-from robot_control.trajectory import Setpoint
+from robot_control.ros.messages import command_stamp, setpoint_msg
+from robot_control.ros.names import COMMAND_QOS, SETPOINT_QOS, STATE_QOS
+from robot_control.core.trajectory import Setpoint
 
 RUN_TIMEOUT = 300
 
@@ -31,7 +31,7 @@ def _env(domain: int | None) -> dict[str, str]:
 
 
 def _run(bag: Path, *extra: str, domain: int | None = None) -> subprocess.Popen[str]:
-    cmd = [sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep',
+    cmd = [sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep',
            '--mass-error', '0.1', '--com-error', '0.05', '--bag', str(bag), '--json', *extra]
     return subprocess.Popen(cmd, cwd=REPO, env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -86,7 +86,7 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
-    from robot_control.nodes.messages import ns_stamp
+    from robot_control.ros.messages import ns_stamp
     launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/left', '-p', 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/left/effort_controller/commands', COMMAND_QOS)
     root_cmds = ros.collect(Float64MultiArray, '/effort_controller/commands', COMMAND_QOS)
@@ -125,7 +125,7 @@ def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
-    from robot_control.nodes.messages import joint_state_msg
+    from robot_control.ros.messages import joint_state_msg
     launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/dflt', '-p', 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/dflt/effort_controller/commands', COMMAND_QOS)
     sp_pub = ros.publisher(JointTrajectory, '/dflt/desired_trajectory', QoSProfile(depth=10))

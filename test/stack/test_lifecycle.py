@@ -19,8 +19,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CONFIG
-from robot_control.config import build_trajectory, load_params
-from robot_control.nodes.messages import command_stamp, stamp_ns
+from robot_control.params.config import build_trajectory, load_params
+from robot_control.ros.messages import command_stamp, stamp_ns
 from robot_control.testing import Stack, collect_qos
 
 CTL = 'computed_torque_controller'
@@ -210,7 +210,7 @@ def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) ->
         msgs = cs.msgs
         published = stack.stats[CTL]['controller_state_messages']
     params = load_params(CONFIG, 'trajectory_publisher')
-    from robot_control.config import build_model
+    from robot_control.params.config import build_model
     traj = build_trajectory(params, build_model(params), 'fast')
     # one per state; the test node's collectors may miss the tail (received as the stack stops)
     assert published == 401 and len(msgs) >= 300 and _stamps(msgs) == sorted(_stamps(msgs))

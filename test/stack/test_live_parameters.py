@@ -24,12 +24,12 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
-from robot_control.config import build_law, build_model, estimate_model, load_params, with_changes
-from robot_control.nodes.messages import command_stamp, ns_stamp, setpoint_msg
-from robot_control.nodes.names import (
+from robot_control.params.config import build_law, build_model, estimate_model, load_params, with_changes
+from robot_control.ros.messages import command_stamp, ns_stamp, setpoint_msg
+from robot_control.ros.names import (
     COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
 )
-from robot_control.trajectory import Setpoint
+from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 PERIOD_NS = 5_000_000

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from robot_control.runner import RunOptions, format_summary, run
+from robot_control.launch.runner import RunOptions, format_summary, run
 
 CONFIG = REPO / 'config' / 'panda.yaml'
 STEPS = 401

@@ -81,7 +81,7 @@ def test_item13_an_unwritable_bag_path_is_one_line(runs) -> None:
 
 
 def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', 'run', *args], cwd=REPO, env=CHILD_ENV,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'run', *args], cwd=REPO, env=CHILD_ENV,
                           capture_output=True, text=True, timeout=120)
 
 
@@ -113,7 +113,7 @@ def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp
 def test_declared_parameters_carry_the_schemas_description_and_range(ros: TestNode) -> None:
     """What `ros2 param describe` shows: the schema's description, constraints and ROS range;
     a live parameter has no ROS range (its refusal comes from the node's own validator)."""
-    from robot_control.nodes.params import declare
+    from robot_control.ros.node_params import declare
     node = ros.node
     declare(node, 'plant.rate_hz')
     declare(node, 'plant.substeps')

@@ -23,8 +23,8 @@ from std_msgs.msg import Float64MultiArray
 
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
                       runner_children, wait_until)
-from robot_control.nodes.messages import command_msg, parse_feed_hold, stamp_ns
-from robot_control.nodes.names import (
+from robot_control.ros.messages import command_msg, parse_feed_hold, stamp_ns
+from robot_control.ros.names import (
     COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
 )
 
@@ -306,7 +306,7 @@ def _user_env() -> dict[str, str]:
 
 
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli', *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout, env=_user_env())
 
 
@@ -315,7 +315,7 @@ def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.Completed
     plant times out and takes its safe action for the states it gets meanwhile, then the
     controller answers again. Deterministic under any load: the pause is wall time, and the
     states before and after it are tracked."""
-    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', *args, '--bag', str(bag)], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', *args, '--bag', str(bag)], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_user_env())
     try:
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
@@ -350,7 +350,7 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
     bag = tmp_path / 'bag'
     # SIGINT as from a terminal: a shell that starts the suite in the background (`.ci/run &`)
     # leaves SIGINT ignored in its children, and Python then keeps it ignored
-    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli', 'run', str(CONFIG), '--case', 'slow',
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'slow',
                              '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=_user_env(),
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

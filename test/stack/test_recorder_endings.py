@@ -28,8 +28,8 @@ from rclpy.qos import QoSProfile
 
 from conftest import CONFIG, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, runner_children, wait_until
 from robot_control.bag import BagReader, reindex
-from robot_control.nodes.messages import ns_stamp
-from robot_control.nodes.names import STATE_QOS, STATE_TOPIC
+from robot_control.ros.messages import ns_stamp
+from robot_control.ros.names import STATE_QOS, STATE_TOPIC
 
 RUN_TIMEOUT = 150.0
 

@@ -21,7 +21,7 @@ from conftest import CHILD_ENV, CONFIG, PLANT, REPO, START_TIMEOUT, TestNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from robot_control import ros_env
+from robot_control.ros import env as ros_env
 
 COMMAND_TOPIC = '/effort_controller/commands'
 COUNT = 50

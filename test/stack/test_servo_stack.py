@@ -18,10 +18,10 @@ import pytest
 from std_msgs.msg import Float64MultiArray
 
 from conftest import REPO
-from robot_control.config import build_model, build_servo, build_trajectory, load_params
-from robot_control.nodes.messages import command_msg, stamp_ns
-from robot_control.nodes.names import COMMAND_PUB_QOS, POSITION_COMMAND_TOPIC
-from robot_control.servo_study import format_servo_table, run_servo_study
+from robot_control.params.config import build_model, build_servo, build_trajectory, load_params
+from robot_control.ros.messages import command_msg, stamp_ns
+from robot_control.ros.names import COMMAND_PUB_QOS, POSITION_COMMAND_TOPIC
+from robot_control.studies.servo import format_servo_table, run_servo_study
 from robot_control.testing import Stack
 
 FIVE_AXIS = REPO / 'config' / 'five_axis.yaml'
@@ -58,11 +58,11 @@ def test_report_labels_a_servo_run_s_commands_as_references(study: tuple[dict[st
     import sys
     result, out = study
     bag = result['laws']['servo_model_based']['bag']
-    r = subprocess.run([sys.executable, '-m', 'robot_control.cli', 'report', str(bag), '--config', str(FIVE_AXIS),
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'report', str(bag), '--config', str(FIVE_AXIS),
                         '--out', str(out / 'report')], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     assert 'peak |theta*| (rad)' in r.stdout and 'peak |tau|' not in r.stdout, r.stdout
-    from robot_control.analysis import load_run
+    from robot_control.results.analysis import load_run
     assert load_run(bag).command_kind == 'reference'
 
 
@@ -110,7 +110,7 @@ def test_servo_plant_rejects_bad_position_commands(tmp_path: Path) -> None:
             np.testing.assert_array_equal(v_next, np.zeros(5), err_msg=f'step {k}')
             np.testing.assert_array_equal(msgs[k + 1].position, msgs[k].position, err_msg=f'step {k}')
     # the servo moved the arm towards the reference, as the core's servo plant does
-    from robot_control.plant import Plant
+    from robot_control.core.plant import Plant
     plant = Plant(model, q0, substeps=10, servo=build_servo(dict(params, plant={'mode': 'servo'}), model.dof))
     for k in range(50):
         if k in bad:

@@ -1,5 +1,5 @@
 """use_sim_time: the nodes read /clock through rclpy's time source, and their warnings about
-messages are throttled in that time (robot_control/nodes/logs.py)."""
+messages are throttled in that time (robot_control/ros/logs.py)."""
 from __future__ import annotations
 
 import time
@@ -8,8 +8,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from conftest import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_until
-from robot_control.nodes.messages import ns_stamp
-from robot_control.nodes.names import CLOCK_QOS, STATE_QOS
+from robot_control.ros.messages import ns_stamp
+from robot_control.ros.names import CLOCK_QOS, STATE_QOS
 
 N_BAD = 5
 

@@ -11,7 +11,7 @@ from conftest import CHILD_ENV, REPO
 NODE = '''
 import sys
 import rclpy
-from robot_control.nodes.spin import run
+from robot_control.ros.spin import run
 
 class Adapter:
     def __init__(self, node):

@@ -26,12 +26,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode,
                       REPO, class_rig, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
-from robot_control.nodes.messages import command_msg, ns_stamp, setpoint_msg, stamp_ns
-from robot_control.nodes.names import (
+from robot_control.ros.messages import command_msg, ns_stamp, setpoint_msg, stamp_ns
+from robot_control.ros.names import (
     COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC,
     TRACKING_ERROR_TOPIC
 )
-from robot_control.trajectory import Setpoint
+from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 PERIOD_NS = 5_000_000
@@ -597,7 +597,7 @@ def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: 
 def test_interrupt_during_start_up_exits_130_without_traceback() -> None:
     """A SIGINT before rclpy's handler is installed raises KeyboardInterrupt in start-up."""
     code = ('import sys\n'
-            'from robot_control.nodes.spin import run\n'
+            'from robot_control.ros.spin import run\n'
             'def factory(node):\n'
             '    raise KeyboardInterrupt\n'
             "sys.exit(run('startup_probe', factory, []))\n")

@@ -26,11 +26,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CHILD_ENV, CONFIG, REPO
 from robot_control.bag import BagReader
-from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
-from robot_control.nodes.messages import stamp_ns
-from robot_control.nodes.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
-from robot_control.runner import RunError, RunOptions, run
-from robot_control.simulate import SimResult, simulate, step_time
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.ros.messages import stamp_ns
+from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
+from robot_control.launch.runner import RunError, RunOptions, run
+from robot_control.core.simulate import SimResult, simulate, step_time
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
 PERIOD_NS = 5_000_000
@@ -225,7 +225,7 @@ def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None
 
 
 def test_node_stats_keep_the_summary_keys(api_run) -> None:
-    """The nodes keep bounded summaries (robot_control.stats), and their stats files keep the keys
+    """The nodes keep bounded summaries (robot_control.core.stats), and their stats files keep the keys
     that the runner, the benches and users read: p50/p99/max/n per timing, one sample per step."""
     stats = api_run['node_stats']
     plant, ctl = stats['sim_plant'], stats['computed_torque_controller']

@@ -16,15 +16,17 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from conftest import CONFIG, DOMAIN_ID
-from robot_control import ros_env, runner
-from robot_control.config import build_law, build_model, build_trajectory, estimate_model, load_params
-from robot_control.nodes.messages import command_msg, command_stamp, ns_stamp, setpoint_msg, stamp_ns
-from robot_control.nodes.names import COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
-from robot_control.runner import RunOptions
-from robot_control.simulate import simulate
-from robot_control.testing import STACK_NODES, Stack, StackError, _fit_waits, ros_stack  # noqa: F401 (fixture)
-from robot_control.trajectory import Setpoint
-from robot_control.validation import ConfigError
+from robot_control.ros import env as ros_env
+from robot_control.launch import runner
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.ros.messages import command_msg, command_stamp, ns_stamp, setpoint_msg, stamp_ns
+from robot_control.ros.names import COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
+from robot_control.launch.runner import RunOptions
+from robot_control.core.simulate import simulate
+from robot_control.testing import STACK_NODES, Stack, StackError, ros_stack  # noqa: F401 (fixture)
+from robot_control.testing.stack import _fit_waits
+from robot_control.core.trajectory import Setpoint
+from robot_control.core.validation import ConfigError
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
 STEPS = 401  # the fast case: 2 s at 200 Hz, states 0..400

@@ -1,4 +1,4 @@
-"""Stack test of `robot-control topic` (robot_control.nodes.topic_tool) against a real publisher.
+"""Stack test of `robot-control topic` (robot_control.ros.topic_tool) against a real publisher.
 
 A talker subprocess (test/stack/_talker.py) runs on a private domain with loopback-only
 discovery; each tool command runs as its own subprocess, as a user would run it.
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from robot_control import ros_env
+from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[2]
 TALKER = Path(__file__).with_name('_talker.py')
@@ -47,7 +47,7 @@ def talker(domain_env):
 
 
 def run_tool(env, *args, timeout=TOOL_TIMEOUT):
-    return subprocess.run([sys.executable, '-m', 'robot_control.nodes.topic_tool', *args],
+    return subprocess.run([sys.executable, '-m', 'robot_control.ros.topic_tool', *args],
                           env=env, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 

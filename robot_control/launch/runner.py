@@ -1,0 +1,599 @@
+"""`robot-control run`: the four nodes as separate processes, no launch file.
+
+Starts bag_recorder, computed_torque_controller, trajectory_publisher and sim_plant on a
+private loopback-only domain, lets the plant run the case, stops the others with SIGINT
+(recorder last, so it finalizes the bag), then checks that the bag holds every message
+each node says it published, and summarizes tracking, timing and health.
+
+Health (`health`): a run is degraded when the plant took a safe step, missed a tick, or
+got an unpaired command, when a saturation happened that the offline simulation of the
+same case does not have, when fewer than 99.9 % of commands were on time (realtime), or
+when realtime tracking is worse than 1.2x the offline simulation's. The CLI then exits 3
+unless `--allow-degraded`.
+
+Realtime runs put the plant and the controller at SCHED_FIFO priority 50 with memory
+locked (`realtime_priority`), where that is permitted; elsewhere they say so and run on.
+The nodes run in their own session, so a Ctrl-C reaches the runner, which stops them in
+order and finalises the bag.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from robot_control.ros import env as ros_env
+from robot_control.results.analysis import load_run, sim_run_data, timing_summary, tracking_summary
+from robot_control.params.config import (build_law, build_model, build_servo, build_trajectory, case_duration,
+                                  check_law_mode, estimate_model, load_params, merge_params, param, plant_mode)
+from robot_control.core.laws import SERVO_LAWS
+from robot_control.params.schema import check_params_file
+from robot_control.core.simulate import period_ns, simulate
+from robot_control.core.validation import ConfigError
+
+NODES = {
+    'bag_recorder': 'robot_control.nodes.bag_recorder',
+    'computed_torque_controller': 'robot_control.nodes.computed_torque_controller',
+    'trajectory_publisher': 'robot_control.nodes.trajectory_publisher',
+    'sim_plant': 'sim_bridge.sim_plant',
+}
+
+
+class RunError(RuntimeError):
+    """The run could not complete; the text says which node and why."""
+
+
+@dataclass
+class RunOptions:
+    config: Path
+    law: str | None = None
+    case: str | None = None
+    mode: str = 'lockstep'
+    bag: Path | None = None
+    mass_error: float | None = None
+    com_error: float | None = None
+    error_sign: float | None = None
+    command_timeout: float | None = None
+    compare_offline: bool = True
+    domain_id: int | None = None
+    realtime_priority: int | None = None   # None: 50 for the plant and controller in realtime, 0 in lockstep
+    rate_hz: float | None = None
+    namespace: str | None = None           # e.g. 'arm1': every node in /arm1, topics and /clock with it
+    remaps: tuple[str, ...] = ()           # 'from:=to', passed to every node as -r
+    on_start: Any = None                   # called with the domain id once it is chosen
+    allow_network: bool = False            # keep the user's discovery range / static peers, accept domain 0
+
+
+#: Health thresholds (see the module docstring).
+MIN_ON_TIME = 0.999
+MAX_TRACKING_RATIO = 1.2
+#: The nodes on the control loop, which get real-time priority.
+LOOP_NODES = ('sim_plant', 'computed_torque_controller')
+#: The other two run real-time too, this much lower: at normal priority a busy process can preempt them
+#: while they hold a lock that the loop nodes' DDS needs (measured: plant ticks up to 7.7 ms late under two
+#: CPU hogs, against 0.8 ms with them real-time); below the loop, so their start-up bursts cannot delay it.
+HELPER_PRIORITY_OFFSET = 20
+
+
+class RunInterrupted(RuntimeError):
+    """The run was stopped before the plant finished; the text says what happened to the bag."""
+
+
+def run_plant_mode(opts: RunOptions) -> str:
+    """The plant mode of a run: servo for the servo_* laws (their commands are the servo's
+    position references), else the params file's plant.mode (effort by default)."""
+    params = load_params(opts.config)
+    law = opts.law or param(params, 'controller.law', '', str)
+    return 'servo' if law in SERVO_LAWS else plant_mode(params)
+
+
+def command_topic(opts: RunOptions) -> str:
+    """The run's command topic (relative): efforts, or the servo's position references."""
+    from robot_control.ros.names import command_name  # no rclpy at import time in the core
+    return command_name(run_plant_mode(opts))
+
+
+def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+    """The parameter overrides the runner gives the nodes (a params-file document, node keys
+    ``/**/<name>``): the run's options, the start barrier's waits, stats files in ``stats``,
+    the recorder's ``bag``. Written to a file, it goes after the params file on every node."""
+    common: dict[str, Any] = {'case': opts.case or ''}
+    mode = run_plant_mode(opts)
+    common['plant'] = {'mode': mode}   # every node: the controller checks its law against it
+    if opts.rate_hz is not None:
+        common['plant']['rate_hz'] = float(opts.rate_hz)
+    ctl: dict[str, Any] = {}
+    if opts.law:
+        ctl['law'] = opts.law
+    err = {k: v for k, v in (('mass', opts.mass_error), ('com', opts.com_error), ('sign', opts.error_sign))
+           if v is not None}
+    if err:
+        ctl['model_error'] = {k: float(v) for k, v in err.items()}
+    if ctl:
+        common['controller'] = ctl
+    lockstep = opts.mode == 'lockstep'
+    timeout = opts.command_timeout if opts.command_timeout is not None else (2.0 if lockstep else 0.05)
+    # realtime starts with the same handshake as lockstep (the command for state 0), so both
+    # run the same steps as the offline simulation
+    plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
+    # relative: the recorder resolves them in its namespace, so it records its own stack's topics
+    topics = ['joint_states', command_topic(opts), 'desired_trajectory', 'tracking_error',
+              'feed_hold', 'diagnostics', '/parameter_events'] + (['/clock'] if lockstep else [])
+    ns = namespace_prefix(opts.namespace)
+    prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
+    # node keys as '/**/<name>': a plain '<name>' key matches only a node in the root namespace
+    out = {
+        '/**': {'ros__parameters': common},
+        # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
+        # and the other three nodes' word that their side of every match is there (spin.ReadyAnnouncer)
+        '/**/sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
+                                          'wait_for_clock_subscribers': 4 if lockstep else 0,
+                                          'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
+                                          'stats_file': str(stats / 'sim_plant.json')}},
+        # autostart: the runner's controller is configured and activated at start-up (lifecycle)
+        '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
+                                                           'announce_ready': True, 'autostart': True,
+                                                           'stats_file': str(stats / 'computed_torque_controller.json')}},
+        # ready once its setpoints reach the controller and the recorder (both volatile readers)
+        '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
+                                                     'announce_ready': True, 'wait_for_setpoint_subscribers': 2}},
+        '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
+                                             'stats_file': str(stats / 'bag_recorder.json')}},
+    }
+    for name in NODES:
+        helper_prio = max(int(prio) - HELPER_PRIORITY_OFFSET, 1) if prio else 0
+        out[f'/**/{name}']['ros__parameters']['realtime_priority'] = int(prio) if name in LOOP_NODES else helper_prio
+    return out
+
+
+def namespace_prefix(namespace: str | None) -> str:
+    """'/arm1' for 'arm1' or '/arm1' ('' for none); ConfigError unless a valid ROS namespace."""
+    import re
+    if not namespace or namespace == '/':
+        return ''
+    ns = '/' + namespace.strip('/')
+    if not re.fullmatch(r'(/[A-Za-z][A-Za-z0-9_]*)+', ns) or '__' in ns:
+        raise ConfigError(f'--namespace: {namespace!r} is not a ROS namespace (e.g. arm1 or robots/arm1)')
+    return ns
+
+
+def effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The params file with the run's `/**` overrides on top, as every node sees them."""
+    params = load_params(opts.config)
+    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
+    return params
+
+
+def _last_line(path: Path, limit: int = 300) -> str:
+    """A node's last log line, capped: the one line that says why it ended ('' if none)."""
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
+    except OSError:
+        return ''
+    line = lines[-1] if lines else ''
+    return line if len(line) <= limit else line[:limit] + '...'
+
+
+def _reason(name: str, log: Path) -> str:
+    """Why a node that exited by itself did: the failure its stats name (the recorder's full
+    disk), else its last log line."""
+    try:
+        failure = json.loads(log.with_name(f'{name}.json').read_text()).get('failure')
+    except (OSError, ValueError, AttributeError):
+        failure = None
+    return str(failure) if failure else _last_line(log)
+
+
+def how_it_ended(code: int) -> str:
+    """'killed by SIGKILL' or 'exited with code 1'."""
+    if code < 0:
+        try:
+            return f'killed by {signal.Signals(-code).name}'
+        except ValueError:
+            return f'killed by signal {-code}'
+    return f'exited with code {code}'
+
+
+#: How long a node may take to stop on SIGINT, then on SIGTERM, before SIGKILL. The recorder
+#: gets longer: it takes what is queued and finishes the bag.
+STOP_WAIT = 10.0
+RECORDER_STOP_WAIT = 30.0
+TERM_WAIT = 5.0
+#: Stop order in every ending: the plant first (the run ends; while it runs without commands it
+#: holds its safe action), then the helpers, the recorder last so it records all of it.
+STOP_ORDER = ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder')
+
+
+def stop_node(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
+    """SIGINT, a bounded wait, SIGTERM, a bounded wait, then SIGKILL; returns the exit code."""
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, TERM_WAIT)):
+        if proc.poll() is not None:
+            break
+        proc.send_signal(sig)
+        try:
+            proc.wait(wait)
+        except subprocess.TimeoutExpired:
+            continue
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    return int(proc.returncode)
+
+
+def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
+    """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
+    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes."""
+    return {name: stop_node(procs[name], RECORDER_STOP_WAIT if name == 'bag_recorder' else STOP_WAIT)
+            for name in STOP_ORDER if name in procs}
+
+
+def node_command(name: str, opts: RunOptions, overrides_file: Path) -> list[str]:
+    """The command line of stack node ``name`` (a key of NODES), as the runner starts it."""
+    cmd = [sys.executable, '-m', NODES[name], '--ros-args', '--params-file', str(Path(opts.config).resolve()),
+           '--params-file', str(overrides_file)]
+    if opts.mode == 'lockstep' and name != 'sim_plant':
+        cmd += ['-p', 'use_sim_time:=true']
+    ns = namespace_prefix(opts.namespace)
+    if ns:  # the whole stack moves, its sim time too (/clock is global by convention)
+        cmd += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
+    for remap in opts.remaps:
+        cmd += ['-r', remap]
+    return cmd
+
+
+def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path,
+               env: dict[str, str]) -> subprocess.Popen[bytes]:
+    """Start one node as the runner does: its output in ``log_path``, in its own session, and
+    SIGTERM should this process die (so no node outlives it)."""
+    with open(log_path, 'wb') as log:
+        return subprocess.Popen(node_command(name, opts, overrides_file), env=env, stdout=log,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
+
+
+def die_with_parent() -> None:
+    """In the child: its own session (a terminal's Ctrl-C reaches only the runner, which stops the
+    nodes in order), and SIGTERM should the runner die, so no node outlives it."""
+    import ctypes
+    os.setsid()
+    try:
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def bag_state(bag: Path) -> str:
+    """Once every node has stopped: one phrase on the bag: finalised by the recorder (with its
+    message count), or repaired here (reindex) when the recorder could not finish it, or what to do."""
+    # the reader logs what it finds in an unfinished file; the phrase says it in one line
+    log = logging.getLogger('robot_control.bag')
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return _check_or_repair(bag)
+    finally:
+        log.setLevel(level)
+
+
+def _check_or_repair(bag: Path) -> str:
+    from robot_control.bag import BagReader, reindex
+    from robot_control.bag.writer import RESERVE_NAME
+    if not bag.is_dir():
+        return f'no bag was written at {bag}'
+    (bag / RESERVE_NAME).unlink(missing_ok=True)  # a killed recorder's reserve: room for the repair
+    try:
+        with BagReader(bag) as reader:
+            if reader.indexed and (bag / 'metadata.yaml').is_file():
+                return f'bag {bag} finalised with {reader.message_count} messages'
+    except Exception:  # noqa: BLE001 - unreadable as it is: the repair says more
+        pass
+    try:
+        out = reindex(bag)
+    except Exception as exc:  # noqa: BLE001 - any failure to repair is the answer
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return (f'bag {bag} is not finalised and could not be repaired ({first}); '
+                f'`robot-control bag reindex {bag}` recovers what was written once there is room')
+    return f'bag {bag} was not finalised by the recorder; repaired by reindex: {out["message_count"]} messages'
+
+
+def read_stats(work: Path) -> dict[str, Any]:
+    """Each node's stats file (written atomically at its exit); a node killed before it wrote one has none."""
+    stats: dict[str, Any] = {}
+    for name in NODES:
+        try:
+            stats[name] = json.loads((work / f'{name}.json').read_text())
+        except (OSError, ValueError):
+            pass
+    return stats
+
+
+def _save_logs(work: Path, bag: Path) -> str:
+    """Copy the node logs and stats into <bag>/run; '' or the phrase saying why not."""
+    if not bag.is_dir():
+        return ''
+    dest = bag / 'run'
+    try:
+        dest.mkdir(exist_ok=True)
+        for f in sorted(work.iterdir()):
+            shutil.copy(f, dest / f.name)
+    except OSError as exc:  # e.g. the bag's disk is full: say so, never instead of why the run ended
+        # all or nothing: no half-copied log, and the room stays free for `bag reindex`
+        shutil.rmtree(dest, ignore_errors=True)
+        return f'node logs not saved in {dest} ({exc.strerror or exc})'
+    return ''
+
+
+def run(opts: RunOptions) -> dict[str, Any]:
+    """Run one case on the stack; returns the summary (raises RunError, RunInterrupted or ConfigError)."""
+    if opts.mode not in ('lockstep', 'realtime'):
+        raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
+    if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:
+        raise ConfigError(f'--realtime-priority: expected 0..99, got {opts.realtime_priority}')
+    ns = namespace_prefix(opts.namespace)
+    bad = [r for r in opts.remaps if ':=' not in r or r.startswith('__')]
+    if bad:
+        raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), got {bad}')
+    if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
+        raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
+    params = load_params(opts.config)
+    check_params_file(opts.config)  # every node's parameters, by the nodes' own schema, before any process starts
+    duration = case_duration(params, opts.case)
+    # default name: to the millisecond and with the runner's pid, so two runs started together never collide
+    stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
+    bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}'
+    if bag.exists():
+        raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f'--bag: cannot create {str(bag.parent)!r}: {exc.strerror or exc}') from None
+    if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
+        raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
+    # validate the effective configuration here, so a bad option fails before any process starts
+    planned = stack_overrides(opts, duration, Path('.'), bag.resolve())
+    check_params_file(planned, 'the run\'s overrides')
+    eff = effective_params(opts, planned)
+    true_model = build_model(eff)
+    est = estimate_model(eff, true_model)
+    law = build_law(eff, est)
+    check_law_mode(law.name, plant_mode(eff))  # before any process: the controller would refuse it
+    trajectory = build_trajectory(eff, true_model, opts.case)
+    plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
+    work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs: dict[str, Path] = {}
+    stats: dict[str, Any] = {}
+    failure = ''       # why the run did not complete, one phrase; '' when it did
+    bag_note = logs_note = ''
+    interrupted = False
+    domain: int | None = None
+    try:
+        overrides = stack_overrides(opts, duration, work, bag.resolve())
+        (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
+        domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
+        env = ros_env.ros_environment(domain, allow_network=opts.allow_network)
+        if opts.on_start is not None:
+            opts.on_start(domain)
+        wall0 = time.monotonic()
+        run_wall = 0.0
+        try:
+            for name in NODES:
+                logs[name] = work / f'{name}.log'
+                procs[name] = start_node(name, opts, work / 'overrides.yaml', logs[name], env)
+            limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
+            failure = _watch(procs, logs, wall0, limit)
+            run_wall = time.monotonic() - wall0
+            if not failure:
+                time.sleep(0.3)  # let the last messages reach the recorder
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            codes = stop_nodes(procs)  # every ending: in order, gracefully first, the recorder last
+        bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
+        if not failure and not interrupted and bad:
+            failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
+        bag_note = bag_state(bag)
+        stats = read_stats(work)
+        logs_note = _save_logs(work, bag)
+    finally:
+        for p in procs.values():  # only if stopping itself was cut short (a second Ctrl-C)
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if domain is not None and opts.domain_id is None:
+            ros_env.release_domain_id(domain)
+        shutil.rmtree(work, ignore_errors=True)
+    plant_stats = stats.get('sim_plant', {})
+    notes = '; '.join(n for n in (bag_note, logs_note) if n)
+    if interrupted:
+        raise RunInterrupted(f'interrupted after {plant_stats.get("states", 0)} states; {notes}')
+    if failure:
+        states = f' after {plant_stats["states"]} states' if 'states' in plant_stats else ''
+        raise RunError(f'{failure}; run stopped{states}; {notes}')
+    if not plant_stats.get('completed', False):
+        # the plant exited 0 without running the case: its own SIGINT/SIGTERM, not the runner's
+        raise RunInterrupted(f'sim_plant was stopped from outside after {plant_stats.get("states", 0)} states '
+                             f'of {int(plant_stats.get("steps_planned") or 0) + 1}; {notes}')
+    try:
+        data = load_run(bag, true_model)
+    except ValueError as exc:
+        raise RunError(f'the run recorded no usable tracking data ({exc}); node logs are in {bag / "run"}') from None
+    rate = float(param(eff, 'plant.rate_hz', 200.0))
+    summary: dict[str, Any] = {
+        'bag': str(bag), 'mode': opts.mode, 'plant_mode': plant_mode(eff), 'law': law.name, 'case': opts.case,
+        'duration_s': duration,
+        'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
+        'steps_per_second': _steps_per_second(plant_stats),
+        'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
+        'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts)),
+        'namespace': ns or '/', 'node_stats': stats,
+    }
+    if opts.compare_offline and plant_overrides:
+        summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
+    elif opts.compare_offline:
+        offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
+                           substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward',
+                           servo=build_servo(eff, true_model.dof))
+        # row k of the bag is paired with offline step k by its stamp, not by its position: a
+        # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
+        ks = offline_steps(data, rate)
+        rows = ks < len(offline.q)
+        off = sim_run_data(offline, list(true_model.joint_names))
+        summary['offline_max_abs_diff'] = {
+            'q': float(np.max(np.abs(offline.q[ks[rows]] - data.q[rows]))),
+            'tau': float(np.max(np.abs(offline.tau[ks[rows]] - data.tau[rows]))), 'steps_compared': int(rows.sum()),
+            'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
+        summary['offline_tracking'] = tracking_summary(off)
+        summary['offline_saturations'] = offline.saturations
+    if logs_note:
+        summary['warning'] = logs_note
+    summary['health'] = health(summary)
+    return summary
+
+
+def offline_steps(data: Any, rate_hz: float) -> np.ndarray:
+    """The offline step index of each row of a stack run, from its state stamps."""
+    if data.state_stamp_ns is None:
+        return np.arange(len(data.q))
+    return np.rint((data.state_stamp_ns - data.state_stamp_ns[0]) / period_ns(rate_hz)).astype(np.int64)
+
+
+def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float, limit: float) -> str:
+    """Wait for the plant to finish the case; '' if it did, else one phrase naming the node
+    that ended the run and how (a recorder that stopped says why in its stats)."""
+    plant = procs['sim_plant']
+    while plant.poll() is None:
+        for name, p in procs.items():
+            if name != 'sim_plant' and p.poll() is not None:
+                return f'{name} {how_it_ended(p.returncode)}' + (f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
+        if time.monotonic() - wall0 > limit:
+            return f'sim_plant did not finish within {limit:.0f} s: {_last_line(logs["sim_plant"])}'
+        time.sleep(0.02)
+    if plant.returncode != 0:  # a signal says it all; an exit code comes with the plant's last line
+        return f'sim_plant {how_it_ended(plant.returncode)}' + (
+            f': {_last_line(logs["sim_plant"])}' if plant.returncode > 0 else '')
+    return ''
+
+
+def health(s: dict[str, Any]) -> dict[str, Any]:
+    """The run's counters and the verdict: 'ok' or what crossed a threshold."""
+    plant = s['node_stats'].get('sim_plant', {})
+    ctl = s['node_stats'].get('computed_torque_controller', {})
+    h: dict[str, Any] = {k: int(plant.get(k, 0)) for k in (
+        'safe_steps', 'timeouts', 'late_commands', 'late_steps', 'unpaired_commands', 'rejected_commands',
+        'missed_ticks', 'saturated_steps', 'feed_holds', 'position_limit_steps', 'velocity_limit_steps')}
+    h['controller_saturations'] = int(ctl.get('saturations', 0))
+    # judged at the plant (its own clock): the recorder's reception times are only what the recorder saw
+    h['on_time_fraction'] = plant.get('on_time_fraction', s['timing'].get('on_time_fraction'))
+    problems = []
+    for key, what in (('safe_steps', 'safe steps'), ('missed_ticks', 'missed ticks'),
+                      ('unpaired_commands', 'unpaired commands')):
+        if h[key]:
+            problems.append(f'{h[key]} {what}')
+    offline_sat = s.get('offline_saturations')
+    if offline_sat is not None and h['controller_saturations'] > offline_sat:
+        problems.append(f'{h["controller_saturations"]} saturated commands (offline {offline_sat})')
+    if s['mode'] == 'realtime':
+        on = h['on_time_fraction']
+        if on is not None and on < MIN_ON_TIME:
+            problems.append(f'{on * 100:.2f} % of commands on time (< {MIN_ON_TIME * 100:g} %)')
+        if 'offline_tracking' in s:
+            key = 'max_tip_error' if 'max_tip_error' in s['tracking'] else 'max_joint_error'
+            ratio = s['tracking'][key] / max(s['offline_tracking'][key], 1e-12)
+            h['tracking_ratio_to_offline'] = ratio
+            if ratio > MAX_TRACKING_RATIO:
+                problems.append(f'{key.replace("_", " ")} {ratio:.2f}x offline (> {MAX_TRACKING_RATIO:g}x)')
+    h['verdict'] = 'degraded: ' + ', '.join(problems) if problems else 'ok'
+    h['degraded'] = bool(problems)
+    return h
+
+
+def _steps_per_second(plant: dict[str, Any]) -> float:
+    wall = plant.get('stepping_wall_s') or 0.0
+    return plant.get('states', 0) / wall if wall > 0 else 0.0
+
+
+def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '',
+                  commands: str = '/effort_controller/commands') -> dict[str, Any]:
+    """Published (per node stats) vs recorded (bag) message counts, per topic."""
+    plant = stats.get('sim_plant', {})
+    ctl = stats.get('computed_torque_controller', {})
+    pub = stats.get('trajectory_publisher', {})
+    expected = {'/joint_states': plant.get('states'), commands: ctl.get('commands'),
+                '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
+                '/desired_trajectory': pub.get('setpoints')}
+    if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
+        expected['/feed_hold'] = plant['feed_hold_messages']
+    if mode == 'lockstep':
+        expected['/clock'] = plant.get('clock')  # remapped with the namespace, as the rest
+    expected = {ns + t: v for t, v in expected.items()}
+    out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
+    for topic, sent in expected.items():
+        got = bag_counts.get(topic, 0)
+        out['topics'][topic] = {'published': sent, 'recorded': got}
+        if sent is None or sent != got:
+            out['all_recorded'] = False
+    # recorded but not checkable: /diagnostics is on wall time, and its last may follow the recorder's stop
+    out['also_recorded'] = {t: n for t, n in bag_counts.items() if t not in expected}
+    return out
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    tr, tm = s['tracking'], s['timing']
+    lines = [f"run: {s['law']} / case {s['case']} / {s['mode']}  ->  bag {s['bag']}",
+             f"  steps {tr['steps']}  wall {s['wall_time_s']:.2f} s  ({s['steps_per_second']:.0f} steps/s, "
+             f"{s['steps_per_second'] / s['rate_hz']:.1f}x real time while stepping)",
+             f"  max |e_q| {tr['max_joint_error']:.3e} rad   per joint " +
+             ' '.join(f'{v:.3e}' for v in tr['max_joint_error_per_joint'])]
+    if 'max_tip_error' in tr:
+        lines.append(f"  max tip error {tr['max_tip_error']:.3e} m   |e_x| {tr['max_tip_error_x']:.3e}  "
+                     f"|e_y| {tr['max_tip_error_y']:.3e}")
+    if s.get('plant_mode') == 'servo':   # the commands are the servo's position references
+        lines.append('  peak |theta*| ' + ' '.join(f'{v:.3f}' for v in tr['peak_torque']) + ' rad (position references)')
+    else:
+        lines.append('  peak |tau| ' + ' '.join(f'{v:.1f}' for v in tr['peak_torque']) + ' N m')
+    if 'state_to_command_latency_s' in tm:
+        lat = tm['state_to_command_latency_s']
+        lines.append(f"  state->command latency p50 {lat['p50'] * 1e3:.2f} ms  p99 {lat['p99'] * 1e3:.2f} ms")
+    if 'on_time_fraction' in tm and s['mode'] == 'realtime':  # lockstep is in order by construction
+        lines.append(f"  commands before next state {tm['on_time_fraction'] * 100:.2f} %")
+    msgs = s['messages']
+    lines.append('  messages (published/recorded): ' + ', '.join(
+        f"{t} {v['published']}/{v['recorded']}" for t, v in msgs['topics'].items()) +
+        ('' if msgs['all_recorded'] else '   MISMATCH'))
+    if 'offline_max_abs_diff' in s:
+        d = s['offline_max_abs_diff']
+        unit = 'rad (theta*)' if s.get('plant_mode') == 'servo' else 'N m'
+        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} {unit} "
+                     f"over {d['steps_compared']} steps")
+    for key in ('warning', 'offline_comparison'):
+        if key in s:
+            lines.append(f'  {key}: {s[key]}')
+    h = s.get('health')
+    if h:
+        on = h.get('on_time_fraction')
+        lines.append(f"  health: safe steps {h['safe_steps']}, timeouts {h['timeouts']}, late commands "
+                     f"{h['late_commands']} (held steps {h['late_steps']}), unpaired {h['unpaired_commands']}, "
+                     f"rejected {h['rejected_commands']}, missed ticks {h['missed_ticks']}, saturations "
+                     f"{h['controller_saturations']}, feed holds {h['feed_holds']}"
+                     + (f", on time {on * 100:.2f} %" if on is not None and s['mode'] == 'realtime' else ''))
+        if h.get('position_limit_steps') or h.get('velocity_limit_steps'):
+            # the URDF's limits are counted, not enforced (the law's doing, as offline): said, not judged
+            lines.append(f"  beyond the URDF's limits: position {h['position_limit_steps']} steps, "
+                         f"velocity {h['velocity_limit_steps']} steps")
+        if 'tracking_ratio_to_offline' in h:
+            lines.append(f"  tracking {h['tracking_ratio_to_offline']:.2f}x the offline simulation "
+                         f"(bound {MAX_TRACKING_RATIO:g}x)")
+        lines.append(f"  verdict: {h['verdict']}")
+    return '\n'.join(lines)

@@ -1,0 +1,334 @@
+"""ROS 2 params files (`/**: ros__parameters: ...`) turned into core objects.
+
+The same file configures every node (`--ros-args --params-file`) and the offline tools,
+so a stack run and an offline run are built from identical parameters.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
+from robot_control.core.model import RobotModel
+from robot_control.core.servo import SERVO_KEYS, ServoDrive
+from robot_control.core.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints,
+                                      PlanarTwoLinkIK, Trajectory)
+from robot_control.core.validation import ConfigError, ModelError
+
+__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+           'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
+           'plant_mode', 'build_servo', 'check_law_mode']
+
+
+def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
+    """The parameters for `node_name` (merged over `/**`), as a nested dict."""
+    if isinstance(source, Mapping):
+        data: Any = dict(source)
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ConfigError(f'params file {str(path)!r} does not exist')
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, 'problem_mark', None)
+            where = f' at line {mark.line + 1}' if mark is not None else ''
+            raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}') from None
+    if not isinstance(data, dict):
+        raise ConfigError('params file: expected a mapping at the top level')
+    if 'ros__parameters' in data:
+        return dict(data['ros__parameters'] or {})
+    blocks = {k: v for k, v in data.items() if isinstance(v, dict) and 'ros__parameters' in v}
+    if not blocks:
+        return data  # already a parameters mapping
+    merged: dict[str, Any] = {}
+    for key in ('/**', '**'):
+        merge_params(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+    if node_name is not None:
+        for key in (node_name, '/' + node_name.lstrip('/')):
+            merge_params(merged, (blocks.get(key) or {}).get('ros__parameters') or {})
+    return merged
+
+
+def merge_params(into: dict[str, Any], new: Mapping[str, Any]) -> None:
+    """Deep-merge `new` into `into`, as later params files override earlier ones."""
+    for k, v in new.items():
+        if isinstance(v, Mapping) and isinstance(into.get(k), dict):
+            merge_params(into[k], v)
+        else:
+            into[k] = dict(v) if isinstance(v, Mapping) else v
+
+
+def with_changes(params: Mapping[str, Any], dotted: Mapping[str, Any]) -> dict[str, Any]:
+    """A deep copy of the nested `params` with the dotted `changes` merged in; `params` is untouched."""
+    out = copy.deepcopy(dict(params))
+    merge_params(out, unflatten(dotted))
+    return out
+
+
+def flatten(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested mapping to ROS-style dotted names."""
+    out: dict[str, Any] = {}
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, Mapping):
+            out.update(flatten(v, name + '.'))
+        else:
+            out[name] = v
+    return out
+
+
+def unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, v in dotted.items():
+        node = out
+        *parents, leaf = name.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+def param(params: Mapping[str, Any], name: str, default: Any = ..., kind: type | tuple[type, ...] | None = None) -> Any:
+    """A dotted parameter from a nested mapping, type-checked, or a ConfigError naming it."""
+    node: Any = params
+    for part in name.split('.'):
+        if not isinstance(node, Mapping) or part not in node:
+            if default is ...:
+                raise ConfigError(f'{name}: missing parameter')
+            return default
+        node = node[part]
+    if kind is not None:
+        ok = isinstance(node, kind) and not (isinstance(node, bool) and bool not in _as_tuple(kind))
+        if not ok:
+            raise ConfigError(f'{name}: expected {_kind_name(kind)}, got {node!r}')
+    return node
+
+
+def _as_tuple(kind: type | tuple[type, ...]) -> tuple[type, ...]:
+    return kind if isinstance(kind, tuple) else (kind,)
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    return ' or '.join(k.__name__ for k in _as_tuple(kind))
+
+
+def float_list(params: Mapping[str, Any], name: str, n: int | None = None, default: Any = ...) -> np.ndarray:
+    v = param(params, name, default)
+    if v is None:
+        raise ConfigError(f'{name}: missing parameter')
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f'{name}: expected a list of numbers, got {v!r}') from None
+    if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+        raise ConfigError(f'{name}: expected {n if n is not None else "a list of"} numbers, got {v!r}')
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name}: contains NaN or inf')
+    return arr
+
+
+def _ints(params: Mapping[str, Any], name: str, default: Any) -> list[int]:
+    arr = float_list(params, name, default=default)
+    if not np.all(arr == np.round(arr)):
+        raise ConfigError(f'{name}: expected whole numbers, got {arr.tolist()}')
+    return [int(a) for a in arr]
+
+
+def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
+    params = load_params(source)
+    section = params.get('robot', params)
+    if not isinstance(section, dict):
+        raise ModelError('robot: expected a mapping')
+    return section
+
+
+def load_model(source: str | Path | Mapping[str, Any]) -> RobotModel:
+    """A model from a params file (path) or its parsed mapping: the whole file, a
+    `ros__parameters` block, or the `robot` namespace itself."""
+    return RobotModel.from_robot_section(robot_section(source),
+                                         source=str(source) if isinstance(source, (str, Path)) else '')
+
+
+def build_model(params: Mapping[str, Any]) -> RobotModel:
+    if 'robot' not in params and 'robot_description' not in params:
+        raise ConfigError('robot: missing robot description (robot.* parameters or robot_description)')
+    section = dict(params.get('robot') or {})
+    if params.get('robot_description'):
+        section['robot_description'] = params['robot_description']
+    return RobotModel.from_robot_section(section)
+
+
+def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,
+                   com: float | None = None, sign: float | None = None) -> RobotModel:
+    """The controller's model: exact, or perturbed per controller.model_error (or overrides)."""
+    m = float(param(params, 'controller.model_error.mass', 0.0, (int, float))) if mass is None else mass
+    c = float(param(params, 'controller.model_error.com', 0.0, (int, float))) if com is None else com
+    s = float(param(params, 'controller.model_error.sign', 1.0, (int, float))) if sign is None else sign
+    seed = param(params, 'controller.model_error.seed', None)
+    if m == 0.0 and c == 0.0:
+        return true_model
+    try:
+        return true_model.perturbed(mass=m, com=c, sign=s, seed=seed)
+    except ModelError as exc:
+        raise ConfigError(f'controller.model_error: {exc}') from None
+
+
+def case_duration(params: Mapping[str, Any], case: str | None) -> float:
+    if case is None:
+        d = param(params, 'trajectory.duration', kind=(int, float))
+    else:
+        cases = param(params, 'trajectory.cases', {})
+        if case not in cases:
+            raise ConfigError(f'trajectory.cases: unknown case {case!r}; expected one of {sorted(cases)}')
+        d = cases[case]
+        if isinstance(d, Mapping):  # a case with its own trajectory keys
+            d = param(params, f'trajectory.cases.{case}.duration')
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not np.isfinite(d) or d <= 0:
+        raise ConfigError(f'trajectory.duration: must be a positive number, got {d!r}')
+    return float(d)
+
+
+def _task_axes(params: Mapping[str, Any]) -> list[int]:
+    axes = _ints(params, 'trajectory.task_axes', [0, 1, 2])
+    if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
+        raise ConfigError(f'trajectory.task_axes: expected distinct indices in 0..2, got {axes}')
+    return axes
+
+
+def case_params(params: Mapping[str, Any], case: str | None) -> Mapping[str, Any]:
+    """`params` with a case's own trajectory keys (a case given as a mapping: kind, points, ...)
+    over `trajectory`; unchanged for a case that is only a duration."""
+    own = param(params, 'trajectory.cases', {}).get(case) if case else None
+    if not isinstance(own, Mapping):
+        return params
+    out = dict(params)
+    out['trajectory'] = {**params['trajectory'], **{k: v for k, v in own.items() if k != 'duration'}}
+    return out
+
+
+def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | None = None) -> Trajectory:
+    total = case_duration(params, case)
+    params = case_params(params, case)
+    kind = param(params, 'trajectory.kind', kind=str)
+    scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
+    if scaling_name not in TIME_SCALINGS:
+        raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got {scaling_name!r}')
+    scaling = TIME_SCALINGS[scaling_name]
+    if kind == 'joint':
+        dim = model.dof
+        units = param(params, 'trajectory.units', 'rad', str)
+        if units not in ('rad', 'deg'):
+            raise ConfigError(f'trajectory.units: expected rad or deg, got {units!r}')
+        scale = np.pi / 180.0 if units == 'deg' else 1.0
+    elif kind == 'cartesian':
+        axes = _task_axes(params)
+        if not axes or any(a not in (0, 1, 2) for a in axes) or len(set(axes)) != len(axes):
+            raise ConfigError(f'trajectory.task_axes: expected distinct indices in 0..2, got {axes}')
+        dim, scale = len(axes), 1.0
+    else:
+        raise ConfigError(f'trajectory.kind: expected joint or cartesian, got {kind!r}')
+    flat = float_list(params, 'trajectory.points')
+    if flat.shape[0] % dim or flat.shape[0] < 2 * dim:
+        raise ConfigError(f'trajectory.points: expected a multiple of {dim} values (at least two points)')
+    points = flat.reshape(-1, dim) * scale
+    nseg = len(points) - 1
+    if 'segment_durations' in params.get('trajectory', {}):
+        durs = float_list(params, 'trajectory.segment_durations', nseg)
+        durs = durs * (total / durs.sum())
+    else:
+        durs = np.full(nseg, total / nseg)
+    if kind == 'joint':
+        return JointViaPoints(points, durs, scaling)
+    ik_name = param(params, 'trajectory.ik', 'dls', str)
+    if ik_name == 'planar_2r':
+        ik: PlanarTwoLinkIK | DampedLeastSquaresIK = PlanarTwoLinkIK.for_model(
+            model, param(params, 'trajectory.elbow', 1, (int, float)))  # checked there: +1 or -1
+    elif ik_name == 'dls':
+        seed = float_list(params, 'trajectory.ik_seed', model.dof)
+        ik = DampedLeastSquaresIK(model, axes, seed)
+    else:
+        raise ConfigError(f'trajectory.ik: expected planar_2r or dls, got {ik_name!r}')
+    try:
+        return CartesianViaPoints(model, points, durs, ik, axes, scaling)
+    except ValueError as exc:
+        raise ConfigError(f'trajectory: {exc}') from None
+
+
+def build_gains(params: Mapping[str, Any], dof: int, prefix: str = 'controller') -> Gains:
+    section = param(params, prefix, {})
+    if 'kp' in section or 'kv' in section:
+        return Gains(float_list(params, f'{prefix}.kp', dof), float_list(params, f'{prefix}.kv', dof))
+    return Gains.from_natural_frequency(float_list(params, f'{prefix}.natural_frequency', dof),
+                                        float_list(params, f'{prefix}.damping_ratio', dof))
+
+
+#: Laws with alpha = I: their gains act on the real joint inertia (controller.joint_inertia scales them).
+UNIT_ALPHA_LAWS = ('pd', 'pd_gravity', 'reference_shaping', 'reference_shaping_model')
+
+
+def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | None = None) -> ControlLaw:
+    name = law if law is not None else param(params, 'controller.law', kind=str)
+    if name not in LAWS:
+        raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')
+    if name in SERVO_LAWS:  # the hardware's gains: controller.* gains do not apply
+        drive = servo_from_params(params, model_estimate.dof)
+        return make_law(name, model_estimate, Gains(drive.kp, drive.kv), servo=drive)
+    gains = build_gains(params, model_estimate.dof)
+    if name in UNIT_ALPHA_LAWS and 'joint_inertia' in param(params, 'controller', {}):
+        # w and zeta are the loop's at this inertia: alpha = I laws need Kp J, Kv J (as computed torque's M_hat)
+        inertia = float_list(params, 'controller.joint_inertia', model_estimate.dof)
+        if np.any(inertia <= 0):
+            raise ConfigError(f'controller.joint_inertia: must be > 0, got {inertia.tolist()}')
+        gains = Gains(gains.kp * inertia, gains.kv * inertia)
+    axes = _task_axes(params)
+    task_gains = None
+    ctl = param(params, 'controller', {})
+    if 'task_natural_frequency' in ctl:
+        task_gains = Gains.from_natural_frequency(
+            float_list(params, 'controller.task_natural_frequency', len(axes)),
+            float_list(params, 'controller.task_damping_ratio', len(axes)))
+    return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)
+
+
+def plant_mode(params: Mapping[str, Any]) -> str:
+    """plant.mode: effort (commands are joint efforts) or servo (position references to the servo)."""
+    from robot_control.core.plant import PLANT_MODES
+    mode = param(params, 'plant.mode', 'effort', str)
+    if mode not in PLANT_MODES:
+        raise ConfigError(f'plant.mode: expected one of {", ".join(PLANT_MODES)}, got {mode!r}')
+    return mode
+
+
+def build_servo(params: Mapping[str, Any], dof: int) -> Any:
+    """The plant's servo hardware (a ServoDrive) in servo mode, else None."""
+    if plant_mode(params) != 'servo':
+        return None
+    return servo_from_params(params, dof)
+
+
+def check_law_mode(law: str, mode: str) -> None:
+    """The servo_* laws command the servo plant's positions; the others, an effort plant."""
+    if (law in SERVO_LAWS) != (mode == 'servo'):
+        raise ConfigError(f'controller.law: {law} ' + (
+            'commands positions: it needs plant.mode servo' if law in SERVO_LAWS else
+            f'commands efforts; plant.mode {mode} takes position references (use one of {", ".join(SERVO_LAWS)})'))
+
+
+def servo_from_params(params: Mapping[str, Any], dof: int) -> ServoDrive:
+    """From the params file's `servo` section; a missing or bad key is a ConfigError naming it."""
+    section = params.get('servo')
+    if not isinstance(section, Mapping):
+        raise ConfigError('servo: missing section (plant.mode servo and the servo_* laws need the servo '
+                          'hardware: kp, kv, motor_constant, resistance, gear_ratio, rotor_inertia, '
+                          'backlash, voltage_limit per joint)')
+    unknown = sorted(set(section) - set(SERVO_KEYS))
+    if unknown:
+        raise ConfigError(f'servo.{unknown[0]}: unknown key; expected some of {", ".join(SERVO_KEYS)}')
+    values = {k: float_list(params, f'servo.{k}', dof, default=[0.0] * dof if k == 'backlash' else ...)
+              for k in SERVO_KEYS}
+    return ServoDrive(**values)

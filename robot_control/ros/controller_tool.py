@@ -1,0 +1,367 @@
+"""``robot-control controller``: the stack's controllers (lifecycle) and trajectory goals from a shell.
+
+    robot-control controller list [--timeout S]
+    robot-control controller activate NAME [--switch-from OTHER] [--timeout S]
+    robot-control controller deactivate NAME [--timeout S]
+    robot-control controller send-trajectory FILE.yaml [--node /trajectory_publisher] [--timeout S] [--no-wait]
+
+``list``: every managed controller on the domain (a node with ``lifecycle_msgs`` services and
+a ``~/controller_state``): name, lifecycle state, law. ``activate`` configures first if
+unconfigured; ``--switch-from OTHER`` deactivates OTHER right before, in the same session (two
+service calls back to back: in lockstep the plant waits, so no state goes unanswered).
+``deactivate``: the controller stops commanding; the plant applies its safe action.
+``send-trajectory``: publishes the file's goal (a ``trajectory_msgs/JointTrajectory``) on the
+trajectory publisher's ``~/joint_trajectory`` and prints its ``~/goal_status`` events until
+the goal ends. The file::
+
+    joint_names: [joint1, joint2]      # any order, a subset of the controller's joints
+    start: 0.0                         # optional: header.stamp in s (0: start now)
+    points:
+      - {time_from_start: 1.0, positions: [0.5, -0.3]}
+      - {time_from_start: 2.0, positions: [0.0, 0.0], velocities: [0.0, 0.0]}
+
+The shell must name a private domain on loopback (``ROS_DOMAIN_ID`` and
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), as for ``robot-control topic``. Exit codes: 0 done
+(goal succeeded); 1 the stack said no or did not answer (unknown controller, transition
+refused, goal rejected/aborted/failed/preempted, timeout); 2 bad arguments, file or environment.
+Every failure is one line on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from robot_control.ros.topic_tool import ToolSession
+
+PROG = 'robot-control controller'
+#: A goal file is small: refuse anything bigger before parsing it.
+MAX_FILE_BYTES = 1 << 20
+#: Events after which a goal is over, and whether that is success.
+FINAL = {'succeeded': True, 'aborted': False, 'failed': False, 'preempted': False, 'rejected': False}
+
+
+class UsageError(Exception):
+    """Bad arguments, file or environment: one line, exit 2."""
+
+
+class Failure(Exception):
+    """The stack said no or did not answer: one line, exit 1."""
+
+
+# -- the goal file (no rclpy needed) ---------------------------------------------------------
+
+def _numbers(value: Any, where: str) -> list[float]:
+    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise UsageError(f'{where}: expected a list of numbers, got {str(value)[:80]!r}')
+    out = [float(v) for v in value]
+    if not all(math.isfinite(v) for v in out):
+        raise UsageError(f'{where}: NaN or inf')
+    return out
+
+
+def load_goal(path: str) -> Any:
+    """The goal file as a JointTrajectory, checked as the trajectory publisher checks goals
+    (messages.goal_from_msg against the file's own joint names); UsageError with one line."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from robot_control.bag.reader import BagError, load_bag_yaml
+    from robot_control.ros.messages import InputError, goal_from_msg, ns_stamp, seconds_duration
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_FILE_BYTES:
+            raise UsageError(f'{path}: larger than {MAX_FILE_BYTES} bytes; not a goal file')
+        text = p.read_bytes()
+    except OSError as exc:
+        raise UsageError(f'{path}: {exc.strerror or exc}') from None
+    try:
+        data = load_bag_yaml(text, path)
+    except BagError as exc:  # UnsafeBagError is one too: aliases, depth
+        raise UsageError(str(exc)) from None
+    if not isinstance(data, dict):
+        raise UsageError(f'{path}: expected a mapping with joint_names and points')
+    unknown = sorted(set(data) - {'joint_names', 'points', 'start'})
+    if unknown:
+        raise UsageError(f'{path}: unknown keys {unknown} (expected joint_names, points, start)')
+    names = data.get('joint_names')
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+        raise UsageError(f'{path}: joint_names: expected a non-empty list of names')
+    points = data.get('points')
+    if not isinstance(points, list) or not points:
+        raise UsageError(f'{path}: points: expected a non-empty list')
+    msg = JointTrajectory()
+    msg.joint_names = list(names)
+    start = data.get('start', 0.0)
+    if isinstance(start, bool) or not isinstance(start, (int, float)) or not (math.isfinite(start) and start >= 0):
+        raise UsageError(f'{path}: start: expected a time >= 0 in s, got {start!r}')
+    msg.header.stamp = ns_stamp(int(round(float(start) * 1e9)))
+    for i, pt in enumerate(points):
+        where = f'{path}: points[{i}]'
+        if not isinstance(pt, dict):
+            raise UsageError(f'{where}: expected a mapping')
+        bad = sorted(set(pt) - {'time_from_start', 'positions', 'velocities', 'accelerations'})
+        if bad:
+            raise UsageError(f'{where}: unknown keys {bad}')
+        t = pt.get('time_from_start')
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not (math.isfinite(t) and t >= 0):
+            raise UsageError(f'{where}: time_from_start: expected a time >= 0 in s, got {t!r}')
+        out = JointTrajectoryPoint()
+        out.positions = _numbers(pt.get('positions'), f'{where}.positions')
+        for key in ('velocities', 'accelerations'):
+            if key in pt:
+                setattr(out, key, _numbers(pt[key], f'{where}.{key}'))
+        out.time_from_start = seconds_duration(t)
+        msg.points.append(out)
+    try:
+        goal_from_msg(msg, list(names))
+    except InputError as exc:
+        raise UsageError(f'{path}: {exc}') from None
+    return msg
+
+
+# -- rclpy side ------------------------------------------------------------------------------
+
+class _Session(ToolSession):
+    """The topic tool's session (context, node, executor), plus service calls."""
+
+    def __init__(self) -> None:
+        super().__init__('controller_tool', enable_rosout=True)
+
+    def spin_until(self, pred: Any, timeout: float) -> Any:
+        end = time.monotonic() + timeout
+        while True:
+            value = pred()
+            if value or time.monotonic() >= end:
+                return value
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float) -> Any:
+        cli = self.node.create_client(srv_type, name)
+        try:
+            if not self.spin_until(cli.service_is_ready, timeout):
+                raise Failure(f'no service {name} within {timeout:g} s on ROS_DOMAIN_ID='
+                              f'{os.environ.get("ROS_DOMAIN_ID")} (is the node running?)')
+            fut = cli.call_async(request)
+            if not self.spin_until(fut.done, timeout):
+                raise Failure(f'{name}: no reply within {timeout:g} s')
+            return fut.result()
+        finally:
+            self.node.destroy_client(cli)
+
+
+def _name(name: str) -> str:
+    name = name.strip()
+    if not name or any(c.isspace() for c in name):
+        raise UsageError(f'not a node name: {name!r}')
+    return name if name.startswith('/') else '/' + name
+
+
+def get_state(s: _Session, node: str, timeout: float) -> str:
+    from lifecycle_msgs.srv import GetState
+    return str(s.call(GetState, f'{node}/get_state', GetState.Request(), timeout).current_state.label)
+
+
+def transition(s: _Session, node: str, label: str, timeout: float) -> None:
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    from robot_control.ros.messages import TRANSITION_GOAL
+    req = ChangeState.Request(transition=Transition(label=label))
+    try:
+        res = s.call(ChangeState, f'{node}/change_state', req, min(timeout, 2.0))
+    except Failure:
+        if timeout <= 2.0 or label not in TRANSITION_GOAL:
+            raise
+        # the reply may be lost (a new client's reader not matched yet): the state says whether it happened
+        if get_state(s, node, timeout) == TRANSITION_GOAL[label]:
+            return
+        res = s.call(ChangeState, f'{node}/change_state', req, timeout)
+    if not res.success:
+        raise Failure(f'{node}: transition {label} refused (state {get_state(s, node, timeout)})')
+
+
+def law_of(s: _Session, node: str, timeout: float) -> str:
+    from rcl_interfaces.srv import GetParameters
+    try:
+        res = s.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=['controller.law']), timeout)
+    except Failure:
+        return '?'
+    return res.values[0].string_value if res.values else '?'
+
+
+def controllers(s: _Session, wait: float) -> list[str]:
+    """Nodes with a lifecycle get_state service and a controller_state topic (discovered within wait s)."""
+    def found() -> list[str]:
+        services = {n for n, types in s.node.get_service_names_and_types()
+                    if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
+        topics = {n for n, _ in s.node.get_topic_names_and_types()}
+        return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')] + '/controller_state' in topics)
+    s.spin_for(wait)  # discovery: the graph fills in over the first second or so
+    return found()
+
+
+def cmd_list(s: _Session, a: argparse.Namespace) -> int:
+    names = controllers(s, a.timeout)
+    if not names:
+        raise Failure(f'no controller found on ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID")} within {a.timeout:g} s')
+    for n in names:
+        print(f'{n}  {get_state(s, n, a.timeout)}  law {law_of(s, n, a.timeout)}', flush=True)
+    return 0
+
+
+def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
+    node = _name(a.name)
+    other = _name(a.switch_from) if a.switch_from else None
+    if other == node:
+        raise UsageError('--switch-from names the controller to activate')
+    state = get_state(s, node, a.timeout)
+    if other is not None:
+        get_state(s, other, a.timeout)  # both answer before either changes
+    if state == 'unconfigured':
+        transition(s, node, 'configure', a.timeout)
+        state = 'inactive'
+    if state == 'finalized':
+        raise Failure(f'{node}: finalized (restart the node)')
+    if other is not None and get_state(s, other, a.timeout) == 'active':
+        t0 = time.monotonic()
+        transition(s, other, 'deactivate', a.timeout)
+        if state != 'active':
+            transition(s, node, 'activate', a.timeout)
+        print(f'{other} deactivated, {node} activated ({(time.monotonic() - t0) * 1e3:.1f} ms between the two '
+              f'calls)', flush=True)
+        return 0
+    if state == 'active':
+        print(f'{node} already active', flush=True)
+        return 0
+    transition(s, node, 'activate', a.timeout)
+    print(f'{node} activated', flush=True)
+    return 0
+
+
+def cmd_deactivate(s: _Session, a: argparse.Namespace) -> int:
+    node = _name(a.name)
+    state = get_state(s, node, a.timeout)
+    if state != 'active':
+        print(f'{node} already {state}', flush=True)
+        return 0
+    transition(s, node, 'deactivate', a.timeout)
+    print(f'{node} deactivated', flush=True)
+    return 0
+
+
+def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_control.ros.messages import goal_event
+    from robot_control.ros.names import GOAL_QOS, GOAL_STATUS_QOS
+    node = _name(a.node)
+    events: list[tuple[int, str, str]] = []
+
+    def on_status(st: DiagnosticStatus) -> None:
+        ev = goal_event(st)
+        if ev is not None:
+            events.append((*ev, st.message))
+    s.node.create_subscription(DiagnosticStatus, f'{node}/goal_status', on_status, GOAL_STATUS_QOS)
+    pub = s.node.create_publisher(JointTrajectory, f'{node}/joint_trajectory', GOAL_QOS)
+    if not s.spin_until(lambda: pub.get_subscription_count() >= 1, a.timeout):
+        raise Failure(f'no subscriber on {node}/joint_trajectory within {a.timeout:g} s on ROS_DOMAIN_ID='
+                      f'{os.environ.get("ROS_DOMAIN_ID")} (is the trajectory publisher running?)')
+    s.spin_until(lambda: False, 0.5)   # the latched goal events of before, so that ours is told apart
+    before = max((e[0] for e in events), default=0)
+    seen = len(events)
+    pub.publish(msg)
+    duration = max(p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points)
+    ours: list[int] = []
+
+    def answered() -> bool:
+        nonlocal seen
+        for goal, state, text in events[seen:]:
+            if not ours and goal > before and state in ('accepted', 'rejected'):
+                ours.append(goal)
+            if ours and goal == ours[0]:
+                print(f'goal {goal} {text}', flush=True)
+                if state in FINAL:
+                    seen = len(events)
+                    ours.append(-1 if FINAL[state] else -2)
+                    return True
+        seen = len(events)
+        return bool(ours) and not a.wait
+    limit = a.timeout + (duration if a.wait else 0.0)
+    if not s.spin_until(answered, limit):
+        raise Failure(f'{"no answer to the goal" if not ours else f"goal {ours[0]} not finished"} within {limit:g} s')
+    if len(ours) < 2:
+        return 0  # --no-wait: accepted
+    if ours[1] == -2:
+        raise Failure(f'goal {ours[0]} did not succeed')
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True)
+    lst = sub.add_parser('list', help='the managed controllers on the domain: name, state, law')
+    lst.add_argument('--timeout', type=float, default=2.0, help='discovery time (s)')
+    act = sub.add_parser('activate', help='activate a controller (configure first if unconfigured)')
+    act.add_argument('name')
+    act.add_argument('--switch-from', default=None, metavar='OTHER', help='deactivate OTHER right before')
+    act.add_argument('--timeout', type=float, default=10.0, help='per service call (s)')
+    de = sub.add_parser('deactivate', help='deactivate a controller (the plant applies its safe action)')
+    de.add_argument('name')
+    de.add_argument('--timeout', type=float, default=10.0, help='per service call (s)')
+    st = sub.add_parser('send-trajectory', help="send a goal (YAML) to the trajectory publisher's ~/joint_trajectory")
+    st.add_argument('file')
+    st.add_argument('--node', default='/trajectory_publisher', help='the trajectory publisher (default %(default)s)')
+    st.add_argument('--timeout', type=float, default=30.0,
+                    help='for discovery, and beyond the goal duration for its end (s)')
+    st.add_argument('--no-wait', dest='wait', action='store_false', help='return once accepted')
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    session = None
+    try:
+        try:
+            a = build_parser().parse_args(argv)
+        except SystemExit as exc:  # --help: 0; bad arguments: argparse printed the usage and the error
+            return int(exc.code or 0)
+        if getattr(a, 'timeout', 1.0) <= 0 or not math.isfinite(a.timeout):
+            raise UsageError(f'--timeout: must be > 0, got {a.timeout}')
+        msg = load_goal(a.file) if a.command == 'send-trajectory' else None  # before any DDS
+        from robot_control.ros import env as ros_env
+        problems = ros_env.check_loopback()
+        if problems:
+            raise UsageError('; '.join(problems) + '. Set a private domain on loopback first, e.g. '
+                             '`export ROS_DOMAIN_ID=57 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (the nodes\' domain)')
+        os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+        session = _Session()
+        if a.command == 'send-trajectory':
+            return cmd_send_trajectory(session, a, msg)
+        return {'list': cmd_list, 'activate': cmd_activate, 'deactivate': cmd_deactivate}[a.command](session, a)
+    except UsageError as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 2
+    except Failure as exc:
+        print(f'{PROG}: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # never a traceback for the user
+        if type(exc).__name__ == 'ExternalShutdownException':
+            return 130
+        print(f'{PROG}: error: {type(exc).__name__}: {str(exc)[:300]}', file=sys.stderr)
+        return 1
+    finally:
+        if session is not None:
+            try:
+                session.close()
+            except Exception:
+                pass
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,110 @@
+"""Runtime parameter sets (`set_parameters` while a node runs), for the nodes that take them.
+
+Each node names two groups of its parameters, by exact name or by prefix (a pattern ending
+in '.'):
+
+- live: validated by the node's own start-up rules and, if valid, in force from the next
+  control step (the node's `apply` builds the new objects and swaps them in);
+- read-only: what the node reads once at start-up (its structure): refused with
+  "read-only at runtime: restart the node".
+
+Anything else (e.g. another node's settings from a shared params file) is none of this
+node's business and is let through unchanged. A parameter that is not a parameter of the
+node yet is being declared (rclpy runs the same callback for declarations at start-up):
+let through too.
+
+The callback runs in the node's only thread (the single-threaded executor serves the
+parameter services between subscription callbacks, see spin.Spinner), so `apply` may
+swap attributes without a lock: no control step can run half with the old and half with
+the new values.
+"""
+from __future__ import annotations
+
+import array
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from robot_control.core.validation import ConfigError, ModelError
+
+__all__ = ['READ_ONLY', 'matches', 'plain', 'one_line', 'read_only_for', 'LiveParameters']
+
+READ_ONLY = 'read-only at runtime: restart the node'
+
+
+def matches(name: str, patterns: Iterable[str]) -> bool:
+    """True when `name` is one of `patterns` or lies under one ending in '.'."""
+    return any(name == p or (p.endswith('.') and name.startswith(p)) for p in patterns)
+
+
+def read_only_for(node_name: str, live: Sequence[str] = ()) -> tuple[str, ...]:
+    """Every parameter the schema says stack node `node_name` reads (a section as its prefix),
+    but the live ones: for a node that takes no runtime set, a set would otherwise be accepted
+    and ignored."""
+    from robot_control.params.schema import SCHEMA
+    return tuple(n + '.' if s.type == 'mapping' else n for n, s in SCHEMA.items()
+                 if node_name in s.nodes and not matches(n, live))
+
+
+def plain(value: Any) -> Any:
+    """A parameter value as node_params gives it at start-up (lists, not array.array)."""
+    if isinstance(value, (array.array, tuple)):
+        return list(value)
+    return value
+
+
+def one_line(text: str) -> str:
+    return ' '.join(str(text).split())
+
+
+class LiveParameters:
+    """An on-set-parameters callback: refuse read-only names, validate and apply live ones.
+
+    `apply(changes)` gets the live changes as {dotted name: value} (all of one set call),
+    validates them with the start-up rules and swaps in the result, or raises ConfigError,
+    ModelError or ValueError (then nothing changed). It returns a short note for the log
+    line ('' for none).
+    """
+
+    def __init__(self, node: Node, live: Sequence[str], read_only: Sequence[str],
+                 apply: Callable[[Mapping[str, Any]], str]) -> None:
+        self.node, self.live, self.read_only, self.apply = node, tuple(live), tuple(read_only), apply
+        node.add_on_set_parameters_callback(self.on_set)
+
+    @classmethod
+    def none_live(cls, node: Node, node_name: str) -> LiveParameters:
+        """For stack node `node_name` that reads its parameters at start-up only: a runtime set
+        of any of them is refused ("read-only at runtime: restart the node"), not accepted and ignored."""
+        return cls(node, (), read_only_for(node_name), lambda changes: '')
+
+    def on_set(self, parameters: list[Parameter]) -> SetParametersResult:
+        changes: dict[str, Any] = {}
+        for p in parameters:
+            if not self.node.has_parameter(p.name):
+                continue  # being declared (start-up), not set
+            if matches(p.name, self.read_only):
+                return self.refuse(f'{p.name}: {READ_ONLY}')
+            if matches(p.name, self.live):
+                if p.type_ == Parameter.Type.NOT_SET:
+                    return self.refuse(f'{p.name}: cannot be unset at runtime')
+                changes[p.name] = plain(p.value)
+        was = {n: plain(self.node.get_parameter(n).value) for n in changes}  # rclpy stores the new ones after us
+        changes = {n: v for n, v in changes.items() if v != was[n]}  # a set to the value in force changes nothing
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            note = self.apply(changes)
+        except (ConfigError, ModelError, ValueError) as exc:
+            why = one_line(str(exc))
+            names = [n for n in changes if n in why]
+            return self.refuse(why if names else f'{", ".join(changes)}: {why}')
+        what = '; '.join(f'{n} {was[n]!r} -> {v!r}' for n, v in changes.items())
+        self.node.get_logger().info(f'parameter change accepted: {what}' + (f' ({note})' if note else ''))
+        return SetParametersResult(successful=True)
+
+    def refuse(self, reason: str) -> SetParametersResult:
+        reason = one_line(reason)
+        self.node.get_logger().warning(f'parameter change refused: {reason}')
+        return SetParametersResult(successful=False, reason=reason)

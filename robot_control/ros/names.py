@@ -1,0 +1,88 @@
+"""Topic names and QoS of the stack, chosen on purpose.
+
+Names are relative (ros2_control's conventions), so `__ns` and remaps move a whole stack;
+the `*_TOPIC` forms are what they resolve to in the root namespace (tests, tools).
+
+QoS:
+- joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs
+  every message; a late joiner must never receive an old effort command.
+- setpoints: the publisher is reliable, keep-last 1000, transient-local, so a late joiner
+  that asks for it gets the setpoints already sent; the controller and the recorder ask for
+  volatile (`SETPOINT_SUB_QOS`), so a `ros2 topic pub` with its defaults (reliable, volatile)
+  matches them too. The start barrier makes sure the first setpoints are not lost: the
+  trajectory publisher is ready only once its writer has matched its readers.
+- /clock: reliable keep-last 1000 publisher, compatible with rclpy's best-effort time source.
+- Publishers keep 1000 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
+  unacknowledged sample once its history is full, and the recorder must get every one. 100
+  (0.5 s of lockstep) lost 2 of 720k commands and clock messages in an hour's soak beside
+  a load of 7, with the recorder niced; 1000 is 4.5 s of lockstep, 5 s of realtime.
+  Subscribers that act on the newest state keep 10.
+- The control loop's own readers (the controller's states, the plant's commands, the trajectory
+  publisher's states) keep 100 (`STATE_SUB_QOS`, `COMMAND_SUB_QOS`): under a flood of 3000
+  malformed messages a second, 10 samples are 3.3 ms, less than a period, so garbage pushed
+  valid states out before they were taken; 100 are 33 ms, beyond max_late_periods. Their nodes
+  take every queued message at each wake-up; valid messages alone fill more than 10 samples
+  only in a stall of over 10 periods (50 ms), when the plant is in its safe action anyway.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Topic names as the nodes use them: relative, as ros2_control's (joint_state_broadcaster's
+#: `joint_states`, the forward command controller's `<controller>/commands`), so that `__ns`
+#: moves a whole stack and remaps work. The controller publishes its error on `~/tracking_error`.
+STATE_NAME = 'joint_states'
+COMMAND_NAME = 'effort_controller/commands'
+#: plant.mode servo: position references, as ros2_control's forward position controller takes them
+POSITION_COMMAND_NAME = 'position_controller/commands'
+SETPOINT_NAME = 'desired_trajectory'
+CONTROLLER_NAME = 'computed_torque_controller'
+TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'   # how a peer names the controller's ~/tracking_error
+#: The same names resolved in the root namespace: what a stack without `__ns` uses, and its bag holds.
+STATE_TOPIC = '/' + STATE_NAME
+COMMAND_TOPIC = '/' + COMMAND_NAME
+POSITION_COMMAND_TOPIC = '/' + POSITION_COMMAND_NAME
+SETPOINT_TOPIC = '/' + SETPOINT_NAME
+TRACKING_ERROR_TOPIC = '/' + TRACKING_ERROR_NAME
+#: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
+FEED_HOLD_TOPIC = 'feed_hold'
+
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = STATE_QOS
+#: The loop's readers: deep enough that a flood of garbage does not push valid messages out (see above).
+STATE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+COMMAND_SUB_QOS = STATE_SUB_QOS
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+PUBLISHER_DEPTH = 1000
+STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+COMMAND_PUB_QOS = STATE_PUB_QOS
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: Feed hold changes: few, and each one matters (a trajectory publisher that starts later gets them too).
+FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def command_name(plant_mode: str) -> str:
+    """The command topic (relative) of a plant mode: efforts, or the servo's position references."""
+    return POSITION_COMMAND_NAME if plant_mode == 'servo' else COMMAND_NAME
+
+
+#: Goals, private as JTC's `~/joint_trajectory`; `ros2 topic pub`'s defaults (reliable, volatile, 10).
+GOAL_NAME = '~/joint_trajectory'
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+#: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
+GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -1,0 +1,319 @@
+"""Figures of tracking runs (offline studies and recorded bags), written as PNG files.
+
+One module for `robot-control study` and `robot-control report`. Every function takes a
+list of :class:`~robot_control.results.analysis.RunData` (one line per run, labelled with
+``run.label``) and an output folder, and returns the paths of the PNGs it wrote.
+
+Titles carry a *context* line: how the runs were produced (``sampled 200 Hz ZOH`` or
+``continuous``) and the modelling assumption (``link 2 assumed``), so a figure taken out
+of the report still says what it shows. ``log=True`` plots ``|error|`` on a log axis: the
+lecture's cases span 1e-2 rad (PD) down to 1e-15 m (feed-forward, exact model, continuous).
+
+Matplotlib runs on the Agg backend: no display is needed or used.
+"""
+from __future__ import annotations
+
+import re
+import textwrap
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from robot_control.results.analysis import RunData, intervals, saturated_rows  # noqa: E402
+
+__all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
+           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES', 'LINK2_ASSUMED']
+
+#: Short form of the lecture 2R assumption, for figure titles.
+LINK2_ASSUMED = 'link 2 assumed'
+
+_DPI = 110
+
+
+def mode_text(mode: str | None, rate_hz: float = 200.0) -> str:
+    """How a run was simulated, in words for a title."""
+    if mode == 'sampled':
+        return f'sampled {rate_hz:g} Hz ZOH'
+    if mode == 'continuous':
+        return 'continuous (controller inside the integrator)'
+    if mode == 'stack':
+        return f'ROS 2 stack, sampled {rate_hz:g} Hz ZOH'
+    return mode or ''
+
+
+def context_text(mode: str | None = None, assumption: str | None = LINK2_ASSUMED, rate_hz: float = 200.0) -> str:
+    """The second title line: mode and assumption, whichever are given."""
+    return '; '.join(p for p in (mode_text(mode, rate_hz), assumption or '') if p)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r'[^A-Za-z0-9_.-]+', '_', text).strip('_') or 'run'
+
+
+def _check(runs: Sequence[RunData]) -> None:
+    if not runs:
+        raise ValueError('plotting: no runs to plot')
+
+
+def _title(fig: plt.Figure, what: str, title: str, context: str) -> None:
+    head = textwrap.fill(f'{what}: {title}' if title else what, 110)   # a report of several runs names each
+    fig.suptitle(f'{head}\n{context}' if context else head, fontsize=10)
+
+
+def _styles(runs: Sequence[RunData], styles: Sequence[Mapping[str, Any]] | None) -> list[dict[str, Any]]:
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    out = []
+    for i, _ in enumerate(runs):
+        st: dict[str, Any] = {'color': colors[i % len(colors)], 'linewidth': 1.2}
+        if styles is not None and i < len(styles):
+            st.update(styles[i])
+        out.append(st)
+    return out
+
+
+def _label(run: RunData, i: int) -> str:
+    return run.label or f'run {i + 1}'
+
+
+def _error_values(e: np.ndarray, log: bool) -> np.ndarray:
+    """Signed error, or |error| with exact zeros masked (a log axis cannot show them)."""
+    if not log:
+        return e
+    a = np.abs(e).astype(float)
+    a[a == 0.0] = np.nan
+    return a
+
+
+def _finish(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path
+
+
+def _legend(ax: plt.Axes, n: int) -> None:
+    if n:
+        ax.legend(fontsize=8, loc='best')
+
+
+def _xlabel(runs: Sequence[RunData]) -> str:
+    return 'trajectory time (s)' if all(r.time_axis == 'trajectory' for r in runs) else 't (s)'
+
+
+def _period(run: RunData) -> float:
+    return float(np.median(np.diff(run.t))) if len(run.t) > 1 else 0.005
+
+
+def _mark_events(axes: Sequence[Any], runs: Sequence[RunData], st: Sequence[Mapping[str, Any]]) -> None:
+    """Shade each run's saturated steps (its colour, hatched) and the plant's safe-action
+    intervals (grey) on every axis; the first axis carries their legend entries."""
+    for i, run in enumerate(runs):
+        sat = intervals(run.t, saturated_rows(run.tau, run.effort_limits), _period(run))
+        for k, ax in enumerate(axes):
+            for n, (a, b) in enumerate(sat):
+                ax.axvspan(a, b, facecolor=st[i]['color'], alpha=0.18, hatch='//', edgecolor=st[i]['color'],
+                           linewidth=0, label=f'{_label(run, i)}: saturated' if k == 0 and n == 0 else None)
+            for n, (a, b) in enumerate(run.safe_intervals):
+                ax.axvspan(a, b, facecolor='0.4', alpha=0.25, linewidth=0,
+                           label=f'{_label(run, i)}: safe action' if k == 0 and n == 0 else None)
+
+
+def _effort_limit_lines(ax: plt.Axes, runs: Sequence[RunData], j: int, labelled: bool) -> None:
+    """Dashed lines at +-the effort limit of joint j (each distinct limit once)."""
+    limits = sorted({float(r.effort_limits[j]) for r in runs
+                     if r.effort_limits is not None and j < len(r.effort_limits) and np.isfinite(r.effort_limits[j])})
+    for n, lim in enumerate(limits):
+        for sign in (1.0, -1.0):
+            ax.axhline(sign * lim, color='tab:red', linestyle='--', linewidth=0.9,
+                       label='effort limit' if labelled and n == 0 and sign > 0 else None)
+
+
+def _joint_names(runs: Sequence[RunData]) -> list[str]:
+    dof = max(r.q.shape[1] for r in runs)
+    names = list(runs[0].joints) if runs[0].joints and len(runs[0].joints) == dof else []
+    return names or [f'joint {j + 1}' for j in range(dof)]
+
+
+def _joint_figure(runs: Sequence[RunData], styles: Sequence[Mapping[str, Any]] | None
+                  ) -> tuple[list[str], list[dict[str, Any]], Any, Any]:
+    """Checked runs, joint names, line styles and a figure with one subplot per joint."""
+    _check(runs)
+    names = _joint_names(runs)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.8), sharex=True, squeeze=False)
+    return names, _styles(runs, styles), fig, axes
+
+
+def _finish_joint_figure(fig: Any, axes: Any, runs: Sequence[RunData], heading: str, title: str, context: str,
+                         out: str | Path, name: str) -> list[Path]:
+    _legend(axes[0, 0], len(runs))
+    axes[-1, 0].set_xlabel(_xlabel(runs))
+    _title(fig, heading, title, context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
+def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
+                      context: str = '', name: str = 'joint_errors',
+                      styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """e_q = q_d - q, one subplot per joint."""
+    names, st, fig, axes = _joint_figure(runs, styles)
+    for j, ax in enumerate(axes[:, 0]):
+        for i, run in enumerate(runs):
+            if j < run.q.shape[1]:
+                ax.plot(run.t, _error_values(run.q_d[:, j] - run.q[:, j], log), label=_label(run, i), **st[i])
+        ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
+        ax.set_yscale('log' if log else 'linear')
+        ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
+    return _finish_joint_figure(fig, axes, runs, 'Joint error q_d - q' + (' (magnitude)' if log else ''), title, context, out, name)
+
+
+def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
+                    context: str = '', name: str = 'tip_errors',
+                    styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """Tip error x_d - x and y_d - y; runs without tip data are skipped ([] if none has it)."""
+    _check(runs)
+    pairs = [(i, r) for i, r in enumerate(runs) if r.tip is not None and r.tip_d is not None]
+    if not pairs:
+        return []
+    st = _styles(runs, styles)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for k, (ax, axis) in enumerate(zip(axes, 'xy')):
+        for i, run in pairs:
+            e = run.tip_d[:, k] - run.tip[:, k]
+            ax.plot(run.t, _error_values(e, log), label=_label(run, i), **st[i])
+        ax.set_ylabel(f'|e_{axis}| (m)' if log else f'e_{axis} = {axis}_d - {axis} (m)')
+        ax.set_yscale('log' if log else 'linear')
+        ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes, [r for _, r in pairs], [st[i] for i, _ in pairs])
+    _legend(axes[0], len(pairs))
+    axes[-1].set_xlabel(_xlabel(runs))
+    _title(fig, 'Tip error' + (' (magnitude)' if log else ''), title, context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
+def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
+                 name: str = 'torques', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """Commanded joint torques, one subplot per joint; for servo runs (every run's commands
+    are position references), the references theta* in rad, without effort limits."""
+    names, st, fig, axes = _joint_figure(runs, styles)
+    servo = all(r.command_kind == 'reference' for r in runs)
+    for j, ax in enumerate(axes[:, 0]):
+        for i, run in enumerate(runs):
+            if j < run.tau.shape[1]:
+                ax.plot(run.t, run.tau[:, j], label=_label(run, i), **st[i])
+        if not servo:
+            _effort_limit_lines(ax, runs, j, labelled=j == 0)
+        ax.set_ylabel(f'theta* {names[j]} (rad)' if servo else f'tau {names[j]} (N m)')
+        ax.grid(True, alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
+    return _finish_joint_figure(fig, axes, runs, 'Servo reference' if servo else 'Joint torque', title, context,
+                                out, name)
+
+
+def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
+                      name: str = 'joint_angles', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """Actual q (solid) and desired q_d (dashed, black), one subplot per joint."""
+    names, st, fig, axes = _joint_figure(runs, styles)
+    for j, ax in enumerate(axes[:, 0]):
+        drawn: list[np.ndarray] = []
+        for i, run in enumerate(runs):
+            if j >= run.q.shape[1]:
+                continue
+            ax.plot(run.t, run.q[:, j], label=f'{_label(run, i)}: q', **st[i])
+            qd = run.q_d[:, j]
+            if not any(d.shape == qd.shape and np.allclose(d, qd, atol=1e-9) for d in drawn):
+                # one dashed line per distinct desired trajectory (usually one for all runs)
+                ax.plot(run.t, qd, linestyle='--', color='k', linewidth=1.0,
+                        label='q_d (desired)' if not drawn else f'{_label(run, i)}: q_d (desired)')
+                drawn.append(qd)
+        ax.set_ylabel(f'{names[j]} (rad)')
+        ax.grid(True, alpha=0.3)
+    return _finish_joint_figure(fig, axes, runs, 'Joint angle, desired vs actual', title, context, out, name)
+
+
+def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool = True, title: str = '',
+                          context: str = '', name: str = 'error_comparison',
+                          styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """One figure comparing runs: each joint's error and the tip error norm (if any run has a tip)."""
+    _check(runs)
+    names = _joint_names(runs)
+    has_tip = any(r.tip is not None and r.tip_d is not None for r in runs)
+    rows = len(names) + (1 if has_tip else 0)
+    st = _styles(runs, styles)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.5 * rows + 1.0), sharex=True, squeeze=False)
+    for j in range(len(names)):
+        ax = axes[j, 0]
+        for i, run in enumerate(runs):
+            if j < run.q.shape[1]:
+                ax.plot(run.t, _error_values(run.q_d[:, j] - run.q[:, j], log), label=_label(run, i), **st[i])
+        ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
+    if has_tip:
+        ax = axes[-1, 0]
+        for i, run in enumerate(runs):
+            if run.tip is not None and run.tip_d is not None:
+                e = np.linalg.norm(run.tip_d - run.tip, axis=1)
+                ax.plot(run.t, _error_values(e, log) if log else e, label=_label(run, i), **st[i])
+        ax.set_ylabel('tip error |x_d - x| (m)')
+    for ax in axes[:, 0]:
+        ax.set_yscale('log' if log else 'linear')
+        ax.grid(True, which='both' if log else 'major', alpha=0.3)
+    _mark_events(axes[:, 0], runs, st)
+    axes[0, 0].legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    axes[-1, 0].set_xlabel(_xlabel(runs))
+    _title(fig, 'Tracking error' + (' (magnitude, log scale)' if log else ''), title, context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
+def plot_runs(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '', context: str = '',
+              prefix: str = '', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """All four figures (joint errors, tip errors if any, torques, joint angles) for `runs`."""
+    pre = f'{prefix}_' if prefix else ''
+    kw: dict[str, Any] = {'title': title, 'context': context, 'styles': styles}
+    paths = plot_joint_errors(runs, out, log=log, name=f'{pre}joint_errors', **kw)
+    paths += plot_tip_errors(runs, out, log=log, name=f'{pre}tip_errors', **kw)
+    paths += plot_torques(runs, out, name=f'{pre}torques', **kw)
+    paths += plot_joint_angles(runs, out, name=f'{pre}joint_angles', **kw)
+    return paths
+
+
+#: Law names as the figures write them.
+LAW_TITLES = {'pd': 'PD', 'pd_gravity': 'PD + gravity', 'feedforward': 'feed-forward',
+              'computed_torque': 'computed torque', 'cartesian_computed_torque': 'Cartesian computed torque',
+              'reference_shaping': 'reference shaping (PD-equivalent)',
+              'reference_shaping_model': 'reference shaping (model-based)'}
+
+
+def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'robustness') -> list[Path]:
+    """Max tip error against model uncertainty, per law: the median (line) and a band from
+    the median up to the worst case of the draws (log scale)."""
+    levels = np.asarray(result['levels'], dtype=float)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    for i, (law, per) in enumerate(result['laws'].items()):
+        med = np.array([per[f'{u:g}']['median'] for u in levels])
+        worst = np.array([per[f'{u:g}']['worst'] for u in levels])
+        c = colors[i % len(colors)]
+        title = LAW_TITLES.get(law, law)
+        # laws whose medians coincide (feed-forward and computed torque at 200 Hz) stay apart by style
+        ax.plot(100 * levels, med, marker='osD^v'[i % 5], linestyle=('-', '--', ':', '-.')[i % 4], color=c,
+                linewidth=1.5, label=f'{title}: median')
+        ax.plot(100 * levels, worst, linestyle=':', color=c, linewidth=0.8)
+        ax.fill_between(100 * levels, med, worst, color=c, alpha=0.15, label=f'{title}: median to worst')
+    ax.set_yscale('log')
+    ax.set_xlabel('model uncertainty u: masses and CG offsets each off by up to u (%)')
+    ax.set_ylabel('max tip error |x_d - x| (m)')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    context = (f"lecture 2R, {result['case']} case, {mode_text('sampled', result.get('rate_hz', 200.0))}; "
+               f"{result['runs_per_level']} seeded draws per level; {LINK2_ASSUMED}")
+    _title(fig, 'Robustness to model error', 'max tip error per law', context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
