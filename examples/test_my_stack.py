@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import pytest
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -23,6 +24,7 @@ from robot_control.core.trajectory import Setpoint
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 CONTROLLER = 'computed_torque_controller'
+pytestmark = pytest.mark.stack  # starts processes: not in the fast tier (-m 'not stack')
 
 
 def test_computed_torque_tracks_the_fast_case(tmp_path: Path) -> None:

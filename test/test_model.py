@@ -12,10 +12,7 @@ from robot_control.params.config import load_model, load_params
 from robot_control.core.model import RobotModel, _resolve_urdf
 from robot_control.core.validation import ModelError
 
-try:
-    import oracle_2r as oracle
-except ImportError:  # test/ imported as a package
-    from . import oracle_2r as oracle
+from support import oracle_2r as oracle
 
 ROOT = Path(__file__).resolve().parents[1]
 LECTURE_YAML = ROOT / 'config' / 'lecture_2r.yaml'

@@ -11,10 +11,7 @@ from robot_control.params.config import load_model, load_params
 from robot_control.core.model import RobotModel
 from robot_control.core.plant import Plant
 
-try:
-    import oracle_2r as oracle
-except ImportError:  # test/ imported as a package
-    from . import oracle_2r as oracle
+from support import oracle_2r as oracle
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 RATE_HZ, SUBSTEPS, SECONDS = 200.0, 10, 10.0

@@ -189,6 +189,7 @@ def test_fifo_on_every_thread_and_memory_locked():
 
 
 @pytest.mark.skipif(shutil.which('setpriv') is None, reason='setpriv (util-linux) is not installed')
+@pytest.mark.root
 @pytest.mark.skipif(os.geteuid() != 0, reason='dropping CAP_SYS_NICE with setpriv needs root')
 def test_fallback_without_cap_sys_nice():
     out = _child(50, prefix=['setpriv', '--inh-caps=-sys_nice', '--bounding-set=-sys_nice'], no_rtprio=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hostile.corpus import Corpus, chunk_readable, chunks, rosbags_count
+from support.corpus import Corpus, chunk_readable, chunks, rosbags_count
 
 from robot_control.results.analysis import load_run
 from robot_control.bag import BagReader, bag_info, format_info, reindex

@@ -6,7 +6,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from hostile.corpus import Corpus, rosbags_count
+from support.corpus import Corpus, rosbags_count
 
 from robot_control.bag import BagReader, UnsafeBagError, bag_info, reindex
 

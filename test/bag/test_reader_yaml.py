@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hostile.corpus import BOMB, Corpus
+from support.corpus import BOMB, Corpus
 from mcap.writer import Writer
 
 from robot_control.bag import BagError, BagReader, UnsafeBagError, one_line, reindex

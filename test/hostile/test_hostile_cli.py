@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hostile.corpus import BOMB, Corpus
+from support.corpus import BOMB, Corpus
 from robot_control.bag.reader import MESSAGE_MAX_CHARS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -82,14 +82,14 @@ def test_flipped_bit_info_reindex_report(corpus: Corpus, tmp_path: Path) -> None
     assert 'every file already had a valid summary' not in done.stdout
     assert f'{corpus.flipped_lost} messages lost, {readable} kept' in done.stdout
     assert (corpus.flipped / 'clean_0.mcap.orig').exists()
-    from hostile.corpus import rosbags_count
+    from support.corpus import rosbags_count
     assert rosbags_count(corpus.flipped) == readable
     again = robot_control('bag', 'info', str(corpus.flipped), cwd=tmp_path)
     assert again.returncode == 0 and 'Warning' not in again.stdout, again.stdout
 
 
 def test_truncated_bag_is_reported_and_repaired(corpus: Corpus, tmp_path: Path) -> None:
-    from hostile.corpus import chunks, rosbags_count
+    from support.corpus import chunks, rosbags_count
     complete = sum(n for _, _, n in chunks(corpus.clean / 'clean_0.mcap')[:-2])
     info = robot_control('bag', 'info', str(corpus.truncated), cwd=tmp_path)
     assert info.returncode == 0 and 'bag not finalized' in info.stdout

@@ -23,7 +23,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from conftest import (CHILD_ENV, CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, NodeProcess, TestNode,
+from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, NodeProcess, TestNode,
                       wait_until)
 from robot_control.bag import BagReader
 from robot_control.ros.messages import stamp_ns

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIG, REPO
+from support.stack import CONFIG, REPO
 from robot_control.testing import Stack
 
 CTL = 'computed_torque_controller'

@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import CONFIG, REPO
+from support.stack import CONFIG, REPO
 from robot_control.results.analysis import _typestore
 from robot_control.bag import BagReader
 

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_until
+from support.stack import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_until
 from robot_control.ros.logs import THROTTLE_S
 from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (

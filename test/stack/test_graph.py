@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import CONFIG, REPO, START_TIMEOUT, Launcher, TestNode, CONTROLLER, wait_until
+from support.stack import CONFIG, REPO, START_TIMEOUT, Launcher, TestNode, CONTROLLER, wait_until
 from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
 from robot_control.ros.messages import command_stamp, setpoint_msg

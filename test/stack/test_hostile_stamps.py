@@ -10,7 +10,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, wait_until
+from support.stack import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, wait_until
 from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (
     COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC

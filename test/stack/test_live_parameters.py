@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
+from support.stack import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
 from robot_control.params.config import build_law, build_model, estimate_model, load_params, with_changes
 from robot_control.ros.messages import command_stamp, ns_stamp, setpoint_msg
 from robot_control.ros.names import (

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import REPO
+from support.stack import REPO
 from robot_control.launch.runner import RunOptions, format_summary, run
 
 CONFIG = REPO / 'config' / 'panda.yaml'

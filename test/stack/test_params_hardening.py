@@ -10,7 +10,7 @@ from typing import Any, Iterator
 import pytest
 import yaml
 
-from conftest import (CHILD_ENV, CONFIG, PLANT, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, write_yaml)
+from support.stack import (CHILD_ENV, CONFIG, PLANT, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, write_yaml)
 
 
 def _config_with(d: Path, name: str, **plant: Any) -> Path:

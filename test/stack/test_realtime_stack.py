@@ -21,7 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
+from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
                       runner_children, wait_until)
 from robot_control.ros.messages import command_msg, parse_feed_hold, stamp_ns
 from robot_control.ros.names import (
@@ -266,6 +266,7 @@ def test_real_time_controller_sleeps_while_idle(launch: Launcher) -> None:
     assert ctl.running()
 
 
+@pytest.mark.root
 @pytest.mark.skipif(os.geteuid() != 0 or not Path('/usr/bin/setpriv').exists(), reason='needs root and setpriv')
 def test_real_time_not_permitted_is_one_warning_and_the_node_runs(tmp_path: Path) -> None:
     log = tmp_path / 'ctl.log'

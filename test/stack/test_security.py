@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from conftest import CHILD_ENV, CONFIG, PLANT, REPO, START_TIMEOUT, TestNode
+from support.stack import CHILD_ENV, CONFIG, PLANT, REPO, START_TIMEOUT, TestNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 

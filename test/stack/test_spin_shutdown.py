@@ -4,7 +4,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from conftest import CHILD_ENV, REPO
+from support.stack import CHILD_ENV, REPO
 
 # The adapter's loop does what a SIGINT in mid-deserialisation does: rclpy's handler has shut
 # the context down, and pybind turns the KeyboardInterrupt into a TypeError.

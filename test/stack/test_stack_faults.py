@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from conftest import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode,
+from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode,
                       REPO, class_rig, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
 from robot_control.ros.messages import command_msg, ns_stamp, setpoint_msg, stamp_ns

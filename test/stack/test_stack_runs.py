@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CHILD_ENV, CONFIG, REPO
+from support.stack import CHILD_ENV, CONFIG, REPO
 from robot_control.bag import BagReader
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.ros.messages import stamp_ns

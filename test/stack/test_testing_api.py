@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import CONFIG, DOMAIN_ID
+from support.stack import CONFIG, DOMAIN_ID
 from robot_control.ros import env as ros_env
 from robot_control.launch import runner
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params

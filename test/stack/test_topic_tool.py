@@ -1,6 +1,6 @@
 """Stack test of `robot-control topic` (robot_control.ros.topic_tool) against a real publisher.
 
-A talker subprocess (test/stack/_talker.py) runs on a private domain with loopback-only
+A talker subprocess (test/support/talker.py) runs on a private domain with loopback-only
 discovery; each tool command runs as its own subprocess, as a user would run it.
 """
 import os
@@ -14,7 +14,7 @@ import pytest
 from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[2]
-TALKER = Path(__file__).with_name('_talker.py')
+TALKER = Path(__file__).resolve().parents[1] / 'support' / 'talker.py'
 TOOL_TIMEOUT = 40.0
 
 

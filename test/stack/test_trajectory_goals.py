@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from conftest import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, class_rig, wait_until
+from support.stack import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, class_rig, wait_until
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.core.joint_trajectory import JointSpline, Plan
 from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns

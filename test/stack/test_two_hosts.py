@@ -52,6 +52,7 @@ from robot_control.core.simulate import simulate  # noqa: E402
 
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
 NET_PREFIX = (10, 231)
+pytestmark = [pytest.mark.root, pytest.mark.slow]
 
 
 # --- the two namespaces ----------------------------------------------------------------------
@@ -438,8 +439,8 @@ def test_namespaces_hold_only_the_link(two_hosts):
 def test_shm_probe_sees_fast_dds_shared_memory_on_loopback(two_hosts):
     """The control for 'no /dev/shm segment' below: a node with the default loopback settings
     (where rmw_fastrtps adds shared memory) does map Fast DDS segments, and the probe sees them."""
-    from conftest import CHILD_ENV  # the session's loopback domain, not the two-host one
-    talker = subprocess.Popen([sys.executable, str(Path(__file__).with_name('_talker.py')), '--timeout', '30'],
+    from support.stack import CHILD_ENV  # the session's loopback domain, not the two-host one
+    talker = subprocess.Popen([sys.executable, str(Path(__file__).resolve().parents[1] / 'support' / 'talker.py'), '--timeout', '30'],
                               env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30

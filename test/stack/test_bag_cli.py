@@ -17,7 +17,7 @@ from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
 from robot_control.cli.bag import main as bag_main, play_command
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
 #: What this module needs a run to have recorded in full (/clock may lose one under load: the
 #: recorder's problem, not what is tested here).
