@@ -328,7 +328,7 @@ class TestNode:
         self.harness = harness
         self.node = rclpy.create_node(name, context=harness.context)
         self._clients: dict[tuple[str, str], Any] = {}
-        harness.executor.add_node(self.node)
+        harness.add(self)
 
     def publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
         return self.node.create_publisher(msg_type, topic, qos)
@@ -430,8 +430,8 @@ class TestNode:
                     return True
 
     def destroy(self) -> None:
-        self.harness.executor.remove_node(self.node)
-        self.node.destroy_node()
+        """Destroy the node and every endpoint of it, never while the executor waits on them."""
+        self.harness.remove(self)
 
 
 def _node_path(node_name: str) -> str:
@@ -454,13 +454,37 @@ class RosHarness:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
         self._stop = threading.Event()
+        # Held while the executor waits: entities are destroyed between waits, in this order,
+        # and never by the garbage collector (a finaliser under a waiting executor can hang in
+        # Fast DDS's timer unregistration).
+        self._lock = threading.Lock()
+        self._nodes: list[TestNode] = []
         self.thread = threading.Thread(target=self._spin, name='ros-test-executor', daemon=True)
         self.thread.start()
         self.count = 0
 
     def _spin(self) -> None:
         while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.02)
+            with self._lock:
+                self.executor.spin_once(timeout_sec=0.02)
+
+    def add(self, node: TestNode) -> None:
+        with self._lock:
+            self._nodes.append(node)
+            self.executor.add_node(node.node)
+
+    def remove(self, node: TestNode) -> None:
+        """Take `node` out of the executor and destroy its clients, subscriptions, publishers
+        and services, then the node itself. Idempotent."""
+        with self._lock:
+            if node not in self._nodes:
+                return
+            self._nodes.remove(node)
+            self.executor.remove_node(node.node)
+            for client in list(node._clients.values()):
+                node.node.destroy_client(client)
+            node._clients.clear()
+            node.node.destroy_node()
 
     def node(self, prefix: str = 'stack_test') -> TestNode:
         """A new test node, named ``<prefix>_<pid>_<n>`` (unique on the domain)."""
@@ -468,8 +492,12 @@ class RosHarness:
         return TestNode(self, f'{prefix}_{os.getpid()}_{self.count}')
 
     def shutdown(self) -> None:
+        """Stop the executor's thread, destroy every node made here, then the executor and the
+        context. Idempotent."""
         self._stop.set()
         self.thread.join(5.0)
+        for node in list(self._nodes):
+            self.remove(node)
         self.executor.shutdown()
         self.context.try_shutdown()
 
@@ -744,7 +772,8 @@ class Stack:
         if _RECORDER in self.nodes and self.bag is not None:
             self.bag_note = runner.bag_state(self.bag)
         for name in self.nodes + self.extra:
-            assert self.work_dir is not None
+            if self.work_dir is None:  # start() failed before any process: nothing to read
+                break
             try:
                 self.stats[name] = json.loads((self.work_dir / f'{name}.json').read_text())
             except (OSError, ValueError):
@@ -764,10 +793,10 @@ class Stack:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
-            if self._own_domain and self.harness is not None:
-                self.harness.shutdown()  # its thread first: a node destroyed under a waiting executor kills it
-            elif self.node is not None:
+            if self.node is not None:
                 self.node.destroy()
+            if self._own_domain and self.harness is not None:
+                self.harness.shutdown()
             if self._own_domain and self.domain_id is not None:
                 ros_env.release_domain_id(self.domain_id)
             if self._own_work and self.work_dir is not None:
