@@ -24,7 +24,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*')),
     ],
-    package_data={'robot_control': ['py.typed']},
+    package_data={'robot_control': ['py.typed', 'params/*.yaml']},
     install_requires=pinned_requirements(),
     zip_safe=True,
     maintainer='robot_control developers',

@@ -103,3 +103,13 @@ def test_wrong_type_overrides_are_refused() -> None:
     # applied overrides pass: an integer for a double, 1e3 (a double to rcl), a list
     check_overrides({'plant.rate_hz': 500, 'plant.damping': 1000.0, 'controller.natural_frequency': [1.0, 2.0]},
                     {'plant.rate_hz': '500', 'plant.damping': '1e3', 'controller.natural_frequency': '[1.0, 2.0]'})
+
+
+def test_the_schema_is_the_shipped_file_and_every_parameter_says_read_only() -> None:
+    text = schema.SCHEMA_FILE.read_text()
+    assert schema.SCHEMA_FILE.name == 'parameters.yaml' and '_SCHEMA_YAML' not in text
+    assert all(isinstance(s.read_only, bool) for s in schema.SCHEMA.values())
+    live = {n for n, s in schema.SCHEMA.items() if not s.read_only}
+    assert {'plant.safe_action', 'plant.damping', 'plant.command_timeout', 'plant.max_late_periods',
+            'controller.law', 'controller.model_error.mass'} <= live
+    assert all(n.startswith(('plant.', 'controller.')) for n in live), live

@@ -1,14 +1,12 @@
-"""The stack's parameters: one declarative schema, used to declare the nodes' ROS parameters
-(nodes/params.py: description, FloatingPointRange/IntegerRange) and to check params files
-offline (the runner, before it starts a process).
+"""The stack's parameters: one declarative schema, robot_control/params/parameters.yaml, used to
+declare the nodes' ROS parameters (ros/node_params.py: default, description, FloatingPointRange/
+IntegerRange), to decide which are live at runtime (ros/live_params.py), to check params files
+offline (the runner, before it starts a process) and to write docs/parameters.md (params/docs.py).
 
-Written as generate_parameter_library's YAML is (ros2_controllers): per parameter a `type`,
-`default_value` (absent: required or optional, the config builders decide), `description`
-and `validation`, plus `nodes`: the stack nodes that read it. Validators, all inclusive
-unless named otherwise: `bounds<>: [lo, hi]`, `gt<>: [lo]` (exclusive), `lt<>: [hi]`
-(exclusive), `one_of<>: [[...]]`, and for arrays `element_bounds<>: [lo, hi]` and
-`element_gt<>: [lo]`. Every double is finite. `type: mapping` is a nested section whose keys
-are free (the robot's joints, the trajectory's cases): its builder reads it.
+The file is written as generate_parameter_library's YAML is (ros2_controllers): per parameter a
+`type`, `default_value` (absent: required or optional, the config builders decide), `read_only`,
+`description` and `validation`, plus `nodes`: the stack nodes that read it, and `declared_by`: those
+of them that declare it with its default (absent: all). Its header says what each key means.
 
 A key is unknown when no node of the stack declares it for the node(s) the params file
 gives it to; that is an error with a "did you mean" hint.
@@ -26,210 +24,13 @@ import yaml
 from robot_control.params.config import flatten, load_params
 from robot_control.core.validation import ConfigError
 
-__all__ = ['Spec', 'SCHEMA', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'names_for', 'check_value', 'check_flat',
+__all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'names_for', 'check_value', 'check_flat',
            'check_robot_section', 'check_params', 'section_nodes', 'check_params_file']
 
 STACK_NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
 
-_SCHEMA_YAML = """
-_nodes:  # anchors only
-  - &plant sim_plant
-  - &ctl computed_torque_controller
-  - &traj trajectory_publisher
-  - &rec bag_recorder
-case: {type: string, default_value: '', nodes: [*plant, *traj],
-  description: 'Trajectory case from trajectory.cases (empty: trajectory.duration)'}
-robot: {type: mapping, nodes: [*plant, *ctl, *traj],
-  description: 'The robot model: a YAML chain (joints, gravity, tip, payload, one mapping per joint) or a URDF'}
-robot_description: {type: string, nodes: [*plant, *ctl, *traj], description: 'URDF text of the robot'}
-trajectory:
-  kind: {type: string, nodes: [*plant, *traj], description: 'joint or cartesian via points',
-    validation: {one_of<>: [[joint, cartesian]]}}
-  ik: {type: string, default_value: dls, nodes: [*plant, *traj], description: 'IK for cartesian via points',
-    validation: {one_of<>: [[planar_2r, dls]]}}
-  elbow: {type: int, default_value: 1, nodes: [*plant, *traj], description: 'Branch of the planar 2R IK',
-    validation: {one_of<>: [[-1, 1]]}}
-  task_axes: {type: int_array, default_value: [0, 1, 2], nodes: [*plant, *ctl, *traj],
-    description: 'Tip axes (0 x, 1 y, 2 z) of the cartesian task', validation: {element_bounds<>: [0, 2]}}
-  points: {type: double_array, nodes: [*plant, *traj], description: 'Via points, flattened (rad, deg or m)',
-    validation: {element_bounds<>: [-1.0e4, 1.0e4]}}
-  time_scaling: {type: string, default_value: cubic, nodes: [*plant, *traj], description: 'Time scaling per segment',
-    validation: {one_of<>: [[cubic, quintic]]}}
-  duration: {type: double, nodes: [*plant, *traj], description: 'Total duration (s) without a case',
-    validation: {gt<>: [0.0], bounds<>: [0.0, 1.0e7]}}
-  cases: {type: mapping, nodes: [*plant, *traj], description: 'Case name -> total duration (s), or -> a mapping
-      of trajectory keys for that case (duration required; kind, points, ik_seed, ... override trajectory.*)',
-    validation: {gt<>: [0.0], bounds<>: [0.0, 1.0e7]}}
-  units: {type: string, default_value: rad, nodes: [*plant, *traj], description: 'Joint via point units',
-    validation: {one_of<>: [[rad, deg]]}}
-  segment_durations: {type: double_array, nodes: [*plant, *traj],
-    description: 'Relative segment durations (scaled to the total)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e7]}}
-  ik_seed: {type: double_array, nodes: [*plant, *traj], description: 'Damped least-squares IK start (rad)',
-    validation: {element_bounds<>: [-1.0e3, 1.0e3]}}
-controller:
-  law: {type: string, nodes: [*ctl, *traj], description: 'Control law',
-    validation: {one_of<>: [[pd, pd_gravity, computed_torque, feedforward, cartesian_computed_torque,
-                             reference_shaping, reference_shaping_model, servo_plain, servo_pd_equivalent,
-                             servo_model_based]]}}
-  natural_frequency: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint (rad/s): Kp = w^2',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
-  damping_ratio: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint: Kv = 2 zeta w',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 100.0]}}
-  kp: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint position gains (instead of w, zeta)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e9]}}
-  kv: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint velocity gains',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
-  joint_inertia: {type: double_array, nodes: [*ctl, *traj], description: 'Per joint (kg m^2): the inertia the
-      gains are designed at; laws with alpha = I (pd, pd_gravity, reference_shaping*) use Kp J and Kv J',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
-  task_natural_frequency: {type: double_array, nodes: [*ctl, *traj], description: 'Per task axis (rad/s)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
-  task_damping_ratio: {type: double_array, nodes: [*ctl, *traj], description: 'Per task axis',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 100.0]}}
-  model_error:
-    mass: {type: double, default_value: 0.0, nodes: [*ctl, *traj], description: 'Mass error of the model (fraction)',
-      validation: {gt<>: [-1.0], lt<>: [1.0]}}
-    com: {type: double, default_value: 0.0, nodes: [*ctl, *traj], description: 'CG error of the model (fraction)',
-      validation: {gt<>: [-1.0], lt<>: [1.0]}}
-    sign: {type: double, default_value: 1.0, nodes: [*ctl, *traj], description: 'Sign of every error',
-      validation: {one_of<>: [[-1.0, 1.0]]}}
-    seed: {type: int, nodes: [*ctl, *traj], description: 'Draw a sign per body from this seed',
-      validation: {bounds<>: [0, 2147483647]}}
-servo:  # the servo hardware of plant.mode servo (robot_control/core/servo.py); the servo_* laws shape its reference
-  kp: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: the legacy servo position gain
-      (V/rad), V = Kp (theta* - theta) - Kv thetadot', validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
-  kv: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: its velocity gain (V s/rad)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e6]}}
-  motor_constant: {type: double_array, nodes: [*plant, *ctl, *traj],
-    description: 'Per joint: DC motor torque constant Kt (N m/A, = back-EMF constant V s/rad)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 100.0]}}
-  resistance: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: armature resistance (ohm)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
-  gear_ratio: {type: double_array, nodes: [*plant, *ctl, *traj],
-    description: 'Per joint: gear reduction N (motor turns per joint turn)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e5]}}
-  rotor_inertia: {type: double_array, nodes: [*plant, *ctl, *traj],
-    description: 'Per joint: rotor inertia at the motor (kg m^2); the joint sees N^2 J_m',
-    validation: {element_bounds<>: [0.0, 1.0]}}
-  backlash: {type: double_array, nodes: [*plant, *ctl, *traj],
-    description: 'Per joint: gear backlash at the joint (rad), a dead zone on the position error; 0: none',
-    validation: {element_bounds<>: [0.0, 0.5]}}
-  voltage_limit: {type: double_array, nodes: [*plant, *ctl, *traj], description: 'Per joint: amplifier limit (V)',
-    validation: {element_gt<>: [0.0], element_bounds<>: [0.0, 1.0e4]}}
-plant:
-  mode: {type: string, default_value: effort, nodes: [*plant, *ctl, *traj],
-    description: 'effort: commands are joint efforts (effort_controller/commands); servo: position references
-      (position_controller/commands) to the servo hardware (servo.*) inside the plant',
-    validation: {one_of<>: [[effort, servo]]}}
-  timing: {type: string, default_value: realtime, nodes: [*plant],
-    description: 'realtime (wall-clock timer) or lockstep (waits for each command)',
-    validation: {one_of<>: [[realtime, lockstep]]}}
-  rate_hz: {type: double, default_value: 200.0, nodes: [*plant, *traj],
-    description: 'Integration and publishing rate (Hz)', validation: {bounds<>: [1.0, 10000.0]}}
-  substeps: {type: int, default_value: 10, nodes: [*plant], description: 'RK4 substeps per period',
-    validation: {bounds<>: [1, 1000]}}
-  duration: {type: double, default_value: 0.0, nodes: [*plant],
-    description: 'Stop after this many seconds of simulated time (0: run until stopped)',
-    validation: {bounds<>: [0.0, 1.0e7]}}
-  command_timeout: {type: double, default_value: 0.05, nodes: [*plant],
-    description: 'Lockstep: seconds (wall) to wait for a command before the safe action',
-    validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-  max_late_periods: {type: int, default_value: 3, nodes: [*plant],
-    description: 'Realtime: apply a command at most this many periods after its state',
-    validation: {bounds<>: [0, 100]}}
-  command_pairing: {type: bool, default_value: true, nodes: [*plant],
-    description: 'Take only commands that name a published state (false: any valid command answers the newest
-      state, as a plain forward command controller)'}
-  start_timeout: {type: double, default_value: 10.0, nodes: [*plant],
-    description: 'Realtime: wait this long (s) for the command for state 0',
-    validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-  safe_action: {type: string, default_value: brake, nodes: [*plant], description: 'brake | zero_effort | damping',
-    validation: {one_of<>: [[brake, zero_effort, damping]]}}
-  damping: {type: double, default_value: 10.0, nodes: [*plant],
-    description: 'Damping (N m s/rad) for the damping safe action', validation: {bounds<>: [0.0, 1.0e6]}}
-  friction: {type: bool, default_value: true, nodes: [*plant], description: 'Include the model friction in the plant'}
-  effort_limits: {type: double_array, default_value: [0.0], nodes: [*plant],
-    description: "Actuator limits (N m) per joint; [0.0]: the model's limits",
-    validation: {element_bounds<>: [0.0, 1.0e9]}}
-  initial_positions: {type: double_array, nodes: [*plant], description: 'Initial joint positions (instead of the
-      trajectory start)', validation: {element_bounds<>: [-1.0e6, 1.0e6]}}
-wait_for_subscribers: {type: int, default_value: 1, nodes: [*plant, *ctl],
-  description: 'Plant: start stepping once this many subscribers match joint_states; controller: send nothing until
-    this many match the command topic', validation: {bounds<>: [0, 1000]}}
-wait_for_setpoint_subscribers: {type: int, default_value: 0, nodes: [*traj],
-  description: 'With announce_ready: and once this many setpoint readers matched our writer',
-  validation: {bounds<>: [0, 1000]}}
-wait_for_clock_subscribers: {type: int, default_value: 0, nodes: [*plant],
-  description: 'Lockstep: and this many match /clock (a recorder too)', validation: {bounds<>: [0, 1000]}}
-wait_for_ready: {type: string_list, default_value: '', nodes: [*plant],
-  description: "And a message on each of these topics (other nodes' ~/ready)"}
-wait_for_tracking_subscribers: {type: int, default_value: 0, nodes: [*ctl],
-  description: 'And this many on ~/tracking_error (a recorder)', validation: {bounds<>: [0, 1000]}}
-setpoint_timeout: {type: double, default_value: 0.05, nodes: [*ctl],
-  description: 'A state newer than the newest setpoint by more than this (s) gets no command',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-max_setpoint_ahead: {type: double, default_value: 10.0, nodes: [*ctl],
-  description: 'Drop setpoints stamped more than this (s) after the newest state',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-autostart: {type: bool, default_value: true, nodes: [*ctl],
-  description: 'Lifecycle: configure and activate at start-up (false: configure only, inactive until activated)'}
-activation_blend: {type: double, default_value: 0.5, nodes: [*ctl],
-  description: 'On activation, start from the measured position and blend into the setpoints over this (s)',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 60.0]}}
-max_setpoints: {type: int, default_value: 10000, nodes: [*ctl],
-  description: 'Keep at most this many setpoints (a flood cannot grow memory)', validation: {bounds<>: [2, 10000000]}}
-lookahead: {type: double, default_value: 0.2, nodes: [*traj],
-  description: 'Publish setpoints this many seconds ahead of the newest state',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 60.0]}}
-start_delay: {type: double, default_value: 0.0, nodes: [*traj],
-  description: 'Hold the start point this long (s) after the first state, then move',
-  validation: {bounds<>: [0.0, 3600.0]}}
-publish_effort: {type: bool, default_value: false, nodes: [*traj],
-  description: 'Fill effort with the model torque (forced on for the feed-forward law)'}
-poll_period: {type: double, default_value: 0.01, nodes: [*traj],
-  description: 'Once streaming, top up this often (s, wall time); 0: on every state',
-  validation: {bounds<>: [0.0, 15.0]}}
-resume_ramp: {type: double, default_value: 0.5, nodes: [*traj],
-  description: 'After a feed hold, ramp trajectory time back to full rate over this (s)',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-resume_delay: {type: double, default_value: 0.05, nodes: [*traj],
-  description: 'After a feed hold, start the ramp this long (s) after the newest state',
-  validation: {bounds<>: [0.0, 60.0]}}
-constraints:  # joint_trajectory_controller's constraints, for goals on ~/joint_trajectory
-  goal_time: {type: double, default_value: 0.0, nodes: [*traj],
-    description: 'A goal fails unless within goal_tolerance this long (s) after its end; 0: wait for ever',
-    validation: {bounds<>: [0.0, 3600.0]}}
-  stopped_velocity_tolerance: {type: double, default_value: 0.01, nodes: [*traj],
-    description: 'A goal succeeds only with every |qd| at most this (rad/s or m/s); 0: not checked',
-    validation: {bounds<>: [0.0, 1.0e6]}}
-  goal_tolerance: {type: double_array, default_value: [0.0], nodes: [*traj],
-    description: 'Per joint in model order: |q - final point| for success; 0: not checked; [0.0]: none',
-    validation: {element_bounds<>: [0.0, 1.0e6]}}
-  path_tolerance: {type: double_array, default_value: [0.0], nodes: [*traj],
-    description: 'Per joint in model order: |q - q_d| along a goal, else it is aborted and the arm holds where
-      it is; 0: not checked; [0.0]: none', validation: {element_bounds<>: [0.0, 1.0e6]}}
-bag_path: {type: string, default_value: '', nodes: [*rec], description: 'Bag directory to create (must not exist)'}
-topics: {type: string_array, nodes: [*rec],
-  description: "Topics to record: stack topics, relative (resolved in this node's namespace) or absolute"}
-controller_name: {type: string, default_value: computed_torque_controller, nodes: [*rec],
-  description: 'Node name of the controller whose ~/tracking_error to record'}
-flush_period: {type: double, default_value: 0.25, nodes: [*rec],
-  description: 'Close the open chunk this often (s): what a SIGKILL can lose',
-  validation: {gt<>: [0.0], bounds<>: [0.0, 3600.0]}}
-batch_period: {type: double, default_value: 0.01, nodes: [*rec],
-  description: 'Take queued messages this often (s); 0: as each arrives', validation: {bounds<>: [0.0, 10.0]}}
-stats_file: {type: string, default_value: '', nodes: [*plant, *ctl, *traj, *rec],
-  description: 'Write counts and timing here (JSON) on exit'}
-announce_ready: {type: bool, default_value: false, nodes: [*ctl, *traj, *rec],
-  description: 'Publish ~/ready once every subscription has a matched publisher'}
-realtime_priority: {type: int, default_value: 0, nodes: [*plant, *ctl, *traj, *rec],
-  description: 'SCHED_FIFO priority 1-99 for every thread (0: normal scheduling)', validation: {bounds<>: [0, 99]}}
-realtime_cpus: {type: cpus, default_value: '', nodes: [*plant, *ctl, *traj, *rec],
-  description: 'Pin the process to these CPUs (e.g. "1" or "0,1"; empty: any)'}
-realtime_lock_memory: {type: bool, default_value: true, nodes: [*plant, *ctl, *traj, *rec],
-  description: 'With realtime_priority: lock memory (mlockall)'}
-"""
+#: The schema file (shipped with the package: setup.py package_data).
+SCHEMA_FILE = Path(__file__).parent / 'parameters.yaml'
 
 #: rclpy's own parameters (and prefixes): any node has them, rclpy checks them.
 ROS_BUILTIN = ('use_sim_time', 'start_type_description_service', 'qos_overrides.')
@@ -265,10 +66,17 @@ class Spec:
     hi_open: bool = False
     one_of: tuple[Any, ...] | None = None
     element: bool = False        # the bounds apply to each element of an array (or mapping value)
+    read_only: bool = True       # false: live, a runtime set is in force from the next control step
+    declared_by: tuple[str, ...] | None = None   # None: every node of `nodes` declares it (with a default)
 
     @property
     def has_default(self) -> bool:
         return self.default is not _MISSING
+
+    def declared_in(self, node: str) -> bool:
+        """Stack node `node` declares it at start-up: it reads it, it has a default, and `declared_by` allows."""
+        return (self.has_default and node in self.nodes
+                and (self.declared_by is None or node in self.declared_by))
 
     def range_text(self) -> str:
         if self.one_of is not None:
@@ -307,8 +115,11 @@ def _spec(name: str, d: Mapping[str, Any]) -> Spec:
     if 'lt<>' in v:
         hi, hi_open = float(v['lt<>'][0]), True
     one_of = tuple(v['one_of<>'][0]) if 'one_of<>' in v else None
+    if not isinstance(d.get('read_only'), bool):
+        raise ValueError(f'{SCHEMA_FILE.name}: {name}: read_only: expected true or false, got {d.get("read_only")!r}')
+    declared_by = tuple(d['declared_by']) if 'declared_by' in d else None
     return Spec(name, str(d['type']), d.get('default_value', _MISSING), ' '.join(str(d.get('description', '')).split()),
-                tuple(d.get('nodes') or ()), lo, hi, lo_open, hi_open, one_of, elem)
+                tuple(d.get('nodes') or ()), lo, hi, lo_open, hi_open, one_of, elem, d['read_only'], declared_by)
 
 
 def _parse(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Spec]:
@@ -322,7 +133,7 @@ def _parse(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Spec]:
 
 
 #: dotted name -> Spec
-SCHEMA: dict[str, Spec] = _parse(yaml.safe_load(_SCHEMA_YAML))
+SCHEMA: dict[str, Spec] = _parse(yaml.safe_load(SCHEMA_FILE.read_text()))
 
 
 def spec(name: str) -> Spec | None:
