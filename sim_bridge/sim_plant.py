@@ -71,7 +71,7 @@ from robot_control.ros.names import (
     CLOCK_QOS, COMMAND_SUB_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_NAME,
     command_name
 )
-from robot_control.ros.node_params import declare, node_params, str_list
+from robot_control.ros.node_params import declare_parameters, node_params, str_list
 from robot_control.ros.spin import percentiles, run, write_stats
 from robot_control.ros.live_params import LiveParameters
 from robot_control.core.pairing import LATE, PAIRED, CommandPairing
@@ -142,24 +142,7 @@ class SimPlant:
         self.node = node
         # throttled in the plant's own sim time: it is the clock of the stack (nodes/logs.py)
         self.warn = Throttle(node.get_logger(), lambda: self.t_ns)
-        declare(node, 'case')
-        declare(node, 'wait_for_subscribers')
-        declare(node, 'wait_for_clock_subscribers')
-        declare(node, 'wait_for_ready')
-        declare(node, 'stats_file')
-        declare(node, 'plant.timing')
-        declare(node, 'plant.mode')
-        declare(node, 'plant.rate_hz')
-        declare(node, 'plant.substeps')
-        declare(node, 'plant.duration')
-        declare(node, 'plant.command_timeout', live=True)
-        declare(node, 'plant.max_late_periods', live=True)
-        declare(node, 'plant.command_pairing')
-        declare(node, 'plant.start_timeout')
-        declare(node, 'plant.safe_action', live=True)
-        declare(node, 'plant.damping', live=True)
-        declare(node, 'plant.friction')
-        declare(node, 'plant.effort_limits')
+        declare_parameters(node, 'sim_plant')
         params = node_params(node, 'sim_plant')
         model = build_model(params)
         if not bool(param(params, 'plant.friction', True, bool)) and model.description is not None:

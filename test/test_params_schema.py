@@ -113,3 +113,8 @@ def test_the_schema_is_the_shipped_file_and_every_parameter_says_read_only() -> 
     assert {'plant.safe_action', 'plant.damping', 'plant.command_timeout', 'plant.max_late_periods',
             'controller.law', 'controller.model_error.mass'} <= live
     assert all(n.startswith(('plant.', 'controller.')) for n in live), live
+
+
+def test_the_recorders_default_topics_are_the_stack_topics_but_the_named_few() -> None:
+    from robot_control.nodes import bag_recorder as rec
+    assert rec.DEFAULT_TOPICS == [t for t in rec.STACK_TOPICS if t not in rec.NOT_BY_DEFAULT]

@@ -39,7 +39,8 @@ from robot_control.ros.names import (
     SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
 from robot_control.ros.live_params import LiveParameters
-from robot_control.ros.node_params import declare, node_params
+from robot_control.params.schema import SCHEMA
+from robot_control.ros.node_params import declare_parameters, node_params
 from robot_control.ros.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
 from robot_control.core.validation import ConfigError
 
@@ -64,13 +65,15 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
     PARAMETER_EVENTS: ('rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
 }
-#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes,
-#: diagnostics, which come on wall time (the runner asks for them: its bags have them), the
-#: servo's position references, which only a plant.mode servo run has (the runner asks for them),
-#: and the controller's ~/controller_state, whose every field the bag holds already (reference:
-#: the setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
-DEFAULT_TOPICS = [t for t in STACK_TOPICS
-                  if t not in ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state')]
+#: Not recorded unless `topics` asks for them: /clock, which only lockstep publishes, diagnostics,
+#: which come on wall time (the runner asks for them: its bags have them), the servo's position
+#: references, which only a plant.mode servo run has (the runner asks for them), and the
+#: controller's ~/controller_state, whose every field the bag holds already (reference: the
+#: setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
+NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state')
+#: Recorded unless `topics` says otherwise: the default of `topics` in params/parameters.yaml, which
+#: is every stack topic but NOT_BY_DEFAULT (test_params_schema checks it)
+DEFAULT_TOPICS = list(SCHEMA['topics'].default)
 
 
 def _msg_class(type_name: str) -> Any:
@@ -82,13 +85,7 @@ def _msg_class(type_name: str) -> Any:
 class BagRecorder:
     def __init__(self, node: Node) -> None:
         self.node = node
-        declare(node, 'bag_path')
-        declare(node, 'topics', DEFAULT_TOPICS)
-        declare(node, 'controller_name', CONTROLLER_NAME)
-        declare(node, 'flush_period')
-        declare(node, 'stats_file')
-        declare(node, 'batch_period')
-        declare(node, 'announce_ready')
+        declare_parameters(node, 'bag_recorder')
         params = node_params(node, 'bag_recorder')
         path = str(param(params, 'bag_path', '', str))
         if not path:

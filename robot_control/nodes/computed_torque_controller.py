@@ -76,7 +76,7 @@ from robot_control.ros.names import (
     COMMAND_PUB_QOS, COMMAND_SUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME,
     command_name
 )
-from robot_control.ros.node_params import declare, node_params
+from robot_control.ros.node_params import declare_parameters, node_params
 from robot_control.ros.spin import ReadyAnnouncer, percentiles, run, write_stats
 from robot_control.ros.live_params import LiveParameters
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
@@ -156,15 +156,7 @@ class ComputedTorqueController:
         self.node = node
         # warnings about messages are throttled in sim time (nodes/logs.py says why)
         self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
-        declare(node, 'wait_for_subscribers')
-        declare(node, 'wait_for_tracking_subscribers')
-        declare(node, 'setpoint_timeout')
-        declare(node, 'max_setpoint_ahead')
-        declare(node, 'max_setpoints')
-        declare(node, 'stats_file')
-        declare(node, 'announce_ready')
-        declare(node, 'autostart')
-        declare(node, 'activation_blend')
+        declare_parameters(node, 'computed_torque_controller')
         params = node_params(node, 'computed_torque_controller')
         self.params = params
         self.true_model = true_model = build_model(params)

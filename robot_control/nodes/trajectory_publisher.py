@@ -69,7 +69,7 @@ from robot_control.ros.names import (
     FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
 )
 from robot_control.ros.live_params import LiveParameters
-from robot_control.ros.node_params import declare, node_params
+from robot_control.ros.node_params import declare_parameters, node_params
 from robot_control.ros.spin import ReadyAnnouncer, run, write_stats
 from robot_control.core.simulate import period_ns
 from robot_control.core.trajectory import Setpoint, TrajectoryClock
@@ -99,18 +99,7 @@ class TrajectoryPublisher:
         self.node = node
         # warnings about messages are throttled in sim time (nodes/logs.py says why)
         self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
-        declare(node, 'case')
-        declare(node, 'lookahead')
-        declare(node, 'start_delay')
-        declare(node, 'publish_effort')
-        declare(node, 'poll_period')
-        declare(node, 'resume_ramp')
-        declare(node, 'resume_delay')
-        declare(node, 'stats_file')
-        declare(node, 'announce_ready')
-        declare(node, 'wait_for_setpoint_subscribers')
-        for name in ('goal_time', 'stopped_velocity_tolerance', 'goal_tolerance', 'path_tolerance'):
-            declare(node, f'constraints.{name}')
+        declare_parameters(node, 'trajectory_publisher')
         params = node_params(node, 'trajectory_publisher')
         model = build_model(params)
         case = str(param(params, 'case', '', str)) or None

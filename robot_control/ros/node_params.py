@@ -134,6 +134,16 @@ def _descriptor(s: schema.Spec | None, description: str, ptype: int, live: bool)
     return desc
 
 
+def declare_parameters(node: Node, stack_node: str) -> None:
+    """Declare the parameters of stack node `stack_node` from the schema (params/parameters.yaml):
+    each that the schema says it declares (in its `nodes` and `declared_by`, with a default), with
+    its default, description and range, live unless read_only (see declare). The others it reads
+    (the robot, the trajectory, the gains) come from the params file when they are there."""
+    for name, s in schema.SCHEMA.items():
+        if s.declared_in(stack_node):
+            declare(node, name, live=not s.read_only)
+
+
 def declare(node: Node, name: str, default: Any = _SCHEMA_DEFAULT, description: str = '', live: bool = False) -> None:
     """Declare a node parameter with the schema's default, description and range, unless the
     params file already set it (then the descriptor is attached to the value it set)."""

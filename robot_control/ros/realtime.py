@@ -176,9 +176,8 @@ def realtime_scheduling(node: Node) -> None:
     Not permitted (no CAP_SYS_NICE or rtprio limit) is a warning and the node runs on at
     normal priority. Nothing here may busy-wait: every loop of ours blocks in rcl's wait.
     """
-    declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority 1-99 for every thread (0: normal scheduling)')
-    declare(node, 'realtime_cpus', '', 'Pin the process to these CPUs (e.g. "1" or "0,1"; empty: any)')
-    declare(node, 'realtime_lock_memory', True, 'With realtime_priority: lock memory (mlockall)')
+    for name in ('realtime_priority', 'realtime_cpus', 'realtime_lock_memory'):  # as the schema gives them
+        declare(node, name)   # a stack node has declared them already (declare_parameters); bag_replay has not
     prio = node.get_parameter('realtime_priority').value
     raw = node.get_parameter('realtime_cpus').value
     try:  # "1", "0,1", 1 or [0, 1]
