@@ -74,67 +74,20 @@ from robot_control.ros.names import (
 from robot_control.ros.node_params import declare_parameters, node_params, str_list
 from robot_control.ros.spin import percentiles, run, write_stats
 from robot_control.ros.live_params import LiveParameters
+from robot_control.params.schema import SCHEMA
 from robot_control.core.pairing import LATE, PAIRED, CommandPairing
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import period_ns
 from robot_control.core.stats import StreamingStats
 from robot_control.core.validation import ConfigError
 
-SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
 #: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.
 LAST_WAIT_S = 0.02
-
-
-# -- the rules for the parameters that may change at runtime: used at start-up and by live sets --
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{name}: expected int or float, got {value!r}')
-    return float(value)
-
-
-def check_safe_action(value: Any) -> str:
-    if not isinstance(value, str) or value not in SAFE_ACTIONS:
-        raise ConfigError(f'plant.safe_action: expected one of {", ".join(SAFE_ACTIONS)}, got {value!r}')
-    return value
-
-
-def check_damping(value: Any) -> float:
-    d = _number('plant.damping', value)
-    if not (math.isfinite(d) and d >= 0):
-        raise ConfigError(f'plant.damping: must be finite and >= 0, got {d:g}')
-    return d
-
-
-def check_command_timeout(value: Any) -> float:
-    t = _number('plant.command_timeout', value)
-    if not t > 0:
-        raise ConfigError(f'plant.command_timeout: must be > 0, got {t:g}')
-    return t
-
-
-def check_max_late_periods(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
-        raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {value!r}')
-    return value
 
 
 def pairing_window(max_late: int) -> int:
     """How many published states the pairing remembers: room for max_late_periods with margin."""
     return max(200, 4 * (max_late + 1))
-
-
-#: name -> (attribute, validator): what a live set may change (each is read afresh at every step)
-LIVE_PARAMETERS = {'plant.safe_action': ('safe_action', check_safe_action),
-                   'plant.damping': ('damping', check_damping),
-                   'plant.command_timeout': ('timeout', check_command_timeout),
-                   'plant.max_late_periods': ('max_late', check_max_late_periods)}
-#: Read once at start-up: refused at runtime.
-READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.timing', 'plant.rate_hz',
-                        'plant.substeps',
-                        'plant.duration', 'plant.command_pairing', 'plant.start_timeout', 'plant.friction',
-                        'plant.effort_limits', 'plant.initial_positions', 'case', 'trajectory.',
-                        'wait_for_subscribers', 'wait_for_clock_subscribers', 'wait_for_ready', 'stats_file',
-                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
 
 
 class SimPlant:
@@ -160,13 +113,15 @@ class SimPlant:
         if not rate > 0:
             raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
         self.period = period_ns(rate)
-        self.safe_action = check_safe_action(param(params, 'plant.safe_action', 'brake'))
-        self.damping = check_damping(param(params, 'plant.damping', 10.0))
-        self.timeout = check_command_timeout(param(params, 'plant.command_timeout', 0.05))
+        plant = params['plant']   # declared (parameters.yaml gives the defaults) and checked by node_params
+        # the live ones: each is an attribute named as its parameter in plant.* (apply_parameters)
+        self.safe_action = str(plant['safe_action'])
+        self.damping = float(plant['damping'])
+        self.command_timeout = float(plant['command_timeout'])
         duration = float(param(params, 'plant.duration', 0.0, (int, float)))
         if not duration >= 0:
             raise ConfigError(f'plant.duration: must be >= 0, got {duration:g}')
-        self.max_late = check_max_late_periods(param(params, 'plant.max_late_periods', 3))
+        self.max_late_periods = int(plant['max_late_periods'])
         self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))
         self.start_timeout = float(param(params, 'plant.start_timeout', 10.0, (int, float)))
         if not (np.isfinite(self.start_timeout) and self.start_timeout > 0):
@@ -207,7 +162,7 @@ class SimPlant:
                 node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name
                 raise ConfigError(f'wait_for_ready: {exc}') from None
-        self.pairing = CommandPairing(window=pairing_window(self.max_late))
+        self.pairing = CommandPairing(window=pairing_window(self.max_late_periods))
         self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
                        'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
                        'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
@@ -225,7 +180,7 @@ class SimPlant:
         self.hold_since: int | None = None
         self.rejected_for: int | None = None  # the state whose answer was invalid (lockstep: safe step now)
         self.completed = False
-        self.live = LiveParameters(node, tuple(LIVE_PARAMETERS), READ_ONLY_PARAMETERS, self.apply_parameters)
+        self.live = LiveParameters(node, 'sim_plant', self.apply_parameters)   # which: parameters.yaml
         period_us = self.period / 1e3
         self.window = Window()
         self.diagnostics = Diagnostics(node, self.health, [
@@ -255,18 +210,19 @@ class SimPlant:
         return out
 
     def apply_parameters(self, changes: Mapping[str, Any]) -> str:
-        """Validate every change with the start-up rules, then set them all (or none: ConfigError).
+        """Set every change (LiveParameters has checked each by the schema, the start-up rules of
+        these four): plant.<name> is attribute <name>, read afresh at every step.
 
         No lock: this runs in the node's only thread, between two steps (the parameter
         services are served by the executor the stepping loop spins), and every step reads
         these attributes afresh, so the next step uses the new values. A lockstep wait that
         has begun keeps the timeout it began with.
         """
-        new = {LIVE_PARAMETERS[name][0]: LIVE_PARAMETERS[name][1](value) for name, value in changes.items()}
-        for attr, value in new.items():
-            setattr(self, attr, value)
-        if 'max_late' in new:
-            self.pairing.window = pairing_window(self.max_late)
+        for name, value in changes.items():
+            value = float(value) if SCHEMA[name].type == 'double' else value
+            setattr(self, name.removeprefix('plant.'), value)
+        if 'plant.max_late_periods' in changes:
+            self.pairing.window = pairing_window(self.max_late_periods)
         return ''
 
     def on_command(self, raw: bytes) -> None:
@@ -405,11 +361,12 @@ class SimPlant:
     def spin_lockstep(self, spinner: Any) -> int:
         while True:
             self.publish_state()
-            answered = self._wait_for_answer(spinner, self.timeout)
+            answered = self._wait_for_answer(spinner, self.command_timeout)
             if not answered and self.rejected_for != self.t_ns:
                 self.counts['timeouts'] += 1
                 self.warn.warning(
-                    'timeout', f'lockstep: no command for step {self.k} within {self.timeout:g} s (wall); '
+                    'timeout', f'lockstep: no command for step {self.k} within {self.command_timeout:g} s '
+                    '(wall); '
                     f'applying safe action {self.safe_action}')
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
@@ -441,13 +398,13 @@ class SimPlant:
             age0 = self.pairing.age()
             for i in range(ticks):
                 age = None if age0 is None else age0 + i
-                usable = age is not None and age <= (0 if self.in_safe else self.max_late)
+                usable = age is not None and age <= (0 if self.in_safe else self.max_late_periods)
                 if usable and age:
                     self.counts['late_steps'] += 1
                 elif not usable:
                     self.counts['timeouts'] += 1
                 why = ('no command yet' if age is None else
-                       f'newest command {age} periods old (max_late_periods {self.max_late})')
+                       f'newest command {age} periods old (max_late_periods {self.max_late_periods})')
                 if (age != 0 or ticks > 1) and len(self.off_beat_at) < 1000:
                     self.off_beat_at.append(self.k)  # held, braked, or a missed tick's step
                 self.advance(self.pairing.best[1] if usable and self.pairing.best else None, why)
@@ -472,7 +429,7 @@ class SimPlant:
         stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
         stats['completed'] = self.completed
         stats['steps_planned'] = self.last_step
-        stats['max_late_periods'] = self.max_late
+        stats['max_late_periods'] = self.max_late_periods
         write_stats(self.stats_file, stats)
 
 

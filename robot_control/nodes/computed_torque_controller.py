@@ -86,18 +86,6 @@ from robot_control.core.trajectory import Setpoint
 from robot_control.core.validation import ConfigError
 
 
-#: Settable while running: validated by rebuilding the law (config.build_law), in force at the next state.
-LIVE_PARAMETERS = ('controller.law', 'controller.natural_frequency', 'controller.damping_ratio', 'controller.kp',
-                   'controller.kv', 'controller.task_natural_frequency', 'controller.task_damping_ratio',
-                   'controller.joint_inertia', 'controller.model_error.')
-#: Read once at start-up: refused at runtime. `plant.rate_hz` is the stack's period, the same in every node.
-READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.rate_hz', 'trajectory.task_axes',
-                        'wait_for_subscribers', 'wait_for_tracking_subscribers', 'setpoint_timeout',
-                        'max_setpoint_ahead', 'max_setpoints', 'stats_file', 'announce_ready',
-                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory', 'autostart',
-                        'activation_blend')
-
-
 #: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
 ACTIVATION_GRACE = 0.05
 #: Lockstep, after an activation: how long (s, wall) to wait at most for our reader of the command
@@ -222,7 +210,8 @@ class ComputedTorqueController:
             Threshold('compute_p99_us', 0.5 * period_us, period_us), Threshold('saturations', 0, 20),
             Threshold('rejected_states', 0, 100), Threshold('rejected_setpoints', 0, 100),
             Threshold('stale', 0, 20), Threshold('implausible_states', 0, 100)])
-        self.live = LiveParameters(node, LIVE_PARAMETERS, READ_ONLY_PARAMETERS, self.apply_parameters)
+        # which are live: parameters.yaml (read_only: false); apply_parameters rebuilds the law
+        self.live = LiveParameters(node, 'computed_torque_controller', self.apply_parameters)
         node.get_logger().info(f'law {self.law.name} on {len(self.joints)} joints {self.joints}')
         if isinstance(node, ControllerNode):
             node.adapter = self

@@ -1,12 +1,15 @@
 """Runtime parameter sets (`set_parameters` while a node runs), for the nodes that take them.
 
-Each node names two groups of its parameters, by exact name or by prefix (a pattern ending
-in '.'):
+Which of a stack node's parameters are which comes from the schema (params/parameters.yaml,
+`read_only`), by exact name or, for a mapping section such as the robot, by prefix:
 
-- live: validated by the node's own start-up rules and, if valid, in force from the next
-  control step (the node's `apply` builds the new objects and swaps them in);
-- read-only: what the node reads once at start-up (its structure): refused with
-  "read-only at runtime: restart the node".
+- live (read_only: false): checked by the schema (type, range, allowed values: check_value),
+  then by the node's `apply`, which builds the new objects with its start-up rules (the physics
+  and cross-parameter checks the schema cannot express; it may still refuse) and swaps them
+  in: in force from the next control step;
+- read-only (read_only: true): what the node reads once at start-up (its structure): refused
+  with "read-only at runtime: restart the node". A node that takes no runtime set
+  (LiveParameters.none_live) refuses every one of its parameters so.
 
 Anything else (e.g. another node's settings from a shared params file) is none of this
 node's business and is let through unchanged. A parameter that is not a parameter of the
@@ -28,8 +31,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from robot_control.core.validation import ConfigError, ModelError
+from robot_control.params.schema import SCHEMA, check_value
 
-__all__ = ['READ_ONLY', 'matches', 'plain', 'one_line', 'read_only_for', 'LiveParameters']
+__all__ = ['READ_ONLY', 'matches', 'plain', 'one_line', 'live_for', 'read_only_for', 'LiveParameters']
 
 READ_ONLY = 'read-only at runtime: restart the node'
 
@@ -39,13 +43,20 @@ def matches(name: str, patterns: Iterable[str]) -> bool:
     return any(name == p or (p.endswith('.') and name.startswith(p)) for p in patterns)
 
 
+def _pattern(name: str, s: Any) -> str:
+    return name + '.' if s.type == 'mapping' else name
+
+
+def live_for(node_name: str) -> tuple[str, ...]:
+    """The parameters of stack node `node_name` that the schema says are live (read_only: false)."""
+    return tuple(_pattern(n, s) for n, s in SCHEMA.items() if node_name in s.nodes and not s.read_only)
+
+
 def read_only_for(node_name: str, live: Sequence[str] = ()) -> tuple[str, ...]:
     """Every parameter the schema says stack node `node_name` reads (a section as its prefix),
-    but the live ones: for a node that takes no runtime set, a set would otherwise be accepted
+    but the `live` ones: for a node that takes no runtime set, a set would otherwise be accepted
     and ignored."""
-    from robot_control.params.schema import SCHEMA
-    return tuple(n + '.' if s.type == 'mapping' else n for n, s in SCHEMA.items()
-                 if node_name in s.nodes and not matches(n, live))
+    return tuple(_pattern(n, s) for n, s in SCHEMA.items() if node_name in s.nodes and not matches(n, live))
 
 
 def plain(value: Any) -> Any:
@@ -60,24 +71,27 @@ def one_line(text: str) -> str:
 
 
 class LiveParameters:
-    """An on-set-parameters callback: refuse read-only names, validate and apply live ones.
+    """An on-set-parameters callback of stack node `node_name`: refuse read-only names, check live
+    ones by the schema, then validate and apply them.
 
-    `apply(changes)` gets the live changes as {dotted name: value} (all of one set call),
-    validates them with the start-up rules and swaps in the result, or raises ConfigError,
-    ModelError or ValueError (then nothing changed). It returns a short note for the log
-    line ('' for none).
+    `apply(changes)` gets the live changes as {dotted name: value} (all of one set call, each
+    valid by the schema), validates them with the start-up rules and swaps in the result, or
+    raises ConfigError, ModelError or ValueError (then nothing changed). It returns a short note
+    for the log line ('' for none).
     """
 
-    def __init__(self, node: Node, live: Sequence[str], read_only: Sequence[str],
-                 apply: Callable[[Mapping[str, Any]], str]) -> None:
-        self.node, self.live, self.read_only, self.apply = node, tuple(live), tuple(read_only), apply
+    def __init__(self, node: Node, node_name: str, apply: Callable[[Mapping[str, Any]], str],
+                 live: Sequence[str] | None = None) -> None:
+        self.node, self.apply = node, apply
+        self.live = live_for(node_name) if live is None else tuple(live)
+        self.read_only = read_only_for(node_name, self.live)
         node.add_on_set_parameters_callback(self.on_set)
 
     @classmethod
     def none_live(cls, node: Node, node_name: str) -> LiveParameters:
         """For stack node `node_name` that reads its parameters at start-up only: a runtime set
         of any of them is refused ("read-only at runtime: restart the node"), not accepted and ignored."""
-        return cls(node, (), read_only_for(node_name), lambda changes: '')
+        return cls(node, node_name, lambda changes: '', live=())
 
     def on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         changes: dict[str, Any] = {}
@@ -95,6 +109,8 @@ class LiveParameters:
         if not changes:
             return SetParametersResult(successful=True)
         try:
+            for name, value in changes.items():
+                check_value(name, value)   # the schema's rule first: one line naming it
             note = self.apply(changes)
         except (ConfigError, ModelError, ValueError) as exc:
             why = one_line(str(exc))

@@ -158,13 +158,16 @@ def ctl(rig: ControllerRig) -> Iterator[ControllerRig]:
 
 
 INVALID = {  # case -> (parameter, value, what the reason says)
-    'negative_frequency': ('controller.natural_frequency', [-5.0, -5.0], ['controller.natural_frequency', '> 0']),
+    'negative_frequency': ('controller.natural_frequency', [-5.0, -5.0],
+                           ['controller.natural_frequency', 'each in (0, 10000]']),
     'nan_frequency': ('controller.natural_frequency', [float('nan'), 40.0], ['controller.natural_frequency']),
     'three_values': ('controller.natural_frequency', [40.0, 40.0, 40.0],
                      ['controller.natural_frequency', 'expected 2 numbers']),
-    'zero_damping': ('controller.damping_ratio', [0.0, 2.0], ['controller.damping_ratio', '> 0']),
-    'unknown_law': ('controller.law', 'nonsense_law', ['controller.law', "unknown law 'nonsense_law'"]),
-    'model_error_too_big': ('controller.model_error.mass', 1.5, ['controller.model_error.mass', 'fractions']),
+    'zero_damping': ('controller.damping_ratio', [0.0, 2.0],
+                     ['controller.damping_ratio', 'each in (0, 100]']),
+    'unknown_law': ('controller.law', 'nonsense_law',
+                    ['controller.law', 'one of pd, ', "got 'nonsense_law'"]),
+    'model_error_too_big': ('controller.model_error.mass', 1.5, ['controller.model_error.mass', '(-1, 1)']),
     'rate_read_only': ('plant.rate_hz', 100.0, [f'plant.rate_hz: {READ_ONLY}']),
     'mass_read_only': ('robot.joint1.mass', 20.0, [f'robot.joint1.mass: {READ_ONLY}']),
     'joints_read_only': ('robot.joints', ['a', 'b'], [f'robot.joints: {READ_ONLY}']),
@@ -276,10 +279,10 @@ def test_plant_safe_action_and_timeout_change_live(launch: Launcher, ros: TestNo
     assert all(not braked(m) for m in msgs[first:]), 'zero_effort: gravity must move the arm'
     plant.wait_log('parameter change accepted: plant.safe_action', REPLY_TIMEOUT)
 
-    refused = {'plant.safe_action': ('explode', ['plant.safe_action', 'expected one of brake, zero_effort, damping']),
-               'plant.damping': (-1.0, ['plant.damping', '>= 0']),
-               'plant.command_timeout': (0.0, ['plant.command_timeout', '> 0']),
-               'plant.max_late_periods': (101, ['plant.max_late_periods', '0..100']),
+    refused = {'plant.safe_action': ('explode', ['plant.safe_action', 'one of brake, zero_effort, damping']),
+               'plant.damping': (-1.0, ['plant.damping', 'in [0, 1000000]']),
+               'plant.command_timeout': (0.0, ['plant.command_timeout', 'in (0, 3600]']),
+               'plant.max_late_periods': (101, ['plant.max_late_periods', 'an integer in [0, 100]']),
                'plant.rate_hz': (100.0, [f'plant.rate_hz: {READ_ONLY}']),
                'plant.timing': ('realtime', [f'plant.timing: {READ_ONLY}']),
                'plant.substeps': (1, [f'plant.substeps: {READ_ONLY}']),
