@@ -48,7 +48,6 @@ read-only at runtime (refused: restart the node); other nodes' parameters are le
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Mapping
 
@@ -61,7 +60,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.params.config import float_list
-from robot_control.params.config import build_model, build_servo, build_trajectory, param, plant_mode
+from robot_control.params.config import build_model, build_servo, build_trajectory, plant_mode
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
 from robot_control.ros.logs import Throttle, capped
 from robot_control.ros.messages import (
@@ -97,8 +96,11 @@ class SimPlant:
         self.warn = Throttle(node.get_logger(), lambda: self.t_ns)
         declare_parameters(node, 'sim_plant')
         params = node_params(node, 'sim_plant')
+        # every parameter read below is declared (parameters.yaml gives its default) and its type and range
+        # were checked by node_params: only what the schema cannot say is checked here
+        cfg = params['plant']
         model = build_model(params)
-        if not bool(param(params, 'plant.friction', True, bool)) and model.description is not None:
+        if not cfg['friction'] and model.description is not None:
             from dataclasses import replace
             desc = model.description
             model = type(model).from_description(replace(desc, joints=tuple(
@@ -106,39 +108,29 @@ class SimPlant:
         self.model = model
         self.joints = list(model.joint_names)
         warm_up(self.joints)  # before the first command: the receive path's one-off start-up cost
-        self.timing = str(param(params, 'plant.timing', 'realtime', str))
-        if self.timing not in ('realtime', 'lockstep'):
-            raise ConfigError(f'plant.timing: expected realtime or lockstep, got {self.timing!r}')
-        rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
-        if not rate > 0:
-            raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
+        self.timing = str(cfg['timing'])
+        rate = float(cfg['rate_hz'])
         self.period = period_ns(rate)
-        plant = params['plant']   # declared (parameters.yaml gives the defaults) and checked by node_params
         # the live ones: each is an attribute named as its parameter in plant.* (apply_parameters)
-        self.safe_action = str(plant['safe_action'])
-        self.damping = float(plant['damping'])
-        self.command_timeout = float(plant['command_timeout'])
-        duration = float(param(params, 'plant.duration', 0.0, (int, float)))
-        if not duration >= 0:
-            raise ConfigError(f'plant.duration: must be >= 0, got {duration:g}')
-        self.max_late_periods = int(plant['max_late_periods'])
-        self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))
-        self.start_timeout = float(param(params, 'plant.start_timeout', 10.0, (int, float)))
-        if not (np.isfinite(self.start_timeout) and self.start_timeout > 0):
-            raise ConfigError(f'plant.start_timeout: must be > 0, got {self.start_timeout}')
+        self.safe_action = str(cfg['safe_action'])
+        self.damping = float(cfg['damping'])
+        self.command_timeout = float(cfg['command_timeout'])
+        self.max_late_periods = int(cfg['max_late_periods'])
+        duration = float(cfg['duration'])
+        self.pairing_on = bool(cfg['command_pairing'])
+        self.start_timeout = float(cfg['start_timeout'])
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
-        self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
-        self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
-        ready_topics = str_list(params.get('wait_for_ready', ''), 'wait_for_ready')
-        self.stats_file = str(param(params, 'stats_file', '', str))
-        if 'initial_positions' in params.get('plant', {}):
+        self.wait_for = int(params['wait_for_subscribers'])
+        self.wait_for_clock = int(params['wait_for_clock_subscribers'])
+        ready_topics = str_list(params['wait_for_ready'], 'wait_for_ready')
+        self.stats_file = str(params['stats_file'])
+        if 'initial_positions' in cfg:
             q0 = float_list(params, 'plant.initial_positions', model.dof)
             qd0 = None
         else:
-            case = str(param(params, 'case', '', str)) or None
-            start = build_trajectory(params, model, case).sample(0.0)
+            start = build_trajectory(params, model, params['case'] or None).sample(0.0)
             q0, qd0 = start.q, start.qd
-        limits = float_list(params, 'plant.effort_limits', default=[0.0])
+        limits = float_list(params, 'plant.effort_limits')
         if limits.tolist() == [0.0]:
             limits = model.effort_limits
         elif limits.shape != (model.dof,) or not np.all(limits > 0):
@@ -146,7 +138,7 @@ class SimPlant:
         self.mode = plant_mode(params)
         self.what = 'position' if self.mode == 'servo' else 'effort'   # for the log lines
         try:
-            self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)),
+            self.plant = Plant(model, q0, qd0, substeps=int(cfg['substeps']),
                                effort_limits=limits, servo=build_servo(params, model.dof))
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None

@@ -32,10 +32,9 @@ from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
 from robot_control.bag.writer import BagWriteError
-from robot_control.params.config import param
 from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
 from robot_control.ros.names import (
-    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
+    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
     SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
 from robot_control.ros.live_params import LiveParameters
@@ -87,11 +86,11 @@ class BagRecorder:
         self.node = node
         declare_parameters(node, 'bag_recorder')
         params = node_params(node, 'bag_recorder')
-        path = str(param(params, 'bag_path', '', str))
+        path = str(params['bag_path'])   # declared and checked by node_params, as all below
         if not path:
             raise ConfigError('bag_path: missing (the bag directory to create)')
-        wanted = list(param(params, 'topics', DEFAULT_TOPICS, list))
-        ctl = str(param(params, 'controller_name', CONTROLLER_NAME, str))
+        wanted = list(params['topics'])
+        ctl = str(params['controller_name'])
 
         def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
             return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error', 'controller_state') else name)
@@ -106,14 +105,12 @@ class BagRecorder:
             raise ConfigError(f'topics: {unknown} are not stack topics {sorted(stack)}')
         topics = list(dict.fromkeys(resolved))
         self.types = {t: stack[t][0] for t in topics}
-        flush = float(param(params, 'flush_period', 0.25, (int, float)))
-        if not flush > 0:
-            raise ConfigError(f'flush_period: must be > 0, got {flush}')
-        self.batch_period = float(param(params, 'batch_period', 0.01, (int, float)))
+        flush = float(params['flush_period'])
+        self.batch_period = float(params['batch_period'])
         if not 0 <= self.batch_period < flush:
             raise ConfigError(f'batch_period: must be >= 0 s and below flush_period ({flush:g} s), '
                               f'got {self.batch_period}')
-        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.stats_file = str(params['stats_file'])
         try:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
         except ValueError as exc:
@@ -129,7 +126,7 @@ class BagRecorder:
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
         self.live = LiveParameters.none_live(node, 'bag_recorder')   # nothing here is live
-        self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
+        self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(params['announce_ready']))
         node.create_timer(flush, self.flush)
         self.spinner: Any = None
         self.state_topic = resolve(STATE_NAME)

@@ -66,7 +66,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.params.config import (build_law, build_model, check_law_mode, estimate_model, param, plant_mode,
+from robot_control.params import schema
+from robot_control.params.config import (build_law, build_model, check_law_mode, estimate_model, plant_mode,
                                   with_changes)
 from robot_control.ros.messages import (
     InputError, command_msg, controller_state_msg, joint_state_msg, receive_command, receive_joint_state,
@@ -155,26 +156,19 @@ class ComputedTorqueController:
         self.retired_saturations = 0  # saturations of the laws that live parameter changes replaced
         self.joints = list(self.model.joint_names)
         warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
-        self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
-        self.wait_for_err = int(param(params, 'wait_for_tracking_subscribers', 0, int))
-        self.setpoint_timeout_ns = int(float(param(params, 'setpoint_timeout', 0.05, (int, float))) * 1e9)
-        ahead = float(param(params, 'max_setpoint_ahead', 10.0, (int, float)))
-        self.max_setpoints = param(params, 'max_setpoints', 10000, int)
-        if not (np.isfinite(ahead) and ahead > 0) or isinstance(self.max_setpoints, bool) or self.max_setpoints < 2:
-            raise ConfigError(f'max_setpoint_ahead must be > 0 and max_setpoints >= 2, got {ahead}, '
-                              f'{self.max_setpoints!r}')
-        self.max_ahead_ns = int(ahead * 1e9)
+        # declared (parameters.yaml gives the defaults) and checked (type, range) by node_params
+        self.wait_for = int(params['wait_for_subscribers'])
+        self.wait_for_err = int(params['wait_for_tracking_subscribers'])
+        self.setpoint_timeout_ns = int(float(params['setpoint_timeout']) * 1e9)
+        self.max_setpoints = int(params['max_setpoints'])
+        self.max_ahead_ns = int(float(params['max_setpoint_ahead']) * 1e9)
         self.newest_state: int | None = None
-        if self.wait_for < 0 or self.wait_for_err < 0 or self.setpoint_timeout_ns <= 0:
-            raise ConfigError('wait_for_subscribers and wait_for_tracking_subscribers must be >= 0, setpoint_timeout > 0')
-        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.stats_file = str(params['stats_file'])
         self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         self.state_pub = node.create_publisher(JointTrajectory, '~/controller_state', STATE_PUB_QOS)
-        self.blend_ns = int(float(param(params, 'activation_blend', 0.5, (int, float))) * 1e9)
-        if self.blend_ns <= 0:
-            raise ConfigError('activation_blend: must be > 0 s')
-        self.autostart = bool(param(params, 'autostart', True, bool))
+        self.blend_ns = int(float(params['activation_blend']) * 1e9)
+        self.autostart = bool(params['autostart'])
         self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
         # (stamp, q - q_d, qd - qd_d) at the first answer after an activation on a running arm
         self.start: tuple[int, np.ndarray, np.ndarray] | None = None
@@ -186,7 +180,8 @@ class ComputedTorqueController:
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
         self.answered: int | None = None       # the newest state stamp a command on the topic answered
         self.lockstep = bool(node.get_parameter('use_sim_time').value)
-        self.period_ns = int(round(1e9 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))))
+        rate = float(schema.value(params, 'plant.rate_hz'))   # the stack's rate; not declared here
+        self.period_ns = int(round(1e9 / rate))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
         subs = [node.create_subscription(JointState, STATE_NAME, self.on_state, STATE_SUB_QOS, raw=True),
@@ -194,7 +189,7 @@ class ComputedTorqueController:
                                          raw=True)]
         self.state_sub, self.setpoint_sub = subs
         self.spinner: Any = None
-        self.ready = ReadyAnnouncer(node, subs, bool(param(params, 'announce_ready', False, bool)))
+        self.ready = ReadyAnnouncer(node, subs, bool(params['announce_ready']))
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
@@ -204,7 +199,7 @@ class ComputedTorqueController:
                        'states_inactive': 0, 'late_after_activation': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         self.compute_window = StreamingStats()  # the same since the last /diagnostics
-        period_us = 1e6 / float(param(params, 'plant.rate_hz', 200.0, (int, float)))
+        period_us = 1e6 / rate
         self.window = Window()
         self.diagnostics = Diagnostics(node, self.health, [
             Threshold('compute_p99_us', 0.5 * period_us, period_us), Threshold('saturations', 0, 20),

@@ -56,7 +56,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, float_list, param
+from robot_control.params import schema
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, float_list
 from robot_control.core.laws import FeedForward
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
 from robot_control.ros.logs import Throttle, capped
@@ -102,50 +103,40 @@ class TrajectoryPublisher:
         declare_parameters(node, 'trajectory_publisher')
         params = node_params(node, 'trajectory_publisher')
         model = build_model(params)
-        case = str(param(params, 'case', '', str)) or None
+        case = str(params['case']) or None   # declared and checked by node_params, as all below
         self.trajectory = build_trajectory(params, model, case)
         self.plan = Plan(self.trajectory)   # the built-in case, then any goals
         self.joints = list(model.joint_names)
         warm_up(self.joints)  # before the first state: the receive path's one-off start-up cost
-        rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
-        if not (np.isfinite(rate) and rate > 0):
-            raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
-        self.period = period_ns(rate)
-        self.lookahead = float(param(params, 'lookahead', 0.2, (int, float)))
-        if not self.lookahead > 0:
-            raise ConfigError(f'lookahead: must be > 0, got {self.lookahead}')
+        self.period = period_ns(float(schema.value(params, 'plant.rate_hz')))   # not declared here
+        self.lookahead = float(params['lookahead'])
         if self.lookahead * 1e9 / self.period > SETPOINT_QOS.depth / 2:
             # a burst deeper than the subscribers' history would push out setpoints not yet taken
             raise ConfigError(f'lookahead: {self.lookahead} s is more than {SETPOINT_QOS.depth // 2} setpoints '
                               f'ahead (half the setpoint history depth)')
-        self.poll_period = float(param(params, 'poll_period', 0.01, (int, float)))
+        self.poll_period = float(params['poll_period'])
         if not 0 <= self.poll_period <= self.lookahead / 4:
             raise ConfigError(f'poll_period: must be >= 0 s and at most a quarter of lookahead '
                               f'({self.lookahead / 4:g} s), got {self.poll_period}')
-        delay = float(param(params, 'start_delay', 0.0, (int, float)))
-        if not delay >= 0:
-            raise ConfigError(f'start_delay: must be >= 0, got {delay}')
-        self.delay_steps = int(round(delay * 1e9 / self.period))
-        self.ramp = float(param(params, 'resume_ramp', 0.5, (int, float)))
-        self.resume_delay = float(param(params, 'resume_delay', 0.05, (int, float)))
-        if not (np.isfinite(self.ramp) and self.ramp > 0):
-            raise ConfigError(f'resume_ramp: must be > 0, got {self.ramp}')
+        self.delay_steps = int(round(float(params['start_delay']) * 1e9 / self.period))
+        self.ramp = float(params['resume_ramp'])
+        self.resume_delay = float(params['resume_delay'])
         if not (np.isfinite(self.resume_delay) and 2 * self.poll_period <= self.resume_delay < self.lookahead):
             raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) and '
                               f'less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
         law = build_law(params, estimate_model(params, model))
-        want_effort = bool(param(params, 'publish_effort', False, bool)) or isinstance(law, FeedForward)
+        want_effort = bool(params['publish_effort']) or isinstance(law, FeedForward)
         self.model_torque = None
         if isinstance(law, FeedForward):
             self.model_torque = law.model_torque
         elif want_effort:
             est = law.model
             self.model_torque = lambda sp: est.inverse_dynamics(sp.q, sp.qd, sp.qdd)
-        self.goal_time_ns = int(float(param(params, 'constraints.goal_time', 0.0, (int, float))) * 1e9)
-        self.stopped_velocity = float(param(params, 'constraints.stopped_velocity_tolerance', 0.01, (int, float)))
+        self.goal_time_ns = int(float(params['constraints']['goal_time']) * 1e9)
+        self.stopped_velocity = float(params['constraints']['stopped_velocity_tolerance'])
         self.goal_tol = self._tolerances(params, 'constraints.goal_tolerance')
         self.path_tol = self._tolerances(params, 'constraints.path_tolerance')
-        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.stats_file = str(params['stats_file'])
         self.status_pub = node.create_publisher(DiagnosticStatus, '~/goal_status', GOAL_STATUS_QOS)
         self.pub = node.create_publisher(JointTrajectory, SETPOINT_NAME, SETPOINT_QOS)
         # Only the newest valid state matters (its stamp sets the horizon). Raw and deep: a flood cannot
@@ -156,9 +147,9 @@ class TrajectoryPublisher:
         # not among the ready subscriptions: nobody need send a goal
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
         self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
-        wait_for = int(param(params, 'wait_for_setpoint_subscribers', 0, int))
+        wait_for = int(params['wait_for_setpoint_subscribers'])
         self.live = LiveParameters.none_live(node, 'trajectory_publisher')   # nothing here is live
-        self.ready = ReadyAnnouncer(node, [sub], bool(param(params, 'announce_ready', False, bool)),
+        self.ready = ReadyAnnouncer(node, [sub], bool(params['announce_ready']),
                                     [(self.pub, wait_for)])
         self.t0: int | None = None
         self.clock: TrajectoryClock | None = None
@@ -189,7 +180,7 @@ class TrajectoryPublisher:
         return out
 
     def _tolerances(self, params: Any, name: str) -> np.ndarray:
-        tol = float_list(params, name, default=[0.0])
+        tol = float_list(params, name)
         if tol.shape == (1,) and tol[0] == 0.0:
             return np.zeros(len(self.joints))
         if tol.shape != (len(self.joints),) or np.any(tol < 0):

@@ -24,7 +24,7 @@ import yaml
 from robot_control.params.config import flatten, load_params
 from robot_control.core.validation import ConfigError
 
-__all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'names_for', 'check_value', 'check_flat',
+__all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for', 'check_value', 'check_flat',
            'check_robot_section', 'check_params', 'section_nodes', 'check_params_file']
 
 STACK_NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
@@ -147,6 +147,20 @@ def spec(name: str) -> Spec | None:
         if name.startswith(parent + '.'):
             return SCHEMA[parent]
     return None
+
+
+def value(params: Mapping[str, Any], name: str) -> Any:
+    """Dotted `name` from a nested mapping that node_params (or check_params) has checked: its value,
+    or the schema's default when it is not there (a parameter a node reads but does not declare)."""
+    node: Any = params
+    for part in name.split('.'):
+        if not isinstance(node, Mapping) or part not in node:
+            s = SCHEMA[name]
+            if not s.has_default:
+                raise ConfigError(f'{name}: missing parameter')
+            return s.default
+        node = node[part]
+    return node
 
 
 def names_for(nodes: Iterable[str]) -> list[str]:
