@@ -24,7 +24,8 @@ import yaml
 from robot_control.params.config import flatten, load_params
 from robot_control.core.validation import ConfigError
 
-__all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for', 'check_value', 'check_flat',
+__all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for',
+           'check_value', 'check_flat',
            'check_robot_section', 'check_params', 'section_nodes', 'check_params_file']
 
 STACK_NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
