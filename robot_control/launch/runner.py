@@ -18,6 +18,7 @@ order and finalises the bag.
 """
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -29,7 +30,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import yaml
@@ -39,7 +40,7 @@ from robot_control.results.analysis import load_run, sim_run_data, timing_summar
 from robot_control.params.config import (build_law, build_model, build_servo, build_trajectory, case_duration,
                                   check_law_mode, estimate_model, load_params, merge_params, param, plant_mode)
 from robot_control.core.laws import SERVO_LAWS
-from robot_control.params.schema import check_params_file
+from robot_control.params.schema import check_params_file, read_checked
 from robot_control.core.simulate import period_ns, simulate
 from robot_control.core.validation import ConfigError
 
@@ -91,26 +92,33 @@ class RunInterrupted(RuntimeError):
     """The run was stopped before the plant finished; the text says what happened to the bag."""
 
 
-def run_plant_mode(opts: RunOptions) -> str:
+def _params(opts: RunOptions, params: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    """The run's params file (merged `/**`), as run() read and checked it once; read here when not given."""
+    return load_params(opts.config) if params is None else params
+
+
+def run_plant_mode(opts: RunOptions, params: Mapping[str, Any] | None = None) -> str:
     """The plant mode of a run: servo for the servo_* laws (their commands are the servo's
     position references), else the params file's plant.mode (effort by default)."""
-    params = load_params(opts.config)
+    params = _params(opts, params)
     law = opts.law or param(params, 'controller.law', '', str)
     return 'servo' if law in SERVO_LAWS else plant_mode(params)
 
 
-def command_topic(opts: RunOptions) -> str:
+def command_topic(opts: RunOptions, params: Mapping[str, Any] | None = None) -> str:
     """The run's command topic (relative): efforts, or the servo's position references."""
     from robot_control.ros.names import command_name  # no rclpy at import time in the core
-    return command_name(run_plant_mode(opts))
+    return command_name(run_plant_mode(opts, params))
 
 
-def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -> dict[str, Any]:
+def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
+                    params: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The parameter overrides the runner gives the nodes (a params-file document, node keys
     ``/**/<name>``): the run's options, the start barrier's waits, stats files in ``stats``,
     the recorder's ``bag``. Written to a file, it goes after the params file on every node."""
     common: dict[str, Any] = {'case': opts.case or ''}
-    mode = run_plant_mode(opts)
+    params = _params(opts, params)
+    mode = run_plant_mode(opts, params)
     common['plant'] = {'mode': mode}   # every node: the controller checks its law against it
     if opts.rate_hz is not None:
         common['plant']['rate_hz'] = float(opts.rate_hz)
@@ -129,7 +137,7 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path) -
     # run the same steps as the offline simulation
     plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
     # relative: the recorder resolves them in its namespace, so it records its own stack's topics
-    topics = ['joint_states', command_topic(opts), 'desired_trajectory', 'tracking_error',
+    topics = ['joint_states', command_topic(opts, params), 'desired_trajectory', 'tracking_error',
               'feed_hold', 'diagnostics', '/parameter_events'] + (['/clock'] if lockstep else [])
     ns = namespace_prefix(opts.namespace)
     prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
@@ -169,9 +177,10 @@ def namespace_prefix(namespace: str | None) -> str:
     return ns
 
 
-def effective_params(opts: RunOptions, overrides: dict[str, Any]) -> dict[str, Any]:
-    """The params file with the run's `/**` overrides on top, as every node sees them."""
-    params = load_params(opts.config)
+def effective_params(opts: RunOptions, overrides: dict[str, Any],
+                     params: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The params file with the run's `/**` overrides on top, as every node sees them (a copy)."""
+    params = copy.deepcopy(dict(_params(opts, params)))
     merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
     return params
 
@@ -346,8 +355,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), got {bad}')
     if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
-    params = load_params(opts.config)
-    check_params_file(opts.config)  # every node's parameters, by the nodes' own schema, before any process starts
+    # read and checked once (every node's parameters, by the nodes' own schema, before any process
+    # starts); `params` (the merged /**) goes to every builder below
+    params = read_checked(opts.config).params
     duration = case_duration(params, opts.case)
     # default name: to the millisecond and with the runner's pid, so two runs started together never collide
     stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
@@ -361,9 +371,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
         raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
     # validate the effective configuration here, so a bad option fails before any process starts
-    planned = stack_overrides(opts, duration, Path('.'), bag.resolve())
+    planned = stack_overrides(opts, duration, Path('.'), bag.resolve(), params)
     check_params_file(planned, 'the run\'s overrides')
-    eff = effective_params(opts, planned)
+    eff = effective_params(opts, planned, params)
     true_model = build_model(eff)
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
@@ -379,7 +389,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     interrupted = False
     domain: int | None = None
     try:
-        overrides = stack_overrides(opts, duration, work, bag.resolve())
+        overrides = stack_overrides(opts, duration, work, bag.resolve(), params)
         (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
         domain = opts.domain_id if opts.domain_id is not None else ros_env.allocate_domain_id()
         env = ros_env.ros_environment(domain, allow_network=opts.allow_network)
@@ -436,7 +446,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts)),
+        'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts, params)),
         'namespace': ns or '/', 'node_stats': stats,
     }
     if opts.compare_offline and plant_overrides:

@@ -21,23 +21,25 @@ from robot_control.core.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
-           'plant_mode', 'build_servo', 'check_law_mode']
+           'plant_mode', 'build_servo', 'check_law_mode', 'read_params_file']
+
+
+def read_params_file(path: str | Path) -> Any:
+    """A params file's YAML document, read once (one-line ConfigError: missing file, invalid YAML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f'params file {str(path)!r} does not exist')
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}') from None
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
     """The parameters for `node_name` (merged over `/**`), as a nested dict."""
-    if isinstance(source, Mapping):
-        data: Any = dict(source)
-    else:
-        path = Path(source)
-        if not path.is_file():
-            raise ConfigError(f'params file {str(path)!r} does not exist')
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, 'problem_mark', None)
-            where = f' at line {mark.line + 1}' if mark is not None else ''
-            raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}') from None
+    data: Any = dict(source) if isinstance(source, Mapping) else read_params_file(source)
     if not isinstance(data, dict):
         raise ConfigError('params file: expected a mapping at the top level')
     if 'ros__parameters' in data:

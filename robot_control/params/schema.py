@@ -13,6 +13,7 @@ gives it to; that is an error with a "did you mean" hint.
 """
 from __future__ import annotations
 
+import copy
 import difflib
 import math
 from dataclasses import dataclass
@@ -21,12 +22,13 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-from robot_control.params.config import flatten, load_params
+from robot_control.params.config import flatten, load_params, read_params_file
 from robot_control.core.validation import ConfigError
 
 __all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for',
            'check_value', 'check_flat',
-           'check_robot_section', 'check_params', 'section_nodes', 'check_params_file']
+           'check_robot_section', 'check_params', 'section_nodes', 'check_params_file', 'ParamsFile',
+           'read_checked']
 
 STACK_NODES = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher', 'bag_recorder')
 
@@ -300,6 +302,33 @@ def section_nodes(key: str) -> tuple[str, ...]:
     return (last,) if last in STACK_NODES else ()
 
 
+@dataclass(frozen=True)
+class ParamsFile:
+    """A params file read and checked once (read_checked): its YAML document and `params`, the
+    merged `/**` parameters (what the offline builders take); for_node merges a node's section too."""
+
+    path: Path
+    document: Mapping[str, Any]
+    params: Mapping[str, Any]
+
+    def for_node(self, node_name: str) -> dict[str, Any]:
+        return load_params(copy.deepcopy(self.document), node_name)
+
+
+def read_checked(path: str | Path) -> ParamsFile:
+    """Read a params file once and check it (check_params_file): ConfigError (one line) otherwise."""
+    document = _document(path)
+    check_params_file(document, str(path))
+    return ParamsFile(Path(path), document, load_params(copy.deepcopy(document)))
+
+
+def _document(path: str | Path) -> dict[str, Any]:
+    data = read_params_file(path)
+    if not isinstance(data, dict):
+        raise ConfigError('params file: expected a mapping at the top level')   # as load_params says it
+    return data
+
+
 def check_params_file(source: str | Path | Mapping[str, Any], label: str = '') -> None:
     """Check a params file (path or parsed mapping) section by section against the schema:
     a wildcard section against every stack node's parameters, a node's section against that
@@ -307,8 +336,7 @@ def check_params_file(source: str | Path | Mapping[str, Any], label: str = '') -
     if isinstance(source, Mapping):
         data: Any = source
     else:
-        load_params(source)  # its one-line errors for a missing file or bad YAML
-        data = yaml.safe_load(Path(source).read_text())
+        data = _document(source)  # read once; its one-line errors for a missing file or bad YAML
         label = label or str(source)
     if not isinstance(data, Mapping):
         raise ConfigError(f'{label}: expected a mapping at the top level')

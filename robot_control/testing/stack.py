@@ -78,8 +78,8 @@ import yaml
 
 from robot_control.ros import env as ros_env
 from robot_control.launch import runner
-from robot_control.params.config import build_model, case_duration, load_params, merge_params
-from robot_control.params.schema import check_params_file
+from robot_control.params.config import build_model, case_duration, merge_params
+from robot_control.params.schema import ParamsFile, check_params_file, read_checked
 from robot_control.core.validation import ConfigError
 
 __all__ = ['Stack', 'StackError', 'TestNode', 'Collector', 'RosHarness', 'Launcher', 'NodeProcess',
@@ -588,8 +588,8 @@ class Stack:
         """Check the configuration (as the runner does, before any process), start the nodes
         and, unless ``hold``, release the plant and wait until the stack is ready."""
         opts = self.options
-        check_params_file(opts.config)
-        params = load_params(opts.config)
+        self._params_file: ParamsFile = read_checked(opts.config)   # read and checked once, as the runner
+        params = self._params_file.params
         duration = case_duration(params, opts.case) if self.duration is None else float(self.duration)
         self._own_work = self._work_arg is None
         self.work_dir = Path(tempfile.mkdtemp(prefix='robot_control_stack_')) if self._own_work else Path(self._work_arg)
@@ -628,13 +628,15 @@ class Stack:
         from robot_control.ros.names import READY_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
         self.states = self.node.collect(JointState, STATE_TOPIC, collect_qos())
         # efforts, or a servo run's position references (position_controller/commands)
-        self.commands = self.node.collect(Float64MultiArray, '/' + runner.command_topic(self.options), collect_qos())
+        topic = '/' + runner.command_topic(self.options, self._params_file.params)
+        self.commands = self.node.collect(Float64MultiArray, topic, collect_qos())
         self.errors = self.node.collect(JointState, TRACKING_ERROR_TOPIC, collect_qos())
         self._ready_pub = self.node.node.create_publisher(String, '~/ready', READY_QOS)
 
     def _make_overrides(self, duration: float) -> dict[str, Any]:
         assert self.work_dir is not None and self.bag is not None
-        ov = runner.stack_overrides(self.options, duration, self.work_dir, self.bag)
+        ov = runner.stack_overrides(self.options, duration, self.work_dir, self.bag,
+                                    self._params_file.params)
         _fit_waits(ov, self.nodes, self.options.mode == 'lockstep', f'{self.node.node.get_fully_qualified_name()}/ready')
         for key, value in self.extra_params.items():
             target = key if key.startswith('/') else f'/**/{key}'  # '/**', '/**/name' as given
@@ -861,7 +863,7 @@ class Stack:
 
     def _plant_params(self) -> dict[str, Any]:
         """The plant's parameters: the params file, then the overrides (its true model)."""
-        params = load_params(self.options.config, _PLANT)
+        params = self._params_file.for_node(_PLANT)
         for key in ('/**', f'/**/{_PLANT}'):
             merge_params(params, self._overrides.get(key, {}).get('ros__parameters', {}))
         return params
