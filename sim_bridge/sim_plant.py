@@ -48,7 +48,6 @@ read-only at runtime (refused: restart the node); other nodes' parameters are le
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Any, Mapping
 
@@ -61,7 +60,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.params.config import float_list
-from robot_control.params.config import build_model, build_servo, build_trajectory, param, plant_mode
+from robot_control.params.config import build_model, build_servo, build_trajectory, plant_mode
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
 from robot_control.ros.logs import Throttle, capped
 from robot_control.ros.messages import (
@@ -71,51 +70,18 @@ from robot_control.ros.names import (
     CLOCK_QOS, COMMAND_SUB_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_NAME,
     command_name
 )
-from robot_control.ros.node_params import declare, node_params, str_list
+from robot_control.ros.node_params import declare_parameters, node_params, str_list
 from robot_control.ros.spin import percentiles, run, write_stats
 from robot_control.ros.live_params import LiveParameters
+from robot_control.params.schema import SCHEMA
 from robot_control.core.pairing import LATE, PAIRED, CommandPairing
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import period_ns
 from robot_control.core.stats import StreamingStats
 from robot_control.core.validation import ConfigError
 
-SAFE_ACTIONS = ('brake', 'zero_effort', 'damping')
 #: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.
 LAST_WAIT_S = 0.02
-
-
-# -- the rules for the parameters that may change at runtime: used at start-up and by live sets --
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{name}: expected int or float, got {value!r}')
-    return float(value)
-
-
-def check_safe_action(value: Any) -> str:
-    if not isinstance(value, str) or value not in SAFE_ACTIONS:
-        raise ConfigError(f'plant.safe_action: expected one of {", ".join(SAFE_ACTIONS)}, got {value!r}')
-    return value
-
-
-def check_damping(value: Any) -> float:
-    d = _number('plant.damping', value)
-    if not (math.isfinite(d) and d >= 0):
-        raise ConfigError(f'plant.damping: must be finite and >= 0, got {d:g}')
-    return d
-
-
-def check_command_timeout(value: Any) -> float:
-    t = _number('plant.command_timeout', value)
-    if not t > 0:
-        raise ConfigError(f'plant.command_timeout: must be > 0, got {t:g}')
-    return t
-
-
-def check_max_late_periods(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 100:
-        raise ConfigError(f'plant.max_late_periods: expected an integer 0..100, got {value!r}')
-    return value
 
 
 def pairing_window(max_late: int) -> int:
@@ -123,46 +89,18 @@ def pairing_window(max_late: int) -> int:
     return max(200, 4 * (max_late + 1))
 
 
-#: name -> (attribute, validator): what a live set may change (each is read afresh at every step)
-LIVE_PARAMETERS = {'plant.safe_action': ('safe_action', check_safe_action),
-                   'plant.damping': ('damping', check_damping),
-                   'plant.command_timeout': ('timeout', check_command_timeout),
-                   'plant.max_late_periods': ('max_late', check_max_late_periods)}
-#: Read once at start-up: refused at runtime.
-READ_ONLY_PARAMETERS = ('robot.', 'robot_description', 'servo.', 'plant.mode', 'plant.timing', 'plant.rate_hz',
-                        'plant.substeps',
-                        'plant.duration', 'plant.command_pairing', 'plant.start_timeout', 'plant.friction',
-                        'plant.effort_limits', 'plant.initial_positions', 'case', 'trajectory.',
-                        'wait_for_subscribers', 'wait_for_clock_subscribers', 'wait_for_ready', 'stats_file',
-                        'realtime_priority', 'realtime_cpus', 'realtime_lock_memory')
-
-
 class SimPlant:
     def __init__(self, node: Node) -> None:
         self.node = node
         # throttled in the plant's own sim time: it is the clock of the stack (nodes/logs.py)
         self.warn = Throttle(node.get_logger(), lambda: self.t_ns)
-        declare(node, 'case')
-        declare(node, 'wait_for_subscribers')
-        declare(node, 'wait_for_clock_subscribers')
-        declare(node, 'wait_for_ready')
-        declare(node, 'stats_file')
-        declare(node, 'plant.timing')
-        declare(node, 'plant.mode')
-        declare(node, 'plant.rate_hz')
-        declare(node, 'plant.substeps')
-        declare(node, 'plant.duration')
-        declare(node, 'plant.command_timeout', live=True)
-        declare(node, 'plant.max_late_periods', live=True)
-        declare(node, 'plant.command_pairing')
-        declare(node, 'plant.start_timeout')
-        declare(node, 'plant.safe_action', live=True)
-        declare(node, 'plant.damping', live=True)
-        declare(node, 'plant.friction')
-        declare(node, 'plant.effort_limits')
+        declare_parameters(node, 'sim_plant')
         params = node_params(node, 'sim_plant')
+        # every parameter read below is declared (parameters.yaml gives its default) and its type and range
+        # were checked by node_params: only what the schema cannot say is checked here
+        cfg = params['plant']
         model = build_model(params)
-        if not bool(param(params, 'plant.friction', True, bool)) and model.description is not None:
+        if not cfg['friction'] and model.description is not None:
             from dataclasses import replace
             desc = model.description
             model = type(model).from_description(replace(desc, joints=tuple(
@@ -170,37 +108,29 @@ class SimPlant:
         self.model = model
         self.joints = list(model.joint_names)
         warm_up(self.joints)  # before the first command: the receive path's one-off start-up cost
-        self.timing = str(param(params, 'plant.timing', 'realtime', str))
-        if self.timing not in ('realtime', 'lockstep'):
-            raise ConfigError(f'plant.timing: expected realtime or lockstep, got {self.timing!r}')
-        rate = float(param(params, 'plant.rate_hz', 200.0, (int, float)))
-        if not rate > 0:
-            raise ConfigError(f'plant.rate_hz: must be > 0, got {rate}')
+        self.timing = str(cfg['timing'])
+        rate = float(cfg['rate_hz'])
         self.period = period_ns(rate)
-        self.safe_action = check_safe_action(param(params, 'plant.safe_action', 'brake'))
-        self.damping = check_damping(param(params, 'plant.damping', 10.0))
-        self.timeout = check_command_timeout(param(params, 'plant.command_timeout', 0.05))
-        duration = float(param(params, 'plant.duration', 0.0, (int, float)))
-        if not duration >= 0:
-            raise ConfigError(f'plant.duration: must be >= 0, got {duration:g}')
-        self.max_late = check_max_late_periods(param(params, 'plant.max_late_periods', 3))
-        self.pairing_on = bool(param(params, 'plant.command_pairing', True, bool))
-        self.start_timeout = float(param(params, 'plant.start_timeout', 10.0, (int, float)))
-        if not (np.isfinite(self.start_timeout) and self.start_timeout > 0):
-            raise ConfigError(f'plant.start_timeout: must be > 0, got {self.start_timeout}')
+        # the live ones: each is an attribute named as its parameter in plant.* (apply_parameters)
+        self.safe_action = str(cfg['safe_action'])
+        self.damping = float(cfg['damping'])
+        self.command_timeout = float(cfg['command_timeout'])
+        self.max_late_periods = int(cfg['max_late_periods'])
+        duration = float(cfg['duration'])
+        self.pairing_on = bool(cfg['command_pairing'])
+        self.start_timeout = float(cfg['start_timeout'])
         self.last_step = int(round(duration * 1e9 / self.period)) if duration > 0 else None
-        self.wait_for = int(param(params, 'wait_for_subscribers', 1, int))
-        self.wait_for_clock = int(param(params, 'wait_for_clock_subscribers', 0, int))
-        ready_topics = str_list(params.get('wait_for_ready', ''), 'wait_for_ready')
-        self.stats_file = str(param(params, 'stats_file', '', str))
-        if 'initial_positions' in params.get('plant', {}):
+        self.wait_for = int(params['wait_for_subscribers'])
+        self.wait_for_clock = int(params['wait_for_clock_subscribers'])
+        ready_topics = str_list(params['wait_for_ready'], 'wait_for_ready')
+        self.stats_file = str(params['stats_file'])
+        if 'initial_positions' in cfg:
             q0 = float_list(params, 'plant.initial_positions', model.dof)
             qd0 = None
         else:
-            case = str(param(params, 'case', '', str)) or None
-            start = build_trajectory(params, model, case).sample(0.0)
+            start = build_trajectory(params, model, params['case'] or None).sample(0.0)
             q0, qd0 = start.q, start.qd
-        limits = float_list(params, 'plant.effort_limits', default=[0.0])
+        limits = float_list(params, 'plant.effort_limits')
         if limits.tolist() == [0.0]:
             limits = model.effort_limits
         elif limits.shape != (model.dof,) or not np.all(limits > 0):
@@ -208,7 +138,7 @@ class SimPlant:
         self.mode = plant_mode(params)
         self.what = 'position' if self.mode == 'servo' else 'effort'   # for the log lines
         try:
-            self.plant = Plant(model, q0, qd0, substeps=int(param(params, 'plant.substeps', 10, int)),
+            self.plant = Plant(model, q0, qd0, substeps=int(cfg['substeps']),
                                effort_limits=limits, servo=build_servo(params, model.dof))
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
@@ -224,7 +154,7 @@ class SimPlant:
                 node.create_subscription(String, topic, lambda msg, t=topic: self.on_ready(t, msg), READY_QOS)
             except Exception as exc:  # an invalid topic name
                 raise ConfigError(f'wait_for_ready: {exc}') from None
-        self.pairing = CommandPairing(window=pairing_window(self.max_late))
+        self.pairing = CommandPairing(window=pairing_window(self.max_late_periods))
         self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
                        'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
                        'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
@@ -242,7 +172,7 @@ class SimPlant:
         self.hold_since: int | None = None
         self.rejected_for: int | None = None  # the state whose answer was invalid (lockstep: safe step now)
         self.completed = False
-        self.live = LiveParameters(node, tuple(LIVE_PARAMETERS), READ_ONLY_PARAMETERS, self.apply_parameters)
+        self.live = LiveParameters(node, 'sim_plant', self.apply_parameters)   # which: parameters.yaml
         period_us = self.period / 1e3
         self.window = Window()
         self.diagnostics = Diagnostics(node, self.health, [
@@ -272,18 +202,19 @@ class SimPlant:
         return out
 
     def apply_parameters(self, changes: Mapping[str, Any]) -> str:
-        """Validate every change with the start-up rules, then set them all (or none: ConfigError).
+        """Set every change (LiveParameters has checked each by the schema, the start-up rules of
+        these four): plant.<name> is attribute <name>, read afresh at every step.
 
         No lock: this runs in the node's only thread, between two steps (the parameter
         services are served by the executor the stepping loop spins), and every step reads
         these attributes afresh, so the next step uses the new values. A lockstep wait that
         has begun keeps the timeout it began with.
         """
-        new = {LIVE_PARAMETERS[name][0]: LIVE_PARAMETERS[name][1](value) for name, value in changes.items()}
-        for attr, value in new.items():
-            setattr(self, attr, value)
-        if 'max_late' in new:
-            self.pairing.window = pairing_window(self.max_late)
+        for name, value in changes.items():
+            value = float(value) if SCHEMA[name].type == 'double' else value
+            setattr(self, name.removeprefix('plant.'), value)
+        if 'plant.max_late_periods' in changes:
+            self.pairing.window = pairing_window(self.max_late_periods)
         return ''
 
     def on_command(self, raw: bytes) -> None:
@@ -422,11 +353,12 @@ class SimPlant:
     def spin_lockstep(self, spinner: Any) -> int:
         while True:
             self.publish_state()
-            answered = self._wait_for_answer(spinner, self.timeout)
+            answered = self._wait_for_answer(spinner, self.command_timeout)
             if not answered and self.rejected_for != self.t_ns:
                 self.counts['timeouts'] += 1
                 self.warn.warning(
-                    'timeout', f'lockstep: no command for step {self.k} within {self.timeout:g} s (wall); '
+                    'timeout', f'lockstep: no command for step {self.k} within {self.command_timeout:g} s '
+                    '(wall); '
                     f'applying safe action {self.safe_action}')
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
@@ -458,13 +390,13 @@ class SimPlant:
             age0 = self.pairing.age()
             for i in range(ticks):
                 age = None if age0 is None else age0 + i
-                usable = age is not None and age <= (0 if self.in_safe else self.max_late)
+                usable = age is not None and age <= (0 if self.in_safe else self.max_late_periods)
                 if usable and age:
                     self.counts['late_steps'] += 1
                 elif not usable:
                     self.counts['timeouts'] += 1
                 why = ('no command yet' if age is None else
-                       f'newest command {age} periods old (max_late_periods {self.max_late})')
+                       f'newest command {age} periods old (max_late_periods {self.max_late_periods})')
                 if (age != 0 or ticks > 1) and len(self.off_beat_at) < 1000:
                     self.off_beat_at.append(self.k)  # held, braked, or a missed tick's step
                 self.advance(self.pairing.best[1] if usable and self.pairing.best else None, why)
@@ -489,7 +421,7 @@ class SimPlant:
         stats['stepping_wall_s'] = getattr(self, 'stepping_wall_s', None)
         stats['completed'] = self.completed
         stats['steps_planned'] = self.last_step
-        stats['max_late_periods'] = self.max_late
+        stats['max_late_periods'] = self.max_late_periods
         write_stats(self.stats_file, stats)
 
 

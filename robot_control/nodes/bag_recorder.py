@@ -32,14 +32,14 @@ from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
 from robot_control.bag.writer import BagWriteError
-from robot_control.params.config import param
 from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
 from robot_control.ros.names import (
-    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, CONTROLLER_NAME, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
+    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
     SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
 )
 from robot_control.ros.live_params import LiveParameters
-from robot_control.ros.node_params import declare, node_params
+from robot_control.params.schema import SCHEMA
+from robot_control.ros.node_params import declare_parameters, node_params
 from robot_control.ros.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
 from robot_control.core.validation import ConfigError
 
@@ -64,13 +64,15 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
     PARAMETER_EVENTS: ('rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
 }
-#: Recorded unless `topics` says otherwise: all but /clock, which only lockstep publishes,
-#: diagnostics, which come on wall time (the runner asks for them: its bags have them), the
-#: servo's position references, which only a plant.mode servo run has (the runner asks for them),
-#: and the controller's ~/controller_state, whose every field the bag holds already (reference:
-#: the setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
-DEFAULT_TOPICS = [t for t in STACK_TOPICS
-                  if t not in ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state')]
+#: Not recorded unless `topics` asks for them: /clock, which only lockstep publishes, diagnostics,
+#: which come on wall time (the runner asks for them: its bags have them), the servo's position
+#: references, which only a plant.mode servo run has (the runner asks for them), and the
+#: controller's ~/controller_state, whose every field the bag holds already (reference: the
+#: setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
+NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state')
+#: Recorded unless `topics` says otherwise: the default of `topics` in params/parameters.yaml, which
+#: is every stack topic but NOT_BY_DEFAULT (test_params_schema checks it)
+DEFAULT_TOPICS = list(SCHEMA['topics'].default)
 
 
 def _msg_class(type_name: str) -> Any:
@@ -82,19 +84,13 @@ def _msg_class(type_name: str) -> Any:
 class BagRecorder:
     def __init__(self, node: Node) -> None:
         self.node = node
-        declare(node, 'bag_path')
-        declare(node, 'topics', DEFAULT_TOPICS)
-        declare(node, 'controller_name', CONTROLLER_NAME)
-        declare(node, 'flush_period')
-        declare(node, 'stats_file')
-        declare(node, 'batch_period')
-        declare(node, 'announce_ready')
+        declare_parameters(node, 'bag_recorder')
         params = node_params(node, 'bag_recorder')
-        path = str(param(params, 'bag_path', '', str))
+        path = str(params['bag_path'])   # declared and checked by node_params, as all below
         if not path:
             raise ConfigError('bag_path: missing (the bag directory to create)')
-        wanted = list(param(params, 'topics', DEFAULT_TOPICS, list))
-        ctl = str(param(params, 'controller_name', CONTROLLER_NAME, str))
+        wanted = list(params['topics'])
+        ctl = str(params['controller_name'])
 
         def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
             return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error', 'controller_state') else name)
@@ -109,14 +105,12 @@ class BagRecorder:
             raise ConfigError(f'topics: {unknown} are not stack topics {sorted(stack)}')
         topics = list(dict.fromkeys(resolved))
         self.types = {t: stack[t][0] for t in topics}
-        flush = float(param(params, 'flush_period', 0.25, (int, float)))
-        if not flush > 0:
-            raise ConfigError(f'flush_period: must be > 0, got {flush}')
-        self.batch_period = float(param(params, 'batch_period', 0.01, (int, float)))
+        flush = float(params['flush_period'])
+        self.batch_period = float(params['batch_period'])
         if not 0 <= self.batch_period < flush:
             raise ConfigError(f'batch_period: must be >= 0 s and below flush_period ({flush:g} s), '
                               f'got {self.batch_period}')
-        self.stats_file = str(param(params, 'stats_file', '', str))
+        self.stats_file = str(params['stats_file'])
         try:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
         except ValueError as exc:
@@ -132,7 +126,7 @@ class BagRecorder:
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
         self.live = LiveParameters.none_live(node, 'bag_recorder')   # nothing here is live
-        self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(param(params, 'announce_ready', False, bool)))
+        self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(params['announce_ready']))
         node.create_timer(flush, self.flush)
         self.spinner: Any = None
         self.state_topic = resolve(STATE_NAME)
