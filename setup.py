@@ -9,10 +9,11 @@ here = Path(__file__).parent
 
 
 def pinned_requirements() -> list[str]:
-    """Versions live in requirements.txt only; pytest is for tests, not runtime."""
+    """Versions live in requirements.txt only; pytest and the linters are for tests, not runtime."""
     lines = (here / 'requirements.txt').read_text().splitlines()
     reqs = [ln.strip() for ln in lines if ln.strip() and not ln.startswith('#')]
-    return [r for r in reqs if not r.startswith('pytest')]
+    test_only = ('pytest', 'ruff', 'mypy', 'types-')
+    return [r for r in reqs if not r.startswith(test_only)]
 
 
 setup(
