@@ -34,8 +34,9 @@ import struct
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 try:
     from robot_control.bag import BagReader, BagWriter, QosProfile
@@ -226,6 +227,7 @@ def read_load_run_fast_fields(bag: Path) -> int:
 def check_fast_fields_match(bag: Path) -> None:
     """The proposal gives load_run the very same arrays."""
     import numpy as np
+
     from robot_control.results import analysis
     ref = analysis.load_run(bag)
     original = analysis._typestore

@@ -13,15 +13,15 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
 
-from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 from robot_control.core.laws import LAWS
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import Setpoint
+from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 
 
 def per_call_us(fn: Callable[[], object], repeat: int = 2000) -> float:

@@ -33,8 +33,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -94,10 +95,12 @@ def bad_messages(kind: str) -> tuple[Any, list[Any], Any]:
 def flooder(kind: str, rate: float, seconds: float) -> int:
     """Publish malformed `kind` messages at `rate` for `seconds`, from the plant's first state on."""
     import signal
+
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
+
     from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC
     ros_env.require_loopback()
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -137,6 +140,7 @@ def rejection_cost_us(n: int = 2000) -> dict[str, dict[str, float]]:
     """us per rejected message, from serialized bytes: the old path (deserialise, then check)
     and the node's receive path as it is now (robot_control.ros.messages), per kind."""
     from rclpy.serialization import deserialize_message, serialize_message
+
     from robot_control.ros import messages as m
     out: dict[str, dict[str, float]] = {}
     checks: dict[str, Callable[[Any], Any]] = {

@@ -16,9 +16,9 @@ import json
 
 import numpy as np
 
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import period_ns, step_time
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 
 
 def run(hold_at: int | None, hold_for: int, delay: int = 0, steps: int = 400) -> tuple[float, float]:

@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from robot_control.studies.robustness import LAWS, draw_errors, estimates, run_batched, run_robustness, run_serial, setup
+from robot_control.studies.robustness import (
+    LAWS,
+    draw_errors,
+    estimates,
+    run_batched,
+    run_robustness,
+    run_serial,
+    setup,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 LEVELS = (0.0, 0.075, 0.15, 0.225, 0.30)   # 5 levels x 40 runs x 5 laws = 1000 runs

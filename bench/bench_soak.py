@@ -38,9 +38,9 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.bench_stack import _realtime_params  # noqa: E402
-from robot_control.ros import env as ros_env  # noqa: E402
-from robot_control.params.config import case_duration, load_params  # noqa: E402
 from robot_control.launch.runner import NODES, RunOptions, die_with_parent, stack_overrides, stop_nodes  # noqa: E402
+from robot_control.params.config import case_duration, load_params  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 RATE_HZ = 200.0
 FLAT = 0.05

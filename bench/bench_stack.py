@@ -31,8 +31,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.pingpong import measure_pingpong  # noqa: E402
-from robot_control.ros import env as ros_env  # noqa: E402
 from robot_control.launch.runner import RunOptions, run  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
 

@@ -37,9 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'test' / 'stack'))
 
 import test_two_hosts as th  # noqa: E402
-from robot_control.ros import env as ros_env  # noqa: E402
+
 from robot_control.launch import runner  # noqa: E402
 from robot_control.results.analysis import load_run, sim_run_data, tracking_summary  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 
 class _Solo:

@@ -8,18 +8,22 @@ stops them with the runner's ending (the bag is finalised). CI runs this file::
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from robot_control.core.trajectory import Setpoint
 from robot_control.ros.messages import command_stamp, ns_stamp, setpoint_msg
 from robot_control.ros.names import SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
-from robot_control.testing import Stack, wait_until
-from robot_control.testing import ros_stack  # noqa: F401  (the fixture; in your conftest.py as a rule)
-from robot_control.core.trajectory import Setpoint
+from robot_control.testing import (
+    Stack,
+    ros_stack,  # noqa: F401  (the fixture; in your conftest.py as a rule)
+    wait_until,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 CONTROLLER = 'computed_torque_controller'

@@ -31,8 +31,18 @@ from typing import IO, Any, NamedTuple
 import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema, Statistics
-from mcap.records import ChunkIndex, MessageIndex, MetadataIndex
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 from mcap.stream_reader import breakup_chunk
 
 from .writer import BagError, QosProfile, load_qos_profiles

@@ -31,10 +31,21 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .reader import UnsafeBagError, McapFile, parse_qos_profiles, resolve_bag_files
-from .writer import (LIBRARY, MCAP_PROFILE, ROS_DISTRO, BagError, FileRecord, TopicRecord,
-                     bag_metadata, dump_yaml, fsync_directory, is_being_written,
-                     RESERVE_NAME, write_metadata_file)
+from .reader import McapFile, UnsafeBagError, parse_qos_profiles, resolve_bag_files
+from .writer import (
+    LIBRARY,
+    MCAP_PROFILE,
+    RESERVE_NAME,
+    ROS_DISTRO,
+    BagError,
+    FileRecord,
+    TopicRecord,
+    bag_metadata,
+    dump_yaml,
+    fsync_directory,
+    is_being_written,
+    write_metadata_file,
+)
 
 __all__ = ['reindex']
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from robot_control.core.validation import ConfigError, ModelError, capped
 
@@ -33,8 +33,9 @@ def _cmd_study(a: argparse.Namespace) -> int:
 
 def _cmd_run(a: argparse.Namespace) -> int:
     import os
-    from robot_control.ros import env as ros_env
+
     from robot_control.launch.runner import RunError, RunInterrupted, RunOptions, format_summary, run
+    from robot_control.ros import env as ros_env
     ignored = [] if a.allow_network else ros_env.ignored_settings()
     if ignored:  # the one line: what the user set, and that the run stays on this host anyway
         print(f'robot-control run: {", ".join(ignored)} ignored: the nodes stay on this host '
@@ -94,6 +95,7 @@ def _domain(flag: int | None, allow_network: bool = False) -> int | None:
     """--domain-id, else the user's ROS_DOMAIN_ID (0 only with --allow-network), else None: the
     runner allocates one."""
     import os
+
     from robot_control.ros import env as ros_env
     value = flag if flag is not None else os.environ.get('ROS_DOMAIN_ID', '').strip() or None
     if value is None:
@@ -116,8 +118,12 @@ def _cmd_bag(a: argparse.Namespace) -> int:
 
 def _run_epilog(config: str | None) -> str:
     """What `run --help` lists: the laws, and the cases of the params file named before --help."""
-    from robot_control.params.config import load_params, param, plant_mode  # here: pinocchio loads only for --help
     from robot_control.core.laws import LAWS, SERVO_LAWS
+    from robot_control.params.config import (  # here: pinocchio loads only for --help
+        load_params,
+        param,
+        plant_mode,
+    )
     text = f'laws: {", ".join(LAWS)}'
     if config is None:
         return text + '\ncases: name a params file before --help to list its cases (run CONFIG --help)'

@@ -20,7 +20,8 @@ one entry per run, so a q of shape (n,) or (runs, n) broadcasts against them.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 

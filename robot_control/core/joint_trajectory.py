@@ -19,8 +19,8 @@ hold's `TrajectoryClock` maps state stamps to it), so a feed hold stops a goal t
 from __future__ import annotations
 
 import bisect
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

@@ -9,14 +9,15 @@ q, qd of shape (runs, n), one call computes every run's torque (`update_batch`).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from robot_control.core.model import RobotModel
 from robot_control.core.servo import ServoDrive
-from robot_control.core.trajectory import Setpoint, solve_task, matvec
+from robot_control.core.trajectory import Setpoint, matvec, solve_task
 from robot_control.core.validation import ConfigError, as_vector
 
 __all__ = ['Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward',

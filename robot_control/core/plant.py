@@ -6,8 +6,9 @@ robot_control.core.servo turns it into motor voltage at every substep: the servo
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

@@ -21,7 +21,6 @@ J_m in kg m^2 at the motor, b in rad at the joint, V_max in V.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
 
 import numpy as np
 

@@ -10,8 +10,9 @@ samples the trajectory at step k uses the same float t.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

@@ -28,7 +28,7 @@ No rclpy here: the nodes use it through ``robot_control.ros.spin.percentiles``.
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

@@ -168,6 +168,7 @@ def get_state(s: _Session, node: str, timeout: float) -> str:
 def transition(s: _Session, node: str, label: str, timeout: float) -> None:
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
+
     from robot_control.ros.messages import TRANSITION_GOAL
     req = ChangeState.Request(transition=Transition(label=label))
     try:

@@ -10,7 +10,8 @@ still reads 0 (before the first /clock), and it says nothing of the lines it dro
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from robot_control.core.validation import MAX_LINE, capped  # noqa: F401  (one cap for logs and errors)
 

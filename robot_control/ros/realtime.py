@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import ctypes
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
-from robot_control.ros.node_params import declare, str_list
 from robot_control.core.validation import ConfigError
+from robot_control.ros.node_params import declare, str_list
 
 if TYPE_CHECKING:
     from rclpy.node import Node

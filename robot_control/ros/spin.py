@@ -8,9 +8,10 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
@@ -18,12 +19,12 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from robot_control.core.stats import StreamingStats
+from robot_control.core.validation import ConfigError, ModelError, capped
 from robot_control.results.analysis import percentile_summary
+from robot_control.ros.env import require_loopback, use_profile_by_default
 from robot_control.ros.names import READY_QOS
 from robot_control.ros.realtime import realtime_scheduling
-from robot_control.core.stats import StreamingStats
-from robot_control.ros.env import require_loopback, use_profile_by_default
-from robot_control.core.validation import ConfigError, ModelError, capped
 
 
 def write_stats(path: str, stats: dict[str, Any]) -> None:

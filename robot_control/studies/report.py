@@ -31,8 +31,9 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 __all__ = ['main', 'summarize', 'format_run', 'format_overview']
 
@@ -52,8 +53,8 @@ def _model_and_rate(config: str | None) -> tuple[Any, float, str, dict[str, Any]
     publisher's parameters of the params file)."""
     if not config:
         return None, DEFAULT_RATE_HZ, '', {}
-    from robot_control.params.config import build_model, load_params
     from robot_control.core.validation import ConfigError, ModelError
+    from robot_control.params.config import build_model, load_params
     try:
         params = load_params(config, 'trajectory_publisher')
         model = build_model(params)
@@ -192,8 +193,8 @@ def _skipped(run: Any) -> str:
 
 
 def _read(p: Path, model: Any) -> Any:
-    from robot_control.results.analysis import load_run
     from robot_control.bag import BagError, UnsafeBagError
+    from robot_control.results.analysis import load_run
     path = str(p)
     try:
         return load_run(p, model, label=p.resolve().name if p.name in ('', '.', '..') else p.name)

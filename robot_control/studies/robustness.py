@@ -19,17 +19,18 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from robot_control.core.batch import PlanarTwoLinkBatch
-from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 from robot_control.core.model import ChainDescription, RobotModel
 from robot_control.core.simulate import BatchResult, SimResult, simulate, simulate_batch
 from robot_control.core.trajectory import Trajectory
+from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 
 __all__ = ['LAWS', 'LEVELS', 'Setup', 'setup', 'draw_errors', 'estimates', 'run_batched', 'run_serial',
            'run_robustness', 'format_robustness']

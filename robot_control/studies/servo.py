@@ -17,11 +17,11 @@ from __future__ import annotations
 import copy
 import shutil
 import tempfile
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-import yaml
 
 from robot_control.core.laws import SERVO_LAWS
 
@@ -59,9 +59,9 @@ def run_servo_study(out: str | Path | None = None, config: str | Path | None = N
                     laws: Sequence[str] = SERVO_LAWS, bags: str | Path | None = None) -> dict[str, Any]:
     """Each law through the stack (runner, lockstep); the plot goes to `out`, the bags to `bags`
     (default: a temporary folder, removed)."""
-    from robot_control.results.analysis import load_run
-    from robot_control.params.config import build_model, load_params
     from robot_control.launch.runner import RunOptions, run
+    from robot_control.params.config import build_model, load_params
+    from robot_control.results.analysis import load_run
     bad = [law for law in laws if law not in SERVO_LAWS]
     if bad or not laws:
         raise ValueError(f'study five_axis_servo: laws must be some of {", ".join(SERVO_LAWS)}, got {list(laws)}')

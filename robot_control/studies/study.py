@@ -25,11 +25,11 @@ import copy
 import multiprocessing
 import os
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-import yaml
 
 from robot_control.core.simulate import MODES
 
@@ -102,9 +102,15 @@ def _metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
 def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[str, Any], Any, list[str]]:
     """One case in one mode (a Pool worker): metrics, the RunData, and its PNGs."""
     name, mode, config, out = task
-    from robot_control.results.analysis import sim_run_data, tracking_summary
-    from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
     from robot_control.core.simulate import simulate
+    from robot_control.params.config import (
+        build_law,
+        build_model,
+        build_trajectory,
+        estimate_model,
+        load_params,
+    )
+    from robot_control.results.analysis import sim_run_data, tracking_summary
     spec = CASES[name]
     params = load_params(config)
     true = build_model(params)
