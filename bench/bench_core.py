@@ -59,7 +59,7 @@ def bench_laws(config: str) -> dict[str, dict[str, float]]:
         law = build_law(params, model, law_name)
         # the baseline is re-measured next to each law: on a shared machine the load changes
         # between laws, and a ratio of two figures taken seconds apart would carry that change
-        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))
+        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))  # noqa: B023 (called here)
         out[law_name] = {'us': us, 'ratio': us / base, 'rnea_us': base}
     return out
 
@@ -106,7 +106,8 @@ def main() -> int:
     res['sim_lecture_fast_sampled'] = bench_sim()
     ct = res['laws_panda']['computed_torque']['us']
     sim = res['sim_lecture_fast_sampled']['wall_s']
-    res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0, 'lecture_fast_sampled_under_0.5s': sim < 0.5}
+    res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0,
+                      'lecture_fast_sampled_under_0.5s': sim < 0.5}
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -116,7 +117,8 @@ def main() -> int:
             print(f'  {law:28s} {v["us"]:8.2f} us   x{v["ratio"]:.1f}')
     s = res['sim_lecture_fast_sampled']
     print(f'lecture 2R fast case, sampled, computed torque: {s["wall_s"]:.3f} s wall, '
-          f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the bare-RNEA time '
+          f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the '
+          'bare-RNEA time '
           f'for the same number of dynamics calls')
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')

@@ -71,7 +71,8 @@ def main() -> int:
     if a.json:
         print(json.dumps({'runs': runs, 'pooled': pooled, 'ratios_with_over_without': ratios}, indent=1))
         return 0
-    print(f'diagnostics on/off, realtime {a.seconds:g} s runs x{a.repeats} each, priority {a.priority or "off"}:')
+    print(f'diagnostics on/off, realtime {a.seconds:g} s runs x{a.repeats} each, priority '
+          f'{a.priority or "off"}:')
     for label, r in runs:
         print(f"  {label:<8} on time {100 * r['on_time']:6.2f} %  latency p50/p99 {r['latency_p50_ms']:.2f}/"
               f"{r['latency_p99_ms']:.2f} ms  tick late p99 {r['tick_late_p99_ms']:.2f} ms  compute p99 "

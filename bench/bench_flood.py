@@ -46,8 +46,10 @@ JOINTS = ['joint1', 'joint2']
 HUGE = 100_000
 KINDS = ('states', 'commands', 'setpoints')
 ROWS = {  # name -> (mode, flood kind or None)
-    'rt_none': ('realtime', None), 'rt_states': ('realtime', 'states'), 'rt_commands': ('realtime', 'commands'),
-    'rt_setpoints': ('realtime', 'setpoints'), 'lock_none': ('lockstep', None), 'lock_states': ('lockstep', 'states'),
+    'rt_none': ('realtime', None), 'rt_states': ('realtime', 'states'),
+        'rt_commands': ('realtime', 'commands'),
+    'rt_setpoints': ('realtime', 'setpoints'), 'lock_none': ('lockstep', None),
+        'lock_states': ('lockstep', 'states'),
 }
 
 
@@ -84,7 +86,8 @@ def bad_messages(kind: str) -> tuple[Any, list[Any], Any]:
     def sp(names: list[str], pos: list[float], points: int = 1) -> JointTrajectory:
         m = JointTrajectory(joint_names=names)
         m.header.stamp = stamp
-        m.points = [JointTrajectoryPoint(positions=pos, velocities=[0.0] * len(pos), accelerations=[0.0] * len(pos))
+        m.points = [JointTrajectoryPoint(positions=pos, velocities=[0.0] * len(pos),
+                                         accelerations=[0.0] * len(pos))
                     for _ in range(points)]
         return m
     small = [sp(['a', 'b'], [0.1, 0.2]), sp(JOINTS, [0.1, 0.2, 0.3]), sp(JOINTS, [nan, 0.2]),
@@ -128,7 +131,8 @@ def flooder(kind: str, rate: float, seconds: float) -> int:
             pub.publish(huge)
             huge_sent, next_huge = huge_sent + 1, next_huge + 1.0
         time.sleep(0.002)
-    print(json.dumps({'sent': sent + huge_sent, 'huge': huge_sent, 'seconds': time.monotonic() - t0}), flush=True)
+    print(json.dumps({'sent': sent + huge_sent, 'huge': huge_sent, 'seconds': time.monotonic() - t0}),
+          flush=True)
     node.destroy_node()
     rclpy.shutdown()
     return 0
@@ -146,7 +150,8 @@ def rejection_cost_us(n: int = 2000) -> dict[str, dict[str, float]]:
     checks: dict[str, Callable[[Any], Any]] = {
         'states': lambda msg: m.joint_state_arrays(msg, JOINTS),
         'setpoints': lambda msg: m.setpoint_from_msg(msg, JOINTS)}
-    receive = {'states': getattr(m, 'receive_joint_state', None), 'setpoints': getattr(m, 'receive_setpoint', None)}
+    receive = {'states': getattr(m, 'receive_joint_state', None),
+               'setpoints': getattr(m, 'receive_setpoint', None)}
     for kind in ('states', 'setpoints'):
         msg_type, small, huge = bad_messages(kind)
         for label, msgs, reps in (('small', small, n), ('huge', [huge], 5)):
@@ -154,13 +159,13 @@ def rejection_cost_us(n: int = 2000) -> dict[str, dict[str, float]]:
 
             def old(raw: bytes) -> None:
                 try:
-                    checks[kind](deserialize_message(raw, msg_type))
+                    checks[kind](deserialize_message(raw, msg_type))  # noqa: B023 (old/new run within this iteration)
                 except m.InputError:
                     pass
 
             def new(raw: bytes) -> None:
                 try:
-                    receive[kind](raw, JOINTS)  # type: ignore[misc]
+                    receive[kind](raw, JOINTS)  # type: ignore[misc]  # noqa: B023
                 except m.InputError:
                     pass
             row: dict[str, float] = {'bytes': float(max(len(r) for r in raws))}
@@ -197,7 +202,8 @@ def stack_row(cfg: Path, mode: str, kind: str | None, work: Path, name: str, rat
     def start_flooder(domain: int) -> None:
         if kind is not None:
             procs.append(subprocess.Popen(
-                [sys.executable, __file__, '--flooder', kind, '--rate', str(rate), '--flood-seconds', str(flood_s)],
+                [sys.executable, __file__, '--flooder', kind, '--rate', str(rate), '--flood-seconds',
+                 str(flood_s)],
                 env=ros_env.ros_environment(domain), stdout=subprocess.PIPE))
     try:
         s = run(RunOptions(config=cfg, law='computed_torque', case='bench', mode=mode, bag=work / name,
@@ -216,7 +222,8 @@ def stack_row(cfg: Path, mode: str, kind: str | None, work: Path, name: str, rat
                 p.wait()
     st, h, tr = s['node_stats'], s['health'], s['tracking']
     wall = s['wall_time_s']
-    ctl, plant, traj = (st.get(n, {}) for n in ('computed_torque_controller', 'sim_plant', 'trajectory_publisher'))
+    ctl, plant, traj = (st.get(n, {})
+                        for n in ('computed_torque_controller', 'sim_plant', 'trajectory_publisher'))
     return {'mode': mode, 'flood': kind, 'sent': sent.get('sent', 0), 'flood_s': sent.get('seconds', 0.0),
             'safe_steps': h['safe_steps'], 'timeouts': h['timeouts'], 'steps': tr['steps'],
             'on_time': plant.get('on_time_fraction'), 'max_tip_error': tr['max_tip_error'],
@@ -249,8 +256,9 @@ def main() -> int:
     for name in rows:
         mode, kind = ROWS[name]
         # lockstep runs about 2x real time: flood the whole stepping time
-        out[name] = stack_row(cfg, mode, kind, work, name, a.rate, a.flood_seconds if mode == 'realtime' else 60.0)
-    for name, r in out.items():  # ratios to the no-flood row of the same mode, same run
+        out[name] = stack_row(cfg, mode, kind, work, name, a.rate,
+                              a.flood_seconds if mode == 'realtime' else 60.0)
+    for r in out.values():  # ratios to the no-flood row of the same mode, same run
         base = out.get('rt_none' if r.get('mode') == 'realtime' else 'lock_none')
         if 'error' in r or not base or 'error' in base:
             continue
@@ -276,7 +284,8 @@ def main() -> int:
         rej = r['rejected']
         per = r.get('extra_us_per_rejected', {})
         print(f"{name:<13} {r['sent'] / max(r['flood_s'], 1e-9):>7.0f} {r['safe_steps']:>5} "
-              f"{(r['on_time'] or 0) * 100:>7.2f}% {r['max_tip_error']:>10.3e} {r.get('tip_ratio', math.nan):>7.2f} "
+              f"{(r['on_time'] or 0) * 100:>7.2f}% {r['max_tip_error']:>10.3e} "
+              f"{r.get('tip_ratio', math.nan):>7.2f} "
               f"{cps.get('controller', 0):>7.2f}/{cps.get('plant', 0):.2f}/{cps.get('trajectory', 0):.2f} "
               f"{rej['controller']:>8}/{rej['plant']}/{rej['trajectory']} "
               f"{'/'.join(f'{v:.0f}' for v in per.values()) or '-':>14} "

@@ -71,14 +71,16 @@ def main() -> int:
             n_cs, n_status = len(cs), len(status)
             t0 = time.monotonic()
             pub.publish(goal(names, q + (0.05 if i % 2 == 0 else -0.05), 0.3))
-            acc = status.wait(lambda m: next((s for s in m[n_status:] if 'accepted' in s.message), None), 10.0,
-                              'accepted')
+            # the waits below run within this iteration, so their lambdas may read its variables
+            acc = status.wait(lambda m: next((s for s in m[n_status:]  # noqa: B023
+                                              if 'accepted' in s.message), None), 10.0, 'accepted')
             with status.cond:
                 t_acc = next(t for t, s in status.items[n_status:] if s is acc)
-            first = cs.wait(lambda m: next((x for x in m[n_cs:] if np.any(np.array(x.points[0].velocities) != 0.0)),
-                                           None), 10.0, 'the goal\'s first controller state')
+            first = cs.wait(lambda m: next((x for x in m[n_cs:]  # noqa: B023
+                                            if np.any(np.array(x.points[0].velocities) != 0.0)), None),
+                            10.0, 'the goal\'s first controller state')
             stamp = stamp_ns(first.header.stamp)
-            stack.commands.wait(lambda m: any(command_stamp(c) == stamp for c in m), 5.0, 'its command')
+            stack.commands.wait(lambda m: any(command_stamp(c) == stamp for c in m), 5.0, 'its command')  # noqa: B023
             with stack.commands.cond:
                 t_cmd = next(t for t, c in stack.commands.items if command_stamp(c) == stamp)
             res['accepted_ms'].append((t_acc - t0) * 1e3)
@@ -88,8 +90,10 @@ def main() -> int:
         plant = stack.stats['sim_plant']
     loop = plant['command_latency_us']
     period_ms = 5.0
-    out = {k: {'p50': float(np.percentile(v, 50)), 'max': float(np.max(v)), 'n': len(v)} for k, v in res.items()}
-    out['baseline'] = {'state_to_command_p50_ms': loop['p50'] / 1e3, 'state_to_command_p99_ms': loop['p99'] / 1e3,
+    out = {k: {'p50': float(np.percentile(v, 50)), 'max': float(np.max(v)), 'n': len(v)} for k,
+           v in res.items()}
+    out['baseline'] = {'state_to_command_p50_ms': loop['p50'] / 1e3,
+                       'state_to_command_p99_ms': loop['p99'] / 1e3,
                        'period_ms': period_ms}
     out['ratios'] = {'first_command_p50_over_loop_p50': out['first_command_ms']['p50'] / (loop['p50'] / 1e3),
                      'first_command_p50_over_period': out['first_command_ms']['p50'] / period_ms}
@@ -100,11 +104,13 @@ def main() -> int:
     print(f'goal -> first command, realtime stack, {a.goals} goals, priority {a.priority or "off"}:')
     for k in ('accepted_ms', 'first_command_ms'):
         r = out[k]
-        print(f"  goal -> {k[:-3].replace('_', ' '):<14} p50 {r['p50']:6.2f} ms  max {r['max']:6.2f} ms  (n={r['n']})")
+        print(f"  goal -> {k[:-3].replace('_', ' '):<14} p50 {r['p50']:6.2f} ms  max {r['max']:6.2f} ms  "
+              f"(n={r['n']})")
     b = out['baseline']
     print(f"  baseline, same run: state -> command p50 {b['state_to_command_p50_ms']:.2f} ms, p99 "
           f"{b['state_to_command_p99_ms']:.2f} ms; period {period_ms:g} ms")
-    print(f"  ratio: goal -> first command p50 = {out['ratios']['first_command_p50_over_loop_p50']:.1f}x the loop's "
+    print(f"  ratio: goal -> first command p50 = {out['ratios']['first_command_p50_over_loop_p50']:.1f}x "
+          "the loop's "
           f"state -> command p50, {out['ratios']['first_command_p50_over_period']:.1f} periods")
     print(f"  plant: {out['plant']}")
     return 0

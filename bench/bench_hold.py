@@ -59,7 +59,8 @@ def main() -> None:
     for n in (1, 2, 3, 4, 6, 10):
         worst = max((run(at, n) for at in range(10, 400, 15)), key=lambda r: r[0])
         rows[f'held {n}'] = {'peak_tau': worst[0], 'max_tip_error': worst[1]}
-    rows['every command 1 period late'] = dict(zip(('peak_tau', 'max_tip_error'), run(None, 0, delay=1)))
+    rows['every command 1 period late'] = dict(zip(('peak_tau', 'max_tip_error'), run(None, 0, delay=1),
+                                                   strict=True))
     for row in rows.values():
         row['peak_ratio'] = row['peak_tau'] / base_peak
         row['tip_ratio'] = row['max_tip_error'] / base_tip

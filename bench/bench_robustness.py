@@ -41,7 +41,8 @@ def main() -> int:
     s = setup(CONFIG, 'fast')
     serial_s, n_serial, worst_dq = 0.0, 0, 0.0
     for u in LEVELS:
-        models = estimates(s.description, *draw_errors(u, a.serial_runs, 2, seed=0))  # the batch's first draws
+        # the batch's first draws
+        models = estimates(s.description, *draw_errors(u, a.serial_runs, 2, seed=0))
         for law in LAWS:
             ref = run_batched(s, law, models)   # not timed: only to check that both give the same runs
             for i, m in enumerate(models):
@@ -68,7 +69,8 @@ def main() -> int:
     print(f"batched (vectorised across runs, 1 process): {res['runs']} runs in {res['batched_wall_s']:.1f} s "
           f"({res['batched_ms_per_run']:.2f} ms/run)")
     print(f"serial (Pinocchio, one run at a time), same run: {n_serial} runs timed, "
-          f"{res['serial_ms_per_run']:.1f} ms/run -> {res['serial_wall_s_for_all_runs']:.0f} s for {res['runs']} runs")
+          f"{res['serial_ms_per_run']:.1f} ms/run -> {res['serial_wall_s_for_all_runs']:.0f} s for "
+          f"{res['runs']} runs")
     print(f"batched / serial: x{res['speedup_batched_over_serial']:.1f} faster; max |dq| between them on "
           f"unsaturated runs {worst_dq:.1e} rad")
     print(f"target 1000 runs under 60 s: {'PASS' if res['target_1000_runs_under_60s'] else 'FAIL'}")

@@ -44,7 +44,8 @@ def _services() -> dict[str, tuple[Any, Any]]:
     return {'get_parameters': (GetParameters, GetParameters.Request(names=['use_sim_time'])),
             'list_parameters': (ListParameters, ListParameters.Request()),
             'get_type_description': (GetTypeDescription, GetTypeDescription.Request(
-                type_name='sensor_msgs/msg/JointState', type_hash=type_description_hash('sensor_msgs/msg/JointState'),
+                type_name='sensor_msgs/msg/JointState',
+                                                                                    type_hash=type_description_hash('sensor_msgs/msg/JointState'),
                 include_type_sources=False))}
 
 
@@ -67,12 +68,15 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix='rc_bench_srv_'))
     domain = ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain)
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
+    os.environ.update({k: env[k]
+                       for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
                                            'FASTRTPS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH')})
     cfg = _realtime_params(a.seconds + 10.0, work)
     bare = subprocess.Popen([sys.executable, '-c', BARE], env=env)
-    stack = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(cfg), '--case', 'bench',
-                              '--mode', 'realtime', '--domain-id', str(domain), '--no-compare', '--allow-degraded',
+    stack = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(cfg), '--case',
+                              'bench',
+                              '--mode', 'realtime', '--domain-id', str(domain), '--no-compare',
+                              '--allow-degraded',
                               '--bag', str(work / 'bag')], env=env, stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
     import rclpy
@@ -110,7 +114,8 @@ def main() -> int:
             t0 = time.perf_counter()
             fut = one_shot_client.call_async(GetParameters.Request(names=['use_sim_time']))
             one_shot.spin_until_future_complete(fut, timeout_sec=2.0)
-            lat[(ONE_SHOT, 'get_parameters')].append((time.perf_counter() - t0) * 1e3 if fut.done() else 2000.0)
+            lat[(ONE_SHOT,
+                 'get_parameters')].append((time.perf_counter() - t0) * 1e3 if fut.done() else 2000.0)
             time.sleep(0.02)
         executor.shutdown(timeout_sec=2.0)
         spinner.join(timeout=2.0)

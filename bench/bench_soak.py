@@ -17,7 +17,8 @@ instead each topic's published count (node stats) is checked against the recorde
 count. The bag goes to a temporary directory and is deleted afterwards (--keep-bag to
 keep it).
 
-    nice -n 10 .venv/bin/python bench/bench_soak.py [--steps 720000] [--sample-period 2] [--json] [--json-out F]
+    nice -n 10 .venv/bin/python bench/bench_soak.py [--steps 720000] [--sample-period 2] \\
+        [--json] [--json-out F]
     nice -n 10 .venv/bin/python bench/bench_soak.py --steps 20000    # smoke run, about a minute
 """
 from __future__ import annotations
@@ -152,13 +153,15 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
         rows[name] = {'rss_at_10pct_kib': a, 'rss_end_kib': b, 'ratio': b / a, 'max_after_10pct_kib': peak,
                       'flat': abs(b / a - 1.0) <= FLAT}
     rec = stats['bag_recorder']
-    published = {'joint_states': ps['states'], 'clock': ps['clock'], 'effort_controller/commands': cs['commands'],
+    published = {'joint_states': ps['states'], 'clock': ps['clock'],
+                 'effort_controller/commands': cs['commands'],
                  'tracking_error': cs['tracking_error_messages'],
                  'desired_trajectory': stats['trajectory_publisher']['setpoints']}
     recorded = {t: sum(c for topic, c in rec['topics'].items() if topic.endswith('/' + t)) for t in published}
     bag_bytes = sum(f.stat().st_size for f in bag.rglob('*') if f.is_file()) if bag.exists() else 0
     return {
-        'steps': ps['states'] - 1, 'steps_planned': ps['steps_planned'], 'wall_s': wall, 'stepping_wall_s': stepping,
+        'steps': ps['states'] - 1, 'steps_planned': ps['steps_planned'], 'wall_s': wall,
+            'stepping_wall_s': stepping,
         'steps_per_second': ps['states'] / stepping, 'domain_id': domain, 'samples': len(during),
         'at_10pct_fraction': at10[0], 'end_fraction': end[0], 'nodes': rows,
         'all_flat': all(r['flat'] for r in rows.values()),
@@ -200,19 +203,23 @@ def main() -> int:
     print(f"soak: {res['steps']} lockstep steps ({res['steps'] / RATE_HZ / 3600:.2f} h of {RATE_HZ:g} Hz) in "
           f"{res['stepping_wall_s']:.0f} s of stepping, {res['wall_s']:.0f} s wall; "
           f"{res['steps_per_second']:.0f} steps/s; domain {res['domain_id']}")
-    print(f"health: safe steps {res['safe_steps']}, timeouts {res['timeouts']}, unpaired {res['unpaired_commands']}; "
+    print(f"health: safe steps {res['safe_steps']}, timeouts {res['timeouts']}, unpaired "
+          f"{res['unpaired_commands']}; "
           f"every message recorded: {res['all_recorded']}; bag {res['bag_bytes'] / 1e6:.0f} MB (deleted"
           f"{'' if not a.keep_bag else ': no, kept in ' + str(work)})")
-    print(f"RSS samples while stepping: {res['samples']} (baseline at {res['at_10pct_fraction'] * 100:.1f} %, "
+    print(f"RSS samples while stepping: {res['samples']} (baseline at {res['at_10pct_fraction'] * 100:.1f} "
+          "%, "
           f"end at {res['end_fraction'] * 100:.1f} % of the steps)")
     print(f"{'node':<28} {'RSS at 10 %':>12} {'RSS at end':>12} {'end/10 %':>9} {'max after 10 %':>15}")
     for name, r in res['nodes'].items():
         print(f"{name:<28} {r['rss_at_10pct_kib'] / 1024:>9.1f} MiB {r['rss_end_kib'] / 1024:>9.1f} MiB "
-              f"{r['ratio']:>9.4f} {r['max_after_10pct_kib'] / 1024:>11.1f} MiB  {'flat' if r['flat'] else 'GROWS'}")
+              f"{r['ratio']:>9.4f} {r['max_after_10pct_kib'] / 1024:>11.1f} MiB  "
+              f"{'flat' if r['flat'] else 'GROWS'}")
     would = res['unbounded_lists_would_hold_bytes']
     print('the per-step sample lists kept before would hold: '
           + ', '.join(f'{k} {v / 1e6:.1f} MB' for k, v in would.items()))
-    print(f"target every node flat within {FLAT * 100:g} % (end / 10 %): {'PASS' if res['all_flat'] else 'FAIL'}")
+    print(f"target every node flat within {FLAT * 100:g} % (end / 10 %): "
+          f"{'PASS' if res['all_flat'] else 'FAIL'}")
     return 0 if res['all_flat'] else 1
 
 

@@ -83,7 +83,8 @@ def _row(summary: dict, lock_tip: float) -> dict:
             'peak_torque': tr['peak_torque'], 'on_time': p.get('on_time_fraction'),
             'latency_ms': {k: lat.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
             'tick_lateness_ms': {k: tick.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
-            'safe_steps': h['safe_steps'], 'missed_ticks': h['missed_ticks'], 'late_commands': h['late_commands'],
+            'safe_steps': h['safe_steps'], 'missed_ticks': h['missed_ticks'],
+            'late_commands': h['late_commands'],
             'saturations': h['controller_saturations'], 'steps': tr['steps'], 'verdict': h['verdict']}
 
 
@@ -126,7 +127,8 @@ def main() -> int:
     ping_after = pingpong()
     rt_cfg = _realtime_params(a.seconds, work, config)
     # the lockstep reference of the realtime rows: the same long case, in the same run
-    ref = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='lockstep', bag=work / 'ref',
+    ref = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='lockstep',
+                         bag=work / 'ref',
                          mass_error=0.10, com_error=0.05))
     lock_tip = ref['tracking']['max_tip_error']
     out_rows: dict[str, dict] = {}
@@ -158,8 +160,8 @@ def main() -> int:
         'lockstep_reference_max_tip_error': lock_tip, 'seconds': a.seconds,
         'realtime_rows': out_rows,
     }
-    res['targets'] = {'lockstep_at_least_60pct_of_pingpong': bool(res['lockstep_ratio_to_pingpong']
-                                                                  and res['lockstep_ratio_to_pingpong'] >= 0.6)}
+    ratio = res['lockstep_ratio_to_pingpong']
+    res['targets'] = {'lockstep_at_least_60pct_of_pingpong': bool(ratio and ratio >= 0.6)}
     for name, r in out_rows.items():
         res['targets'][f'{name}_on_time_999_and_tip_within_1.2x'] = bool(
             (r['on_time'] or 0) >= 0.999 and r['tip_ratio_to_lockstep'] <= 1.2)
@@ -169,16 +171,21 @@ def main() -> int:
     print(f"config {config.name}")
     print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
           f"{ping_after:.0f} after the lockstep run)")
-    print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} of ping-pong, "
-          f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| {res['lockstep_offline_max_abs_diff_q']:.1e}")
+    print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} "
+          "of ping-pong, "
+          f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| "
+          f"{res['lockstep_offline_max_abs_diff_q']:.1e}")
     print(f"realtime rows, {a.seconds:.0f} s each; lockstep reference max tip error {lock_tip:.3e} m")
-    print(f"{'row':<8} {'tip err m':>10} {'x lock':>7} {'peak tau1':>9} {'on time':>8} {'lat p50/p99 ms':>15} "
+    print(f"{'row':<8} {'tip err m':>10} {'x lock':>7} {'peak tau1':>9} {'on time':>8} "
+          f"{'lat p50/p99 ms':>15} "
           f"{'tick p50/p99/max ms':>20} {'safe':>5} {'missed':>6} {'steal ms/s':>10}  verdict")
     for name, r in out_rows.items():
         lat, tk = r['latency_ms'], r['tick_lateness_ms']
-        print(f"{name:<8} {r['max_tip_error']:>10.3e} {r['tip_ratio_to_lockstep']:>7.2f} {r['peak_torque'][0]:>9.1f} "
+        print(f"{name:<8} {r['max_tip_error']:>10.3e} {r['tip_ratio_to_lockstep']:>7.2f} "
+              f"{r['peak_torque'][0]:>9.1f} "
               f"{(r['on_time'] or 0) * 100:>7.2f}% {lat['p50']:>7.2f}/{lat['p99']:<7.2f} "
-              f"{tk['p50']:>6.2f}/{tk['p99']:.2f}/{tk['max']:<7.2f} {r['safe_steps']:>5} {r['missed_ticks']:>6} "
+              f"{tk['p50']:>6.2f}/{tk['p99']:.2f}/{tk['max']:<7.2f} {r['safe_steps']:>5} "
+              f"{r['missed_ticks']:>6} "
               f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
     for k, ok in res['targets'].items():

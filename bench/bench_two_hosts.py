@@ -74,7 +74,8 @@ def _row(pair, env, work: Path, name: str, mode: str, config: Path, case: str) -
     row = {'latency_ms': {k: lat.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
            'tick_lateness_ms': {k: tick.get(k, 0.0) / 1e3 for k in ('p50', 'p99', 'max')},
            'on_time': plant.get('on_time_fraction'), 'safe_steps': plant.get('safe_steps'),
-           'missed_ticks': plant.get('missed_ticks'), 'tip_ratio_to_offline': tip, 'states': plant.get('states')}
+           'missed_ticks': plant.get('missed_ticks'), 'tip_ratio_to_offline': tip,
+           'states': plant.get('states')}
     if mode == 'lockstep':
         n = min(len(off.q), len(data.q))
         row['max_abs_dq_offline'] = float(abs(off.q[:n] - data.q[:n]).max())
@@ -122,7 +123,7 @@ def main() -> int:
         else:
             shutil.rmtree(work, ignore_errors=True)
     base = res['rows']['loopback']
-    for name, rs in res['rows'].items():
+    for rs in res['rows'].values():
         for j, r in enumerate(rs):
             r['latency_ratio_to_loopback'] = {k: r['latency_ms'][k] / max(base[j]['latency_ms'][k], 1e-9)
                                               for k in ('p50', 'p99')}
@@ -130,24 +131,30 @@ def main() -> int:
         name: {k: statistics.median(r['latency_ratio_to_loopback'][k] for r in rs) for k in ('p50', 'p99')}
         for name, rs in res['rows'].items()}
     lk = res['lockstep']
-    lk['two_ns']['steps_per_s_ratio_to_loopback'] = lk['two_ns']['steps_per_s'] / lk['loopback']['steps_per_s']
+    lk['two_ns']['steps_per_s_ratio_to_loopback'] = (lk['two_ns']['steps_per_s']
+                                                     / lk['loopback']['steps_per_s'])
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
     print(f'realtime 200 Hz, {a.seconds:g} s per row, computed torque 10 %/5 % error, priority 50/30')
-    print('row          latency p50/p99/max ms   x loopback p50/p99   tick late p99/max ms  on time   safe  missed  '
+    print('row          latency p50/p99/max ms   x loopback p50/p99   tick late p99/max ms  on time   safe  '
+          'missed  '
           'tip/offline  load')
     for name, rs in res['rows'].items():
         for r in rs:
             L, T, R = r['latency_ms'], r['tick_lateness_ms'], r['latency_ratio_to_loopback']
-            print(f'{name:12s} {L["p50"]:5.2f} / {L["p99"]:5.2f} / {L["max"]:6.2f}   {R["p50"]:5.2f} / {R["p99"]:5.2f}'
-                  f'        {T["p99"]:5.2f} / {T["max"]:6.2f}       {r["on_time"] * 100:6.2f} %  {r["safe_steps"]:4d}'
+            print(f'{name:12s} {L["p50"]:5.2f} / {L["p99"]:5.2f} / {L["max"]:6.2f}   {R["p50"]:5.2f} / '
+                  f'{R["p99"]:5.2f}'
+                  f'        {T["p99"]:5.2f} / {T["max"]:6.2f}       {r["on_time"] * 100:6.2f} %  '
+                  f'{r["safe_steps"]:4d}'
                   f'  {r["missed_ticks"]:5d}   {r["tip_ratio_to_offline"]:9.2f}  {r["load_1min"]:5.1f}')
     print('median over rounds, x loopback p50/p99: ' + ', '.join(
         f'{n} {v["p50"]:.2f}/{v["p99"]:.2f}' for n, v in res['median_latency_ratio_to_loopback'].items()))
     print(f'lockstep fast case: loopback {lk["loopback"]["steps_per_s"]:.0f} steps/s, two namespaces '
-          f'{lk["two_ns"]["steps_per_s"]:.0f} steps/s ({lk["two_ns"]["steps_per_s_ratio_to_loopback"]:.2f}x); '
-          f'max |dq| vs offline {lk["loopback"]["max_abs_dq_offline"]:.1e} / {lk["two_ns"]["max_abs_dq_offline"]:.1e}')
+          f'{lk["two_ns"]["steps_per_s"]:.0f} steps/s '
+          f'({lk["two_ns"]["steps_per_s_ratio_to_loopback"]:.2f}x); '
+          f'max |dq| vs offline {lk["loopback"]["max_abs_dq_offline"]:.1e} / '
+          f'{lk["two_ns"]["max_abs_dq_offline"]:.1e}')
     return 0
 
 

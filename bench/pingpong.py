@@ -123,7 +123,8 @@ def measure_discovery(trials: int, env: dict[str, str] | None = None,
     """``trials`` fresh ping/echo process pairs; distributions of the discovery times."""
     runs = [measure_pingpong(0.0, env, echo_delay)['discovery'] for _ in range(trials)]
     keys = ('echo_startup_s', 'match_s', 'first_pong_s', 'total_s')
-    return {'trials': trials, 'echo_delay': echo_delay, 'profile': (env or {}).get('FASTRTPS_DEFAULT_PROFILES_FILE'),
+    return {'trials': trials, 'echo_delay': echo_delay,
+            'profile': (env or {}).get('FASTRTPS_DEFAULT_PROFILES_FILE'),
             **{k: _summary([r[k] for r in runs]) for k in keys}, 'runs': runs}
 
 

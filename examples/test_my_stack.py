@@ -34,7 +34,8 @@ def test_computed_torque_tracks_the_fast_case(tmp_path: Path) -> None:
     first step; tracking asserted from the bag."""
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
                bag=tmp_path / 'bag', hold=True) as stack:      # hold: the plant waits for release()
-        assert stack.node.get_parameters(CONTROLLER, ['controller.law']) == {'controller.law': 'computed_torque'}
+        assert stack.node.get_parameters(CONTROLLER,
+                                         ['controller.law']) == {'controller.law': 'computed_torque'}
         (result,) = stack.node.set_parameters(CONTROLLER, {'plant.rate_hz': 100.0})
         assert not result.successful and 'read-only at runtime' in result.reason
         stack.release()
@@ -54,7 +55,8 @@ def test_the_controller_answers_my_state(ros_stack: Callable[..., Stack]) -> Non
     states = stack.node.publisher(JointState, STATE_TOPIC, STATE_QOS)
     stack.node.wait_matched(setpoints, states, stack.commands, stack.errors)
     t_ns = 1_000_000_000
-    setpoints.publish(setpoint_msg(t_ns, joints, Setpoint(1.0, np.array([0.3, 1.2]), np.zeros(2), np.zeros(2))))
+    setpoints.publish(setpoint_msg(t_ns, joints,
+                                   Setpoint(1.0, np.array([0.3, 1.2]), np.zeros(2), np.zeros(2))))
     state = JointState(name=joints, position=[0.29, 1.21], velocity=[0.0, 0.0], effort=[0.0, 0.0])
     state.header.stamp = ns_stamp(t_ns)
 

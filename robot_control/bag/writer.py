@@ -437,7 +437,8 @@ class _UnbufferedSink:
             try:
                 n = self._os_write(self._fd, view)
             except OSError as exc:
-                if exc.errno in (errno.ENOSPC, errno.EDQUOT) and self._on_full is not None and self._on_full(exc):
+                if exc.errno in (errno.ENOSPC,
+                                 errno.EDQUOT) and self._on_full is not None and self._on_full(exc):
                     continue  # the record goes on where the short write stopped
                 raise
             view = view[n:]

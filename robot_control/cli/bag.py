@@ -98,7 +98,8 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
         print(json.dumps(out, indent=1, default=_json_default))
         return 0
     if out['rewritten']:
-        for name, orig in zip(out['rewritten'], out['originals'] + [None] * len(out['rewritten'])):
+        for name, orig in zip(out['rewritten'], out['originals'] + [None] * len(out['rewritten']),
+                              strict=False):  # padded: not every rewritten file kept an original
             kept = f' (original kept as {orig})' if orig else ''
             print(f'rebuilt the summary of {name}{kept}')
             lost = out['salvaged'].get(name)
@@ -123,7 +124,8 @@ def _reindex(bag: str, rest: Sequence[str]) -> int:
 # -- play ------------------------------------------------------------------------------------
 
 def _play_parser() -> _Parser:
-    p = _Parser(prog='robot-control bag play', description='republish a bag with its timing (bag_replay node)')
+    p = _Parser(prog='robot-control bag play',
+                description='republish a bag with its timing (bag_replay node)')
     p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1.0)')
     p.add_argument('--start-offset', type=float, default=0.0, metavar='S', help='skip S seconds of bag time')
     p.add_argument('--duration', type=float, default=0.0, metavar='S',
@@ -163,7 +165,8 @@ def play_command(bag: str, rest: Sequence[str]) -> tuple[list[str], Any]:
     path = str(Path(bag).resolve()) if Path(bag).exists() else bag
     opts = ReplayOptions(bag_path=path, rate=a.rate, start_offset=a.start_offset, duration=a.duration,
                          loop=a.loop, delay=a.delay, topics=list(a.topics), remap=parse_remaps(a.remap),
-                         clock=a.clock, wait_for_subscribers=a.wait_for_subscribers, wait_timeout=a.wait_timeout,
+                         clock=a.clock, wait_for_subscribers=a.wait_for_subscribers,
+                         wait_timeout=a.wait_timeout,
                          stats_file=a.stats_file)
     plan_replay(opts)  # fail here, in one line, rather than in the node
     params: dict[str, Any] = {'bag_path': opts.bag_path, 'rate': float(opts.rate),

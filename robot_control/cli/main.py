@@ -13,7 +13,8 @@ from robot_control.core.validation import ConfigError, ModelError, capped
 def _cmd_study(a: argparse.Namespace) -> int:
     if a.name == 'five_axis_servo':  # through the stack (lockstep runs), not offline
         from robot_control.studies.servo import format_servo_table, run_servo_study
-        servo = run_servo_study(out=None if a.no_plots else Path(a.out or 'out/study'), config=a.config, bags=a.bags)
+        servo = run_servo_study(out=None if a.no_plots else Path(a.out or 'out/study'), config=a.config,
+                                bags=a.bags)
         print(json.dumps(servo, indent=1) if a.json else format_servo_table(servo))
         return 0
     if a.name == 'robustness':
@@ -21,7 +22,8 @@ def _cmd_study(a: argparse.Namespace) -> int:
         from robot_control.studies.study import config_path
         out = Path(a.out or 'out/robustness')
         result = run_robustness(config_path('lecture_2r', a.config), levels=a.levels or LEVELS, runs=a.runs,
-                                seed=a.seed, laws=a.laws or LAWS, out=None if a.no_plots else out, method=a.method)
+                                seed=a.seed, laws=a.laws or LAWS, out=None if a.no_plots else out,
+                                method=a.method)
         print(json.dumps(result, indent=1) if a.json else format_robustness(result))
         return 0
     from robot_control.studies.study import format_table, run_study
@@ -53,7 +55,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
                   file=sys.stderr, flush=True)
             return
         print(f'robot-control run: domain {d}{ns}; inspect it with: ROS_DOMAIN_ID={d} '
-              f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list', file=sys.stderr, flush=True)
+              f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list', file=sys.stderr,
+              flush=True)
 
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
                       bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
@@ -144,18 +147,22 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='robot-control', description=__doc__)
     sub = p.add_subparsers(dest='command', required=True)
 
-    s = sub.add_parser('study', help="reproduce the lecture's results tables, with plots (lecture_2r offline; "
-                       "five_axis_servo: plain / PD-equivalent / model-based reference shaping through the stack; "
+    s = sub.add_parser('study',
+                       help="reproduce the lecture's results tables, with plots (lecture_2r offline; "
+                       "five_axis_servo: plain / PD-equivalent / model-based reference shaping through the "
+                       "stack; "
                        "robustness: error against model uncertainty, per law)")
     s.add_argument('name', choices=['lecture_2r', 'five_axis_servo', 'robustness'], help='which study')
     s.add_argument('--config', default=None,
                    help='params file (default: config/<name>.yaml; robustness: config/lecture_2r.yaml)')
     s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'],
                    help='lecture_2r only (robustness is sampled)')
-    s.add_argument('--out', default=None, help='folder for the PNG plots (default: out/study, out/robustness)')
+    s.add_argument('--out', default=None,
+                   help='folder for the PNG plots (default: out/study, out/robustness)')
     s.add_argument('--levels', nargs='+', type=float, default=None,
                    help='robustness: uncertainty levels as fractions (default: 0 0.05 ... 0.30)')
-    s.add_argument('--runs', type=int, default=30, help='robustness: seeded random models per level (default 30)')
+    s.add_argument('--runs', type=int, default=30,
+                   help='robustness: seeded random models per level (default 30)')
     s.add_argument('--seed', type=int, default=0, help='robustness: seed of the draws')
     s.add_argument('--laws', nargs='+', default=None, help='robustness: laws (default: the five)')
     s.add_argument('--method', default='batched', choices=['batched', 'serial'],
@@ -172,15 +179,18 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     r.add_argument('--case', default=None, help='trajectory case, e.g. fast or slow')
     r.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'])
     r.add_argument('--bag', default=None, help='bag directory to create')
-    r.add_argument('--mass-error', type=float, default=None, help='fractional mass error of the controller model')
-    r.add_argument('--com-error', type=float, default=None, help='fractional CG error of the controller model')
+    r.add_argument('--mass-error', type=float, default=None,
+                   help='fractional mass error of the controller model')
+    r.add_argument('--com-error', type=float, default=None,
+                   help='fractional CG error of the controller model')
     r.add_argument('--error-sign', type=float, default=None, choices=[-1.0, 1.0])
     r.add_argument('--command-timeout', type=float, default=None, help='plant command timeout (s, wall)')
     r.add_argument('--no-compare', action='store_true', help='skip the offline comparison')
     r.add_argument('--allow-degraded', action='store_true',
                    help='exit 0 even when the run crossed a health threshold (else exit 3)')
     r.add_argument('--realtime-priority', type=int, default=None,
-                   help='SCHED_FIFO priority of the plant and controller (default: 50 in realtime, 0 in lockstep; '
+                   help='SCHED_FIFO priority of the plant and controller (default: 50 in realtime, 0 in '
+                        'lockstep; '
                         '0: off)')
     r.add_argument('--rate', type=float, default=None, help='control rate in Hz (default: plant.rate_hz)')
     r.add_argument('--namespace', default=None, help='run the whole stack in this namespace (e.g. arm1)')
@@ -189,7 +199,8 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
                    help='DDS domain (default: $ROS_DOMAIN_ID if set, else a free one); 0 is refused')
     r.add_argument('--allow-network', action='store_true',
                    help='let DDS leave this host: keep $ROS_AUTOMATIC_DISCOVERY_RANGE (unset: SUBNET) and '
-                        '$ROS_STATIC_PEERS, accept domain 0, UDP on every interface (one warning line names them); '
+                        '$ROS_STATIC_PEERS, accept domain 0, UDP on every interface (one warning line names '
+                        'them); '
                         'default: loopback only on a private domain')
     r.add_argument('--json', action='store_true')
     r.set_defaults(func=_cmd_run)
@@ -212,10 +223,12 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     t.add_argument('rest', nargs=argparse.REMAINDER)
     t.set_defaults(func=lambda a: __import__('robot_control.ros.topic_tool', fromlist=['main']).main(a.rest))
 
-    c = sub.add_parser('controller', help='list | activate NAME | deactivate NAME | send-trajectory FILE.yaml',
+    c = sub.add_parser('controller',
+                       help='list | activate NAME | deactivate NAME | send-trajectory FILE.yaml',
                        add_help=False)
     c.add_argument('rest', nargs=argparse.REMAINDER)
-    c.set_defaults(func=lambda a: __import__('robot_control.ros.controller_tool', fromlist=['main']).main(a.rest))
+    c.set_defaults(func=lambda a: __import__('robot_control.ros.controller_tool',
+                                             fromlist=['main']).main(a.rest))
     return p
 
 

@@ -66,8 +66,10 @@ class PlanarTwoLinkBatch:
         for d in descriptions[1:]:
             f = chain_friction(d)
             same = (np.array_equal(f.viscous, self._friction.viscous)
-                    and np.array_equal(f.coulomb, self._friction.coulomb) and f.smoothing == self._friction.smoothing
-                    and [j.effort_limit for j in d.joints] == list(self.effort_limits) and (d.tip is not None) == self.has_tip)
+                    and np.array_equal(f.coulomb, self._friction.coulomb)
+                    and f.smoothing == self._friction.smoothing
+                    and [j.effort_limit for j in d.joints] == list(self.effort_limits)
+                    and (d.tip is not None) == self.has_tip)
             if not same:
                 raise ModelError('batch: the models differ in friction, effort limits or tip')
 
@@ -87,7 +89,8 @@ class PlanarTwoLinkBatch:
         h1 = m1[:, None] * c1
         h2 = m2l[:, None] * c2 + pm[:, None] * pp
         self._J1 = col(lambda d: j1(d).inertia[2, 2]) + m1 * np.sum(c1**2, axis=1)
-        self._J2 = col(lambda d: j2(d).inertia[2, 2]) + m2l * np.sum(c2**2, axis=1) + pm * np.sum(pp**2, axis=1)
+        self._J2 = col(lambda d: j2(d).inertia[2,
+                                               2]) + m2l * np.sum(c2**2, axis=1) + pm * np.sum(pp**2, axis=1)
         o = col(lambda d: j2(d).origin[:2])
         self._o2 = np.sum(o**2, axis=1)
         # d(q2) = A cos q2 + B sin q2

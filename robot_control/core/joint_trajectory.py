@@ -21,6 +21,7 @@ from __future__ import annotations
 import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -30,7 +31,8 @@ __all__ = ['Waypoint', 'JointGoal', 'JointSpline', 'Plan', 'MAX_GOAL_POINTS', 'E
 
 #: A goal with more waypoints is refused: parsing and knot search stay bounded for a hostile message.
 MAX_GOAL_POINTS = 100_000
-#: JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end false).
+# : JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end
+# false).
 END_VELOCITY_TOLERANCE = float(np.finfo(np.float32).eps)
 
 
@@ -123,7 +125,8 @@ class JointSpline:
             return out
 
         zero = np.zeros(self.dof)
-        knots = [Waypoint(0.0, hold.copy(), np.asarray(start.qd, float).copy(), np.asarray(start.qdd, float).copy())]
+        knots = [Waypoint(0.0, hold.copy(), np.asarray(start.qd, float).copy(),
+                          np.asarray(start.qdd, float).copy())]
         for p in goal.points:
             knots.append(Waypoint(p.t, full(p.q, hold), None if p.qd is None else full(p.qd, zero),
                                   None if p.qdd is None else full(p.qdd, zero)))
@@ -132,7 +135,7 @@ class JointSpline:
         self.times = np.array([k.t for k in knots])
         self.final = knots[-1].q
         self.duration = float(self.times[-1])
-        self.segments = [_coefficients(float(b.t - a.t), a, b) for a, b in zip(knots[:-1], knots[1:])]
+        self.segments = [_coefficients(float(b.t - a.t), a, b) for a, b in pairwise(knots)]
         self.kinds = [k for k, _ in self.segments]
 
     def sample(self, t: float) -> Setpoint:
@@ -168,7 +171,8 @@ class Plan:
     def sample(self, tau: float) -> Setpoint:
         i = bisect.bisect_right(self.starts, tau) - 1
         if i < 0:
-            return self.base.sample(tau)  # the very object the base returns: streamed cases stay bit-identical
+            # the very object the base returns: streamed cases stay bit-identical
+            return self.base.sample(tau)
         sp = self.goals[i].sample(tau - self.starts[i])
         return Setpoint(tau, sp.q, sp.qd, sp.qdd, sp.effort)
 

@@ -233,7 +233,8 @@ class ServoReference(ControlLaw):
     shaping must know; nothing here saturates (the servo clips its voltage).
     """
 
-    SHAPINGS = {'servo_plain': 'plain', 'servo_pd_equivalent': 'pd_equivalent', 'servo_model_based': 'model_based'}
+    SHAPINGS = {'servo_plain': 'plain', 'servo_pd_equivalent': 'pd_equivalent',
+                'servo_model_based': 'model_based'}
 
     def __init__(self, model: RobotModel, drive: ServoDrive, name: str = 'servo_model_based') -> None:
         if name not in self.SHAPINGS:
@@ -270,12 +271,15 @@ def make_law(name: str, model: RobotModel, gains: Gains, *, task_gains: Gains | 
         if servo is None:
             raise ConfigError(f'controller.law: {name} needs the servo section (the servo hardware)')
         return ServoReference(model, servo, name)
-    simple = {'pd': PD, 'pd_gravity': PDGravity, 'computed_torque': ComputedTorque, 'feedforward': FeedForward}
+    simple = {'pd': PD, 'pd_gravity': PDGravity, 'computed_torque': ComputedTorque,
+              'feedforward': FeedForward}
     if name in simple:
         return simple[name](model, gains, effort_limits)
     if name == 'cartesian_computed_torque':
-        tg = task_gains if task_gains is not None else Gains(gains.kp[:len(task_axes)], gains.kv[:len(task_axes)])
+        tg = task_gains if task_gains is not None else Gains(gains.kp[:len(task_axes)],
+                                                             gains.kv[:len(task_axes)])
         return CartesianComputedTorque(model, gains, tg, task_axes, effort_limits)
     if name in ('reference_shaping', 'reference_shaping_model'):
-        return ReferenceShapedServo(model, gains, model_based=name.endswith('_model'), effort_limits=effort_limits)
+        return ReferenceShapedServo(model, gains, model_based=name.endswith('_model'),
+                                    effort_limits=effort_limits)
     raise ConfigError(f'controller.law: unknown law {name!r}; expected one of {", ".join(LAWS)}')

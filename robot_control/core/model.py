@@ -157,13 +157,15 @@ class RobotModel:
             model.addBodyFrame(spec.name + '_link', jid, pin.SE3.Identity(), len(model.frames) - 1)
             parent = jid
         if desc.payload is not None and desc.payload.mass > 0:
-            model.appendBodyToJoint(parent, pin.Inertia(desc.payload.mass, desc.payload.position, np.zeros((3, 3))),
+            model.appendBodyToJoint(parent,
+                                    pin.Inertia(desc.payload.mass, desc.payload.position, np.zeros((3, 3))),
                                     pin.SE3.Identity())
         tip = None
         if desc.tip is not None:
             tip = 'tip'
             model.addFrame(pin.Frame(tip, parent, len(model.frames) - 1,
-                                     pin.SE3(np.eye(3), np.asarray(desc.tip, dtype=float)), pin.FrameType.OP_FRAME))
+                                     pin.SE3(np.eye(3), np.asarray(desc.tip, dtype=float)),
+                                     pin.FrameType.OP_FRAME))
         return cls(model, tip, chain_friction(desc), desc, source)
 
     @classmethod
@@ -203,7 +205,8 @@ class RobotModel:
         otherwise every error has the sign `sign`.
         """
         if not (np.isfinite(mass) and np.isfinite(com) and abs(mass) < 1 and abs(com) < 1):
-            raise ModelError(f'perturbed: mass and com errors must be fractions in (-1, 1), got {mass}, {com}')
+            raise ModelError('perturbed: mass and com errors must be fractions in (-1, 1), '
+                             f'got {mass}, {com}')
         if sign not in (-1, 1, -1.0, 1.0):
             raise ModelError(f'perturbed: sign must be +1 or -1, got {sign!r}')
         rng = np.random.default_rng(seed) if seed is not None else None
@@ -362,7 +365,8 @@ def _bounded_vector(name: str, value: Any, hi: float) -> np.ndarray:
 def _inertia(name: str, value: Any) -> np.ndarray:
     v = as_vector(name, value, 6, error=ModelError)
     if np.any(np.abs(v) > MAX_MASS * MAX_LENGTH ** 2):
-        raise ModelError(f'{name}: each value must be at most {MAX_MASS * MAX_LENGTH ** 2:g} kg m^2 in magnitude')
+        raise ModelError(f'{name}: each value must be at most {MAX_MASS * MAX_LENGTH ** 2:g} kg m^2 in '
+                         'magnitude')
     ixx, iyy, izz, ixy, ixz, iyz = v
     mat = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     if np.min(np.linalg.eigvalsh(mat)) <= 0:

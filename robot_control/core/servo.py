@@ -60,7 +60,8 @@ class ServoDrive:
                 raise ConfigError(f'servo.{key}: expected {n} finite values, got {np.asarray(v).tolist()}')
             # backlash and rotor inertia may be 0 (none); the rest must be > 0
             if np.any(v < 0) or (key not in ('backlash', 'rotor_inertia') and np.any(v <= 0)):
-                raise ConfigError(f'servo.{key}: must be {">= 0" if key in ("backlash", "rotor_inertia") else "> 0"}'
+                raise ConfigError(f'servo.{key}: must be '
+                                  f'{">= 0" if key in ("backlash", "rotor_inertia") else "> 0"}'
                                   f', got {v.tolist()}')
 
     @property

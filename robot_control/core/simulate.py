@@ -53,7 +53,8 @@ class SimResult:
     info: dict = field(default_factory=dict)
 
 
-def _tips(plant_model: RobotModel, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _tips(plant_model: RobotModel, q: np.ndarray,
+          q_d: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
     if not plant_model.has_tip:
         return None, None
     return (np.array([plant_model.tip_position(x) for x in q]),
@@ -82,7 +83,8 @@ def _steps(law: ControlLaw, trajectory: Trajectory, duration: float | None, rate
 
 def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, duration: float | None = None,
              rate_hz: float = 200.0, mode: str = 'sampled', substeps: int = 10,
-             q0: np.ndarray | None = None, feedforward: bool = False, servo: ServoDrive | None = None) -> SimResult:
+             q0: np.ndarray | None = None, feedforward: bool = False,
+             servo: ServoDrive | None = None) -> SimResult:
     """Run `law` on `plant_model` along `trajectory`, starting at its first point unless q0.
 
     With `feedforward`, setpoints carry the model torque precomputed by the law (as the
@@ -93,7 +95,8 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
     if mode not in MODES:
         raise ValueError(f'mode: expected one of {MODES}, got {mode!r}')
     if servo is not None and mode != 'sampled':
-        raise ValueError('mode: the servo plant runs in sampled mode only (its servo is digital, at the substep rate)')
+        raise ValueError('mode: the servo plant runs in sampled mode only (its servo is digital, at the '
+                         'substep rate)')
     per, n, ts, desired = _steps(law, trajectory, duration, rate_hz, feedforward)
     start = trajectory.sample(0.0)
     q_init = start.q if q0 is None else np.asarray(q0, dtype=float)
@@ -183,7 +186,7 @@ def simulate_batch(plant_model: Any, law: ControlLaw, trajectory: Trajectory, du
             u = np.clip(tau, -lim, lim)    # the plant's own clip, as Plant.step
 
             def f(y: np.ndarray) -> np.ndarray:  # y = [q, qd] per row -> [qd, qdd]
-                return np.concatenate((y[:, dof:], fd(y[:, :dof], y[:, dof:], u)), axis=1)
+                return np.concatenate((y[:, dof:], fd(y[:, :dof], y[:, dof:], u)), axis=1)  # noqa: B023 (rk4 runs in this step)
             x = rk4(f, x, dt, substeps)
     q, qd = xs[:, :, :dof].transpose(1, 0, 2), xs[:, :, dof:].transpose(1, 0, 2)
     tip_error = None

@@ -71,7 +71,8 @@ class _Segments:
             raise ConfigError(f'{what}: points contain NaN or inf')
         durs = np.asarray(durations, dtype=float)
         if durs.shape != (len(pts) - 1,) or not np.all(np.isfinite(durs)) or np.any(durs <= 0):
-            raise ConfigError(f'{what}: need {len(pts) - 1} positive segment durations, got {list(durations)}')
+            raise ConfigError(f'{what}: need {len(pts) - 1} positive segment durations, '
+                              f'got {list(durations)}')
         self.points, self.durations, self.scaling = pts, durs, scaling
         self.starts = np.concatenate([[0.0], np.cumsum(durs)])
         self.duration = float(self.starts[-1])

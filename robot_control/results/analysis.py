@@ -187,7 +187,7 @@ def intervals(t: np.ndarray, mask: np.ndarray, period_s: float) -> list[tuple[fl
     if not len(idx):
         return out
     breaks = np.flatnonzero(np.diff(idx) > 1)
-    for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, len(idx) - 1]):
+    for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, len(idx) - 1], strict=True):
         out.append((float(t[idx[a]]), float(t[idx[b]]) + period_s))
     return out
 

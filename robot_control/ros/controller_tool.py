@@ -56,7 +56,8 @@ class Failure(Exception):
 # -- the goal file (no rclpy needed) ---------------------------------------------------------
 
 def _numbers(value: Any, where: str) -> list[float]:
-    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+    if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                              for v in value):
         raise UsageError(f'{where}: expected a list of numbers, got {str(value)[:80]!r}')
     out = [float(v) for v in value]
     if not all(math.isfinite(v) for v in out):
@@ -96,7 +97,8 @@ def load_goal(path: str) -> Any:
     msg = JointTrajectory()
     msg.joint_names = list(names)
     start = data.get('start', 0.0)
-    if isinstance(start, bool) or not isinstance(start, (int, float)) or not (math.isfinite(start) and start >= 0):
+    if isinstance(start,
+                  bool) or not isinstance(start, (int, float)) or not (math.isfinite(start) and start >= 0):
         raise UsageError(f'{path}: start: expected a time >= 0 in s, got {start!r}')
     msg.header.stamp = ns_stamp(int(round(float(start) * 1e9)))
     for i, pt in enumerate(points):
@@ -187,7 +189,8 @@ def transition(s: _Session, node: str, label: str, timeout: float) -> None:
 def law_of(s: _Session, node: str, timeout: float) -> str:
     from rcl_interfaces.srv import GetParameters
     try:
-        res = s.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=['controller.law']), timeout)
+        res = s.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=['controller.law']),
+                     timeout)
     except Failure:
         return '?'
     return res.values[0].string_value if res.values else '?'
@@ -199,7 +202,8 @@ def controllers(s: _Session, wait: float) -> list[str]:
         services = {n for n, types in s.node.get_service_names_and_types()
                     if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
         topics = {n for n, _ in s.node.get_topic_names_and_types()}
-        return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')] + '/controller_state' in topics)
+        return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')]
+                      + '/controller_state' in topics)
     s.spin_for(wait)  # discovery: the graph fills in over the first second or so
     return found()
 
@@ -207,7 +211,8 @@ def controllers(s: _Session, wait: float) -> list[str]:
 def cmd_list(s: _Session, a: argparse.Namespace) -> int:
     names = controllers(s, a.timeout)
     if not names:
-        raise Failure(f'no controller found on ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID")} within {a.timeout:g} s')
+        raise Failure(f'no controller found on ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID")} within '
+                      f'{a.timeout:g} s')
     for n in names:
         print(f'{n}  {get_state(s, n, a.timeout)}  law {law_of(s, n, a.timeout)}', flush=True)
     return 0
@@ -231,7 +236,8 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
         transition(s, other, 'deactivate', a.timeout)
         if state != 'active':
             transition(s, node, 'activate', a.timeout)
-        print(f'{other} deactivated, {node} activated ({(time.monotonic() - t0) * 1e3:.1f} ms between the two '
+        print(f'{other} deactivated, {node} activated ({(time.monotonic() - t0) * 1e3:.1f} ms between the '
+              'two '
               f'calls)', flush=True)
         return 0
     if state == 'active':
@@ -293,7 +299,8 @@ def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
         return bool(ours) and not a.wait
     limit = a.timeout + (duration if a.wait else 0.0)
     if not s.spin_until(answered, limit):
-        raise Failure(f'{"no answer to the goal" if not ours else f"goal {ours[0]} not finished"} within {limit:g} s')
+        raise Failure(f'{"no answer to the goal" if not ours else f"goal {ours[0]} not finished"} within '
+                      f'{limit:g} s')
     if len(ours) < 2:
         return 0  # --no-wait: accepted
     if ours[1] == -2:
@@ -302,7 +309,8 @@ def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest='command', required=True)
     lst = sub.add_parser('list', help='the managed controllers on the domain: name, state, law')
     lst.add_argument('--timeout', type=float, default=2.0, help='discovery time (s)')
@@ -313,9 +321,11 @@ def build_parser() -> argparse.ArgumentParser:
     de = sub.add_parser('deactivate', help='deactivate a controller (the plant applies its safe action)')
     de.add_argument('name')
     de.add_argument('--timeout', type=float, default=10.0, help='per service call (s)')
-    st = sub.add_parser('send-trajectory', help="send a goal (YAML) to the trajectory publisher's ~/joint_trajectory")
+    st = sub.add_parser('send-trajectory',
+                        help="send a goal (YAML) to the trajectory publisher's ~/joint_trajectory")
     st.add_argument('file')
-    st.add_argument('--node', default='/trajectory_publisher', help='the trajectory publisher (default %(default)s)')
+    st.add_argument('--node', default='/trajectory_publisher',
+                    help='the trajectory publisher (default %(default)s)')
     st.add_argument('--timeout', type=float, default=30.0,
                     help='for discovery, and beyond the goal duration for its end (s)')
     st.add_argument('--no-wait', dest='wait', action='store_false', help='return once accepted')
@@ -337,12 +347,14 @@ def main(argv: list[str] | None = None) -> int:
         problems = ros_env.check_loopback()
         if problems:
             raise UsageError('; '.join(problems) + '. Set a private domain on loopback first, e.g. '
-                             '`export ROS_DOMAIN_ID=57 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (the nodes\' domain)')
+                             '`export ROS_DOMAIN_ID=57 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (the '
+                             'nodes\' domain)')
         os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
         session = _Session()
         if a.command == 'send-trajectory':
             return cmd_send_trajectory(session, a, msg)
-        return {'list': cmd_list, 'activate': cmd_activate, 'deactivate': cmd_deactivate}[a.command](session, a)
+        return {'list': cmd_list, 'activate': cmd_activate,
+                'deactivate': cmd_deactivate}[a.command](session, a)
     except UsageError as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2

@@ -72,7 +72,8 @@ class Diagnostics:
         self.published = 0
         self.timer = None
         if os.environ.get('ROBOT_CONTROL_DIAGNOSTICS', 'on') != 'off':
-            self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.timer = node.create_timer(PERIOD_S, self.publish,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def status(self) -> DiagnosticStatus:
         values = self.report()

@@ -269,7 +269,8 @@ def ros_environment(domain_id: int, base: Mapping[str, str] | None = None,
     keep = {}
     if allow_network:
         keep = {k: env[k] for k in ('ROS_STATIC_PEERS',) if env.get(k, '').strip()}
-        keep['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip() or 'SUBNET'
+        keep['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                                        '').strip() or 'SUBNET'
         user_profile = env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE')
     for var in _DROPPED_VARS + (_BOOTSTRAP_FLAG, ALLOW_NETWORK_VAR):
         env.pop(var, None)

@@ -215,7 +215,10 @@ def _peek_setpoint(raw: bytes, n: int) -> tuple[list[str], list[tuple[np.ndarray
 
 
 def _peek_command(raw: bytes) -> tuple[str | None, np.ndarray] | None:
-    """(label of the first layout dimension or None, data) of a serialized Float64MultiArray, or None when unsure."""
+    """(label of the first layout dimension or None, data) of a serialized Float64MultiArray.
+
+    None when unsure.
+    """
     try:
         c = _Cdr(raw)
         dims = c.u32()
@@ -315,7 +318,8 @@ def joint_state_arrays(msg: JointState, joints: Sequence[str]) -> tuple[np.ndarr
     return _state_arrays(msg.name, msg.position, msg.velocity, joints)
 
 
-def joint_state_msg(ns: int, joints: Sequence[str], q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> JointState:
+def joint_state_msg(ns: int, joints: Sequence[str], q: np.ndarray, qd: np.ndarray,
+                    effort: np.ndarray) -> JointState:
     msg = JointState()
     msg.header.stamp = ns_stamp(ns)
     msg.name = list(joints)
@@ -336,7 +340,8 @@ def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajector
     return msg
 
 
-#: The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's fields).
+# : The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's
+# fields).
 CONTROLLER_STATE_POINTS = ('reference', 'feedback', 'error', 'output')
 
 #: The lifecycle state a successful transition (by label) ends in. A change_state whose reply
@@ -357,7 +362,7 @@ def controller_state_msg(ns: int, joints: Sequence[str], ref: Setpoint, q: np.nd
     msg = JointTrajectory()
     msg.header.stamp = ns_stamp(ns)
     msg.joint_names = list(joints)
-    r, f, e, o = JointTrajectoryPoint(), JointTrajectoryPoint(), JointTrajectoryPoint(), JointTrajectoryPoint()
+    r, f, e, o = (JointTrajectoryPoint() for _ in range(4))
     r.positions, r.velocities, r.accelerations = ref.q.tolist(), ref.qd.tolist(), ref.qdd.tolist()
     if ref.effort is not None:
         r.effort = ref.effort.tolist()
@@ -414,7 +419,8 @@ def goal_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Joi
             raise InputError(f'goal point {i} has efforts: not supported (the model torque is computed here)')
         t = int(pt.time_from_start.sec) + int(pt.time_from_start.nanosec) * 1e-9
         opt = lambda v: np.asarray(v, dtype=float) if len(v) else None  # noqa: E731
-        points.append(Waypoint(t, np.asarray(pt.positions, dtype=float), opt(pt.velocities), opt(pt.accelerations)))
+        points.append(Waypoint(t, np.asarray(pt.positions, dtype=float), opt(pt.velocities),
+                               opt(pt.accelerations)))
     try:
         goal = JointGoal.checked([joints.index(n) for n in names], len(joints), points)
     except ValueError as exc:
@@ -422,7 +428,8 @@ def goal_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Joi
     return stamp_ns(msg.header.stamp), goal
 
 
-def goal_status_msg(goal: int, state: str, level: bytes, text: str, values: dict[str, Any]) -> DiagnosticStatus:
+def goal_status_msg(goal: int, state: str, level: bytes, text: str,
+                    values: dict[str, Any]) -> DiagnosticStatus:
     """A goal event for scripts: name 'goal', message the state, values goal id, state and `values`."""
     st = DiagnosticStatus(level=level, name='goal', message=f'{state}: {text}'[:2000], hardware_id=str(goal))
     st.values = [KeyValue(key='goal', value=str(int(goal))), KeyValue(key='state', value=state)]
@@ -443,7 +450,8 @@ def command_msg(state_ns: int, tau: np.ndarray) -> Float64MultiArray:
     """An effort command that says which state (stamp, ns) it was computed for."""
     n = len(tau)
     msg = Float64MultiArray(data=tau.tolist())
-    # the data stay the efforts in joint order: ros2_control's forward command controller takes them as they are
+    # the data stay the efforts in joint order: ros2_control's forward command controller takes them as they
+    # are
     msg.layout.dim = [MultiArrayDimension(label=stamp_label(state_ns), size=n, stride=n)]
     return msg
 

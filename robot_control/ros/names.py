@@ -38,7 +38,8 @@ COMMAND_NAME = 'effort_controller/commands'
 POSITION_COMMAND_NAME = 'position_controller/commands'
 SETPOINT_NAME = 'desired_trajectory'
 CONTROLLER_NAME = 'computed_torque_controller'
-TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'   # how a peer names the controller's ~/tracking_error
+# how a peer names the controller's ~/tracking_error
+TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'
 #: The same names resolved in the root namespace: what a stack without `__ns` uses, and its bag holds.
 STATE_TOPIC = '/' + STATE_NAME
 COMMAND_TOPIC = '/' + COMMAND_NAME
@@ -57,13 +58,15 @@ STATE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliabili
 COMMAND_SUB_QOS = STATE_SUB_QOS
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                              reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
 PUBLISHER_DEPTH = 1000
 STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_PUB_QOS = STATE_PUB_QOS
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                       reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 #: Feed hold changes: few, and each one matters (a trajectory publisher that starts later gets them too).
 FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -84,5 +87,6 @@ GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Rel
                       durability=DurabilityPolicy.VOLATILE)
 
 #: Goal events: latched, and ten deep so that a reader does not lose 'preempted' to the 'accepted' after it.
-GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -185,7 +185,8 @@ def realtime_scheduling(node: Node) -> None:
     try:  # "1", "0,1", 1 or [0, 1]
         if isinstance(raw, int) and not isinstance(raw, bool):
             cpus = [raw]
-        elif isinstance(raw, (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
+        elif isinstance(raw,
+                        (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
             cpus = list(raw)
         else:
             cpus = [int(c) for c in str_list(raw, 'realtime_cpus')]

@@ -24,6 +24,7 @@ import statistics
 import sys
 import time
 from collections import deque
+from itertools import pairwise
 from typing import Any
 
 from robot_control.ros import env as ros_env
@@ -116,7 +117,7 @@ def period_stats(stamps: list[float] | deque) -> dict[str, float] | None:
     if len(stamps) < 2:
         return None
     seq = list(stamps)
-    periods = [b - a for a, b in zip(seq, seq[1:])]
+    periods = [b - a for a, b in pairwise(seq)]
     mean = statistics.fmean(periods)
     return {'rate': 1.0 / mean if mean > 0 else math.inf, 'mean': mean, 'min': min(periods),
             'max': max(periods), 'std': statistics.pstdev(periods), 'window': len(seq)}

@@ -28,7 +28,8 @@ import numpy as np  # noqa: E402
 from robot_control.results.analysis import RunData, intervals, saturated_rows  # noqa: E402
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
-           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES', 'LINK2_ASSUMED']
+           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES',
+           'LINK2_ASSUMED']
 
 #: Short form of the lecture 2R assumption, for figure titles.
 LINK2_ASSUMED = 'link 2 assumed'
@@ -47,7 +48,8 @@ def mode_text(mode: str | None, rate_hz: float = 200.0) -> str:
     return mode or ''
 
 
-def context_text(mode: str | None = None, assumption: str | None = LINK2_ASSUMED, rate_hz: float = 200.0) -> str:
+def context_text(mode: str | None = None, assumption: str | None = LINK2_ASSUMED,
+                 rate_hz: float = 200.0) -> str:
     """The second title line: mode and assumption, whichever are given."""
     return '; '.join(p for p in (mode_text(mode, rate_hz), assumption or '') if p)
 
@@ -127,7 +129,8 @@ def _mark_events(axes: Sequence[Any], runs: Sequence[RunData], st: Sequence[Mapp
 def _effort_limit_lines(ax: plt.Axes, runs: Sequence[RunData], j: int, labelled: bool) -> None:
     """Dashed lines at +-the effort limit of joint j (each distinct limit once)."""
     limits = sorted({float(r.effort_limits[j]) for r in runs
-                     if r.effort_limits is not None and j < len(r.effort_limits) and np.isfinite(r.effort_limits[j])})
+                     if r.effort_limits is not None and j < len(r.effort_limits)
+                     and np.isfinite(r.effort_limits[j])})
     for n, lim in enumerate(limits):
         for sign in (1.0, -1.0):
             ax.axhline(sign * lim, color='tab:red', linestyle='--', linewidth=0.9,
@@ -171,7 +174,8 @@ def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = F
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
     _mark_events(axes[:, 0], runs, st)
-    return _finish_joint_figure(fig, axes, runs, 'Joint error q_d - q' + (' (magnitude)' if log else ''), title, context, out, name)
+    return _finish_joint_figure(fig, axes, runs, 'Joint error q_d - q' + (' (magnitude)' if log else ''),
+                                title, context, out, name)
 
 
 def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
@@ -184,7 +188,7 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
         return []
     st = _styles(runs, styles)
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for k, (ax, axis) in enumerate(zip(axes, 'xy')):
+    for k, (ax, axis) in enumerate(zip(axes, 'xy', strict=True)):
         for i, run in pairs:
             e = run.tip_d[:, k] - run.tip[:, k]
             ax.plot(run.t, _error_values(e, log), label=_label(run, i), **st[i])
@@ -214,12 +218,14 @@ def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', c
         ax.set_ylabel(f'theta* {names[j]} (rad)' if servo else f'tau {names[j]} (N m)')
         ax.grid(True, alpha=0.3)
     _mark_events(axes[:, 0], runs, st)
-    return _finish_joint_figure(fig, axes, runs, 'Servo reference' if servo else 'Joint torque', title, context,
+    return _finish_joint_figure(fig, axes, runs, 'Servo reference' if servo else 'Joint torque', title,
+                                context,
                                 out, name)
 
 
 def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
-                      name: str = 'joint_angles', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+                      name: str = 'joint_angles',
+                      styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """Actual q (solid) and desired q_d (dashed, black), one subplot per joint."""
     names, st, fig, axes = _joint_figure(runs, styles)
     for j, ax in enumerate(axes[:, 0]):
@@ -273,7 +279,8 @@ def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
 
 
-def plot_runs(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '', context: str = '',
+def plot_runs(runs: Sequence[RunData], out: str | Path, *, log: bool = False, title: str = '',
+              context: str = '',
               prefix: str = '', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """All four figures (joint errors, tip errors if any, torques, joint angles) for `runs`."""
     pre = f'{prefix}_' if prefix else ''

@@ -87,7 +87,8 @@ def _overrides(bag: Path) -> dict[str, Any]:
 
 
 def _section(overrides: dict[str, Any], key: str) -> dict[str, Any]:
-    value = (overrides.get(key) or {}).get('ros__parameters') if isinstance(overrides.get(key), dict) else None
+    value = (overrides.get(key)
+             or {}).get('ros__parameters') if isinstance(overrides.get(key), dict) else None
     return value if isinstance(value, dict) else {}
 
 
@@ -106,8 +107,10 @@ def run_info(bag: Path, params: dict[str, Any]) -> dict[str, Any]:
     # the params file's law only for a runner's bag (its overlay names --law when given)
     return {'law': ctl.get('law') if ov else None, 'case': common.get('case') or None,
             'mode': plant.get('timing') or None,
-            'model_error': {k: float(err[k]) for k in ('mass', 'com') if isinstance(err.get(k), (int, float))},
-            'start_delay': float(delay) if isinstance(delay, (int, float)) and not isinstance(delay, bool) else 0.0}
+            'model_error': {k: float(err[k]) for k in ('mass', 'com')
+                            if isinstance(err.get(k), (int, float))},
+            'start_delay': float(delay) if isinstance(delay, (int, float)) and not isinstance(delay, bool)
+            else 0.0}
 
 
 def run_label(info: dict[str, Any], fallback: str) -> str:
@@ -119,7 +122,8 @@ def run_label(info: dict[str, Any], fallback: str) -> str:
     text = LAW_TITLES.get(info['law'], info['law'])
     if any(err.values()):
         text += f" ({err.get('mass', 0.0):.0%}/{err.get('com', 0.0):.0%} model error)"
-    parts = [text] + ([f"{info['case']} case"] if info.get('case') else []) + ([info['mode']] if info.get('mode') else [])
+    parts = [text] + ([f"{info['case']} case"] if info.get('case')
+                      else []) + ([info['mode']] if info.get('mode') else [])
     return ', '.join(parts)
 
 
@@ -203,9 +207,11 @@ def _read(p: Path, model: Any) -> Any:
     except (BagError, ValueError) as exc:
         raise ReportError(str(exc).splitlines()[0] if str(exc) else f'{path}: unreadable bag') from None
     except (KeyError, IndexError, TypeError, AssertionError, EOFError, OSError) as exc:
-        raise ReportError(f'{path}: cannot read the run ({type(exc).__name__}: {exc})'.splitlines()[0]) from None
+        msg = f'{path}: cannot read the run ({type(exc).__name__}: {exc})'
+        raise ReportError(msg.splitlines()[0]) from None
     except Exception as exc:  # noqa: BLE001 - e.g. CDR decoding errors from rosbags: one line, not a traceback
-        raise ReportError(f'{path}: cannot decode the run ({type(exc).__name__}: {exc})'.splitlines()[0]) from None
+        msg = f'{path}: cannot decode the run ({type(exc).__name__}: {exc})'
+        raise ReportError(msg.splitlines()[0]) from None
 
 
 def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -248,14 +254,16 @@ def format_run(s: dict[str, Any]) -> str:
     out += ['  ' + '  '.join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))
             for r in [head] + rows]
     if 'max_tip_error' in tr:
-        out.append(f"  tip error: max {tr['max_tip_error']:.3e} m   max |e_x| {tr['max_tip_error_x']:.3e} m   "
+        out.append(f"  tip error: max {tr['max_tip_error']:.3e} m   max |e_x| {tr['max_tip_error_x']:.3e} m "
+                   "  "
                    f"max |e_y| {tr['max_tip_error_y']:.3e} m")
     else:
         out.append('  tip error: n/a (no --config robot model)')
     sat = s['saturations']
     at_limit = s.get('saturated_steps')
     safe = s.get('safe_intervals_s') or []
-    out.append(f"  saturations: {sat if sat is not None else 'n/a'} (controller); commands at the effort limit: "
+    out.append(f"  saturations: {sat if sat is not None else 'n/a'} (controller); commands at the effort "
+               "limit: "
                f"{at_limit if at_limit is not None else 'n/a (no --config)'} steps in "
                f"{len(s.get('saturated_intervals_s') or [])} interval(s); safe action: "
                + (', '.join(f'{a:.3f}-{b:.3f} s' for a, b in safe) if safe else 'none'))
@@ -319,19 +327,20 @@ def _main(args: argparse.Namespace) -> int:
     from robot_control.results.analysis import align_on_trajectory_time
     runs = [_load(b, model) for b in bags]
     infos = [run_info(Path(b), params) for b in bags]
-    for r, info in zip(runs, infos):
+    for r, info in zip(runs, infos, strict=True):
         r.label = run_label(info, r.label)
         r.effort_limits = None if model is None else model.effort_limits
         align_on_trajectory_time(r, info['start_delay'], 1.0 / rate)
     _unique_labels(runs)
-    summaries = [summarize(r, Path(b), rate, info) for r, b, info in zip(runs, bags, infos)]
+    summaries = [summarize(r, Path(b), rate, info) for r, b, info in zip(runs, bags, infos, strict=True)]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReportError(f'--out {out}: cannot create ({exc.strerror or exc})') from None
     from robot_control.studies.plotting import context_text, plot_runs
     try:
-        pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)), title=', '.join(r.label for r in runs),
+        pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)),
+                         title=', '.join(r.label for r in runs),
                          context=context_text('stack', assumption or None, rate))
     except OSError as exc:
         raise ReportError(f'--out {out}: cannot write plots ({exc.strerror or exc})') from None

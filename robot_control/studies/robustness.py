@@ -152,7 +152,7 @@ def run_robustness(config: str | Path, levels: Sequence[float] = LEVELS, runs: i
         'metric': 'max over the case of |x_d - x| at the tip (m), sampled 200 Hz ZOH',
         'runs': total, 'wall_s': round(wall, 2), 'runs_per_s': round(total / wall, 1),
         'errors': {m: {'mass': ma.tolist(), 'com': co.tolist()} for m, (ma, co) in
-                   zip((f'{u:g}' for u in levels), draws)},
+                   zip((f'{u:g}' for u in levels), draws, strict=True)},
         'laws': per_law, 'plots': [],
     }
     if out is not None:
@@ -176,8 +176,8 @@ def format_robustness(result: Mapping[str, Any]) -> str:
     lines = [f"Robustness study ({result['config']}, case {result['case']}, {result['runs_per_level']} draws "
              f"per level, seed {result['seed']}): max tip error, median / worst (m)",
              f"perturbation: {result['perturbation']}",
-             '', '  '.join(h.rjust(w) for h, w in zip(head, widths))]
-    lines += ['  '.join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+             '', '  '.join(h.rjust(w) for h, w in zip(head, widths, strict=True))]
+    lines += ['  '.join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     sat = {law: {lv: v['saturated_runs'] for lv, v in per.items() if v['saturated_runs']}
            for law, per in result['laws'].items()}
     sat = {k: v for k, v in sat.items() if v}

@@ -27,7 +27,8 @@ from robot_control.core.laws import SERVO_LAWS
 
 __all__ = ['run_servo_study', 'format_servo_table', 'LAW_TEXT', 'REPORTED_DEG', 'ASSUMPTION']
 
-ASSUMPTION = ('five-axis arm REPRESENTATIVE (masses, lengths assumed); motor, gear, lash and servo gains ASSUMED '
+ASSUMPTION = ('five-axis arm REPRESENTATIVE (masses, lengths assumed); motor, gear, lash and servo gains '
+              'ASSUMED '
               '(config/five_axis.yaml servo section); lecture values from its experiment plots, approximate')
 
 #: How the table and the plot legends name each law.
@@ -64,14 +65,17 @@ def run_servo_study(out: str | Path | None = None, config: str | Path | None = N
     from robot_control.results.analysis import load_run
     bad = [law for law in laws if law not in SERVO_LAWS]
     if bad or not laws:
-        raise ValueError(f'study five_axis_servo: laws must be some of {", ".join(SERVO_LAWS)}, got {list(laws)}')
+        raise ValueError(f'study five_axis_servo: laws must be some of {", ".join(SERVO_LAWS)}, got '
+                         f'{list(laws)}')
     cfg = _config(config)
     model = build_model(load_params(cfg))
     reported, source = _reported()
     keep = bags is not None
     bag_root = Path(bags) if keep else Path(tempfile.mkdtemp(prefix='robot_control_servo_study_'))
-    result: dict[str, Any] = {'study': 'five_axis_servo', 'config': str(cfg), 'case': case, 'mode': 'lockstep',
-                              'assumption': ASSUMPTION, 'reported_source': source, 'joints': list(model.joint_names),
+    result: dict[str,
+                 Any] = {'study': 'five_axis_servo', 'config': str(cfg), 'case': case, 'mode': 'lockstep',
+                              'assumption': ASSUMPTION, 'reported_source': source,
+                              'joints': list(model.joint_names),
                               'laws': {}, 'plots': []}
     runs = []
     try:
@@ -85,14 +89,16 @@ def run_servo_study(out: str | Path | None = None, config: str | Path | None = N
             result['laws'][law] = {
                 'max_error_deg': np.degrees(np.max(np.abs(data.q_d - data.q), axis=0)).tolist(),
                 'offline_max_error_deg': np.degrees(np.asarray(
-                    s['offline_tracking']['max_joint_error_per_joint'])).tolist() if 'offline_tracking' in s else None,
+                    s['offline_tracking']['max_joint_error_per_joint'])).tolist() if 'offline_tracking' in s
+                                   else None,
                 'offline_max_abs_diff_q': diff.get('q'), 'offline_max_abs_diff_reference': diff.get('tau'),
                 'steps': diff.get('steps_compared'), 'health': s['health']['verdict'],
                 'servo_saturated_steps': s['health'].get('saturated_steps', 0),
                 'reported_deg': reported.get(law), 'bag': str(bag) if keep else None}
         if out is not None:
             from robot_control.studies.plotting import plot_error_comparison
-            colors = {'servo_plain': 'tab:gray', 'servo_pd_equivalent': 'tab:red', 'servo_model_based': 'tab:blue'}
+            colors = {'servo_plain': 'tab:gray', 'servo_pd_equivalent': 'tab:red',
+                      'servo_model_based': 'tab:blue'}
             paths = plot_error_comparison(
                 runs, out, log=False, name='five_axis_servo_errors',
                 title=f'Five-axis servo, reference shaping (case {case}, stack in lockstep)',
@@ -125,7 +131,8 @@ def format_servo_table(result: Mapping[str, Any]) -> str:
     widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
 
     def line(cells: Sequence[str]) -> str:
-        return '  '.join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+        return '  '.join(c.ljust(w) if i == 0 else c.rjust(w) for i,
+                         (c, w) in enumerate(zip(cells, widths, strict=True)))
 
     out = [f"Five-axis servo study (config {result['config']}, case {result['case']}, stack in lockstep)",
            result['assumption'], f"lecture values: {result['reported_source']}",
@@ -133,7 +140,8 @@ def format_servo_table(result: Mapping[str, Any]) -> str:
     out.append('')
     for law, r in result['laws'].items():
         out.append(f"{LAW_TEXT[law]}: stack vs offline max |dq| {r['offline_max_abs_diff_q']:.3g} rad over "
-                   f"{r['steps']} steps; servo voltage-limited steps {r['servo_saturated_steps']}; {r['health']}")
+                   f"{r['steps']} steps; servo voltage-limited steps {r['servo_saturated_steps']}; "
+                   f"{r['health']}")
     if result.get('plots'):
         out.append('plots: ' + ', '.join(result['plots']))
     return '\n'.join(out)

@@ -70,7 +70,8 @@ CASES: dict[str, dict[str, Any]] = {
     'computed_torque_uncertain_fast': {'law': 'computed_torque', 'case': 'fast', 'model_error': UNCERTAINTY,
                                        'feedforward': False,
                                        'description': 'computed torque, 10 % mass / 5 % CG error, fast'},
-    'cartesian_uncertain_fast': {'law': 'cartesian_computed_torque', 'case': 'fast', 'model_error': UNCERTAINTY,
+    'cartesian_uncertain_fast': {'law': 'cartesian_computed_torque', 'case': 'fast',
+                                 'model_error': UNCERTAINTY,
                                  'feedforward': False,
                                  'description': 'Cartesian computed torque, 10 % / 5 % error, fast'},
 }
@@ -121,7 +122,8 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
     rate = float(params.get('plant', {}).get('rate_hz', 200.0))
     substeps = int(params.get('plant', {}).get('substeps', 10))
     t0 = time.perf_counter()
-    res = simulate(true, law, traj, rate_hz=rate, mode=mode, substeps=substeps, feedforward=spec['feedforward'])
+    res = simulate(true, law, traj, rate_hz=rate, mode=mode, substeps=substeps,
+                   feedforward=spec['feedforward'])
     wall = time.perf_counter() - t0
     joints = list(params.get('robot', {}).get('joints') or [f'joint{j + 1}' for j in range(true.dof)])
     run = sim_run_data(res, joints, label=f'{name} ({mode})')
@@ -172,7 +174,8 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
     # longest first (slow motion, then continuous mode), so two workers finish together
     def cost(task: tuple[str, str, str, str | None]) -> float:
         return (60.0 if CASES[task[0]]['case'] == 'slow' else 1.0) * (3.0 if task[1] == 'continuous' else 1.0)
-    tasks = sorted(((c, m, str(cfg), None if out_dir is None else str(out_dir)) for c in names for m in modes),
+    tasks = sorted(((c, m, str(cfg), None if out_dir is None else str(out_dir)) for c in names
+                    for m in modes),
                    key=cost, reverse=True)
     t0 = time.perf_counter()
     n = _workers(len(tasks), workers)
@@ -190,9 +193,11 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
     runs: dict[tuple[str, str], Any] = {}
     for c in names:
         spec = CASES[c]
-        result['cases'][c] = {'description': spec['description'], 'law': spec['law'], 'trajectory_case': spec['case'],
+        result['cases'][c] = {'description': spec['description'], 'law': spec['law'],
+                              'trajectory_case': spec['case'],
                               'model_error': dict(spec['model_error'] or {'mass': 0.0, 'com': 0.0}),
-                              'feedforward': spec['feedforward'], 'reported': reported.get(c, {}), 'results': {}}
+                              'feedforward': spec['feedforward'], 'reported': reported.get(c, {}),
+                              'results': {}}
     for c, m, metrics, run, paths in sorted(done, key=lambda d: (names.index(d[0]), modes.index(d[1]))):
         result['cases'][c]['results'][m] = metrics
         result['plots'] += paths
@@ -272,14 +277,17 @@ def format_table(result: Mapping[str, Any]) -> str:
     widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
 
     def line(cells: Sequence[str]) -> str:
-        return '  '.join(s.ljust(w) if i < 2 else s.rjust(w) for i, (s, w) in enumerate(zip(cells, widths))).rstrip()
+        return '  '.join(s.ljust(w) if i < 2 else s.rjust(w) for i,
+                         (s, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
 
     unc = result.get('uncertainty', UNCERTAINTY)
     sg = '-' if unc.get('sign', 1.0) < 0 else '+'
     out = [f"Lecture 2R study ({result.get('study', '')}, config {result.get('config', '')})",
            result.get('assumption', ASSUMPTION),
-           f"lecture values: read from its text and plots, approximate (source: {result.get('reported_source', '')})",
-           f"uncertain cases: controller model masses {sg}{unc['mass']:.0%}, CG offsets {sg}{unc['com']:.0%}; "
+           "lecture values: read from its text and plots, approximate (source: "
+           f"{result.get('reported_source', '')})",
+           f"uncertain cases: controller model masses {sg}{unc['mass']:.0%}, CG offsets "
+           f"{sg}{unc['com']:.0%}; "
            "the lecture's 1e-10 m feed-forward result is continuous-time",
            '', line(head), line(['-' * w for w in widths])]
     prev = None
