@@ -21,7 +21,7 @@ one entry per run, so a q of shape (n,) or (runs, n) broadcasts against them.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -136,7 +136,7 @@ class PlanarTwoLinkBatch:
 
         def lever(a: np.ndarray, h: np.ndarray) -> np.ndarray:   # -g . S R(a) h
             c, s = np.cos(a), np.sin(a)
-            return gx * (s * h[:, 0] + c * h[:, 1]) - gy * (c * h[:, 0] - s * h[:, 1])
+            return cast(np.ndarray, gx * (s * h[:, 0] + c * h[:, 1]) - gy * (c * h[:, 0] - s * h[:, 1]))
         g2 = lever(q12, self._h2)
         return lever(q1, self._h1o) + g2, g2
 

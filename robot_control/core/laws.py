@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class Gains:
 
     def servo(self, desired: Setpoint, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """tau' = qdd_d + Kv e' + Kp e."""
-        return desired.qdd + self.kv * (desired.qd - qd) + self.kp * (desired.q - q)
+        return cast(np.ndarray, desired.qdd + self.kv * (desired.qd - qd) + self.kp * (desired.q - q))
 
 
 class ControlLaw:
@@ -79,12 +79,12 @@ class ControlLaw:
         return tau
 
     def update_batch(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     ) -> tuple[np.ndarray, np.ndarray | np.bool_]:
         """update() for a batch of runs (rows of q, qd) on a batched model: the clipped
         torques and which runs saturated. Unchecked, and counts nothing (the caller does)."""
         return self.clip(self.torque(t, q, qd, desired))
 
-    def clip(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def clip(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray | np.bool_]:
         """tau clipped at the effort limits, and whether it was beyond them (per run)."""
         over = np.abs(tau) > self.effort_limits
         if not over.any():   # the common case, kept cheap: this is on every control step
@@ -110,7 +110,7 @@ class PDGravity(ControlLaw):
     name = 'pd_gravity'
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
-        return self.gains.servo(desired, q, qd) + self.model.gravity(q)
+        return cast(np.ndarray, self.gains.servo(desired, q, qd) + self.model.gravity(q))
 
 
 class ComputedTorque(ControlLaw):
@@ -137,7 +137,7 @@ class FeedForward(ControlLaw):
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         pd = self.gains.kv * (desired.qd - qd) + self.gains.kp * (desired.q - q)
         model_torque = desired.effort if desired.effort is not None else self.model_torque(desired)
-        return model_torque + matvec(self.model.mass_matrix(desired.q), pd)
+        return cast(np.ndarray, model_torque + matvec(self.model.mass_matrix(desired.q), pd))
 
     def model_torque(self, desired: Setpoint) -> np.ndarray:
         """tau_mdl = M_hat(q_d) qdd_d + C_hat(q_d, qd_d) + G_hat(q_d) + F_hat(qd_d)."""
@@ -185,7 +185,7 @@ def shape_reference(desired: Setpoint, kp: np.ndarray, kv: np.ndarray,
                     model_voltage: np.ndarray | None = None) -> np.ndarray:
     """theta_d* = [V_mdl / Kp] + theta_d + thetadd_d / Kp + (Kv / Kp) thetad_d (slides 20-21)."""
     star = desired.q + desired.qdd / kp + (kv / kp) * desired.qd
-    return star if model_voltage is None else star + model_voltage / kp
+    return cast(np.ndarray, star if model_voltage is None else star + model_voltage / kp)
 
 
 class ReferenceShapedServo(ControlLaw):
@@ -215,7 +215,7 @@ class ReferenceShapedServo(ControlLaw):
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         voltage = self.gains.kp * (self.reference(desired) - q) - self.gains.kv * qd
-        return voltage / self.volts_per_nm
+        return cast(np.ndarray, voltage / self.volts_per_nm)
 
 
 class ServoReference(ControlLaw):

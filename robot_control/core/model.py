@@ -11,7 +11,7 @@ import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -70,7 +70,9 @@ class ChainDescription:
         n = len(self.joints)
 
         def per_link(v: float | Sequence[float]) -> list[float]:
-            return [float(v)] * n if np.isscalar(v) else [float(x) for x in v]
+            if np.isscalar(v):  # np.isscalar does not narrow the type for mypy
+                return [float(cast(float, v))] * n
+            return [float(x) for x in cast(Sequence[float], v)]
         km = [1.0 + s * m for s, m in zip(per_link(sign), per_link(mass), strict=True)]
         kc = [1.0 + s * c for s, c in zip(per_link(sign), per_link(com), strict=True)]
         joints = tuple(replace(j, mass=j.mass * a, com=j.com * b, inertia=j.inertia * a)
@@ -91,7 +93,7 @@ class _Friction:
 
     def torque(self, qd: np.ndarray) -> np.ndarray:
         """F(qd): viscous plus Coulomb, the latter smoothed by tanh near zero speed (any batch shape)."""
-        return self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing)
+        return cast(np.ndarray, self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing))
 
 
 class RobotModel:
@@ -236,16 +238,17 @@ class RobotModel:
     def mass_matrix(self, q: Any) -> np.ndarray:
         """M(q), symmetric positive definite, n x n."""
         m = pin.crba(self._model, self._data, self._q('q', q))
-        return np.triu(m) + np.triu(m, 1).T
+        return cast(np.ndarray, np.triu(m) + np.triu(m, 1).T)
 
     def gravity(self, q: Any) -> np.ndarray:
         """G(q)."""
-        return pin.computeGeneralizedGravity(self._model, self._data, self._q('q', q)).copy()
+        return cast(np.ndarray,
+                    pin.computeGeneralizedGravity(self._model, self._data, self._q('q', q)).copy())
 
     def coriolis(self, q: Any, qd: Any) -> np.ndarray:
         """C(q, qd): the Coriolis/centripetal torque vector (C matrix times qd)."""
         q, qd = self._q('q', q), self._q('qd', qd)
-        return pin.rnea(self._model, self._data, q, qd, self._zero) - self.gravity(q)
+        return cast(np.ndarray, pin.rnea(self._model, self._data, q, qd, self._zero) - self.gravity(q))
 
     def friction(self, qd: Any) -> np.ndarray:
         """F(qd): viscous plus Coulomb friction, the latter smoothed by tanh near zero speed."""
@@ -265,7 +268,7 @@ class RobotModel:
         """tau = M(q) qdd + C(q, qd) + G(q) + F(qd), by one RNEA pass (without F if not `friction`)."""
         q, qd, qdd = self._q('q', q), self._q('qd', qd), self._q('qdd', qdd)
         tau = pin.rnea(self._model, self._data, q, qd, qdd)
-        return tau + self.friction(qd) if friction and self.has_friction else tau.copy()
+        return cast(np.ndarray, tau + self.friction(qd) if friction and self.has_friction else tau.copy())
 
     def forward_dynamics(self, q: Any, qd: Any, tau: Any) -> np.ndarray:
         """qdd = M(q)^-1 (tau - C - G - F), by ABA."""
@@ -275,7 +278,7 @@ class RobotModel:
         """forward_dynamics without input checks, for integrators that checked once per step."""
         if self._has_friction:
             tau = tau - self._friction.torque(qd)
-        return pin.aba(self._model, self._data, q, qd, tau).copy()
+        return cast(np.ndarray, pin.aba(self._model, self._data, q, qd, tau).copy())
 
     # -- kinematics ---------------------------------------------------------------------
     def _tip(self) -> int:
@@ -302,7 +305,8 @@ class RobotModel:
         """6 x n tip Jacobian (linear rows first) in world-aligned axes at the tip."""
         fid = self._tip()
         q = self._q('q', q)
-        return pin.computeFrameJacobian(self._model, self._data, q, fid, pin.LOCAL_WORLD_ALIGNED).copy()
+        return cast(np.ndarray,
+                    pin.computeFrameJacobian(self._model, self._data, q, fid, pin.LOCAL_WORLD_ALIGNED).copy())
 
     def jacobian_dot_qd(self, q: Any, qd: Any) -> np.ndarray:
         """Jdot qd (6,): the tip's classical acceleration when qdd = 0."""

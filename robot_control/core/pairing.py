@@ -65,7 +65,7 @@ class CommandPairing:
     def receive(self, stamp_ns: int | None, command: np.ndarray) -> str:
         """File a (validated) command; returns PAIRED, LATE or UNPAIRED."""
         index = None if stamp_ns is None else self._index.get(stamp_ns)
-        if index is None or stamp_ns in self._answered:
+        if stamp_ns is None or index is None or stamp_ns in self._answered:
             return UNPAIRED
         self._answered.add(stamp_ns)
         if self.best is None or index > self.best[0]:

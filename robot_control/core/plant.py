@@ -134,7 +134,8 @@ class Plant:
         law = torque
 
         def f(x: np.ndarray) -> np.ndarray:  # x = [q, qd] -> x' = [qd, qdd]
-            return concat((x[n:], fd(x[:n], x[n:], tau if law is None else law(x[n:]))))
+            # tau is given whenever law is None (mypy cannot see that through the closure)
+            return concat((x[n:], fd(x[:n], x[n:], tau if law is None else law(x[n:]))))  # type: ignore[arg-type]
 
         # one stacked state: half the small-array operations of separate q and qd (this
         # step is on the lockstep loop's critical path)

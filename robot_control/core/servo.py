@@ -21,6 +21,7 @@ J_m in kg m^2 at the motor, b in rad at the joint, V_max in V.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -71,17 +72,17 @@ class ServoDrive:
     @property
     def torque_per_volt(self) -> np.ndarray:
         """N Kt / R (N m/V at the joint, at stall)."""
-        return self.gear_ratio * self.motor_constant / self.resistance
+        return cast(np.ndarray, self.gear_ratio * self.motor_constant / self.resistance)
 
     @property
     def back_emf_damping(self) -> np.ndarray:
         """N^2 Kt^2 / R (N m s/rad at the joint): the motor's own damping."""
-        return self.torque_per_volt * self.gear_ratio * self.motor_constant
+        return cast(np.ndarray, self.torque_per_volt * self.gear_ratio * self.motor_constant)
 
     @property
     def reflected_inertia(self) -> np.ndarray:
         """N^2 J_m (kg m^2 at the joint)."""
-        return self.gear_ratio ** 2 * self.rotor_inertia
+        return cast(np.ndarray, self.gear_ratio ** 2 * self.rotor_inertia)
 
     def voltage(self, reference: np.ndarray, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, bool]:
         """The existing law V = Kp (theta* - theta) - Kv thetadot, with the lash, clipped at V_max;
@@ -92,8 +93,8 @@ class ServoDrive:
 
     def joint_torque(self, voltage: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Motor torque at the joint: N Kt i, i = (V - back-EMF) / R."""
-        return self.torque_per_volt * (voltage - self.gear_ratio * self.motor_constant * qd)
+        return cast(np.ndarray, self.torque_per_volt * (voltage - self.gear_ratio * self.motor_constant * qd))
 
     def model_voltage(self, tau: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """V_mdl for a joint torque tau at speed qd: the motor characteristic (torque-speed line) inverted."""
-        return tau / self.torque_per_volt + self.gear_ratio * self.motor_constant * qd
+        return cast(np.ndarray, tau / self.torque_per_volt + self.gear_ratio * self.motor_constant * qd)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -50,7 +50,7 @@ class SimResult:
     tip: np.ndarray | None = None
     tip_d: np.ndarray | None = None
     saturations: int = 0
-    info: dict = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
 
 
 def _tips(plant_model: RobotModel, q: np.ndarray,
@@ -154,7 +154,7 @@ class BatchResult:
     def max_tip_error(self) -> np.ndarray:
         if self.tip_error is None:
             raise ValueError('simulate_batch: the plant model has no tip')
-        return np.max(self.tip_error, axis=1)
+        return cast(np.ndarray, np.max(self.tip_error, axis=1))
 
 
 def simulate_batch(plant_model: Any, law: ControlLaw, trajectory: Trajectory, duration: float | None = None,

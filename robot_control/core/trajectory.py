@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -216,7 +216,7 @@ class CartesianViaPoints:
 def matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """A x for a matrix or a stack of matrices and a vector or a stack of vectors (`A @ x`
     would read a stack of vectors as one matrix)."""
-    return (A @ x[..., None])[..., 0]
+    return cast(np.ndarray, (A @ x[..., None])[..., 0])
 
 
 def solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -224,7 +224,7 @@ def solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
     if J.shape[-2] == J.shape[-1]:
         return np.linalg.solve(J, v[..., None])[..., 0]
     if J.ndim == 2 and v.ndim == 1:
-        return np.linalg.lstsq(J, v, rcond=None)[0]
+        return cast(np.ndarray, np.linalg.lstsq(J, v, rcond=None)[0])
     return matvec(np.linalg.pinv(J), v)
 
 
