@@ -3,8 +3,9 @@
 The controller's per-step compute in the core is the law's `update()` (checks, the law,
 saturation); it is timed for every law with each params file's own model and gains: the
 lecture 2R, the five-axis arm and the Panda (URDF). Each figure is printed with
-Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline. Targets: computed torque update on the Panda under 50 us
-(1 % of the 5 ms period); the lecture's 2 s fast case, sampled, in under 0.5 s wall.
+Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline.
+Targets: computed torque update on the Panda under 50 us (1 % of the 5 ms period); the
+lecture's 2 s fast case, sampled, in under 0.5 s wall.
 
     .venv/bin/python bench/bench_core.py [--json]
 """

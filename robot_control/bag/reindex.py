@@ -1,25 +1,14 @@
 """Repair a bag whose writer died: rebuild its MCAP summary and its ``metadata.yaml``.
 
-Every chunk of every file is read and its CRC checked first.  For every ``.mcap`` file of
-the bag that lacks a valid summary or holds an unreadable chunk (a flipped bit), the
-messages of all complete, readable chunks are copied (same order, same timestamps, same bytes, same schemas and channels) into
-a new file in the same directory, which gets a full summary.  The new file is written to a
-temporary name, fsynced and read back; only when it holds exactly the messages found in the
-old one does it take the old file's name (an atomic rename, so the name always refers to a
-whole file).  Files with a valid summary and only readable chunks are left untouched.
+Every chunk is read and CRC-checked. A file lacking a valid summary or holding an unreadable
+chunk is rewritten: the messages of all readable chunks are copied unchanged (order, stamps,
+bytes, schemas, channels) to a temporary file, fsynced, read back, and atomically renamed over
+the old name only if it holds exactly those messages. Sound files are left untouched.
 
-Originals are kept by default as ``<name>.mcap.orig``: the bytes of the chunk the writer was
-in the middle of are unreadable for us but may be salvageable by other tools, and keeping
-them costs no extra space at repair time (a hard link).  ``metadata.yaml`` only lists the
-repaired files, so ``ros2 bag``, Foxglove and ``rosbags`` ignore the ``.orig`` copies.
-Pass ``keep_original=False`` to drop them once the repaired file is in place.
-
-A file that a live :class:`~robot_control.bag.writer.BagWriter` still holds (it keeps an
-advisory ``flock`` while recording, released by the kernel even on SIGKILL) is refused.
-
-Finally ``metadata.yaml`` is rebuilt from what the files really contain (counts, start,
-duration, QoS from the channel metadata), keeping ``custom_data`` and ``ros_distro`` from the
-previous metadata.yaml or from the ``rosbag2`` record the writer embeds at open.
+Originals are kept as ``<name>.mcap.orig`` (a hard link; other tools may salvage the torn
+chunk) unless ``keep_original=False``; ``metadata.yaml`` lists only the repaired files. A file
+a live BagWriter still holds (its ``flock``) is refused. ``metadata.yaml`` is then rebuilt from
+the files' contents, keeping ``custom_data`` and ``ros_distro``. See docs/bags.md.
 """
 from __future__ import annotations
 

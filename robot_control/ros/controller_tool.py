@@ -3,7 +3,8 @@
     robot-control controller list [--timeout S]
     robot-control controller activate NAME [--switch-from OTHER] [--timeout S]
     robot-control controller deactivate NAME [--timeout S]
-    robot-control controller send-trajectory FILE.yaml [--node /trajectory_publisher] [--timeout S] [--no-wait]
+    robot-control controller send-trajectory FILE.yaml [--node /trajectory_publisher]
+                                             [--timeout S] [--no-wait]
 
 ``list``: every managed controller on the domain (a node with ``lifecycle_msgs`` services and
 a ``~/controller_state``): name, lifecycle state, law. ``activate`` configures first if
