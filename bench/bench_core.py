@@ -3,8 +3,9 @@
 The controller's per-step compute in the core is the law's `update()` (checks, the law,
 saturation); it is timed for every law with each params file's own model and gains: the
 lecture 2R, the five-axis arm and the Panda (URDF). Each figure is printed with
-Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline. Targets: computed torque update on the Panda under 50 us
-(1 % of the 5 ms period); the lecture's 2 s fast case, sampled, in under 0.5 s wall.
+Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline.
+Targets: computed torque update on the Panda under 50 us (1 % of the 5 ms period); the
+lecture's 2 s fast case, sampled, in under 0.5 s wall.
 
     .venv/bin/python bench/bench_core.py [--json]
 """
@@ -13,15 +14,15 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
 
-from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 from robot_control.core.laws import LAWS
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import Setpoint
+from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 
 
 def per_call_us(fn: Callable[[], object], repeat: int = 2000) -> float:
@@ -59,7 +60,7 @@ def bench_laws(config: str) -> dict[str, dict[str, float]]:
         law = build_law(params, model, law_name)
         # the baseline is re-measured next to each law: on a shared machine the load changes
         # between laws, and a ratio of two figures taken seconds apart would carry that change
-        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))
+        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))  # noqa: B023 (called here)
         out[law_name] = {'us': us, 'ratio': us / base, 'rnea_us': base}
     return out
 
@@ -106,7 +107,8 @@ def main() -> int:
     res['sim_lecture_fast_sampled'] = bench_sim()
     ct = res['laws_panda']['computed_torque']['us']
     sim = res['sim_lecture_fast_sampled']['wall_s']
-    res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0, 'lecture_fast_sampled_under_0.5s': sim < 0.5}
+    res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0,
+                      'lecture_fast_sampled_under_0.5s': sim < 0.5}
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -116,7 +118,8 @@ def main() -> int:
             print(f'  {law:28s} {v["us"]:8.2f} us   x{v["ratio"]:.1f}')
     s = res['sim_lecture_fast_sampled']
     print(f'lecture 2R fast case, sampled, computed torque: {s["wall_s"]:.3f} s wall, '
-          f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the bare-RNEA time '
+          f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the '
+          'bare-RNEA time '
           f'for the same number of dynamics calls')
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')

@@ -16,9 +16,9 @@ import json
 
 import numpy as np
 
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import period_ns, step_time
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 
 
 def run(hold_at: int | None, hold_for: int, delay: int = 0, steps: int = 400) -> tuple[float, float]:
@@ -59,7 +59,8 @@ def main() -> None:
     for n in (1, 2, 3, 4, 6, 10):
         worst = max((run(at, n) for at in range(10, 400, 15)), key=lambda r: r[0])
         rows[f'held {n}'] = {'peak_tau': worst[0], 'max_tip_error': worst[1]}
-    rows['every command 1 period late'] = dict(zip(('peak_tau', 'max_tip_error'), run(None, 0, delay=1)))
+    rows['every command 1 period late'] = dict(zip(('peak_tau', 'max_tip_error'), run(None, 0, delay=1),
+                                                   strict=True))
     for row in rows.values():
         row['peak_ratio'] = row['peak_tau'] / base_peak
         row['tip_ratio'] = row['max_tip_error'] / base_tip

@@ -8,9 +8,10 @@ Pinocchio's RNEA does not model.
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, cast
 
 import numpy as np
 import pinocchio as pin
@@ -69,7 +70,9 @@ class ChainDescription:
         n = len(self.joints)
 
         def per_link(v: float | Sequence[float]) -> list[float]:
-            return [float(v)] * n if np.isscalar(v) else [float(x) for x in v]
+            if np.isscalar(v):  # np.isscalar does not narrow the type for mypy
+                return [float(cast(float, v))] * n
+            return [float(x) for x in cast(Sequence[float], v)]
         km = [1.0 + s * m for s, m in zip(per_link(sign), per_link(mass), strict=True)]
         kc = [1.0 + s * c for s, c in zip(per_link(sign), per_link(com), strict=True)]
         joints = tuple(replace(j, mass=j.mass * a, com=j.com * b, inertia=j.inertia * a)
@@ -90,7 +93,7 @@ class _Friction:
 
     def torque(self, qd: np.ndarray) -> np.ndarray:
         """F(qd): viscous plus Coulomb, the latter smoothed by tanh near zero speed (any batch shape)."""
-        return self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing)
+        return cast(np.ndarray, self.viscous * qd + self.coulomb * np.tanh(qd / self.smoothing))
 
 
 class RobotModel:
@@ -156,13 +159,15 @@ class RobotModel:
             model.addBodyFrame(spec.name + '_link', jid, pin.SE3.Identity(), len(model.frames) - 1)
             parent = jid
         if desc.payload is not None and desc.payload.mass > 0:
-            model.appendBodyToJoint(parent, pin.Inertia(desc.payload.mass, desc.payload.position, np.zeros((3, 3))),
+            model.appendBodyToJoint(parent,
+                                    pin.Inertia(desc.payload.mass, desc.payload.position, np.zeros((3, 3))),
                                     pin.SE3.Identity())
         tip = None
         if desc.tip is not None:
             tip = 'tip'
             model.addFrame(pin.Frame(tip, parent, len(model.frames) - 1,
-                                     pin.SE3(np.eye(3), np.asarray(desc.tip, dtype=float)), pin.FrameType.OP_FRAME))
+                                     pin.SE3(np.eye(3), np.asarray(desc.tip, dtype=float)),
+                                     pin.FrameType.OP_FRAME))
         return cls(model, tip, chain_friction(desc), desc, source)
 
     @classmethod
@@ -202,7 +207,8 @@ class RobotModel:
         otherwise every error has the sign `sign`.
         """
         if not (np.isfinite(mass) and np.isfinite(com) and abs(mass) < 1 and abs(com) < 1):
-            raise ModelError(f'perturbed: mass and com errors must be fractions in (-1, 1), got {mass}, {com}')
+            raise ModelError('perturbed: mass and com errors must be fractions in (-1, 1), '
+                             f'got {mass}, {com}')
         if sign not in (-1, 1, -1.0, 1.0):
             raise ModelError(f'perturbed: sign must be +1 or -1, got {sign!r}')
         rng = np.random.default_rng(seed) if seed is not None else None
@@ -232,16 +238,17 @@ class RobotModel:
     def mass_matrix(self, q: Any) -> np.ndarray:
         """M(q), symmetric positive definite, n x n."""
         m = pin.crba(self._model, self._data, self._q('q', q))
-        return np.triu(m) + np.triu(m, 1).T
+        return cast(np.ndarray, np.triu(m) + np.triu(m, 1).T)
 
     def gravity(self, q: Any) -> np.ndarray:
         """G(q)."""
-        return pin.computeGeneralizedGravity(self._model, self._data, self._q('q', q)).copy()
+        return cast(np.ndarray,
+                    pin.computeGeneralizedGravity(self._model, self._data, self._q('q', q)).copy())
 
     def coriolis(self, q: Any, qd: Any) -> np.ndarray:
         """C(q, qd): the Coriolis/centripetal torque vector (C matrix times qd)."""
         q, qd = self._q('q', q), self._q('qd', qd)
-        return pin.rnea(self._model, self._data, q, qd, self._zero) - self.gravity(q)
+        return cast(np.ndarray, pin.rnea(self._model, self._data, q, qd, self._zero) - self.gravity(q))
 
     def friction(self, qd: Any) -> np.ndarray:
         """F(qd): viscous plus Coulomb friction, the latter smoothed by tanh near zero speed."""
@@ -261,7 +268,7 @@ class RobotModel:
         """tau = M(q) qdd + C(q, qd) + G(q) + F(qd), by one RNEA pass (without F if not `friction`)."""
         q, qd, qdd = self._q('q', q), self._q('qd', qd), self._q('qdd', qdd)
         tau = pin.rnea(self._model, self._data, q, qd, qdd)
-        return tau + self.friction(qd) if friction and self.has_friction else tau.copy()
+        return cast(np.ndarray, tau + self.friction(qd) if friction and self.has_friction else tau.copy())
 
     def forward_dynamics(self, q: Any, qd: Any, tau: Any) -> np.ndarray:
         """qdd = M(q)^-1 (tau - C - G - F), by ABA."""
@@ -271,7 +278,7 @@ class RobotModel:
         """forward_dynamics without input checks, for integrators that checked once per step."""
         if self._has_friction:
             tau = tau - self._friction.torque(qd)
-        return pin.aba(self._model, self._data, q, qd, tau).copy()
+        return cast(np.ndarray, pin.aba(self._model, self._data, q, qd, tau).copy())
 
     # -- kinematics ---------------------------------------------------------------------
     def _tip(self) -> int:
@@ -298,7 +305,8 @@ class RobotModel:
         """6 x n tip Jacobian (linear rows first) in world-aligned axes at the tip."""
         fid = self._tip()
         q = self._q('q', q)
-        return pin.computeFrameJacobian(self._model, self._data, q, fid, pin.LOCAL_WORLD_ALIGNED).copy()
+        return cast(np.ndarray,
+                    pin.computeFrameJacobian(self._model, self._data, q, fid, pin.LOCAL_WORLD_ALIGNED).copy())
 
     def jacobian_dot_qd(self, q: Any, qd: Any) -> np.ndarray:
         """Jdot qd (6,): the tip's classical acceleration when qdd = 0."""
@@ -361,7 +369,8 @@ def _bounded_vector(name: str, value: Any, hi: float) -> np.ndarray:
 def _inertia(name: str, value: Any) -> np.ndarray:
     v = as_vector(name, value, 6, error=ModelError)
     if np.any(np.abs(v) > MAX_MASS * MAX_LENGTH ** 2):
-        raise ModelError(f'{name}: each value must be at most {MAX_MASS * MAX_LENGTH ** 2:g} kg m^2 in magnitude')
+        raise ModelError(f'{name}: each value must be at most {MAX_MASS * MAX_LENGTH ** 2:g} kg m^2 in '
+                         'magnitude')
     ixx, iyy, izz, ixy, ixz, iyz = v
     mat = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     if np.min(np.linalg.eigvalsh(mat)) <= 0:

@@ -6,8 +6,9 @@ robot_control.core.servo turns it into motor voltage at every substep: the servo
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,8 @@ class Plant:
         self.voltage = np.zeros(n)
         self.q = as_vector('q0', q0, n).copy()
         self.qd = np.zeros(n) if qd0 is None else as_vector('qd0', qd0, n).copy()
-        self.effort_limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits, float)
+        self.effort_limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits,
+                                                                                          float)
         self.applied = np.zeros(n)
         # steps that ended beyond the model's position / velocity limits (not enforced: counted)
         self.position_limit_steps = 0
@@ -121,7 +123,8 @@ class Plant:
         self.saturated = saturated
         return state
 
-    def _integrate(self, torque: Any, tau: np.ndarray | None, dt: float, per_substep: bool = False) -> PlantState:
+    def _integrate(self, torque: Any, tau: np.ndarray | None, dt: float,
+                   per_substep: bool = False) -> PlantState:
         """RK4 over dt in `substeps` steps, with the joint torque tau (constant), or torque(qd)
         (inside the stages), or per_substep: torque(x) -> torque(qd) made at each substep."""
         fd = self.model.forward_dynamics_unchecked  # inputs checked above
@@ -131,7 +134,8 @@ class Plant:
         law = torque
 
         def f(x: np.ndarray) -> np.ndarray:  # x = [q, qd] -> x' = [qd, qdd]
-            return concat((x[n:], fd(x[:n], x[n:], tau if law is None else law(x[n:]))))
+            # tau is given whenever law is None (mypy cannot see that through the closure)
+            return concat((x[n:], fd(x[:n], x[n:], tau if law is None else law(x[n:]))))  # type: ignore[arg-type]
 
         # one stacked state: half the small-array operations of separate q and qd (this
         # step is on the lockstep loop's critical path)

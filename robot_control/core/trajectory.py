@@ -6,8 +6,9 @@ trajectory holds its final point with zero velocity and acceleration.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Protocol, Sequence
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -70,7 +71,8 @@ class _Segments:
             raise ConfigError(f'{what}: points contain NaN or inf')
         durs = np.asarray(durations, dtype=float)
         if durs.shape != (len(pts) - 1,) or not np.all(np.isfinite(durs)) or np.any(durs <= 0):
-            raise ConfigError(f'{what}: need {len(pts) - 1} positive segment durations, got {list(durations)}')
+            raise ConfigError(f'{what}: need {len(pts) - 1} positive segment durations, '
+                              f'got {list(durations)}')
         self.points, self.durations, self.scaling = pts, durs, scaling
         self.starts = np.concatenate([[0.0], np.cumsum(durs)])
         self.duration = float(self.starts[-1])
@@ -214,7 +216,7 @@ class CartesianViaPoints:
 def matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """A x for a matrix or a stack of matrices and a vector or a stack of vectors (`A @ x`
     would read a stack of vectors as one matrix)."""
-    return (A @ x[..., None])[..., 0]
+    return cast(np.ndarray, (A @ x[..., None])[..., 0])
 
 
 def solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -222,7 +224,7 @@ def solve_task(J: np.ndarray, v: np.ndarray) -> np.ndarray:
     if J.shape[-2] == J.shape[-1]:
         return np.linalg.solve(J, v[..., None])[..., 0]
     if J.ndim == 2 and v.ndim == 1:
-        return np.linalg.lstsq(J, v, rcond=None)[0]
+        return cast(np.ndarray, np.linalg.lstsq(J, v, rcond=None)[0])
     return matvec(np.linalg.pinv(J), v)
 
 

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -71,7 +72,8 @@ class Diagnostics:
         self.published = 0
         self.timer = None
         if os.environ.get('ROBOT_CONTROL_DIAGNOSTICS', 'on') != 'off':
-            self.timer = node.create_timer(PERIOD_S, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.timer = node.create_timer(PERIOD_S, self.publish,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def status(self) -> DiagnosticStatus:
         values = self.report()

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import ctypes
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
-from robot_control.ros.node_params import declare, str_list
 from robot_control.core.validation import ConfigError
+from robot_control.ros.node_params import declare, str_list
 
 if TYPE_CHECKING:
     from rclpy.node import Node
@@ -183,7 +184,8 @@ def realtime_scheduling(node: Node) -> None:
     try:  # "1", "0,1", 1 or [0, 1]
         if isinstance(raw, int) and not isinstance(raw, bool):
             cpus = [raw]
-        elif isinstance(raw, (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
+        elif isinstance(raw,
+                        (list, tuple)) and all(isinstance(c, int) and not isinstance(c, bool) for c in raw):
             cpus = list(raw)
         else:
             cpus = [int(c) for c in str_list(raw, 'realtime_cpus')]
