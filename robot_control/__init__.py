@@ -4,14 +4,30 @@ The library API (docs/api.md): the model and its loading from a params file, the
 laws of control-law partitioning, the trajectories and the offline simulation. None of these
 import rclpy; the ROS nodes live in robot_control.nodes and sim_bridge.
 """
-from robot_control.core.laws import (LAWS, PD, CartesianComputedTorque, ComputedTorque, ControlLaw, FeedForward,
-                                     Gains, PDGravity, make_law)
+from robot_control.core.laws import (
+                                     LAWS,
+                                     PD,
+                                     CartesianComputedTorque,
+                                     ComputedTorque,
+                                     ControlLaw,
+                                     FeedForward,
+                                     Gains,
+                                     PDGravity,
+                                     make_law,
+)
 from robot_control.core.model import ChainDescription, RobotModel
 from robot_control.core.simulate import SimResult, simulate
 from robot_control.core.trajectory import CartesianViaPoints, JointViaPoints, Setpoint, Trajectory
 from robot_control.core.validation import ConfigError, ModelError
-from robot_control.params.config import (build_gains, build_law, build_model, build_trajectory, estimate_model,
-                                         load_model, load_params)
+from robot_control.params.config import (
+                                     build_gains,
+                                     build_law,
+                                     build_model,
+                                     build_trajectory,
+                                     estimate_model,
+                                     load_model,
+                                     load_params,
+)
 
 __all__ = ['RobotModel', 'ChainDescription', 'load_params', 'load_model', 'build_model', 'estimate_model',
            'Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward', 'CartesianComputedTorque',

@@ -49,36 +49,47 @@ read-only at runtime (refused: restart the node); other nodes' parameters are le
 from __future__ import annotations
 
 import time
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
 
-from robot_control.params.config import float_list
-from robot_control.params.config import build_model, build_servo, build_trajectory, plant_mode
-from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
-from robot_control.ros.logs import Throttle, capped
-from robot_control.ros.messages import (
-    InputError, feed_hold_msg, joint_state_msg, ns_stamp, receive_command, warm_up
-)
-from robot_control.ros.names import (
-    CLOCK_QOS, COMMAND_SUB_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, READY_QOS, STATE_PUB_QOS, STATE_NAME,
-    command_name
-)
-from robot_control.ros.node_params import declare_parameters, node_params, str_list
-from robot_control.ros.spin import percentiles, run, write_stats
-from robot_control.ros.live_params import LiveParameters
-from robot_control.params.schema import SCHEMA
 from robot_control.core.pairing import LATE, PAIRED, CommandPairing
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import period_ns
 from robot_control.core.stats import StreamingStats
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import build_model, build_servo, build_trajectory, float_list, plant_mode
+from robot_control.params.schema import SCHEMA
+from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
+from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.logs import Throttle, capped
+from robot_control.ros.messages import (
+    InputError,
+    feed_hold_msg,
+    joint_state_msg,
+    ns_stamp,
+    receive_command,
+    warm_up,
+)
+from robot_control.ros.names import (
+    CLOCK_QOS,
+    COMMAND_SUB_QOS,
+    FEED_HOLD_QOS,
+    FEED_HOLD_TOPIC,
+    READY_QOS,
+    STATE_NAME,
+    STATE_PUB_QOS,
+    command_name,
+)
+from robot_control.ros.node_params import declare_parameters, node_params, str_list
+from robot_control.ros.spin import percentiles, run, write_stats
 
 #: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.
 LAST_WAIT_S = 0.02

@@ -9,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from support.corpus import Corpus, build
 
 STACK_DIR = Path(__file__).resolve().parent / 'stack'

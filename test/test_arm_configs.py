@@ -11,13 +11,20 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import expm
 
-from robot_control.params import schema
-from robot_control.params.config import build_law, build_model, build_trajectory, case_duration, estimate_model, load_params
 from robot_control.core.model import RobotModel, _resolve_urdf
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import CartesianViaPoints, JointViaPoints
 from robot_control.core.validation import ConfigError
+from robot_control.params import schema
+from robot_control.params.config import (
+    build_law,
+    build_model,
+    build_trajectory,
+    case_duration,
+    estimate_model,
+    load_params,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 ARMS = {'panda': ('panda_description/urdf/panda.urdf', 'panda_hand_tcp', 7),

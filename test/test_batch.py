@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from robot_control.core.batch import PlanarTwoLinkBatch
-from robot_control.params.config import build_law, build_model, load_params
 from robot_control.core.model import ModelError, RobotModel
 from robot_control.core.trajectory import Setpoint
+from robot_control.params.config import build_law, build_model, load_params
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 RUNS = 6

@@ -8,11 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.params.config import (build_gains, build_law, build_model, build_trajectory, case_duration,
-                                  estimate_model, flatten, load_params, unflatten)
 from robot_control.core.laws import ReferenceShapedServo
 from robot_control.core.simulate import simulate
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import (
+    build_gains,
+    build_law,
+    build_model,
+    build_trajectory,
+    case_duration,
+    estimate_model,
+    flatten,
+    load_params,
+    unflatten,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 LECTURE_YAML = CONFIG / 'lecture_2r.yaml'

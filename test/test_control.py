@@ -8,12 +8,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.params.config import load_model, load_params
-from robot_control.core.laws import (PD, CartesianComputedTorque, ComputedTorque, FeedForward, Gains, PDGravity,
-                                   ReferenceShapedServo, make_law, shape_reference)
+from robot_control.core.laws import (
+    PD,
+    CartesianComputedTorque,
+    ComputedTorque,
+    FeedForward,
+    Gains,
+    PDGravity,
+    ReferenceShapedServo,
+    make_law,
+    shape_reference,
+)
 from robot_control.core.model import RobotModel
 from robot_control.core.trajectory import Setpoint
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import load_model, load_params
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 PANDA = {'urdf': 'example-robot-data:panda_description/urdf/panda.urdf',

@@ -16,9 +16,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params, with_changes
 from robot_control.core.model import RobotModel
 from robot_control.core.simulate import simulate
+from robot_control.params.config import (
+    build_law,
+    build_model,
+    build_trajectory,
+    estimate_model,
+    load_params,
+    with_changes,
+)
 
 FIVE_AXIS = Path(__file__).resolve().parents[1] / 'config' / 'five_axis.yaml'
 #: The gains as they were on main: servo gains, no joint_inertia.

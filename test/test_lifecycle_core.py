@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from robot_control.core.trajectory import Setpoint
 from robot_control.nodes.computed_torque_controller import blend
 from robot_control.ros.messages import CONTROLLER_STATE_POINTS, controller_state_msg, stamp_ns
-from robot_control.core.trajectory import Setpoint
 
 
 def test_blend_is_a_quintic_hermite_fade() -> None:

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import oracle_2r as oracle
 
-from robot_control.params.config import load_model, load_params
 from robot_control.core.model import RobotModel, _resolve_urdf
 from robot_control.core.validation import ModelError
-
-from support import oracle_2r as oracle
+from robot_control.params.config import load_model, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 LECTURE_YAML = ROOT / 'config' / 'lecture_2r.yaml'

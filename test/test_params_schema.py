@@ -4,16 +4,17 @@ The same checks run in the nodes (test/stack/test_params_hardening.py) and in th
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 import yaml
 
+from robot_control.core.validation import ConfigError
+from robot_control.launch.runner import RunOptions, stack_overrides
 from robot_control.params import schema
 from robot_control.ros.node_params import check_overrides, ros_overrides
-from robot_control.launch.runner import RunOptions, stack_overrides
-from robot_control.core.validation import ConfigError
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 LECTURE = yaml.safe_load((CONFIG / 'lecture_2r.yaml').read_text())

@@ -6,12 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import oracle_2r as oracle
 
-from robot_control.params.config import load_model, load_params
 from robot_control.core.model import RobotModel
 from robot_control.core.plant import Plant
-
-from support import oracle_2r as oracle
+from robot_control.params.config import load_model, load_params
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 RATE_HZ, SUBSTEPS, SECONDS = 200.0, 10, 10.0

@@ -5,9 +5,17 @@ import numpy as np
 import pytest
 
 from robot_control.results.analysis import RunData
-from robot_control.studies.plotting import (LINK2_ASSUMED, context_text, mode_text, plot_error_comparison,
-                                    plot_joint_angles, plot_joint_errors, plot_runs, plot_tip_errors,
-                                    plot_torques)
+from robot_control.studies.plotting import (
+    LINK2_ASSUMED,
+    context_text,
+    mode_text,
+    plot_error_comparison,
+    plot_joint_angles,
+    plot_joint_errors,
+    plot_runs,
+    plot_tip_errors,
+    plot_torques,
+)
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 

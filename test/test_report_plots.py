@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 import yaml
 
-from robot_control.studies import plotting
-from robot_control.studies import report
 from robot_control.results.analysis import align_on_trajectory_time, intervals, load_run, saturated_rows
+from robot_control.studies import plotting, report
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 PERIOD = 5_000_000

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from robot_control.cli.main import main
-from robot_control.studies.robustness import LAWS, draw_errors, estimates, run_batched, run_robustness, run_serial, setup
+from robot_control.studies.robustness import (
+    LAWS,
+    draw_errors,
+    estimates,
+    run_batched,
+    run_robustness,
+    run_serial,
+    setup,
+)
 from robot_control.studies.study import run_study
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'

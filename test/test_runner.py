@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from robot_control.results.analysis import RunData
 from robot_control.launch.runner import offline_steps
+from robot_control.results.analysis import RunData
 
 
 def _run(stamps: list[int]) -> RunData:

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from robot_control.params.config import build_law, build_model, build_servo, build_trajectory, estimate_model, load_params, servo_from_params
 from robot_control.core.laws import ServoReference
 from robot_control.core.model import RobotModel
 from robot_control.core.plant import Plant
@@ -24,6 +23,15 @@ from robot_control.core.servo import ServoDrive, dead_zone
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import Setpoint
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import (
+    build_law,
+    build_model,
+    build_servo,
+    build_trajectory,
+    estimate_model,
+    load_params,
+    servo_from_params,
+)
 
 FIVE_AXIS = 'config/five_axis.yaml'
 IZZ = 0.05  # kg m^2: the link about its (vertical) axis, CG on the axis: M is constant
@@ -163,8 +171,8 @@ def test_reference_shaping_reduces_the_five_axis_error() -> None:
 
 
 def test_laws_and_plant_modes_must_match(tmp_path) -> None:
-    from robot_control.params.config import check_law_mode, plant_mode
     from robot_control.launch.runner import RunOptions, command_topic, run, run_plant_mode
+    from robot_control.params.config import check_law_mode, plant_mode
     check_law_mode('servo_model_based', 'servo')
     check_law_mode('computed_torque', 'effort')
     with pytest.raises(ConfigError, match='servo_plain commands positions: it needs plant.mode servo'):

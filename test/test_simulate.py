@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 from robot_control.core.simulate import period_ns, simulate, step_time
+from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 

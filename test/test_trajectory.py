@@ -7,11 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robot_control.params.config import load_model, build_model, build_trajectory, load_params
 from robot_control.core.model import RobotModel
-from robot_control.core.trajectory import (CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints, PlanarTwoLinkIK,
-                                      cubic, quintic)
+from robot_control.core.trajectory import (
+    CartesianViaPoints,
+    DampedLeastSquaresIK,
+    JointViaPoints,
+    PlanarTwoLinkIK,
+    cubic,
+    quintic,
+)
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import build_model, build_trajectory, load_model, load_params
 
 LECTURE_YAML = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 H = 1e-5
@@ -181,7 +187,7 @@ def test_dls_joint_trajectory_is_self_consistent(panda_line):
 
 # --- TrajectoryClock: start hold, feed hold and smooth resume ----------------------------------
 
-def _line() -> "JointViaPoints":
+def _line() -> JointViaPoints:
     from robot_control.core.trajectory import JointViaPoints
     return JointViaPoints([[0.0, 0.0], [1.0, -2.0]], [2.0])
 

@@ -28,21 +28,33 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import yaml
 
-from robot_control.ros import env as ros_env
-from robot_control.results.analysis import load_run, sim_run_data, timing_summary, tracking_summary
-from robot_control.params.config import (build_law, build_model, build_servo, build_trajectory, case_duration,
-                                  check_law_mode, estimate_model, load_params, merge_params, param, plant_mode)
 from robot_control.core.laws import SERVO_LAWS
-from robot_control.params.schema import check_params_file, read_checked
 from robot_control.core.simulate import period_ns, simulate
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import (
+    build_law,
+    build_model,
+    build_servo,
+    build_trajectory,
+    case_duration,
+    check_law_mode,
+    estimate_model,
+    load_params,
+    merge_params,
+    param,
+    plant_mode,
+)
+from robot_control.params.schema import check_params_file, read_checked
+from robot_control.results.analysis import load_run, sim_run_data, timing_summary, tracking_summary
+from robot_control.ros import env as ros_env
 
 NODES = {
     'bag_recorder': 'robot_control.nodes.bag_recorder',

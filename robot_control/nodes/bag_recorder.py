@@ -32,16 +32,24 @@ from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
 from robot_control.bag.writer import BagWriteError
-from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
-from robot_control.ros.names import (
-    CLOCK_QOS, COMMAND_NAME, COMMAND_QOS, FEED_HOLD_QOS, FEED_HOLD_TOPIC, POSITION_COMMAND_NAME,
-    SETPOINT_NAME, SETPOINT_SUB_QOS, STATE_NAME, STATE_QOS
-)
-from robot_control.ros.live_params import LiveParameters
+from robot_control.core.validation import ConfigError
 from robot_control.params.schema import SCHEMA
+from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
+from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.names import (
+    CLOCK_QOS,
+    COMMAND_NAME,
+    COMMAND_QOS,
+    FEED_HOLD_QOS,
+    FEED_HOLD_TOPIC,
+    POSITION_COMMAND_NAME,
+    SETPOINT_NAME,
+    SETPOINT_SUB_QOS,
+    STATE_NAME,
+    STATE_QOS,
+)
 from robot_control.ros.node_params import declare_parameters, node_params
 from robot_control.ros.spin import ReadyAnnouncer, ignore_sigint_during, run, write_stats
-from robot_control.core.validation import ConfigError
 
 #: rclpy's parameter events (global, not namespaced). Only changes are recorded (a set at runtime: changed or
 #: deleted parameters), of the nodes in the recorder's own namespace: not every node's start-up

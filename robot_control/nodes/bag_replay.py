@@ -51,12 +51,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
+from robot_control.core.stats import StreamingStats
+from robot_control.core.validation import ConfigError
 from robot_control.ros.messages import ns_stamp
 from robot_control.ros.names import CLOCK_QOS, PUBLISHER_DEPTH
 from robot_control.ros.node_params import declare, str_list
 from robot_control.ros.spin import percentiles, run, unacknowledged, write_stats
-from robot_control.core.stats import StreamingStats
-from robot_control.core.validation import ConfigError
 
 __all__ = ['ReplayOptions', 'ReplayTopic', 'ReplayPlan', 'plan_replay', 'replay_qos', 'message_class',
            'BagReplay', 'main']

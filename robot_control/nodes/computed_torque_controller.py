@@ -66,26 +66,44 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.params import schema
-from robot_control.params.config import (build_law, build_model, check_law_mode, estimate_model, plant_mode,
-                                  with_changes)
-from robot_control.ros.messages import (
-    InputError, command_msg, controller_state_msg, joint_state_msg, receive_command, receive_joint_state,
-    receive_setpoint, stamp_ns, warm_up
-)
-from robot_control.ros.names import (
-    COMMAND_PUB_QOS, COMMAND_SUB_QOS, SETPOINT_SUB_QOS, SETPOINT_NAME, STATE_PUB_QOS, STATE_SUB_QOS, STATE_NAME,
-    command_name
-)
-from robot_control.ros.node_params import declare_parameters, node_params
-from robot_control.ros.spin import ReadyAnnouncer, percentiles, run, write_stats
-from robot_control.ros.live_params import LiveParameters
-from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
-from robot_control.ros.logs import Throttle
 from robot_control.core.stats import StreamingStats
 from robot_control.core.trajectory import Setpoint
 from robot_control.core.validation import ConfigError
-
+from robot_control.params import schema
+from robot_control.params.config import (
+    build_law,
+    build_model,
+    check_law_mode,
+    estimate_model,
+    plant_mode,
+    with_changes,
+)
+from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
+from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.logs import Throttle
+from robot_control.ros.messages import (
+    InputError,
+    command_msg,
+    controller_state_msg,
+    joint_state_msg,
+    receive_command,
+    receive_joint_state,
+    receive_setpoint,
+    stamp_ns,
+    warm_up,
+)
+from robot_control.ros.names import (
+    COMMAND_PUB_QOS,
+    COMMAND_SUB_QOS,
+    SETPOINT_NAME,
+    SETPOINT_SUB_QOS,
+    STATE_NAME,
+    STATE_PUB_QOS,
+    STATE_SUB_QOS,
+    command_name,
+)
+from robot_control.ros.node_params import declare_parameters, node_params
+from robot_control.ros.spin import ReadyAnnouncer, percentiles, run, write_stats
 
 #: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
 ACTIVATION_GRACE = 0.05

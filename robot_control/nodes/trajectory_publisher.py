@@ -50,32 +50,42 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.params import schema
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, float_list
-from robot_control.core.laws import FeedForward
-from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
-from robot_control.ros.logs import Throttle, capped
 from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
-from robot_control.ros.messages import (
-    InputError, goal_from_msg, goal_status_msg, joint_state_arrays, parse_feed_hold, receive_joint_state,
-    setpoint_msg, stamp_ns, warm_up
-)
-from robot_control.ros.names import (
-    FEED_HOLD_QOS, FEED_HOLD_TOPIC, SETPOINT_QOS, SETPOINT_NAME, STATE_SUB_QOS, STATE_NAME
-)
-from robot_control.ros.live_params import LiveParameters
-from robot_control.ros.node_params import declare_parameters, node_params
-from robot_control.ros.spin import ReadyAnnouncer, run, write_stats
+from robot_control.core.laws import FeedForward
 from robot_control.core.simulate import period_ns
 from robot_control.core.trajectory import Setpoint, TrajectoryClock
 from robot_control.core.validation import ConfigError
-
+from robot_control.params import schema
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, float_list
+from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
+from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.logs import Throttle, capped
+from robot_control.ros.messages import (
+    InputError,
+    goal_from_msg,
+    goal_status_msg,
+    joint_state_arrays,
+    parse_feed_hold,
+    receive_joint_state,
+    setpoint_msg,
+    stamp_ns,
+    warm_up,
+)
+from robot_control.ros.names import (
+    FEED_HOLD_QOS,
+    FEED_HOLD_TOPIC,
+    SETPOINT_NAME,
+    SETPOINT_QOS,
+    STATE_NAME,
+    STATE_SUB_QOS,
+)
+from robot_control.ros.node_params import declare_parameters, node_params
+from robot_control.ros.spin import ReadyAnnouncer, run, write_stats
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000

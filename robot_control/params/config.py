@@ -6,8 +6,9 @@ so a stack run and an offline run are built from identical parameters.
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import yaml
@@ -15,8 +16,14 @@ import yaml
 from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
 from robot_control.core.model import RobotModel
 from robot_control.core.servo import SERVO_KEYS, ServoDrive
-from robot_control.core.trajectory import (TIME_SCALINGS, CartesianViaPoints, DampedLeastSquaresIK, JointViaPoints,
-                                      PlanarTwoLinkIK, Trajectory)
+from robot_control.core.trajectory import (
+    TIME_SCALINGS,
+    CartesianViaPoints,
+    DampedLeastSquaresIK,
+    JointViaPoints,
+    PlanarTwoLinkIK,
+    Trajectory,
+)
 from robot_control.core.validation import ConfigError, ModelError
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',

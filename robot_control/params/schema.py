@@ -16,14 +16,15 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import yaml
 
-from robot_control.params.config import flatten, load_params, read_params_file
 from robot_control.core.validation import ConfigError
+from robot_control.params.config import flatten, load_params, read_params_file
 
 __all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for',
            'check_value', 'check_flat',

@@ -4,13 +4,14 @@ ranges, checked, and read back as the core's nested mapping."""
 from __future__ import annotations
 
 import sys
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from robot_control.core.validation import ConfigError
 from robot_control.params import schema
 from robot_control.params.config import unflatten
-from robot_control.core.validation import ConfigError
 
 if TYPE_CHECKING:
     from rclpy.node import Node

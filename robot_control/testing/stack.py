@@ -76,11 +76,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from robot_control.ros import env as ros_env
+from robot_control.core.validation import ConfigError
 from robot_control.launch import runner
 from robot_control.params.config import build_model, case_duration, merge_params
 from robot_control.params.schema import ParamsFile, check_params_file, read_checked
-from robot_control.core.validation import ConfigError
+from robot_control.ros import env as ros_env
 
 __all__ = ['Stack', 'StackError', 'TestNode', 'Collector', 'RosHarness', 'Launcher', 'NodeProcess',
            'wait_until', 'process_environment', 'goal_msg', 'collect_qos', 'STACK_NODES', 'START_TIMEOUT',
@@ -414,6 +414,7 @@ class TestNode:
         lost (True); otherwise the request is sent again, within ``timeout``."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
+
         from robot_control.ros.messages import TRANSITION_GOAL
         req = ChangeState.Request(transition=Transition(label=transition))
         deadline = time.monotonic() + timeout

@@ -8,8 +8,7 @@ import yaml
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-from robot_control.bag import BagError, BagReader, BagWriter, QosProfile, bag_info, format_info
-from robot_control.bag import reindex
+from robot_control.bag import BagError, BagReader, BagWriter, QosProfile, bag_info, format_info, reindex
 
 JS = 'sensor_msgs/msg/JointState'
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from support.corpus import Corpus, chunk_readable, chunks, rosbags_count
 
-from robot_control.results.analysis import load_run
 from robot_control.bag import BagReader, bag_info, format_info, reindex
+from robot_control.results.analysis import load_run
 
 
 def test_rosbags_refuses_the_flipped_bag(corpus: Corpus) -> None:

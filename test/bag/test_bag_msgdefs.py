@@ -5,11 +5,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from robot_control.bag import msgdefs
-from robot_control.bag.msgdefs import (MessageDefinitionError, message_definition,
-                                       type_description_hash)
+from robot_control.bag.msgdefs import MessageDefinitionError, message_definition, type_description_hash
 
 DELIM = '=' * 80
 

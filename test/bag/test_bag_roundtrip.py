@@ -8,16 +8,25 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness
-from rosbags.interfaces import QosReliability, QosTime as RbQosTime
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.interfaces import QosTime as RbQosTime
 from rosbags.rosbag2 import Reader as RbReader
-from rosbags.rosbag2 import StoragePlugin, Writer as RbWriter
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as RbWriter
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from robot_control.bag import (BagError, BagReader, BagWriter, QosProfile, QosTime,
-                               dump_qos_profiles, load_qos_profiles, message_definition,
-                               type_description_hash)
+from robot_control.bag import (
+    BagError,
+    BagReader,
+    BagWriter,
+    QosProfile,
+    QosTime,
+    dump_qos_profiles,
+    load_qos_profiles,
+    message_definition,
+    type_description_hash,
+)
 from robot_control.bag import writer as writer_module
 
 JS = 'sensor_msgs/msg/JointState'
@@ -173,8 +182,7 @@ def test_qos_yaml_round_trip_and_versions() -> None:
 
 def test_qos_from_rclpy_profile() -> None:
     from rclpy.duration import Duration
-    from rclpy.qos import (DurabilityPolicy, LivelinessPolicy, QoSProfile,
-                           ReliabilityPolicy)
+    from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     qos = QoSProfile(depth=3, reliability=ReliabilityPolicy.BEST_EFFORT,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      liveliness=LivelinessPolicy.AUTOMATIC,

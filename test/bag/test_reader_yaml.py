@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from support.corpus import BOMB, Corpus
 from mcap.writer import Writer
+from support.corpus import BOMB, Corpus
 
 from robot_control.bag import BagError, BagReader, UnsafeBagError, one_line, reindex
 from robot_control.bag.reader import MESSAGE_MAX_CHARS, METADATA_MAX_BYTES, load_bag_yaml, load_metadata_yaml

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from support.corpus import BOMB, Corpus
+
 from robot_control.bag.reader import MESSAGE_MAX_CHARS
 
 REPO = Path(__file__).resolve().parents[2]

@@ -8,7 +8,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
 from support.stack import DOMAIN_ID, Launcher, TestNode, harness, shutdown
 
 

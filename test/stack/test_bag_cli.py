@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
-from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
-from robot_control.cli.bag import main as bag_main, play_command
+from robot_control.cli.bag import main as bag_main
+from robot_control.cli.bag import play_command
+from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'

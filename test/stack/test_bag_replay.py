@@ -22,9 +22,18 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
+from support.stack import (
+    CHILD_ENV,
+    CONFIG,
+    CONTROLLER,
+    REPO,
+    START_TIMEOUT,
+    Launcher,
+    NodeProcess,
+    TestNode,
+    wait_until,
+)
 
-from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, NodeProcess, TestNode,
-                      wait_until)
 from robot_control.bag import BagReader
 from robot_control.ros.messages import stamp_ns
 from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
 from support.stack import CONFIG, REPO
+
 from robot_control.testing import Stack
 
 CTL = 'computed_torque_controller'

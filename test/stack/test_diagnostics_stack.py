@@ -7,8 +7,9 @@ import sys
 from pathlib import Path
 
 from support.stack import CONFIG, REPO
-from robot_control.results.analysis import _typestore
+
 from robot_control.bag import BagReader
+from robot_control.results.analysis import _typestore
 
 KEYS = {'/sim_plant': {'state_rate_hz', 'in_safe_action', 'safe_steps', 'command_latency_p99_us'},
         '/computed_torque_controller': {'command_rate_hz', 'compute_p99_us', 'saturations', 'rejected_states'},

@@ -12,13 +12,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from support.stack import CONFIG, CONTROLLER, REPO, START_TIMEOUT, Launcher, TestNode, wait_until
 
-from support.stack import CONFIG, REPO, START_TIMEOUT, Launcher, TestNode, CONTROLLER, wait_until
-from robot_control.ros import env as ros_env
 from robot_control.bag import BagReader
+from robot_control.core.trajectory import Setpoint
+from robot_control.ros import env as ros_env
 from robot_control.ros.messages import command_stamp, setpoint_msg
 from robot_control.ros.names import COMMAND_QOS, SETPOINT_QOS, STATE_QOS
-from robot_control.core.trajectory import Setpoint
 
 RUN_TIMEOUT = 300
 
@@ -86,6 +86,7 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
+
     from robot_control.ros.messages import ns_stamp
     launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/left', '-p', 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/left/effort_controller/commands', COMMAND_QOS)
@@ -125,6 +126,7 @@ def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: 
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
+
     from robot_control.ros.messages import joint_state_msg
     launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/dflt', '-p', 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/dflt/effort_controller/commands', COMMAND_QOS)

@@ -8,14 +8,19 @@ from pathlib import Path
 import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.stack import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, wait_until
 from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, wait_until
+from robot_control.core.trajectory import Setpoint
 from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (
-    COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
+    COMMAND_QOS,
+    COMMAND_TOPIC,
+    SETPOINT_QOS,
+    SETPOINT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
 )
-from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 T0 = 10_000_000_000

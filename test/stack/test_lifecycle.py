@@ -15,10 +15,9 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from sensor_msgs.msg import JointState
+from support.stack import CONFIG
 from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import CONFIG
 from robot_control.params.config import build_trajectory, load_params
 from robot_control.ros.messages import command_stamp, stamp_ns
 from robot_control.testing import Stack, collect_qos

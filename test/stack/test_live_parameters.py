@@ -21,15 +21,20 @@ from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomic
 from rclpy.parameter import Parameter, parameter_value_to_python
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.stack import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
 from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, Launcher, TestNode, class_rig, wait_until
+from robot_control.core.trajectory import Setpoint
 from robot_control.params.config import build_law, build_model, estimate_model, load_params, with_changes
 from robot_control.ros.messages import command_stamp, ns_stamp, setpoint_msg
 from robot_control.ros.names import (
-    COMMAND_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
+    COMMAND_QOS,
+    COMMAND_TOPIC,
+    SETPOINT_QOS,
+    SETPOINT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
 )
-from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 PERIOD_NS = 5_000_000

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-
 from support.stack import REPO
+
 from robot_control.launch.runner import RunOptions, format_summary, run
 
 CONFIG = REPO / 'config' / 'panda.yaml'

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 import yaml
-
-from support.stack import (CHILD_ENV, CONFIG, PLANT, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, write_yaml)
+from support.stack import (
+    CHILD_ENV,
+    CONFIG,
+    PLANT,
+    RECORDER,
+    REPO,
+    START_TIMEOUT,
+    Launcher,
+    TestNode,
+    write_yaml,
+)
 
 
 def _config_with(d: Path, name: str, **plant: Any) -> Path:

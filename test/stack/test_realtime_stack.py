@@ -20,12 +20,29 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.stack import (
+    CHILD_ENV,
+    CONFIG,
+    CONTROLLER,
+    PLANT,
+    REPO,
+    START_TIMEOUT,
+    TRAJECTORY,
+    Launcher,
+    TestNode,
+    runner_children,
+    wait_until,
+)
 
-from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, REPO, START_TIMEOUT, TRAJECTORY, Launcher, TestNode,
-                      runner_children, wait_until)
 from robot_control.ros.messages import command_msg, parse_feed_hold, stamp_ns
 from robot_control.ros.names import (
-    COMMAND_QOS, COMMAND_TOPIC, FEED_HOLD_QOS, FEED_HOLD_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
+    COMMAND_QOS,
+    COMMAND_TOPIC,
+    FEED_HOLD_QOS,
+    FEED_HOLD_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
+    TRACKING_ERROR_TOPIC,
 )
 
 PERIOD_NS = 5_000_000

@@ -22,11 +22,20 @@ from pathlib import Path
 
 import pytest
 import yaml
+from rclpy.qos import QoSProfile
 from rosbags.rosbag2 import Reader as RbReader
 from sensor_msgs.msg import JointState
-from rclpy.qos import QoSProfile
+from support.stack import (
+    CONFIG,
+    RECORDER,
+    REPO,
+    START_TIMEOUT,
+    Launcher,
+    TestNode,
+    runner_children,
+    wait_until,
+)
 
-from support.stack import CONFIG, RECORDER, REPO, START_TIMEOUT, Launcher, TestNode, runner_children, wait_until
 from robot_control.bag import BagReader, reindex
 from robot_control.ros.messages import ns_stamp
 from robot_control.ros.names import STATE_QOS, STATE_TOPIC

@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from support.stack import CHILD_ENV, CONFIG, PLANT, REPO, START_TIMEOUT, TestNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
+from support.stack import CHILD_ENV, CONFIG, PLANT, REPO, START_TIMEOUT, TestNode
 
 from robot_control.ros import env as ros_env
 

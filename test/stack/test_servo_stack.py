@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray
-
 from support.stack import REPO
+
 from robot_control.params.config import build_model, build_servo, build_trajectory, load_params
 from robot_control.ros.messages import command_msg, stamp_ns
 from robot_control.ros.names import COMMAND_PUB_QOS, POSITION_COMMAND_TOPIC

@@ -6,8 +6,8 @@ import time
 
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-
 from support.stack import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_until
+
 from robot_control.ros.messages import ns_stamp
 from robot_control.ros.names import CLOCK_QOS, STATE_QOS
 

@@ -21,17 +21,36 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from support.stack import (
+    CHILD_ENV,
+    CONFIG,
+    CONTROLLER,
+    PLANT,
+    RECORDER,
+    REPO,
+    START_TIMEOUT,
+    TRAJECTORY,
+    Launcher,
+    TestNode,
+    class_rig,
+    wait_until,
+    write_yaml,
+)
+from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import (CHILD_ENV, CONFIG, CONTROLLER, PLANT, RECORDER, TRAJECTORY, START_TIMEOUT, Launcher, TestNode,
-                      REPO, class_rig, wait_until, write_yaml)
 from robot_control.bag import BagReader, reindex
+from robot_control.core.trajectory import Setpoint
 from robot_control.ros.messages import command_msg, ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (
-    COMMAND_QOS, COMMAND_TOPIC, READY_QOS, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC,
-    TRACKING_ERROR_TOPIC
+    COMMAND_QOS,
+    COMMAND_TOPIC,
+    READY_QOS,
+    SETPOINT_QOS,
+    SETPOINT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
+    TRACKING_ERROR_TOPIC,
 )
-from robot_control.core.trajectory import Setpoint
 
 JOINTS = ['joint1', 'joint2']
 PERIOD_NS = 5_000_000

@@ -17,20 +17,20 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
-from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.stack import CHILD_ENV, CONFIG, REPO
 from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import CHILD_ENV, CONFIG, REPO
 from robot_control.bag import BagReader
+from robot_control.core.simulate import SimResult, simulate, step_time
+from robot_control.launch.runner import RunError, RunOptions, run
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.ros.messages import stamp_ns
 from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
-from robot_control.launch.runner import RunError, RunOptions, run
-from robot_control.core.simulate import SimResult, simulate, step_time
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
 PERIOD_NS = 5_000_000

@@ -13,20 +13,27 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.stack import CONFIG, DOMAIN_ID
 from trajectory_msgs.msg import JointTrajectory
 
-from support.stack import CONFIG, DOMAIN_ID
-from robot_control.ros import env as ros_env
-from robot_control.launch import runner
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
-from robot_control.ros.messages import command_msg, command_stamp, ns_stamp, setpoint_msg, stamp_ns
-from robot_control.ros.names import COMMAND_PUB_QOS, COMMAND_TOPIC, SETPOINT_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC
-from robot_control.launch.runner import RunOptions
 from robot_control.core.simulate import simulate
-from robot_control.testing import STACK_NODES, Stack, StackError, ros_stack  # noqa: F401 (fixture)
-from robot_control.testing.stack import _fit_waits
 from robot_control.core.trajectory import Setpoint
 from robot_control.core.validation import ConfigError
+from robot_control.launch import runner
+from robot_control.launch.runner import RunOptions
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.ros import env as ros_env
+from robot_control.ros.messages import command_msg, command_stamp, ns_stamp, setpoint_msg, stamp_ns
+from robot_control.ros.names import (
+    COMMAND_PUB_QOS,
+    COMMAND_TOPIC,
+    SETPOINT_QOS,
+    SETPOINT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
+)
+from robot_control.testing import STACK_NODES, Stack, StackError, ros_stack  # noqa: F401 (fixture)
+from robot_control.testing.stack import _fit_waits
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
 STEPS = 401  # the fast case: 2 s at 200 Hz, states 0..400

@@ -18,19 +18,35 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from support.stack import (
+    CONFIG,
+    CONTROLLER,
+    PLANT,
+    START_TIMEOUT,
+    TRAJECTORY,
+    Launcher,
+    TestNode,
+    class_rig,
+    wait_until,
+)
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from support.stack import CONFIG, CONTROLLER, PLANT, START_TIMEOUT, TRAJECTORY, Launcher, TestNode, class_rig, wait_until
-from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.core.joint_trajectory import JointSpline, Plan
-from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns
-from robot_control.ros.names import SETPOINT_SUB_QOS, SETPOINT_TOPIC, STATE_QOS, STATE_TOPIC, TRACKING_ERROR_TOPIC
-from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
-from robot_control.testing import goal_msg
 from robot_control.core.trajectory import TrajectoryClock
+from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
+from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns
+from robot_control.ros.names import (
+    SETPOINT_SUB_QOS,
+    SETPOINT_TOPIC,
+    STATE_QOS,
+    STATE_TOPIC,
+    TRACKING_ERROR_TOPIC,
+)
+from robot_control.testing import goal_msg
 
 JOINTS = ['joint1', 'joint2']
 GOAL_TOPIC = '/trajectory_publisher/joint_trajectory'

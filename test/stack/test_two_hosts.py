@@ -42,13 +42,19 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from robot_control.ros import env as ros_env  # noqa: E402
-
-from robot_control.launch import runner  # noqa: E402
-from robot_control.results.analysis import load_run, sim_run_data, tracking_summary  # noqa: E402
-from robot_control.params.config import (build_law, build_model, build_trajectory, case_duration,  # noqa: E402
-                                  estimate_model, load_params, param)
 from robot_control.core.simulate import simulate  # noqa: E402
+from robot_control.launch import runner  # noqa: E402
+from robot_control.params.config import (  # noqa: E402
+    build_law,
+    build_model,
+    build_trajectory,
+    case_duration,
+    estimate_model,
+    load_params,
+    param,
+)
+from robot_control.results.analysis import load_run, sim_run_data, tracking_summary  # noqa: E402
+from robot_control.ros import env as ros_env  # noqa: E402
 
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
 NET_PREFIX = (10, 231)
@@ -216,7 +222,7 @@ class RootSniffer:
         while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(65535)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             self.counts[addr[0]] = self.counts.get(addr[0], 0) + 1
             if len(self.samples) < 10 and len(data) >= 38:
@@ -339,8 +345,8 @@ def offline_of(opts: runner.RunOptions, work: Path) -> tuple[Any, Any, float]:
 
 def state_stamps(bag: Path) -> list[tuple[int, int]]:
     """(stamp, log time) of every recorded joint_states (ns), in bag order."""
-    from robot_control.results.analysis import _typestore
     from robot_control.bag import BagReader
+    from robot_control.results.analysis import _typestore
     store = _typestore()
     out = []
     with BagReader(bag) as reader:

@@ -24,8 +24,8 @@ from typing import Any
 
 import pytest
 
-from robot_control.ros import env as ros_env
 from robot_control import testing
+from robot_control.ros import env as ros_env
 from robot_control.testing import START_TIMEOUT, Collector, NodeProcess, TestNode, wait_until
 
 __all__ = ['REPO', 'CONFIG', 'CONTROLLER', 'PLANT', 'TRAJECTORY', 'RECORDER', 'START_TIMEOUT', 'DOMAIN_ID',
