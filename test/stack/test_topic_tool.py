@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -195,11 +196,11 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
                              '--params-file', str(REPO / 'config' / 'lecture_2r.yaml')], env=env, cwd=REPO,
                             stdout=log, stderr=subprocess.STDOUT)
     try:
-        found = 0
-        for _ in range(TRIES):  # issue 8 asks for 20 of 20: a 3-of-6 discovery was the bug
-            res = run_tool(env, 'list')
-            found += '/effort_controller/commands' in res.stdout
-        assert found == TRIES, (found, res.stdout, res.stderr)
+        # Every tool process discovers the node on its own: 20 of 20, four at a time.
+        with ThreadPoolExecutor(max_workers=4) as pool:
+            results = list(pool.map(lambda _: run_tool(env, 'list'), range(TRIES)))
+        missed = [r for r in results if '/effort_controller/commands' not in r.stdout]
+        assert not missed, (len(missed), missed[0].stdout, missed[0].stderr)
     finally:
         node.terminate()
         node.wait(timeout=15)
