@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -33,6 +34,15 @@ def _cmd_study(a: argparse.Namespace) -> int:
     return 0
 
 
+def _this_command() -> str:
+    """How the user ran us, to repeat in a hint: `.venv/bin/robot-control` as typed, else the
+    console script's name (on PATH after `. .venv/bin/activate` or a colcon install)."""
+    argv0 = sys.argv[0] if sys.argv and sys.argv[0] else ''
+    if Path(argv0).name == 'robot-control':
+        return shlex.quote(argv0)
+    return 'robot-control'
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     import os
 
@@ -55,7 +65,7 @@ def _cmd_run(a: argparse.Namespace) -> int:
                   file=sys.stderr, flush=True)
             return
         print(f'robot-control run: domain {d}{ns}; inspect it with: ROS_DOMAIN_ID={d} '
-              f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list', file=sys.stderr,
+              f'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST {_this_command()} topic list', file=sys.stderr,
               flush=True)
 
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
