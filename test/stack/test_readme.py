@@ -50,19 +50,22 @@ def as_run(line: str, domain: int) -> str:
     return re.sub(r'ROS_DOMAIN_ID=\d+', f'ROS_DOMAIN_ID={domain}', line)
 
 
-def shell(line: str, cwd: Path, env: dict[str, str], timeout: float = 200) -> subprocess.CompletedProcess[str]:
+def shell(line: str, cwd: Path, env: dict[str, str],
+          timeout: float = 200) -> subprocess.CompletedProcess[str]:
     return subprocess.run(['bash', '-c', line], cwd=cwd, env=env, capture_output=True, text=True,
                           timeout=timeout)
 
 
 def base_env() -> dict[str, str]:
     """The user's shell: no ROS variables of ours, so each command shows what it needs."""
-    return {k: v for k, v in os.environ.items() if not k.startswith(('ROS_', 'FASTRTPS_', 'FASTDDS_', 'RMW_'))}
+    ours = ('ROS_', 'FASTRTPS_', 'FASTDDS_', 'RMW_')
+    return {k: v for k, v in os.environ.items() if not k.startswith(ours)}
 
 
 def test_the_two_commands_open_the_readme_and_ci_runs_the_second(clone: Path) -> None:
     first = bash_blocks()[0]
-    assert len(first) == 2 and first[0].startswith('bash .ci/setup && ') and first[1].startswith('bash .ci/setup')
+    assert len(first) == 2
+    assert first[0].startswith('bash .ci/setup && ') and first[1].startswith('bash .ci/setup')
     assert first[1] in (REPO / '.ci' / 'run').read_text()
     done = shell(first[0], clone, base_env())
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
@@ -109,7 +112,8 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 for job in reversed(jobs):
                     job.send_signal(signal.SIGINT)
                 codes = [job.wait(30) for job in reversed(jobs)]
-                assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes  # the run: interrupted
+                # the run (%1) says it was interrupted
+                assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes
                 continue
             command = shlex.split(line, comments=True)
             if command[-1] == '&':
