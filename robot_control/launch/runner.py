@@ -46,6 +46,7 @@ from robot_control.params.config import (
     build_trajectory,
     case_duration,
     check_law_mode,
+    check_sampled_stability,
     estimate_model,
     load_params,
     merge_params,
@@ -53,6 +54,7 @@ from robot_control.params.config import (
     plant_mode,
 )
 from robot_control.params.schema import check_params_file, read_checked
+from robot_control.params.schema import value as schema_value
 from robot_control.results.analysis import load_run, sim_run_data, timing_summary, tracking_summary
 from robot_control.ros import env as ros_env
 
@@ -390,6 +392,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     est = estimate_model(eff, true_model)
     law = build_law(eff, est)
     check_law_mode(law.name, plant_mode(eff))  # before any process: the controller would refuse it
+    unstable = check_sampled_stability(eff, law, float(schema_value(eff, 'plant.rate_hz')))
+    if unstable:
+        print(f'robot-control run: warning: {unstable}', file=sys.stderr, flush=True)
     trajectory = build_trajectory(eff, true_model, opts.case)
     plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
     work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))

@@ -74,6 +74,7 @@ from robot_control.params.config import (
     build_law,
     build_model,
     check_law_mode,
+    check_sampled_stability,
     estimate_model,
     plant_mode,
     with_changes,
@@ -169,6 +170,8 @@ class ComputedTorqueController:
         self.true_model = true_model = build_model(params)
         self.model = estimate_model(params, true_model)
         self.law = build_law(params, self.model)
+        self.rate_hz = float(schema.value(params, 'plant.rate_hz'))   # the stack's rate; not declared here
+        self.note_unstable(check_sampled_stability(params, self.law, self.rate_hz))
         self.mode = plant_mode(params)
         check_law_mode(self.law.name, self.mode)
         self.retired_saturations = 0  # saturations of the laws that live parameter changes replaced
@@ -198,7 +201,7 @@ class ComputedTorqueController:
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
         self.answered: int | None = None       # the newest state stamp a command on the topic answered
         self.lockstep = bool(node.get_parameter('use_sim_time').value)
-        rate = float(schema.value(params, 'plant.rate_hz'))   # the stack's rate; not declared here
+        rate = self.rate_hz
         self.period_ns = int(round(1e9 / rate))
         # raw: a message is size-checked before it is deserialised (messages.receive_*), so a
         # huge or malformed one costs little; the deep state queue keeps floods from pushing states out
@@ -329,6 +332,11 @@ class ComputedTorqueController:
         return out
 
     # -- live parameters ---------------------------------------------------------------
+    def note_unstable(self, note: str) -> None:
+        """Log the warning of gains accepted past the sampled limit (allow_unstable_gains)."""
+        if note:
+            self.node.get_logger().warning(note)
+
     def apply_parameters(self, changes: dict[str, Any]) -> str:
         """Rebuild the law from the parameters with `changes` merged in, by the start-up rules,
         and swap it in; ConfigError/ModelError/ValueError (and nothing changed) if invalid.
@@ -348,6 +356,7 @@ class ComputedTorqueController:
             model = estimate_model(params, self.true_model)
         law = build_law(params, model)
         check_law_mode(law.name, self.mode)   # the command topic is fixed at start-up
+        self.note_unstable(check_sampled_stability(params, law, self.rate_hz))  # refuses past the limit
         self.retired_saturations += self.law.saturations
         self.params, self.model, self.law = params, model, law
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'

@@ -16,6 +16,7 @@ import yaml
 from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
 from robot_control.core.model import RobotModel
 from robot_control.core.servo import SERVO_KEYS, ServoDrive
+from robot_control.core.stability import SAMPLED_LIMIT, margins
 from robot_control.core.trajectory import (
     TIME_SCALINGS,
     CartesianViaPoints,
@@ -341,3 +342,39 @@ def servo_from_params(params: Mapping[str, Any], dof: int) -> ServoDrive:
     values = {k: float_list(params, f'servo.{k}', dof, default=[0.0] * dof if k == 'backlash' else ...)
               for k in SERVO_KEYS}
     return ServoDrive(**values)
+
+
+#: Laws with alpha = M_hat: their servo loop sees the model's mass ratio r = M_hat / M.
+MODEL_ALPHA_LAWS = ('computed_torque', 'feedforward', 'cartesian_computed_torque')
+
+
+def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz: float) -> str:
+    """Refuse (ConfigError, one line naming the setting, the value and the limit) gains, damping
+    and model error that put the sampled loop past its stability limit at `rate_hz`
+    (core/stability.py), unless controller.allow_unstable_gains; then return the warning to log.
+    '' when stable, and for the laws whose loop does not see M_hat (alpha = I, servo)."""
+    if law.name not in MODEL_ALPHA_LAWS:
+        return ''
+    dt = 1.0 / float(rate_hz)
+    mass = float(param(params, 'controller.model_error.mass', 0.0, (int, float)))
+    ratio = 1.0 + abs(mass)
+    ctl = param(params, 'controller', {})
+    loops: list[tuple[str, Gains, list[str]]] = []
+    task_gains = getattr(law, 'task_gains', None)
+    if isinstance(task_gains, Gains):
+        axes = [f'tip {"xyz"[a]}' for a in getattr(law, 'axes', range(len(task_gains.kp)))]
+        loops.append(('controller.task_natural_frequency/task_damping_ratio', task_gains, axes))
+    joint_source = ('controller.kp/kv' if ('kp' in ctl or 'kv' in ctl)
+                    else 'controller.natural_frequency/damping_ratio')
+    loops.append((joint_source, law.gains, list(law.model.joint_names)))
+    for source, gains, names in loops:
+        for m in margins(gains.kp, gains.kv, dt, ratio):
+            if m.stable:
+                continue
+            line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has Kv dt = {m.kv_dt / ratio:.3g}'
+                    f' x mass ratio {ratio:.3g} = {m.kv_dt:.3g}, past the sampled limit {SAMPLED_LIMIT:g}'
+                    f' (spectral radius {m.radius:.3g} >= 1; controller.model_error.mass {mass:g})')
+            if bool(param(params, 'controller.allow_unstable_gains', False, bool)):
+                return line + '; accepted: controller.allow_unstable_gains is true'
+            raise ConfigError(line + '; lower the gains or set controller.allow_unstable_gains: true')
+    return ''

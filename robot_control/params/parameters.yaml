@@ -232,6 +232,14 @@ controller:
       validation:
         bounds<>: [0, 2147483647]
       nodes: [computed_torque_controller, trajectory_publisher]
+  allow_unstable_gains:
+    type: bool
+    default_value: false
+    read_only: true
+    description: >-
+      Accept gains, damping and model error past the sampled stability limit (r Kv dt < 2 at
+      the stack's rate, docs/safety.md); logged as a warning. Off: such a setting is refused
+    nodes: [computed_torque_controller]
 # the servo hardware of plant.mode servo (robot_control/core/servo.py); the servo_* laws shape its reference
 servo:
   kp:

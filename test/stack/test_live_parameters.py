@@ -162,6 +162,8 @@ def ctl(rig: ControllerRig) -> Iterator[ControllerRig]:
         assert result.successful, result.reason
 
 
+UNSTABLE = ['controller.natural_frequency/damping_ratio: unstable at 200 Hz: joint1', 'sampled limit 2',
+            'allow_unstable_gains']
 INVALID = {  # case -> (parameter, value, what the reason says)
     'negative_frequency': ('controller.natural_frequency', [-5.0, -5.0],
                            ['controller.natural_frequency', 'each in (0, 10000]']),
@@ -173,6 +175,11 @@ INVALID = {  # case -> (parameter, value, what the reason says)
     'unknown_law': ('controller.law', 'nonsense_law',
                     ['controller.law', 'one of pd, ', "got 'nonsense_law'"]),
     'model_error_too_big': ('controller.model_error.mass', 1.5, ['controller.model_error.mass', '(-1, 1)']),
+    # past the sampled stability limit at 200 Hz (r Kv dt < 2), though each is within its range
+    'unstable_frequency': ('controller.natural_frequency', [500.0, 500.0], UNSTABLE),
+    'unstable_frequency_1e4': ('controller.natural_frequency', [1.0e4, 1.0e4], UNSTABLE),
+    'unstable_damping': ('controller.damping_ratio', [100.0, 100.0], UNSTABLE),
+    'unstable_model_error': ('controller.model_error.mass', 0.99, ['mass ratio 1.99', 'sampled limit 2']),
     'rate_read_only': ('plant.rate_hz', 100.0, [f'plant.rate_hz: {READ_ONLY}']),
     'mass_read_only': ('robot.joint1.mass', 20.0, [f'robot.joint1.mass: {READ_ONLY}']),
     'joints_read_only': ('robot.joints', ['a', 'b'], [f'robot.joints: {READ_ONLY}']),
