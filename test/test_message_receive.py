@@ -42,7 +42,7 @@ def _same(a, b) -> bool:  # noqa: ANN001
         return False
     if a[0] == 'rejected':
         return a[1] == b[1]
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a[1][1:], b[1][1:]))
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a[1][1:], b[1][1:], strict=False))
 
 
 def test_joint_state_receive_matches_deserialised_checks() -> None:

@@ -84,7 +84,7 @@ FV, FC = np.array([3.0, 1.5]), np.array([4.0, 2.0])
 @pytest.fixture(scope='module')
 def friction_model() -> RobotModel:
     robot = robot_dict()
-    for name, fv, fc in zip(robot['joints'], FV, FC):
+    for name, fv, fc in zip(robot['joints'], FV, FC, strict=False):
         robot[name]['friction_viscous'], robot[name]['friction_coulomb'] = float(fv), float(fc)
     return load_model(robot)
 

@@ -66,7 +66,7 @@ def test_computed_torque_error_grows_with_uncertainty_on_average():
     levels = [0.0, 0.1, 0.2, 0.3]
     result = run_robustness(CONFIG, levels=levels, runs=6, seed=1, laws=['computed_torque'])
     mean = [result['laws']['computed_torque'][f'{u:g}']['mean'] for u in levels]
-    assert all(b > a for a, b in zip(mean, mean[1:])), mean
+    assert all(b > a for a, b in zip(mean, mean[1:], strict=False)), mean
     assert mean[-1] > 10 * mean[0]
 
 

@@ -33,7 +33,7 @@ def test_percentiles_within_the_stated_error_of_numpy(name: str, sample) -> None
         s.extend(x)
         got = s.percentiles(QS)
         want = np.percentile(x, QS)
-        for q, g, w in zip(QS, got, want):
+        for q, g, w in zip(QS, got, want, strict=True):
             assert abs(g - w) <= _bound(x, q, alpha), (name, alpha, q, g, w)
 
 

@@ -108,7 +108,7 @@ class BagRecorder:
             resolved = [resolve(t) for t in wanted]
         except Exception as exc:  # an invalid name: one line, exit 2
             raise ConfigError(f'topics/controller_name: {str(exc).splitlines()[0]}') from None
-        unknown = [t for t, r in zip(wanted, resolved) if r not in stack]
+        unknown = [t for t, r in zip(wanted, resolved, strict=True) if r not in stack]
         if unknown:
             raise ConfigError(f'topics: {unknown} are not stack topics {sorted(stack)}')
         topics = list(dict.fromkeys(resolved))

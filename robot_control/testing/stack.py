@@ -395,7 +395,7 @@ class TestNode:
         res = self.call(GetParameters, f'{_node_path(node_name)}/get_parameters', GetParameters.Request(names=names),
                         timeout, idempotent=True)
         out: dict[str, Any] = {}
-        for name, value in zip(names, res.values):
+        for name, value in zip(names, res.values, strict=False):
             v = parameter_value_to_python(value)
             out[name] = v if v is None or isinstance(v, (str, bool, int, float)) else list(v)
         return out
@@ -699,7 +699,9 @@ class Stack:
         from rcl_interfaces.srv import GetParameters
         for name in self.nodes:
             cli = self.node.client(GetParameters, f'/{name}/get_parameters')
-            self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), timeout, f'{name} to serve parameters')
+            # _wait polls the lambda before this iteration ends, so it sees this iteration's cli
+            self._wait(lambda: cli.wait_for_service(timeout_sec=0.1),  # noqa: B023
+                       timeout, f'{name} to serve parameters')
         if _PLANT in self.nodes and self._released:
             self._wait(lambda: len(self.states) > 0 or self.procs[_PLANT].poll() is not None, timeout,
                        'the first state')

@@ -291,7 +291,7 @@ def test_play_flags_become_the_node_parameters(real_bag: Path, tmp_path: Path) -
     assert argv[1:4] == ['-m', 'robot_control.nodes.bag_replay', '--ros-args']
     assert argv[-2:] == ['--log-level', 'warn']
     params = {}
-    for flag, value in zip(argv[4:-2:2], argv[5:-2:2]):
+    for flag, value in zip(argv[4:-2:2], argv[5:-2:2], strict=False):
         assert flag == '-p'
         name, _, text = value.partition(':=')
         params[name] = yaml.safe_load(text)  # how rcl reads a -p value

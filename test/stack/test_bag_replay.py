@@ -147,7 +147,7 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
     time.sleep(0.5)  # nothing extra may come
     assert len(cmds) == n_states
     replayed = [np.array(m.data) for m in got]
-    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(replayed, recorded_cmds))
+    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(replayed, recorded_cmds, strict=False))
     assert diff <= 1e-9, f'replayed commands differ from the recorded ones by up to {diff:g}'
     assert json.loads(stats.read_text())['topics'] == {STATE_TOPIC: n_states}
 

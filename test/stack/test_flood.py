@@ -103,8 +103,9 @@ def test_controller_answers_every_valid_state_through_a_flood(launch: Launcher, 
         for k in range(N_VALID):
             ns = T0 + k * PERIOD
             st_pub.publish(state(ns, JOINTS, [0.3 + 1e-3 * k, 1.2], [0.1, -0.2]))
-            errs.wait(lambda m: any(stamp_ns(e.header.stamp) == ns for e in m), REPLY_TIMEOUT,
-                      f'the reply to valid state {k} during the flood')
+            # errs.wait runs the lambda before this iteration ends, so it sees this iteration's ns
+            errs.wait(lambda m: any(stamp_ns(e.header.stamp) == ns for e in m),  # noqa: B023
+                      REPLY_TIMEOUT, f'the reply to valid state {k} during the flood')
             answered.append(ns)
         sent = flood.sent
     assert len(answered) == N_VALID

@@ -149,7 +149,7 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     handover = [second_stamps[0], ctl_stamps[ctl_stamps.index(second_stamps[-1] + PERIOD_NS)]]
     tau = {command_stamp(c): np.array(c.data) for c in commands}
     k = sorted(tau)
-    dtau = {b: np.abs(tau[b] - tau[a]) for a, b in zip(k, k[1:])}
+    dtau = {b: np.abs(tau[b] - tau[a]) for a, b in zip(k, k[1:], strict=False)}
     normal = max(float(np.max(v)) for s, v in dtau.items()
                  if all(abs(s - h) > 10 * PERIOD_NS for h in handover))
     for h in handover:

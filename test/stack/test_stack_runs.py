@@ -205,17 +205,18 @@ def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None
     d = decoded(summary['bag'])
     for topic, items in d.items():
         logs = [t for t, _ in items]
-        assert all(b >= a for a, b in zip(logs, logs[1:])), f'{topic}: log times go back'
+        assert all(b >= a for a, b in zip(logs, logs[1:], strict=False)), f'{topic}: log times go back'
         if topic == COMMAND_TOPIC:
             continue  # no header
         if topic == '/diagnostics':  # four publishers, each on its own clock: in order per node
             by_node: dict[str, list[int]] = {}
             for _, m in items:
                 by_node.setdefault(m.status[0].name, []).append(stamp_ns(m.header.stamp))
-            assert all(b >= a for v in by_node.values() for a, b in zip(v, v[1:])), by_node
+            assert all(b >= a for v in by_node.values() for a, b in zip(v, v[1:], strict=False)), by_node
             continue
         stamps = [stamp_ns(m.clock) if topic == '/clock' else stamp_ns(m.header.stamp) for _, m in items]
-        assert all(b > a for a, b in zip(stamps, stamps[1:])), f'{topic}: stamps not strictly increasing'
+        assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False)), \
+            f'{topic}: stamps not strictly increasing'
     states = [stamp_ns(m.header.stamp) for _, m in d[STATE_TOPIC]]
     assert [stamp_ns(m.header.stamp) for _, m in d[TRACKING_ERROR_TOPIC]] == states
     assert [stamp_ns(m.clock) for _, m in d['/clock']] == states

@@ -261,7 +261,7 @@ class TestTrajectoryGoals:
             before = len(rig.traj.lines(REJECTED))
             time.sleep(THROTTLE_WAIT)
             rig.goal_pub.publish(msg)
-            lines = rig.traj.wait_log(REJECTED, 30.0, count=before + 1)
+            rig.traj.wait_log(REJECTED, 30.0, count=before + 1)
             time.sleep(0.2)   # and no second line for it
             new = rig.traj.lines(REJECTED)[before:]
             assert len(new) == 1, (kind, new)

@@ -72,7 +72,7 @@ def netns_unavailable() -> str:
     if shutil.which('ip') is None:
         return 'no `ip` command (iproute2)'
     if os.geteuid() != 0:
-        return 'network namespaces need root (CAP_SYS_ADMIN, CAP_NET_ADMIN); running as uid %d' % os.geteuid()
+        return f'network namespaces need root (CAP_SYS_ADMIN, CAP_NET_ADMIN); running as uid {os.geteuid()}'
     return ''
 
 

@@ -37,7 +37,7 @@ STATE, COMMAND, ERROR = '/joint_states', '/effort_controller/commands', \
 BOMB = ('rosbag2_bagfile_information:\n  version: 9\n'
         '  a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n'
         + ''.join(f'  {n}: &{n} [*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p}]\n'
-                  for p, n in zip('abcdefg', 'bcdefgh'))
+                  for p, n in zip('abcdefg', 'bcdefgh', strict=True))
         + '  storage_identifier: *h\n  relative_file_paths: [clean_0.mcap]\n')
 
 
