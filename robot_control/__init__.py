@@ -30,7 +30,8 @@ from robot_control.params.config import (
 )
 
 __all__ = ['RobotModel', 'ChainDescription', 'load_params', 'load_model', 'build_model', 'estimate_model',
-           'Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward', 'CartesianComputedTorque',
+           'Gains', 'ControlLaw', 'PD', 'PDGravity', 'ComputedTorque', 'FeedForward',
+           'CartesianComputedTorque',
            'LAWS', 'make_law', 'build_gains', 'build_law', 'Setpoint', 'Trajectory', 'JointViaPoints',
            'CartesianViaPoints', 'build_trajectory', 'simulate', 'SimResult', 'ModelError', 'ConfigError']
 __version__ = '0.1.0'

@@ -145,7 +145,8 @@ class SimPlant:
         if limits.tolist() == [0.0]:
             limits = model.effort_limits
         elif limits.shape != (model.dof,) or not np.all(limits > 0):
-            raise ConfigError(f'plant.effort_limits: expected {model.dof} positive values, got {limits.tolist()}')
+            raise ConfigError(f'plant.effort_limits: expected {model.dof} positive values, got '
+                              f'{limits.tolist()}')
         self.mode = plant_mode(params)
         self.what = 'position' if self.mode == 'servo' else 'effort'   # for the log lines
         try:
@@ -154,7 +155,8 @@ class SimPlant:
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
         self.state_pub = node.create_publisher(JointState, STATE_NAME, STATE_PUB_QOS)
-        self.clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS) if self.timing == 'lockstep' else None
+        self.clock_pub = node.create_publisher(Clock, '/clock',
+                                               CLOCK_QOS) if self.timing == 'lockstep' else None
         self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
         # raw, size-checked before it is deserialised; deep, so a flood does not push the answer out
         node.create_subscription(Float64MultiArray, command_name(self.mode), self.on_command, COMMAND_SUB_QOS,
@@ -167,15 +169,18 @@ class SimPlant:
                 raise ConfigError(f'wait_for_ready: {exc}') from None
         self.pairing = CommandPairing(window=pairing_window(self.max_late_periods))
         self.counts = {'states': 0, 'commands': 0, 'rejected_commands': 0, 'unpaired_commands': 0,
-                       'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0, 'timeouts': 0, 'missed_ticks': 0,
+                       'on_time_commands': 0, 'late_commands': 0, 'late_steps': 0, 'safe_steps': 0,
+                       'timeouts': 0, 'missed_ticks': 0,
                        'saturated_steps': 0, 'feed_holds': 0, 'feed_hold_messages': 0, 'clock': 0}
         self.step_wall = StreamingStats()       # bounded summaries, not lists: a plant runs for days
         self.sent_wall: dict[int, float] = {}   # state stamp -> monotonic time it was published
         self.latency_us = StreamingStats()      # state published -> its command received (plant's clock)
-        self.latency_window = StreamingStats()  # the same since the last /diagnostics (its p99 is of now, not of the run)
+        # the same since the last /diagnostics (its p99 is of now, not of the run)
+        self.latency_window = StreamingStats()
         self.tick_late_us = StreamingStats()    # realtime: how late each tick woke
         self.late_at: list[int] = []            # realtime: the first 1000 states whose command came late
-        self.off_beat_at: list[int] = []        # realtime: the first 1000 steps not driven by their own answer
+        # realtime: the first 1000 steps not driven by their own answer
+        self.off_beat_at: list[int] = []
         self.k = 0
         self.t_ns = 0
         self.start_ns = 0
@@ -201,10 +206,12 @@ class SimPlant:
         states = w.delta('states', c['states'])
         on_time = w.delta('on_time', c['on_time_commands'])
         out: dict[str, Any] = {'timing': self.timing, 'stepping': self.k > 0 and not self.completed,
-                               'in_safe_action': self.in_safe, 'state_rate_hz': states / w.seconds if w.seconds else 0.0}
+                               'in_safe_action': self.in_safe,
+                               'state_rate_hz': states / w.seconds if w.seconds else 0.0}
         if self.timing == 'realtime' and states:
             out['on_time_fraction'] = on_time / states
-        for key in ('safe_steps', 'saturated_steps', 'missed_ticks', 'rejected_commands', 'unpaired_commands'):
+        for key in ('safe_steps', 'saturated_steps', 'missed_ticks', 'rejected_commands',
+                    'unpaired_commands'):
             out[key] = w.delta(key, c[key])
         if self.latency_window.count:
             out['command_latency_p99_us'] = self.latency_window.percentile(99)
@@ -233,13 +240,15 @@ class SimPlant:
             named, data = receive_command(raw, len(self.joints))  # the stamp it names, its efforts
         except InputError as exc:  # too large to be a command of these joints, or not deserialisable
             self.counts['rejected_commands'] += 1
-            self.warn.warning('command', f'{self.what} command rejected ({exc}); the last valid command stands')
+            self.warn.warning('command',
+                              f'{self.what} command rejected ({exc}); the last valid command stands')
             return
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
             why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
                    else 'NaN or inf values')
-            self.warn.warning('command', f'{self.what} command rejected ({why}); the last valid command stands')
+            self.warn.warning('command',
+                              f'{self.what} command rejected ({why}); the last valid command stands')
             self.rejected_for = named if self.pairing_on else self.t_ns
             return
         stamp = named if self.pairing_on else self.t_ns
@@ -266,7 +275,8 @@ class SimPlant:
     def on_ready(self, topic: str, msg: String) -> None:
         if topic in self.not_ready:
             self.not_ready.discard(topic)
-            self.node.get_logger().info(capped(f'{topic}: {msg.data or "ready"}'))  # any process may publish it
+            # any process may publish it
+            self.node.get_logger().info(capped(f'{topic}: {msg.data or "ready"}'))
 
     def publish_state(self) -> None:
         if self.clock_pub is not None:
@@ -287,14 +297,17 @@ class SimPlant:
         if held:
             self.in_safe, self.hold_since = True, self.t_ns
             self.counts['feed_holds'] += 1
-            log.warning(f'{why}: applying safe action {self.safe_action}, feed hold from t={self.t_ns / 1e9:.3f} s')
-            self.hold_pub.publish(feed_hold_msg(True, self.t_ns, None, f'safe action {self.safe_action}: {why}',
+            log.warning(f'{why}: applying safe action {self.safe_action}, feed hold from '
+                        f't={self.t_ns / 1e9:.3f} s')
+            self.hold_pub.publish(feed_hold_msg(True, self.t_ns, None,
+                                                f'safe action {self.safe_action}: {why}',
                                                 self.node.get_fully_qualified_name()))
         else:
             since = self.hold_since if self.hold_since is not None else self.t_ns
             self.in_safe, self.hold_since = False, None
             log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s after {(self.t_ns - since) / 1e9:.3f} s held')
-            self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why, self.node.get_fully_qualified_name()))
+            self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why,
+                                                self.node.get_fully_qualified_name()))
 
     def advance(self, tau: np.ndarray | None, why: str = 'no valid command') -> None:
         """One period with tau, or the safe action when tau is None."""

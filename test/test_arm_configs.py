@@ -93,7 +93,8 @@ def test_names_limits_and_tip_come_from_the_urdf(arm):
     assert urdf_mass > 10.0 and abs(model.total_mass - urdf_mass) < 1e-9 * urdf_mass, sorted(fixed)
     assert abs(model.total_mass - pin.computeTotalMass(ref)) < 1e-9 * urdf_mass
     q = np.random.default_rng(3).uniform(model.position_lower, model.position_upper)
-    np.testing.assert_allclose(model.gravity(q), pin.computeGeneralizedGravity(ref, ref.createData(), q), atol=1e-12)
+    np.testing.assert_allclose(model.gravity(q), pin.computeGeneralizedGravity(ref, ref.createData(), q),
+                               atol=1e-12)
 
 
 def test_gains_are_per_joint_and_well_inside_the_sampled_limit(arm):
@@ -172,7 +173,8 @@ def test_a_case_mapping_is_checked_key_by_key():
         schema.check_params({'trajectory': bad['trajectory']})
     bad = copy.deepcopy(params)
     bad['trajectory']['cases']['line']['kind'] = 'spline'
-    with pytest.raises(ConfigError, match='trajectory.cases.line.kind: expected a string, one of joint, cartesian'):
+    with pytest.raises(ConfigError,
+                       match='trajectory.cases.line.kind: expected a string, one of joint, cartesian'):
         schema.check_params({'trajectory': bad['trajectory']})
     bad = copy.deepcopy(params)
     del bad['trajectory']['cases']['line']['duration']

@@ -58,17 +58,21 @@ def test_payload_off_axis_friction_and_offsets():
     desc = build_model(load_params(CONFIG)).description
     from dataclasses import replace
     j1, j2 = desc.joints
-    other = replace(desc, joints=(replace(j1, com=np.array([0.5, 0.1, 0.2]), origin=np.array([0.1, -0.2, 0.3]),
+    other = replace(desc,
+                    joints=(replace(j1, com=np.array([0.5, 0.1, 0.2]), origin=np.array([0.1, -0.2, 0.3]),
                                           friction_viscous=2.0, friction_coulomb=1.0),
-                                  replace(j2, com=np.array([0.3, -0.05, 0.0]), origin=np.array([0.9, 0.1, 0.0]),
+                                  replace(j2, com=np.array([0.3, -0.05, 0.0]),
+                                          origin=np.array([0.9, 0.1, 0.0]),
                                           friction_viscous=1.0, friction_coulomb=0.5)),
                     gravity=np.array([1.0, -9.0, 0.5]), tip=np.array([1.0, 0.1, 0.05]))
     model, batch = RobotModel.from_description(other), PlanarTwoLinkBatch.of(other)
     rng = np.random.default_rng(3)
     for _ in range(5):
         q, qd, a = rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2)
-        np.testing.assert_allclose(batch.inverse_dynamics(q, qd, a)[0], model.inverse_dynamics(q, qd, a), atol=1e-9)
-        np.testing.assert_allclose(batch.forward_dynamics(q, qd, a)[0], model.forward_dynamics(q, qd, a), atol=1e-9)
+        np.testing.assert_allclose(batch.inverse_dynamics(q, qd, a)[0], model.inverse_dynamics(q, qd, a),
+                                   atol=1e-9)
+        np.testing.assert_allclose(batch.forward_dynamics(q, qd, a)[0], model.forward_dynamics(q, qd, a),
+                                   atol=1e-9)
         np.testing.assert_allclose(batch.tip_position(q)[0], model.tip_position(q), atol=1e-12)
         np.testing.assert_allclose(batch.jacobian_dot_qd(q, qd)[0], model.jacobian_dot_qd(q, qd), atol=1e-9)
 
@@ -80,7 +84,8 @@ def test_laws_on_the_batch_equal_one_at_a_time(setting):
         tau, sat = build_law(params, batch, name).update_batch(0.0, q, qd, sp)
         for i, m in enumerate(models):
             one = build_law(params, m, name)
-            np.testing.assert_allclose(tau[i], one.update(0.0, q[i], qd[i], sp), rtol=1e-12, atol=1e-9, err_msg=name)
+            np.testing.assert_allclose(tau[i], one.update(0.0, q[i], qd[i], sp), rtol=1e-12, atol=1e-9,
+                                       err_msg=name)
             assert bool(sat[i]) == one.last_saturated
 
 

@@ -9,7 +9,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO,
+                          capture_output=True,
                           text=True, timeout=60)
 
 

@@ -83,7 +83,8 @@ def test_bad_natural_frequency_raises_config_error():
 def test_pd_is_the_formula(model):
     law = PD(model, GAINS, NO_LIMITS)
     for q, qd, sp in cases(20, seed=1):
-        np.testing.assert_allclose(law.update(sp.t, q, qd, sp), servo(GAINS, sp, q, qd), rtol=1e-15, atol=1e-12)
+        np.testing.assert_allclose(law.update(sp.t, q, qd, sp), servo(GAINS, sp, q, qd), rtol=1e-15,
+                                   atol=1e-12)
 
 
 def test_pd_gravity_adds_g(model):
@@ -136,13 +137,15 @@ def test_shape_reference_formula():
     kp, kv = GAINS.kp, GAINS.kv
     np.testing.assert_allclose(shape_reference(sp, kp, kv), sp.q + sp.qdd / kp + kv / kp * sp.qd, rtol=1e-15)
     v = np.array([50.0, -20.0])
-    np.testing.assert_allclose(shape_reference(sp, kp, kv, v) - shape_reference(sp, kp, kv), v / kp, rtol=1e-12)
+    np.testing.assert_allclose(shape_reference(sp, kp, kv, v) - shape_reference(sp, kp, kv), v / kp,
+                               rtol=1e-12)
 
 
 def test_reference_shaping_without_model_is_pd(model):
     shaped, pd = ReferenceShapedServo(model, GAINS, effort_limits=NO_LIMITS), PD(model, GAINS, NO_LIMITS)
     for q, qd, sp in cases(20, seed=7):
-        np.testing.assert_allclose(shaped.update(sp.t, q, qd, sp), pd.update(sp.t, q, qd, sp), rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(shaped.update(sp.t, q, qd, sp), pd.update(sp.t, q, qd, sp), rtol=1e-12,
+                                   atol=1e-10)
 
 
 def test_reference_shaping_with_model_is_model_torque_plus_pd(friction_model):
@@ -175,7 +178,8 @@ def test_cartesian_computed_torque_gives_the_commanded_tip_acceleration(model):
         n += 1
         qdd = model.forward_dynamics(q, qd, law.update(sp.t, q, qd, sp))
         tip_acc = model.jacobian(q)[:2] @ qdd + model.jacobian_dot_qd(q, qd)[:2]
-        np.testing.assert_allclose(tip_acc, _commanded_tip_acceleration(model, law, q, qd, sp), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(tip_acc, _commanded_tip_acceleration(model, law, q, qd, sp), rtol=0,
+                                   atol=1e-7)
     assert n > 20
 
 
@@ -189,7 +193,8 @@ def test_cartesian_computed_torque_on_a_redundant_arm():
         q, sp = base + 0.1 * q, Setpoint(sp.t, base + 0.1 * sp.q, sp.qd, sp.qdd)
         qdd = panda.forward_dynamics(q, qd, law.update(sp.t, q, qd, sp))
         tip_acc = panda.jacobian(q)[:3] @ qdd + panda.jacobian_dot_qd(q, qd)[:3]
-        np.testing.assert_allclose(tip_acc, _commanded_tip_acceleration(panda, law, q, qd, sp), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(tip_acc, _commanded_tip_acceleration(panda, law, q, qd, sp), rtol=0,
+                                   atol=1e-7)
 
 
 def test_effort_saturation_clips_and_counts(model):
@@ -216,7 +221,8 @@ def test_law_input_checks(model):
     with pytest.raises(ValueError, match=r'^qd:'):
         law.update(0.0, np.zeros(2), np.zeros(3), sp)
     with pytest.raises(ValueError, match=r'^desired\.qdd:'):
-        law.update(0.0, np.zeros(2), np.zeros(2), Setpoint(0.0, np.zeros(2), np.zeros(2), np.array([np.inf, 0.0])))
+        law.update(0.0, np.zeros(2), np.zeros(2),
+                   Setpoint(0.0, np.zeros(2), np.zeros(2), np.array([np.inf, 0.0])))
     with pytest.raises(ConfigError, match=re.escape('controller.law')):
         make_law('sliding_mode', model, GAINS)
     with pytest.raises(ConfigError, match=re.escape('controller.kp')):

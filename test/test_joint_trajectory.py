@@ -111,7 +111,8 @@ def test_goal_in_another_joint_order() -> None:
 
 
 def test_first_point_at_time_zero_skips_the_start_state() -> None:
-    sp = JointSpline(rest([0.0]), goal([Waypoint(0.0, A([1.0])), Waypoint(1.0, A([2.0]))], joints=(0,), dof=1))
+    sp = JointSpline(rest([0.0]),
+                     goal([Waypoint(0.0, A([1.0])), Waypoint(1.0, A([2.0]))], joints=(0,), dof=1))
     assert sp.sample(0.0).q[0] == 1.0 and sp.kinds == ['linear']
 
 

@@ -26,7 +26,8 @@ def test_blend_is_a_quintic_hermite_fade() -> None:
 
 
 def test_controller_state_message_layout() -> None:
-    ref = Setpoint(1.0, np.array([1.0, 2.0]), np.array([0.1, 0.2]), np.array([0.01, 0.02]), np.array([5.0, 6.0]))
+    ref = Setpoint(1.0, np.array([1.0, 2.0]), np.array([0.1, 0.2]), np.array([0.01, 0.02]),
+                   np.array([5.0, 6.0]))
     q, qd, tau = np.array([0.9, 2.1]), np.array([0.0, 0.3]), np.array([7.0, -8.0])
     msg = controller_state_msg(1_500_000_000, ['a', 'b'], ref, q, qd, tau)
     assert stamp_ns(msg.header.stamp) == 1_500_000_000 and list(msg.joint_names) == ['a', 'b']

@@ -65,7 +65,8 @@ def test_setpoint_receive_matches_deserialised_checks() -> None:
         names = _names(rng)
         msg = JointTrajectory(joint_names=names)
         msg.header.stamp.sec = rng.randrange(0, 100)
-        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)), velocities=_vals(rng, len(names)),
+        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)),
+                                           velocities=_vals(rng, len(names)),
                                            accelerations=_vals(rng, len(names)),
                                            effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
                       for _ in range(rng.choice([1, 1, 1, 0, 2]))]

@@ -59,7 +59,8 @@ def test_gravity_points_along_minus_y(model):
     # Arm horizontal along +X: gravity torque is maximal and positive (holds the arm up).
     G = model.gravity([0.0, 0.0])
     p = oracle.LECTURE
-    assert G[0] == pytest.approx(p.g * (p.m1 * p.r1 + (p.m2 + p.mp) * p.l1 + p.m2 * p.r2 + p.mp * p.l2), abs=1e-9)
+    assert G[0] == pytest.approx(p.g * (p.m1 * p.r1 + (p.m2 + p.mp) * p.l1 + p.m2 * p.r2 + p.mp * p.l2),
+                                 abs=1e-9)
     # Arm straight up along +Y: no gravity torque.
     np.testing.assert_allclose(model.gravity([np.pi / 2, 0.0]), 0.0, atol=1e-10)
 
@@ -263,12 +264,15 @@ BAD_DESCRIPTIONS = {
     'negative payload': (lambda r: r['payload'].__setitem__('mass', -2.5), 'robot.payload.mass'),
     'bad gravity': (lambda r: r.__setitem__('gravity', [0.0, -9.81]), 'robot.gravity'),
     # finite but absurd: M(q) would overflow or lose every digit
-    'huge mass': (lambda r: r['joint1'].__setitem__('mass', 1e300), 'robot.joint1.mass: must be at most 1e+06'),
-    'huge origin': (lambda r: r['joint2'].__setitem__('origin', [1e9, 0.0, 0.0]), 'robot.joint2.origin: each'),
+    'huge mass': (lambda r: r['joint1'].__setitem__('mass', 1e300),
+                  'robot.joint1.mass: must be at most 1e+06'),
+    'huge origin': (lambda r: r['joint2'].__setitem__('origin', [1e9, 0.0, 0.0]),
+                    'robot.joint2.origin: each'),
     'huge inertia': (lambda r: r['joint1'].__setitem__('inertia', [1e200, 1e200, 1e200, 0.0, 0.0, 0.0]),
                      'robot.joint1.inertia: each value'),
     'huge gravity': (lambda r: r.__setitem__('gravity', [0.0, -1e9, 0.0]), 'robot.gravity: each'),
-    'huge friction': (lambda r: r['joint1'].__setitem__('friction_coulomb', 1e12), 'robot.joint1.friction_coulomb'),
+    'huge friction': (lambda r: r['joint1'].__setitem__('friction_coulomb', 1e12),
+                      'robot.joint1.friction_coulomb'),
 }
 
 
@@ -308,7 +312,8 @@ GOOD = np.array([0.1, 0.2])
 def test_bad_vectors_raise_value_error_naming_the_argument(model, bad):
     calls = {
         'q': [lambda: model.mass_matrix(bad), lambda: model.gravity(bad), lambda: model.coriolis(bad, GOOD),
-              lambda: model.inverse_dynamics(bad, GOOD, GOOD), lambda: model.forward_dynamics(bad, GOOD, GOOD),
+              lambda: model.inverse_dynamics(bad, GOOD, GOOD),
+              lambda: model.forward_dynamics(bad, GOOD, GOOD),
               lambda: model.forward_kinematics(bad), lambda: model.jacobian(bad),
               lambda: model.jacobian_dot_qd(bad, GOOD)],
         'qd': [lambda: model.coriolis(GOOD, bad), lambda: model.inverse_dynamics(GOOD, bad, GOOD),

@@ -83,7 +83,8 @@ def test_stamp_label_round_trips_and_rejects_what_names_no_stamp() -> None:
     from robot_control.core.pairing import label_stamp, stamp_label
     assert stamp_label(1_797_394_931_000_000_005) == 'state_stamp_ns=1797394931000000005'
     assert label_stamp(stamp_label(12345)) == 12345
-    for bad in ('', 'joints', 'state_stamp_ns=', 'state_stamp_ns=-5', 'state_stamp_ns=1e9', 'state_stamp_ns=' + '9' * 21):
+    for bad in ('', 'joints', 'state_stamp_ns=', 'state_stamp_ns=-5', 'state_stamp_ns=1e9',
+                'state_stamp_ns=' + '9' * 21):
         assert label_stamp(bad) is None, bad
 
 
@@ -98,6 +99,7 @@ def test_feed_hold_stamps_read_any_message_shape() -> None:
                           NS(name='feed_hold', values=[NS(key=k, value=v) for k, v in kv.items()])])
     assert feed_hold_stamps(msg(held='true', since_ns='5', until_ns='')) == (True, 5, None)
     assert feed_hold_stamps(msg(held='false', since_ns='5', until_ns='9')) == (False, 5, 9)
-    for bad in (msg(held='maybe', since_ns='5'), msg(held='false', since_ns='9', until_ns='5'), NS(status=[])):
+    for bad in (msg(held='maybe', since_ns='5'), msg(held='false', since_ns='9', until_ns='5'),
+                NS(status=[])):
         with pytest.raises(ValueError):
             feed_hold_stamps(bad)

@@ -41,7 +41,8 @@ def test_shipped_params_files_pass(name: str) -> None:
 
 @pytest.mark.parametrize('mode,ns', [('lockstep', None), ('realtime', 'arm1')])
 def test_the_runners_overrides_pass(tmp_path: Path, mode: str, ns: str | None) -> None:
-    opts = RunOptions(config=CONFIG / 'lecture_2r.yaml', law='feedforward', case='fast', mode=mode, mass_error=0.1,
+    opts = RunOptions(config=CONFIG / 'lecture_2r.yaml', law='feedforward', case='fast', mode=mode,
+                      mass_error=0.1,
                       com_error=0.05, error_sign=-1.0, rate_hz=500.0, namespace=ns, realtime_priority=50)
     schema.check_params_file(stack_overrides(opts, 2.0, tmp_path, tmp_path / 'bag'))
 
@@ -54,13 +55,19 @@ def test_the_runners_overrides_pass(tmp_path: Path, mode: str, ns: str | None) -
     ('plant.substeps', 10.5, 'plant.substeps: expected an integer'),
     ('plant.command_timeout', float('inf'), 'plant.command_timeout: expected a double in (0, 3600]'),
     ('plant.command_timeout', 0.0, 'plant.command_timeout: expected a double in (0, 3600]'),
-    ('controller.natural_frequency', [85.0, float('nan')], 'controller.natural_frequency: expected a list of doubles'),
-    ('controller.damping_ratio', [-2.0, 2.0], 'controller.damping_ratio: expected a list of doubles each in (0, 100]'),
+    ('controller.natural_frequency', [85.0, float('nan')],
+     'controller.natural_frequency: expected a list of doubles'),
+    ('controller.damping_ratio', [-2.0, 2.0],
+     'controller.damping_ratio: expected a list of doubles each in (0, 100]'),
     ('trajectory.cases.fast', -2.0, 'trajectory.cases.fast: expected a double in (0, 10000000]'),
-    ('trajectory.points', [0.0, float('inf')], 'trajectory.points: expected a list of doubles each in [-10000, 10000], got [0.0, inf]'),
-    ('trajectory.points', [0.0, 1e12], 'trajectory.points: expected a list of doubles each in [-10000, 10000]'),
-    ('trajectory.ik_seed', [0.0, 1e6], 'trajectory.ik_seed: expected a list of doubles each in [-1000, 1000]'),
-    ('trajectory.segment_durations', [1.0, 1e9], 'trajectory.segment_durations: expected a list of doubles each in'),
+    ('trajectory.points', [0.0, float('inf')],
+     'trajectory.points: expected a list of doubles each in [-10000, 10000], got [0.0, inf]'),
+    ('trajectory.points', [0.0, 1e12],
+     'trajectory.points: expected a list of doubles each in [-10000, 10000]'),
+    ('trajectory.ik_seed', [0.0, 1e6],
+     'trajectory.ik_seed: expected a list of doubles each in [-1000, 1000]'),
+    ('trajectory.segment_durations', [1.0, 1e9],
+     'trajectory.segment_durations: expected a list of doubles each in'),
 ])
 def test_out_of_range_values_are_refused_naming_the_range(key: str, value: Any, needle: str) -> None:
     *parents, leaf = key.split('.')
@@ -75,7 +82,8 @@ def test_out_of_range_values_are_refused_naming_the_range(key: str, value: Any, 
 # item 11: a key that no node of the stack declares (for the node it is given to) is an error, with a hint
 def test_unknown_keys_are_refused_with_a_did_you_mean_hint() -> None:
     typo = _edited(lambda p: p['plant'].update(safe_acton='zero_effort'))
-    assert _error(typo) == ('p.yaml [/**]: plant.safe_acton: unknown parameter (no node of the stack declares it); '
+    assert _error(typo) == ('p.yaml [/**]: plant.safe_acton: unknown parameter (no node of the stack '
+                            'declares it); '
                             'did you mean plant.safe_action?')
     joint = _edited(lambda p: p['robot']['joint1'].update(frcition_viscous=1.0))
     assert 'robot.joint1.frcition_viscous: unknown key; did you mean robot.joint1.friction_viscous?' in _error(joint)
@@ -90,7 +98,8 @@ def test_unknown_keys_are_refused_with_a_did_you_mean_hint() -> None:
 
 # item 12: a -p override of the wrong type, which rcl drops silently over a params file's value, is refused
 def test_wrong_type_overrides_are_refused() -> None:
-    argv = ['x', '--ros-args', '--params-file', 'f.yaml', '-p', 'plant.rate_hz:=fast', '-p', 'other:case:=slow',
+    argv = ['x', '--ros-args', '--params-file', 'f.yaml', '-p', 'plant.rate_hz:=fast', '-p',
+            'other:case:=slow',
             '--param', 'plant.substeps:=20', '--', '-p', 'not_ros:=1']
     assert ros_overrides(argv, 'sim_plant') == {'plant.rate_hz': 'fast', 'plant.substeps': '20'}
     with pytest.raises(ConfigError) as err:   # rcl kept the file's 200.0
@@ -102,8 +111,10 @@ def test_wrong_type_overrides_are_refused() -> None:
     with pytest.raises(ConfigError, match='did you mean plant.safe_action'):
         check_overrides({}, {'plant.safe_acton': 'brake'})
     # applied overrides pass: an integer for a double, 1e3 (a double to rcl), a list
-    check_overrides({'plant.rate_hz': 500, 'plant.damping': 1000.0, 'controller.natural_frequency': [1.0, 2.0]},
-                    {'plant.rate_hz': '500', 'plant.damping': '1e3', 'controller.natural_frequency': '[1.0, 2.0]'})
+    check_overrides({'plant.rate_hz': 500, 'plant.damping': 1000.0,
+                     'controller.natural_frequency': [1.0, 2.0]},
+                    {'plant.rate_hz': '500', 'plant.damping': '1e3',
+                     'controller.natural_frequency': '[1.0, 2.0]'})
 
 
 def test_the_schema_is_the_shipped_file_and_every_parameter_says_read_only() -> None:

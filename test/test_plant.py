@@ -30,7 +30,8 @@ def test_oracle_potential_is_the_models_gravity(model):
     h = 1e-6
     for q in ([0.0, 0.3], [1.2, -2.0], [-2.5, 0.7]):
         q = np.array(q)
-        grad = [(oracle.potential(oracle.LECTURE, q + h * e) - oracle.potential(oracle.LECTURE, q - h * e)) / (2 * h)
+        grad = [(oracle.potential(oracle.LECTURE, q + h * e) - oracle.potential(oracle.LECTURE,
+                                                                                q - h * e)) / (2 * h)
                 for e in np.eye(2)]
         np.testing.assert_allclose(model.gravity(q), grad, rtol=0, atol=1e-6)
 

@@ -48,7 +48,8 @@ def test_each_figure(tmp_path, log):
              + plot_torques(runs, tmp_path, title='t', context=ctx)
              + plot_joint_angles(runs, tmp_path, title='t', context=ctx)
              + plot_error_comparison(runs, tmp_path, log=log, context=ctx))
-    assert [p.name for p in paths] == ['joint_errors.png', 'tip_errors.png', 'torques.png', 'joint_angles.png',
+    assert [p.name for p in paths] == ['joint_errors.png', 'tip_errors.png', 'torques.png',
+                                       'joint_angles.png',
                                        'error_comparison.png']
     assert all(is_png(p) for p in paths)
 

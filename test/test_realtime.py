@@ -161,7 +161,8 @@ def test_refused_when_rt_throttling_is_off(monkeypatch):
 
 def test_priority_zero_changes_nothing():
     out = _child(0)
-    assert out['result'] == {'requested': 0, 'applied': False, 'cpus': [], 'memory_locked': False, 'message': ''}
+    assert out['result'] == {'requested': 0, 'applied': False, 'cpus': [], 'memory_locked': False,
+                             'message': ''}
     assert all(policy == out['before'] for policy, _, _ in out['threads'].values())
 
 

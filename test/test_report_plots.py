@@ -56,7 +56,8 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
     zero = ty['builtin_interfaces/msg/Duration'](sec=0, nanosec=0)
     with BagWriter(path, chunk_size=1 << 16, max_chunk_age_s=None) as bag:
         for topic, type_name in (('/joint_states', js), ('/effort_controller/commands', arr),
-                                 ('/computed_torque_controller/tracking_error', js), ('/desired_trajectory', jt),
+                                 ('/computed_torque_controller/tracking_error', js),
+                                 ('/desired_trajectory', jt),
                                  ('/feed_hold', da)):
             bag.add_topic(topic, type_name)
         for k in range(hold + STEPS):
@@ -78,14 +79,16 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
             q = desired(j) - e
             tau = np.array([1000.0 if j in saturate else 150.0 + j, -40.0])
             bag.write('/joint_states', bytes(store.serialize_cdr(
-                ty[js](header=header(ns), name=JOINTS, position=q, velocity=np.zeros(2), effort=np.zeros(2)), js)),
+                ty[js](header=header(ns), name=JOINTS, position=q, velocity=np.zeros(2), effort=np.zeros(2)),
+                js)),
                 log + 100_000)
             bag.write('/computed_torque_controller/tracking_error', bytes(store.serialize_cdr(
                 ty[js](header=header(ns), name=JOINTS, position=e, velocity=np.zeros(2), effort=tau), js)),
                 log + 200_000)
             dim = ty['std_msgs/msg/MultiArrayDimension'](label=stamp_label(ns), size=2, stride=2)
             bag.write('/effort_controller/commands', bytes(store.serialize_cdr(
-                ty[arr](layout=ty['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0), data=tau), arr)),
+                ty[arr](layout=ty['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0), data=tau),
+                arr)),
                 log + 300_000)
     if overrides is not None:   # what the runner leaves in the bag: its overlay and the nodes' stats
         (path / 'run').mkdir()
@@ -187,7 +190,8 @@ def test_the_report_draws_both_runs_on_one_trajectory_time_axis(reported):
 
 def spans(ax, label: str) -> list[tuple[float, float]]:
     """The x extent of the shaded spans (axvspan rectangles) with that legend label."""
-    return [(float(p.get_x()), float(p.get_x() + p.get_width())) for p in ax.patches if p.get_label() == label]
+    return [(float(p.get_x()),
+             float(p.get_x() + p.get_width())) for p in ax.patches if p.get_label() == label]
 
 
 def test_saturation_and_safe_action_are_shaded_on_error_and_torque_plots(reported):

@@ -324,7 +324,8 @@ def test_ros_environment_with_allow_network_keeps_the_users_range_peers_and_doma
     # unset range: SUBNET (ROS's default: that is what allowing the network means)
     assert ros_env.ros_environment(5, {}, allow_network=True)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
     # the user's own profile is kept; LOCALHOST stays on the loopback profile
-    mine = ros_env.ros_environment(5, {**base, 'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/p.xml'}, allow_network=True)
+    mine = ros_env.ros_environment(5, {**base, 'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/p.xml'},
+                                   allow_network=True)
     assert mine['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/etc/p.xml'
     local = ros_env.ros_environment(5, {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}, allow_network=True)
     assert local['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(ros_env.profile_path())
@@ -362,7 +363,8 @@ def test_network_profile_is_udp_only_without_shared_memory():
 def test_ignored_settings_name_what_a_loopback_run_overrides():
     assert ros_env.ignored_settings(GOOD) == []
     assert ros_env.ignored_settings({'ROS_LOCALHOST_ONLY': '1', 'ROS_STATIC_PEERS': '127.0.0.1'}) == []
-    assert ros_env.ignored_settings({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '10.0.0.7',
+    assert ros_env.ignored_settings({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+                                     'ROS_STATIC_PEERS': '10.0.0.7',
                                      'ROS_DISCOVERY_SERVER': 'x:1'}) == [
         'ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET', 'ROS_STATIC_PEERS=10.0.0.7', 'ROS_DISCOVERY_SERVER=x:1']
 
@@ -370,7 +372,8 @@ def test_ignored_settings_name_what_a_loopback_run_overrides():
 def test_cli_allow_network_flag_and_domain_0(monkeypatch):
     from robot_control.cli import main as cli
     from robot_control.core.validation import ConfigError
-    a = cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml', '--allow-network', '--domain-id', '0'])
+    a = cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml', '--allow-network', '--domain-id',
+                                       '0'])
     assert a.allow_network and cli._domain(a.domain_id, a.allow_network) == 0
     assert not cli.build_parser().parse_args(['run', 'config/lecture_2r.yaml']).allow_network
     with pytest.raises(ConfigError, match='--domain-id: .*--allow-network'):
@@ -409,4 +412,5 @@ def test_reliable_writers_heartbeat_every_tenth_of_a_second(name):
     root = ET.parse(ros_env.profile_path(name)).getroot()
     hb = root.find("p:data_writer[@is_default_profile='true']/p:times/p:heartbeatPeriod", ns)
     assert hb is not None
-    assert int(hb.findtext('p:sec', namespaces=ns)) + int(hb.findtext('p:nanosec', namespaces=ns)) * 1e-9 == 0.1
+    assert int(hb.findtext('p:sec', namespaces=ns)) + int(hb.findtext('p:nanosec',
+                                                                      namespaces=ns)) * 1e-9 == 0.1

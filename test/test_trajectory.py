@@ -53,7 +53,8 @@ def lecture_y(t: float, T: float = 2.0) -> float:
 def assert_fd_consistent(traj, times, tol_qd=1e-7, tol_qdd=1e-6) -> None:
     for t in times:
         sp, a, b = traj.sample(t), traj.sample(t - H), traj.sample(t + H)
-        np.testing.assert_allclose(sp.qd, (b.q - a.q) / (2 * H), rtol=0, atol=tol_qd * max(1, np.abs(sp.qd).max()))
+        np.testing.assert_allclose(sp.qd, (b.q - a.q) / (2 * H), rtol=0,
+                                   atol=tol_qd * max(1, np.abs(sp.qd).max()))
         np.testing.assert_allclose(sp.qdd, (b.qd - a.qd) / (2 * H), rtol=0,
                                    atol=tol_qdd * max(1, np.abs(sp.qdd).max()))
 
@@ -176,7 +177,8 @@ def test_dls_ik_follows_a_cartesian_line_on_the_panda(panda_line):
         np.testing.assert_allclose(panda.tip_position(sp.q), x0 + LINE * s, rtol=0, atol=1e-9)
         J = panda.jacobian(sp.q)[:3]
         np.testing.assert_allclose(J @ sp.qd, LINE * sd, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(J @ sp.qdd + panda.jacobian_dot_qd(sp.q, sp.qd)[:3], LINE * sdd, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(J @ sp.qdd + panda.jacobian_dot_qd(sp.q, sp.qd)[:3], LINE * sdd, rtol=0,
+                                   atol=1e-8)
     np.testing.assert_allclose(traj.sample(0.0).q, PANDA_SEED, atol=1e-12)   # starts at the seed
 
 

@@ -163,13 +163,16 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
                                           'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
                                           'stats_file': str(stats / 'sim_plant.json')}},
         # autostart: the runner's controller is configured and activated at start-up (lifecycle)
-        '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
+        '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2,
+                                                               'wait_for_tracking_subscribers': 1,
                                                            'announce_ready': True, 'autostart': True,
                                                            'stats_file': str(stats / 'computed_torque_controller.json')}},
         # ready once its setpoints reach the controller and the recorder (both volatile readers)
         '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
-                                                     'announce_ready': True, 'wait_for_setpoint_subscribers': 2}},
-        '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
+                                                     'announce_ready': True,
+                                                     'wait_for_setpoint_subscribers': 2}},
+        '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics,
+                                                 'announce_ready': True,
                                              'stats_file': str(stats / 'bag_recorder.json')}},
     }
     for name in NODES:
@@ -193,7 +196,8 @@ def effective_params(opts: RunOptions, overrides: dict[str, Any],
                      params: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The params file with the run's `/**` overrides on top, as every node sees them (a copy)."""
     params = copy.deepcopy(dict(_params(opts, params)))
-    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
+    merge_params(params,
+                 {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
     return params
 
 
@@ -280,7 +284,8 @@ def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path
     SIGTERM should this process die (so no node outlives it)."""
     with open(log_path, 'wb') as log:
         return subprocess.Popen(node_command(name, opts, overrides_file), env=env, stdout=log,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                preexec_fn=die_with_parent)
 
 
 def die_with_parent() -> None:
@@ -391,7 +396,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
     law = build_law(eff, est)
     check_law_mode(law.name, plant_mode(eff))  # before any process: the controller would refuse it
     trajectory = build_trajectory(eff, true_model, opts.case)
-    plant_overrides = sorted(k for k in ('friction', 'effort_limits', 'initial_positions') if k in eff.get('plant', {}))
+    plant_overrides = sorted(k for k in ('friction', 'effort_limits',
+                                         'initial_positions') if k in eff.get('plant', {}))
     work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: dict[str, Path] = {}
@@ -465,7 +471,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
     elif opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
-                           substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward',
+                           substeps=int(param(eff, 'plant.substeps', 10)),
+                           feedforward=law.name == 'feedforward',
                            servo=build_servo(eff, true_model.dof))
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
@@ -474,7 +481,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         off = sim_run_data(offline, list(true_model.joint_names))
         summary['offline_max_abs_diff'] = {
             'q': float(np.max(np.abs(offline.q[ks[rows]] - data.q[rows]))),
-            'tau': float(np.max(np.abs(offline.tau[ks[rows]] - data.tau[rows]))), 'steps_compared': int(rows.sum()),
+            'tau': float(np.max(np.abs(offline.tau[ks[rows]] - data.tau[rows]))),
+            'steps_compared': int(rows.sum()),
             'steps_offline': len(offline.q), 'steps_bag': len(data.q)}
         summary['offline_tracking'] = tracking_summary(off)
         summary['offline_saturations'] = offline.saturations
@@ -491,7 +499,8 @@ def offline_steps(data: Any, rate_hz: float) -> np.ndarray:
     return np.rint((data.state_stamp_ns - data.state_stamp_ns[0]) / period_ns(rate_hz)).astype(np.int64)
 
 
-def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float, limit: float) -> str:
+def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float,
+           limit: float) -> str:
     """Wait for the plant to finish the case; '' if it did, else one phrase naming the node
     that ended the run and how (a recorder that stopped says why in its stats)."""
     plant = procs['sim_plant']
@@ -597,7 +606,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if 'offline_max_abs_diff' in s:
         d = s['offline_max_abs_diff']
         unit = 'rad (theta*)' if s.get('plant_mode') == 'servo' else 'N m'
-        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| {d['tau']:.3e} {unit} "
+        lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| "
+                     f"{d['tau']:.3e} {unit} "
                      f"over {d['steps_compared']} steps")
     for key in ('warning', 'offline_comparison'):
         if key in s:
@@ -606,7 +616,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if h:
         on = h.get('on_time_fraction')
         lines.append(f"  health: safe steps {h['safe_steps']}, timeouts {h['timeouts']}, late commands "
-                     f"{h['late_commands']} (held steps {h['late_steps']}), unpaired {h['unpaired_commands']}, "
+                     f"{h['late_commands']} (held steps {h['late_steps']}), unpaired "
+                     f"{h['unpaired_commands']}, "
                      f"rejected {h['rejected_commands']}, missed ticks {h['missed_ticks']}, saturations "
                      f"{h['controller_saturations']}, feed holds {h['feed_holds']}"
                      + (f", on time {on * 100:.2f} %" if on is not None and s['mode'] == 'realtime' else ''))

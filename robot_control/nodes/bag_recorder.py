@@ -101,7 +101,8 @@ class BagRecorder:
         ctl = str(params['controller_name'])
 
         def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
-            return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error', 'controller_state') else name)
+            return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error',
+                                                                       'controller_state') else name)
 
         try:
             stack = {resolve(k): v for k, v in STACK_TOPICS.items()}
@@ -132,13 +133,15 @@ class BagRecorder:
             # same reliability/durability as offered, but deep: the recorder must drop nothing
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
-                _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos, raw=True)
+                _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
+                raw=True)
         self.live = LiveParameters.none_live(node, 'bag_recorder')   # nothing here is live
         self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(params['announce_ready']))
         node.create_timer(flush, self.flush)
         self.spinner: Any = None
         self.state_topic = resolve(STATE_NAME)
-        self.first_state_ns: int | None = None   # header stamps of the first and newest state given to the writer
+        # header stamps of the first and newest state given to the writer
+        self.first_state_ns: int | None = None
         self.newest_state_ns: int | None = None
         self.failure: BagWriteError | None = None
         self.dropped = 0  # messages not recorded once writing had stopped
@@ -226,7 +229,8 @@ class BagRecorder:
                 self.writer.close()
             except BagWriteError as exc:  # not even the summary fitted: the file is a valid prefix
                 self.failure = self.failure or exc
-            stats: dict[str, Any] = {'topics': self.writer.topic_counts, 'messages': self.writer.message_count,
+            stats: dict[str, Any] = {'topics': self.writer.topic_counts,
+                                     'messages': self.writer.message_count,
                                      'finalised': self.writer.finalised}
             if self.failure is not None:
                 stats.update(failure=self.failure_line(), dropped_after_failure=self.dropped)
@@ -255,7 +259,8 @@ class BagRecorder:
     def _stamp(self, ns: int) -> str:
         """'1797398173.516 s (4.210 s after the first state)': realtime stamps are wall clock."""
         first = self.first_state_ns
-        return f'{ns / 1e9:.3f} s' + ('' if first is None else f' ({(ns - first) / 1e9:.3f} s after the first state)')
+        return f'{ns / 1e9:.3f} s' + ('' if first is None else f' ({(ns - first) / 1e9:.3f} s after the '
+                                                               'first state)')
 
     def _newest_saved_state(self) -> int | None:
         """The newest state stamp the bag holds (read back: only on a failure)."""

@@ -166,7 +166,8 @@ def replay_qos(info: TopicInfo) -> QoSProfile:
     if not offers:
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEFAULT_DEPTH,
                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-    reliable = all(q.reliability in ('reliable', 'system_default', 'unknown', 'best_available') for q in offers)
+    reliable = all(q.reliability in ('reliable', 'system_default', 'unknown',
+                                     'best_available') for q in offers)
     latched = all(q.durability == 'transient_local' for q in offers)
     first = offers[0]
     if first.history == 'keep_all' and all(q.history == 'keep_all' for q in offers):
@@ -197,7 +198,8 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
             wanted = [t for t in wanted if t != CLOCK_TOPIC]
         bad_remaps = [old for old in opts.remap if old not in wanted]
         if bad_remaps:
-            raise ConfigError(f'remap: {", ".join(bad_remaps)} not among the played topics ({", ".join(wanted)})')
+            raise ConfigError(f'remap: {", ".join(bad_remaps)} not among the played topics '
+                              f'({", ".join(wanted)})')
         outs = [opts.remap.get(t, t) for t in wanted]
         if opts.clock:
             outs.append(CLOCK_TOPIC)
@@ -409,7 +411,8 @@ class BagReplay:
     def _wait_acked(self) -> None:
         pubs = list(self.pubs.values()) + ([self.clock_pub] if self.clock_pub is not None else [])
         for topic in unacknowledged(pubs, ACK_TIMEOUT_S):
-            self.node.get_logger().warning(f'{topic}: not every message was acknowledged within {ACK_TIMEOUT_S:g} s')
+            self.node.get_logger().warning(f'{topic}: not every message was acknowledged within '
+                                           f'{ACK_TIMEOUT_S:g} s')
 
     def close(self) -> None:
         self.bag.close()

@@ -191,9 +191,11 @@ class ComputedTorqueController:
         # (stamp, q - q_d, qd - qd_d) at the first answer after an activation on a running arm
         self.start: tuple[int, np.ndarray, np.ndarray] | None = None
         self.arm_start = False  # activated: the next answered state sets self.start
-        self.grace_until: float | None = None  # activated with a state pending: answer it at this time (monotonic)
+        # activated with a state pending: answer it at this time (monotonic)
+        self.grace_until: float | None = None
         self.fresh_only = False  # activated on a running arm: states a peer answered are skipped (on_state)
-        self.activated_ns = 0              # our clock at the last activation (realtime: older states are skipped)
+        # our clock at the last activation (realtime: older states are skipped)
+        self.activated_ns = 0
         self.catch_up_until = 0.0          # lockstep: wait for the peer commands until then (monotonic)
         self.peer_sub: Any = None              # our reader of the command topic (made in spin)
         self.answered: int | None = None       # the newest state stamp a command on the topic answered
@@ -211,7 +213,8 @@ class ComputedTorqueController:
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
-        self.counts = {'states': 0, 'commands': 0, 'controller_states': 0, 'rejected_states': 0, 'rejected_setpoints': 0,
+        self.counts = {'states': 0, 'commands': 0, 'controller_states': 0, 'rejected_states': 0,
+                       'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
                        'states_inactive': 0, 'late_after_activation': 0}
@@ -265,7 +268,8 @@ class ComputedTorqueController:
         self.activated_ns = self.node.get_clock().now().nanoseconds
         self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
         if self.fresh_only and not self.lockstep and self.pending is not None and self._before_activation(self.pending[0]):
-            self.pending = None   # realtime: taken before we were active; the controller before may have answered it
+            # realtime: taken before we were active; the controller before may have answered it
+            self.pending = None
             self.counts['late_after_activation'] += 1
         self.counts['activations'] += 1
         self.node.get_logger().info(
@@ -300,7 +304,8 @@ class ComputedTorqueController:
         self.lifecycle = 'inactive'
         self.counts['deactivations'] += 1
         self.node.get_logger().info(
-            f'deactivated after {self.counts["commands"]} commands: no commands now (the plant applies its safe action)')
+            f'deactivated after {self.counts["commands"]} commands: no commands now (the plant applies its '
+            'safe action)')
         return True
 
     def on_cleanup(self) -> bool:
@@ -418,7 +423,9 @@ class ComputedTorqueController:
         if self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns:
             self.counts['implausible_states'] += 1
             self.warn.warning(
-                'state stamp', f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than max_setpoint_ahead '
+                'state stamp',
+                f'JointState rejected, no command sent: stamped t={ns / 1e9:.3f} s, more than '
+                'max_setpoint_ahead '
                 f'after the newest state (t={self.newest_state / 1e9:.3f} s)')
             return
         if self.spinner is not None:
@@ -539,14 +546,17 @@ class ComputedTorqueController:
             self.spinner = executor
             # made after the Spinner, so not in its wait set (no wake-up per command): taken at activation
             # only (and by the executor's housekeeping, one at a time), it says which states were answered
-            self.peer_sub = self.node.create_subscription(Float64MultiArray, command_name(self.mode), self.on_peer_command,
+            self.peer_sub = self.node.create_subscription(Float64MultiArray, command_name(self.mode),
+                                                          self.on_peer_command,
                                                           COMMAND_SUB_QOS, raw=True)
-        # every queued state at each wake-up (each answered in order): under a flood, a wake-up per message costs most
+        # every queued state at each wake-up (each answered in order): under a flood, a wake-up per message
+        # costs most
         spin = getattr(executor, 'spin_all', executor.spin_once)
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()
-            wait = 0.05 if self.grace_until is None else min(0.05, max(self.grace_until - time.monotonic(), 0.0))
+            wait = 0.05 if self.grace_until is None else min(0.05,
+                                                             max(self.grace_until - time.monotonic(), 0.0))
             spin(timeout_sec=wait)
             if self.grace_until is not None:
                 if time.monotonic() < self.grace_until:
@@ -567,7 +577,8 @@ class ComputedTorqueController:
                         self.grace_until = time.monotonic() + ACTIVATION_GRACE / 5
                         continue
                     age = self.node.get_clock().now().nanoseconds - self.pending[0]
-                    if not self.lockstep and self.period_ns <= age < 10_000_000_000:  # (else: other time bases)
+                    # (else: other time bases)
+                    if not self.lockstep and self.period_ns <= age < 10_000_000_000:
                         self.pending = None   # too old to answer: the next state is answered
                         continue
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():

@@ -169,7 +169,8 @@ class TrajectoryPublisher:
         self.goal_ids = 0
         self.next_k = 0
         self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0, 'implausible_states': 0,
+        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0,
+                       'implausible_states': 0,
                        'skipped_setpoints': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
                        'failed_goals': 0, 'rejected_states': 0}
@@ -245,7 +246,8 @@ class TrajectoryPublisher:
             return True
         self.counts['implausible_states'] += 1
         self.warn.warning(
-            'state stamp', f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
+            'state stamp',
+            f'state stamped t={ns / 1e9:.3f} s ignored: before the start (t0={self.t0 / 1e9:.3f} s) '
             f'or more than {MAX_STATE_JUMP_NS // 1_000_000_000} s after the newest state')
         return False
 
@@ -309,7 +311,8 @@ class TrajectoryPublisher:
         self.plan.replace(tau, spline)
         self.counts['goals'] += 1
         if self.active is not None:
-            self.status(self.active.id, 'preempted', DiagnosticStatus.WARN, f'replaced by goal {self.goal_ids}')
+            self.status(self.active.id, 'preempted', DiagnosticStatus.WARN,
+                        f'replaced by goal {self.goal_ids}')
         self.active = ActiveGoal(self.goal_ids, start, tau, tau + spline.duration, spline.final.copy())
         self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
                     start_ns=start, end_ns=end)
@@ -317,7 +320,8 @@ class TrajectoryPublisher:
         n = len(goal.points)
         self.node.get_logger().info(
             f'goal accepted: {n} point{"s" if n > 1 else ""} for {names} from t={start / 1e9:.3f} s to '
-            f't={end / 1e9:.3f} s ({"now" if stamp == 0 else "its stamp"}; {"/".join(goal_kinds(self.plan))}), '
+            f't={end / 1e9:.3f} s ({"now" if stamp == 0 else "its stamp"}; '
+            f'{"/".join(goal_kinds(self.plan))}), '
             'replacing the rest')
         self.resend(max(start, self.newest))
 
@@ -346,7 +350,8 @@ class TrajectoryPublisher:
                 self.hold(ns, q)
                 j = int(np.argmax(bad))
                 self.finish(g, 'aborted', 'aborted_goals', f'path tolerance violated at t={ns / 1e9:.3f} s: '
-                            f'{self.joints[j]} is {err[j]:+.4g} from its setpoint (tolerance {self.path_tol[j]:g}); '
+                            f'{self.joints[j]} is {err[j]:+.4g} from its setpoint (tolerance '
+                            f'{self.path_tol[j]:g}); '
                             'holding position', ns, err)
             return
         if g.end_ns is None:
@@ -358,7 +363,8 @@ class TrajectoryPublisher:
             self.finish(g, 'succeeded', 'succeeded_goals', f'within tolerance at t={ns / 1e9:.3f} s', ns, err)
         elif self.goal_time_ns and ns > g.end_ns + self.goal_time_ns:
             what = 'goal tolerance' if not at_goal else 'stopped velocity tolerance'
-            self.finish(g, 'failed', 'failed_goals', f'{what} violated {self.goal_time_ns / 1e9:g} s after the end '
+            self.finish(g, 'failed', 'failed_goals',
+                        f'{what} violated {self.goal_time_ns / 1e9:g} s after the end '
                         f'(t={ns / 1e9:.3f} s): error {np.round(err, 6).tolist()}, velocity '
                         f'{np.round(qd, 6).tolist()}', ns, err)
 
@@ -370,7 +376,8 @@ class TrajectoryPublisher:
             self.node.get_logger().info(line)
         else:
             self.node.get_logger().error(line)
-        self.status(g.id, state, DiagnosticStatus.OK if state == 'succeeded' else DiagnosticStatus.ERROR, text,
+        self.status(g.id, state, DiagnosticStatus.OK if state == 'succeeded' else DiagnosticStatus.ERROR,
+                    text,
                     stamp_ns=ns, error=err.tolist())
 
     def hold(self, ns: int, q: np.ndarray) -> None:

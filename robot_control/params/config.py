@@ -26,7 +26,8 @@ from robot_control.core.trajectory import (
 )
 from robot_control.core.validation import ConfigError, ModelError
 
-__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten', 'param', 'build_model', 'build_trajectory',
+__all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten',
+           'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
            'plant_mode', 'build_servo', 'check_law_mode', 'read_params_file']
 
@@ -102,7 +103,8 @@ def unflatten(dotted: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def param(params: Mapping[str, Any], name: str, default: Any = ..., kind: type | tuple[type, ...] | None = None) -> Any:
+def param(params: Mapping[str, Any], name: str, default: Any = ...,
+          kind: type | tuple[type, ...] | None = None) -> Any:
     """A dotted parameter from a nested mapping, type-checked, or a ConfigError naming it."""
     node: Any = params
     for part in name.split('.'):
@@ -226,7 +228,8 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
     kind = param(params, 'trajectory.kind', kind=str)
     scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
     if scaling_name not in TIME_SCALINGS:
-        raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got {scaling_name!r}')
+        raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got '
+                          f'{scaling_name!r}')
     scaling = TIME_SCALINGS[scaling_name]
     if kind == 'joint':
         dim = model.dof
@@ -289,7 +292,8 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
         return make_law(name, model_estimate, Gains(drive.kp, drive.kv), servo=drive)
     gains = build_gains(params, model_estimate.dof)
     if name in UNIT_ALPHA_LAWS and 'joint_inertia' in param(params, 'controller', {}):
-        # w and zeta are the loop's at this inertia: alpha = I laws need Kp J, Kv J (as computed torque's M_hat)
+        # w and zeta are the loop's at this inertia: alpha = I laws need Kp J, Kv J (as computed torque's
+        # M_hat)
         inertia = float_list(params, 'controller.joint_inertia', model_estimate.dof)
         if np.any(inertia <= 0):
             raise ConfigError(f'controller.joint_inertia: must be > 0, got {inertia.tolist()}')
@@ -325,7 +329,8 @@ def check_law_mode(law: str, mode: str) -> None:
     if (law in SERVO_LAWS) != (mode == 'servo'):
         raise ConfigError(f'controller.law: {law} ' + (
             'commands positions: it needs plant.mode servo' if law in SERVO_LAWS else
-            f'commands efforts; plant.mode {mode} takes position references (use one of {", ".join(SERVO_LAWS)})'))
+            f'commands efforts; plant.mode {mode} takes position references (use one of '
+            f'{", ".join(SERVO_LAWS)})'))
 
 
 def servo_from_params(params: Mapping[str, Any], dof: int) -> ServoDrive:

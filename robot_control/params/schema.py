@@ -40,16 +40,21 @@ SCHEMA_FILE = Path(__file__).parent / 'parameters.yaml'
 ROS_BUILTIN = ('use_sim_time', 'start_type_description_service', 'qos_overrides.')
 
 #: The keys of a YAML chain robot section (model._parse_chain and the URDF form), besides one per joint.
-ROBOT_KEYS = ('joints', 'gravity', 'tip', 'payload', 'friction_smoothing', 'urdf', 'tip_frame', 'robot_description')
-JOINT_KEYS = ('type', 'origin', 'rpy', 'axis', 'mass', 'com', 'inertia', 'friction_viscous', 'friction_coulomb',
+ROBOT_KEYS = ('joints', 'gravity', 'tip', 'payload', 'friction_smoothing', 'urdf', 'tip_frame',
+              'robot_description')
+JOINT_KEYS = ('type', 'origin', 'rpy', 'axis', 'mass', 'com', 'inertia', 'friction_viscous',
+              'friction_coulomb',
               'effort_limit')
 PAYLOAD_KEYS = ('mass', 'position')
-#: The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as trajectory.<key>);
+# : The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as
+# trajectory.<key>);
 #: not task_axes, which the controller reads without knowing the case.
-CASE_KEYS = ('duration', 'kind', 'ik', 'elbow', 'points', 'time_scaling', 'units', 'segment_durations', 'ik_seed')
+CASE_KEYS = ('duration', 'kind', 'ik', 'elbow', 'points', 'time_scaling', 'units', 'segment_durations',
+             'ik_seed')
 
 _TYPES = {'double': 'a double', 'int': 'an integer', 'bool': 'true or false', 'string': 'a string',
-          'double_array': 'a list of doubles', 'int_array': 'a list of integers', 'string_array': 'a list of strings',
+          'double_array': 'a list of doubles', 'int_array': 'a list of integers',
+          'string_array': 'a list of strings',
           'string_list': 'a string or a list of strings', 'cpus': 'a CPU list ("0,1", an integer or a list)',
           'mapping': 'a mapping'}
 _MISSING = object()
@@ -120,10 +125,13 @@ def _spec(name: str, d: Mapping[str, Any]) -> Spec:
         hi, hi_open = float(v['lt<>'][0]), True
     one_of = tuple(v['one_of<>'][0]) if 'one_of<>' in v else None
     if not isinstance(d.get('read_only'), bool):
-        raise ValueError(f'{SCHEMA_FILE.name}: {name}: read_only: expected true or false, got {d.get("read_only")!r}')
+        raise ValueError(f'{SCHEMA_FILE.name}: {name}: read_only: expected true or false, got '
+                         f'{d.get("read_only")!r}')
     declared_by = tuple(d['declared_by']) if 'declared_by' in d else None
-    return Spec(name, str(d['type']), d.get('default_value', _MISSING), ' '.join(str(d.get('description', '')).split()),
-                tuple(d.get('nodes') or ()), lo, hi, lo_open, hi_open, one_of, elem, d['read_only'], declared_by)
+    return Spec(name, str(d['type']), d.get('default_value', _MISSING),
+                ' '.join(str(d.get('description', '')).split()),
+                tuple(d.get('nodes') or ()), lo, hi, lo_open, hi_open, one_of, elem, d['read_only'],
+                declared_by)
 
 
 def _parse(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Spec]:
@@ -217,7 +225,8 @@ def check_value(name: str, value: Any, s: Spec | None = None) -> None:
     elif t == 'double_array':
         ok = isinstance(value, list) and all(_is_number(v) and _in_range(s, float(v)) for v in value)
     elif t == 'int_array':
-        ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and _in_range(s, float(v))
+        ok = isinstance(value,
+                        list) and all(isinstance(v, int) and not isinstance(v, bool) and _in_range(s, float(v))
                                              for v in value)
     elif t == 'string_array':
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
@@ -278,7 +287,8 @@ def check_robot_section(section: Any, where: str = '') -> None:
         elif key in ROBOT_KEYS:
             continue
         else:
-            raise ConfigError(f'{where}{name}: unknown robot key (neither a robot key nor a joint of robot.joints '
+            raise ConfigError(f'{where}{name}: unknown robot key (neither a robot key nor a joint of '
+                              'robot.joints '
                               f'{joints})' + _hint(key, list(ROBOT_KEYS) + joints).replace('mean ', 'mean robot.'))
         if isinstance(value, Mapping):
             for sub in value:

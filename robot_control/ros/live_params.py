@@ -105,8 +105,10 @@ class LiveParameters:
                 if p.type_ == Parameter.Type.NOT_SET:
                     return self.refuse(f'{p.name}: cannot be unset at runtime')
                 changes[p.name] = plain(p.value)
-        was = {n: plain(self.node.get_parameter(n).value) for n in changes}  # rclpy stores the new ones after us
-        changes = {n: v for n, v in changes.items() if v != was[n]}  # a set to the value in force changes nothing
+        # rclpy stores the new ones after us
+        was = {n: plain(self.node.get_parameter(n).value) for n in changes}
+        # a set to the value in force changes nothing
+        changes = {n: v for n, v in changes.items() if v != was[n]}
         if not changes:
             return SetParametersResult(successful=True)
         try:

@@ -99,7 +99,8 @@ def check_overrides(flat: Mapping[str, Any], overrides: Mapping[str, str]) -> No
         wanted = _as_rcl(text)
         where = f' (-p {name}:={text}'
         if name in flat and not _same(flat[name], wanted):
-            raise ConfigError(f'{name}: expected {s.expected()}, got {text!r}{where}; rcl kept {flat[name]!r})')
+            raise ConfigError(f'{name}: expected {s.expected()}, got {text!r}{where}; rcl kept '
+                              f'{flat[name]!r})')
         try:
             schema.check_value(name, flat.get(name, wanted), s)
         except ConfigError as exc:
@@ -145,7 +146,8 @@ def declare_parameters(node: Node, stack_node: str) -> None:
             declare(node, name, live=not s.read_only)
 
 
-def declare(node: Node, name: str, default: Any = _SCHEMA_DEFAULT, description: str = '', live: bool = False) -> None:
+def declare(node: Node, name: str, default: Any = _SCHEMA_DEFAULT, description: str = '',
+            live: bool = False) -> None:
     """Declare a node parameter with the schema's default, description and range, unless the
     params file already set it (then the descriptor is attached to the value it set)."""
     from rclpy.parameter import Parameter

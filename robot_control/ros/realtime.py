@@ -178,7 +178,8 @@ def realtime_scheduling(node: Node) -> None:
     normal priority. Nothing here may busy-wait: every loop of ours blocks in rcl's wait.
     """
     for name in ('realtime_priority', 'realtime_cpus', 'realtime_lock_memory'):  # as the schema gives them
-        declare(node, name)   # a stack node has declared them already (declare_parameters); bag_replay has not
+        # a stack node has declared them already (declare_parameters); bag_replay has not
+        declare(node, name)
     prio = node.get_parameter('realtime_priority').value
     raw = node.get_parameter('realtime_cpus').value
     try:  # "1", "0,1", 1 or [0, 1]

@@ -93,7 +93,8 @@ START_TIMEOUT = 30.0
 #: Bound for one service call (a parameter set or get) to be answered.
 REPLY_TIMEOUT = 10.0
 
-_PLANT, _CONTROLLER, _TRAJECTORY, _RECORDER = ('sim_plant', 'computed_torque_controller', 'trajectory_publisher',
+_PLANT, _CONTROLLER, _TRAJECTORY, _RECORDER = ('sim_plant', 'computed_torque_controller',
+                                               'trajectory_publisher',
                                                'bag_recorder')
 # widen discovery beyond this host, or fight the range we set (as ros_env drops them for children)
 _DROPPED_VARS = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT',
@@ -158,7 +159,8 @@ class NodeProcess:
         self.name, self.log_path = name, Path(log_path)
         self.cmd = [sys.executable, '-m', module, '--ros-args', *map(str, ros_args)]
         self._log = open(self.log_path, 'wb')
-        self.proc = subprocess.Popen(self.cmd, env=dict(env), cwd=cwd, stdout=self._log, stderr=subprocess.STDOUT,
+        self.proc = subprocess.Popen(self.cmd, env=dict(env), cwd=cwd, stdout=self._log,
+                                     stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL)
         self.started = time.monotonic()
 
@@ -384,15 +386,18 @@ class TestNode:
         per value, in order: ``.successful`` and the one-line ``.reason`` of a refusal)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        req = SetParameters.Request(parameters=[Parameter(k,
+                                                          value=v).to_parameter_msg() for k, v in values.items()])
         return list(self.call(SetParameters, f'{_node_path(node_name)}/set_parameters', req, timeout).results)
 
-    def get_parameters(self, node_name: str, names: Iterable[str], timeout: float = REPLY_TIMEOUT) -> dict[str, Any]:
+    def get_parameters(self, node_name: str, names: Iterable[str],
+                       timeout: float = REPLY_TIMEOUT) -> dict[str, Any]:
         """Parameters of node ``node_name`` as Python values (arrays as lists; None if unset)."""
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
         names = list(names)
-        res = self.call(GetParameters, f'{_node_path(node_name)}/get_parameters', GetParameters.Request(names=names),
+        res = self.call(GetParameters, f'{_node_path(node_name)}/get_parameters',
+                        GetParameters.Request(names=names),
                         timeout, idempotent=True)
         out: dict[str, Any] = {}
         for name, value in zip(names, res.values, strict=False):
@@ -421,7 +426,8 @@ class TestNode:
         while True:
             left = deadline - time.monotonic()
             try:
-                return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req, min(left, 2.0)).success)
+                return bool(self.call(ChangeState, f'{_node_path(node_name)}/change_state', req,
+                                      min(left, 2.0)).success)
             except AssertionError:
                 # no reply: lost, or the transition is slow; the state says whether it happened
                 if time.monotonic() >= deadline or transition not in TRANSITION_GOAL:
@@ -520,7 +526,8 @@ def _fit_waits(overrides: dict[str, Any], nodes: Sequence[str], lockstep: bool, 
 
     p(_PLANT)['wait_for_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER) + 1  # joint_states readers
     # /clock: the time source of every sim-time node, and the recorder's own subscription
-    p(_PLANT)['wait_for_clock_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER) + n(_RECORDER) if lockstep else 0
+    p(_PLANT)['wait_for_clock_subscribers'] = n(_CONTROLLER, _TRAJECTORY,
+                                                _RECORDER) + n(_RECORDER) if lockstep else 0
     p(_PLANT)['wait_for_ready'] = [f'/{x}/ready' for x in STACK_NODES if x != _PLANT and x in nodes] + [test_ready]
     p(_CONTROLLER)['wait_for_subscribers'] = n(_PLANT, _RECORDER) + 1            # command readers
     p(_CONTROLLER)['wait_for_tracking_subscribers'] = n(_RECORDER) + 1
@@ -574,7 +581,8 @@ class Stack:
             raise ConfigError(f'nodes: expected some of {list(STACK_NODES)}, got {sorted(set(nodes))}')
         self.options = runner.RunOptions(config=Path(config), law=law, case=case, mode=mode,
                                          bag=Path(bag) if bag is not None else None, mass_error=mass_error,
-                                         com_error=com_error, command_timeout=command_timeout, rate_hz=rate_hz,
+                                         com_error=com_error, command_timeout=command_timeout,
+                                         rate_hz=rate_hz,
                                          realtime_priority=realtime_priority)
         self.duration, self.extra_params = duration, dict(params or {})
         self.hold, self.start_timeout = hold, start_timeout
@@ -666,7 +674,8 @@ class Stack:
         assert self.work_dir is not None and self.bag is not None
         ov = runner.stack_overrides(self.options, duration, self.work_dir, self.bag,
                                     self._params_file.params)
-        _fit_waits(ov, self.nodes, self.options.mode == 'lockstep', f'{self.node.node.get_fully_qualified_name()}/ready')
+        _fit_waits(ov, self.nodes, self.options.mode == 'lockstep',
+                   f'{self.node.node.get_fully_qualified_name()}/ready')
         for key, value in self.extra_params.items():
             target = key if key.startswith('/') else f'/**/{key}'  # '/**', '/**/name' as given
             merge_params(ov.setdefault(target, {}).setdefault('ros__parameters', {}), value)
@@ -682,10 +691,12 @@ class Stack:
         """Let the plant take its first step: the test node says it is ready once its
         subscriptions have matched the started nodes' publishers; then wait until ready."""
         if not self._released:
-            self.wait_ready()  # every node up first (its clients made): nothing is created while the plant steps
+            # every node up first (its clients made): nothing is created while the plant steps
+            self.wait_ready()
             subs = ([self.states] if _PLANT in self.nodes else []) + (
                 [self.commands, self.errors] if _CONTROLLER in self.nodes else [])
-            self._wait(lambda: all(c.subscription.get_publisher_count() >= 1 for c in subs), self.start_timeout,
+            self._wait(lambda: all(c.subscription.get_publisher_count() >= 1 for c in subs),
+                       self.start_timeout,
                        'the test node\'s subscriptions to match the stack\'s publishers')
             from std_msgs.msg import String
             self._ready_pub.publish(String(data='test node'))
@@ -720,7 +731,8 @@ class Stack:
         if name in self.procs:
             raise ConfigError(f'add_controller: a node named {name} is already running')
         ctl = self._overrides.get(f'/**/{_CONTROLLER}', {}).get('ros__parameters', {})
-        own: dict[str, Any] = {'autostart': bool(autostart), 'stats_file': str(self.work_dir / f'{name}.json')}
+        own: dict[str, Any] = {'autostart': bool(autostart),
+                               'stats_file': str(self.work_dir / f'{name}.json')}
         # scheduled as the stack's controller (the runner's SCHED_FIFO in realtime): a loop node too
         own.update({k: v for k, v in ctl.items() if k.startswith('realtime_')})
         if law:
@@ -738,7 +750,8 @@ class Stack:
         self.extra.append(name)
         from rcl_interfaces.srv import GetParameters
         cli = self.node.client(GetParameters, f'/{name}/get_parameters')
-        self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), self.start_timeout, f'{name} to serve parameters')
+        self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), self.start_timeout,
+                   f'{name} to serve parameters')
         return proc
 
     def wait_done(self, timeout: float | None = None) -> dict[str, int]:
@@ -845,7 +858,8 @@ class Stack:
         before = max((g for g, _, _ in self.goal_events()), default=0)
         self._goal_pub.publish(goal_msg(joint_names, points, start_ns))
         found = events.wait(lambda _: next((g for g, st, _ in self.goal_events() if g > before
-                                            and st in ('accepted', 'rejected')), None), timeout, 'the goal\'s answer')
+                                            and st in ('accepted', 'rejected')), None), timeout,
+                            'the goal\'s answer')
         return int(found)
 
     def goal_events(self) -> list[tuple[int, str, Any]]:
@@ -858,7 +872,8 @@ class Stack:
         """Wait for the end of goal ``goal``: (its final state, the DiagnosticStatus saying it)."""
         timeout = self.start_timeout * 4 if timeout is None else timeout
         return self._goal_status().wait(
-            lambda _: next(((st, m) for g, st, m in self.goal_events() if g == goal and st != 'accepted'), None),
+            lambda _: next(((st, m) for g, st, m in self.goal_events() if g == goal and st != 'accepted'),
+                           None),
             timeout, f'the end of goal {goal}')
 
     def _goal_status(self) -> Collector:
@@ -866,7 +881,8 @@ class Stack:
 
         from robot_control.ros.names import GOAL_STATUS_QOS
         if self._goal_events is None:
-            self._goal_events = self.node.collect(DiagnosticStatus, f'{_TRAJECTORY}/goal_status', GOAL_STATUS_QOS)
+            self._goal_events = self.node.collect(DiagnosticStatus, f'{_TRAJECTORY}/goal_status',
+                                                  GOAL_STATUS_QOS)
         return self._goal_events
 
     def tracking(self, source: str = 'bag') -> dict[str, Any]:

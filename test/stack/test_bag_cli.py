@@ -80,7 +80,8 @@ def write_rosbags_bag(path: Path, custom_type: bool = False) -> dict[str, int]:
                      position=np.array([float(i)]), velocity=np.array([0.0]), effort=np.array([], float))
             w.write(js, t0 + i * 10_000_000, store.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
         for i in range(7):
-            w.write(chat, t0 + i * 30_000_000, store.serialize_cdr(String(data=f'm{i}'), 'std_msgs/msg/String'))
+            w.write(chat, t0 + i * 30_000_000,
+                    store.serialize_cdr(String(data=f'm{i}'), 'std_msgs/msg/String'))
         counts = {'/joint_states': 30, '/chatter': 7}
         if custom_type:
             from rosbags.typesys import get_types_from_msg
@@ -143,7 +144,8 @@ def test_info_on_a_rosbags_bag(rosbags_bag: tuple[Path, dict[str, int]]) -> None
     assert topics == counts and total == sum(counts.values())
 
 
-def test_info_on_a_truncated_bag_counts_what_is_readable(truncated: Path, stack_topics: dict[str, int]) -> None:
+def test_info_on_a_truncated_bag_counts_what_is_readable(truncated: Path,
+                                                         stack_topics: dict[str, int]) -> None:
     with BagReader(truncated) as reader:
         readable = {name: t.count for name, t in reader.topics.items()}
         assert not reader.indexed
@@ -170,7 +172,8 @@ def metadata(bag: Path) -> dict:
     return yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
 
 
-def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path, stack_topics: dict[str, int]) -> None:
+def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path,
+                                                             stack_topics: dict[str, int]) -> None:
     with BagReader(truncated) as reader:
         # a topic whose channel record was cut off is listed (from the stale metadata) with 0
         readable = {name: t.count for name, t in reader.topics.items() if t.count}
@@ -193,7 +196,8 @@ def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path, st
 
 
 def test_reindex_complete_bags_rewrites_only_metadata(real_bag: Path, stack_topics: dict[str, int],
-                                                      rosbags_bag: tuple[Path, dict[str, int]], tmp_path: Path) -> None:
+                                                      rosbags_bag: tuple[Path, dict[str, int]],
+                                                      tmp_path: Path) -> None:
     from rosbags.rosbag2 import Reader
     for src, counts in ((real_bag, stack_topics), rosbags_bag):
         bag = tmp_path / src.name
@@ -256,7 +260,8 @@ def test_play_bad_input_is_one_line(real_bag: Path, tmp_path: Path, domain_env: 
         cli('play', str(real_bag), '--topics', '/joint_states', '/nope', env=domain_env))
     assert "remap: expected 'old:=new'" in one_line_error(
         cli('play', str(real_bag), '--remap', '/joint_states', env=domain_env))
-    assert 'unrecognized arguments: --fast' in one_line_error(cli('play', str(real_bag), '--fast', env=domain_env))
+    assert 'unrecognized arguments: --fast' in one_line_error(cli('play', str(real_bag), '--fast',
+                                                                  env=domain_env))
     assert 'rate: must be > 0' in one_line_error(cli('play', str(real_bag), '--rate', '-1', env=domain_env))
     custom = tmp_path / 'custom'
     write_rosbags_bag(custom, custom_type=True)
@@ -285,8 +290,10 @@ def test_play_refuses_without_loopback_and_private_domain(real_bag: Path, env_ch
 def test_play_flags_become_the_node_parameters(real_bag: Path, tmp_path: Path) -> None:
     from robot_control.nodes.bag_replay import options_from_params
     argv, opts = play_command(str(real_bag), [
-        '--rate', '2', '--start-offset', '0.5', '--duration', '1', '--loop', '--topics', '/joint_states', '/clock',
-        '--remap', '/joint_states:=/replayed/joint_states', '--wait-for-subscribers', '2', '--wait-timeout', '5',
+        '--rate', '2', '--start-offset', '0.5', '--duration', '1', '--loop', '--topics', '/joint_states',
+        '/clock',
+        '--remap', '/joint_states:=/replayed/joint_states', '--wait-for-subscribers', '2', '--wait-timeout',
+        '5',
         '--delay', '0.25', '--stats-file', str(tmp_path / 's.json'), '--ros-args', '--log-level', 'warn'])
     assert argv[1:4] == ['-m', 'robot_control.nodes.bag_replay', '--ros-args']
     assert argv[-2:] == ['--log-level', 'warn']

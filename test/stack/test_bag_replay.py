@@ -142,7 +142,8 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
                            for m in bag_messages(recorded, STATE_TOPIC)]
         missing = sorted(set(recorded_stamps) - {stamp_ns(e.header.stamp) for e in errs.msgs})
         raise AssertionError(f'test saw {len(seen)} states; {len(cmds)} commands, {len(errs)} tracking errors; '
-                             f'no tracking error for {len(missing)} states stamped {missing[:10]} ns; controller stats '
+                             f'no tracking error for {len(missing)} states stamped {missing[:10]} ns; '
+                             'controller stats '
                              f'{ctl_stats.read_text() if ctl_stats.exists() else "-"}') from None
     time.sleep(0.5)  # nothing extra may come
     assert len(cmds) == n_states
@@ -158,7 +159,8 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
     offset, duration, logs = state_window(recorded, 100, 300)
     out = '/replay/joint_states'
     col = ros.collect(JointState, out, DEEP)
-    proc = play(launch, f'replay_rate_{rate:g}', recorded, f'topics:={STATE_TOPIC}', f'remap:={STATE_TOPIC}:={out}',
+    proc = play(launch, f'replay_rate_{rate:g}', recorded, f'topics:={STATE_TOPIC}',
+                f'remap:={STATE_TOPIC}:={out}',
                 f'rate:={rate}', offset, duration, 'wait_for_subscribers:=1')
     assert proc.wait(PLAY_TIMEOUT) == 0, proc.tail()
     col.wait_count(len(logs), 10.0, 'the slice')
@@ -175,7 +177,8 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
                   / (np.median(recorded_rel[h:]) - np.median(recorded_rel[:h])))
     assert 0.8 <= slope <= 1.2, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
     off = (replay_rel - recorded_rel) - float(np.median(replay_rel - recorded_rel))
-    assert float(np.percentile(np.abs(off), 90)) < 0.03, f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
+    assert float(np.percentile(np.abs(off),
+                               90)) < 0.03, f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
     assert float(np.max(np.abs(off))) < 0.3, f'a message arrived {np.max(np.abs(off)) * 1e3:.0f} ms off its time'
 
 
@@ -226,13 +229,17 @@ def test_replays_a_bag_written_by_rosbags(launch: Launcher, ros: TestNode, tmp_p
                   avoid_ros_namespace_conventions=False)
     t0 = 1_700_000_000_000_000_000
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
-        chat = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=store, offered_qos_profiles=[latched])
+        chat = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=store,
+                                offered_qos_profiles=[latched])
         js = w.add_connection('/rb/joint_states', 'sensor_msgs/msg/JointState', typestore=store)
         for i in range(20):
-            w.write(chat, t0 + i * 10_000_000, store.serialize_cdr(String_(data=f'hello {i}'), 'std_msgs/msg/String'))
+            w.write(chat, t0 + i * 10_000_000,
+                    store.serialize_cdr(String_(data=f'hello {i}'), 'std_msgs/msg/String'))
             msg = JS(header=Header(stamp=Stamp(sec=i, nanosec=7), frame_id='base'), name=['a', 'b'],
-                     position=np.array([0.5 * i, -1.0]), velocity=np.array([], float), effort=np.array([], float))
-            w.write(js, t0 + i * 10_000_000 + 5_000_000, store.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+                     position=np.array([0.5 * i, -1.0]), velocity=np.array([], float),
+                     effort=np.array([], float))
+            w.write(js, t0 + i * 10_000_000 + 5_000_000,
+                    store.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
     texts = ros.collect(String, '/chatter', QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
     states = ros.collect(JointState, '/rb/joint_states', DEEP)
@@ -258,7 +265,8 @@ def test_replays_a_recording_that_was_killed(recorded: Path, launch: Launcher, r
         expected = [m.data for m in reader.messages(STATE_TOPIC)]
     assert 0 < len(expected) < 401
     col = ros.collect(JointState, STATE_TOPIC, DEEP)
-    proc = play(launch, 'replay_killed', killed, f'topics:={STATE_TOPIC}', 'rate:=4.0', 'wait_for_subscribers:=1')
+    proc = play(launch, 'replay_killed', killed, f'topics:={STATE_TOPIC}', 'rate:=4.0',
+                'wait_for_subscribers:=1')
     assert proc.wait(PLAY_TIMEOUT) == 0, proc.tail()
     col.wait_count(len(expected), 10.0)
     time.sleep(0.3)

@@ -21,7 +21,8 @@ def cli(stack: Stack | None, *args: str, timeout: float = 120.0) -> subprocess.C
     env = stack.env if stack is not None else {}
     if stack is not None:
         env['ROS_DOMAIN_ID'] = str(stack.domain_id)
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'controller', *args], env=env or None,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'controller', *args],
+                          env=env or None,
                           cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
@@ -38,7 +39,8 @@ def test_controller_cli_on_a_running_stack(tmp_path) -> None:
         stack.states.wait_count(100, 120.0, 'states')
         r = cli(stack, 'list')
         assert r.returncode == 0, r.stderr
-        assert r.stdout.splitlines() == [f'/{CTL}  active  law computed_torque', f'/{SECOND}  inactive  law pd_gravity']
+        assert r.stdout.splitlines() == [f'/{CTL}  active  law computed_torque',
+                                         f'/{SECOND}  inactive  law pd_gravity']
         r = cli(stack, 'activate', SECOND, '--switch-from', CTL)
         assert r.returncode == 0, r.stderr
         assert f'/{CTL} deactivated, /{SECOND} activated' in r.stdout
@@ -50,7 +52,8 @@ def test_controller_cli_on_a_running_stack(tmp_path) -> None:
         assert (stack.node.lifecycle_state(CTL), stack.node.lifecycle_state(SECOND)) == ('active', 'inactive')
         # a goal by script: accepted, then succeeded (the CLI waits for the goal_status result)
         q = np.array(stack.states.msgs[-1].position)
-        good = goal_file(tmp_path / 'good.yaml', ['joint2', 'joint1'], [(0.5, q[::-1] + 0.05), (1.0, q[::-1] + 0.1)])
+        good = goal_file(tmp_path / 'good.yaml', ['joint2', 'joint1'],
+                         [(0.5, q[::-1] + 0.05), (1.0, q[::-1] + 0.1)])
         r = cli(stack, 'send-trajectory', str(good))
         assert r.returncode == 0, r.stdout + r.stderr
         lines = r.stdout.splitlines()

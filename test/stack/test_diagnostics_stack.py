@@ -12,7 +12,8 @@ from robot_control.bag import BagReader
 from robot_control.results.analysis import _typestore
 
 KEYS = {'/sim_plant': {'state_rate_hz', 'in_safe_action', 'safe_steps', 'command_latency_p99_us'},
-        '/computed_torque_controller': {'command_rate_hz', 'compute_p99_us', 'saturations', 'rejected_states'},
+        '/computed_torque_controller': {'command_rate_hz', 'compute_p99_us', 'saturations',
+                                        'rejected_states'},
         '/trajectory_publisher': {'setpoint_rate_hz', 'feed_hold', 'rejected_goals'},
         '/bag_recorder': {'message_rate_hz', 'out_of_space', 'messages_total'}}
 
@@ -71,7 +72,8 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
         ctl.send_signal(signal.SIGCONT)
         # (under load a latency ERROR may come before: the one the stall makes names safe_steps)
         err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR
-                                         and 'safe_steps' in st.message), None), 30.0, 'an ERROR from the plant')
+                                         and 'safe_steps' in st.message), None), 30.0,
+                         'an ERROR from the plant')
         values = {kv.key: kv.value for kv in err.values}
         assert 'safe_steps' in err.message and int(values['safe_steps']) > 20, (err.message, values)
         assert 0.0 <= float(values['on_time_fraction']) < 0.95, values

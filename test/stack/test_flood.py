@@ -50,8 +50,10 @@ def state(ns: int, names: list[str], position: list[float], velocity: list[float
 def garbage(ns: int) -> list[JointState]:
     """Malformed states, each at a stamp of the run, so only their content tells them apart."""
     return [state(ns, ['a', 'b'], [0.1, 0.2], [0.0, 0.0]), state(ns, JOINTS, [0.1, 0.2, 0.3], [0.0, 0.0]),
-            state(ns, JOINTS, [math.nan, 0.2], [0.0, 0.0]), state(ns, JOINTS + ['joint3'], [0.1] * 3, [0.0] * 3),
-            state(ns, JOINTS, [0.1, 0.2], [0.0, math.inf]), state(ns, ['joint1', 'joint1'], [0.1, 0.2], [0.0, 0.0])]
+            state(ns, JOINTS, [math.nan, 0.2], [0.0, 0.0]),
+            state(ns, JOINTS + ['joint3'], [0.1] * 3, [0.0] * 3),
+            state(ns, JOINTS, [0.1, 0.2], [0.0, math.inf]),
+            state(ns, ['joint1', 'joint1'], [0.1, 0.2], [0.0, 0.0])]
 
 
 class Flooder:

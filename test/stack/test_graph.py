@@ -31,7 +31,8 @@ def _env(domain: int | None) -> dict[str, str]:
 
 
 def _run(bag: Path, *extra: str, domain: int | None = None) -> subprocess.Popen[str]:
-    cmd = [sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep',
+    cmd = [sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'fast', '--mode',
+           'lockstep',
            '--mass-error', '0.1', '--com-error', '0.05', '--bag', str(bag), '--json', *extra]
     return subprocess.Popen(cmd, cwd=REPO, env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -88,7 +89,8 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     from trajectory_msgs.msg import JointTrajectory
 
     from robot_control.ros.messages import ns_stamp
-    launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/left', '-p', 'wait_for_subscribers:=1')
+    launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/left', '-p',
+                 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/left/effort_controller/commands', COMMAND_QOS)
     root_cmds = ros.collect(Float64MultiArray, '/effort_controller/commands', COMMAND_QOS)
     sp_pub = ros.publisher(JointTrajectory, '/left/desired_trajectory', SETPOINT_QOS)
@@ -119,7 +121,8 @@ def test_a_namespaced_controller_uses_its_namespace_topics(launch: Launcher, ros
     assert len(cmds) == 1 and len(root_cmds) == 0
 
 
-def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: Launcher, ros: TestNode) -> None:
+def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: Launcher,
+                                                                        ros: TestNode) -> None:
     """`ros2 topic pub` publishes reliable, volatile, keep-last 10 (rclpy's QoSProfile(depth=10)).
     Before, the controller asked for transient-local and such a writer never matched it."""
     from rclpy.qos import QoSProfile
@@ -128,7 +131,8 @@ def test_a_setpoint_from_a_default_qos_publisher_reaches_the_controller(launch: 
     from trajectory_msgs.msg import JointTrajectory
 
     from robot_control.ros.messages import joint_state_msg
-    launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/dflt', '-p', 'wait_for_subscribers:=1')
+    launch.start('computed_torque_controller', CONTROLLER, '-r', '__ns:=/dflt', '-p',
+                 'wait_for_subscribers:=1')
     cmds = ros.collect(Float64MultiArray, '/dflt/effort_controller/commands', COMMAND_QOS)
     sp_pub = ros.publisher(JointTrajectory, '/dflt/desired_trajectory', QoSProfile(depth=10))
     st_pub = ros.publisher(JointState, '/dflt/joint_states', STATE_QOS)

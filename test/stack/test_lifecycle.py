@@ -37,7 +37,8 @@ def _controller_states(stack: Stack, name: str):
 
 
 def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_position(tmp_path) -> None:
-    # command_timeout 0.2 s: while inactive the lockstep plant times out every state (5 states/s of wall time);
+    # command_timeout 0.2 s: while inactive the lockstep plant times out every state (5 states/s of wall
+    # time);
     # 4 s of sim time: a starved test node sees the states late, the deactivation must still come mid-run
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
                command_timeout=0.2, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
@@ -62,7 +63,8 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
         assert len(braked) >= 5 and all(np.all(np.array(s.velocity) == 0.0) for s in braked)
         assert all(np.array_equal(s.position, braked[0].position) for s in braked)   # held where it stopped
         n_cs = len(cs)
-        assert all(stamp_ns(m.header.stamp) <= last_cmd for m in cs.msgs)   # controller_state: only while active
+        # controller_state: only while active
+        assert all(stamp_ns(m.header.stamp) <= last_cmd for m in cs.msgs)
         # cleanup and configure again on the running plant, then activate
         assert node.change_state(CTL, 'cleanup') and node.lifecycle_state(CTL) == 'unconfigured'
         assert not node.change_state(CTL, 'activate')           # unconfigured: configure first
@@ -121,7 +123,8 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
         stack.procs[CTL].send_signal(signal.SIGSTOP)
         try:
             stack.release()
-            _run_in_bursts(stack, CTL, lambda: len(stack.states) >= 150)   # t >= 0.75 s: the second's setpoints began
+            # t >= 0.75 s: the second's setpoints began
+            _run_in_bursts(stack, CTL, lambda: len(stack.states) >= 150)
             assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
             stack.procs[SECOND].send_signal(signal.SIGSTOP)
             _run_in_bursts(stack, SECOND, lambda: len(cs[SECOND]) >= 100)
@@ -194,7 +197,8 @@ def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) ->
 
 def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) -> None:
     # the recorder records it when asked (not by default: its fields are in the bag already)
-    topics = ['joint_states', 'effort_controller/commands', 'desired_trajectory', 'tracking_error', 'controller_state',
+    topics = ['joint_states', 'effort_controller/commands', 'desired_trajectory', 'tracking_error',
+              'controller_state',
               'feed_hold', '/clock']
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
                hold=True, work_dir=tmp_path / 'w', bag=tmp_path / 'bag',
@@ -227,7 +231,8 @@ def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) ->
         assert np.array_equal(out.effort, commands[ns].data) and np.array_equal(out.effort, e.effort)
         assert np.array_equal(np.subtract(ref.positions, fb.positions), err.positions)
         want = traj.sample(ns / 1e9)
-        assert np.allclose(ref.positions, want.q, atol=1e-9) and np.allclose(ref.velocities, want.qd, atol=1e-9)
+        assert np.allclose(ref.positions, want.q, atol=1e-9) and np.allclose(ref.velocities, want.qd,
+                                                                             atol=1e-9)
         assert np.allclose(ref.accelerations, want.qdd, atol=1e-6)
         assert not len(fb.accelerations) and not len(out.positions)
     assert checked >= 300

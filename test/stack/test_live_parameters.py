@@ -216,11 +216,13 @@ class TestControllerLiveParameters:
         assert np.array_equal(ctl.command(), ctl.reference)
 
     def test_atomic_set_is_all_or_nothing(self, ctl: ControllerRig) -> None:
-        bad = ctl.params.set_atomically({'controller.law': 'pd', 'controller.natural_frequency': [-5.0, -5.0]})
+        bad = ctl.params.set_atomically({'controller.law': 'pd',
+                                         'controller.natural_frequency': [-5.0, -5.0]})
         assert_refused(bad, 'controller.natural_frequency')
         assert np.array_equal(ctl.command(), ctl.reference), 'half of a refused set was applied'
         assert ctl.params.get('controller.law') == 'computed_torque'
-        good = ctl.params.set_atomically({'controller.law': 'pd', 'controller.natural_frequency': [40.0, 40.0]})
+        good = ctl.params.set_atomically({'controller.law': 'pd',
+                                          'controller.natural_frequency': [40.0, 40.0]})
         assert good.successful, good.reason
         np.testing.assert_allclose(ctl.command(), offline_command({'controller.law': 'pd',
                                                                    'controller.natural_frequency': [40.0, 40.0]}),
@@ -280,7 +282,8 @@ def test_plant_safe_action_and_timeout_change_live(launch: Launcher, ros: TestNo
         n_before = sum(1 for t, _ in states.items if t < t_set)
     first = next((i for i, m in enumerate(msgs) if not braked(m)), None)   # the first step with zero effort
     assert first is not None, 'zero_effort: still braked after the change'
-    assert n_before <= first <= n0, (n_before, first, n0)           # after the call, and by the step after the reply
+    # after the call, and by the step after the reply
+    assert n_before <= first <= n0, (n_before, first, n0)
     assert all(not braked(m) for m in msgs[first:]), 'zero_effort: gravity must move the arm'
     plant.wait_log('parameter change accepted: plant.safe_action', REPLY_TIMEOUT)
 
@@ -301,7 +304,8 @@ def test_plant_safe_action_and_timeout_change_live(launch: Launcher, ros: TestNo
         'a refused safe action changed the behaviour'
 
     # the timeout is in force from the next step: 0.05 s -> 0.4 s between lockstep states
-    for name, value in (('plant.max_late_periods', 5), ('plant.damping', 5.0), ('plant.command_timeout', 0.4)):
+    for name, value in (('plant.max_late_periods', 5), ('plant.damping', 5.0),
+                        ('plant.command_timeout', 0.4)):
         result = params.set_one(name, value)
         assert result.successful, f'{name}: {result.reason}'
         assert params.get(name) == value
@@ -330,15 +334,18 @@ def test_a_set_mid_run_is_in_the_bag_as_a_parameter_event(tmp_path: Path) -> Non
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', bag=tmp_path / 'bag', hold=True,
                duration=4.0) as stack:
         # the nodes without live parameters refuse a set of what they read, rather than ignore it
-        for node, name, value in (('trajectory_publisher', 'lookahead', 0.5), ('bag_recorder', 'flush_period', 1.0),
+        for node, name, value in (('trajectory_publisher', 'lookahead', 0.5),
+                                  ('bag_recorder', 'flush_period', 1.0),
                                   ('trajectory_publisher', 'controller.law', 'pd')):
             (r,) = stack.node.set_parameters(node, {name: value})
             assert not r.successful and r.reason == f'{name}: read-only at runtime: restart the node', (node, r)
         stack.release()
         stack.states.wait_count(100, 60.0, 'states before the set')
-        (r,) = stack.node.set_parameters('computed_torque_controller', {'controller.damping_ratio': [1.5, 1.5]})
+        (r,) = stack.node.set_parameters('computed_torque_controller',
+                                         {'controller.damping_ratio': [1.5, 1.5]})
         assert r.successful, r.reason
-        (r,) = stack.node.set_parameters('computed_torque_controller', {'controller.damping_ratio': [-1.0, 1.0]})
+        (r,) = stack.node.set_parameters('computed_torque_controller',
+                                         {'controller.damping_ratio': [-1.0, 1.0]})
         assert not r.successful   # refused: no event
         stack.wait_done()
     with BagReader(tmp_path / 'bag') as reader:
@@ -346,5 +353,6 @@ def test_a_set_mid_run_is_in_the_bag_as_a_parameter_event(tmp_path: Path) -> Non
                   for m in reader.messages('/parameter_events')]
         states = [m.log_time_ns for m in reader.messages('/joint_states')]
     assert [(e.node, [(p.name, list(p.value.double_array_value)) for p in e.changed_parameters])
-            for _, e in events] == [('/computed_torque_controller', [('controller.damping_ratio', [1.5, 1.5])])]
+            for _, e in events] == [('/computed_torque_controller',
+                                     [('controller.damping_ratio', [1.5, 1.5])])]
     assert states[99] < events[0][0] < states[-1]   # recorded in the run, after the states before it

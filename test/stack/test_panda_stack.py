@@ -29,7 +29,8 @@ MAX_TIP_ERROR = 2e-3     # m: 5 mrad over the Panda's ~0.4 m lever arms (offline
 @pytest.fixture(scope='module')
 def panda_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return run(RunOptions(config=CONFIG, law='computed_torque', case='via_fast', mode='lockstep',
-                          bag=Path(tmp_path_factory.mktemp('panda')) / 'lockstep', mass_error=0.10, com_error=0.05))
+                          bag=Path(tmp_path_factory.mktemp('panda')) / 'lockstep', mass_error=0.10,
+                          com_error=0.05))
 
 
 def test_panda_lockstep_equals_offline(panda_run):
@@ -74,6 +75,7 @@ def test_arm_lockstep_equals_offline_under_each_law(tmp_path: Path, arm: str, la
     if law.startswith('pd'):
         assert "beyond the URDF's limits: position 0 steps, velocity" in format_summary(out)
     tr = out['tracking']
-    print(f"{arm} {law} {case}: max joint error {tr['max_joint_error']:.3g} rad, tip {tr['max_tip_error']:.3g} m")
+    print(f"{arm} {law} {case}: max joint error {tr['max_joint_error']:.3g} rad, tip "
+          f"{tr['max_tip_error']:.3g} m")
     if law == 'computed_torque' and mass == 0.0:
         assert tr['max_joint_error'] < 1e-4   # the exact model: only the sampling is left

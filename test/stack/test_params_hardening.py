@@ -33,7 +33,8 @@ def _cases(d: Path) -> dict[str, tuple[str, list[Path], list[str], list[str]]]:
     """case -> (module, params files, ros args, what the one line says)."""
     (d / 'a_file').write_text('')
     return {
-        'rate_2e9': (PLANT, [CONFIG], ['-p', 'plant.rate_hz:=2e9'], ['plant.rate_hz', 'a double in [1, 10000]']),
+        'rate_2e9': (PLANT, [CONFIG], ['-p', 'plant.rate_hz:=2e9'],
+                     ['plant.rate_hz', 'a double in [1, 10000]']),
         'rate_inf': (PLANT, [_config_with(d, 'inf', rate_hz=float('inf'))], [],
                      ['plant.rate_hz', 'a double in [1, 10000], got inf']),
         'substeps_1e9': (PLANT, [CONFIG], ['-p', 'plant.substeps:=1000000000'],
@@ -58,7 +59,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, tuple[i
         for i in range(0, len(cases), 3):
             procs = {c: launcher.start(c, module, *args, params=files)
                      for c, (module, files, args, _) in cases[i:i + 3]}
-            out.update({c: (p.wait(START_TIMEOUT + 30), p.output(), dict(cases)[c][3]) for c, p in procs.items()})
+            out.update({c: (p.wait(START_TIMEOUT + 30), p.output(),
+                            dict(cases)[c][3]) for c, p in procs.items()})
         yield out
     finally:
         launcher.close()
@@ -91,12 +93,14 @@ def test_item13_an_unwritable_bag_path_is_one_line(runs) -> None:
 
 
 def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'run', *args], cwd=REPO, env=CHILD_ENV,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'run', *args], cwd=REPO,
+                          env=CHILD_ENV,
                           capture_output=True, text=True, timeout=120)
 
 
 @pytest.mark.parametrize('what', ['misspelt_key', 'rate_2e9', 'bag_under_a_file', 'huge_key'])
-def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp_path: Path, what: str) -> None:
+def test_item13_the_runner_refuses_bad_parameters_before_it_starts_a_process(tmp_path: Path,
+                                                                             what: str) -> None:
     (tmp_path / 'a_file').write_text('')
     config, bag = CONFIG, tmp_path / 'bag'
     if what == 'misspelt_key':
@@ -128,7 +132,8 @@ def test_declared_parameters_carry_the_schemas_description_and_range(ros: TestNo
     declare(node, 'plant.rate_hz')
     declare(node, 'plant.substeps')
     declare(node, 'plant.damping', live=True)
-    rate, sub, damping = (node.describe_parameter(n) for n in ('plant.rate_hz', 'plant.substeps', 'plant.damping'))
+    rate, sub, damping = (node.describe_parameter(n) for n in ('plant.rate_hz', 'plant.substeps',
+                                                               'plant.damping'))
     assert rate.description == 'Integration and publishing rate (Hz)'
     assert (rate.floating_point_range[0].from_value, rate.floating_point_range[0].to_value) == (1.0, 10000.0)
     assert (sub.integer_range[0].from_value, sub.integer_range[0].to_value) == (1, 1000)

@@ -91,7 +91,8 @@ def test_lockstep_ignores_injected_commands_and_applies_only_the_answer(launch: 
 
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
     stats = tmp_path / 'plant.json'
-    plant = launch.start('sim_plant', PLANT, *plant_args('lockstep', 0.1, stats, 'plant.command_timeout:=5.0'))
+    plant = launch.start('sim_plant', PLANT,
+                         *plant_args('lockstep', 0.1, stats, 'plant.command_timeout:=5.0'))
     assert plant.wait(START_TIMEOUT + 30) == 0, plant.tail()
     msgs = states.wait_count(21, REPLY_TIMEOUT, 'states')
     # JointState.effort of state k+1 is the effort applied over step k: the answer to state k
@@ -116,13 +117,15 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
     def respond(msg: JointState) -> None:
         ns = stamp_ns(msg.header.stamp)
         if not first_ns:
-            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT,
+                       'the plant command match')
             first_ns.append(ns)
         k = (ns - first_ns[0]) // PERIOD_NS
         if 100 <= k <= 104:
             return
         if k == 110:
-            cmd_pub.publish(command_msg(ns - 2 * PERIOD_NS, np.zeros(2)))  # late: state 108 (answered already)
+            # late: state 108 (answered already)
+            cmd_pub.publish(command_msg(ns - 2 * PERIOD_NS, np.zeros(2)))
         cmd_pub.publish(command_msg(ns, np.array([150.0, 40.0])))
 
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS, on_message=respond)
@@ -156,7 +159,8 @@ def test_stalled_plant_skips_missed_ticks_instead_of_replaying_them(launch: Laun
 
     def respond(msg: JointState) -> None:
         if not ready:
-            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT,
+                       'the plant command match')
             ready.append(1)
         cmd_pub.publish(command_msg(stamp_ns(msg.header.stamp), np.zeros(2)))
 
@@ -284,7 +288,8 @@ def test_real_time_controller_sleeps_while_idle(launch: Launcher) -> None:
 
 
 @pytest.mark.root
-@pytest.mark.skipif(os.geteuid() != 0 or not Path('/usr/bin/setpriv').exists(), reason='needs root and setpriv')
+@pytest.mark.skipif(os.geteuid() != 0 or not Path('/usr/bin/setpriv').exists(),
+                    reason='needs root and setpriv')
 def test_real_time_not_permitted_is_one_warning_and_the_node_runs(tmp_path: Path) -> None:
     log = tmp_path / 'ctl.log'
     cmd = ['setpriv', '--inh-caps=-sys_nice', '--bounding-set=-sys_nice', sys.executable, '-m', CONTROLLER,
@@ -324,7 +329,8 @@ def _user_env() -> dict[str, str]:
 
 
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'robot_control.cli.main', *args], cwd=REPO,
+                          capture_output=True,
                           text=True, timeout=timeout, env=_user_env())
 
 
@@ -333,7 +339,8 @@ def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.Completed
     plant times out and takes its safe action for the states it gets meanwhile, then the
     controller answers again. Deterministic under any load: the pause is wall time, and the
     states before and after it are tracked."""
-    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', *args, '--bag', str(bag)], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', *args, '--bag', str(bag)],
+                            cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_user_env())
     try:
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
@@ -353,7 +360,8 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     """A controller that stops answering for 0.5 s mid-run: the plant steps those states in its
     safe action, which the offline reference does not. The summary says so, and the exit code
     says it too; --allow-degraded accepts the run."""
-    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.02', '--no-compare']
+    args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.02',
+            '--no-compare']
     r = _run_with_a_paused_controller(*args, bag=tmp_path / 'bag1')
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
@@ -368,7 +376,8 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
     bag = tmp_path / 'bag'
     # SIGINT as from a terminal: a shell that starts the suite in the background (`.ci/run &`)
     # leaves SIGINT ignored in its children, and Python then keeps it ignored
-    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case', 'slow',
+    proc = subprocess.Popen([sys.executable, '-m', 'robot_control.cli.main', 'run', str(CONFIG), '--case',
+                             'slow',
                              '--mode', 'realtime', '--bag', str(bag)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=_user_env(),
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -376,7 +385,8 @@ def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> N
         # interrupt mid-run: once the recorder has flushed some chunks of it
         wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=150)  # the runner's stop waits are bounded: 10 s a node, 30 s the recorder
+        # the runner's stop waits are bounded: 10 s a node, 30 s the recorder
+        out, err = proc.communicate(timeout=150)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -69,7 +69,8 @@ def _run(tmp_path: Path, bag: Path) -> tuple[subprocess.Popen[str], Path]:
            'TMPDIR': str(tmpdir), 'PYTHONUNBUFFERED': '1', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     cmd = [str(Path(sys.executable).with_name('robot-control')), 'run', str(CONFIG), '--case', 'slow',
            '--mode', 'realtime', '--bag', str(bag)]
-    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), tmpdir
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True), tmpdir
 
 
 def _finish(proc: subprocess.Popen[str]) -> tuple[str, list[str]]:
@@ -115,9 +116,11 @@ def test_a_killed_node_ends_the_run_with_one_line_and_a_bag_that_opens(tmp_path:
     proc, tmpdir = _run(tmp_path, bag)
     try:
         # mid-run: once the recorder has written some chunks of it
-        wait_until(lambda: _mcap_size(bag) > 50_000 or proc.poll() is not None, RUN_TIMEOUT, 'the bag to fill')
+        wait_until(lambda: _mcap_size(bag) > 50_000 or proc.poll() is not None, RUN_TIMEOUT,
+                   'the bag to fill')
         assert proc.poll() is None, proc.communicate()
-        nodes = wait_until(lambda: (c := runner_children(proc.pid)) and victim in c and c, START_TIMEOUT, 'the nodes')
+        nodes = wait_until(lambda: (c := runner_children(proc.pid)) and victim in c and c, START_TIMEOUT,
+                           'the nodes')
         os.kill(nodes[victim], signal.SIGKILL)
     finally:
         out, err = _finish(proc)

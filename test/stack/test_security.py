@@ -116,7 +116,8 @@ def test_only_the_private_domain_reaches_the_command_topic(ros: TestNode) -> Non
         stranger_out, insider_out = _finish(stranger), _finish(insider)
     finally:
         ros_env.release_domain_id(other)
-    got.wait(lambda m: sum(1 for x in m if x.data[0] == 1.0) >= COUNT, START_TIMEOUT, 'the insider\'s commands')
+    got.wait(lambda m: sum(1 for x in m if x.data[0] == 1.0) >= COUNT, START_TIMEOUT,
+             'the insider\'s commands')
     time.sleep(0.5)  # anything of the stranger's would have come by now
     markers = [x.data[0] for x in got.msgs]
     assert markers.count(-1.0) == 0 and 'matched 0' in stranger_out, stranger_out

@@ -58,7 +58,8 @@ def test_report_labels_a_servo_run_s_commands_as_references(study: tuple[dict[st
     import sys
     result, out = study
     bag = result['laws']['servo_model_based']['bag']
-    r = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'report', str(bag), '--config', str(FIVE_AXIS),
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'report', str(bag), '--config',
+                        str(FIVE_AXIS),
                         '--out', str(out / 'report')], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     assert 'peak |theta*| (rad)' in r.stdout and 'peak |tau|' not in r.stdout, r.stdout
@@ -72,13 +73,15 @@ def test_shaping_reduces_the_error_through_the_stack(study: tuple[dict[str, Any]
     for j in range(3):
         assert err['servo_plain'][j] > err['servo_pd_equivalent'][j] > err['servo_model_based'][j], err
     table = format_servo_table(result)
-    assert 'lecture pd_eq' in table and '5.00' in table and '2.00' in table   # the lecture's joint 1, beside ours
+    # the lecture's joint 1, beside ours
+    assert 'lecture pd_eq' in table and '5.00' in table and '2.00' in table
     (plot,) = result['plots']
     assert Path(plot).parent == out and Path(plot).stat().st_size > 10_000
 
 
 def test_servo_plant_rejects_bad_position_commands(tmp_path: Path) -> None:
-    bad = {10: [1.0, 2.0, 3.0], 20: [math.nan, 0.0, 0.0, 0.0, 0.0], 30: [], 40: [0.0, 0.0, math.inf, 0.0, 0.0]}
+    bad = {10: [1.0, 2.0, 3.0], 20: [math.nan, 0.0, 0.0, 0.0, 0.0], 30: [],
+           40: [0.0, 0.0, math.inf, 0.0, 0.0]}
     params = load_params(FIVE_AXIS)
     model = build_model(params)
     q0 = build_trajectory(params, model, 'experiment').sample(0.0).q

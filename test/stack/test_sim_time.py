@@ -49,7 +49,8 @@ def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> i
 
 def test_warnings_are_throttled_in_sim_time_under_use_sim_time(launch: Launcher, ros: TestNode) -> None:
     # 2 s of sim time between the bad states: each one is worth its own line
-    assert _send_bad_states(launch, ros, '/simt', '-p', 'use_sim_time:=true', '-r', '/clock:=/simt/clock') == N_BAD
+    assert _send_bad_states(launch, ros, '/simt', '-p', 'use_sim_time:=true', '-r',
+                            '/clock:=/simt/clock') == N_BAD
 
 
 def test_warnings_are_throttled_in_wall_time_without_it(launch: Launcher, ros: TestNode) -> None:

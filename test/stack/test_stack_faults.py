@@ -133,7 +133,8 @@ class ControllerRig:
         self.cmds.wait(lambda m: len(m) >= n, REPLY_TIMEOUT, f'{n} commands (as many as tracking errors)')
         assert len(self.cmds) == len(self.errs), 'more commands than tracking errors'
 
-    def exchange(self, msgs: list[JointState], expect: int) -> tuple[list[JointState], list[Float64MultiArray]]:
+    def exchange(self, msgs: list[JointState], expect: int) -> tuple[list[JointState],
+                                                                     list[Float64MultiArray]]:
         """Publish states, wait for ``expect`` replies; returns the new (errors, commands)."""
         e0, c0 = len(self.errs), len(self.cmds)
         for m in msgs:
@@ -269,7 +270,8 @@ def plant_args(timing: str, duration: float, timeout: float, stats: Path, wait_f
                safe_action: str = 'brake') -> list[str]:
     out: list[str] = []
     for p in (f'plant.timing:={timing}', f'plant.duration:={duration}', f'wait_for_subscribers:={wait_for}',
-              f'plant.command_timeout:={timeout}', f'plant.safe_action:={safe_action}', f'stats_file:={stats}',
+              f'plant.command_timeout:={timeout}', f'plant.safe_action:={safe_action}',
+              f'stats_file:={stats}',
               'case:=fast'):
         out += ['-p', p]
     return out
@@ -288,7 +290,8 @@ def test_plant_rejects_bad_commands_and_brakes(launch: Launcher, ros: TestNode, 
     def respond(msg: JointState) -> None:
         k = stamp_ns(msg.header.stamp) // PERIOD_NS
         if k == 0:  # never lose the first answer to a late match
-            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the plant command match')
+            wait_until(lambda: cmd_pub.get_subscription_count() >= 1, START_TIMEOUT,
+                       'the plant command match')
         data = [1e300, -1e300] if k == huge else bad.get(k, [0.0, 0.0])  # zero effort: the arm falls
         cmd_pub.publish(command_msg(stamp_ns(msg.header.stamp), np.array(data)))  # names the state it answers
 
@@ -345,7 +348,8 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     n_err = len(errs)
     s_last = max(stamp_ns(e.header.stamp) for e in errs.msgs)  # newest state the killed one answered
     n0 = len(states)
-    first = states.wait(lambda m: next((x for x in m[n0:] if braked(x) and stamp_ns(x.header.stamp) > s_last), None),
+    first = states.wait(lambda m: next((x for x in m[n0:] if braked(x) and stamp_ns(x.header.stamp) > s_last),
+                                       None),
                         REPLY_TIMEOUT, 'a braked state')
     with states.cond:
         t_first = next(t for t, x in states.items if x is first)
@@ -461,10 +465,12 @@ INVALID = {
     'no_robot_plant': (PLANT, ['no_robot'], [], 'robot: missing robot description'),
     'no_robot_trajectory': (TRAJECTORY, ['no_robot'], [], 'robot: missing robot description'),
     'plant_safe_action': (PLANT, ['config'], ['-p', 'plant.safe_action:=explode'], 'plant.safe_action'),
-    'plant_effort_limits': (PLANT, ['config'], ['-p', 'plant.effort_limits:=[-1.0, 2.0]'], 'plant.effort_limits'),
+    'plant_effort_limits': (PLANT, ['config'], ['-p', 'plant.effort_limits:=[-1.0, 2.0]'],
+                            'plant.effort_limits'),
     # in a file: rcl silently keeps the file's double when `-p plant.rate_hz:=fast` overrides it
     'plant_rate_type': (PLANT, ['rate_string'], [], 'plant.rate_hz'),
-    'plant_negative_timeout': (PLANT, ['config'], ['-p', 'plant.command_timeout:=-1.0'], 'plant.command_timeout'),
+    'plant_negative_timeout': (PLANT, ['config'], ['-p', 'plant.command_timeout:=-1.0'],
+                               'plant.command_timeout'),
     'recorder_no_bag_path': (RECORDER, [], [], 'bag_path'),
     'recorder_batch_period': (RECORDER, [], ['-p', 'bag_path:=/tmp/robot_control_test_never_created',
                                             '-p', 'batch_period:=-0.01'], 'batch_period'),
@@ -561,7 +567,8 @@ def topic_counts(bag: Path) -> dict[str, int]:
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_recorder_stopped_cleanly_writes_complete_bag(launch: Launcher, ros: TestNode, tmp_path: Path, sig) -> None:
+def test_recorder_stopped_cleanly_writes_complete_bag(launch: Launcher, ros: TestNode, tmp_path: Path,
+                                                      sig) -> None:
     rig = RecorderRig(launch, ros, tmp_path)
     rig.publish(30, 20)
     rig.wait_flushed()
@@ -586,7 +593,8 @@ def test_recorder_stopped_cleanly_writes_complete_bag(launch: Launcher, ros: Tes
     assert all(0 < t < 10_000_000_000 for t in transit), transit
 
 
-def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
+def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: TestNode,
+                                                         tmp_path: Path) -> None:
     rig = RecorderRig(launch, ros, tmp_path)
     rig.publish(30, 20)
     rig.wait_flushed()
@@ -620,7 +628,8 @@ def test_interrupt_during_start_up_exits_130_without_traceback() -> None:
             'def factory(node):\n'
             '    raise KeyboardInterrupt\n'
             "sys.exit(run('startup_probe', factory, []))\n")
-    done = subprocess.run([sys.executable, '-c', code], env=CHILD_ENV, cwd=REPO, capture_output=True, text=True,
+    done = subprocess.run([sys.executable, '-c', code], env=CHILD_ENV, cwd=REPO, capture_output=True,
+                          text=True,
                           timeout=START_TIMEOUT)
     assert done.returncode == 130, done.stderr
     assert 'interrupted during start-up' in done.stderr
@@ -636,7 +645,8 @@ def test_recorder_announces_ready_once_every_topic_has_a_publisher(launch: Launc
     ready = ros.collect(String, '/bag_recorder/ready', READY_QOS)
     state_pub = ros.publisher(JointState, STATE_TOPIC, STATE_QOS)
     proc = launch.start('bag_recorder', RECORDER, '-p', f'bag_path:={tmp_path / "bag"}',
-                        '-p', f'topics:={json.dumps([STATE_TOPIC, COMMAND_TOPIC])}', '-p', 'announce_ready:=true',
+                        '-p', f'topics:={json.dumps([STATE_TOPIC, COMMAND_TOPIC])}', '-p',
+                        'announce_ready:=true',
                         params=[])
     wait_until(lambda: state_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the recorder')
     time.sleep(1.0)

@@ -51,15 +51,18 @@ def offline() -> SimResult:
     """The offline sampled simulation of the same case, built from the same params file."""
     params = load_params(CONFIG)
     true_model = build_model(params)
-    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
-    return simulate(true_model, law, build_trajectory(params, true_model, 'fast'), 2.0, rate_hz=200.0, substeps=10)
+    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR),
+                    'computed_torque')
+    return simulate(true_model, law, build_trajectory(params, true_model, 'fast'), 2.0, rate_hz=200.0,
+                    substeps=10)
 
 
 @pytest.fixture(scope='module')
 def cli_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """`robot-control run ... --json` as a user runs it (it picks its own private domain)."""
     bag = tmp_path_factory.mktemp('cli') / 'lockstep'
-    cmd = [str(Path(sys.executable).with_name('robot-control')), 'run', str(CONFIG), '--law', 'computed_torque',
+    cmd = [str(Path(sys.executable).with_name('robot-control')), 'run', str(CONFIG), '--law',
+           'computed_torque',
            '--case', 'fast', '--mode', 'lockstep', '--bag', str(bag), '--mass-error', str(MASS_ERROR),
            '--com-error', str(COM_ERROR), '--json']
     env = {k: v for k, v in CHILD_ENV.items() if k != 'ROS_DOMAIN_ID'}  # a user who set none
@@ -162,7 +165,8 @@ def check_all_recorded(summary: dict[str, Any], lockstep: bool) -> None:
     msgs = summary['messages']
     topics = msgs['topics']
     assert msgs['all_recorded'] is True, topics
-    expected = {STATE_TOPIC, COMMAND_TOPIC, TRACKING_ERROR_TOPIC, SETPOINT_TOPIC} | ({'/clock'} if lockstep else set())
+    expected = {STATE_TOPIC, COMMAND_TOPIC, TRACKING_ERROR_TOPIC,
+                SETPOINT_TOPIC} | ({'/clock'} if lockstep else set())
     if summary['node_stats']['sim_plant'].get('feed_hold_messages'):  # a realtime run that held once
         expected.add('/feed_hold')
     assert set(topics) == expected
@@ -196,7 +200,8 @@ def test_lockstep_run_records_everything_and_equals_offline(which: str, cli_run,
     assert a['tau'].shape == offline.tau.shape
     assert np.max(np.abs(a['tau'] - offline.tau)) <= 1e-9
     np.testing.assert_allclose(a['err'], offline.q_d - offline.q, rtol=0, atol=1e-9)
-    assert summary['tracking']['max_joint_error'] == pytest.approx(np.max(np.abs(offline.q_d - offline.q)), abs=1e-9)
+    assert summary['tracking']['max_joint_error'] == pytest.approx(np.max(np.abs(offline.q_d - offline.q)),
+                                                                   abs=1e-9)
 
 
 @pytest.mark.parametrize('which', ['cli', 'api'])
@@ -271,7 +276,8 @@ def offline_like(summary: dict[str, Any]) -> tuple[SimResult, float, float]:
     duration = float(overrides['/**/sim_plant']['ros__parameters']['plant']['duration'])
     params = load_params(CONFIG)
     true_model = build_model(params)
-    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
+    law = build_law(params, estimate_model(params, true_model, mass=MASS_ERROR, com=COM_ERROR),
+                    'computed_torque')
     traj = HeldStart(build_trajectory(params, true_model, 'fast'), int(round(delay * 1e9 / PERIOD_NS)))
     return simulate(true_model, law, traj, duration, rate_hz=200.0, substeps=10), delay, duration
 
@@ -282,7 +288,8 @@ def test_realtime_run_tracks_within_band_of_offline(realtime_run, offline) -> No
     check_all_recorded(summary, lockstep=False)
     got, ref_max, delay = motion_errors(summary)
     why = (f'max |e_q| over the motion {got:.3e} vs offline {ref_max:.3e} (start hold {delay} s; whole run '
-           f'{summary["tracking"]["max_joint_error"]:.3e}); attempts (max |e_q|, on time) {summary["attempts"]}')
+           f'{summary["tracking"]["max_joint_error"]:.3e}); attempts (max |e_q|, on time) '
+           f'{summary["attempts"]}')
     assert ref_max / 3 < got < 3 * ref_max, why
     assert got < 5e-3, why
     if delay == 0.0:

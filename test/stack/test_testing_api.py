@@ -53,7 +53,8 @@ def test_full_stack_waits_are_the_runners_plus_the_test_node() -> None:
         ours = runner.stack_overrides(opts, 2.0, Path('/tmp/s'), Path('/tmp/b'))
         _fit_waits(ours, STACK_NODES, mode == 'lockstep', TEST_READY)
         # the runner's numbers, and one more reader of states, commands and tracking errors: the test node
-        plant, ctl = (theirs[f'/**/{n}']['ros__parameters'] for n in ('sim_plant', 'computed_torque_controller'))
+        plant, ctl = (theirs[f'/**/{n}']['ros__parameters'] for n in ('sim_plant',
+                                                                      'computed_torque_controller'))
         plant['wait_for_ready'].append(TEST_READY)
         plant['wait_for_subscribers'] += 1
         ctl['wait_for_subscribers'] += 1
@@ -115,8 +116,10 @@ def test_lockstep_stack_is_the_runners_run(tmp_path: Path) -> None:
         assert stack.stats['sim_plant']['safe_steps'] == 0 and stack.stats['sim_plant']['completed']
         params = load_params(CONFIG)
         model = build_model(params)
-        law = build_law(params, estimate_model(params, model, mass=MASS_ERROR, com=COM_ERROR), 'computed_torque')
-        offline = simulate(model, law, build_trajectory(params, model, 'fast'), 2.0, rate_hz=200.0, substeps=10)
+        law = build_law(params, estimate_model(params, model, mass=MASS_ERROR, com=COM_ERROR),
+                        'computed_torque')
+        offline = simulate(model, law, build_trajectory(params, model, 'fast'), 2.0, rate_hz=200.0,
+                           substeps=10)
         assert np.max(np.abs(offline.q - data.q)) <= 1e-9
     assert domain not in ros_env._held_locks       # released at close
     assert (tmp_path / 'bag').is_dir()             # a bag given by path is kept
@@ -176,7 +179,8 @@ def test_controller_alone_answers_the_test_nodes_state() -> None:
 
         def answered(msgs: list) -> bool:
             if not msgs:
-                state_pub.publish(state)  # until the setpoint is in force: a state without one gets no command
+                # until the setpoint is in force: a state without one gets no command
+                state_pub.publish(state)
             return any(command_stamp(m) == t_ns for m in msgs)
         stack.commands.wait(answered, 30, 'a command for the test node\'s state')
         assert stack.errors.wait_count(1, 10)[0].position.tolist() == pytest.approx([0.01, -0.01])
@@ -203,7 +207,8 @@ def test_goals_by_script_are_answered_and_followed(tmp_path: Path) -> None:
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', duration=4.0, hold=True,
                work_dir=tmp_path / 'w') as stack:
         stack.release()
-        stack.states.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= 2_200_000_000, 120.0, 'the case to end')
+        stack.states.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= 2_200_000_000, 120.0,
+                          'the case to end')
         q0 = np.asarray(stack.states.msgs[-1].position)
         # stamped ahead of the newest state: in lockstep "now" is wherever the plant has got to
         start = stamp_ns(stack.states.msgs[-1].header.stamp) + 500_000_000

@@ -22,7 +22,8 @@ TOOL_TIMEOUT = 40.0
 def domain_env():
     domain_id = ros_env.allocate_domain_id()
     env = ros_env.ros_environment(domain_id)
-    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p])
+    env['PYTHONPATH'] = os.pathsep.join([str(REPO)] + [p for p in env.get('PYTHONPATH',
+                                                                          '').split(os.pathsep) if p])
     try:
         yield env
     finally:
@@ -191,7 +192,8 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
     env = {k: v for k, v in domain_env.items()
            if k not in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')}
     log = open(tmp_path / 'ctl.log', 'wb')
-    node = subprocess.Popen([sys.executable, '-m', 'robot_control.nodes.computed_torque_controller', '--ros-args',
+    node = subprocess.Popen([sys.executable, '-m', 'robot_control.nodes.computed_torque_controller',
+                             '--ros-args',
                              '--params-file', str(REPO / 'config' / 'lecture_2r.yaml')], env=env, cwd=REPO,
                             stdout=log, stderr=subprocess.STDOUT)
     try:

@@ -60,7 +60,8 @@ REACHED = 1e-3            # rad: the arm at a goal's final point
 TRACKING = 5e-3           # rad: the largest tracking error along a goal
 ACCEPTED = 'goal accepted'
 #: Stamped goals start this far (sim time) after the newest state the test saw: after the one the
-#: publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start is the goal's
+# : publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start is the
+# goal's
 AHEAD = 1_000_000_000
 REJECTED = 'goal rejected, the running trajectory continues'
 
@@ -89,15 +90,18 @@ class GoalRig:
         self.status = node.collect(DiagnosticStatus, STATUS_TOPIC, GOAL_STATUS_QOS)
         law = ['-p', 'controller.law:=feedforward']
         self.plant = launcher.start(
-            'sim_plant', PLANT, '-p', 'plant.timing:=lockstep', '-p', 'plant.command_timeout:=5.0', '-p', 'case:=fast',
+            'sim_plant', PLANT, '-p', 'plant.timing:=lockstep', '-p', 'plant.command_timeout:=5.0', '-p',
+            'case:=fast',
             '-p', 'wait_for_subscribers:=3',
             '-p', 'wait_for_ready:=[/computed_torque_controller/ready, /trajectory_publisher/ready]')
         self.traj = launcher.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', *law,
                                    '-p', 'announce_ready:=true', '-p', 'wait_for_setpoint_subscribers:=2',
                                    '-p', f'stats_file:={self.stats}', *self.TRAJ_ARGS)
-        self.ctl = launcher.start('computed_torque_controller', CONTROLLER, *law, '-p', 'announce_ready:=true',
+        self.ctl = launcher.start('computed_torque_controller', CONTROLLER, *law, '-p',
+                                  'announce_ready:=true',
                                   '-p', 'wait_for_subscribers:=1')
-        wait_until(lambda: self.goal_pub.get_subscription_count() >= 1, START_TIMEOUT, 'the goal subscription')
+        wait_until(lambda: self.goal_pub.get_subscription_count() >= 1, START_TIMEOUT,
+                   'the goal subscription')
         self.states.wait_count(1, START_TIMEOUT, 'the first state')
         # the core's view of what the publisher streams: t0 = 0 (lockstep), no start delay, no feed holds
         params = load_params(CONFIG)
@@ -114,7 +118,8 @@ class GoalRig:
         return stamp_ns(self.states.msgs[-1].header.stamp)
 
     def wait_state(self, ns: int) -> JointState:
-        return self.states.wait(lambda m: next((x for x in reversed(m) if stamp_ns(x.header.stamp) >= ns), None),
+        return self.states.wait(lambda m: next((x for x in reversed(m) if stamp_ns(x.header.stamp) >= ns),
+                                               None),
                                 RUN_WAIT, f'a state stamped t >= {ns / 1e9:.3f} s')
 
     def wait_setpoint(self, ns: int) -> None:
@@ -147,7 +152,8 @@ class GoalRig:
             self.goal_pub.publish(msg)
             line = self.traj.wait_log(ACCEPTED, 30.0, count=n + 1)[n]
             start = int(round(float(re.search(r'from t=([0-9.]+) s', line).group(1)) * 1e3)) * 1_000_000
-            if now:   # the goal's setpoints (re-sent from its start), as the test node and the controller get them
+            # the goal's setpoints (re-sent from its start), as the test node and the controller get them
+            if now:
                 self.setpoints.wait(lambda m: any(stamp_ns(x.header.stamp) >= start + 100_000_000 for x in m[seen:]),
                                     RUN_WAIT, 'the goal\'s first setpoints')
                 time.sleep(0.2)
@@ -242,12 +248,14 @@ class TestTrajectoryGoals:
         rig.send(goal_msg(JOINTS, c, s_c))
         good = (1.0, [0.1, 0.2], None, None)
         bad = {
-            'decreasing times': (goal_msg(JOINTS, [(1.0, [0.1, 0.2], None, None), (0.5, [0.2, 0.2], None, None)]),
+            'decreasing times': (goal_msg(JOINTS,
+                                          [(1.0, [0.1, 0.2], None, None), (0.5, [0.2, 0.2], None, None)]),
                                  'not strictly increasing: point 0 at 1 s, point 1 at 0.5 s'),
             'repeated times': (goal_msg(JOINTS, [good, (1.0, [0.2, 0.2], None, None)]),
                                'not strictly increasing: point 0 at 1 s, point 1 at 1 s'),
             'NaN': (goal_msg(JOINTS, [(1.0, [math.nan, 0.2], None, None)]), 'positions contain NaN or inf'),
-            'inf': (goal_msg(JOINTS, [(1.0, [0.1, 0.2], [0.0, math.inf], None)]), 'velocities contain NaN or inf'),
+            'inf': (goal_msg(JOINTS, [(1.0, [0.1, 0.2], [0.0, math.inf], None)]),
+                    'velocities contain NaN or inf'),
             'unknown joint': (goal_msg(['joint1', 'elbow'], [good]), "unknown joints ['elbow']"),
             'mismatched lengths': (goal_msg(JOINTS, [(1.0, [0.1, 0.2, 0.3], None, None)]),
                                    'point 0: 3 positions for 2 joint names'),
@@ -397,7 +405,8 @@ class TestConstraints:
         s = json.loads(rig.stats.read_text())
         seen = [st for _, st, _ in rig.events()]
         # the stats count what the events said, goal by goal (5 accepted, 1 rejected when the class ran whole)
-        assert (s['goals'], s['rejected_goals'], s['succeeded_goals'], s['failed_goals'], s['aborted_goals']) == tuple(
+        assert (s['goals'], s['rejected_goals'], s['succeeded_goals'], s['failed_goals'],
+                s['aborted_goals']) == tuple(
             seen.count(k) for k in ('accepted', 'rejected', 'succeeded', 'failed', 'aborted')), (s, seen)
         assert s['goals'] == rig.accepted and s['rejected_goals'] == 1, s
         assert s['implausible_states'] >= 1, s

@@ -83,7 +83,8 @@ def remove_stale(prefix: str = 'rc2h') -> list[str]:
     for line in _ip('netns', 'list', check=False).stdout.splitlines():
         name = line.split()[0] if line.split() else ''
         parts = name.split('_')
-        if len(parts) == 3 and parts[0] in (prefix, prefix + 'b') and parts[1].isdigit() and parts[2] in ('plant', 'ctl'):
+        if len(parts) == 3 and parts[0] in (prefix,
+                                            prefix + 'b') and parts[1].isdigit() and parts[2] in ('plant', 'ctl'):
             if not Path(f'/proc/{parts[1]}').exists():
                 _ip('netns', 'del', name, check=False)
                 removed.append(name)
@@ -109,7 +110,8 @@ class NetnsPair:
             _ip('netns', 'add', ns)
             self.created.append(ns)
         _ip('link', 'add', self.plant_if, 'type', 'veth', 'peer', 'name', self.ctl_if)
-        for ns, dev, addr in ((self.plant_ns, self.plant_if, self.plant_ip), (self.ctl_ns, self.ctl_if, self.ctl_ip)):
+        for ns, dev, addr in ((self.plant_ns, self.plant_if, self.plant_ip),
+                              (self.ctl_ns, self.ctl_if, self.ctl_ip)):
             _ip('link', 'set', dev, 'netns', ns)
             _ip('-n', ns, 'addr', 'add', f'{addr}/30', 'dev', dev)
             _ip('-n', ns, 'link', 'set', 'lo', 'up')
@@ -133,7 +135,8 @@ class NetnsPair:
                 left.append(ns)
         names = _ip('netns', 'list', check=False).stdout
         left += [ns for ns in self.created if ns in names.split()]
-        left += [d for d in (self.plant_if, self.ctl_if) if _ip('link', 'show', d, check=False).returncode == 0]
+        left += [d for d in (self.plant_if, self.ctl_if) if _ip('link', 'show', d,
+                                                                check=False).returncode == 0]
         return sorted(set(left))
 
     def pids(self, ns: str) -> list[int]:
@@ -141,7 +144,8 @@ class NetnsPair:
         return [int(p) for p in out.split()]
 
     def links(self, ns: str) -> list[str]:
-        return [ln.split(':')[1].strip().split('@')[0] for ln in _ip('-n', ns, '-o', 'link').stdout.splitlines()]
+        return [ln.split(':')[1].strip().split('@')[0] for ln in _ip('-n', ns, '-o',
+                                                                     'link').stdout.splitlines()]
 
     def set_link(self, up: bool) -> None:
         _ip('-n', self.plant_ns, 'link', 'set', self.plant_if, 'up' if up else 'down')
@@ -297,8 +301,10 @@ def start_split(pair: NetnsPair | None, opts: runner.RunOptions, work: Path, env
     (work / 'overrides.yaml').write_text(yaml.safe_dump(overrides))
     procs = {}
     for name, module in runner.NODES.items():
-        prefix = [] if pair is None else ['ip', 'netns', 'exec', pair.plant_ns if name == 'sim_plant' else pair.ctl_ns]
-        cmd = prefix + [sys.executable, '-m', module, '--ros-args', '--params-file', str(Path(opts.config).resolve()),
+        prefix = [] if pair is None else ['ip', 'netns', 'exec',
+                                          pair.plant_ns if name == 'sim_plant' else pair.ctl_ns]
+        cmd = prefix + [sys.executable, '-m', module, '--ros-args', '--params-file',
+                        str(Path(opts.config).resolve()),
                         '--params-file', str(work / 'overrides.yaml')]
         if opts.mode == 'lockstep' and name != 'sim_plant':
             cmd += ['-p', 'use_sim_time:=true']
@@ -333,12 +339,14 @@ def finish_split(procs: dict[str, subprocess.Popen[bytes]], work: Path, timeout:
 def offline_of(opts: runner.RunOptions, work: Path) -> tuple[Any, Any, float]:
     """The offline sampled simulation of the run's case, built as the runner builds it."""
     duration = case_duration(load_params(opts.config), opts.case)
-    eff = runner.effective_params(opts, runner.stack_overrides(opts, duration, work, Path(opts.bag).resolve()))
+    eff = runner.effective_params(opts,
+                                  runner.stack_overrides(opts, duration, work, Path(opts.bag).resolve()))
     true_model = build_model(eff)
     law = build_law(eff, estimate_model(eff, true_model))
     traj = build_trajectory(eff, true_model, opts.case)
     rate = float(param(eff, 'plant.rate_hz', 200.0))
-    off = simulate(true_model, law, traj, duration, rate_hz=rate, substeps=int(param(eff, 'plant.substeps', 10)),
+    off = simulate(true_model, law, traj, duration, rate_hz=rate,
+                   substeps=int(param(eff, 'plant.substeps', 10)),
                    feedforward=law.name == 'feedforward')
     return true_model, off, rate
 
@@ -446,7 +454,9 @@ def test_shm_probe_sees_fast_dds_shared_memory_on_loopback(two_hosts):
     """The control for 'no /dev/shm segment' below: a node with the default loopback settings
     (where rmw_fastrtps adds shared memory) does map Fast DDS segments, and the probe sees them."""
     from support.stack import CHILD_ENV  # the session's loopback domain, not the two-host one
-    talker = subprocess.Popen([sys.executable, str(Path(__file__).resolve().parents[1] / 'support' / 'talker.py'), '--timeout', '30'],
+    talker = subprocess.Popen([sys.executable,
+                               str(Path(__file__).resolve().parents[1] / 'support' / 'talker.py'),
+                               '--timeout', '30'],
                               env=CHILD_ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
@@ -595,7 +605,8 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert counts['/joint_states']['published'] - counts['/joint_states']['recorded'] == lost
     on = plant['on_time_fraction']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
-    print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step {k_down:.0f}, '
+    print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step '
+          f'{k_down:.0f}, '
           f'up at {k_up:.0f}; plant off beat (held or safe) over {cut_runs} -> off beat from '
           f'{first_safe - k_down:+.0f} steps after the `ip link set down` call, '
           f'commands on time again {resumed - k_up:+.0f} steps '

@@ -29,7 +29,8 @@ from robot_control.ros import env as ros_env
 from robot_control.testing import START_TIMEOUT, Collector, NodeProcess, TestNode, wait_until
 
 __all__ = ['REPO', 'CONFIG', 'CONTROLLER', 'PLANT', 'TRAJECTORY', 'RECORDER', 'START_TIMEOUT', 'DOMAIN_ID',
-           'CHILD_ENV', 'wait_until', 'NodeProcess', 'Launcher', 'Collector', 'TestNode', 'RosHarness', 'harness',
+           'CHILD_ENV', 'wait_until', 'NodeProcess', 'Launcher', 'Collector', 'TestNode', 'RosHarness',
+           'harness',
            'write_yaml', 'params_override', 'class_rig', 'runner_children', 'shutdown']
 
 REPO = Path(__file__).resolve().parents[2]
