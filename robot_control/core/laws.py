@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from robot_control.core.model import RobotModel
 from robot_control.core.servo import ServoDrive
@@ -40,7 +41,7 @@ class Gains:
             raise ConfigError('controller.kp/kv: lengths differ')
 
     @classmethod
-    def from_natural_frequency(cls, omega: Sequence[float], zeta: Sequence[float]) -> Gains:
+    def from_natural_frequency(cls, omega: ArrayLike, zeta: ArrayLike) -> Gains:
         """Kp = w^2, Kv = 2 zeta w (critical damping at zeta = 1 for a unit inertia)."""
         w, z = np.asarray(omega, dtype=float), np.asarray(zeta, dtype=float)
         if w.shape != z.shape or not np.all(np.isfinite(w)) or np.any(w <= 0) or np.any(z <= 0):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Protocol, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from robot_control.core.model import RobotModel
 from robot_control.core.validation import ConfigError
@@ -62,7 +63,7 @@ TIME_SCALINGS = {'cubic': cubic, 'quintic': quintic}
 class _Segments:
     """Straight segments between points, each with its own duration and a time scaling."""
 
-    def __init__(self, points: Sequence[Sequence[float]], durations: Sequence[float], scaling: TimeScaling,
+    def __init__(self, points: ArrayLike, durations: Sequence[float] | np.ndarray, scaling: TimeScaling,
                  what: str) -> None:
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or len(pts) < 2:
@@ -103,7 +104,7 @@ class _Segments:
 class JointViaPoints:
     """Joint-space point-to-point motion through via points, stopping at each."""
 
-    def __init__(self, points: Sequence[Sequence[float]], durations: Sequence[float],
+    def __init__(self, points: ArrayLike, durations: Sequence[float] | np.ndarray,
                  scaling: TimeScaling = cubic) -> None:
         self._seg = _Segments(points, durations, scaling, 'trajectory')
         self.dof = self._seg.points.shape[1]
@@ -147,7 +148,7 @@ class PlanarTwoLinkIK:
 class DampedLeastSquaresIK:
     """Position IK for a general chain: damped least squares from a fixed seed (stateless)."""
 
-    def __init__(self, model: RobotModel, axes: Sequence[int], seed: Sequence[float],
+    def __init__(self, model: RobotModel, axes: Sequence[int], seed: ArrayLike,
                  damping: float = 1e-6, tol: float = 1e-12, max_iter: int = 200) -> None:
         self.model, self.axes = model, list(axes)
         self.seed = np.asarray(seed, dtype=float)
@@ -173,7 +174,7 @@ class CartesianViaPoints:
     qd_d = J^-1 xd and qdd_d = J^-1 (xdd - Jdot qd_d), on the task axes (e.g. x, y).
     """
 
-    def __init__(self, model: RobotModel, points: Sequence[Sequence[float]], durations: Sequence[float],
+    def __init__(self, model: RobotModel, points: ArrayLike, durations: Sequence[float] | np.ndarray,
                  ik: PlanarTwoLinkIK | DampedLeastSquaresIK, axes: Sequence[int] = (0, 1),
                  scaling: TimeScaling = cubic) -> None:
         if not model.has_tip:

@@ -311,7 +311,7 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
 def plant_mode(params: Mapping[str, Any]) -> str:
     """plant.mode: effort (commands are joint efforts) or servo (position references to the servo)."""
     from robot_control.core.plant import PLANT_MODES
-    mode = param(params, 'plant.mode', 'effort', str)
+    mode: str = param(params, 'plant.mode', 'effort', str)
     if mode not in PLANT_MODES:
         raise ConfigError(f'plant.mode: expected one of {", ".join(PLANT_MODES)}, got {mode!r}')
     return mode

@@ -118,9 +118,9 @@ def _spec(name: str, d: Mapping[str, Any]) -> Spec:
     lo, hi, lo_open, hi_open = None, None, False, False
     elem = any(k.startswith('element_') for k in v) or d['type'] == 'mapping'
     if 'bounds<>' in v or 'element_bounds<>' in v:
-        lo, hi = (float(x) for x in v.get('bounds<>', v.get('element_bounds<>')))
+        lo, hi = (float(x) for x in (v['bounds<>'] if 'bounds<>' in v else v['element_bounds<>']))
     if 'gt<>' in v or 'element_gt<>' in v:
-        lo, lo_open = float(v.get('gt<>', v.get('element_gt<>'))[0]), True
+        lo, lo_open = float((v['gt<>'] if 'gt<>' in v else v['element_gt<>'])[0]), True
     if 'lt<>' in v:
         hi, hi_open = float(v['lt<>'][0]), True
     one_of = tuple(v['one_of<>'][0]) if 'one_of<>' in v else None
@@ -278,6 +278,7 @@ def check_robot_section(section: Any, where: str = '') -> None:
         return  # the model builder says what is wrong
     joints = section.get('joints')
     joints = [j for j in joints if isinstance(j, str)] if isinstance(joints, list) else []
+    keys: tuple[str, ...]
     for key, value in section.items():
         name = f'robot.{key}'
         if key in joints:
