@@ -31,7 +31,7 @@ __all__ = ['Waypoint', 'JointGoal', 'JointSpline', 'Plan', 'MAX_GOAL_POINTS', 'E
 
 #: A goal with more waypoints is refused: parsing and knot search stay bounded for a hostile message.
 MAX_GOAL_POINTS = 100_000
-# : JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end
+#: JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end
 # false).
 END_VELOCITY_TOLERANCE = float(np.finfo(np.float32).eps)
 

@@ -43,12 +43,10 @@ ROS_BUILTIN = ('use_sim_time', 'start_type_description_service', 'qos_overrides.
 ROBOT_KEYS = ('joints', 'gravity', 'tip', 'payload', 'friction_smoothing', 'urdf', 'tip_frame',
               'robot_description')
 JOINT_KEYS = ('type', 'origin', 'rpy', 'axis', 'mass', 'com', 'inertia', 'friction_viscous',
-              'friction_coulomb',
-              'effort_limit')
+              'friction_coulomb', 'effort_limit')
 PAYLOAD_KEYS = ('mass', 'position')
-# : The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as
-# trajectory.<key>);
-#: not task_axes, which the controller reads without knowing the case.
+#: The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as
+#: trajectory.<key>); not task_axes, which the controller reads without knowing the case.
 CASE_KEYS = ('duration', 'kind', 'ik', 'elbow', 'points', 'time_scaling', 'units', 'segment_durations',
              'ik_seed')
 

@@ -340,7 +340,7 @@ def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajector
     return msg
 
 
-# : The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's
+#: The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's
 # fields).
 CONTROLLER_STATE_POINTS = ('reference', 'feedback', 'error', 'output')
 

@@ -60,8 +60,8 @@ REACHED = 1e-3            # rad: the arm at a goal's final point
 TRACKING = 5e-3           # rad: the largest tracking error along a goal
 ACCEPTED = 'goal accepted'
 #: Stamped goals start this far (sim time) after the newest state the test saw: after the one the
-# : publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start is the
-# goal's
+#: publisher knows when the goal arrives, even on a loaded machine, so every setpoint from the start
+#: is the goal's
 AHEAD = 1_000_000_000
 REJECTED = 'goal rejected, the running trajectory continues'
 
