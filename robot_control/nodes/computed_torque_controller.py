@@ -254,13 +254,13 @@ class ComputedTorqueController:
         if self.spinner is not None:
             # States queued while we were busy or descheduled are old: take them as inactive first (the
             # newest becomes the pending one), or each would be answered, late, after another
-            # controller had answered it (seen: 15 unpaired commands after one switch under load 9)
+            # controller had answered it
             self.spinner.take_all(self.state_sub)
             self._drop_answered()
         # on a running arm the first answer starts from the measured state, and what the controller
         # before may have answered is skipped: a state seen, or any activation while spinning (a
-        # lifecycle call; seen under load: a reader that had matched no state before the activation
-        # got the backlog after it, 68 states answered twice). Activated at start-up (autostart)
+        # lifecycle call: a reader that had matched no state before the activation can get the
+        # backlog after it, and answer those states twice). Activated at start-up (autostart)
         # before any state, the controller answers as it always has (lockstep equals offline)
         running = self.newest_state is not None or self.spinner is not None
         self.lifecycle, self.arm_start, self.start = 'active', running, None
@@ -442,8 +442,8 @@ class ComputedTorqueController:
             return
         if self.fresh_only:
             # Just activated on a running arm: states queued behind a starved DDS thread arrive
-            # now, and the controller active before may have answered them (seen under load: 72,
-            # then 40 states answered twice after a switch). A state that a command on the topic
+            # now, and the controller active before may have answered them (they would be
+            # answered twice). A state that a command on the topic
             # answers (or a newer one) is skipped; but our reader of those commands lags too, so:
             # realtime: a state stamped before our activation is skipped (the controller before
             # was deactivated first; one publisher, in order: every later state is newer), and

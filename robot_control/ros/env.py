@@ -214,8 +214,8 @@ def use_profile_by_default(env: dict[str, str] | os._Environ[str] | None = None)
     """Point Fast DDS at the project's profile unless the user chose one; returns the path set.
 
     A node started by hand, as the README says, then discovers and is discovered as fast as
-    one the runner starts (issue 8's probe: `topic list` saw a hand-started node 3 of 6 times
-    without the profile, 6 of 6 with it). Call before rclpy.init: Fast DDS reads it then.
+    one the runner starts (without the profile, discovery of it is unreliable). Call before
+    rclpy.init: Fast DDS reads it then.
     A node allowed on the network (``ROBOT_CONTROL_ALLOW_NETWORK=1``) whose settings go beyond
     loopback gets the network profile (the loopback one listens on 127.0.0.1 only).
     """

@@ -260,10 +260,10 @@ def _run(name: str, factory: Callable[[Node], Any], args: Sequence[str] | None, 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (RCLError, RuntimeError, TypeError):
-        # else: an rcl call raced the signal handler's shutdown (seen: RCLError from a wait set,
-        # pybind's "Unable to convert call argument" from a take, and its TypeError "Unable to
-        # convert function return value" from a deserialisation that the KeyboardInterrupt hit:
-        # the plant exited 1 on Ctrl-C under load)
+        # else: an rcl call raced the signal handler's shutdown (RCLError from a wait set,
+        # pybind's "Unable to convert call argument" from a take, its TypeError "Unable to
+        # convert function return value" from a deserialisation the KeyboardInterrupt hit):
+        # a clean Ctrl-C, not a failure
         if node.context.ok():
             raise
     finally:

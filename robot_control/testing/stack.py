@@ -517,7 +517,7 @@ def _fit_waits(overrides: dict[str, Any], nodes: Sequence[str], lockstep: bool, 
     and the controller wait until their writers have matched the test node's readers, and the
     plant waits for the test node's ``~/ready`` (its readers have matched them). A volatile
     reader drops what was published before *its* side matched, so without both the test node
-    missed the first states now and then (1-3 of 401, under load)."""
+    could miss the first states."""
     def n(*names: str) -> int:
         return sum(1 for x in names if x in nodes)
 

@@ -100,8 +100,8 @@ def test_lockstep_stack_is_the_runners_run(tmp_path: Path) -> None:
         assert _processes_gone(stack)
         # the plant waited for the test node: every state, command and error, state 0 first
         data = stack.run_data()
-        # the plant waited for the test node: state 0 first, then in order. (The tail is as received:
-        # in one whole-suite run under load ~10 on 2 cores the test node got 335 of 401.)
+        # the plant waited for the test node: state 0 first, then in order (the tail is as
+        # received: a loaded machine may drop some, so no count is asserted)
         got = [stamp_ns(m.header.stamp) for m in stack.states.msgs]
         assert got[0] == data.state_stamp_ns[0] and got == sorted(set(got)), got[:5]
         assert set(got) <= set(data.state_stamp_ns.tolist())

@@ -198,7 +198,7 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
                             stdout=log, stderr=subprocess.STDOUT)
     try:
         found = 0
-        for _ in range(TRIES):  # issue 8 asks for 20 of 20: a 3-of-6 discovery was the bug
+        for _ in range(TRIES):  # every try must discover the node: flaky discovery is the failure
             res = run_tool(env, 'list')
             found += '/effort_controller/commands' in res.stdout
         assert found == TRIES, (found, res.stdout, res.stderr)
