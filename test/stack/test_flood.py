@@ -50,8 +50,10 @@ def state(ns: int, names: list[str], position: list[float], velocity: list[float
 def garbage(ns: int) -> list[JointState]:
     """Malformed states, each at a stamp of the run, so only their content tells them apart."""
     return [state(ns, ['a', 'b'], [0.1, 0.2], [0.0, 0.0]), state(ns, JOINTS, [0.1, 0.2, 0.3], [0.0, 0.0]),
-            state(ns, JOINTS, [math.nan, 0.2], [0.0, 0.0]), state(ns, JOINTS + ['joint3'], [0.1] * 3, [0.0] * 3),
-            state(ns, JOINTS, [0.1, 0.2], [0.0, math.inf]), state(ns, ['joint1', 'joint1'], [0.1, 0.2], [0.0, 0.0])]
+            state(ns, JOINTS, [math.nan, 0.2], [0.0, 0.0]),
+            state(ns, JOINTS + ['joint3'], [0.1] * 3, [0.0] * 3),
+            state(ns, JOINTS, [0.1, 0.2], [0.0, math.inf]),
+            state(ns, ['joint1', 'joint1'], [0.1, 0.2], [0.0, 0.0])]
 
 
 class Flooder:
@@ -103,8 +105,9 @@ def test_controller_answers_every_valid_state_through_a_flood(launch: Launcher, 
         for k in range(N_VALID):
             ns = T0 + k * PERIOD
             st_pub.publish(state(ns, JOINTS, [0.3 + 1e-3 * k, 1.2], [0.1, -0.2]))
-            errs.wait(lambda m: any(stamp_ns(e.header.stamp) == ns for e in m), REPLY_TIMEOUT,
-                      f'the reply to valid state {k} during the flood')
+            # errs.wait runs the lambda before this iteration ends, so it sees this iteration's ns
+            errs.wait(lambda m: any(stamp_ns(e.header.stamp) == ns for e in m),  # noqa: B023
+                      REPLY_TIMEOUT, f'the reply to valid state {k} during the flood')
             answered.append(ns)
         sent = flood.sent
     assert len(answered) == N_VALID
