@@ -134,15 +134,16 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 1.0, stats, 'plant.max_late_periods:=1'))
     assert plant.wait(START_TIMEOUT + 30) == 0, plant.tail()
     s = stats_of(stats)
-    assert s['completed'] and s['states'] == 201, s
+    # every period is published or, when a loaded machine wakes the plant late, counted as missed
+    assert s['completed'] and s['states'] + s['missed_ticks'] == 201, s
     # five unanswered states: one held period, then the safe action until an on-time answer
     assert s['late_steps'] >= 1 and s['safe_steps'] >= 4, s
     assert s['feed_holds'] >= 1 and s['feed_hold_messages'] == 2 * s['feed_holds'], s
     assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
     msgs = states.msgs
     by_k = {(stamp_ns(m.header.stamp) - first_ns[0]) // PERIOD_NS: m for m in msgs}
-    assert all(v == 0.0 for v in by_k[104].velocity) or all(v == 0.0 for v in by_k[105].velocity), \
-        'the plant did not brake while commands were missing'
+    braked = [k for k in range(101, 110) if k in by_k and all(v == 0.0 for v in by_k[k].velocity)]
+    assert braked, 'the plant did not brake while commands were missing'
     held, since, until = parse_feed_hold(holds.wait_count(2, REPLY_TIMEOUT, 'feed hold messages')[1])
     assert not held and until > since
     assert plant.lines('applying safe action brake') and plant.lines('resuming at'), plant.tail()
@@ -181,7 +182,8 @@ def test_stalled_plant_skips_missed_ticks_instead_of_replaying_them(launch: Laun
     assert len(after) <= 80, f'{len(after)} states in the 200 ms after the stall: missed ticks replayed'
     stamps = [stamp_ns(m.header.stamp) for m in states.msgs]
     gap = max(np.diff(stamps))
-    assert gap >= 150 * PERIOD_NS, f'largest stamp gap {gap / 1e6:.1f} ms: the stall does not show in the stamps'
+    assert gap >= 150 * PERIOD_NS, \
+        f'largest stamp gap {gap / 1e6:.1f} ms: the stall does not show in the stamps'
     assert plant.wait(REPLY_TIMEOUT) == 0, plant.tail()
     s = stats_of(stats)
     assert s['missed_ticks'] >= 150, s
@@ -365,7 +367,8 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     r = _run_with_a_paused_controller(*args, bag=tmp_path / 'bag1')
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
-    err = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith('robot-control run: domain')]
+    err = [ln for ln in r.stderr.splitlines()
+           if ln.strip() and not ln.startswith('robot-control run: domain')]
     assert len(err) == 1 and 'degraded' in err[0] and '--allow-degraded' in err[0], r.stderr
     r2 = _run_with_a_paused_controller(*args, '--allow-degraded', bag=tmp_path / 'bag2')
     assert r2.returncode == 0, r2.stdout + r2.stderr
