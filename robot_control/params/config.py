@@ -39,7 +39,7 @@ def read_params_file(path: str | Path) -> Any:
     if not path.is_file():
         raise ConfigError(f'params file {str(path)!r} does not exist')
     try:
-        return yaml.safe_load(path.read_text())
+        return yaml.load(path.read_text(), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}' if mark is not None else ''

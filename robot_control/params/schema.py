@@ -143,7 +143,10 @@ def _parse(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Spec]:
 
 
 #: dotted name -> Spec
-SCHEMA: dict[str, Spec] = _parse(yaml.safe_load(SCHEMA_FILE.read_text()))
+#: libyaml's safe loader where PyYAML has it: the same documents, parsed about 8x faster (every
+#: node process loads this file at start-up)
+_SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+SCHEMA: dict[str, Spec] = _parse(yaml.load(SCHEMA_FILE.read_text(), Loader=_SAFE_LOADER))
 
 
 def spec(name: str) -> Spec | None:
