@@ -245,8 +245,8 @@ class SimPlant:
             return
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
-            why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
-                   else 'NaN or inf values')
+            why = (f'{data.shape[0]} values for {len(self.joints)} joints'
+                   if data.shape != (len(self.joints),) else 'NaN or inf values')
             self.warn.warning('command',
                               f'{self.what} command rejected ({why}); the last valid command stands')
             self.rejected_for = named if self.pairing_on else self.t_ns
@@ -305,7 +305,8 @@ class SimPlant:
         else:
             since = self.hold_since if self.hold_since is not None else self.t_ns
             self.in_safe, self.hold_since = False, None
-            log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s after {(self.t_ns - since) / 1e9:.3f} s held')
+            log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s '
+                     f'after {(self.t_ns - since) / 1e9:.3f} s held')
             self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why,
                                                 self.node.get_fully_qualified_name()))
 
@@ -320,7 +321,8 @@ class SimPlant:
                 self.plant.qd = np.zeros_like(self.plant.qd)
                 self.plant.applied = np.zeros_like(self.plant.q)
             else:
-                effort = -self.damping * self.plant.qd if self.safe_action == 'damping' else np.zeros_like(self.plant.q)
+                effort = (-self.damping * self.plant.qd if self.safe_action == 'damping'
+                          else np.zeros_like(self.plant.q))
                 self.plant.step_effort(effort, dt)   # servo mode: the motors at 0 V
         else:
             if self.in_safe:
@@ -337,13 +339,15 @@ class SimPlant:
         # /clock is volatile too: a recorder that matches it after the first step misses that tick
         next_note = time.monotonic() + 10.0
         while (self.state_pub.get_subscription_count() < self.wait_for
-               or (self.clock_pub is not None and self.clock_pub.get_subscription_count() < self.wait_for_clock)
+               or (self.clock_pub is not None
+                   and self.clock_pub.get_subscription_count() < self.wait_for_clock)
                or self.not_ready):
             executor.spin_once(timeout_sec=0.02)
             if time.monotonic() > next_note:
                 next_note += 10.0
                 self.node.get_logger().info(
-                    f'waiting to start: {self.state_pub.get_subscription_count()}/{self.wait_for} state subscribers'
+                    f'waiting to start: {self.state_pub.get_subscription_count()}/{self.wait_for} '
+                    'state subscribers'
                     + (f', {self.clock_pub.get_subscription_count()}/{self.wait_for_clock} /clock'
                        if self.clock_pub is not None else '')
                     + (f', no message yet on {sorted(self.not_ready)}' if self.not_ready else ''))
@@ -388,7 +392,8 @@ class SimPlant:
                 return 0
             # lockstep applies only the answer to this very state: a late reply to an older one never is
             self.advance(self.pairing.select(0) if answered else None,
-                         'invalid command' if self.rejected_for == self.t_ns else 'no command within command_timeout')
+                         'invalid command' if self.rejected_for == self.t_ns
+                         else 'no command within command_timeout')
 
     def spin_realtime(self, spinner: Any) -> int:
         self.start_ns = self.t_ns = self.node.get_clock().now().nanoseconds

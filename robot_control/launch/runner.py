@@ -160,26 +160,28 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
         '/**': {'ros__parameters': common},
         # /clock subscribers in lockstep: the time sources of the three sim-time nodes and the recorder's own
         # and the other three nodes' word that their side of every match is there (spin.ReadyAnnouncer)
-        '/**/sim_plant': {'ros__parameters': {'plant': plant, 'wait_for_subscribers': 3,
-                                          'wait_for_clock_subscribers': 4 if lockstep else 0,
-                                          'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
-                                          'stats_file': str(stats / 'sim_plant.json')}},
+        '/**/sim_plant': {'ros__parameters': {
+            'plant': plant, 'wait_for_subscribers': 3,
+            'wait_for_clock_subscribers': 4 if lockstep else 0,
+            'wait_for_ready': [f'{ns}/{n}/ready' for n in NODES if n != 'sim_plant'],
+            'stats_file': str(stats / 'sim_plant.json')}},
         # autostart: the runner's controller is configured and activated at start-up (lifecycle)
-        '/**/computed_torque_controller': {'ros__parameters': {'wait_for_subscribers': 2,
-                                                               'wait_for_tracking_subscribers': 1,
-                                                           'announce_ready': True, 'autostart': True,
-                                                           'stats_file': str(stats / 'computed_torque_controller.json')}},
+        '/**/computed_torque_controller': {'ros__parameters': {
+            'wait_for_subscribers': 2, 'wait_for_tracking_subscribers': 1,
+            'announce_ready': True, 'autostart': True,
+            'stats_file': str(stats / 'computed_torque_controller.json')}},
         # ready once its setpoints reach the controller and the recorder (both volatile readers)
-        '/**/trajectory_publisher': {'ros__parameters': {'stats_file': str(stats / 'trajectory_publisher.json'),
-                                                     'announce_ready': True,
-                                                     'wait_for_setpoint_subscribers': 2}},
-        '/**/bag_recorder': {'ros__parameters': {'bag_path': str(bag), 'topics': topics,
-                                                 'announce_ready': True,
-                                             'stats_file': str(stats / 'bag_recorder.json')}},
+        '/**/trajectory_publisher': {'ros__parameters': {
+            'stats_file': str(stats / 'trajectory_publisher.json'),
+            'announce_ready': True, 'wait_for_setpoint_subscribers': 2}},
+        '/**/bag_recorder': {'ros__parameters': {
+            'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
+            'stats_file': str(stats / 'bag_recorder.json')}},
     }
     for name in NODES:
         helper_prio = max(int(prio) - HELPER_PRIORITY_OFFSET, 1) if prio else 0
-        out[f'/**/{name}']['ros__parameters']['realtime_priority'] = int(prio) if name in LOOP_NODES else helper_prio
+        out[f'/**/{name}']['ros__parameters']['realtime_priority'] = (
+            int(prio) if name in LOOP_NODES else helper_prio)
     return out
 
 
@@ -198,8 +200,8 @@ def effective_params(opts: RunOptions, overrides: dict[str, Any],
                      params: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The params file with the run's `/**` overrides on top, as every node sees them (a copy)."""
     params = copy.deepcopy(dict(_params(opts, params)))
-    merge_params(params,
-                 {k: v for k, v in overrides['/**']['ros__parameters'].items() if k in ('controller', 'plant')})
+    merge_params(params, {k: v for k, v in overrides['/**']['ros__parameters'].items()
+                          if k in ('controller', 'plant')})
     return params
 
 
@@ -332,7 +334,8 @@ def _check_or_repair(bag: Path) -> str:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return (f'bag {bag} is not finalised and could not be repaired ({first}); '
                 f'`robot-control bag reindex {bag}` recovers what was written once there is room')
-    return f'bag {bag} was not finalised by the recorder; repaired by reindex: {out["message_count"]} messages'
+    return (f'bag {bag} was not finalised by the recorder; '
+            f'repaired by reindex: {out["message_count"]} messages')
 
 
 def read_stats(work: Path) -> dict[str, Any]:
@@ -371,7 +374,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
     ns = namespace_prefix(opts.namespace)
     bad = [r for r in opts.remaps if ':=' not in r or r.startswith('__')]
     if bad:
-        raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), got {bad}')
+        raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), '
+                          f'got {bad}')
     if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     # read and checked once (every node's parameters, by the nodes' own schema, before any process
@@ -380,7 +384,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
     duration = case_duration(params, opts.case)
     # default name: to the millisecond and with the runner's pid, so two runs started together never collide
     stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
-    bag = Path(opts.bag) if opts.bag else Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}'
+    bag = Path(opts.bag) if opts.bag else (
+        Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}')
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
     try:
@@ -456,12 +461,14 @@ def run(opts: RunOptions) -> dict[str, Any]:
         raise RunError(f'{failure}; run stopped{states}; {notes}')
     if not plant_stats.get('completed', False):
         # the plant exited 0 without running the case: its own SIGINT/SIGTERM, not the runner's
-        raise RunInterrupted(f'sim_plant was stopped from outside after {plant_stats.get("states", 0)} states '
-                             f'of {int(plant_stats.get("steps_planned") or 0) + 1}; {notes}')
+        raise RunInterrupted('sim_plant was stopped from outside after '
+                             f'{plant_stats.get("states", 0)} states of '
+                             f'{int(plant_stats.get("steps_planned") or 0) + 1}; {notes}')
     try:
         data = load_run(bag, true_model)
     except ValueError as exc:
-        raise RunError(f'the run recorded no usable tracking data ({exc}); node logs are in {bag / "run"}') from None
+        raise RunError(f'the run recorded no usable tracking data ({exc}); '
+                       f'node logs are in {bag / "run"}') from None
     rate = float(param(eff, 'plant.rate_hz', 200.0))
     summary: dict[str, Any] = {
         'bag': str(bag), 'mode': opts.mode, 'plant_mode': plant_mode(eff), 'law': law.name, 'case': opts.case,
@@ -473,7 +480,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'namespace': ns or '/', 'node_stats': stats,
     }
     if opts.compare_offline and plant_overrides:
-        summary['offline_comparison'] = f'skipped: plant.{", plant.".join(plant_overrides)} differ from the offline plant'
+        summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
+                                         'differ from the offline plant')
     elif opts.compare_offline:
         offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
                            substeps=int(param(eff, 'plant.substeps', 10)),
@@ -512,7 +520,8 @@ def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wal
     while plant.poll() is None:
         for name, p in procs.items():
             if name != 'sim_plant' and p.poll() is not None:
-                return f'{name} {how_it_ended(p.returncode)}' + (f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
+                return f'{name} {how_it_ended(p.returncode)}' + (
+                    f': {_reason(name, logs[name])}' if p.returncode > 0 else '')
         if time.monotonic() - wall0 > limit:
             return f'sim_plant did not finish within {limit:.0f} s: {_last_line(logs["sim_plant"])}'
         time.sleep(0.02)
@@ -596,7 +605,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  max tip error {tr['max_tip_error']:.3e} m   |e_x| {tr['max_tip_error_x']:.3e}  "
                      f"|e_y| {tr['max_tip_error_y']:.3e}")
     if s.get('plant_mode') == 'servo':   # the commands are the servo's position references
-        lines.append('  peak |theta*| ' + ' '.join(f'{v:.3f}' for v in tr['peak_torque']) + ' rad (position references)')
+        lines.append('  peak |theta*| ' + ' '.join(f'{v:.3f}' for v in tr['peak_torque'])
+                     + ' rad (position references)')
     else:
         lines.append('  peak |tau| ' + ' '.join(f'{v:.1f}' for v in tr['peak_torque']) + ' N m')
     if 'state_to_command_latency_s' in tm:

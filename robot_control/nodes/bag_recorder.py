@@ -177,7 +177,8 @@ class BagRecorder:
         except Exception:  # noqa: BLE001 - not ours to judge: a malformed one is not recorded
             return False
         ns = self.node.get_namespace().rstrip('/')
-        return bool(ev.changed_parameters or ev.deleted_parameters) and (not ns or ev.node.startswith(ns + '/'))
+        return (bool(ev.changed_parameters or ev.deleted_parameters)
+                and (not ns or ev.node.startswith(ns + '/')))
 
     def flush(self) -> None:
         try:
@@ -252,7 +253,8 @@ class BagRecorder:
         saved = self._newest_saved_state()
         upto = '' if saved is None else f', states up to stamp {self._stamp(saved)}'
         state = ('finalised' if self.writer.finalised else
-                 f'not finalised: `robot-control bag reindex {self.writer.path}` recovers it once there is room')
+                 f'not finalised: `robot-control bag reindex {self.writer.path}` '
+                 'recovers it once there is room')
         return (f'{what}{at}: stopped recording; saved {exc.saved_messages} messages{upto} in '
                 f'{self.writer.path} ({state}); {self.dropped} later messages not recorded')
 

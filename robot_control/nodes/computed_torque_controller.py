@@ -45,7 +45,8 @@ reference, feedback, error and output of each answered state, stamped with it.
 Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
 `controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
 params file gives them: then they set the gains), `controller.task_natural_frequency`/
-`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`. A set is checked by the
+`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`.
+A set is checked by the
 start-up rules (the law is rebuilt from the merged parameters) and, if valid, the new law
 answers the very next state; if not, it is refused with a one-line reason and nothing
 changes. The robot, `plant.rate_hz`, `trajectory.task_axes` and the node's own start-up
@@ -270,14 +271,15 @@ class ComputedTorqueController:
         self.fresh_only = running
         self.activated_ns = self.node.get_clock().now().nanoseconds
         self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
-        if self.fresh_only and not self.lockstep and self.pending is not None and self._before_activation(self.pending[0]):
+        if (self.fresh_only and not self.lockstep and self.pending is not None
+                and self._before_activation(self.pending[0])):
             # realtime: taken before we were active; the controller before may have answered it
             self.pending = None
             self.counts['late_after_activation'] += 1
         self.counts['activations'] += 1
         self.node.get_logger().info(
-            f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
-            f'(blend into the setpoints over {self.blend_ns / 1e9:g} s)')
+            f'activated: law {self.law.name}; commands from the next state, '
+            f'starting at the measured position (blend into the setpoints over {self.blend_ns / 1e9:g} s)')
         if self.pending is not None:
             # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
             # controller deactivated just before may have answered it: then the plant's next state is

@@ -376,8 +376,9 @@ def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz:
         for m in margins(gains.kp, gains.kv, dt, ratio):
             if m.stable:
                 continue
-            line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has Kv dt = {m.kv_dt / ratio:.3g}'
-                    f' x mass ratio {ratio:.3g} = {m.kv_dt:.3g}, past the sampled limit {SAMPLED_LIMIT:g}'
+            line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has Kv dt = '
+                    f'{m.kv_dt / ratio:.3g} x mass ratio {ratio:.3g} = {m.kv_dt:.3g}, '
+                    f'past the sampled limit {SAMPLED_LIMIT:g}'
                     f' (spectral radius {m.radius:.3g} >= 1; controller.model_error.mass {mass:g})')
             if bool(param(params, 'controller.allow_unstable_gains', False, bool)):
                 return line + '; accepted: controller.allow_unstable_gains is true'

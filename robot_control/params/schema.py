@@ -81,7 +81,8 @@ class Spec:
         return self.default is not _MISSING
 
     def declared_in(self, node: str) -> bool:
-        """Stack node `node` declares it at start-up: it reads it, it has a default, and `declared_by` allows."""
+        """Stack node `node` declares it at start-up: it reads it, it has a default,
+        and `declared_by` allows."""
         return (self.has_default and node in self.nodes
                 and (self.declared_by is None or node in self.declared_by))
 
@@ -152,7 +153,8 @@ def spec(name: str) -> Spec | None:
         return SCHEMA[name]
     case_key = name.split('.')[3:] if name.startswith('trajectory.cases.') else []
     if case_key:  # a case's own trajectory key: trajectory.cases.<case>.<key>
-        return SCHEMA[f'trajectory.{case_key[0]}'] if case_key[0] in CASE_KEYS and len(case_key) == 1 else None
+        return (SCHEMA[f'trajectory.{case_key[0]}']
+                if case_key[0] in CASE_KEYS and len(case_key) == 1 else None)
     for parent in ('robot', 'trajectory.cases'):
         if name.startswith(parent + '.'):
             return SCHEMA[parent]
@@ -209,7 +211,8 @@ def check_value(name: str, value: Any, s: Spec | None = None) -> None:
     if t == 'mapping':
         if name in SCHEMA:  # the section as a whole: its builder checks its shape
             ok = isinstance(value, Mapping)
-        elif (s.lo is not None or s.hi is not None) and not (_is_number(value) and _in_range(s, float(value))):
+        elif ((s.lo is not None or s.hi is not None)
+              and not (_is_number(value) and _in_range(s, float(value)))):
             # a mapping's value (a case's duration)
             raise ConfigError(f'{name}: expected a double in {s.range_text()}, got {_short(value)}')
     elif t == 'double':
@@ -223,9 +226,8 @@ def check_value(name: str, value: Any, s: Spec | None = None) -> None:
     elif t == 'double_array':
         ok = isinstance(value, list) and all(_is_number(v) and _in_range(s, float(v)) for v in value)
     elif t == 'int_array':
-        ok = isinstance(value,
-                        list) and all(isinstance(v, int) and not isinstance(v, bool) and _in_range(s, float(v))
-                                             for v in value)
+        ok = isinstance(value, list) and all(
+            isinstance(v, int) and not isinstance(v, bool) and _in_range(s, float(v)) for v in value)
     elif t == 'string_array':
         ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
     elif t == 'string_list':
@@ -287,8 +289,8 @@ def check_robot_section(section: Any, where: str = '') -> None:
             continue
         else:
             raise ConfigError(f'{where}{name}: unknown robot key (neither a robot key nor a joint of '
-                              'robot.joints '
-                              f'{joints})' + _hint(key, list(ROBOT_KEYS) + joints).replace('mean ', 'mean robot.'))
+                              f'robot.joints {joints})'
+                              + _hint(key, list(ROBOT_KEYS) + joints).replace('mean ', 'mean robot.'))
         if isinstance(value, Mapping):
             for sub in value:
                 if sub not in keys:

@@ -24,7 +24,8 @@ def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, (tuple, list)) or type(value).__name__ == 'array' else value
 
 
-def node_params(node: Node, stack_node: str | None = None, argv: Sequence[str] | None = None) -> dict[str, Any]:
+def node_params(node: Node, stack_node: str | None = None,
+                argv: Sequence[str] | None = None) -> dict[str, Any]:
     """All of a node's parameters as the nested mapping the core's config builders take.
 
     With `stack_node` (the node's name in the schema, whatever its runtime name) the

@@ -194,8 +194,8 @@ class NodeProcess:
                 raise AssertionError(f'{self.name} exited ({self.proc.returncode}) before logging '
                                      f'{substring!r} x{count}:\n{self.tail()}')
             if time.monotonic() > deadline:
-                raise AssertionError(f'{self.name}: no {substring!r} x{count} in its log within {timeout:g} s:\n'
-                                     f'{self.tail()}')
+                raise AssertionError(f'{self.name}: no {substring!r} x{count} in its log '
+                                     f'within {timeout:g} s:\n{self.tail()}')
             time.sleep(0.02)
 
     def wait(self, timeout: float = START_TIMEOUT) -> int:
@@ -386,8 +386,8 @@ class TestNode:
         per value, in order: ``.successful`` and the one-line ``.reason`` of a refusal)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        req = SetParameters.Request(parameters=[Parameter(k,
-                                                          value=v).to_parameter_msg() for k, v in values.items()])
+        req = SetParameters.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
         return list(self.call(SetParameters, f'{_node_path(node_name)}/set_parameters', req, timeout).results)
 
     def get_parameters(self, node_name: str, names: Iterable[str],
@@ -526,9 +526,10 @@ def _fit_waits(overrides: dict[str, Any], nodes: Sequence[str], lockstep: bool, 
 
     p(_PLANT)['wait_for_subscribers'] = n(_CONTROLLER, _TRAJECTORY, _RECORDER) + 1  # joint_states readers
     # /clock: the time source of every sim-time node, and the recorder's own subscription
-    p(_PLANT)['wait_for_clock_subscribers'] = n(_CONTROLLER, _TRAJECTORY,
-                                                _RECORDER) + n(_RECORDER) if lockstep else 0
-    p(_PLANT)['wait_for_ready'] = [f'/{x}/ready' for x in STACK_NODES if x != _PLANT and x in nodes] + [test_ready]
+    p(_PLANT)['wait_for_clock_subscribers'] = (
+        n(_CONTROLLER, _TRAJECTORY, _RECORDER) + n(_RECORDER) if lockstep else 0)
+    p(_PLANT)['wait_for_ready'] = (
+        [f'/{x}/ready' for x in STACK_NODES if x != _PLANT and x in nodes] + [test_ready])
     p(_CONTROLLER)['wait_for_subscribers'] = n(_PLANT, _RECORDER) + 1            # command readers
     p(_CONTROLLER)['wait_for_tracking_subscribers'] = n(_RECORDER) + 1
     p(_TRAJECTORY)['wait_for_setpoint_subscribers'] = n(_CONTROLLER, _RECORDER)
@@ -629,7 +630,8 @@ class Stack:
         params = self._params_file.params
         duration = case_duration(params, opts.case) if self.duration is None else float(self.duration)
         self._own_work = self._work_arg is None
-        self.work_dir = Path(tempfile.mkdtemp(prefix='robot_control_stack_')) if self._own_work else Path(self._work_arg)
+        self.work_dir = (Path(tempfile.mkdtemp(prefix='robot_control_stack_')) if self._own_work
+                         else Path(self._work_arg))
         self.work_dir.mkdir(parents=True, exist_ok=True)
         self.bag = (Path(opts.bag) if opts.bag is not None else self.work_dir / 'bag').resolve()
         if _RECORDER in self.nodes and self.bag.exists():
