@@ -119,8 +119,7 @@ def main() -> int:
     s = res['sim_lecture_fast_sampled']
     print(f'lecture 2R fast case, sampled, computed torque: {s["wall_s"]:.3f} s wall, '
           f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the '
-          'bare-RNEA time '
-          f'for the same number of dynamics calls')
+          'bare-RNEA time for the same number of dynamics calls')
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')
     return 0

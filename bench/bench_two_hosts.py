@@ -137,17 +137,16 @@ def main() -> int:
         print(json.dumps(res, indent=1))
         return 0
     print(f'realtime 200 Hz, {a.seconds:g} s per row, computed torque 10 %/5 % error, priority 50/30')
-    print('row          latency p50/p99/max ms   x loopback p50/p99   tick late p99/max ms  on time   safe  '
-          'missed  '
-          'tip/offline  load')
+    print('row          latency p50/p99/max ms   x loopback p50/p99   tick late p99/max ms  on time   '
+          'safe  missed  tip/offline  load')
     for name, rs in res['rows'].items():
         for r in rs:
             L, T, R = r['latency_ms'], r['tick_lateness_ms'], r['latency_ratio_to_loopback']
-            print(f'{name:12s} {L["p50"]:5.2f} / {L["p99"]:5.2f} / {L["max"]:6.2f}   {R["p50"]:5.2f} / '
-                  f'{R["p99"]:5.2f}'
-                  f'        {T["p99"]:5.2f} / {T["max"]:6.2f}       {r["on_time"] * 100:6.2f} %  '
-                  f'{r["safe_steps"]:4d}'
-                  f'  {r["missed_ticks"]:5d}   {r["tip_ratio_to_offline"]:9.2f}  {r["load_1min"]:5.1f}')
+            print(f'{name:12s} {L["p50"]:5.2f} / {L["p99"]:5.2f} / {L["max"]:6.2f}   '
+                  f'{R["p50"]:5.2f} / {R["p99"]:5.2f}        '
+                  f'{T["p99"]:5.2f} / {T["max"]:6.2f}       {r["on_time"] * 100:6.2f} %  '
+                  f'{r["safe_steps"]:4d}  {r["missed_ticks"]:5d}   '
+                  f'{r["tip_ratio_to_offline"]:9.2f}  {r["load_1min"]:5.1f}')
     print('median over rounds, x loopback p50/p99: ' + ', '.join(
         f'{n} {v["p50"]:.2f}/{v["p99"]:.2f}' for n, v in res['median_latency_ratio_to_loopback'].items()))
     print(f'lockstep fast case: loopback {lk["loopback"]["steps_per_s"]:.0f} steps/s, two namespaces '

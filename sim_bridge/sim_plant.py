@@ -346,8 +346,8 @@ class SimPlant:
             if time.monotonic() > next_note:
                 next_note += 10.0
                 self.node.get_logger().info(
-                    f'waiting to start: {self.state_pub.get_subscription_count()}/{self.wait_for} '
-                    'state subscribers'
+                    'waiting to start: '
+                    f'{self.state_pub.get_subscription_count()}/{self.wait_for} state subscribers'
                     + (f', {self.clock_pub.get_subscription_count()}/{self.wait_for_clock} /clock'
                        if self.clock_pub is not None else '')
                     + (f', no message yet on {sorted(self.not_ready)}' if self.not_ready else ''))
@@ -386,8 +386,7 @@ class SimPlant:
                 self.counts['timeouts'] += 1
                 self.warn.warning(
                     'timeout', f'lockstep: no command for step {self.k} within {self.command_timeout:g} s '
-                    '(wall); '
-                    f'applying safe action {self.safe_action}')
+                    f'(wall); applying safe action {self.safe_action}')
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
             # lockstep applies only the answer to this very state: a late reply to an older one never is

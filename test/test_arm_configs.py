@@ -82,7 +82,8 @@ def test_names_limits_and_tip_come_from_the_urdf(arm):
     # moves, not the base (the root, and what is fixed to it: the world carries those)
     import xml.etree.ElementTree as ET
     root = ET.parse(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).getroot()
-    mass = {ln.get('name'): sum(float(m.get('value')) for m in ln.iter('mass')) for ln in root.findall('link')}
+    mass = {ln.get('name'): sum(float(m.get('value')) for m in ln.iter('mass'))
+            for ln in root.findall('link')}
     joints = [(j.find('parent').get('link'), j.find('child').get('link'), j.get('type'))
               for j in root.findall('joint')]   # (not a transmission's)
     (base,) = set(mass) - {c for _, c, _ in joints}
@@ -123,7 +124,8 @@ def test_cases_are_within_the_urdf_limits(arm, case, kind):
     q, qd = np.array([s.q for s in sps]), np.array([s.qd for s in sps])
     tau = np.array([model.inverse_dynamics(s.q, s.qd, s.qdd) for s in sps])
     assert np.all(q > model.position_lower) and np.all(q < model.position_upper)
-    assert np.all(np.abs(qd) < SPEED_MARGIN * model.velocity_limits), np.abs(qd).max(0) / model.velocity_limits
+    assert np.all(np.abs(qd) < SPEED_MARGIN * model.velocity_limits), \
+        np.abs(qd).max(0) / model.velocity_limits
     assert np.all(np.abs(tau) < EFFORT_MARGIN * model.effort_limits), np.abs(tau).max(0) / model.effort_limits
     start = build_trajectory(params, model, 'via').sample(0.0).q
     np.testing.assert_allclose(q[0], start, atol=1e-3)  # every case starts at the same pose

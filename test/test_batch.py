@@ -23,7 +23,8 @@ def setting():
     rng = np.random.default_rng(7)
     descs = [desc.perturbed(rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.3, 0.3, 2), 1.0) for _ in range(RUNS)]
     q, qd, qdd = (rng.uniform(-3, 3, (RUNS, 2)) for _ in range(3))
-    return params, descs, [RobotModel.from_description(d) for d in descs], PlanarTwoLinkBatch(descs), q, qd, qdd
+    return (params, descs, [RobotModel.from_description(d) for d in descs], PlanarTwoLinkBatch(descs),
+            q, qd, qdd)
 
 
 def test_dynamics_and_kinematics_equal_pinocchio(setting):
@@ -90,6 +91,7 @@ def test_laws_on_the_batch_equal_one_at_a_time(setting):
 
 
 def test_refuses_a_non_planar_chain():
-    desc = build_model(load_params(Path(__file__).resolve().parents[1] / 'config' / 'five_axis.yaml')).description
+    desc = build_model(
+        load_params(Path(__file__).resolve().parents[1] / 'config' / 'five_axis.yaml')).description
     with pytest.raises(ModelError, match='two revolute joints'):
         PlanarTwoLinkBatch.of(desc)

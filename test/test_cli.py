@@ -29,7 +29,8 @@ def test_run_help_lists_the_laws_and_the_given_configs_cases() -> None:
     from robot_control.core.laws import LAWS
     r = cli('run', 'config/lecture_2r.yaml', '--help')
     assert r.returncode == 0, r.stderr
-    assert all(law in r.stdout for law in LAWS) and 'default in config/lecture_2r.yaml: computed_torque' in r.stdout
+    assert (all(law in r.stdout for law in LAWS)
+            and 'default in config/lecture_2r.yaml: computed_torque' in r.stdout)
     assert 'cases in config/lecture_2r.yaml: fast, slow' in r.stdout
     effort = next(ln for ln in r.stdout.splitlines() if ln.startswith('laws for its effort plant: '))
     assert 'servo_plain' not in effort.split(' (')[0] and 'need plant.mode servo' in effort
@@ -55,4 +56,5 @@ def test_run_help_lists_only_the_servo_laws_for_a_servo_plant(tmp_path: Path) ->
     f.write_text(yaml.safe_dump(doc))
     r = cli('run', str(f), '--help')
     assert r.returncode == 0, r.stderr
-    assert 'laws for its servo plant: servo_plain, servo_pd_equivalent, servo_model_based (default' in r.stdout
+    assert ('laws for its servo plant: servo_plain, servo_pd_equivalent, servo_model_based (default'
+            in r.stdout)

@@ -107,7 +107,8 @@ def test_computed_torque_with_exact_model_gives_linear_error_dynamics(which, mod
 def test_computed_torque_with_estimate_does_not_cancel(model):
     law = ComputedTorque(model.perturbed(0.10, 0.05), GAINS, NO_LIMITS)
     q, qd, sp = next(cases(1, seed=4))
-    assert np.max(np.abs(model.forward_dynamics(q, qd, law.update(0.0, q, qd, sp)) - servo(GAINS, sp, q, qd))) > 0.1
+    assert np.max(np.abs(model.forward_dynamics(q, qd, law.update(0.0, q, qd, sp))
+                         - servo(GAINS, sp, q, qd))) > 0.1
 
 
 def test_feedforward_formula_and_precomputed_effort(friction_model):

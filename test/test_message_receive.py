@@ -73,7 +73,8 @@ def test_setpoint_receive_matches_deserialised_checks() -> None:
         raw = serialize_message(msg)
         new = _outcome(m.receive_setpoint, raw, JOINTS)
         old = _outcome(m.setpoint_from_msg, msg, JOINTS)
-        assert new[0] == old[0] and (new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0]), (new, old)
+        assert new[0] == old[0] and (
+            new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0]), (new, old)
         if new[0] == 'ok':
             for f in ('q', 'qd', 'qdd', 'effort'):
                 np.testing.assert_array_equal(getattr(new[1][1], f), getattr(old[1][1], f))

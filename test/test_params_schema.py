@@ -83,10 +83,10 @@ def test_out_of_range_values_are_refused_naming_the_range(key: str, value: Any, 
 def test_unknown_keys_are_refused_with_a_did_you_mean_hint() -> None:
     typo = _edited(lambda p: p['plant'].update(safe_acton='zero_effort'))
     assert _error(typo) == ('p.yaml [/**]: plant.safe_acton: unknown parameter (no node of the stack '
-                            'declares it); '
-                            'did you mean plant.safe_action?')
+                            'declares it); did you mean plant.safe_action?')
     joint = _edited(lambda p: p['robot']['joint1'].update(frcition_viscous=1.0))
-    assert 'robot.joint1.frcition_viscous: unknown key; did you mean robot.joint1.friction_viscous?' in _error(joint)
+    assert ('robot.joint1.frcition_viscous: unknown key; did you mean robot.joint1.friction_viscous?'
+            in _error(joint))
     # a node's own section is checked against that node's parameters only
     misplaced = {'/**/bag_recorder': {'ros__parameters': {'plant': {'safe_action': 'brake'}}}}
     assert 'no node of bag_recorder declares it' in _error(misplaced)

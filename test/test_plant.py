@@ -70,7 +70,8 @@ def test_rejects_bad_torque_without_changing_state(model, tau):
     q, qd, applied = plant.q.copy(), plant.qd.copy(), plant.applied.copy()
     with pytest.raises(ValueError, match=r'^tau:'):
         plant.step(tau, 0.005)
-    assert np.array_equal(plant.q, q) and np.array_equal(plant.qd, qd) and np.array_equal(plant.applied, applied)
+    assert (np.array_equal(plant.q, q) and np.array_equal(plant.qd, qd)
+            and np.array_equal(plant.applied, applied))
     # still usable afterwards
     plant.step([0.0, 0.0], 0.005)
     assert not np.array_equal(plant.q, q)

@@ -43,8 +43,8 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
                        'trajectory_msgs/msg/JointTrajectory', 'diagnostic_msgs/msg/DiagnosticArray')
 
     def header(ns: int):
-        return ty['std_msgs/msg/Header'](stamp=ty['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9),
-                                         frame_id='')
+        return ty['std_msgs/msg/Header'](
+            stamp=ty['builtin_interfaces/msg/Time'](sec=ns // 10**9, nanosec=ns % 10**9), frame_id='')
 
     def hold_msg(held: bool, since: int, until: int | None):
         kv = ty['diagnostic_msgs/msg/KeyValue']
@@ -143,7 +143,8 @@ def reported(bags, tmp_path_factory):
     out = tmp_path_factory.mktemp('report')
     # a params file whose start hold (1 s) is the realtime run's, not the lockstep one's
     config = out / 'lecture_2r_hold.yaml'
-    config.write_text(CONFIG.read_text() + '/**/trajectory_publisher:\n  ros__parameters:\n    start_delay: 1.0\n')
+    config.write_text(CONFIG.read_text()
+                      + '/**/trajectory_publisher:\n  ros__parameters:\n    start_delay: 1.0\n')
     figures: dict[str, object] = {}
     finish = plotting._finish
 

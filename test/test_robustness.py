@@ -87,7 +87,8 @@ def test_cli_writes_the_json_and_the_plot(tmp_path, capsys):
     text = capsys.readouterr().out
     assert rc == 0 and 'median / worst' in text and 'computed_torque' in text
     data = json.loads((out / 'robustness.json').read_text())
-    assert data['levels'] == [0.0, 0.2] and data['runs'] == 8 and set(data['laws']) == {'pd', 'computed_torque'}
+    assert (data['levels'] == [0.0, 0.2] and data['runs'] == 8
+            and set(data['laws']) == {'pd', 'computed_torque'})
     entry = data['laws']['computed_torque']['0.2']
     assert len(entry['max_tip_error']) == 2 and entry['median'] <= entry['worst']
     assert (out / 'robustness.png').stat().st_size > 10_000

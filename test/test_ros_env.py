@@ -256,7 +256,8 @@ def test_profile_is_used_by_default_but_never_over_the_users() -> None:
     from robot_control.ros.env import profile_path, use_profile_by_default
     env: dict[str, str] = {}
     assert use_profile_by_default(env) == str(profile_path())
-    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE'] == str(profile_path())
+    assert (env['FASTRTPS_DEFAULT_PROFILES_FILE'] == env['FASTDDS_DEFAULT_PROFILES_FILE']
+            == str(profile_path()))
     mine = {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
     assert use_profile_by_default(mine) is None
     assert mine == {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
@@ -396,8 +397,9 @@ def test_cli_says_in_one_line_that_wide_settings_are_ignored(monkeypatch, capsys
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     assert cli.main(['run', 'config/lecture_2r.yaml']) == 1
     err = capsys.readouterr().err.splitlines()
-    assert err[0] == ('robot-control run: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET ignored: the nodes stay on this '
-                      'host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); pass --allow-network to use the network')
+    assert err[0] == ('robot-control run: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET ignored: '
+                      'the nodes stay on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST); '
+                      'pass --allow-network to use the network')
     assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list' in err[1]
     assert cli.main(['run', 'config/lecture_2r.yaml', '--allow-network']) == 1
     err = capsys.readouterr().err.splitlines()

@@ -151,7 +151,8 @@ def test_shaped_references_are_the_lectures() -> None:
     np.testing.assert_array_equal(refs['servo_plain'], sp.q)
     np.testing.assert_allclose(refs['servo_pd_equivalent'], sp.q + sp.qdd / d.kp + d.kv / d.kp * sp.qd)
     tau_mdl = model.mass_matrix(sp.q) @ sp.qdd + model.coriolis(sp.q, sp.qd) + model.gravity(sp.q)
-    v_mdl = tau_mdl * d.resistance / (d.gear_ratio * d.motor_constant) + d.gear_ratio * d.motor_constant * sp.qd
+    v_mdl = (tau_mdl * d.resistance / (d.gear_ratio * d.motor_constant)
+             + d.gear_ratio * d.motor_constant * sp.qd)
     np.testing.assert_allclose(refs['servo_model_based'], refs['servo_pd_equivalent'] + v_mdl / d.kp,
                                atol=1e-12)
 

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.stack import CONFIG
 
 import robot_control as rc
 from robot_control.core.stability import SAMPLED_LIMIT, margins, spectral_radius
 from robot_control.params.config import check_sampled_stability, with_changes
-from support.stack import CONFIG
 
 
 def _held_period(kp: float, kv: float, dt: float) -> np.ndarray:
@@ -56,7 +56,8 @@ def test_the_four_attack_sets_are_refused_in_one_line_unless_allowed(change: dic
     law = rc.build_law(params, rc.estimate_model(params, rc.build_model(params)))
     with pytest.raises(rc.ConfigError) as info:
         check_sampled_stability(params, law, 200.0)
-    assert '\n' not in str(info.value) and 'joint1' in str(info.value) and 'sampled limit 2' in str(info.value)
+    assert ('\n' not in str(info.value) and 'joint1' in str(info.value)
+            and 'sampled limit 2' in str(info.value))
     allowed = with_changes(params, {'controller.allow_unstable_gains': True})
     assert 'accepted: controller.allow_unstable_gains is true' in check_sampled_stability(allowed, law, 200.0)
 
@@ -65,5 +66,6 @@ def test_laws_without_the_model_in_alpha_and_a_slower_rate() -> None:
     params = with_changes(rc.load_params(CONFIG), {'controller.natural_frequency': [500.0, 500.0]})
     plant = rc.build_model(params)
     assert check_sampled_stability(params, rc.build_law(params, plant, 'pd'), 200.0) == ''
-    with pytest.raises(rc.ConfigError, match='unstable at 100 Hz'):  # the lecture's gains: Kv dt 3.4 at 100 Hz
+    # the lecture's gains: Kv dt 3.4 at 100 Hz
+    with pytest.raises(rc.ConfigError, match='unstable at 100 Hz'):
         check_sampled_stability(rc.load_params(CONFIG), rc.build_law(rc.load_params(CONFIG), plant), 100.0)

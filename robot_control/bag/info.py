@@ -72,8 +72,8 @@ def _stamp(ns: int | None) -> str:
         return '-'
     local = time.localtime(ns // 1_000_000_000)
     # rosbag2 prints '%b %e %Y %H:%M:%S.<frac> (<epoch>)' in local time.
-    date = time.strftime('%b ', local) + f'{local.tm_mday:2d}' + time.strftime(' %Y %H:%M:%S',
-                                                                              local)
+    date = (time.strftime('%b ', local) + f'{local.tm_mday:2d}'
+            + time.strftime(' %Y %H:%M:%S', local))
     return f'{date}.{ns % 1_000_000_000:09d} ({_seconds(ns)})'
 
 

@@ -199,9 +199,8 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     r.add_argument('--allow-degraded', action='store_true',
                    help='exit 0 even when the run crossed a health threshold (else exit 3)')
     r.add_argument('--realtime-priority', type=int, default=None,
-                   help='SCHED_FIFO priority of the plant and controller (default: 50 in realtime, 0 in '
-                        'lockstep; '
-                        '0: off)')
+                   help='SCHED_FIFO priority of the plant and controller '
+                        '(default: 50 in realtime, 0 in lockstep; 0: off)')
     r.add_argument('--rate', type=float, default=None, help='control rate in Hz (default: plant.rate_hz)')
     r.add_argument('--namespace', default=None, help='run the whole stack in this namespace (e.g. arm1)')
     r.add_argument('--remap', action='append', default=[], metavar='FROM:=TO', help='a remap for every node')
@@ -209,9 +208,8 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
                    help='DDS domain (default: $ROS_DOMAIN_ID if set, else a free one); 0 is refused')
     r.add_argument('--allow-network', action='store_true',
                    help='let DDS leave this host: keep $ROS_AUTOMATIC_DISCOVERY_RANGE (unset: SUBNET) and '
-                        '$ROS_STATIC_PEERS, accept domain 0, UDP on every interface (one warning line names '
-                        'them); '
-                        'default: loopback only on a private domain')
+                        '$ROS_STATIC_PEERS, accept domain 0, UDP on every interface '
+                        '(one warning line names them); default: loopback only on a private domain')
     r.add_argument('--json', action='store_true')
     r.set_defaults(func=_cmd_run)
 

@@ -67,8 +67,8 @@ class Plant:
         self.voltage = np.zeros(n)
         self.q = as_vector('q0', q0, n).copy()
         self.qd = np.zeros(n) if qd0 is None else as_vector('qd0', qd0, n).copy()
-        self.effort_limits = model.effort_limits if effort_limits is None else np.asarray(effort_limits,
-                                                                                          float)
+        self.effort_limits = (model.effort_limits if effort_limits is None
+                              else np.asarray(effort_limits, float))
         self.applied = np.zeros(n)
         # steps that ended beyond the model's position / velocity limits (not enforced: counted)
         self.position_limit_steps = 0

@@ -218,8 +218,8 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
                 cls = message_class(info.type)
             except ConfigError as exc:
                 raise ConfigError(f'topic {name}: {exc}') from None
-            plan[name] = ReplayTopic(name, opts.remap.get(name, name), info.type, cls, replay_qos(info),
-                                     info.count)
+            plan[name] = ReplayTopic(name, opts.remap.get(name, name), info.type, cls,
+                                     replay_qos(info), info.count)
         start, end = reader.start_time_ns, reader.end_time_ns
         assert start is not None and end is not None
         begin = start + int(round(opts.start_offset * 1e9))

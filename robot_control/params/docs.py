@@ -67,8 +67,8 @@ def parameters_markdown() -> str:
         '- **read-only**: read once at start-up; a runtime set (`ros2 param set`, set_parameters) is refused '
         'with "read-only at runtime: restart the node". **live**: may be set while the node runs, checked '
         'by the schema and then by the node (the law is rebuilt), in force from the next control step, '
-        'in the '
-        'nodes that take runtime sets (sim_plant, computed_torque_controller); the others refuse every set.',
+        'in the nodes that take runtime sets (sim_plant, computed_torque_controller); '
+        'the others refuse every set.',
         '- **nodes**: the nodes that read it. A node marked `*` does not declare it: it reads it from the '
         'params file when it is there, else the same default.',
         '- **validation**: `[lo, hi]` inclusive, `(lo, hi)` exclusive; for arrays each element. Every double '

@@ -190,8 +190,8 @@ def transition(s: _Session, node: str, label: str, timeout: float) -> None:
 def law_of(s: _Session, node: str, timeout: float) -> str:
     from rcl_interfaces.srv import GetParameters
     try:
-        res = s.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=['controller.law']),
-                     timeout)
+        res = s.call(GetParameters, f'{node}/get_parameters',
+                     GetParameters.Request(names=['controller.law']), timeout)
     except Failure:
         return '?'
     return res.values[0].string_value if res.values else '?'
@@ -237,9 +237,8 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
         transition(s, other, 'deactivate', a.timeout)
         if state != 'active':
             transition(s, node, 'activate', a.timeout)
-        print(f'{other} deactivated, {node} activated ({(time.monotonic() - t0) * 1e3:.1f} ms between the '
-              'two '
-              f'calls)', flush=True)
+        print(f'{other} deactivated, {node} activated '
+              f'({(time.monotonic() - t0) * 1e3:.1f} ms between the two calls)', flush=True)
         return 0
     if state == 'active':
         print(f'{node} already active', flush=True)

@@ -27,9 +27,9 @@ from robot_control.core.laws import SERVO_LAWS
 
 __all__ = ['run_servo_study', 'format_servo_table', 'LAW_TEXT', 'REPORTED_DEG', 'ASSUMPTION']
 
-ASSUMPTION = ('five-axis arm REPRESENTATIVE (masses, lengths assumed); motor, gear, lash and servo gains '
-              'ASSUMED '
-              '(config/five_axis.yaml servo section); lecture values from its experiment plots, approximate')
+ASSUMPTION = ('five-axis arm REPRESENTATIVE (masses, lengths assumed); '
+              'motor, gear, lash and servo gains ASSUMED (config/five_axis.yaml servo section); '
+              'lecture values from its experiment plots, approximate')
 
 #: How the table and the plot legends name each law.
 LAW_TEXT = {'servo_plain': 'servo_plain (theta_d)',

@@ -186,7 +186,8 @@ def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path,
     assert f'{sum(readable.values())} messages' in done.stdout
     meta = metadata(truncated)
     assert meta['message_count'] == sum(readable.values())
-    assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == readable
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in meta['topics_with_message_count']} == readable
     assert meta['relative_file_paths'] == [mcap]
     with BagReader(truncated) as reader:
         assert reader.indexed and reader.complete

@@ -141,9 +141,9 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
         recorded_stamps = [stamp_ns(deserialize_message(m.data, JointState).header.stamp)
                            for m in bag_messages(recorded, STATE_TOPIC)]
         missing = sorted(set(recorded_stamps) - {stamp_ns(e.header.stamp) for e in errs.msgs})
-        raise AssertionError(f'test saw {len(seen)} states; {len(cmds)} commands, {len(errs)} tracking errors; '
-                             f'no tracking error for {len(missing)} states stamped {missing[:10]} ns; '
-                             'controller stats '
+        raise AssertionError(f'test saw {len(seen)} states; {len(cmds)} commands, '
+                             f'{len(errs)} tracking errors; no tracking error for {len(missing)} states '
+                             f'stamped {missing[:10]} ns; controller stats '
                              f'{ctl_stats.read_text() if ctl_stats.exists() else "-"}') from None
     time.sleep(0.5)  # nothing extra may come
     assert len(cmds) == n_states
@@ -177,9 +177,10 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
                   / (np.median(recorded_rel[h:]) - np.median(recorded_rel[:h])))
     assert 0.8 <= slope <= 1.2, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
     off = (replay_rel - recorded_rel) - float(np.median(replay_rel - recorded_rel))
-    assert float(np.percentile(np.abs(off),
-                               90)) < 0.03, f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
-    assert float(np.max(np.abs(off))) < 0.3, f'a message arrived {np.max(np.abs(off)) * 1e3:.0f} ms off its time'
+    assert float(np.percentile(np.abs(off), 90)) < 0.03, \
+        f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
+    assert float(np.max(np.abs(off))) < 0.3, \
+        f'a message arrived {np.max(np.abs(off)) * 1e3:.0f} ms off its time'
 
 
 def test_clock_follows_log_times_and_recorded_clock_is_skipped(recorded: Path, launch: Launcher,

@@ -57,7 +57,8 @@ def test_controller_cli_on_a_running_stack(tmp_path) -> None:
         r = cli(stack, 'send-trajectory', str(good))
         assert r.returncode == 0, r.stdout + r.stderr
         lines = r.stdout.splitlines()
-        assert len(lines) == 2 and 'accepted: 2 points' in lines[0] and 'succeeded: within tolerance' in lines[1]
+        assert (len(lines) == 2 and 'accepted: 2 points' in lines[0]
+                and 'succeeded: within tolerance' in lines[1])
         # refused by the stack: exit 1, one line
         bad = goal_file(tmp_path / 'unknown.yaml', ['joint1', 'elbow'], [(1.0, [0.1, 0.2])])
         r = cli(stack, 'send-trajectory', str(bad))

@@ -41,7 +41,8 @@ def _run(bag: Path, *extra: str, domain: int | None = None) -> subprocess.Popen[
 def test_two_namespaced_stacks_on_one_domain_each_track_as_alone(tmp_path: Path) -> None:
     domain = ros_env.allocate_domain_id()
     try:
-        procs = {ns: _run(tmp_path / ns, '--namespace', ns, '--domain-id', str(domain)) for ns in ('arm1', 'arm2')}
+        procs = {ns: _run(tmp_path / ns, '--namespace', ns, '--domain-id', str(domain))
+                 for ns in ('arm1', 'arm2')}
         outs = {ns: p.communicate(timeout=RUN_TIMEOUT) for ns, p in procs.items()}
     finally:
         ros_env.release_domain_id(domain)
@@ -71,8 +72,8 @@ def test_runner_honours_the_users_domain_and_refuses_domain_0(tmp_path: Path) ->
     assert p.returncode == 0, err[-2000:]
     assert json.loads(out)['domain_id'] == domain
     start = [ln for ln in err.splitlines() if ln.startswith('robot-control run: domain')]
-    assert start and f'ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST robot-control topic list' \
-        in start[0], err
+    assert start and (f'ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST '
+                      'robot-control topic list' in start[0]), err
     p0 = _run(tmp_path / 'bag0', domain=0)
     out0, err0 = p0.communicate(timeout=60)
     assert p0.returncode == 2, err0

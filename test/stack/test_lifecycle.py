@@ -52,8 +52,10 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
         assert node.change_state(CTL, 'deactivate')
         assert node.lifecycle_state(CTL) == 'inactive'
         # the test node may still be receiving commands sent before: wait until states go unanswered
-        stack.states.wait(lambda m: sum(stamp_ns(s.header.stamp) > max(command_stamp(c) for c in stack.commands.msgs)
-                                        for s in m) >= 3, STATE_WAIT, 'unanswered states')
+        stack.states.wait(
+            lambda m: sum(stamp_ns(s.header.stamp) > max(command_stamp(c) for c in stack.commands.msgs)
+                          for s in m) >= 3,
+            STATE_WAIT, 'unanswered states')
         n_off = len(stack.commands)
         last_cmd = max(command_stamp(c) for c in stack.commands.msgs)
         stack.states.wait_count(len(stack.states) + 8, STATE_WAIT, 'states while inactive')
@@ -140,11 +142,13 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     # one command per state, from one controller at a time, and the plant never waited out a state
     logs = ''.join(ln for n in ('sim_plant', CTL, SECOND) for ln in (tmp_path / 'w' / f'{n}.log').open()
                    if 'WARN' in ln or 'ERROR' in ln or 'activated' in ln or 'start at' in ln)
-    assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, (plant, logs)
+    assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, \
+        (plant, logs)
     assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
     # as the test node received them (it may miss the tail, received as the stack stops)
     seen_stamps = [command_stamp(c) for c in commands]
-    assert len(set(seen_stamps)) == len(seen_stamps), ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
+    assert len(set(seen_stamps)) == len(seen_stamps), \
+        ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
     assert not set(ctl_stamps) & set(second_stamps)
     got = _stamps(states)
     assert sorted(ctl_stamps + second_stamps)[:len(got)] == got and len(got) >= 300

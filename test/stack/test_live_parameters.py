@@ -122,7 +122,8 @@ class ControllerRig:
         self.proc = launcher.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
                                    '-p', f'stats_file:={stats}')
         self.stats = stats
-        wait_until(lambda: self.state_pub.get_subscription_count() >= 1 and self.sp_pub.get_subscription_count() >= 1
+        wait_until(lambda: self.state_pub.get_subscription_count() >= 1
+                   and self.sp_pub.get_subscription_count() >= 1
                    and node.node.count_publishers(COMMAND_TOPIC) >= 1, START_TIMEOUT,
                    'the controller to match the test node')
         for k in range(N_SETPOINTS):  # the controller's reader is volatile: only after our writer matched it
@@ -231,9 +232,10 @@ class TestControllerLiveParameters:
         good = ctl.params.set_atomically({'controller.law': 'pd',
                                           'controller.natural_frequency': [40.0, 40.0]})
         assert good.successful, good.reason
-        np.testing.assert_allclose(ctl.command(), offline_command({'controller.law': 'pd',
-                                                                   'controller.natural_frequency': [40.0, 40.0]}),
-                                   rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            ctl.command(),
+            offline_command({'controller.law': 'pd', 'controller.natural_frequency': [40.0, 40.0]}),
+            rtol=1e-12, atol=1e-9)
 
     @pytest.mark.parametrize('case', list(INVALID))
     def test_invalid_set_is_refused_and_changes_nothing(self, ctl: ControllerRig, case: str) -> None:
@@ -345,7 +347,8 @@ def test_a_set_mid_run_is_in_the_bag_as_a_parameter_event(tmp_path: Path) -> Non
                                   ('bag_recorder', 'flush_period', 1.0),
                                   ('trajectory_publisher', 'controller.law', 'pd')):
             (r,) = stack.node.set_parameters(node, {name: value})
-            assert not r.successful and r.reason == f'{name}: read-only at runtime: restart the node', (node, r)
+            assert not r.successful and r.reason == f'{name}: read-only at runtime: restart the node', \
+                (node, r)
         stack.release()
         stack.states.wait_count(100, 60.0, 'states before the set')
         (r,) = stack.node.set_parameters('computed_torque_controller',

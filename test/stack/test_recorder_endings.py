@@ -104,7 +104,8 @@ def _stamps(line: str) -> tuple[str, str]:
 
 
 def _meta_count(bag: Path) -> int:
-    return int(yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['message_count'])
+    return int(yaml.safe_load((bag / 'metadata.yaml').read_text())
+               ['rosbag2_bagfile_information']['message_count'])
 
 
 @pytest.mark.parametrize('victim, how', [('computed_torque_controller', 'finalised with'),
@@ -195,6 +196,7 @@ def test_recorder_on_a_full_disk_stops_says_so_in_one_line_and_finishes_the_bag(
     with BagReader(bag) as r:
         assert r.indexed and r.message_count == saved > 100
     stats = json.loads((tmp_path / 'recorder.json').read_text())
-    assert stats['messages'] == saved and stats['finalised'] is True and 'out of disk space' in stats['failure']
+    assert (stats['messages'] == saved and stats['finalised'] is True
+            and 'out of disk space' in stats['failure'])
     assert _rosbags_count(bag) == saved
     assert reindex(bag)['message_count'] == saved

@@ -49,7 +49,8 @@ def test_the_bag_holds_position_references(study: tuple[dict[str, Any], Path]) -
     from robot_control.bag import BagReader
     result, _ = study
     with BagReader(result['laws']['servo_model_based']['bag']) as bag:
-        assert '/position_controller/commands' in bag.topics and '/effort_controller/commands' not in bag.topics
+        assert ('/position_controller/commands' in bag.topics
+                and '/effort_controller/commands' not in bag.topics)
 
 
 def test_report_labels_a_servo_run_s_commands_as_references(study: tuple[dict[str, Any], Path]) -> None:
@@ -100,7 +101,8 @@ def test_servo_plant_rejects_bad_position_commands(tmp_path: Path) -> None:
         stack.wait_done()
         s = stack.stats['sim_plant']
         msgs = stack.states.msgs
-        lines = [ln for ln in stack.logs['sim_plant'].read_text().splitlines() if 'position command rejected' in ln]
+        lines = [ln for ln in stack.logs['sim_plant'].read_text().splitlines()
+                 if 'position command rejected' in ln]
     assert s['plant_mode'] == 'servo'
     assert s['states'] == 51 and len(msgs) == 51
     assert s['rejected_commands'] == len(bad) and s['safe_steps'] == len(bad) and s['timeouts'] == 0

@@ -28,7 +28,8 @@ def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> i
     clock = ros.publisher(Clock, f'{ns}/clock', CLOCK_QOS)
     states = ros.publisher(JointState, f'{ns}/joint_states', STATE_QOS)
     sim = '-p' in extra
-    wait_until(lambda: states.get_subscription_count() >= 1 and (not sim or clock.get_subscription_count() >= 1),
+    wait_until(lambda: states.get_subscription_count() >= 1
+               and (not sim or clock.get_subscription_count() >= 1),
                START_TIMEOUT, 'the controller to subscribe')
     t0 = 100_000_000_000
     for i in range(N_BAD):

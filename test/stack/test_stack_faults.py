@@ -103,7 +103,8 @@ class ControllerRig:
         self.next_k = 0
         self.last_warning = 0.0
         self.rejected_states = 0
-        wait_until(lambda: self.state_pub.get_subscription_count() >= 1 and self.sp_pub.get_subscription_count() >= 1
+        wait_until(lambda: self.state_pub.get_subscription_count() >= 1
+                   and self.sp_pub.get_subscription_count() >= 1
                    and self.cmds_publishers() >= 1, START_TIMEOUT, 'the controller to match the test node')
         for k in range(N_SETPOINTS):  # the controller's reader is volatile: only after our writer matched it
             self.sp_pub.publish(setpoint_msg(sp_stamp(k), JOINTS, good_setpoint(k)))
@@ -340,7 +341,8 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     states.wait(lambda m: any(not braked(x) for x in m), REPLY_TIMEOUT, 'a moving state')
 
     # both lines also come at start-up (no command yet): count the new ones
-    safe_line, resume_line = 'applying safe action brake, feed hold from', 'on-time command again: resuming at'
+    safe_line, resume_line = ('applying safe action brake, feed hold from',
+                              'on-time command again: resuming at')
     n_safe = len(plant.lines(safe_line))
     t_kill = time.monotonic()
     ctl.proc.kill()   # SIGKILL
@@ -530,7 +532,8 @@ class RecorderRig:
         self.cmd_pub = node.publisher(Float64MultiArray, COMMAND_TOPIC, deep)
         self.proc = launch.start('bag_recorder', RECORDER, '-p', f'bag_path:={self.bag}', '-p',
                                  f'stats_file:={self.stats}', '-p', 'flush_period:=0.1', params=[])
-        wait_until(lambda: self.state_pub.get_subscription_count() >= 1 and self.cmd_pub.get_subscription_count() >= 1,
+        wait_until(lambda: self.state_pub.get_subscription_count() >= 1
+                   and self.cmd_pub.get_subscription_count() >= 1,
                    START_TIMEOUT, 'the recorder to subscribe')
         self.sent = {STATE_TOPIC: 0, COMMAND_TOPIC: 0}
 
@@ -583,7 +586,8 @@ def test_recorder_stopped_cleanly_writes_complete_bag(launch: Launcher, ros: Tes
     assert stats['topics'] == topic_counts(rig.bag) == rig.sent
     meta = yaml.safe_load((rig.bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['message_count'] == 50
-    assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == rig.sent
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in meta['topics_with_message_count']} == rig.sent
     assert rig.proc.lines('bag closed: 50 messages')
     with BagReader(rig.bag) as r:
         msgs = list(r.messages())
@@ -615,7 +619,8 @@ def test_recorder_sigkill_leaves_readable_repairable_bag(launch: Launcher, ros: 
     assert out['topics'] == before
     meta = yaml.safe_load((rig.bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['message_count'] == n_read
-    assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == before
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in meta['topics_with_message_count']} == before
     with BagReader(rig.bag) as r:
         assert r.indexed is True
     assert topic_counts(rig.bag) == before

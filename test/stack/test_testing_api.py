@@ -105,7 +105,8 @@ def test_lockstep_stack_is_the_runners_run(tmp_path: Path) -> None:
         got = [stamp_ns(m.header.stamp) for m in stack.states.msgs]
         assert got[0] == data.state_stamp_ns[0] and got == sorted(set(got)), got[:5]
         assert set(got) <= set(data.state_stamp_ns.tolist())
-        assert len(got) >= STEPS // 2 and len(stack.commands) >= STEPS // 2 and len(stack.errors) >= STEPS // 2
+        assert (len(got) >= STEPS // 2 and len(stack.commands) >= STEPS // 2
+                and len(stack.errors) >= STEPS // 2)
         # tracking from the bag and from ~/tracking_error agree
         bag, topic = stack.tracking(), stack.tracking(source='topic')
         assert bag['steps'] == STEPS

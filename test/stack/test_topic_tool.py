@@ -37,7 +37,8 @@ def talker(domain_env):
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()  # READY, or '' if it died
-        assert line.strip() == 'READY', f'talker failed: {proc.stderr.read() if proc.poll() is not None else line}'
+        assert line.strip() == 'READY', \
+            f'talker failed: {proc.stderr.read() if proc.poll() is not None else line}'
         yield proc
     finally:
         proc.terminate()
@@ -120,8 +121,7 @@ def test_hz_reports_rate_and_jitter(domain_env, talker):
     rates = [float(x) for x in re.findall(r'^average rate: ([0-9.]+)$', res.stdout, re.M)]
     assert rates, res.stdout
     assert 30.0 < rates[-1] < 70.0, res.stdout  # talker publishes at 50 Hz
-    m = re.findall(r'min: ([0-9.]+)s max: ([0-9.]+)s std dev: ([0-9.]+)s window: (\d+)',
-                   res.stdout)
+    m = re.findall(r'min: ([0-9.]+)s max: ([0-9.]+)s std dev: ([0-9.]+)s window: (\d+)', res.stdout)
     assert m, res.stdout
     mn, mx, std, window = (float(v) for v in m[-1])
     assert 0 < mn <= 1 / rates[-1] <= mx

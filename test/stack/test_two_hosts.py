@@ -83,8 +83,8 @@ def remove_stale(prefix: str = 'rc2h') -> list[str]:
     for line in _ip('netns', 'list', check=False).stdout.splitlines():
         name = line.split()[0] if line.split() else ''
         parts = name.split('_')
-        if len(parts) == 3 and parts[0] in (prefix,
-                                            prefix + 'b') and parts[1].isdigit() and parts[2] in ('plant', 'ctl'):
+        if (len(parts) == 3 and parts[0] in (prefix, prefix + 'b') and parts[1].isdigit()
+                and parts[2] in ('plant', 'ctl')):
             if not Path(f'/proc/{parts[1]}').exists():
                 _ip('netns', 'del', name, check=False)
                 removed.append(name)
@@ -421,7 +421,8 @@ def _run_split(h: dict[str, Any], name: str, mode: str, config: Path = CONFIG, c
 
 
 def _explain(out: dict[str, Any]) -> str:
-    return '\n'.join(f'--- {n} (exit {out["codes"].get(n)}):\n{log[-1500:]}' for n, log in out['logs'].items())
+    return '\n'.join(f'--- {n} (exit {out["codes"].get(n)}):\n{log[-1500:]}'
+                     for n, log in out['logs'].items())
 
 
 # --- the tests ----------------------------------------------------------------------------------
@@ -517,8 +518,9 @@ def test_realtime_across_the_link(two_hosts):
              / tracking_summary(sim_run_data(off, list(model.joint_names)))['max_tip_error'])
     assert not any(out['shm'].values()), out['shm']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
-    print(f'\ntwo hosts, realtime 200 Hz: latency p50 {lat["p50"] / 1e3:.2f} ms p99 {lat["p99"] / 1e3:.2f} ms '
-          f'max {lat["max"] / 1e3:.2f} ms, on time {on * 100:.2f} %, safe steps {plant["safe_steps"]}, '
+    print(f'\ntwo hosts, realtime 200 Hz: latency p50 {lat["p50"] / 1e3:.2f} ms '
+          f'p99 {lat["p99"] / 1e3:.2f} ms max {lat["max"] / 1e3:.2f} ms, on time {on * 100:.2f} %, '
+          f'safe steps {plant["safe_steps"]}, '
           f'missed ticks {plant["missed_ticks"]}, tip error {ratio:.2f}x offline')
     # the loop closes across the link at 200 Hz: the median answer within its period, most states
     # answered on time. Loose on purpose: the loaded 2-core CI machine saw 85 % on time; timing
@@ -605,9 +607,9 @@ def test_link_cut_safe_action_and_resume(two_hosts):
     assert counts['/joint_states']['published'] - counts['/joint_states']['recorded'] == lost
     on = plant['on_time_fraction']
     assert two_hosts['sniffer'].total() == 0, two_hosts['sniffer'].samples
-    print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): link down at step '
-          f'{k_down:.0f}, '
-          f'up at {k_up:.0f}; plant off beat (held or safe) over {cut_runs} -> off beat from '
+    print(f'\ntwo hosts, link cut in a {planned} state realtime run (5 ms steps): '
+          f'link down at step {k_down:.0f}, up at {k_up:.0f}; '
+          f'plant off beat (held or safe) over {cut_runs} -> off beat from '
           f'{first_safe - k_down:+.0f} steps after the `ip link set down` call, '
           f'commands on time again {resumed - k_up:+.0f} steps '
           f'after the link came back; other off-beat runs {[r for r in runs if r not in cut_runs]}; '
