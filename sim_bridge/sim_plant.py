@@ -1,50 +1,17 @@
 """sim_plant: the true manipulator, integrated by the core's RK4 plant, over ROS 2.
 
-Publishes sensor_msgs/JointState on /joint_states (position, velocity, and the effort
-applied over the step that led to this state) and takes std_msgs/Float64MultiArray on
-/effort_controller/commands in model joint order, as ros2_control's effort forwarding
-controller does.
+Publishes sensor_msgs/JointState on /joint_states (with the effort applied over the step that
+led to the state) and takes std_msgs/Float64MultiArray on /effort_controller/commands in model
+joint order, as ros2_control's effort forwarding controller does; in servo mode it takes
+position references on /position_controller/commands and runs the servo loop and motors
+inside (docs/servo.md). A command names the state it answers (`state_stamp_ns=<stamp>`);
+unpaired and bad commands are counted and ignored, the last valid command stands.
 
-Servo mode (`plant.mode: servo`): the plant is the five-axis servo hardware of the lecture
-(robot_control/core/servo.py, the `servo.*` parameters): it takes position references theta* on
-/position_controller/commands (as ros2_control's forward position controller), and each
-joint's legacy loop V = Kp (theta* - theta) - Kv thetadot runs inside it at the substep
-rate, driving a DC motor through a gear. Pairing, timing, safe actions (0 V on the motor for
-zero_effort and damping) and stats are those of effort mode; `saturated_steps` counts steps
-in which a voltage hit its limit, and the published effort is the motor's joint torque.
-
-Command pairing (robot_control.core.pairing): a command names the state it answers in its
-first layout dimension (`state_stamp_ns=<stamp>`). A command for no published state, or a
-second one for the same state, is counted as unpaired and ignored.
-
-Timing modes:
-- lockstep: publishes /clock, then state k, and integrates step k only once the command
-  for state k has arrived (at most command_timeout of wall time, then the safe action).
-- realtime: state 0, then the command for it (the start handshake: no state is
-  integrated before its command could arrive), then a wall timer at rate_hz. Each tick
-  applies the command for the newest state; one for an older state (late) is applied
-  while it is at most `max_late_periods` old, then the safe action. A tick that comes a
-  period or more late is still integrated (the world does not stop) but not published:
-  counted as missed, never replayed back to back.
-
-Feed hold: while in the safe action the plant says so on `feed_hold`
-(diagnostic_msgs/DiagnosticArray, latched), so that the trajectory publisher pauses
-trajectory time. It leaves the safe action on the first on-time command.
-
-Start: stepping begins once `wait_for_subscribers` match /joint_states (and, in lockstep,
-`wait_for_clock_subscribers` match /clock), and with `wait_for_ready` once a message has
-arrived on each of those topics: the other nodes' latched ~/ready, each saying that its
-side of every match is there too (spin.ReadyAnnouncer; the runner sets both).
-
-Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
-(effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
-it never reaches the integrator and leaves the last valid command in place.
-
-Live parameters (`ros2 param set`, the set_parameters services): `plant.safe_action`,
-`plant.damping`, `plant.command_timeout` and `plant.max_late_periods`, checked by the same
-validators as at start-up and in force from the next step; an invalid value is refused with
-a one-line reason. The robot, timing, rate, substeps and the other start-up settings are
-read-only at runtime (refused: restart the node); other nodes' parameters are let through.
+Timing (docs/timing.md): lockstep publishes /clock and integrates step k only once the command
+for state k has arrived; realtime runs a wall timer after a start handshake, applies late
+commands up to `max_late_periods`, and counts late ticks as missed. Without an on-time command
+it applies its safe action and reports a feed hold (docs/safety.md). It starts once its subscribers
+and the other nodes' ~/ready are there. Safety and timing parameters are live (docs/architecture.md).
 """
 from __future__ import annotations
 

@@ -1,42 +1,17 @@
 """bag_replay: republishes a rosbag2 MCAP bag's messages on their topics, with their timing.
 
-Messages are published raw (the recorded CDR bytes, untouched) in log-time order; message k
-goes out at ``wall_start + (log_time_k - t_begin) / rate``, with ``t_begin`` the bag's start
-plus ``start_offset``.  Works on any rosbag2 MCAP bag with CDR messages of installed types
-(ours, ``ros2 bag record``'s, ``rosbags``' writer), including bags whose recorder was killed
-(read by scanning; the chunk being written is lost).
+Messages are published raw (the recorded CDR bytes) in log-time order; message k goes out at
+``wall_start + (log_time_k - t_begin) / rate``, with ``t_begin`` the bag's start plus
+``start_offset``. Works on any rosbag2 MCAP bag with CDR messages of installed types,
+including bags whose recorder was killed (read by scanning; the chunk being written is lost).
 
 Parameters (``--ros-args -p name:=value``; ``robot-control bag play BAG --flags`` sets them):
-
-* ``bag_path`` (required): bag directory or ``.mcap`` file;
-* ``rate`` (1.0): playback speed factor; ``start_offset`` (0 s): skip this much bag time;
-  ``duration`` (0 s = to the end): play only this much bag time from the offset;
-* ``loop`` (false): start over at the end, until stopped;
-* ``delay`` (0 s): wall time to wait before playing (after ``wait_for_subscribers``), as
-  ``ros2 bag play --delay``: a subscriber's side of the match may lag the publisher's;
-* ``topics`` (all): topics to play, a list or a comma-separated string;
-* ``remap`` ([]): ``'old:=new'`` entries, publish bag topic ``old`` on ``new``;
-* ``clock`` (false): publish ``/clock`` (rosgraph_msgs/Clock) with each message's log time
-  before the message, so ``use_sim_time`` nodes follow the bag; a recorded ``/clock`` is then
-  not played;
-* ``wait_for_subscribers`` (0): before starting, wait until every played topic that has
-  messages (and ``/clock`` with ``clock``) has this many matched subscriptions, at most
-  ``wait_timeout`` (30 s) of wall time, then exit with code 1 naming the topics still missing
-  subscribers;
-* ``stats_file`` (''): counts and timing (lateness) as JSON on exit.
-
-QoS: each publisher offers the recorded QoS (``offered_qos_profiles``): reliable only if every
-recorded offer was reliable, transient-local only if every offer was.  Recorded history
-'unknown' or depth 0 (what graph queries report for remote publishers, hence what recorders
-store) becomes keep-last 100, as our nodes publish (a reliable writer drops what a reader
-has not acknowledged once its history is full: 10 lost states after a 50 ms stall of the
-reader at 200 Hz), or keep-last 1000 for transient-local topics (latched bursts such as
-/desired_trajectory, whose publisher keeps 1000).  No recorded QoS: reliable, keep-last 100,
-volatile.  Deadline, lifespan and liveliness are not replayed.
-
-At the end every reliable publisher waits (at most 5 s) until its messages are acknowledged,
-so the last messages are not lost when the process exits.  Exit codes: 0 done, 1 no
-subscribers in time, 2 invalid parameter or unusable bag (one line naming it).
+``bag_path`` (required), ``rate``, ``start_offset``, ``duration``, ``loop``, ``delay``,
+``topics``, ``remap``, ``clock``, ``wait_for_subscribers`` / ``wait_timeout``, ``stats_file``.
+Each publisher offers the recorded QoS, with unknown history as keep-last 100 (1000 for
+transient-local topics); at the end reliable publishers wait (at most 5 s) for their
+acknowledgements. Exit codes: 0 done, 1 no subscribers in time, 2 invalid parameter or
+unusable bag. See docs/bags.md.
 """
 from __future__ import annotations
 

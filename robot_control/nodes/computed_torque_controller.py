@@ -1,57 +1,17 @@
 """computed_torque_controller: one effort command for each JointState, by a core control law.
 
 Subscribes /joint_states and /desired_trajectory; publishes std_msgs/Float64MultiArray on
-/effort_controller/commands (ros2_control's effort forwarding controller; its first layout
-dimension names the state it answers, `state_stamp_ns=<stamp>`) and its tracking
-error as sensor_msgs/JointState on ~/tracking_error (position = e, velocity = e',
-effort = the command), stamped with the state's stamp.
+/effort_controller/commands (its first layout dimension names the state it answers,
+`state_stamp_ns=<stamp>`), ~/tracking_error (sensor_msgs/JointState: e, e', the command) and
+~/controller_state, stamped with the state's stamp. Servo laws publish the position reference
+theta_d* on /position_controller/commands instead: here, so each answers a state and lockstep
+pairs it as it pairs efforts (docs/servo.md). On a bad or unmatched message it sends nothing:
+the plant applies its own timeout action (docs/safety.md).
 
-Servo laws (`servo_plain`, `servo_pd_equivalent`, `servo_model_based`; plant.mode servo): the
-command is the shaped position reference theta_d* for the plant's servo hardware, published
-on /position_controller/commands (ros2_control's forward position controller; paired the
-same way), and ~/tracking_error's effort holds that reference. This node publishes the
-references, not the trajectory publisher, so that each one answers a state and lockstep
-pairs them as it pairs efforts.
-
-Safe state: on a bad or unmatched message it sends nothing for that state, so the plant
-(or a ros2_control hardware interface) applies its own timeout action.
-
-Lifecycle (a managed node, as ros2_control's controllers): `~/change_state`, `~/get_state`,
-`~/get_available_transitions` ... (lifecycle_msgs). Unconfigured: messages are ignored.
-Configured (inactive): states and setpoints are taken (so that an activation answers at
-once) but nothing is published: no command, no tracking error, no controller state; the
-plant applies its safe action. Active: one command per state. `autostart` (default true)
-configures and activates at start-up; false configures only. On activation the controller
-starts from the measured state: at the first state it answers, q_d and qd_d are the measured
-q and qd, and the offsets to the setpoint stream fade out over `activation_blend` s
-(quintic, so reference velocity and acceleration stay continuous): it never chases a
-setpoint the arm has left. While it was inactive the plant braked and sent a feed hold, so
-the stream is held at rest there, and the start is a hold of the measured position. The
-velocity offset (measured qd - setpoint qd) fades too, so a controller that takes over a
-moving arm from another starts with zero error, not with a velocity step.
-Activated at start-up (autostart) before it has seen any state it answers as before, setpoint
-as given: a run from the trajectory's start is unchanged (equal to offline). Any later
-activation (a lifecycle call) is treated as one on a running arm, state seen or not.
-Just after an activation, a state that the controller active before may have answered is
-not answered again (counted `late_after_activation`): one that a command on the topic
-answers; in realtime, one stamped before the activation (on every activation, also one
-before any state was seen); in lockstep, one that a newer state
-follows within 50 ms, or before the command for the state before it is seen (up to 0.5 s:
-our reader of the command topic may lag the states).
-
-~/controller_state (trajectory_msgs/JointTrajectory, messages.controller_state_msg):
-reference, feedback, error and output of each answered state, stamped with it.
-
-Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
-`controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
-params file gives them: then they set the gains), `controller.task_natural_frequency`/
-`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`.
-A set is checked by the
-start-up rules (the law is rebuilt from the merged parameters) and, if valid, the new law
-answers the very next state; if not, it is refused with a one-line reason and nothing
-changes. The robot, `plant.rate_hz`, `trajectory.task_axes` and the node's own start-up
-settings are read-only at runtime (refused: restart the node). Other nodes' parameters
-from a shared params file are let through: this node does not read them.
+A managed (lifecycle) node, as ros2_control's controllers: it answers only while active; on
+activation it starts from the measured state and blends into the setpoints, never answering a
+state the controller before it may have answered (docs/lifecycle.md). The law and gains are live,
+checked by the start-up rules; other nodes' parameters are let through (docs/architecture.md).
 """
 from __future__ import annotations
 

@@ -1,49 +1,17 @@
 """trajectory_publisher: streams the desired trajectory as one-point JointTrajectory messages.
 
-Trajectory time 0 is the stamp of the first /joint_states message it sees, so the same node
-serves lockstep (sim time from 0) and realtime runs (the plant waits for the command for its
-first state, so that is state 0). During `start_delay` the start point is held with zero
-velocity and acceleration, a setpoint an arm at rest can meet.
+Trajectory time 0 is the stamp of the first /joint_states message, so one node serves
+lockstep and realtime; `start_delay` holds the start point at rest first. Setpoints are on
+the control grid t0 + k * period, published `lookahead` s ahead of the newest state so the
+controller never waits on them; off the loop, it tops the stream up every `poll_period`.
+With the feed-forward law `effort` carries the model torque, computed here, off the loop.
+A feed hold stops trajectory time; on release it ramps back (docs/timing.md).
 
-Feed hold: when the plant reports on `feed_hold` that it is in its safe action, trajectory
-time stands still from that state on (the held setpoints are re-sent over the stream's
-horizon); when it is released, trajectory time ramps back to full rate (`resume_ramp` s,
-starting `resume_delay` s after the newest state, so the re-sent setpoints are in place
-before they are needed): the arm resumes from where it stopped, not where it would be.
-Setpoints are on the control grid
-t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
-controller never waits on it. With the feed-forward law, `effort` carries the model torque
-along the desired trajectory, computed here, off the feedback loop.
-
-Off the feedback loop, it need not wake for every state: once streaming, it wakes every
-`poll_period` seconds of wall time, takes what is queued (only the newest state matters)
-and tops the stream up to the horizon in one burst. Before the first state it waits on it,
-so the first setpoints follow the first state at once.
-
-Trajectory goals: a multi-point JointTrajectory on `~/joint_trajectory` (QoS reliable,
-volatile, depth 10: what `ros2 topic pub` sends), as joint_trajectory_controller takes them
-(robot_control/core/joint_trajectory.py): header.stamp 0 starts it at the newest state, another
-stamp at that stamp; its spline starts from the streamed setpoint at the start and replaces
-the rest of the plan from there. The setpoints already streamed for stamps from the start
-(or the newest state, if that is later) on are re-sent, as for a feed hold, and the controller
-takes the newest one per stamp. Goals run in trajectory time, so a feed hold stops them too.
-The goal is taken here, not in the controller, because this node owns the stream: the
-controller keeps one input (streamed setpoints) and the feed-forward torque along a goal
-is computed here off the loop, as for the built-in cases. A bad goal is refused with one
-line and changes nothing; `goals` and `rejected_goals` are in the stats.
-
-Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
-`path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
-(JTC's hold position; not judged during a feed hold, when the plant's safe action has the
-arm); after its end the goal succeeds once every joint is within its `goal_tolerance` of the
-final point and every speed within `stopped_velocity_tolerance`, and fails if that has not
-happened `goal_time` s after the end (0: wait for ever). With any
-tolerance or a goal time set, every plausible state taken while a goal runs is checked, in
-order (the state subscription is 100 deep); without, only the newest state at each poll (then nothing
-can fail, and a goal succeeds once the arm is still after its end). Each
-goal's events (accepted, rejected, preempted, succeeded, aborted, failed) are published
-as a diagnostic_msgs/DiagnosticStatus on `~/goal_status` (latched, the last 10), for a
-script to wait on.
+Trajectory goals (JTC's semantics and constraints) arrive on `~/joint_trajectory` and are
+taken here, not in the controller, because this node owns the stream: the controller keeps
+one input. A bad goal is refused in one line; each goal's events are latched on
+`~/goal_status`. With a tolerance or goal time set, every state taken while a goal runs is
+checked in order (the state subscription is 100 deep). See docs/trajectory_goals.md.
 """
 from __future__ import annotations
 

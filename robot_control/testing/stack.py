@@ -1,62 +1,17 @@
 """Launch-free test scripts: the stack's real nodes, started and checked from your own pytest.
 
-A :class:`Stack` starts the four nodes of ``robot-control run`` (or some of them) as
-processes, exactly as the runner starts them (the same params file, the runner's overrides,
-lockstep or realtime), on a private loopback-only domain (``ROS_AUTOMATIC_DISCOVERY_RANGE=
-LOCALHOST``, a ``ROS_DOMAIN_ID`` of its own from :func:`robot_control.ros.env.allocate_domain_id`,
-released at the end; never 0). A test node in your process (:class:`TestNode`, ``stack.node``)
-reads the states, commands and tracking errors from the first step on (the plant waits for it
-as it waits for the other nodes), publishes what you like, and sets and reads parameters. The
-stack stops with the runner's own ending (the plant first, the recorder last: a finalised bag)::
+A :class:`Stack` starts the nodes of ``robot-control run`` (or some of them) as processes, as
+the runner does, on a private loopback-only domain of its own (never 0). Its test node
+(:class:`TestNode`, ``stack.node``) reads states, commands and tracking errors from step 0 on,
+publishes, sets and reads parameters, drives lifecycles and sends trajectory goals; the stack
+stops as the runner does and leaves a finalised bag::
 
-    from robot_control.testing import Stack
-
-    def test_fast_case_tracks(tmp_path):
-        with Stack('config/lecture_2r.yaml', case='fast', law='computed_torque', mode='lockstep',
-                   bag=tmp_path / 'bag') as stack:
-            stack.wait_done()                               # the case ran; nodes stopped, bag finalised
-            assert stack.tracking()['max_joint_error'] < 0.01   # rad, from the bag (analysis.load_run)
-            assert stack.stats['sim_plant']['safe_steps'] == 0
-
-Talking to the stack (``hold=True``: the plant takes its first step at ``release()``)::
-
-    with Stack('config/lecture_2r.yaml', case='fast', hold=True) as stack:
-        (result,) = stack.node.set_parameters('computed_torque_controller', {'controller.law': 'pd'})
-        assert result.successful, result.reason
-        assert stack.node.get_parameters('computed_torque_controller', ['controller.law']) == {
-            'controller.law': 'pd'}
-        stack.release()
-        stack.states.wait_count(50, timeout=30)           # JointState messages, as received
+    with Stack('config/lecture_2r.yaml', case='fast', bag=tmp_path / 'bag') as stack:
         stack.wait_done()
-        assert stack.tracking(source='topic')['max_joint_error'] < 0.04  # ~/tracking_error; PD: 0.027 rad
+        assert stack.tracking()['max_joint_error'] < 0.01
 
-The test node's collectors get every message from state 0 on (the plant and the controller
-wait for them, as for the recorder); they keep what the test node received, while the bag is
-the stack's complete record.
-
-Trajectory goals (the trajectory publisher's ``~/joint_trajectory``, JTC's semantics)::
-
-    goal = stack.send_goal(['joint1', 'joint2'], [(1.0, [0.3, 1.2], [0.0, 0.0], None)], start_ns)
-    state, status = stack.wait_goal(goal)      # 'succeeded', 'failed', 'aborted', 'preempted' or 'rejected'
-
-(``start_ns`` 0 starts it at the newest state the publisher has; in lockstep, where the plant
-runs as fast as it can, stamp it ahead of the newest state you saw.)
-
-Lifecycle and a second controller: ``stack.node.change_state('computed_torque_controller',
-'deactivate')`` and ``stack.node.lifecycle_state(name)`` drive a controller's lifecycle;
-``stack.add_controller('pd_controller', 'pd_gravity')`` starts another, inactive, on the same
-plant (activate it, deactivate the first: a controller switch).
-
-A pytest fixture form: ``from robot_control.testing import ros_stack`` in your ``conftest.py``,
-then ``def test_x(ros_stack): stack = ros_stack('config/lecture_2r.yaml', case='fast')``
-(started, closed at teardown, its files under the test's ``tmp_path``).
-
-The lower-level pieces are public too (the project's own stack tests are built on them):
-:class:`RosHarness` (an rclpy context on a domain, spun in a thread), :class:`TestNode`,
-:class:`Collector` (a subscription that keeps what it got, with bounded waits),
-:class:`Launcher` / :class:`NodeProcess` (any node as a process, its output in a log file),
-:func:`wait_until` and :func:`process_environment`. Not covered here: namespaced stacks
-(``--namespace``) and remaps; use :func:`robot_control.launch.runner.run` for those.
+Also public: RosHarness, Collector, Launcher / NodeProcess, wait_until, process_environment and
+the ``ros_stack`` fixture (docs/testing.md). Namespaced stacks and remaps: use runner.run.
 """
 from __future__ import annotations
 
@@ -847,7 +802,8 @@ class Stack:
         would (reliable, volatile) and return its goal id once the publisher has answered it
         (accepted or rejected: :meth:`goal_events`). ``points``: (time_from_start s, positions,
         velocities or None, accelerations or None) in ``joint_names`` order; ``start_ns`` 0
-        starts it at the newest state (JTC's stamp 0), else at that stamp."""
+        starts it at the newest state (JTC's stamp 0), else at that stamp. In lockstep, where
+        the plant runs as fast as it can, stamp it ahead of the newest state you saw."""
         from trajectory_msgs.msg import JointTrajectory
 
         from robot_control.ros.names import GOAL_QOS
