@@ -263,7 +263,7 @@ def test_profile_is_used_by_default_but_never_over_the_users() -> None:
     assert mine == {'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/my_profile.xml'}
 
 
-# -- opt-in networking (issue 12) --------------------------------------------------------------
+# -- opt-in networking -------------------------------------------------------------------------
 
 NET = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '57', 'ROBOT_CONTROL_ALLOW_NETWORK': '1'}
 

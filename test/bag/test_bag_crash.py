@@ -206,8 +206,8 @@ def test_zero_filled_tail_stops_cleanly(tmp_path: Path) -> None:
 def test_corrupt_chunk_is_skipped_and_later_chunks_kept(tmp_path: Path,
                                                         compression: str | None) -> None:
     # Uncompressed, only the chunk CRC reveals the flipped bits.  The chunk's record length
-    # still adds up, so the walk skips it and keeps the complete chunks after it (issue 9,
-    # item 7: it used to stop there and drop them).
+    # still adds up, so the walk skips it and keeps the complete chunks after it: a bad chunk
+    # costs only its own messages.
     write_bag(tmp_path / 'full', 60, compression=compression)
     source = tmp_path / 'full' / 'full_0.mcap'
     layout = chunk_layout(source)

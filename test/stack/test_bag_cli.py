@@ -20,8 +20,8 @@ from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
-#: What this module needs a run to have recorded in full (/clock may lose one under load: the
-#: recorder's problem, not what is tested here).
+#: What this module needs a run to have recorded in full (not /clock: a lost /clock message
+#: is the recorder's problem, not what is tested here).
 NEEDED = ('/joint_states', '/effort_controller/commands', '/desired_trajectory')
 
 

@@ -58,7 +58,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     summary = run(RunOptions(config=CONFIG, law='computed_torque', case='fast', mode='lockstep', bag=bag,
                              mass_error=0.1, com_error=0.05, compare_offline=False))
     topics = summary['messages']['topics']
-    # what the replays use must be whole (a /clock lost under load is the recorder's business)
+    # what the replays use must be whole (not /clock: a lost one is the recorder's business)
     assert all(topics[t]['published'] == topics[t]['recorded']
                for t in (STATE_TOPIC, COMMAND_TOPIC, SETPOINT_TOPIC)), topics
     return bag

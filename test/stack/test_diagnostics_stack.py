@@ -70,7 +70,7 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
         ctl.send_signal(signal.SIGSTOP)
         time.sleep(0.6)
         ctl.send_signal(signal.SIGCONT)
-        # (under load a latency ERROR may come before: the one the stall makes names safe_steps)
+        # (a latency ERROR may come first: the one the stall makes names safe_steps)
         err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR
                                          and 'safe_steps' in st.message), None), 30.0,
                          'an ERROR from the plant')

@@ -98,7 +98,7 @@ def _run_in_bursts(stack: Stack, name: str, done: Callable[[], bool]) -> None:
     """Let controller ``name`` (SIGSTOPped) run in bursts of 10 ms until ``done()``, the test node
     catching up after each; it stays stopped. The lockstep plant waits for its commands, so the
     sim goes no further: a lockstep plant runs as fast as the CPUs allow, and a starved test node
-    sees its states late (seen under load: 150 states seen only after the plant's 700th)."""
+    could otherwise see its states hundreds of steps late."""
     proc = stack.procs[name]
     deadline = time.monotonic() + STATE_WAIT
     while not done():

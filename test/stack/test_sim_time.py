@@ -35,7 +35,7 @@ def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> i
     for i in range(N_BAD):
         clock.publish(Clock(clock=ns_stamp(t0 + i * 2_000_000_000)))
         # under sim time the clock must be taken before the state (two topics, no order between
-        # them: 30 ms was too little once under load); without it, all within 0.3 s of wall time
+        # them, so leave a wide margin); without it, all within 0.3 s of wall time
         time.sleep(0.3 if sim else 0.03)
         states.publish(_bad_state(t0 + i * 2_000_000_000))
         if i == 0:  # the controller is up and taking messages as they come

@@ -136,11 +136,10 @@ class GoalRig:
         """Send a goal that must be accepted; mirror it in the core plan; returns its start stamp.
 
         A start-now goal (stamp 0) starts at the newest state the publisher has. In lockstep the
-        plant runs as fast as the CPUs allow, and on a loaded machine it ran 30+ ms of sim time
-        ahead of a starved publisher before the goal's setpoints reached the controller (CI: the
-        arm lagged a 1.5 rad/s goal beyond its 0.05 rad path tolerance). So the sim is held
-        (SIGSTOP on the plant) from the send until the goal's setpoints are out: "now" is then
-        the plant's time, as it is on a realtime plant, whatever the load.
+        plant runs as fast as the CPUs allow and can run ahead of a starved publisher before the
+        goal's setpoints reach the controller, so the arm would lag the goal past its path
+        tolerance. So the sim is held (SIGSTOP on the plant) from the send until the goal's
+        setpoints are out: "now" is then the plant's time, as on a realtime plant.
         """
         n = len(self.traj.lines(ACCEPTED))
         now = not stamp_ns(msg.header.stamp)
