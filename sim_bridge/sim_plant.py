@@ -1,50 +1,17 @@
 """sim_plant: the true manipulator, integrated by the core's RK4 plant, over ROS 2.
 
-Publishes sensor_msgs/JointState on /joint_states (position, velocity, and the effort
-applied over the step that led to this state) and takes std_msgs/Float64MultiArray on
-/effort_controller/commands in model joint order, as ros2_control's effort forwarding
-controller does.
+Publishes sensor_msgs/JointState on /joint_states (with the effort applied over the step that
+led to the state) and takes std_msgs/Float64MultiArray on /effort_controller/commands in model
+joint order, as ros2_control's effort forwarding controller does; in servo mode it takes
+position references on /position_controller/commands and runs the servo loop and motors
+inside (docs/servo.md). A command names the state it answers (`state_stamp_ns=<stamp>`);
+unpaired and bad commands are counted and ignored, the last valid command stands.
 
-Servo mode (`plant.mode: servo`): the plant is the five-axis servo hardware of the lecture
-(robot_control/core/servo.py, the `servo.*` parameters): it takes position references theta* on
-/position_controller/commands (as ros2_control's forward position controller), and each
-joint's legacy loop V = Kp (theta* - theta) - Kv thetadot runs inside it at the substep
-rate, driving a DC motor through a gear. Pairing, timing, safe actions (0 V on the motor for
-zero_effort and damping) and stats are those of effort mode; `saturated_steps` counts steps
-in which a voltage hit its limit, and the published effort is the motor's joint torque.
-
-Command pairing (robot_control.core.pairing): a command names the state it answers in its
-first layout dimension (`state_stamp_ns=<stamp>`). A command for no published state, or a
-second one for the same state, is counted as unpaired and ignored.
-
-Timing modes:
-- lockstep: publishes /clock, then state k, and integrates step k only once the command
-  for state k has arrived (at most command_timeout of wall time, then the safe action).
-- realtime: state 0, then the command for it (the start handshake: no state is
-  integrated before its command could arrive), then a wall timer at rate_hz. Each tick
-  applies the command for the newest state; one for an older state (late) is applied
-  while it is at most `max_late_periods` old, then the safe action. A tick that comes a
-  period or more late is still integrated (the world does not stop) but not published:
-  counted as missed, never replayed back to back.
-
-Feed hold: while in the safe action the plant says so on `feed_hold`
-(diagnostic_msgs/DiagnosticArray, latched), so that the trajectory publisher pauses
-trajectory time. It leaves the safe action on the first on-time command.
-
-Start: stepping begins once `wait_for_subscribers` match /joint_states (and, in lockstep,
-`wait_for_clock_subscribers` match /clock), and with `wait_for_ready` once a message has
-arrived on each of those topics: the other nodes' latched ~/ready, each saying that its
-side of every match is there too (spin.ReadyAnnouncer; the runner sets both).
-
-Safe actions: `brake` (hold position, zero velocity: brakes on), `zero_effort`, `damping`
-(effort = -damping * qd). A bad command (wrong length, NaN/inf) is rejected and counted;
-it never reaches the integrator and leaves the last valid command in place.
-
-Live parameters (`ros2 param set`, the set_parameters services): `plant.safe_action`,
-`plant.damping`, `plant.command_timeout` and `plant.max_late_periods`, checked by the same
-validators as at start-up and in force from the next step; an invalid value is refused with
-a one-line reason. The robot, timing, rate, substeps and the other start-up settings are
-read-only at runtime (refused: restart the node); other nodes' parameters are let through.
+Timing (docs/timing.md): lockstep publishes /clock and integrates step k only once the command
+for state k has arrived; realtime runs a wall timer after a start handshake, applies late
+commands up to `max_late_periods`, and counts late ticks as missed. Without an on-time command
+it applies its safe action and reports a feed hold (docs/safety.md). It starts once its subscribers
+and the other nodes' ~/ready are there. Safety and timing parameters are live (docs/architecture.md).
 """
 from __future__ import annotations
 
@@ -245,8 +212,8 @@ class SimPlant:
             return
         if data.shape != (len(self.joints),) or not np.all(np.isfinite(data)):
             self.counts['rejected_commands'] += 1
-            why = (f'{data.shape[0]} values for {len(self.joints)} joints' if data.shape != (len(self.joints),)
-                   else 'NaN or inf values')
+            why = (f'{data.shape[0]} values for {len(self.joints)} joints'
+                   if data.shape != (len(self.joints),) else 'NaN or inf values')
             self.warn.warning('command',
                               f'{self.what} command rejected ({why}); the last valid command stands')
             self.rejected_for = named if self.pairing_on else self.t_ns
@@ -305,7 +272,8 @@ class SimPlant:
         else:
             since = self.hold_since if self.hold_since is not None else self.t_ns
             self.in_safe, self.hold_since = False, None
-            log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s after {(self.t_ns - since) / 1e9:.3f} s held')
+            log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s '
+                     f'after {(self.t_ns - since) / 1e9:.3f} s held')
             self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why,
                                                 self.node.get_fully_qualified_name()))
 
@@ -320,7 +288,8 @@ class SimPlant:
                 self.plant.qd = np.zeros_like(self.plant.qd)
                 self.plant.applied = np.zeros_like(self.plant.q)
             else:
-                effort = -self.damping * self.plant.qd if self.safe_action == 'damping' else np.zeros_like(self.plant.q)
+                effort = (-self.damping * self.plant.qd if self.safe_action == 'damping'
+                          else np.zeros_like(self.plant.q))
                 self.plant.step_effort(effort, dt)   # servo mode: the motors at 0 V
         else:
             if self.in_safe:
@@ -337,13 +306,15 @@ class SimPlant:
         # /clock is volatile too: a recorder that matches it after the first step misses that tick
         next_note = time.monotonic() + 10.0
         while (self.state_pub.get_subscription_count() < self.wait_for
-               or (self.clock_pub is not None and self.clock_pub.get_subscription_count() < self.wait_for_clock)
+               or (self.clock_pub is not None
+                   and self.clock_pub.get_subscription_count() < self.wait_for_clock)
                or self.not_ready):
             executor.spin_once(timeout_sec=0.02)
             if time.monotonic() > next_note:
                 next_note += 10.0
                 self.node.get_logger().info(
-                    f'waiting to start: {self.state_pub.get_subscription_count()}/{self.wait_for} state subscribers'
+                    'waiting to start: '
+                    f'{self.state_pub.get_subscription_count()}/{self.wait_for} state subscribers'
                     + (f', {self.clock_pub.get_subscription_count()}/{self.wait_for_clock} /clock'
                        if self.clock_pub is not None else '')
                     + (f', no message yet on {sorted(self.not_ready)}' if self.not_ready else ''))
@@ -382,13 +353,13 @@ class SimPlant:
                 self.counts['timeouts'] += 1
                 self.warn.warning(
                     'timeout', f'lockstep: no command for step {self.k} within {self.command_timeout:g} s '
-                    '(wall); '
-                    f'applying safe action {self.safe_action}')
+                    f'(wall); applying safe action {self.safe_action}')
             if self.last_step is not None and self.k >= self.last_step:
                 return 0
             # lockstep applies only the answer to this very state: a late reply to an older one never is
             self.advance(self.pairing.select(0) if answered else None,
-                         'invalid command' if self.rejected_for == self.t_ns else 'no command within command_timeout')
+                         'invalid command' if self.rejected_for == self.t_ns
+                         else 'no command within command_timeout')
 
     def spin_realtime(self, spinner: Any) -> int:
         self.start_ns = self.t_ns = self.node.get_clock().now().nanoseconds

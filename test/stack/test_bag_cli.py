@@ -20,8 +20,8 @@ from robot_control.ros import env as ros_env
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
-#: What this module needs a run to have recorded in full (/clock may lose one under load: the
-#: recorder's problem, not what is tested here).
+#: What this module needs a run to have recorded in full (not /clock: a lost /clock message
+#: is the recorder's problem, not what is tested here).
 NEEDED = ('/joint_states', '/effort_controller/commands', '/desired_trajectory')
 
 
@@ -186,7 +186,8 @@ def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path,
     assert f'{sum(readable.values())} messages' in done.stdout
     meta = metadata(truncated)
     assert meta['message_count'] == sum(readable.values())
-    assert {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']} == readable
+    assert {t['topic_metadata']['name']: t['message_count']
+            for t in meta['topics_with_message_count']} == readable
     assert meta['relative_file_paths'] == [mcap]
     with BagReader(truncated) as reader:
         assert reader.indexed and reader.complete

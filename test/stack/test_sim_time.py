@@ -28,13 +28,14 @@ def _send_bad_states(launch: Launcher, ros: TestNode, ns: str, *extra: str) -> i
     clock = ros.publisher(Clock, f'{ns}/clock', CLOCK_QOS)
     states = ros.publisher(JointState, f'{ns}/joint_states', STATE_QOS)
     sim = '-p' in extra
-    wait_until(lambda: states.get_subscription_count() >= 1 and (not sim or clock.get_subscription_count() >= 1),
+    wait_until(lambda: states.get_subscription_count() >= 1
+               and (not sim or clock.get_subscription_count() >= 1),
                START_TIMEOUT, 'the controller to subscribe')
     t0 = 100_000_000_000
     for i in range(N_BAD):
         clock.publish(Clock(clock=ns_stamp(t0 + i * 2_000_000_000)))
         # under sim time the clock must be taken before the state (two topics, no order between
-        # them: 30 ms was too little once under load); without it, all within 0.3 s of wall time
+        # them, so leave a wide margin); without it, all within 0.3 s of wall time
         time.sleep(0.3 if sim else 0.03)
         states.publish(_bad_state(t0 + i * 2_000_000_000))
         if i == 0:  # the controller is up and taking messages as they come
