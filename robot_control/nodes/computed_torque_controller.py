@@ -45,7 +45,8 @@ reference, feedback, error and output of each answered state, stamped with it.
 Live parameters (`ros2 param set`, the set_parameters services): `controller.law`,
 `controller.natural_frequency`, `controller.damping_ratio`, `controller.kp`/`kv` (when the
 params file gives them: then they set the gains), `controller.task_natural_frequency`/
-`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`. A set is checked by the
+`task_damping_ratio` (when given), `controller.joint_inertia` and `controller.model_error.*`.
+A set is checked by the
 start-up rules (the law is rebuilt from the merged parameters) and, if valid, the new law
 answers the very next state; if not, it is refused with a one-line reason and nothing
 changes. The robot, `plant.rate_hz`, `trajectory.task_axes` and the node's own start-up
@@ -63,7 +64,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Header
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.core.stats import StreamingStats
@@ -87,6 +88,7 @@ from robot_control.ros.messages import (
     command_msg,
     controller_state_msg,
     joint_state_msg,
+    ns_stamp,
     receive_command,
     receive_joint_state,
     receive_setpoint,
@@ -94,6 +96,10 @@ from robot_control.ros.messages import (
     warm_up,
 )
 from robot_control.ros.names import (
+    CLAIM_HEARTBEAT,
+    CLAIM_LEASE,
+    CLAIM_QOS,
+    CLAIM_SUB_QOS,
     COMMAND_PUB_QOS,
     COMMAND_SUB_QOS,
     SETPOINT_NAME,
@@ -101,6 +107,8 @@ from robot_control.ros.names import (
     STATE_NAME,
     STATE_PUB_QOS,
     STATE_SUB_QOS,
+    claim_name,
+    claim_refusal,
     command_name,
 )
 from robot_control.ros.node_params import declare_parameters, node_params
@@ -114,6 +122,9 @@ ACTIVATION_CATCH_UP = 0.5
 #: Realtime, after an activation: a state stamped this little (ns) before it was taken before
 #: (skipped); beyond, the plant's clock is another time base and the rule does not apply
 ACTIVATION_CLOCK_BOUND_NS = 1_000_000_000
+#: An activation that finds a live claim by another controller waits this long (s, wall) for its
+#: release to come (a --switch-from: the release may still be on its way) before it is refused
+CLAIM_SETTLE = 0.3
 
 
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -188,6 +199,16 @@ class ComputedTorqueController:
         self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         self.state_pub = node.create_publisher(JointTrajectory, '~/controller_state', STATE_PUB_QOS)
+        # one active controller per command interface: the claim (docs/lifecycle.md), managed nodes only
+        self.claim_topic = claim_name(command_name(self.mode))
+        self.fqn = node.get_fully_qualified_name()
+        self.claims: dict[str, tuple[int, float]] = {}   # other holders: (activation stamp, heard at)
+        self.claim_stamp = 0           # our activation stamp (system clock, ns) while active
+        self.claim_sent = 0.0          # when we last published our claim (monotonic)
+        self.claim_pub: Any = None
+        if isinstance(node, ControllerNode):
+            self.claim_pub = node.create_publisher(Header, self.claim_topic, CLAIM_QOS)
+            self.claim_sub = node.create_subscription(Header, self.claim_topic, self.on_claim, CLAIM_SUB_QOS)
         self.blend_ns = int(float(params['activation_blend']) * 1e9)
         self.autostart = bool(params['autostart'])
         self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
@@ -220,7 +241,8 @@ class ComputedTorqueController:
                        'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
-                       'states_inactive': 0, 'late_after_activation': 0}
+                       'states_inactive': 0, 'late_after_activation': 0, 'activations_refused': 0,
+                       'claims_lost': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         self.compute_window = StreamingStats()  # the same since the last /diagnostics
         period_us = 1e6 / rate
@@ -253,7 +275,20 @@ class ComputedTorqueController:
         return True
 
     def on_activate(self) -> bool:
-        """Inactive -> active: the next state answered starts from its measured position."""
+        """Inactive -> active: the next state answered starts from its measured position. Refused
+        while another live controller holds the command interface's claim."""
+        if self.claim_pub is not None:
+            holder = self._live_holder()
+            settle = time.monotonic() + CLAIM_SETTLE
+            while holder is not None and time.monotonic() < settle:   # its release may be on its way
+                time.sleep(0.01)
+                holder = self._live_holder()
+            if holder is not None:
+                self.counts['activations_refused'] += 1
+                self.node.get_logger().error(claim_refusal(holder, self.claim_topic[:-len('/claim')]))
+                return False
+            self.claim_stamp = time.time_ns()
+            self._publish_claim()
         if self.spinner is not None:
             # States queued while we were busy or descheduled are old: take them as inactive first (the
             # newest becomes the pending one), or each would be answered, late, after another
@@ -270,13 +305,15 @@ class ComputedTorqueController:
         self.fresh_only = running
         self.activated_ns = self.node.get_clock().now().nanoseconds
         self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
-        if self.fresh_only and not self.lockstep and self.pending is not None and self._before_activation(self.pending[0]):
+        if (self.fresh_only and not self.lockstep and self.pending is not None
+                and self._before_activation(self.pending[0])):
             # realtime: taken before we were active; the controller before may have answered it
             self.pending = None
             self.counts['late_after_activation'] += 1
         self.counts['activations'] += 1
         self.node.get_logger().info(
-            f'activated: law {self.law.name}; commands from the next state, starting at the measured position '
+            f'activated: law {self.law.name}; commands from the next state, starting at the measured '
+            'position '
             f'(blend into the setpoints over {self.blend_ns / 1e9:g} s)')
         if self.pending is not None:
             # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
@@ -305,6 +342,7 @@ class ComputedTorqueController:
 
     def on_deactivate(self) -> bool:
         self.lifecycle = 'inactive'
+        self._release_claim()
         self.counts['deactivations'] += 1
         self.node.get_logger().info(
             f'deactivated after {self.counts["commands"]} commands: no commands now (the plant applies its '
@@ -319,7 +357,68 @@ class ComputedTorqueController:
 
     def on_shutdown(self) -> bool:
         self.lifecycle = 'finalized'
+        self._release_claim()
         return True
+
+    # -- the claim: one active controller per command interface --------------------------
+    def _publish_claim(self) -> None:
+        msg = Header(frame_id=self.fqn)
+        msg.stamp = ns_stamp(self.claim_stamp)
+        self.claim_pub.publish(msg)
+        self.claim_sent = time.monotonic()
+
+    def _release_claim(self) -> None:
+        if self.claim_pub is not None and self.claim_stamp:
+            self.claim_stamp = 0
+            self._publish_claim()   # stamp 0: released
+
+    def on_claim(self, msg: Header) -> None:
+        """Another controller's claim (or release). Two activations at once both found no claim:
+        the earlier activation stamp (then the smaller name) keeps it, the other deactivates."""
+        name, stamp = msg.frame_id, stamp_ns(msg.stamp)
+        if not name or name == self.fqn:
+            return
+        if not stamp:
+            self.claims.pop(name, None)
+            return
+        self.claims[name] = (stamp, time.monotonic())
+        if self.lifecycle == 'active' and self.claim_stamp and (stamp, name) < (self.claim_stamp, self.fqn):
+            self.counts['claims_lost'] += 1
+            self.node.get_logger().error(
+                f'claim lost: {name} activated first on {self.claim_topic[:-len("/claim")]}; deactivating')
+            self.node.trigger_deactivate()
+
+    def _take_claims(self) -> None:
+        while (taken := self.claim_sub.handle.take_message(Header, False)) is not None:
+            self.on_claim(taken[0])
+
+    def _live_holder(self) -> str | None:
+        """The other controller whose claim is live (heard within CLAIM_LEASE, and its node still
+        has a claim publisher: a killed process's claim expires in the lease), earliest first."""
+        self._take_claims()
+        now = time.monotonic()
+        live = [(stamp, name) for name, (stamp, heard) in self.claims.items() if now - heard <= CLAIM_LEASE]
+        if not live:
+            return None
+        pubs = {(i.node_namespace.rstrip('/') + '/' + i.node_name)
+                for i in self.node.get_publishers_info_by_topic(self.claim_pub.topic_name)}
+        live = sorted(c for c in live if c[1] in pubs)
+        return live[0][1] if live else None
+
+    def _keep_claim(self) -> bool:
+        """While active: re-publish the claim every CLAIM_HEARTBEAT. If we were not running for longer
+        than the lease (stopped, starved), another controller may have taken the interface meanwhile:
+        the claim is renewed with a new stamp, so that the tie-break hands it to the other one.
+        False if we lost it."""
+        if self.claim_pub is None or not self.claim_stamp:
+            return True
+        gap = time.monotonic() - self.claim_sent
+        if gap >= CLAIM_HEARTBEAT:
+            if gap > CLAIM_LEASE:
+                self.claim_stamp = time.time_ns()
+            self._publish_claim()
+            self._take_claims()
+        return self.lifecycle == 'active'
 
     def health(self) -> dict[str, Any]:
         """/diagnostics figures: counts over the last period (wall), compute time so far."""
@@ -471,6 +570,8 @@ class ComputedTorqueController:
                 self.grace_until = time.monotonic() + ACTIVATION_GRACE
             return
         self.grace_until = None  # a newer state than the one pending at activation: answer it
+        if not self._keep_claim():
+            return
         self.handle(ns, q, qd, first=True)
 
     def _before_activation(self, ns: int) -> bool:
@@ -564,6 +665,7 @@ class ComputedTorqueController:
         # The command topic may match after the first state: retry a pending state then.
         while True:
             self.ready.poll()
+            self._keep_claim()
             wait = 0.05 if self.grace_until is None else min(0.05,
                                                              max(self.grace_until - time.monotonic(), 0.0))
             spin(timeout_sec=wait)
@@ -595,6 +697,7 @@ class ComputedTorqueController:
                 self.handle(*self.pending, first=False)
 
     def close(self) -> None:
+        self._release_claim()
         stats: dict[str, Any] = dict(self.counts)
         stats['tracking_error_messages'] = self.counts['commands']
         stats['saturations'] = self.retired_saturations + self.law.saturations

@@ -187,6 +187,33 @@ def transition(s: _Session, node: str, label: str, timeout: float) -> None:
         raise Failure(f'{node}: transition {label} refused (state {get_state(s, node, timeout)})')
 
 
+def claim_holder(s: _Session, node: str, wait: float = 1.0) -> tuple[str, str] | None:
+    """Who else claims the command interface of ``node`` (docs/lifecycle.md): (holder, command
+    topic) from the latched claim topics that ``node`` publishes, or None."""
+    from std_msgs.msg import Header
+
+    from robot_control.ros.messages import stamp_ns
+    from robot_control.ros.names import CLAIM_SUB_QOS
+    ns, _, base = node.rpartition('/')
+    topics = [t for t, _ in s.node.get_publisher_names_and_types_by_node(base, ns or '/')
+              if t.endswith('/claim')]
+    claims: dict[str, tuple[int, str]] = {}
+
+    def on_claim(topic: str, msg: Any) -> None:
+        if msg.frame_id and msg.frame_id != node:
+            if stamp_ns(msg.stamp):
+                claims[msg.frame_id] = (stamp_ns(msg.stamp), topic)
+            else:
+                claims.pop(msg.frame_id, None)
+    for t in topics:
+        s.node.create_subscription(Header, t, lambda m, t=t: on_claim(t, m), CLAIM_SUB_QOS)
+    s.spin_until(lambda: False, wait)
+    if not claims:
+        return None
+    holder, (_, topic) = min(claims.items(), key=lambda kv: (kv[1][0], kv[0]))
+    return holder, topic[:-len('/claim')].lstrip('/')
+
+
 def law_of(s: _Session, node: str, timeout: float) -> str:
     from rcl_interfaces.srv import GetParameters
     try:
@@ -219,6 +246,19 @@ def cmd_list(s: _Session, a: argparse.Namespace) -> int:
     return 0
 
 
+def activate(s: _Session, node: str, timeout: float) -> None:
+    """The activate transition; refused because another controller is active on the command
+    interface: Failure with the one line that names it."""
+    try:
+        transition(s, node, 'activate', timeout)
+    except Failure:
+        found = claim_holder(s, node)
+        if found is None:
+            raise
+        from robot_control.ros.names import claim_refusal
+        raise Failure(f'{node}: {claim_refusal(*found)}') from None
+
+
 def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
     node = _name(a.name)
     other = _name(a.switch_from) if a.switch_from else None
@@ -236,7 +276,7 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
         t0 = time.monotonic()
         transition(s, other, 'deactivate', a.timeout)
         if state != 'active':
-            transition(s, node, 'activate', a.timeout)
+            activate(s, node, a.timeout)
         print(f'{other} deactivated, {node} activated ({(time.monotonic() - t0) * 1e3:.1f} ms between the '
               'two '
               f'calls)', flush=True)
@@ -244,7 +284,7 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
     if state == 'active':
         print(f'{node} already active', flush=True)
         return 0
-    transition(s, node, 'activate', a.timeout)
+    activate(s, node, a.timeout)
     print(f'{node} activated', flush=True)
     return 0
 

@@ -90,3 +90,27 @@ GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Rel
 GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: The command interface's claim (docs/lifecycle.md): `<command topic>/claim`, std_msgs/Header with
+#: frame_id the active controller's fully qualified node name and stamp its activation time (system
+#: clock; 0: released). Latched, so a controller started later learns who holds the interface; the
+#: holder re-publishes it every CLAIM_HEARTBEAT s, and a claim not heard for CLAIM_LEASE s (or whose
+#: node has no claim publisher left) is dead. Readers keep 10: a keyless topic's history is shared
+#: by all writers, so depth 1 would let one controller's release push out another's claim.
+CLAIM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLAIM_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLAIM_HEARTBEAT = 0.25
+CLAIM_LEASE = 2.0
+
+
+def claim_name(command: str) -> str:
+    """The claim topic of a command topic (relative or resolved)."""
+    return f'{command}/claim'
+
+
+def claim_refusal(holder: str, command: str) -> str:
+    """The one line of an activation refused because ``holder`` is active on ``command``."""
+    return (f'activate refused: {holder} is active on {command}; deactivate it first or use --switch-from '
+            f'{holder.lstrip("/")}')
