@@ -370,7 +370,8 @@ class ComputedTorqueController:
     def _release_claim(self) -> None:
         if self.claim_pub is not None and self.claim_stamp:
             self.claim_stamp = 0
-            self._publish_claim()   # stamp 0: released
+            if self.node.context.ok():   # (at exit after SIGINT it is shut down: the lease ends the claim)
+                self._publish_claim()   # stamp 0: released
 
     def on_claim(self, msg: Header) -> None:
         """Another controller's claim (or release). Two activations at once both found no claim:
