@@ -1,11 +1,25 @@
 """JointSpline and Plan against closed-form values (JTC's interpolation, robot_control/core/joint_trajectory.py)."""
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.core import joint_trajectory
+from robot_control.core.joint_trajectory import (
+    JointGoal,
+    JointSpline,
+    Plan,
+    Waypoint,
+    check_limits,
+    pchip_velocities,
+)
 from robot_control.core.trajectory import JointViaPoints, Setpoint, TrajectoryClock, quintic
+from robot_control.params.config import build_model, load_params
+
+LECTURE = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 
 A = np.array
 
@@ -46,14 +60,16 @@ def test_cubic_where_only_velocities_closed_form() -> None:
     assert sp.sample(T - 1e-9).q[0] == pytest.approx(p1, abs=1e-8)
 
 
-def test_linear_where_only_positions() -> None:
+def test_positions_only_is_cubic_with_pchip_velocities() -> None:
+    # not JTC's linear segments (their velocity steps at every point): velocities at the knots by
+    # the monotone rule, 0 where the secants change sign (both joints here), 0 at the end
     sp = JointSpline(rest([0.0, 1.0]), goal([Waypoint(0.5, A([1.0, 0.0])), Waypoint(1.5, A([1.0, 2.0]))]))
-    assert sp.kinds == ['linear', 'linear']
-    got = sp.sample(0.25)
-    np.testing.assert_allclose(got.q, [0.5, 0.5])
-    np.testing.assert_allclose(got.qd, [2.0, -2.0])
-    np.testing.assert_array_equal(got.qdd, [0.0, 0.0])
-    np.testing.assert_allclose(sp.sample(1.0).qd, [0.0, 2.0])
+    assert sp.kinds == ['cubic', 'cubic']
+    np.testing.assert_allclose(sp.sample(0.5).q, [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(sp.sample(0.5).qd, [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(sp.sample(0.25).q, [0.5, 0.5], atol=1e-12)   # a symmetric cubic's midpoint
+    np.testing.assert_allclose(sp.sample(0.25).qd, [3.0, -3.0], atol=1e-12)  # 1.5 x the secant slope
+    np.testing.assert_allclose(sp.sample(1.5 - 1e-9).qd, [0.0, 0.0], atol=1e-7)
 
 
 def test_endpoints_and_knots_match_the_given_values() -> None:
@@ -91,6 +107,7 @@ def test_mixed_fields_pick_the_kind_per_segment_as_jtc() -> None:
            Waypoint(1.0, A([1.2]), A([0.0])),                # velocities only on one end: cubic
            Waypoint(1.5, A([1.4]))]                          # positions only: linear
     sp = JointSpline(Setpoint(0.0, A([0.0]), A([0.0]), A([0.0])), goal(pts, joints=(0,), dof=1))
+    # some point gives velocities: the goal is taken as given, JTC's kinds (no PCHIP velocities)
     assert sp.kinds == ['quintic', 'cubic', 'linear']
 
 
@@ -113,7 +130,7 @@ def test_goal_in_another_joint_order() -> None:
 def test_first_point_at_time_zero_skips_the_start_state() -> None:
     sp = JointSpline(rest([0.0]),
                      goal([Waypoint(0.0, A([1.0])), Waypoint(1.0, A([2.0]))], joints=(0,), dof=1))
-    assert sp.sample(0.0).q[0] == 1.0 and sp.kinds == ['linear']
+    assert sp.sample(0.0).q[0] == 1.0 and sp.kinds == ['cubic']
 
 
 @pytest.mark.parametrize('points, reason', [
@@ -177,3 +194,112 @@ def test_a_feed_hold_stops_a_goal_and_the_resume_continues_it() -> None:
     later = clock.sample(plan, 1_100_000_000)
     assert 0.0 < later.qd[0] < plan.sample(0.5).qd[0]   # ramping back up from where it stopped
     np.testing.assert_allclose(clock.sample(plan, 10_000_000_000).q, [1.0, -1.0])
+
+
+# -- positions-only goals: PCHIP velocities (not JTC's linear segments) -----------------------
+
+def test_pchip_velocities_match_scipys_at_interior_knots() -> None:
+    from scipy.interpolate import PchipInterpolator
+    t = A([0.0, 0.4, 1.0, 1.3, 2.5, 3.0])
+    q = A([[0.0, 0.0], [0.2, 1.0], [0.5, 1.0], [0.4, 1.5], [0.9, 1.2], [1.0, 1.0]])
+    v = pchip_velocities(t, q)
+    want = PchipInterpolator(t, q).derivative()(t)
+    np.testing.assert_allclose(v[1:-1], want[1:-1], atol=1e-12)
+    np.testing.assert_array_equal(v[[0, -1]], 0.0)
+    assert v[2, 1] == 0.0 and v[2, 0] == 0.0    # a zero secant (joint 2), a sign change (joint 1)
+
+
+def test_positions_only_goal_is_velocity_continuous_monotone_without_overshoot() -> None:
+    start = Setpoint(0.0, A([0.1, 0.0]), A([0.05, -0.02]), A([0.0, 0.0]))
+    qs = [[0.3, 0.1], [0.5, 0.15], [0.55, 0.4], [0.9, 0.3], [1.0, 0.3]]   # joint 1 monotone, joint 2 not
+    ts = [0.5, 1.1, 1.6, 2.4, 3.0]
+    pts = [Waypoint(t, A(q)) for t, q in zip(ts, qs, strict=True)]
+    sp = JointSpline(start, goal(pts))
+    assert sp.kinds == ['cubic'] * 5
+    np.testing.assert_allclose(sp.sample(0.0).qd, start.qd, atol=1e-15)   # the start state's velocity
+    h = 1e-7
+    for p in pts[:-1]:
+        before, after = sp.sample(p.t - h), sp.sample(p.t)
+        np.testing.assert_allclose(after.q, p.q, atol=1e-12)
+        np.testing.assert_allclose(before.qd, after.qd, atol=1e-5)   # no velocity step at a point
+    np.testing.assert_allclose(sp.sample(3.0 - 1e-9).qd, 0.0, atol=1e-7)   # at rest at the end
+    grid = np.linspace(0.0, 3.0, 3001)
+    q = np.array([sp.sample(t).q for t in grid])
+    after_first = grid >= 0.5
+    assert np.all(np.diff(q[after_first, 0]) >= -1e-12)   # monotone where the data is
+    for a, b, qa, qb in zip(ts, ts[1:], qs, qs[1:], strict=False):   # the start segment keeps the start's qd
+        qa, qb = A(qa), A(qb)
+        seg = q[(grid >= a) & (grid <= b)]
+        lo, hi = np.minimum(qa, qb), np.maximum(qa, qb)
+        assert np.all(seg >= lo - 1e-12) and np.all(seg <= hi + 1e-12), (a, b)   # no overshoot
+
+
+def test_sample_arrays_is_sample() -> None:
+    pts = [Waypoint(0.5, A([1.0, 0.0])), Waypoint(1.5, A([1.0, 2.0]))]
+    for sp in (JointSpline(rest([0.0, 1.0]), goal(pts)),
+               JointSpline(rest([0.0, 1.0]), goal([Waypoint(1.0, A([1.0, 2.0]), A([0.0, 0.0]),
+                                                             A([0.0, 0.0]))]))):
+        ts = np.linspace(0.0, 2.0, 41)
+        q, qd, qdd = sp.sample_arrays(ts)
+        for k, t in enumerate(ts):
+            s = sp.sample(float(t))
+            np.testing.assert_allclose(q[k], s.q, atol=1e-12)
+            np.testing.assert_allclose(qd[k], s.qd, atol=1e-12)
+            np.testing.assert_allclose(qdd[k], s.qdd, atol=1e-12)
+
+
+# -- check_limits: a goal past a joint's limits is refused in one line -------------------------
+
+@pytest.fixture(scope='module')
+def lecture():
+    return build_model(load_params(LECTURE))
+
+
+def test_feasible_goal_passes_the_limit_check(lecture) -> None:
+    q0 = A([0.3, 2.5])
+    sp = JointSpline(rest(q0), goal([Waypoint(1.0, q0 + 0.10), Waypoint(2.0, q0 + 0.25),
+                                     Waypoint(3.0, q0 + 0.15)]))
+    check_limits(sp, lecture, 0.005)
+
+
+def test_goal_past_the_effort_limit_is_refused_in_one_line(lecture) -> None:
+    q0 = A([0.3, 2.5])
+    sp = JointSpline(rest(q0), goal([Waypoint(0.2, q0 + [1.0, 0.0])]))
+    with pytest.raises(ValueError) as exc:
+        check_limits(sp, lecture, 0.005, t_offset=4.0)
+    msg = str(exc.value)
+    assert '\n' not in msg
+    # a cubic from rest: the largest acceleration at the start, 6 x 1 rad / 0.2^2 s^2
+    assert re.fullmatch(r'joint1 at t=4\.000 s: feed-forward torque -?\d+ N m exceeds its effort limit '
+                        r'1000 N m', msg), msg
+
+
+def test_position_and_velocity_limits(lecture) -> None:
+    import copy
+    model = copy.copy(lecture)
+    model.velocity_limits = A([np.inf, 0.5])
+    q0 = A([0.3, 2.5])
+    slow = JointSpline(rest(q0), goal([Waypoint(2.0, q0 + [0.0, 0.5])]))   # peak speed 0.375 rad/s
+    check_limits(slow, model, 0.005)
+    fast = JointSpline(rest(q0), goal([Waypoint(1.0, q0 + [0.0, 0.5])]))   # peak 0.75 at t=0.5
+    with pytest.raises(ValueError, match=r'^joint2 at t=0\.500 s: velocity 0\.75 exceeds its velocity limit '
+                                         r'0\.5$'):
+        check_limits(fast, model, 0.005)
+    model.position_upper = A([np.inf, 2.8])
+    with pytest.raises(ValueError, match=r'^joint2 at t=1\.000 s: position 3 is outside its limits '
+                                         r'\[-inf, 2\.8\]$'):
+        check_limits(fast, model, 0.005)
+
+
+def test_a_huge_goal_is_sampled_a_bounded_number_of_times(lecture, monkeypatch) -> None:
+    class Counting:
+        dof, duration, calls = 2, 1e6, 0
+
+        def sample(self, t: float) -> Setpoint:
+            self.calls += 1
+            return rest([0.3, 2.5])
+
+    monkeypatch.setattr(joint_trajectory, 'MAX_LIMIT_SAMPLES', 500)
+    traj = Counting()
+    check_limits(traj, lecture, 0.005)
+    assert traj.calls == 500

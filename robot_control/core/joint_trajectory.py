@@ -11,6 +11,9 @@ velocity and acceleration at every waypoint (JTC's `fill_partial_goal`).
 One deviation: past the last waypoint JTC keeps sending the last point, velocities
 included; here the final position is held with zero velocity and acceleration, as every
 trajectory of this package holds its end (a goal must end at rest anyway, see below).
+Another: a goal of positions only (no point gives velocities or accelerations) is not linear,
+whose velocity steps computed torque answers with Kv times the step: its knots get monotone
+cubic (PCHIP) velocities, zero at the end, and its segments are cubic.
 
 `Plan` is what the trajectory publisher streams: a base trajectory, then goals, each
 replacing the rest of the plan from its start. Its time is trajectory time (the feed
@@ -25,15 +28,19 @@ from itertools import pairwise
 
 import numpy as np
 
+from robot_control.core.model import RobotModel
 from robot_control.core.trajectory import Setpoint, Trajectory
 
-__all__ = ['Waypoint', 'JointGoal', 'JointSpline', 'Plan', 'MAX_GOAL_POINTS', 'END_VELOCITY_TOLERANCE']
+__all__ = ['Waypoint', 'JointGoal', 'JointSpline', 'Plan', 'MAX_GOAL_POINTS', 'END_VELOCITY_TOLERANCE',
+           'MAX_LIMIT_SAMPLES', 'pchip_velocities', 'check_limits']
 
 #: A goal with more waypoints is refused: parsing and knot search stay bounded for a hostile message.
 MAX_GOAL_POINTS = 100_000
 #: JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end
 # false).
 END_VELOCITY_TOLERANCE = float(np.finfo(np.float32).eps)
+#: check_limits samples a goal at most this many times (spread over its duration if it is longer).
+MAX_LIMIT_SAMPLES = 20_000
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,31 @@ def _coefficients(T: float, a: Waypoint, b: Waypoint) -> tuple[str, np.ndarray]:
     return 'linear', np.array([a.q, (b.q - a.q) / T])
 
 
+def pchip_velocities(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Velocities at the interior knots of positions q (one row per knot) at times t, by the
+    monotone cubic rule (Fritsch-Carlson, as PCHIP): the weighted harmonic mean of the secant
+    slopes on either side, 0 where they change sign or one is 0. Rows 0 and -1 are zero."""
+    h = np.diff(t)[:, None]
+    delta = np.diff(q, axis=0) / h
+    v = np.zeros_like(q, dtype=float)
+    if len(t) > 2:
+        d0, d1, h0, h1 = delta[:-1], delta[1:], h[:-1], h[1:]
+        w0, w1 = 2 * h1 + h0, h1 + 2 * h0
+        same = d0 * d1 > 0
+        with np.errstate(divide='ignore', invalid='ignore'):
+            mean = (w0 + w1) / (w0 / d0 + w1 / d1)
+        v[1:-1] = np.where(same, mean, 0.0)
+    return v
+
+
+def _velocity_continuous(knots: list[Waypoint], v0: np.ndarray) -> list[Waypoint]:
+    """Positions-only knots with velocities (not JTC's linear segments): PCHIP's at the interior
+    knots, zero at the last, the start state's at the first; the segments are then cubic."""
+    v = pchip_velocities(np.array([k.t for k in knots]), np.array([k.q for k in knots]))
+    v[0] = v0
+    return [Waypoint(k.t, k.q, v[i], k.qdd if i == 0 else None) for i, k in enumerate(knots)]
+
+
 class JointSpline:
     """A goal interpolated from a start state, local time 0 = the goal's start (a Trajectory)."""
 
@@ -132,6 +164,8 @@ class JointSpline:
                                   None if p.qdd is None else full(p.qdd, zero)))
         if goal.points[0].t == 0.0:
             knots.pop(0)  # JTC: at or after the first point's time the start state is not used
+        if all(p.qd is None and p.qdd is None for p in goal.points):
+            knots = _velocity_continuous(knots, np.asarray(start.qd, float))
         self.times = np.array([k.t for k in knots])
         self.final = knots[-1].q
         self.duration = float(self.times[-1])
@@ -153,6 +187,77 @@ class JointSpline:
         qd = (ks * powers[:-1]) @ c[1:]
         qdd = (ks[1:] * ks[:-1] * powers[:-2]) @ c[2:] if len(c) > 2 else np.zeros(self.dof)
         return Setpoint(t, q, qd, qdd)
+
+    def sample_arrays(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd (one row per time) at the increasing times ts >= 0, as sample() gives them."""
+        ts = np.asarray(ts, float)
+        q, qd, qdd = (np.zeros((len(ts), self.dof)) for _ in range(3))
+        q[:] = self.final
+        seg = np.clip(np.searchsorted(self.times, ts, side='right') - 1, 0, max(len(self.segments) - 1, 0))
+        for i, (_, c) in enumerate(self.segments):
+            rows = np.flatnonzero((seg == i) & (ts < self.duration))
+            if not len(rows):
+                continue
+            u = np.maximum(ts[rows] - self.times[i], 0.0)[:, None]
+            k = np.arange(len(c))
+            q[rows] = (u ** k) @ c
+            qd[rows] = (k[1:] * u ** (k[1:] - 1)) @ c[1:]
+            if len(c) > 2:
+                qdd[rows] = (k[2:] * k[1:-1] * u ** (k[2:] - 2)) @ c[2:]
+        return q, qd, qdd
+
+
+def check_limits(trajectory: Trajectory, model: RobotModel, dt: float, t_offset: float = 0.0) -> None:
+    """ValueError, one line naming the joint, the time (t_offset + t s) and the limit, if the trajectory,
+    sampled every dt s over its duration (at most MAX_LIMIT_SAMPLES samples, spread evenly), leaves a
+    joint's finite position limits or exceeds its finite positive velocity or effort limit; the torque is
+    the feed-forward one, M(q) qdd + C(q, qd) + G(q) + F(qd) (model.inverse_dynamics). For each kind
+    (position, velocity, torque, in that order) the worst sample is named."""
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f'dt: must be a positive number of seconds, got {dt}')
+    duration = float(trajectory.duration)
+    if duration / dt + 2 <= MAX_LIMIT_SAMPLES:
+        ts = np.append(np.arange(0.0, duration, dt), duration)
+    else:
+        ts = np.linspace(0.0, duration, MAX_LIMIT_SAMPLES)
+    arrays = getattr(trajectory, 'sample_arrays', None)
+    if arrays is not None:
+        q, qd, qdd = arrays(ts)
+    else:
+        sps = [trajectory.sample(float(t)) for t in ts]
+        q, qd, qdd = (np.array([getattr(sp, f) for sp in sps]) for f in ('q', 'qd', 'qdd'))
+    names = model.joint_names
+
+    def where(excess: np.ndarray) -> tuple[int, int] | None:
+        """(sample, joint) of the largest positive excess, None if none is positive."""
+        if not np.any(excess > 0):
+            return None
+        k, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        return int(k), int(j)
+
+    def at(k: int, j: int) -> str:
+        return f'{names[j]} at t={t_offset + ts[k]:.3f} s'
+
+    def over(values: np.ndarray, limits: np.ndarray, name: str, limit: str, unit: str) -> None:
+        checked = np.isfinite(limits) & (limits > 0)
+        hit = where(np.where(checked, np.abs(values) - np.where(checked, limits, 0.0), 0.0))
+        if hit is not None:
+            k, j = hit
+            raise ValueError(f'{at(k, j)}: {name} {values[k, j]:.4g}{unit} exceeds its {limit} '
+                             f'{limits[j]:g}{unit}')
+
+    lo, hi = model.position_lower, model.position_upper
+    with np.errstate(invalid='ignore'):
+        beyond = np.where(np.isfinite(lo), lo - q, 0.0), np.where(np.isfinite(hi), q - hi, 0.0)
+    hit = where(np.maximum(*beyond))
+    if hit is not None:
+        k, j = hit
+        raise ValueError(f'{at(k, j)}: position {q[k, j]:.4g} is outside its limits [{lo[j]:g}, {hi[j]:g}]')
+    over(qd, model.velocity_limits, 'velocity', 'velocity limit', '')
+    effort = model.effort_limits
+    if np.any(np.isfinite(effort) & (effort > 0)):
+        tau = model.inverse_dynamics_rows(q, qd, qdd)
+        over(tau, effort, 'feed-forward torque', 'effort limit', ' N m')
 
 
 class Plan:

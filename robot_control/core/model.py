@@ -270,6 +270,18 @@ class RobotModel:
         tau = pin.rnea(self._model, self._data, q, qd, qdd)
         return cast(np.ndarray, tau + self.friction(qd) if friction and self.has_friction else tau.copy())
 
+    def inverse_dynamics_rows(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """inverse_dynamics (friction included) of each row of the (k, n) arrays, checked once."""
+        q, qd, qdd = (np.asarray(x, dtype=float) for x in (q, qd, qdd))
+        if not (q.shape == qd.shape == qdd.shape and q.ndim == 2 and q.shape[1] == self.dof):
+            raise ValueError(f'q, qd, qdd: expected three (k, {self.dof}) arrays, got {q.shape}, {qd.shape}, '
+                             f'{qdd.shape}')
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
+            raise ValueError('q, qd, qdd: must be finite')
+        m, d = self._model, self._data
+        tau = np.array([pin.rnea(m, d, q[k], qd[k], qdd[k]) for k in range(len(q))]).reshape(q.shape)
+        return cast(np.ndarray, tau + self._friction.torque(qd) if self.has_friction else tau)
+
     def forward_dynamics(self, q: Any, qd: Any, tau: Any) -> np.ndarray:
         """qdd = M(q)^-1 (tau - C - G - F), by ABA."""
         return self.forward_dynamics_unchecked(self._q('q', q), self._q('qd', qd), self._q('tau', tau))
