@@ -29,7 +29,8 @@ takes the newest one per stamp. Goals run in trajectory time, so a feed hold sto
 The goal is taken here, not in the controller, because this node owns the stream: the
 controller keeps one input (streamed setpoints) and the feed-forward torque along a goal
 is computed here off the loop, as for the built-in cases. A bad goal is refused with one
-line and changes nothing; `goals` and `rejected_goals` are in the stats.
+line and changes nothing; `goals` and `rejected_goals` are in the stats. A goal past a joint's position,
+velocity or effort limit (its model torque, sampled at the period: `check_limits`) is refused too.
 
 Constraints (JTC's, `constraints.*`): along a goal, a joint further than its
 `path_tolerance` from the setpoint aborts the goal and the arm holds where it is measured
@@ -55,7 +56,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint, check_limits
 from robot_control.core.laws import FeedForward
 from robot_control.core.simulate import period_ns
 from robot_control.core.trajectory import Setpoint, TrajectoryClock
@@ -134,7 +135,8 @@ class TrajectoryPublisher:
         if not (np.isfinite(self.resume_delay) and 2 * self.poll_period <= self.resume_delay < self.lookahead):
             raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) and '
                               f'less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
-        law = build_law(params, estimate_model(params, model))
+        self.estimate = estimate_model(params, model)   # the model torque's model: goals are checked on it
+        law = build_law(params, self.estimate)
         want_effort = bool(params['publish_effort']) or isinstance(law, FeedForward)
         self.model_torque = None
         if isinstance(law, FeedForward):
@@ -301,13 +303,14 @@ class TrajectoryPublisher:
             if stamp != 0 and end < self.newest:
                 raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s is before '
                                  f'the newest state t={self.newest / 1e9:.3f} s')
-        except InputError as exc:
+            tau = self.clock.at(start)[0]
+            spline = JointSpline(self.plan.sample(tau), goal)
+            check_limits(spline, self.estimate, self.period / 1e9, start / 1e9)   # ValueError: one line
+        except ValueError as exc:   # InputError included
             self.counts['rejected_goals'] += 1
             self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
             self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc))
             return
-        tau = self.clock.at(start)[0]
-        spline = JointSpline(self.plan.sample(tau), goal)
         self.plan.replace(tau, spline)
         self.counts['goals'] += 1
         if self.active is not None:

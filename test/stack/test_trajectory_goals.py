@@ -337,13 +337,16 @@ class TestConstraints:
     def test_goal_tolerance_fails_after_goal_time(self, tol_rig: ToleranceRig) -> None:
         rig = tol_rig
         q0 = np.asarray(rig.states.msgs[-1].position)
-        # positions only: linear at 1.5 rad/s, then the setpoint stops dead: the arm overshoots by
+        # a goal too short for the arm to follow, given as JTC takes it: the last point's velocities
+        # make it used as given, so the first segment is linear at 1.5 rad/s (a positions-only goal
+        # would be a velocity-continuous cubic), then the setpoint stops dead: the arm overshoots by
         # ~5e-3 rad (offline) and needs ~0.1 s to come within 1e-3, more than goal_time
-        start = rig.send(goal_msg(JOINTS, [(0.3, q0 + [0.45, 0.0], None, None)]))
+        start = rig.send(goal_msg(JOINTS, [(0.3, q0 + [0.45, 0.0], None, None),
+                                           (0.301, q0 + [0.45, 0.0], [0.0, 0.0], None)]))
         g = rig.sent
         st, v = rig.wait_end(g)
         assert st == 'failed', (st, v)   # not aborted: within the path tolerance
-        assert start + 300_000_000 + int(GOAL_TIME * 1e9) < int(v['stamp_ns']) < start + 600_000_000
+        assert start + 301_000_000 + int(GOAL_TIME * 1e9) < int(v['stamp_ns']) < start + 600_000_000
         assert 'violated 0.01 s after the end' in rig.status.msgs[-1].message
         assert rig.traj.lines(f'goal {g} failed')
 
@@ -410,3 +413,87 @@ class TestConstraints:
             seen.count(k) for k in ('accepted', 'rejected', 'succeeded', 'failed', 'aborted')), (s, seen)
         assert s['goals'] == rig.accepted and s['rejected_goals'] == 1, s
         assert s['implausible_states'] >= 1, s
+
+
+# =============================================================================================
+# positions-only goals (velocity-continuous, not JTC's linear) and the limit check, on the slow case
+# =============================================================================================
+
+GOAL_START = 4_000_000_000       # the user's goal starts 4 s into the slow case
+OFFSETS = (0.10, 0.25, 0.15)     # rad, both joints, at 1, 2, 3 s
+EFFORT_LIMIT = 1000.0            # N m, config/lecture_2r.yaml
+
+
+def clamped_spline_velocities(y: np.ndarray, v0: np.ndarray) -> list[np.ndarray]:
+    """Velocities at knots 1 s apart of the C2 cubic spline through y (rows) from v0, at rest at the
+    end (the same path as given with velocities)."""
+    # v[i-1] + 4 v[i] + v[i+1] = 3 (y[i+1] - y[i-1]) at the interior knots 1 and 2, v[3] = 0
+    a = np.array([[4.0, 1.0], [1.0, 4.0]])
+    b = np.array([3 * (y[2] - y[0]) - v0, 3 * (y[3] - y[1])])
+    v1, v2 = np.linalg.solve(a, b)
+    return [v1, v2, np.zeros_like(v0)]
+
+
+def run_user_goal(tmp_path: Path, velocities: bool, bad_goal: bool = False) -> dict:
+    """The slow case with the user's 3-point goal at GOAL_START (positions only, or with the C2
+    spline's velocities); the peak commanded torque before it and along it, the stats."""
+    from robot_control.testing import Stack
+    params = load_params(CONFIG)
+    model = build_model(params)
+    at = build_trajectory(params, model, 'slow').sample(GOAL_START / 1e9)   # trajectory time 0 = state 0
+    y = np.array([at.q] + [at.q + d for d in OFFSETS])
+    vs = clamped_spline_velocities(y, np.asarray(at.qd)) if velocities else [None] * 3
+    pts = [(float(i + 1), y[i + 1], vs[i], None) for i in range(3)]
+    out: dict = {}
+    with Stack(CONFIG, case='slow', duration=10.0, work_dir=tmp_path,
+               nodes=('sim_plant', 'computed_torque_controller', 'trajectory_publisher')) as stack:
+        plant = stack.procs['sim_plant']
+        plant.send_signal(signal.SIGSTOP)   # the goal reaches the publisher well before its start
+        try:
+            time.sleep(0.1)
+            assert stamp_ns(stack.states.msgs[-1].header.stamp) < GOAL_START - 500_000_000
+            goal = stack.send_goal(JOINTS, pts, GOAL_START)
+        finally:
+            plant.send_signal(signal.SIGCONT)
+        state, status = stack.wait_goal(goal, timeout=RUN_WAIT)
+        assert state == 'succeeded', (state, status.message)
+        if bad_goal:
+            # far past the effort limit: 1 rad in 0.2 s from rest (~2000 N m at its start)
+            q = np.asarray(stack.states.msgs[-1].position)
+            bad = stack.send_goal(JOINTS, [(0.2, q + [1.0, 0.0], None, None)])
+            sent = stamp_ns(stack.states.msgs[-1].header.stamp)
+            out['rejected'] = [(st, m.message) for g, st, m in stack.goal_events() if g == bad]
+            log = stack.log('trajectory_publisher').splitlines()
+            out['reject_lines'] = [ln for ln in log if REJECTED in ln]
+            out['sent_ns'] = sent
+        stack.wait_done(timeout=RUN_WAIT)
+        errs = [(stamp_ns(m.header.stamp), np.asarray(m.effort), np.asarray(m.position))
+                for m in stack.errors.msgs]
+        out['stats'] = stack.stats
+    out['before'] = max(float(np.max(np.abs(e))) for s, e, _ in errs if s < GOAL_START)
+    out['peak'] = max(float(np.max(np.abs(e))) for s, e, _ in errs if GOAL_START <= s <= GOAL_START + 4e9)
+    if bad_goal:
+        out['error_after'] = max(float(np.max(np.abs(p))) for s, _, p in errs if s >= out['sent_ns'])
+        out['steps_after'] = sum(1 for s, _, _ in errs if s >= out['sent_ns'])
+    return out
+
+
+def test_positions_only_goal_does_not_saturate_and_a_goal_past_the_limit_is_refused(tmp_path: Path) -> None:
+    """The user's goal: +0.10/+0.25/+0.15 rad at 1/2/3 s, positions only, on the slow case. Linear (JTC)
+    it peaked at 938 N m against the 1000 N m limit; velocity-continuous it stays within 1.2x of the
+    same path given with velocities. A goal past the effort limit is then refused in one line."""
+    given = run_user_goal(tmp_path / 'given', velocities=True)
+    only = run_user_goal(tmp_path / 'positions', velocities=False, bad_goal=True)
+    print(f"peak torque: before the goal {only['before']:.1f} N m; positions only {only['peak']:.1f} N m; "
+          f"with velocities {given['peak']:.1f} N m")
+    assert only['stats']['computed_torque_controller']['saturations'] == 0, only['stats']
+    assert only['peak'] < EFFORT_LIMIT
+    assert only['peak'] <= 1.2 * given['peak'], (only['peak'], given['peak'])
+    # the bad goal: rejected, one line naming the joint, the time and the limit; the arm keeps tracking
+    assert [st for st, _ in only['rejected']] == ['rejected'], only['rejected']
+    reason = only['rejected'][0][1].removeprefix('rejected: ')   # goal_status: the state, then the line
+    assert re.fullmatch(r'joint\d at t=\d+\.\d{3} s: feed-forward torque -?\d+ N m exceeds its effort limit '
+                        r'1000 N m', reason), reason
+    assert len(only['reject_lines']) == 1 and reason in only['reject_lines'][0], only['reject_lines']
+    assert only['stats']['trajectory_publisher']['rejected_goals'] == 1, only['stats']['trajectory_publisher']
+    assert only['steps_after'] > 100 and only['error_after'] < 1e-3, only
