@@ -1,4 +1,5 @@
-"""JointSpline and Plan against closed-form values (JTC's interpolation, robot_control/core/joint_trajectory.py)."""
+"""JointSpline and Plan against closed-form values (JTC's interpolation,
+robot_control/core/joint_trajectory.py)."""
 from __future__ import annotations
 
 import re

@@ -9,8 +9,8 @@ Feed hold: when the plant reports on `feed_hold` that it is in its safe action, 
 time stands still from that state on (the held setpoints are re-sent over the stream's
 horizon); when it is released, trajectory time ramps back to full rate (`resume_ramp` s,
 starting `resume_delay` s after the newest state, so the re-sent setpoints are in place
-before they are needed): the arm resumes from where it stopped, not where it would be. Setpoints are on the control grid
-t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
+before they are needed): the arm resumes from where it stopped, not where it would be. Setpoints are on
+the control grid t0 + k * period and are published `lookahead` seconds ahead of the newest state, so the
 controller never waits on it. With the feed-forward law, `effort` carries the model torque
 along the desired trajectory, computed here, off the feedback loop.
 
@@ -123,8 +123,8 @@ class TrajectoryPublisher:
         self.lookahead = float(params['lookahead'])
         if self.lookahead * 1e9 / self.period > SETPOINT_QOS.depth / 2:
             # a burst deeper than the subscribers' history would push out setpoints not yet taken
-            raise ConfigError(f'lookahead: {self.lookahead} s is more than {SETPOINT_QOS.depth // 2} setpoints '
-                              f'ahead (half the setpoint history depth)')
+            raise ConfigError(f'lookahead: {self.lookahead} s is more than {SETPOINT_QOS.depth // 2} '
+                              f'setpoints ahead (half the setpoint history depth)')
         self.poll_period = float(params['poll_period'])
         if not 0 <= self.poll_period <= self.lookahead / 4:
             raise ConfigError(f'poll_period: must be >= 0 s and at most a quarter of lookahead '
@@ -132,9 +132,10 @@ class TrajectoryPublisher:
         self.delay_steps = int(round(float(params['start_delay']) * 1e9 / self.period))
         self.ramp = float(params['resume_ramp'])
         self.resume_delay = float(params['resume_delay'])
-        if not (np.isfinite(self.resume_delay) and 2 * self.poll_period <= self.resume_delay < self.lookahead):
-            raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) and '
-                              f'less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
+        if not (np.isfinite(self.resume_delay)
+                and 2 * self.poll_period <= self.resume_delay < self.lookahead):
+            raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) '
+                              f'and less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
         self.estimate = estimate_model(params, model)   # the model torque's model: goals are checked on it
         law = build_law(params, self.estimate)
         want_effort = bool(params['publish_effort']) or isinstance(law, FeedForward)
@@ -158,7 +159,8 @@ class TrajectoryPublisher:
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         # not among the ready subscriptions: nobody need send a goal
         node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
-        self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0) or self.goal_time_ns)
+        self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0)
+                                      or self.goal_time_ns)
         wait_for = int(params['wait_for_setpoint_subscribers'])
         self.live = LiveParameters.none_live(node, 'trajectory_publisher')   # nothing here is live
         self.ready = ReadyAnnouncer(node, [sub], bool(params['announce_ready']),
@@ -197,8 +199,8 @@ class TrajectoryPublisher:
         if tol.shape == (1,) and tol[0] == 0.0:
             return np.zeros(len(self.joints))
         if tol.shape != (len(self.joints),) or np.any(tol < 0):
-            raise ConfigError(f'{name}: expected {len(self.joints)} values >= 0 (model order {self.joints}) or [0.0], '
-                              f'got {tol.tolist()}')
+            raise ConfigError(f'{name}: expected {len(self.joints)} values >= 0 (model order {self.joints}) '
+                              f'or [0.0], got {tol.tolist()}')
         return tol
 
     def setpoint(self, k: int) -> Setpoint:
@@ -261,8 +263,8 @@ class TrajectoryPublisher:
         if self.t0 is None:
             self.t0 = ns
             self.clock = TrajectoryClock(ns, self.delay_steps * self.period, self.ramp)
-            self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} steps, '
-                                        f'{self.trajectory.duration:.3f} s long')
+            self.node.get_logger().info(f'trajectory starts at t0={ns / 1e9:.3f} s + {self.delay_steps} '
+                                        f'steps, {self.trajectory.duration:.3f} s long')
         if ns >= self.newest:
             self.newest, self.newest_msg = ns, msg
         return True
@@ -301,8 +303,8 @@ class TrajectoryPublisher:
             start = self.newest if stamp == 0 else stamp
             end = start + int(round(goal.duration * 1e9))
             if stamp != 0 and end < self.newest:
-                raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s is before '
-                                 f'the newest state t={self.newest / 1e9:.3f} s')
+                raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s '
+                                 f'is before the newest state t={self.newest / 1e9:.3f} s')
             tau = self.clock.at(start)[0]
             spline = JointSpline(self.plan.sample(tau), goal)
             check_limits(spline, self.estimate, self.period / 1e9, start / 1e9)   # ValueError: one line
@@ -399,7 +401,8 @@ class TrajectoryPublisher:
         self.published += 1
 
     def resend(self, from_ns: int) -> None:
-        """Publish again every setpoint already sent for a stamp >= from_ns (the controller keeps the newest)."""
+        """Publish again every setpoint already sent for a stamp >= from_ns (the controller keeps the
+        newest)."""
         assert self.t0 is not None
         first = max(0, -(-(from_ns - self.t0) // self.period))  # ceiling: the first grid stamp >= from_ns
         for k in range(first, self.next_k):

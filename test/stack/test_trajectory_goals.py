@@ -154,7 +154,8 @@ class GoalRig:
             start = int(round(float(re.search(r'from t=([0-9.]+) s', line).group(1)) * 1e3)) * 1_000_000
             # the goal's setpoints (re-sent from its start), as the test node and the controller get them
             if now:
-                self.setpoints.wait(lambda m: any(stamp_ns(x.header.stamp) >= start + 100_000_000 for x in m[seen:]),
+                self.setpoints.wait(lambda m: any(stamp_ns(x.header.stamp) >= start + 100_000_000
+                                                  for x in m[seen:]),
                                     RUN_WAIT, 'the goal\'s first setpoints')
                 time.sleep(0.2)
         finally:
@@ -183,7 +184,8 @@ class GoalRig:
         return len(got)
 
     def max_error(self, lo: int, hi: int) -> float:
-        return max(float(np.max(np.abs(e.position))) for e in self.errs.msgs if lo <= stamp_ns(e.header.stamp) <= hi)
+        return max(float(np.max(np.abs(e.position))) for e in self.errs.msgs
+                   if lo <= stamp_ns(e.header.stamp) <= hi)
 
 
 @pytest.fixture(scope='class')
@@ -358,8 +360,8 @@ class TestConstraints:
         g = rig.sent
         st, v = rig.wait_end(g)
         assert st == 'aborted', (st, v)
-        assert 'path tolerance violated' in rig.status.msgs[-1].message and 'holding position' in rig.traj.lines(
-            f'goal {g} aborted')[0]
+        assert 'path tolerance violated' in rig.status.msgs[-1].message
+        assert 'holding position' in rig.traj.lines(f'goal {g} aborted')[0]
         at = int(v['stamp_ns'])
         held = next(np.asarray(m.position) for m in rig.states.msgs if stamp_ns(m.header.stamp) == at)
         assert abs(held[0] - q0[0]) < 0.3   # the measured position (0 if judged at the goal's first state)
