@@ -9,7 +9,8 @@ A feed hold stops trajectory time; on release it ramps back (docs/timing.md).
 
 Trajectory goals (JTC's semantics and constraints) arrive on `~/joint_trajectory` and are
 taken here, not in the controller, because this node owns the stream: the controller keeps
-one input. A bad goal is refused in one line; each goal's events are latched on
+one input. A bad goal is refused in one line, and so is one past a joint's position, velocity
+or effort limit (its model torque along the goal); each goal's events are latched on
 `~/goal_status`. With a tolerance or goal time set, every state taken while a goal runs is
 checked in order (the state subscription is 100 deep). See docs/trajectory_goals.md.
 """
@@ -24,7 +25,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint
+from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint, check_limits
 from robot_control.core.laws import FeedForward
 from robot_control.core.simulate import period_ns
 from robot_control.core.trajectory import Setpoint, TrajectoryClock
@@ -104,7 +105,8 @@ class TrajectoryPublisher:
                 and 2 * self.poll_period <= self.resume_delay < self.lookahead):
             raise ConfigError(f'resume_delay: must be at least 2 poll periods ({2 * self.poll_period:g} s) '
                               f'and less than lookahead ({self.lookahead:g} s), got {self.resume_delay}')
-        law = build_law(params, estimate_model(params, model))
+        self.estimate = estimate_model(params, model)   # the model torque's model: goals are checked on it
+        law = build_law(params, self.estimate)
         want_effort = bool(params['publish_effort']) or isinstance(law, FeedForward)
         self.model_torque = None
         if isinstance(law, FeedForward):
@@ -273,13 +275,14 @@ class TrajectoryPublisher:
             if stamp != 0 and end < self.newest:
                 raise InputError(f'goal ends in the past: start t={stamp / 1e9:.3f} s + {goal.duration:g} s '
                                  f'is before the newest state t={self.newest / 1e9:.3f} s')
-        except InputError as exc:
+            tau = self.clock.at(start)[0]
+            spline = JointSpline(self.plan.sample(tau), goal)
+            check_limits(spline, self.estimate, self.period / 1e9, start / 1e9)   # ValueError: one line
+        except ValueError as exc:   # InputError included
             self.counts['rejected_goals'] += 1
             self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
             self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc))
             return
-        tau = self.clock.at(start)[0]
-        spline = JointSpline(self.plan.sample(tau), goal)
         self.plan.replace(tau, spline)
         self.counts['goals'] += 1
         if self.active is not None:
