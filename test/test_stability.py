@@ -69,3 +69,12 @@ def test_laws_without_the_model_in_alpha_and_a_slower_rate() -> None:
     # the lecture's gains: Kv dt 3.4 at 100 Hz
     with pytest.raises(rc.ConfigError, match='unstable at 100 Hz'):
         check_sampled_stability(rc.load_params(CONFIG), rc.build_law(rc.load_params(CONFIG), plant), 100.0)
+
+
+def test_light_damping_is_refused_by_its_own_rule() -> None:
+    """w dt > 4 zeta: Kv dt is small, yet the held loop diverges (Kp dt >= 2 Kv)."""
+    params = with_changes(rc.load_params(CONFIG), {'controller.natural_frequency': [1000.0, 1000.0],
+                                                   'controller.damping_ratio': [0.15, 0.15]})
+    law = rc.build_law(params, rc.build_model(params))   # Kv dt = 1.5
+    with pytest.raises(rc.ConfigError, match=r'joint1 has Kp dt = 5e\+03 is not below 2 Kv = 600'):
+        check_sampled_stability(params, law, 200.0)

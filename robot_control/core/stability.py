@@ -3,7 +3,8 @@
 With alpha = M_hat the closed loop is e'' = -r (Kv e' + Kp e), where r = M_hat / M is the
 model's mass ratio, and the command is held over each period dt (zero-order hold). One period
 maps (e, e') by A = [[1 - r Kp dt^2/2, dt - r Kv dt^2/2], [-r Kp dt, 1 - r Kv dt]]; the loop is
-stable when A's spectral radius is below 1, which for these gains is r Kv dt < 2. The
+stable when A's spectral radius is below 1, by Jury's test when r Kv dt < 2 and Kp dt < 2 Kv
+(the second binds only for light damping, w dt > 4 zeta). The
 lecture's 2R at 200 Hz sits at Kv dt = 1.7, so a 10 % mass error gives 1.87 and 20 % gives 2.04,
 which diverges (docs/safety.md). Checked at start-up and for every live set.
 """

@@ -376,9 +376,13 @@ def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz:
         for m in margins(gains.kp, gains.kv, dt, ratio):
             if m.stable:
                 continue
-            line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has Kv dt = '
-                    f'{m.kv_dt / ratio:.3g} x mass ratio {ratio:.3g} = {m.kv_dt:.3g}, '
-                    f'past the sampled limit {SAMPLED_LIMIT:g}'
+            if m.kv_dt >= SAMPLED_LIMIT:
+                why = (f'Kv dt = {m.kv_dt / ratio:.3g} x mass ratio {ratio:.3g} = {m.kv_dt:.3g}, '
+                       f'past the sampled limit {SAMPLED_LIMIT:g}')
+            else:   # light damping: Kp dt >= 2 Kv
+                kp, kv = float(gains.kp[m.index]), float(gains.kv[m.index])
+                why = f'Kp dt = {kp * dt:.3g} is not below 2 Kv = {2 * kv:.3g}'
+            line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has {why}'
                     f' (spectral radius {m.radius:.3g} >= 1; controller.model_error.mass {mass:g})')
             if bool(param(params, 'controller.allow_unstable_gains', False, bool)):
                 return line + '; accepted: controller.allow_unstable_gains is true'

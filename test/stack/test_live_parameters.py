@@ -255,9 +255,13 @@ class TestControllerLiveParameters:
 
     def test_saturations_of_a_replaced_law_still_count(self, ctl: ControllerRig) -> None:
         """Last in the class: it stops the controller to read its stats."""
-        assert ctl.params.set_one('controller.natural_frequency', [2000.0, 2000.0]).successful
+        # stiff but within the sampled limit (Kv dt = 1.95 < 2, w dt = 1.95 < 4 zeta): a large
+        # command on the rig's small error, not a refused set
+        stiff = {'controller.natural_frequency': [390.0, 390.0], 'controller.damping_ratio': [0.5, 0.5]}
+        result = ctl.params.set_atomically(stiff)
+        assert result.successful, result.reason
         assert np.max(np.abs(ctl.command())) == 1000.0, 'expected a saturated command'
-        assert ctl.params.set_one('controller.natural_frequency', [85.0, 75.0]).successful
+        assert ctl.params.set_atomically(ORIGINAL).successful
         assert np.array_equal(ctl.command(), ctl.reference)
         assert ctl.proc.stop(signal.SIGINT) == 0, ctl.proc.tail()
         stats = json.loads(ctl.stats.read_text())
