@@ -344,6 +344,9 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     safe_line, resume_line = ('applying safe action brake, feed hold from',
                               'on-time command again: resuming at')
     n_safe = len(plant.lines(safe_line))
+    # a loaded machine may have the plant braking on a late command right now: then the kill
+    # starts no new safe action, and the braked states below are what shows it
+    braking_at_kill = n_safe > len(plant.lines(resume_line))
     t_kill = time.monotonic()
     ctl.proc.kill()   # SIGKILL
     ctl.wait(REPLY_TIMEOUT)
@@ -359,7 +362,8 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     # stamps are simulated instants, so no lower bound from them: a starved plant brakes at
     # its next tick; the lockstep test below checks that the wait lasts the whole timeout.
     assert t_first - t_kill < timeout + 2.0, t_first - t_kill
-    plant.wait_log(safe_line, REPLY_TIMEOUT, count=n_safe + 1)
+    if not braking_at_kill:
+        plant.wait_log(safe_line, REPLY_TIMEOUT, count=n_safe + 1)
     # states keep coming, braked: velocity 0, position held
     i0 = next(i for i, x in enumerate(states.msgs) if x is first)
     states.wait_count(i0 + 40, REPLY_TIMEOUT, 'states while braked')
