@@ -5,11 +5,11 @@ private loopback-only domain, lets the plant run the case, stops the others with
 (recorder last, so it finalizes the bag), then checks that the bag holds every message
 each node says it published, and summarizes tracking, timing and health.
 
-Health (`health`): a run is degraded when the plant took a safe step, missed a tick, or
-got an unpaired command, when a saturation happened that the offline simulation of the
-same case does not have, when fewer than 99.9 % of commands were on time (realtime), or
-when realtime tracking is worse than 1.2x the offline simulation's. The CLI then exits 3
-unless `--allow-degraded`.
+Health (`health`): a run is degraded when the plant took a safe step or got an unpaired
+command, when a saturation happened that the offline simulation of the same case does not
+have, or, in realtime, when fewer than 99.9 % of commands were on time, more than 0.1 % of
+the periods were missed ticks, or tracking is worse than 1.2x the offline simulation's and
+above 10 um (docs/health.md). The CLI then exits 3 unless `--allow-degraded`.
 
 Realtime runs put the plant and the controller at SCHED_FIFO priority 50 with memory
 locked (`realtime_priority`), where that is permitted; elsewhere they say so and run on.
@@ -91,9 +91,15 @@ class RunOptions:
     allow_network: bool = False            # keep the user's discovery range / static peers, accept domain 0
 
 
-#: Health thresholds (see the module docstring).
+#: Health thresholds (see the module docstring and docs/health.md).
 MIN_ON_TIME = 0.999
 MAX_TRACKING_RATIO = 1.2
+#: The tracking ratio to offline is judged only above this absolute error (m at the tip, else
+#: rad): 10 um, a 40th of the lecture's computed-torque error; below it a ratio is sampling noise.
+RATIO_FLOOR = 1.0e-5
+#: Missed ticks degrade a realtime run above this fraction of its periods, the on-time budget:
+#: one late wake-up holds the last command one period (1.07x nominal torque, bench_hold.py).
+MAX_MISSED_FRACTION = 1.0 - MIN_ON_TIME
 #: The nodes on the control loop, which get real-time priority.
 LOOP_NODES = ('sim_plant', 'computed_torque_controller')
 #: The other two run real-time too, this much lower: at normal priority a busy process can preempt them
@@ -542,10 +548,14 @@ def health(s: dict[str, Any]) -> dict[str, Any]:
     # judged at the plant (its own clock): the recorder's reception times are only what the recorder saw
     h['on_time_fraction'] = plant.get('on_time_fraction', s['timing'].get('on_time_fraction'))
     problems = []
-    for key, what in (('safe_steps', 'safe steps'), ('missed_ticks', 'missed ticks'),
-                      ('unpaired_commands', 'unpaired commands')):
+    for key, what in (('safe_steps', 'safe steps'), ('unpaired_commands', 'unpaired commands')):
         if h[key]:
             problems.append(f'{h[key]} {what}')
+    periods = int(plant.get('states', 0)) + h['missed_ticks']
+    h['missed_fraction'] = h['missed_ticks'] / periods if periods else 0.0
+    if h['missed_fraction'] > MAX_MISSED_FRACTION:
+        problems.append(f'{h["missed_ticks"]} missed ticks ({h["missed_fraction"] * 100:.2f} % of '
+                        f'{periods} periods, > {MAX_MISSED_FRACTION * 100:g} %)')
     offline_sat = s.get('offline_saturations')
     if offline_sat is not None and h['controller_saturations'] > offline_sat:
         problems.append(f'{h["controller_saturations"]} saturated commands (offline {offline_sat})')
@@ -557,7 +567,7 @@ def health(s: dict[str, Any]) -> dict[str, Any]:
             key = 'max_tip_error' if 'max_tip_error' in s['tracking'] else 'max_joint_error'
             ratio = s['tracking'][key] / max(s['offline_tracking'][key], 1e-12)
             h['tracking_ratio_to_offline'] = ratio
-            if ratio > MAX_TRACKING_RATIO:
+            if ratio > MAX_TRACKING_RATIO and s['tracking'][key] > RATIO_FLOOR:
                 problems.append(f'{key.replace("_", " ")} {ratio:.2f}x offline (> {MAX_TRACKING_RATIO:g}x)')
     h['verdict'] = 'degraded: ' + ', '.join(problems) if problems else 'ok'
     h['degraded'] = bool(problems)
