@@ -1,36 +1,17 @@
 """rosbag2 (Jazzy, metadata version 9) MCAP bag writer, without rclpy.
 
-A bag is a directory ``<path>/`` holding ``<name>_0.mcap`` and, once closed, ``metadata.yaml``
-(``name`` is the directory's name).  The MCAP file follows what ``rosbag2_storage_mcap``
-writes in Jazzy:
+:class:`BagWriter` writes a bag directory as ``rosbag2_storage_mcap`` does in Jazzy: one
+``<name>_0.mcap`` and, once closed, ``metadata.yaml``. Message data is stored exactly as given:
+CDR bytes with the 4-byte encapsulation header, as ``serialize_message`` returns them.
 
-* header profile ``ros2``;
-* one schema per message type: name ``pkg/msg/Type``, encoding ``ros2msg``, data the full
-  definition from :mod:`robot_control.bag.msgdefs`;
-* one channel per topic: message encoding ``cdr``, metadata ``offered_qos_profiles`` (the
-  YAML string of :func:`dump_qos_profiles`) and ``topic_type_hash`` (``RIHS01_...`` or ``''``);
-* a metadata record named ``rosbag2`` with one key ``serialized_metadata`` (the YAML of the
-  bag metadata, which carries ``ros_distro``), written once right after opening and again
-  before the summary, as rosbag2's SequentialWriter does.  A reader takes the last one.
-
-Message data is stored exactly as given: CDR bytes with the 4-byte encapsulation header, as
-``rclpy.serialization.serialize_message`` returns them.
-
-Crash safety: chunks are small (64 KiB, or closed after ``max_chunk_age_s`` of wall time)
-and the file is written without a user-space buffer, so each finished chunk is in the
-kernel as soon as it is complete.  After a SIGKILL every finished chunk is readable by
-:class:`robot_control.bag.reader.BagReader`, and :func:`robot_control.bag.reindex.reindex`
-rebuilds the summary and ``metadata.yaml``.
-
-A full disk (or any failed write): the file is cut back to the end of the last whole chunk,
-the writer stops and raises :class:`BagWriteError` (what failed, when, what was saved), and
-:meth:`BagWriter.close` then finishes the file in place: the space it needs for the summary
-and ``metadata.yaml`` is held from the start in a preallocated ``.reserve`` file that grows
-with the chunk count and is released at close.  Where even that does not fit, the file stays
-a valid prefix without summary and ``reindex`` recovers it once there is room.
+Crash safety: small chunks, written without a user-space buffer, so after a SIGKILL every
+finished chunk is readable and :func:`robot_control.bag.reindex.reindex` rebuilds the rest.
+A failed write (a full disk) raises :class:`BagWriteError`; :meth:`BagWriter.close` then
+finishes the file in the room a preallocated ``.reserve`` file held for it.
 
 This module also holds what reader, info and reindex share: :class:`BagError`,
-:class:`QosProfile` and the metadata.yaml layout.
+:class:`QosProfile` and the metadata.yaml layout. See docs/bags.md (the layout, crash safety)
+and docs/health.md (a full disk).
 """
 from __future__ import annotations
 
@@ -734,6 +715,8 @@ class BagWriter:
             raise BagError(f'bag {self.path} is closed')
 
     def _write_rosbag2_record(self) -> None:
+        # Once right after opening and again before the summary, as rosbag2's SequentialWriter
+        # does; a reader takes the last one.
         serialized = dump_yaml(self.metadata())
         self._mcap.add_metadata('rosbag2', {'serialized_metadata': serialized})
         self._chunk_pos = self._sink.tell()
