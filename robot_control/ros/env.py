@@ -1,33 +1,17 @@
 """ROS 2 environment for robot_control processes: loopback-only DDS on a private domain.
 
 Pure standard library on purpose (no rclpy import): launchers, tests and benchmarks use it to
-build the environment of child processes *before* anything touches DDS.
-
-Rules enforced here (this machine forbids multicast on its network interface):
+build the environment of child processes *before* anything touches DDS. This machine forbids
+multicast on its network interface, so:
 
 * every DDS process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a private,
-  non-zero ``ROS_DOMAIN_ID`` (see :func:`require_loopback`, called by every node's ``main()``
-  before ``rclpy.init``);
+  non-zero ``ROS_DOMAIN_ID`` (:func:`require_loopback`, called by every node's ``main()``);
 * each run gets its own domain id from :func:`allocate_domain_id`;
 * child processes get a complete environment from :func:`ros_environment`.
 
-Networking is opt-in: with ``ROBOT_CONTROL_ALLOW_NETWORK=1`` in a node's environment (the
-runner's and CLI's ``--allow-network`` sets it for the nodes they start), :func:`require_loopback`
-also accepts ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (or unset: ROS's default, SUBNET),
-non-loopback ``ROS_STATIC_PEERS`` and domain 0, and prints one warning line naming the range,
-the domain, the peers and this host's interfaces (:func:`network_warning`).  Such a node uses
-``config/fastdds_profile_network.xml`` (UDPv4 on every interface, no shared memory) unless
-the user chose a profile.
-
-Bootstrap of the PyPI ROS wheels: the ``ros_wheels_bootstrapper`` ``.pth`` re-executes Python
-with ``LD_LIBRARY_PATH`` extended and ``_ROS_WHEELS_BOOTSTRAP_COMPLETE=1`` unless that flag is
-already set.  Tested here: a child that inherits the flag but not a matching
-``LD_LIBRARY_PATH`` fails at ``import rclpy`` (``librcl_action.so: cannot open shared object
-file``), whereas a child without the flag re-bootstraps itself from *its own* ``sys.prefix``
-(the ``execve`` keeps the pid, costs ~10 ms).  :func:`ros_environment` therefore always drops
-the flag (so any Python child, whatever venv it runs from, bootstraps correctly) and also puts
-this venv's library directories in ``LD_LIBRARY_PATH`` (so non-Python children such as the
-``fastdds`` tool find the libraries too).
+Networking is opt-in (``ROBOT_CONTROL_ALLOW_NETWORK=1``, the runner's ``--allow-network``):
+see :func:`require_loopback`, :func:`ros_environment` and docs/safety.md (loopback by default,
+networking across machines).
 """
 from __future__ import annotations
 
@@ -67,6 +51,14 @@ DOMAIN_ID_RANGE = range(1, 102)
 #: One line per log record, no ANSI colours: logs of child processes stay greppable.
 CONSOLE_OUTPUT_FORMAT = '[{severity}] [{time}] [{name}]: {message}'
 
+# The PyPI ROS wheels' ``ros_wheels_bootstrapper`` ``.pth`` re-executes Python with
+# LD_LIBRARY_PATH extended and this flag set, unless it is set already. Tested here: a child that
+# inherits the flag but not a matching LD_LIBRARY_PATH fails at ``import rclpy``
+# (``librcl_action.so: cannot open shared object file``), whereas a child without the flag
+# re-bootstraps itself from *its own* sys.prefix (the execve keeps the pid, costs ~10 ms). So
+# ros_environment always drops the flag (any Python child, whatever venv it runs from,
+# bootstraps correctly) and also puts this venv's library directories in LD_LIBRARY_PATH (so
+# non-Python children such as the ``fastdds`` tool find the libraries too).
 _BOOTSTRAP_FLAG = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
 # Variables that would widen discovery beyond this host, or conflict with the range we set.
 _DROPPED_VARS = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER',
@@ -256,7 +248,7 @@ def ros_environment(domain_id: int, base: Mapping[str, str] | None = None,
     ``sys.prefix`` (so ament_index finds the interface packages of the venv), unbuffered output
     and one-line, colourless rcutils logs.  Drops variables that widen discovery
     (``ROS_LOCALHOST_ONLY``, ``ROS_STATIC_PEERS``, ``ROS_DISCOVERY_SERVER``, ...) and the wheels'
-    bootstrap flag (see the module docstring).
+    bootstrap flag (see ``_BOOTSTRAP_FLAG``).
 
     ``allow_network=True`` (the runner's ``--allow-network``) keeps the user's
     ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (unset: SUBNET, ROS's default) and ``ROS_STATIC_PEERS``,
