@@ -1,29 +1,15 @@
 """Bounded streaming statistics for per-step samples (compute times, step times, latencies).
 
 A node that runs for days cannot keep every sample: at 200 Hz a list of floats grows by
-about 23 MB an hour. :class:`StreamingStats` keeps, in a fixed-size structure,
+about 23 MB an hour. :class:`StreamingStats` keeps, in a fixed-size structure (44 KB with
+the defaults, whatever the number of samples),
 
 * exactly: the count, the mean (a running sum), the minimum and the maximum;
-* approximately: any percentile, from a log-spaced histogram (the DDSketch layout).
+* approximately: any percentile, from a log-spaced histogram (the DDSketch layout), within a
+  relative ``alpha`` of numpy's; the class docstring gives the exact bound.
 
-Accuracy. Bucket ``i`` of the positive histogram holds the values in
-``(gamma**(i-1), gamma**i]`` with ``gamma = (1 + alpha) / (1 - alpha)``, and stands for
-``2 gamma**i / (gamma + 1)``, which is within a relative ``alpha`` of every value in the
-bucket (negative values are mirrored into their own histogram). A percentile is taken as
-numpy's default (``method='linear'``) takes it: rank ``r = q / 100 * (n - 1)``, then
-linear interpolation between the order statistics ``floor(r)`` and ``ceil(r)``, here
-between their buckets' values. So, for ``min_value <= |x| <= max_value``::
-
-    |percentile(q) - numpy.percentile(x, q)| <= alpha * max(|x_(floor r)|, |x_(ceil r)|)
-
-(plus float rounding at a bucket edge), and the result is clamped to the exact
-``[min, max]``. Values with ``|x| < min_value`` are counted as 0 (absolute error below
-``min_value``); values beyond ``max_value`` fall in the last bucket (relative error up to
-their ratio to ``max_value``; ``max`` stays exact). The defaults (``alpha`` 0.5 %,
-``min_value`` 1e-3, ``max_value`` 1e9: 1 ns to 1000 s in microseconds) need 2 x 2,764
-int64 buckets, 44 KB per summary, whatever the number of samples.
-
-No rclpy here: the nodes use it through ``robot_control.ros.spin.percentiles``.
+No rclpy here: the nodes use it through ``robot_control.ros.spin.percentiles``. See
+docs/health.md (the nodes' stats).
 """
 from __future__ import annotations
 
@@ -36,7 +22,25 @@ __all__ = ['StreamingStats']
 
 
 class StreamingStats:
-    """Count, mean, min, max (exact) and percentiles (relative error <= alpha) in O(1) memory."""
+    """Count, mean, min, max (exact) and percentiles (relative error <= alpha) in O(1) memory.
+
+    Bucket ``i`` of the positive histogram holds the values in ``(gamma**(i-1), gamma**i]`` with
+    ``gamma = (1 + alpha) / (1 - alpha)``, and stands for ``2 gamma**i / (gamma + 1)``, which is
+    within a relative ``alpha`` of every value in the bucket (negative values are mirrored into
+    their own histogram). A percentile is taken as numpy's default (``method='linear'``) takes
+    it: rank ``r = q / 100 * (n - 1)``, then linear interpolation between the order statistics
+    ``floor(r)`` and ``ceil(r)``, here between their buckets' values. So, for
+    ``min_value <= |x| <= max_value``::
+
+        |percentile(q) - numpy.percentile(x, q)| <= alpha * max(|x_(floor r)|, |x_(ceil r)|)
+
+    (plus float rounding at a bucket edge), and the result is clamped to the exact
+    ``[min, max]``. Values with ``|x| < min_value`` are counted as 0 (absolute error below
+    ``min_value``); values beyond ``max_value`` fall in the last bucket (relative error up to
+    their ratio to ``max_value``; ``max`` stays exact). The defaults (``alpha`` 0.5 %,
+    ``min_value`` 1e-3, ``max_value`` 1e9: 1 ns to 1000 s in microseconds) need 2 x 2,764
+    int64 buckets, 44 KB per summary.
+    """
 
     __slots__ = ('alpha', 'min_value', 'max_value', '_gamma', '_inv_log_gamma', '_offset', '_size',
                  '_pos', '_neg', '_zero', 'count', '_sum', 'min', 'max')
