@@ -1,29 +1,16 @@
 """`robot-control report BAG [BAG ...] --out DIR [--config CFG] [--log] [--json]`.
 
-Tables and figures from recorded stack runs. Per bag: per-joint max and RMS joint error,
-tip error (needs the robot model: ``--config``), peak and RMS torque, the controller's
-saturation count (``run/computed_torque_controller.json`` in the bag directory, written by
-``robot-control run``), and timing (state period jitter, state-to-command latency,
-commands that beat the next state). Writes ``report.json`` and one PNG per quantity (one
-line per run) into ``--out``.
-
-Timing uses the recorder's log times (wall clock). In lockstep runs the plant does not
-keep real time, so period jitter there measures the stack's speed, not a deadline.
-
-The bag directory's ``run/overrides.yaml`` is the runner's own parameter overlay; it is not
-read as a robot description: tip errors come only from ``--config``. It names the run for
-the legends (law, model error, case, lockstep or realtime; the bag folder only when it
-says nothing) and gives the trajectory publisher's start hold (``start_delay``, else the
-``--config`` value; the trajectory publisher's stats in ``run/`` say what it used, and win):
-every run is drawn on trajectory time (0 where the motion starts, see
-``analysis.align_on_trajectory_time``), so lockstep and realtime runs line up. Saturated
-steps (commands at the effort limit of ``--config``'s model) and the plant's safe-action
-intervals (``feed_hold``) are shaded on the error and torque figures, and torque figures
-draw the effort limit.
+Tables and figures from recorded stack runs, so runs can be compared side by side. Per bag:
+per-joint max and RMS joint error, tip error (needs the robot model: ``--config``), peak and
+RMS torque, the controller's saturation count, and timing (state period jitter,
+state-to-command latency, commands that beat the next state). Writes ``report.json`` and one
+PNG per quantity (one line per run) into ``--out``. Every run is drawn on trajectory time, so
+lockstep and realtime runs line up; saturated steps and feed holds are shaded.
 
 Bad input (not a bag, corrupt MCAP, no tracking error topic) gives one line on stderr and
 exit code 1, never a traceback; a hostile bag (a file outside the bag directory, a YAML bomb)
-is refused with exit code 2.
+is refused with exit code 2. See docs/bags.md (robot-control report: legends, time axis,
+shading).
 """
 from __future__ import annotations
 
@@ -72,7 +59,10 @@ def _model_and_rate(config: str | None) -> tuple[Any, float, str, dict[str, Any]
 
 def _overrides(bag: Path) -> dict[str, Any]:
     """The runner's overlay in the bag (``run/overrides.yaml``), or {} when there is none
-    or it is unusable; read as bag YAML (no aliases, bounded) and only from inside the bag."""
+    or it is unusable; read as bag YAML (no aliases, bounded) and only from inside the bag.
+
+    It names the run for the legends and gives the trajectory publisher's start hold; it is not
+    read as a robot description: tip errors come only from ``--config``."""
     from robot_control.bag import BagError
     from robot_control.bag.reader import load_bag_yaml
     base = bag if bag.is_dir() else bag.parent
@@ -152,6 +142,8 @@ def _stat(bag: Path, node: str, key: str) -> float | None:
 
 
 def _saturations(bag: Path) -> int | None:
+    """The controller's saturation count, from ``run/computed_torque_controller.json`` in the bag
+    directory (written by ``robot-control run``); None without it."""
     value = _stat(bag, 'computed_torque_controller', 'saturations')
     return None if value is None else int(value)
 
@@ -215,6 +207,10 @@ def _read(p: Path, model: Any) -> Any:
 
 
 def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One run's tracking, saturation and timing figures, as report.json holds them.
+
+    Timing uses the recorder's log times (wall clock). In lockstep runs the plant does not keep
+    real time, so period jitter there measures the stack's speed, not a deadline."""
     from robot_control.results.analysis import intervals, saturated_rows, timing_summary, tracking_summary
     if len(run.t) == 0:
         raise ReportError(f'{bag}: no controller steps with a matching joint state')
