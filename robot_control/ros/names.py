@@ -3,26 +3,12 @@
 Names are relative (ros2_control's conventions), so `__ns` and remaps move a whole stack;
 the `*_TOPIC` forms are what they resolve to in the root namespace (tests, tools).
 
-QoS:
-- joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs
-  every message; a late joiner must never receive an old effort command.
-- setpoints: the publisher is reliable, keep-last 1000, transient-local, so a late joiner
-  that asks for it gets the setpoints already sent; the controller and the recorder ask for
-  volatile (`SETPOINT_SUB_QOS`), so a `ros2 topic pub` with its defaults (reliable, volatile)
-  matches them too. The start barrier makes sure the first setpoints are not lost: the
-  trajectory publisher is ready only once its writer has matched its readers.
-- /clock: reliable keep-last 1000 publisher, compatible with rclpy's best-effort time source.
-- Publishers keep 1000 samples of history (`PUBLISHER_DEPTH`): a reliable writer drops an
-  unacknowledged sample once its history is full, and the recorder must get every one. 100
-  (0.5 s of lockstep) lost 2 of 720k commands and clock messages in an hour's soak beside
-  a load of 7, with the recorder niced; 1000 is 4.5 s of lockstep, 5 s of realtime.
-  Subscribers that act on the newest state keep 10.
-- The control loop's own readers (the controller's states, the plant's commands, the trajectory
-  publisher's states) keep 100 (`STATE_SUB_QOS`, `COMMAND_SUB_QOS`): under a flood of 3000
-  malformed messages a second, 10 samples are 3.3 ms, less than a period, so garbage pushed
-  valid states out before they were taken; 100 are 33 ms, beyond max_late_periods. Their nodes
-  take every queued message at each wake-up; valid messages alone fill more than 10 samples
-  only in a stall of over 10 periods (50 ms), when the plant is in its safe action anyway.
+QoS, in short: the loop's topics are reliable and volatile (lockstep needs every message; a
+late joiner must never receive an old effort command); setpoints are published
+transient-local and read volatile; publishers keep 1000 samples so the recorder gets every
+one; the loop's own readers keep 100 so a flood cannot push valid messages out. Why each
+depth is what it is: the comments at the constants. See docs/architecture.md (namespaces
+and remaps, QoS).
 """
 
 from __future__ import annotations
@@ -49,22 +35,40 @@ TRACKING_ERROR_TOPIC = '/' + TRACKING_ERROR_NAME
 #: The plant's feed hold: trajectory time stands still while the plant is in its safe action.
 FEED_HOLD_TOPIC = 'feed_hold'
 
+#: joint_states, commands, tracking error: reliable, keep-last 10, volatile. Lockstep needs every
+#: message; a late joiner must never receive an old effort command. Subscribers that act on the
+#: newest state keep 10.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
-#: The loop's readers: deep enough that a flood of garbage does not push valid messages out (see above).
+#: The control loop's own readers (the controller's states, the plant's commands, the trajectory
+#: publisher's states) keep 100: under a flood of 3000 malformed messages a second, 10 samples are
+#: 3.3 ms, less than a period, so garbage pushed valid states out before they were taken; 100 are
+#: 33 ms, beyond max_late_periods. Their nodes take every queued message at each wake-up; valid
+#: messages alone fill more than 10 samples only in a stall of over 10 periods (50 ms), when the
+#: plant is in its safe action anyway.
 STATE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
 COMMAND_SUB_QOS = STATE_SUB_QOS
+#: Setpoints: the publisher is reliable, keep-last 1000, transient-local, so a late joiner that asks
+#: for it gets the setpoints already sent; the controller and the recorder ask for volatile
+#: (SETPOINT_SUB_QOS), so a `ros2 topic pub` with its defaults (reliable, volatile) matches them
+#: too. The start barrier makes sure the first setpoints are not lost: the trajectory publisher
+#: is ready only once its writer has matched its readers.
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
+#: A reliable writer drops an unacknowledged sample once its history is full, and the recorder
+#: must get every one. 100 (0.5 s of lockstep) lost 2 of 720k commands and clock messages in an
+#: hour's soak beside a load of 7, with the recorder niced; 1000 is 4.5 s of lockstep, 5 s of
+#: realtime.
 PUBLISHER_DEPTH = 1000
 STATE_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_PUB_QOS = STATE_PUB_QOS
+#: /clock: reliable keep-last 1000 publisher, compatible with rclpy's best-effort time source.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
