@@ -1,25 +1,17 @@
 """``robot-control bag info|reindex|play BAG [options]``.
 
-* ``info BAG [--json]``: what ``ros2 bag info`` prints (counts, times, sizes, QoS, health);
-* ``info BAG [--quick]``: reads every chunk and checks its CRC (``--quick`` trusts the
-  summary and says so); a bag with unreadable chunks exits 1, after the facts;
-* ``reindex BAG [--no-keep-original] [--json]``: rebuild the MCAP summary of files whose
-  writer died or that hold unreadable chunks (salvaging every readable chunk) and the
-  bag's ``metadata.yaml``, and say what was rebuilt and what was lost;
-* ``play BAG [--rate R] [--start-offset S] [--duration D] [--loop] [--topics T ...]
-  [--remap OLD:=NEW ...] [--delay S] [--clock] [--wait-for-subscribers N] [--wait-timeout S]
-  [--stats-file F] [--ros-args ...]``: run the ``bag_replay`` node
-  (:mod:`robot_control.nodes.bag_replay`) as a child process, its flags turned into
-  ``--ros-args -p`` parameters.  DDS runs only on loopback and on a private domain: the
-  caller's environment must set ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a non-zero
-  ``ROS_DOMAIN_ID``; the child gets the project's full DDS environment for that domain
-  (:func:`robot_control.ros.env.ros_environment`).
+* ``info BAG [--json] [--quick]``: what ``ros2 bag info`` prints, after reading every chunk
+  and checking its CRC; a bag with unreadable chunks exits 1, after the facts;
+* ``reindex BAG [--no-keep-original] [--json]``: rebuild the MCAP summary and
+  ``metadata.yaml`` of a bag whose writer died or that holds unreadable chunks;
+* ``play BAG [options]``: run the ``bag_replay`` node (:mod:`robot_control.nodes.bag_replay`)
+  as a child process, its flags (``robot-control bag play BAG --help``) turned into
+  ``--ros-args -p`` parameters, on the caller's private loopback domain.
 
-Bad input (not a bag, unreadable MCAP, unknown topic, uninstalled message type, bad flag)
-gives one line on stderr (at most 300 characters) and a non-zero exit code, never a
-traceback (set ``ROBOT_CONTROL_DEBUG=1`` to get one for an unexpected error).  A hostile
-bag (a listed file that resolves outside the bag directory, a YAML bomb as metadata) is
-refused with exit code 2 before any of its files is opened.
+Bad input gives one line on stderr (at most 300 characters, :func:`_err`) and a non-zero exit
+code, never a traceback (``ROBOT_CONTROL_DEBUG=1`` gives one for an unexpected error); a
+hostile bag is refused with exit code 2 before any of its files is opened. See docs/bags.md
+(robot-control bag) and docs/safety.md (hostile and damaged bags).
 """
 from __future__ import annotations
 
@@ -187,6 +179,8 @@ def play_command(bag: str, rest: Sequence[str]) -> tuple[list[str], Any]:
 
 
 def _play(bag: str, rest: Sequence[str]) -> int:
+    # The caller's environment must already be loopback-only on a non-zero domain; the child
+    # gets the project's full DDS environment for that domain.
     from robot_control.ros import env as ros_env
     problems = ros_env.check_loopback()
     if problems:
