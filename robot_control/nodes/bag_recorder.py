@@ -1,25 +1,16 @@
 """bag_recorder: records topics, serialized as received, into a rosbag2 MCAP directory.
 
-Subscriptions are raw (CDR bytes are written untouched). Each topic's channel is created
-on its first message, with the offered QoS of its publishers read from the graph, as
-rosbag2 does. A message's log time is its DDS reception time and its publish time the
-publisher's source time (rmw message info, as rosbag2 Jazzy records them), so the recorder
-can take messages in batches: it wakes every `batch_period` seconds and takes everything
-queued (its subscriptions keep 10000), instead of waking for each of the five messages a
-control step makes. Chunks are closed every `flush_period` seconds, so a SIGKILL loses at
-most that much; SIGINT or SIGTERM take what is still queued, finish the file and write
-metadata.yaml.
+Subscriptions are raw (CDR bytes are written untouched), and each message keeps its DDS
+reception time as log time, so the recorder can take messages in batches (every
+`batch_period`) instead of waking for each of the five messages a control step makes.
+Chunks are closed every `flush_period` seconds, so a SIGKILL loses at most that much; SIGINT
+or SIGTERM take what is still queued, finish the file and write metadata.yaml.
 
-A full disk (any failed write): the recorder stops recording, finishes what was saved (see
-BagWriter), logs one error line (what failed, the newest state stamp it had taken, what was
-saved) and exits with code 1. It is off the control loop: a hand-started stack keeps
-controlling; the runner ends its run.
-
-Start barrier (`announce_ready`, see spin.ReadyAnnouncer): once every recorded topic's
-subscription has a matched publisher on the recorder's side, it publishes one latched
-std_msgs/String on `~/ready`; the plant's `wait_for_ready` waits for it before its first
-step (seen without it: the recorder matched the controller's writers 0.7 s after the
-controller had matched it, and lost the first 31 commands).
+A full disk (any failed write): the recorder stops recording, finishes what was saved, logs
+one error line and exits with code 1. It is off the control loop: a hand-started stack keeps
+controlling; the runner ends its run. With `announce_ready` it takes part in the start
+barrier. See docs/bags.md (the recorder), docs/health.md (a full disk) and
+docs/architecture.md (start-up barrier).
 """
 from __future__ import annotations
 
@@ -130,7 +121,8 @@ class BagRecorder:
         self.subs: dict[str, Any] = {}
         for topic in topics:
             type_name, offered = stack[topic]
-            # same reliability/durability as offered, but deep: the recorder must drop nothing
+            # same reliability/durability as offered, but deep: the recorder must drop nothing,
+            # since it takes what is queued only every batch_period
             qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
             self.subs[topic] = node.create_subscription(
                 _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
@@ -191,6 +183,8 @@ class BagRecorder:
 
     def _record(self, topic: str, data: bytes, info: dict[str, Any] | None) -> None:
         if topic not in self.last_log:
+            # a topic's channel is created on its first message, with the offered QoS of its
+            # publishers read from the graph, as rosbag2 does
             try:
                 offered = [QosProfile.from_rclpy(pub.qos_profile)
                            for pub in self.node.get_publishers_info_by_topic(topic)]
