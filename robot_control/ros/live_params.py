@@ -1,25 +1,16 @@
 """Runtime parameter sets (`set_parameters` while a node runs), for the nodes that take them.
 
-Which of a stack node's parameters are which comes from the schema (params/parameters.yaml,
-`read_only`), by exact name or, for a mapping section such as the robot, by prefix:
+Which of a stack node's parameters are live and which read-only comes from the schema
+(params/parameters.yaml, `read_only`), by exact name or, for a mapping section such as the
+robot, by prefix. A live set is checked by the schema, then by the node's `apply` (its
+start-up rules), and is in force from the next control step; a read-only one is refused with
+"read-only at runtime: restart the node". Anything that is not this node's parameter is let
+through unchanged.
 
-- live (read_only: false): checked by the schema (type, range, allowed values: check_value),
-  then by the node's `apply`, which builds the new objects with its start-up rules (the physics
-  and cross-parameter checks the schema cannot express; it may still refuse) and swaps them
-  in: in force from the next control step;
-- read-only (read_only: true): what the node reads once at start-up (its structure): refused
-  with "read-only at runtime: restart the node". A node that takes no runtime set
-  (LiveParameters.none_live) refuses every one of its parameters so.
-
-Anything else (e.g. another node's settings from a shared params file) is none of this
-node's business and is let through unchanged. A parameter that is not a parameter of the
-node yet is being declared (rclpy runs the same callback for declarations at start-up):
-let through too.
-
-The callback runs in the node's only thread (the single-threaded executor serves the
-parameter services between subscription callbacks, see spin.Spinner), so `apply` may
-swap attributes without a lock: no control step can run half with the old and half with
-the new values.
+Why no lock: the callback runs in the node's only thread (the single-threaded executor serves
+the parameter services between subscription callbacks, see spin.Spinner), so `apply` may swap
+attributes without one: no control step can run half with the old and half with the new
+values. See docs/parameters.md and docs/architecture.md (live parameters).
 """
 from __future__ import annotations
 
@@ -96,6 +87,9 @@ class LiveParameters:
 
     def on_set(self, parameters: list[Parameter]) -> SetParametersResult:
         changes: dict[str, Any] = {}
+        # Names that are neither read-only nor live (e.g. another node's settings from a shared
+        # params file) are none of this node's business: let through unchanged. rclpy runs this
+        # same callback for the declarations at start-up: those are let through too.
         for p in parameters:
             if not self.node.has_parameter(p.name):
                 continue  # being declared (start-up), not set
