@@ -5,18 +5,8 @@ trajectory. Pinocchio evaluates one model at a time (about 2 us a call, plus Pyt
 the study evaluates every run's M, C, G at once here instead, from the same YAML chain
 (`ChainDescription`) that `RobotModel` hands to Pinocchio, and the control laws of
 `robot_control.core.laws` run on it unchanged (their `torque` is written for any batch
-shape). Checked against Pinocchio to 1e-9 in test/test_batch.py.
-
-Each body is reduced to what planar motion about z needs: mass m, first moment h = m c
-(x, y, in its joint frame) and inertia J about its joint axis. Body 2 is link 2 plus the
-payload. With o the joint-2 origin in link 1's frame and d(q2) = o . R(q2) h2:
-
-    M11 = J1 + m2 |o|^2 + J2 + 2 d,  M12 = J2 + d,  M22 = J2
-    C1  = d'(q2) (2 qd1 qd2 + qd2^2),  C2 = -d'(q2) qd1^2
-    G2  = -g . S R(q1 + q2) h2,        G1 = -g . S R(q1) (h1 + m2 o) + G2
-
-(S: rotation by +90 deg), the Lagrangian of the chain. Every parameter is an array with
-one entry per run, so a q of shape (n,) or (runs, n) broadcasts against them.
+shape). Checked against Pinocchio to 1e-9 in test/test_batch.py. The equations are in
+:class:`PlanarTwoLinkBatch`'s docstring; see docs/studies.md (batching).
 """
 from __future__ import annotations
 
@@ -44,6 +34,17 @@ class PlanarTwoLinkBatch:
 
     The methods follow `RobotModel`'s names and meaning, without its input checks, for
     q, qd of shape (..., 2); results carry a leading runs axis (size 1 broadcasts).
+
+    Each body is reduced to what planar motion about z needs: mass m, first moment h = m c
+    (x, y, in its joint frame) and inertia J about its joint axis. Body 2 is link 2 plus the
+    payload. With o the joint-2 origin in link 1's frame and d(q2) = o . R(q2) h2:
+
+        M11 = J1 + m2 |o|^2 + J2 + 2 d,  M12 = J2 + d,  M22 = J2
+        C1  = d'(q2) (2 qd1 qd2 + qd2^2),  C2 = -d'(q2) qd1^2
+        G2  = -g . S R(q1 + q2) h2,        G1 = -g . S R(q1) (h1 + m2 o) + G2
+
+    (S: rotation by +90 deg), the Lagrangian of the chain. Every parameter is an array with
+    one entry per run, so a q of shape (n,) or (runs, n) broadcasts against them.
     """
 
     dof = 2
