@@ -7,16 +7,10 @@ Per joint i, at the servo's own rate (every plant substep, voltage held over it)
     V_i = sat(Kp_i dz(theta*_i - theta_i) - Kv_i thetadot_i, V_max_i)       (the existing law)
     tau_i = N_i Kt_i (V_i - N_i Kt_i thetadot_i) / R_i                      (motor at the joint)
 
-with the electrical time constant neglected (L/R is far below the 0.5 ms substep), the
-rotor inertia reflected through the gear as N^2 J_m on the joint's diagonal of M, and the
-gear's viscous and Coulomb friction being the robot's joint friction (robot.<joint>.
-friction_viscous / friction_coulomb, at the joint, so it is written once). Backlash is a dead
-zone dz of width b on the position error: the motor turns through the lash (+-b/2) before it
-pushes the load. That is the usual first-order stand-in for a two-mass lash model (no impacts,
-no motor-side state), chosen so the plant stays one rigid chain.
-
-Units: Kp in V/rad, Kv in V s/rad, Kt in N m/A (= V s/rad, back-EMF constant), R in ohm,
-J_m in kg m^2 at the motor, b in rad at the joint, V_max in V.
+The electrical time constant is neglected (L/R is far below the 0.5 ms substep), the rotor
+inertia is reflected as N^2 J_m on M's diagonal, and backlash is a dead zone on the position
+error (the usual first-order stand-in for a two-mass lash model, chosen so the plant stays
+one rigid chain). See docs/servo.md; the units are in :class:`ServoDrive`.
 """
 from __future__ import annotations
 
@@ -42,7 +36,15 @@ def dead_zone(e: np.ndarray, width: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ServoDrive:
-    """The legacy servo, motor and gear of every joint (arrays of length dof)."""
+    """The legacy servo, motor and gear of every joint (arrays of length dof).
+
+    Units: Kp in V/rad, Kv in V s/rad, Kt (motor_constant) in N m/A (= V s/rad, back-EMF
+    constant), R in ohm, J_m (rotor_inertia) in kg m^2 at the motor, b (backlash) in rad at the
+    joint, V_max (voltage_limit) in V. The gear's viscous and Coulomb friction is the robot's
+    joint friction (robot.<joint>.friction_viscous / friction_coulomb, at the joint, so it is
+    written once). Backlash: the motor turns through the lash (+-b/2) before it pushes the
+    load (no impacts, no motor-side state).
+    """
 
     kp: np.ndarray
     kv: np.ndarray
