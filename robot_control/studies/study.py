@@ -2,22 +2,16 @@
 the values the lecture reports.
 
 Cases (NPTEL "Control of multi-link manipulators", simulation results section):
-
-- ``pd_fast`` / ``pd_slow``: PD control, 2 s and 120 s motions;
-- ``feedforward_exact_fast``: feed-forward law with the exact model (model torque along
-  the desired trajectory, carried by the setpoints as on the stack);
-- ``computed_torque_uncertain_fast``: computed torque, model masses off by 10 %, CG
-  offsets by 5 %;
-- ``cartesian_uncertain_fast``: Cartesian computed torque, same model error.
+``pd_fast`` / ``pd_slow`` (PD, 2 s and 120 s motions), ``feedforward_exact_fast``,
+``computed_torque_uncertain_fast`` (model masses off by 10 %, CG offsets by 5 %) and
+``cartesian_uncertain_fast`` (same model error).
 
 Modes: ``sampled`` is the 200 Hz zero-order hold the ROS stack runs (a lockstep stack run
 matches it bit for bit); ``continuous`` evaluates the law inside the integrator, as the
-lecture's simulations did. Only continuous mode can reach the lecture's 1e-10 m
-feed-forward error; the hold limits sampled mode to about 1e-6..1e-5 m.
+lecture's simulations did: only it can reach the lecture's 1e-10 m feed-forward error.
 
-Link 2 of the robot is not given in the lecture: l2 = 1 m, r2 = 0.4 m, m2 = 8 kg,
-Izz2 = 8/12 kg m^2 are our ASSUMPTION (config/lecture_2r.yaml), and every table and
-figure says so.
+Link 2 of the robot is not given in the lecture: its values are our ASSUMPTION
+(config/lecture_2r.yaml), and every table and figure says so. See docs/studies.md.
 """
 from __future__ import annotations
 
