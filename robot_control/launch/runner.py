@@ -5,16 +5,11 @@ private loopback-only domain, lets the plant run the case, stops the others with
 (recorder last, so it finalizes the bag), then checks that the bag holds every message
 each node says it published, and summarizes tracking, timing and health.
 
-Health (`health`): a run is degraded when the plant took a safe step, missed a tick, or
-got an unpaired command, when a saturation happened that the offline simulation of the
-same case does not have, when fewer than 99.9 % of commands were on time (realtime), or
-when realtime tracking is worse than 1.2x the offline simulation's. The CLI then exits 3
-unless `--allow-degraded`.
-
-Realtime runs put the plant and the controller at SCHED_FIFO priority 50 with memory
-locked (`realtime_priority`), where that is permitted; elsewhere they say so and run on.
-The nodes run in their own session, so a Ctrl-C reaches the runner, which stops them in
-order and finalises the bag.
+A degraded run (see `health`) makes the CLI exit 3 unless `--allow-degraded`. Realtime runs
+put the plant and the controller at SCHED_FIFO priority 50 with memory locked, where that is
+permitted. The nodes run in their own session, so a Ctrl-C reaches the runner, which stops
+them in order and finalises the bag. See docs/health.md (run health, how a run ends) and
+docs/timing.md (real-time priority).
 """
 from __future__ import annotations
 
@@ -91,7 +86,10 @@ class RunOptions:
     allow_network: bool = False            # keep the user's discovery range / static peers, accept domain 0
 
 
-#: Health thresholds (see the module docstring).
+#: Health thresholds. A run is degraded when the plant took a safe step, missed a tick, or got an
+#: unpaired command, when a saturation happened that the offline simulation of the same case does
+#: not have, when fewer than MIN_ON_TIME of commands were on time (realtime), or when realtime
+#: tracking is worse than MAX_TRACKING_RATIO x the offline simulation's (docs/health.md).
 MIN_ON_TIME = 0.999
 MAX_TRACKING_RATIO = 1.2
 #: The nodes on the control loop, which get real-time priority.
