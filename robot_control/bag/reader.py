@@ -3,17 +3,14 @@
 :class:`BagReader` opens a bag directory (with or without ``metadata.yaml``) or a bare
 ``.mcap`` file and yields messages in log-time order.
 
-Each MCAP file is opened one of two ways:
-
-* *indexed*: the footer points at a summary section (schemas, channels, statistics, chunk
-  indexes); chunks are read on demand, in time order;
-* *scanned*: no usable summary (the writer was killed, or the summary is damaged).  The file
-  is walked record by record from the start, without trusting any offset the file does not
-  prove, and the walk stops cleanly at the first incomplete or corrupt record.  Every chunk
-  before that point is kept; the chunk the writer was in the middle of is dropped.
+Each MCAP file is opened *indexed* (the footer points at a usable summary; chunks are read on
+demand, in time order) or, without a usable summary (the writer was killed, or the summary is
+damaged), *scanned*: walked record by record from the start, trusting no offset the file does
+not prove, up to the first incomplete or corrupt record (see ``_scan``).
 
 Problems found while reading are collected in :attr:`BagReader.warnings` (and logged); only
 unusable inputs raise, as :class:`~robot_control.bag.writer.BagError` with a one-line message.
+See docs/bags.md and docs/safety.md (hostile and damaged bags).
 """
 from __future__ import annotations
 
@@ -376,7 +373,10 @@ class McapFile:
             pos += _RECORD_HEAD.size + length
 
     def _scan(self, data_start: int) -> None:
-        """Walk the data section; keep everything up to the first bad record."""
+        """Walk the data section; keep everything up to the first bad record.
+
+        The walk stops cleanly at the first incomplete or corrupt record: every chunk before
+        that point is kept; the chunk the writer was in the middle of is dropped."""
         pos = data_start
         self.stream.seek(pos)
         while True:
