@@ -2,18 +2,14 @@
 
 The lecture argues that model-based laws (computed torque, feed-forward) track far better
 than PD as long as the model is good, and degrade with the model error. Here that is
-measured on its 2R fast case (offline, sampled 200 Hz, the simulator's semantics): at each
-uncertainty level u, `runs` seeded random estimates, each link's mass (with its inertia
-about the CG; the payload with the last link) and CG offset off by its own factor
-1 + U(-u, u) (the same directions at every level, scaled by u), and the max tip error of
-every law on each. Level 0 is the exact model.
+measured on its 2R fast case (offline, sampled 200 Hz): at each uncertainty level u, `runs`
+seeded random estimates, each link's mass and CG offset off by its own factor 1 + U(-u, u),
+and the max tip error of every law on each. Level 0 is the exact model.
 
-Batching: every run of a law is simulated at once, vectorised across runs
-(`simulate_batch` on the closed-form `PlanarTwoLinkBatch`, consistent with Pinocchio to
-1e-9); `method='serial'` runs the same perturbations one at a time through Pinocchio and
-`simulate`, as the benchmark's baseline. The two agree number for number, except on runs
-that saturate: there the loop is unstable (sampled, Kv dt beyond 2 once M_hat / M is
-large), and a 1e-14 difference in any state grows to 1e-4 rad, whichever way it is computed.
+Every run of a law is simulated at once (`simulate_batch` on `PlanarTwoLinkBatch`);
+`method='serial'` runs the same perturbations one at a time through Pinocchio, as the
+benchmark's baseline. The two agree number for number except on runs that saturate, where
+the loop is unstable. See docs/studies.md (the robustness study, batching).
 """
 from __future__ import annotations
 
