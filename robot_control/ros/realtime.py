@@ -6,13 +6,11 @@ memory (mlockall), like controller_manager's `thread_priority: 50` and `lock_mem
 already started its own (Fast DDS receive threads, for one) by the time a node is constructed,
 and only threads created later inherit the policy from their creator.
 
-It never fails the run: without CAP_SYS_NICE or an rtprio limit (`ulimit -r`) the process keeps
-normal priority and the result says so in one log line. It also refuses outright when the
-kernel's RT throttling is off (`sched_rt_runtime_us = -1`): a SCHED_FIFO thread stuck in a busy
-loop would then never yield, and on a 2-core machine two of them freeze it. That kernel setting
-is the operator's to change, never ours.
-
-No rclpy at import (plain stdlib), so it is usable and testable without ROS.
+It never fails the run: without permission the process keeps normal priority and says so in
+one log line. It refuses when the kernel's RT throttling is off (`sched_rt_runtime_us = -1`):
+a busy SCHED_FIFO thread would never yield, and on a 2-core machine two of them freeze it;
+that setting is the operator's to change, never ours. No rclpy at import (plain stdlib), so
+it is usable and testable without ROS. See docs/timing.md (real-time priority).
 """
 from __future__ import annotations
 
