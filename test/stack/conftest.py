@@ -20,6 +20,8 @@ def ros_domain() -> Iterator[int]:
 
 @pytest.fixture
 def launch(tmp_path: Path) -> Iterator[Launcher]:
+    """Nodes as subprocesses, their output in log files, bounded waits on their logs; every
+    process is killed at teardown."""
     launcher = Launcher(tmp_path / 'logs')
     try:
         yield launcher

@@ -2,19 +2,15 @@
 
 Loopback only, on a private domain: at import time (before anything can ``rclpy.init``) this
 module takes a domain id for the whole test session from ``ros_env.allocate_domain_id()``,
-puts ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and that ``ROS_DOMAIN_ID`` (and the rest of
-``ros_env.ros_environment``'s DDS settings) into ``os.environ`` of the test process, and gives
-every child process the full ``ros_environment(DOMAIN_ID)``.  The id is released at session end.
+puts that domain's DDS settings into ``os.environ`` of the test process, and gives every child
+process the full ``ros_environment(DOMAIN_ID)``. The id is released at session end.
 
-* :class:`NodeProcess` / the ``launch`` fixture: a node as a subprocess, its output in a log
-  file, bounded waits on its log; every process is killed at fixture teardown.
-* :class:`RosHarness` / the ``ros`` fixture: one rclpy context for the session (``rclpy.init``
-  once), spun in a background thread, and a fresh test node per test (destroyed at teardown,
-  so no publisher or subscription of one test is seen by the nodes of the next).
+* :class:`NodeProcess` / the ``launch`` fixture: a node as a subprocess, its log in a file.
+* :class:`RosHarness` / the ``ros`` fixture: one rclpy context for the session, and a fresh
+  test node per test.
 
-The pieces are the public ones of :mod:`robot_control.testing` (what users' test scripts
-import), bound here to the session's domain, the repo's working directory and the lecture's
-params file; the names stay the ones the tests import.
+The pieces are the public ones of :mod:`robot_control.testing`, bound here to the session's
+domain, the repo's working directory and the lecture's params file. See docs/testing.md.
 """
 from __future__ import annotations
 
@@ -59,7 +55,9 @@ class Launcher(testing.Launcher):
 # --- the test process's own rclpy node ------------------------------------------------------
 
 class RosHarness(testing.RosHarness):
-    """rclpy initialized once, on the session's domain, in its own context."""
+    """rclpy initialized once, on the session's domain, in its own context, spun in a background
+    thread. Each test gets a fresh node (the ``ros`` fixture), destroyed at teardown, so no
+    publisher or subscription of one test is seen by the nodes of the next."""
 
     def __init__(self) -> None:
         super().__init__(DOMAIN_ID)
