@@ -1,22 +1,16 @@
 """Two hosts in network namespaces: the plant on one, the controller side on the other.
 
-The test makes two network namespaces joined by one veth pair (10.231.<n>.1/30 and .2, no
-other interface but each namespace's own lo, no route out) and always removes them (module
-fixture teardown, on failure too). The plant runs in one; the controller, the trajectory
-publisher and the recorder run in the other, with the runner's own parameters and
-overrides (``runner.stack_overrides``) and ``ROBOT_CONTROL_ALLOW_NETWORK=1``,
-``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` on a private non-zero domain: the exception the
+Two network namespaces joined by one veth pair (:class:`NetnsPair`), always removed at module
+teardown. The plant runs in one; the controller, the trajectory publisher and the recorder run
+in the other, with the runner's own parameters and overrides and the network opt-in
+(``ROBOT_CONTROL_ALLOW_NETWORK=1``, SUBNET, a private non-zero domain): the exception the
 environment rules allow, since nothing but the two namespaces can hear it. Fast DDS runs with
-``config/fastdds_profile_network.xml`` (UDPv4 only, no shared memory), checked: no node maps a
-``/dev/shm`` segment, and the data stops while the link is down.
+``config/fastdds_profile_network.xml``; checked: no node maps a ``/dev/shm`` segment, and the
+data stops while the link is down.
 
-Traffic never leaves the two namespaces: a packet socket in the root namespace, with a kernel
-filter for IPv4 to or from 10.231.0.0/16 or UDP to or from the test domain's RTPS ports,
-counts every such frame on every interface of the root namespace (lo, eth0, ...) during the
-whole module; it must count none (and does count a datagram the test sends itself to one of
-those ports on 127.0.0.1, so it is seen to work).
-
-Skips with the reason where namespaces cannot be made (not root, no ``ip``, no permission).
+Traffic never leaves the two namespaces: :class:`RootSniffer` counts such frames on every
+interface of the root namespace during the whole module, and must count none. Skips with the
+reason where namespaces cannot be made (not root, no ``ip``, no permission). See docs/safety.md.
 """
 from __future__ import annotations
 
@@ -92,7 +86,8 @@ def remove_stale(prefix: str = 'rc2h') -> list[str]:
 
 
 class NetnsPair:
-    """Two namespaces ``<tag>_plant`` and ``<tag>_ctl`` joined by a veth pair, nothing else."""
+    """Two namespaces ``<tag>_plant`` and ``<tag>_ctl`` joined by a veth pair, nothing else:
+    10.231.<n>.1/30 and .2, no other interface but each namespace's own lo, no route out."""
 
     def __init__(self, tag: str | None = None) -> None:
         pid = os.getpid()
@@ -198,7 +193,11 @@ def _program(port_lo: int, port_hi: int) -> list[tuple[int, int, int, int]]:
 
 
 class RootSniffer:
-    """Counts, per interface of *this* (root) namespace, frames of the two-host test's traffic."""
+    """Counts, per interface of *this* (root) namespace, frames of the two-host test's traffic.
+
+    A packet socket with a kernel filter for IPv4 to or from 10.231.0.0/16 or UDP to or from the
+    test domain's RTPS ports, on every interface (lo, eth0, ...). The test checks it does count a
+    datagram the test sends itself to one of those ports on 127.0.0.1, so it is seen to work."""
 
     def __init__(self, domain_id: int) -> None:
         rng = ros_env._domain_ports(domain_id)
