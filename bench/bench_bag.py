@@ -2,25 +2,11 @@
 
     python bench/bench_bag.py [--messages 100000] [--repeat 5] [--json] [--profile] [--keep DIR]
 
-Writes a bag of ``--messages`` messages (default 100k) with :class:`robot_control.bag.BagWriter`
-(its defaults: zstd chunks of 64 KiB), one third each on ``/joint_states`` (2-joint JointState:
-names, position, velocity, effort), ``/effort_controller/commands`` (Float64MultiArray, 2 values)
-and ``/computed_torque_controller/tracking_error`` (JointState, stamped like its state), at
-200 Hz, CDR from ``rclpy.serialization`` (no DDS, no ``rclpy.init``).  Then it times, in the same
-process and on the same file (best of ``--repeat`` interleaved runs, page cache warm):
-
-1. baseline: ``mcap.reader.make_reader(f).iter_messages()`` (log-time order, decompression, no
-   decoding), the raw read speed of the file;
-2. ``BagReader.messages()``: our crash-tolerant reader (same work, plus BagMessage tuples);
-3. ``robot_control.results.analysis.load_run``: what ``robot-control report`` does per bag (read +
-   CDR decode of every message + arrays).
-
-and prints messages/s with the ratio to the baseline.  A fourth row measures a *proposal*,
-not the report path: load_run with JointState and Float64MultiArray decoded field by field
-from the CDR layout (``struct``) instead of by rosbags' ``deserialize_cdr``, checked to give
-load_run exactly the same arrays.  Target: load_run >= 50 % of the baseline;
-PASS/FAIL is printed as measured.  ``--profile`` adds a cProfile of one load_run (where the time
-goes).  Exit code 0 on PASS, 1 on FAIL.
+Writes a bag of ``--messages`` messages with :class:`robot_control.bag.BagWriter`, then times
+the raw ``mcap`` reader (the baseline), ``BagReader.messages()`` and
+``robot_control.results.analysis.load_run`` on it. Target: load_run >= 50 % of the baseline;
+exit code 0 on PASS, 1 on FAIL. What is written and timed: ``--help`` (``_EPILOG``); results
+in docs/benchmarks.md.
 """
 from __future__ import annotations
 
@@ -320,8 +306,33 @@ def format_result(r: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+#: The details of the module docstring, shown by --help.
+_EPILOG = """\
+Writes a bag of ``--messages`` messages (default 100k) with :class:`robot_control.bag.BagWriter`
+(its defaults: zstd chunks of 64 KiB), one third each on ``/joint_states`` (2-joint JointState:
+names, position, velocity, effort), ``/effort_controller/commands`` (Float64MultiArray, 2 values)
+and ``/computed_torque_controller/tracking_error`` (JointState, stamped like its state), at
+200 Hz, CDR from ``rclpy.serialization`` (no DDS, no ``rclpy.init``).  Then it times, in the same
+process and on the same file (best of ``--repeat`` interleaved runs, page cache warm):
+
+1. baseline: ``mcap.reader.make_reader(f).iter_messages()`` (log-time order, decompression, no
+   decoding), the raw read speed of the file;
+2. ``BagReader.messages()``: our crash-tolerant reader (same work, plus BagMessage tuples);
+3. ``robot_control.results.analysis.load_run``: what ``robot-control report`` does per bag (read +
+   CDR decode of every message + arrays).
+
+and prints messages/s with the ratio to the baseline.  A fourth row measures a *proposal*,
+not the report path: load_run with JointState and Float64MultiArray decoded field by field
+from the CDR layout (``struct``) instead of by rosbags' ``deserialize_cdr``, checked to give
+load_run exactly the same arrays.  Target: load_run >= 50 % of the baseline;
+PASS/FAIL is printed as measured.  ``--profile`` adds a cProfile of one load_run (where the time
+goes).  Exit code 0 on PASS, 1 on FAIL.
+"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0], epilog=_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--messages', type=int, default=100_000)
     p.add_argument('--repeat', type=int, default=5)
     p.add_argument('--json', action='store_true')

@@ -1,25 +1,10 @@
 """Flood benchmark (not a test): what a flood of malformed messages costs the control loop.
 
-Each row is one runner stack (`robot_control.launch.runner.run`: four node processes on a private
-loopback domain, the plant and the controller at SCHED_FIFO 50 in realtime), computed torque
-with the 10 % / 5 % model error on repeated lecture moves. A flooder process (this file with
-`--flooder KIND`, on the run's domain, started from the runner's `on_start`) waits for the
-plant's first state, then publishes malformed messages at `--rate` (default 3000 msg/s) on
-one topic for `--flood-seconds`:
-
-- states: /joint_states with wrong names, wrong lengths, NaN, and one huge one (10^5 names)
-  a second; stamped 1 ns, a stamp no real state has, so the bag's analysis keeps real states;
-- commands: /effort_controller/commands with wrong lengths, NaN, no or unknown state stamps,
-  and one huge one (10^5 values) a second;
-- setpoints: /desired_trajectory with wrong names, wrong lengths, NaN, two points, and one
-  huge one (10^5 names) a second.
-
-Per row: safe steps, commands on time at the plant, max tip error and its ratio to the
-no-flood row of the same mode in the same run, CPU per second of wall time of the controller,
-the plant and the trajectory publisher, and the node's extra CPU per rejected message
-(flood row minus no-flood row). Lockstep rows also give max |q - offline|. The micro
-table: us per rejected message of the receive path in this process (deserialise and check,
-or the size check first), on the serialized bytes the flooder sends.
+Each row is one runner stack (computed torque with the 10 % / 5 % model error on repeated
+lecture moves); a flooder process publishes malformed messages at `--rate` (default 3000
+msg/s) on one topic for `--flood-seconds`. Per row: safe steps, commands on time, tip error
+and CPU, against the no-flood row. The flood kinds and every column: ``--help``
+(``_EPILOG``); results in docs/benchmarks.md.
 
     .venv/bin/python bench/bench_flood.py [--seconds 14] [--flood-seconds 10] [--rows ...] [--json]
 """
@@ -235,8 +220,34 @@ def stack_row(cfg: Path, mode: str, kind: str | None, work: Path, name: str, rat
             'offline_max_abs_diff_q': s.get('offline_max_abs_diff', {}).get('q'), 'verdict': h['verdict']}
 
 
+#: The details of the module docstring, shown by --help.
+_EPILOG = """\
+Each row is one runner stack (`robot_control.launch.runner.run`: four node processes on a private
+loopback domain, the plant and the controller at SCHED_FIFO 50 in realtime), computed torque
+with the 10 % / 5 % model error on repeated lecture moves. A flooder process (this file with
+`--flooder KIND`, on the run's domain, started from the runner's `on_start`) waits for the
+plant's first state, then publishes malformed messages at `--rate` (default 3000 msg/s) on
+one topic for `--flood-seconds`:
+
+- states: /joint_states with wrong names, wrong lengths, NaN, and one huge one (10^5 names)
+  a second; stamped 1 ns, a stamp no real state has, so the bag's analysis keeps real states;
+- commands: /effort_controller/commands with wrong lengths, NaN, no or unknown state stamps,
+  and one huge one (10^5 values) a second;
+- setpoints: /desired_trajectory with wrong names, wrong lengths, NaN, two points, and one
+  huge one (10^5 names) a second.
+
+Per row: safe steps, commands on time at the plant, max tip error and its ratio to the
+no-flood row of the same mode in the same run, CPU per second of wall time of the controller,
+the plant and the trajectory publisher, and the node's extra CPU per rejected message
+(flood row minus no-flood row). Lockstep rows also give max |q - offline|. The micro
+table: us per rejected message of the receive path in this process (deserialise and check,
+or the size check first), on the serialized bytes the flooder sends.
+"""
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, epilog=_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--flooder', choices=KINDS, help=argparse.SUPPRESS)
     ap.add_argument('--rate', type=float, default=3000.0)
     ap.add_argument('--seconds', type=float, default=14.0, help='case length of each row (sim time)')

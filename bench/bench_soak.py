@@ -1,21 +1,10 @@
 """Soak benchmark (not a test): RSS of every node over a long lockstep run.
 
-The four nodes are started as `robot-control run` starts them (the runner's parameter
-overrides, command lines and environment: loopback only, a private ROS_DOMAIN_ID), on
-the lecture's 2R arm under computed torque with the 10 % / 5 % model error, following
-repeated lecture moves for --steps plant steps (default 720,000: one hour of 200 Hz).
-VmRSS of each node process is read from /proc/<pid>/status every --sample-period
-seconds. The baseline, measured in the same run, is each node's own RSS at 10 % of the
-stepping (start-up and the first warm-up are over by then); the verdict is the ratio
-end / 10 %, PASS when every node is within 5 % (target: flat).
-
-Where a sample falls in the run is judged by wall time (lockstep throughput is steady):
-the stepping starts `stepping_wall_s` (the plant's own figure) before the plant exits.
-"end" is the last sample taken before the plant finished stepping. The runner's bag
-loading and offline comparison are skipped (an hour's bag is millions of messages);
-instead each topic's published count (node stats) is checked against the recorder's
-count. The bag goes to a temporary directory and is deleted afterwards (--keep-bag to
-keep it).
+The four nodes run as `robot-control run` starts them, under computed torque with the
+10 % / 5 % model error, for --steps plant steps (default 720,000: one hour of 200 Hz), and
+VmRSS of each is sampled every --sample-period seconds. PASS when every node's RSS at the end
+is within 5 % of its own at 10 % of the stepping (target: flat). How samples are placed and
+what is checked instead of the bag: ``--help`` (``_EPILOG``); results in docs/benchmarks.md.
 
     nice -n 10 .venv/bin/python bench/bench_soak.py [--steps 720000] [--sample-period 2] \\
         [--json] [--json-out F]
@@ -178,8 +167,30 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
     }
 
 
+#: The details of the module docstring, shown by --help.
+_EPILOG = """\
+The four nodes are started as `robot-control run` starts them (the runner's parameter
+overrides, command lines and environment: loopback only, a private ROS_DOMAIN_ID), on
+the lecture's 2R arm under computed torque with the 10 % / 5 % model error, following
+repeated lecture moves for --steps plant steps (default 720,000: one hour of 200 Hz).
+VmRSS of each node process is read from /proc/<pid>/status every --sample-period
+seconds. The baseline, measured in the same run, is each node's own RSS at 10 % of the
+stepping (start-up and the first warm-up are over by then); the verdict is the ratio
+end / 10 %, PASS when every node is within 5 % (target: flat).
+
+Where a sample falls in the run is judged by wall time (lockstep throughput is steady):
+the stepping starts `stepping_wall_s` (the plant's own figure) before the plant exits.
+"end" is the last sample taken before the plant finished stepping. The runner's bag
+loading and offline comparison are skipped (an hour's bag is millions of messages);
+instead each topic's published count (node stats) is checked against the recorder's
+count. The bag goes to a temporary directory and is deleted afterwards (--keep-bag to
+keep it).
+"""
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--steps', type=int, default=720_000, help='plant steps (default 720000: 1 h of 200 Hz)')
     ap.add_argument('--sample-period', type=float, default=2.0, help='seconds between RSS samples')
     ap.add_argument('--keep-bag', action='store_true', help='keep the work directory (bag, logs, stats)')

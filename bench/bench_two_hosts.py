@@ -1,25 +1,13 @@
 """Two-host benchmark (not a test): the stack across a veth link vs the same nodes on loopback.
 
-Rows, all in one run, the same case (computed torque with the 10 % / 5 % error on repeated
-lecture moves, realtime 200 Hz, the runner's priorities) and the same node processes started
-as the runner starts them (its params and overrides):
-
-- ``loopback``: the four nodes in this namespace with the runner's environment (LOCALHOST,
-  the shipped loopback profile; rmw_fastrtps adds shared memory for LOCALHOST);
-- ``one_ns_udp``: the four nodes in one network namespace, SUBNET with the UDP-only network
-  profile: the transport of the two-host row without the link;
-- ``two_ns``: the plant in one namespace, the other three in the second, over the veth pair
-  (test/stack/test_two_hosts.py's setup).
-
-Each row: state-to-command latency p50/p99/max and tick lateness on the plant's clock, on-time
-fraction, safe steps, missed ticks, tip error against offline; and the lockstep rate (steps/s,
-fast case) of the loopback and two-namespace stacks; ratios to ``loopback``. Needs root (ip netns);
-the namespaces are removed at the end, also on failure or Ctrl-C.
+Rows ``loopback``, ``one_ns_udp`` and ``two_ns`` (the plant in one network namespace, the
+other three in a second, over a veth pair), the same case and node processes in one run;
+each row gives latency, tick lateness, on-time fraction, safe steps and tip error, with ratios
+to ``loopback``. Needs root (ip netns); the namespaces are removed at the end, also on failure
+or Ctrl-C. The rows and columns in full: ``--help`` (``_EPILOG``); results in
+docs/benchmarks.md.
 
     sudo .venv/bin/python bench/bench_two_hosts.py [--seconds 20] [--repeat 1] [--json] [--keep]
-
-Tick lateness is the plant's own wake-up delay: where it is high in a row, the machine (not
-the link) stalled the run; each row prints the 1-minute load average beside it.
 """
 from __future__ import annotations
 
@@ -83,8 +71,32 @@ def _row(pair, env, work: Path, name: str, mode: str, config: Path, case: str) -
     return row
 
 
+#: The details of the module docstring, shown by --help.
+_EPILOG = """\
+Rows, all in one run, the same case (computed torque with the 10 % / 5 % error on repeated
+lecture moves, realtime 200 Hz, the runner's priorities) and the same node processes started
+as the runner starts them (its params and overrides):
+
+- ``loopback``: the four nodes in this namespace with the runner's environment (LOCALHOST,
+  the shipped loopback profile; rmw_fastrtps adds shared memory for LOCALHOST);
+- ``one_ns_udp``: the four nodes in one network namespace, SUBNET with the UDP-only network
+  profile: the transport of the two-host row without the link;
+- ``two_ns``: the plant in one namespace, the other three in the second, over the veth pair
+  (test/stack/test_two_hosts.py's setup).
+
+Each row: state-to-command latency p50/p99/max and tick lateness on the plant's clock, on-time
+fraction, safe steps, missed ticks, tip error against offline; and the lockstep rate (steps/s,
+fast case) of the loopback and two-namespace stacks; ratios to ``loopback``. Needs root (ip netns);
+the namespaces are removed at the end, also on failure or Ctrl-C.
+
+Tick lateness is the plant's own wake-up delay: where it is high in a row, the machine (not
+the link) stalled the run; each row prints the 1-minute load average beside it.
+"""
+
+
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, epilog=_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--seconds', type=float, default=20.0, help='realtime case length per row')
     ap.add_argument('--repeat', type=int, default=1, help='rounds of the three rows, interleaved')
     ap.add_argument('--json', action='store_true')

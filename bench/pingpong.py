@@ -3,29 +3,11 @@
     python bench/pingpong.py --seconds 5 [--json] [--no-profile] [--domain N]
     python bench/pingpong.py --discovery-trials 20 [--json] [--no-profile]
 
-Message: std_msgs/Float64MultiArray with 2 doubles [seq, 0]; QoS reliable, keep_last depth 10,
-volatile, on topics ``pingpong/ping`` and ``pingpong/pong``.  Closed loop: one ping in flight;
-the next one is sent from the pong callback.  SingleThreadedExecutor on both sides.
-
-Process layout (every process gets its environment from ``robot_control.ros.env``):
-
-* ``measure_pingpong(seconds, env)`` (importable, no rclpy import in the caller) starts the
-  *ping* side, ``python bench/pingpong.py --ping``, with exactly ``env``, and parses its JSON.
-  Running ping in a fresh process is deliberate: the DDS settings (domain, profile) are read
-  when a process creates its first participant, so an in-process ping could not honour ``env``.
-* the ping side creates its node, starts the *echo* side ``python bench/pingpong.py --echo`` as
-  a subprocess (same env), waits until its publisher is matched and a first pong came back,
-  then measures for ``seconds``.
-* everything is bounded: the ping side gives up after a startup timeout, the echo side exits
-  after ``--timeout`` or as soon as its parent is gone, and every parent kills its child in a
-  ``finally``.
-
-Discovery numbers reported with each run (time.monotonic is system-wide on Linux, so the echo
-side's timestamps are comparable):  ``echo_startup_s`` spawn -> echo node (DDS participant)
-created, i.e. Python + rclpy start-up; ``match_s`` echo node created -> the ping publisher sees
-the echo subscription matched; ``first_pong_s`` echo node created -> first pong received (both
-directions matched; volatile QoS, so pings are re-sent every 50 ms until one is answered);
-``total_s`` spawn -> first pong.
+Closed loop over std_msgs/Float64MultiArray on ``pingpong/ping`` and ``pingpong/pong``, one
+ping in flight. ``measure_pingpong(seconds, env)`` runs the ping side in a fresh process on
+purpose: DDS settings are read when a process creates its first participant, so an
+in-process ping could not honour ``env``. The message, QoS, process layout and discovery
+numbers: ``--help`` (``_EPILOG``); results in docs/benchmarks.md.
 """
 from __future__ import annotations
 
@@ -337,8 +319,37 @@ def _format_discovery(res: dict[str, Any]) -> str:
     return '\n'.join(out)
 
 
+#: The details of the module docstring, shown by --help.
+_EPILOG = """\
+Message: std_msgs/Float64MultiArray with 2 doubles [seq, 0]; QoS reliable, keep_last depth 10,
+volatile, on topics ``pingpong/ping`` and ``pingpong/pong``.  Closed loop: one ping in flight;
+the next one is sent from the pong callback.  SingleThreadedExecutor on both sides.
+
+Process layout (every process gets its environment from ``robot_control.ros.env``):
+
+* ``measure_pingpong(seconds, env)`` (importable, no rclpy import in the caller) starts the
+  *ping* side, ``python bench/pingpong.py --ping``, with exactly ``env``, and parses its JSON.
+  Running ping in a fresh process is deliberate: the DDS settings (domain, profile) are read
+  when a process creates its first participant, so an in-process ping could not honour ``env``.
+* the ping side creates its node, starts the *echo* side ``python bench/pingpong.py --echo`` as
+  a subprocess (same env), waits until its publisher is matched and a first pong came back,
+  then measures for ``seconds``.
+* everything is bounded: the ping side gives up after a startup timeout, the echo side exits
+  after ``--timeout`` or as soon as its parent is gone, and every parent kills its child in a
+  ``finally``.
+
+Discovery numbers reported with each run (time.monotonic is system-wide on Linux, so the echo
+side's timestamps are comparable):  ``echo_startup_s`` spawn -> echo node (DDS participant)
+created, i.e. Python + rclpy start-up; ``match_s`` echo node created -> the ping publisher sees
+the echo subscription matched; ``first_pong_s`` echo node created -> first pong received (both
+directions matched; volatile QoS, so pings are re-sent every 50 ms until one is answered);
+``total_s`` spawn -> first pong.
+"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0], epilog=_EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--seconds', type=float, default=5.0, help='measurement time (default 5)')
     p.add_argument('--json', action='store_true', help='print the result as one JSON line')
     p.add_argument('--domain', type=int, help='ROS domain id (default: a freshly allocated one)')
