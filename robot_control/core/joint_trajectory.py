@@ -8,12 +8,10 @@ give velocities and accelerations, a cubic where both give velocities, else line
 `interpolate_between_points`). Joints the goal leaves out keep the start position with zero
 velocity and acceleration at every waypoint (JTC's `fill_partial_goal`).
 
-One deviation: past the last waypoint JTC keeps sending the last point, velocities
-included; here the final position is held with zero velocity and acceleration, as every
-trajectory of this package holds its end (a goal must end at rest anyway, see below).
-Another: a goal of positions only (no point gives velocities or accelerations) is not linear,
-whose velocity steps computed torque answers with Kv times the step: its knots get monotone
-cubic (PCHIP) velocities, zero at the end, and its segments are cubic.
+Two deviations (docs/trajectory_goals.md): past the last waypoint the final position is held
+at rest (JTC keeps sending the last point); and a goal of positions only is not linear, whose
+velocity steps computed torque answers with Kv times the step: its knots get monotone cubic
+(PCHIP) velocities, zero at the end, and its segments are cubic.
 
 `Plan` is what the trajectory publisher streams: a base trajectory, then goals, each
 replacing the rest of the plan from its start. Its time is trajectory time (the feed

@@ -6,6 +6,21 @@
     robot-control controller send-trajectory FILE.yaml [--node /trajectory_publisher]
                                              [--timeout S] [--no-wait]
 
+See docs/lifecycle.md and docs/trajectory_goals.md; `--help` shows the details below.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from robot_control.ros.topic_tool import ToolSession
+
+_EPILOG = """\
 ``list``: every managed controller on the domain (a node with ``lifecycle_msgs`` services and
 a ``~/controller_state``): name, lifecycle state, law. ``activate`` configures first if
 unconfigured; ``--switch-from OTHER`` deactivates OTHER right before, in the same session (two
@@ -27,17 +42,6 @@ The shell must name a private domain on loopback (``ROS_DOMAIN_ID`` and
 refused, goal rejected/aborted/failed/preempted, timeout); 2 bad arguments, file or environment.
 Every failure is one line on stderr.
 """
-from __future__ import annotations
-
-import argparse
-import math
-import os
-import sys
-import time
-from pathlib import Path
-from typing import Any
-
-from robot_control.ros.topic_tool import ToolSession
 
 PROG = 'robot-control controller'
 #: A goal file is small: refuse anything bigger before parsing it.
@@ -349,7 +353,7 @@ def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__, epilog=_EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest='command', required=True)
     lst = sub.add_parser('list', help='the managed controllers on the domain: name, state, law')
