@@ -77,11 +77,33 @@ def _stamp(ns: int | None) -> str:
     return f'{date}.{ns % 1_000_000_000:09d} ({_seconds(ns)})'
 
 
+def _duration(value: Any) -> str | None:
+    """A QoS duration as text; None for unspecified (0) and infinite, which say nothing."""
+    if not isinstance(value, dict):
+        return None
+    ns = int(value.get('sec', 0)) * 1_000_000_000 + int(value.get('nsec', 0))
+    return None if ns <= 0 or ns >= 9_223_372_036_854_775_807 else f'{ns / 1e9:g} s'
+
+
 def _qos(profile: dict[str, Any]) -> str:
+    """Every field a profile holds: reliability, durability, history (which DDS does not
+    advertise for a remote writer: a recorder cannot know it), then deadline, lifespan and
+    liveliness where they are set."""
     history = profile['history']
     if history == 'keep_last':
         history = f"keep_last({profile['depth']})"
-    return f"{profile['reliability']}, {profile['durability']}, {history}"
+    elif history in ('unknown', 'system_default'):
+        history = 'history not advertised'
+    parts = [str(profile['reliability']), str(profile['durability']), str(history)]
+    for key in ('deadline', 'lifespan'):
+        text = _duration(profile.get(key))
+        if text:
+            parts.append(f'{key} {text}')
+    liveliness = profile.get('liveliness')
+    lease = _duration(profile.get('liveliness_lease_duration'))
+    if liveliness not in (None, 'automatic', 'system_default', 'unknown') or lease:
+        parts.append(f'liveliness {liveliness}' + (f' (lease {lease})' if lease else ''))
+    return ', '.join(parts)
 
 
 def format_info(info: dict[str, Any]) -> str:

@@ -605,7 +605,8 @@ def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, n
 
 def format_summary(s: dict[str, Any]) -> str:
     tr, tm = s['tracking'], s['timing']
-    lines = [f"run: {s['law']} / case {s['case']} / {s['mode']}  ->  bag {s['bag']}",
+    case = f"case {s['case']}" if s['case'] else f"no case (trajectory.duration {s.get('duration_s', 0):g} s)"
+    lines = [f"run: {s['law']} / {case} / {s['mode']}  ->  bag {s['bag']}",
              f"  steps {tr['steps']}  wall {s['wall_time_s']:.2f} s  ({s['steps_per_second']:.0f} steps/s, "
              f"{s['steps_per_second'] / s['rate_hz']:.1f}x real time while stepping)",
              f"  max |e_q| {tr['max_joint_error']:.3e} rad   per joint " +

@@ -137,3 +137,15 @@ def test_format_info_flags_unfinished_bag(tmp_path: Path) -> None:
     text = format_info(bag_info(bag))
     assert 'Messages:          4' in text
     assert 'run reindex' in text
+
+
+def test_info_names_every_qos_field_it_can_read() -> None:
+    from robot_control.bag.info import _qos
+    inf = {'sec': 9223372036, 'nsec': 854775807}
+    remote = {'history': 'unknown', 'depth': 0, 'reliability': 'reliable', 'durability': 'volatile',
+              'deadline': inf, 'lifespan': inf, 'liveliness': 'automatic', 'liveliness_lease_duration': inf}
+    assert _qos(remote) == 'reliable, volatile, history not advertised'
+    set_ = dict(remote, history='keep_last', depth=5, deadline={'sec': 0, 'nsec': 5_000_000},
+                liveliness='manual_by_topic', liveliness_lease_duration={'sec': 1, 'nsec': 0})
+    assert _qos(set_) == ('reliable, volatile, keep_last(5), deadline 0.005 s, '
+                          'liveliness manual_by_topic (lease 1 s)')
