@@ -189,3 +189,20 @@ def test_five_axis_model_based_reference_reduces_joint_errors(five):
     assert np.all(model[:3] < plain[:3])                         # joints 1-3, as in the lecture
     assert 1.0 < plain[0] < 10.0                                 # a few degrees without the model (~2.8)
     assert model[0] < 0.5 * plain[0]                             # lecture: ~5 deg -> ~2 deg
+
+
+def test_params_file_as_given_or_a_bare_name_from_the_package(tmp_path, monkeypatch) -> None:
+    from robot_control.core.validation import ConfigError
+    from robot_control.params.config import resolve_params_file
+    monkeypatch.chdir(tmp_path)
+    here = tmp_path / 'mine.yaml'
+    here.write_text('/**:\n  ros__parameters: {}\n')
+    assert resolve_params_file('mine.yaml') == Path('mine.yaml')   # the caller's folder first
+    assert resolve_params_file('lecture_2r.yaml').name == 'lecture_2r.yaml'   # then the package's config/
+    assert resolve_params_file('lecture_2r.yaml').parent.name == 'config'
+    with pytest.raises(ConfigError, match="does not exist here nor in the package's config/"):
+        resolve_params_file('nope.yaml')
+    with pytest.raises(ConfigError, match='config/nope.yaml.* does not exist$'):
+        resolve_params_file('config/nope.yaml')
+    with pytest.raises(ConfigError, match='is a directory, not a params file'):
+        resolve_params_file(tmp_path)

@@ -14,6 +14,7 @@ docs/timing.md (real-time priority).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 import os
@@ -47,6 +48,7 @@ from robot_control.params.config import (
     merge_params,
     param,
     plant_mode,
+    resolve_params_file,
 )
 from robot_control.params.schema import check_params_file, read_checked
 from robot_control.params.schema import value as schema_value
@@ -372,6 +374,7 @@ def _save_logs(work: Path, bag: Path) -> str:
 
 def run(opts: RunOptions) -> dict[str, Any]:
     """Run one case on the stack; returns the summary (raises RunError, RunInterrupted or ConfigError)."""
+    opts = dataclasses.replace(opts, config=resolve_params_file(opts.config))
     if opts.mode not in ('lockstep', 'realtime'):
         raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
     if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:

@@ -6,6 +6,8 @@ so a stack run and an offline run are built from identical parameters.
 from __future__ import annotations
 
 import copy
+import os
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,40 @@ __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_m
            'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
            'plant_mode', 'build_servo', 'check_law_mode', 'read_params_file']
+
+
+def package_config_file(name: str) -> Path:
+    """``config/<name>`` of this package: the source tree next to it, ``<sys.prefix>/share/
+    robot_control/config`` (pip install), then ``<prefix>/share/robot_control/config`` for each
+    prefix in ``AMENT_PREFIX_PATH`` (colcon install). FileNotFoundError if none has it."""
+    rel = Path('share', 'robot_control', 'config', name)
+    candidates = [Path(__file__).resolve().parents[2] / 'config' / name, Path(sys.prefix) / rel]
+    candidates += [Path(prefix) / rel for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+                   if prefix]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(f'{name} not found; looked in: ' + ', '.join(str(c) for c in candidates))
+
+
+def resolve_params_file(path: str | Path) -> Path:
+    """Where a params file argument points: the path as given (relative to the caller's folder),
+    else, for a bare name such as ``lecture_2r.yaml``, the package's own ``config/`` (one-line
+    ConfigError otherwise, and for a directory or anything that is not a regular file)."""
+    given = Path(path)
+    if given.is_dir():
+        raise ConfigError(f'params file {str(given)!r} is a directory, not a params file')
+    if given.is_file():
+        return given
+    if given.exists():
+        raise ConfigError(f'params file {str(given)!r} is not a regular file')
+    if given.parent == Path('.') and given.name:
+        try:
+            return package_config_file(given.name)
+        except FileNotFoundError:
+            pass
+        raise ConfigError(f"params file {str(given)!r} does not exist here nor in the package's config/")
+    raise ConfigError(f'params file {str(given)!r} does not exist')
 
 
 def read_params_file(path: str | Path) -> Any:

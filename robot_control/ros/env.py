@@ -183,23 +183,9 @@ def release_domain_id(domain_id: int) -> None:
 
 def profile_path(name: str = LOOPBACK_PROFILE) -> Path:
     """Path of ``config/<name>`` (default ``fastdds_profile.xml``), from the source tree or an
-    installed prefix.
-
-    Looked up in order: the source tree next to this package, ``<sys.prefix>/share/robot_control/
-    config`` (pip install), and ``<prefix>/share/robot_control/config`` for each prefix in
-    ``AMENT_PREFIX_PATH`` (colcon install).  Raises FileNotFoundError if none has it.
-    """
-    rel = Path('share', 'robot_control', 'config', name)
-    candidates = [Path(__file__).resolve().parents[2] / 'config' / name,
-                  Path(sys.prefix) / rel]
-    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
-        if prefix:
-            candidates.append(Path(prefix) / rel)
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise FileNotFoundError(
-        f'{name} not found; looked in: ' + ', '.join(str(c) for c in candidates))
+    installed prefix (params.config.package_config_file); FileNotFoundError if none has it."""
+    from robot_control.params.config import package_config_file
+    return package_config_file(name)
 
 
 def use_profile_by_default(env: dict[str, str] | os._Environ[str] | None = None) -> str | None:

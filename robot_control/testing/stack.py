@@ -15,6 +15,7 @@ the ``ros_stack`` fixture (docs/testing.md). Namespaced stacks and remaps: use r
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -33,7 +34,7 @@ import yaml
 
 from robot_control.core.validation import ConfigError
 from robot_control.launch import runner
-from robot_control.params.config import build_model, case_duration, merge_params
+from robot_control.params.config import build_model, case_duration, merge_params, resolve_params_file
 from robot_control.params.schema import ParamsFile, check_params_file, read_checked
 from robot_control.ros import env as ros_env
 
@@ -580,7 +581,9 @@ class Stack:
     def start(self) -> Stack:
         """Check the configuration (as the runner does, before any process), start the nodes
         and, unless ``hold``, release the plant and wait until the stack is ready."""
-        opts = self.options
+        # as given, or a bare name from the package's config/ (docs/testing.md)
+        config = resolve_params_file(self.options.config)
+        self.options = opts = dataclasses.replace(self.options, config=config)
         self._params_file: ParamsFile = read_checked(opts.config)   # read and checked once, as the runner
         params = self._params_file.params
         duration = case_duration(params, opts.case) if self.duration is None else float(self.duration)
