@@ -86,6 +86,9 @@ ACTIVATION_CLOCK_BOUND_NS = 1_000_000_000
 #: An activation that finds a live claim by another controller waits this long (s, wall) for its
 #: release to come (a --switch-from: the release may still be on its way) before it is refused
 CLAIM_SETTLE = 0.3
+#: An activation first waits up to this long (s, wall) to hear from every claim publisher the
+#: graph shows: a latched claim reaches a reader only once the two have matched.
+CLAIM_DISCOVERY = 1.0
 
 
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -164,12 +167,14 @@ class ComputedTorqueController:
         self.claim_topic = claim_name(command_name(self.mode))
         self.fqn = node.get_fully_qualified_name()
         self.claims: dict[str, tuple[int, float]] = {}   # other holders: (activation stamp, heard at)
+        self.heard: set[str] = set()   # every other controller heard on the claim topic (claim or release)
         self.claim_stamp = 0           # our activation stamp (system clock, ns) while active
         self.claim_sent = 0.0          # when we last published our claim (monotonic)
         self.claim_pub: Any = None
         if isinstance(node, ControllerNode):
             self.claim_pub = node.create_publisher(Header, self.claim_topic, CLAIM_QOS)
             self.claim_sub = node.create_subscription(Header, self.claim_topic, self.on_claim, CLAIM_SUB_QOS)
+            self._publish_claim()   # stamp 0, latched: the others hear of us before any activation
         self.blend_ns = int(float(params['activation_blend']) * 1e9)
         self.autostart = bool(params['autostart'])
         self.lifecycle = 'unconfigured'   # unconfigured | inactive | active (the managed node's state)
@@ -239,6 +244,7 @@ class ComputedTorqueController:
         """Inactive -> active: the next state answered starts from its measured position. Refused
         while another live controller holds the command interface's claim."""
         if self.claim_pub is not None:
+            self._hear_every_claimant()
             holder = self._live_holder()
             settle = time.monotonic() + CLAIM_SETTLE
             while holder is not None and time.monotonic() < settle:   # its release may be on its way
@@ -339,6 +345,7 @@ class ComputedTorqueController:
         name, stamp = msg.frame_id, stamp_ns(msg.stamp)
         if not name or name == self.fqn:
             return
+        self.heard.add(name)
         if not stamp:
             self.claims.pop(name, None)
             return
@@ -353,6 +360,19 @@ class ComputedTorqueController:
         while (taken := self.claim_sub.handle.take_message(Header, False)) is not None:
             self.on_claim(taken[0])
 
+    def _claim_publishers(self) -> set[str]:
+        return {(i.node_namespace.rstrip('/') + '/' + i.node_name)
+                for i in self.node.get_publishers_info_by_topic(self.claim_pub.topic_name)} - {self.fqn}
+
+    def _hear_every_claimant(self) -> None:
+        """Wait (up to CLAIM_DISCOVERY) until every other claim publisher in the graph has been
+        heard: its latched claim or release arrives once its writer has matched our reader."""
+        deadline = time.monotonic() + CLAIM_DISCOVERY
+        self._take_claims()
+        while not self._claim_publishers() <= self.heard and time.monotonic() < deadline:
+            time.sleep(0.01)
+            self._take_claims()
+
     def _live_holder(self) -> str | None:
         """The other controller whose claim is live (heard within CLAIM_LEASE, and its node still
         has a claim publisher: a killed process's claim expires in the lease), earliest first."""
@@ -361,8 +381,7 @@ class ComputedTorqueController:
         live = [(stamp, name) for name, (stamp, heard) in self.claims.items() if now - heard <= CLAIM_LEASE]
         if not live:
             return None
-        pubs = {(i.node_namespace.rstrip('/') + '/' + i.node_name)
-                for i in self.node.get_publishers_info_by_topic(self.claim_pub.topic_name)}
+        pubs = self._claim_publishers()
         live = sorted(c for c in live if c[1] in pubs)
         return live[0][1] if live else None
 
