@@ -328,6 +328,10 @@ class SimPlant:
             else:
                 code = self.spin_realtime(executor)
             self.completed = True
+            # one line a user who started the nodes by hand can wait for (docs/safety.md)
+            self.node.get_logger().info(
+                f'done: {self.k} steps ({self.k * self.period / 1e9:g} s of plant.duration) in '
+                f'{time.monotonic() - t0:.2f} s; stop the other nodes now, the recorder last')
             return code
         finally:
             self.stepping_wall_s = time.monotonic() - t0
