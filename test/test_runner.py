@@ -1,7 +1,10 @@
 """robot_control.launch.runner's pure parts (no DDS)."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
+import pytest
 
 from robot_control.launch.runner import offline_steps
 from robot_control.results.analysis import RunData
@@ -23,3 +26,16 @@ def test_without_stamps_rows_are_steps() -> None:
     d = _run([0, 1, 2])
     d.state_stamp_ns = None
     assert offline_steps(d, 200.0).tolist() == [0, 1, 2]
+
+
+@pytest.mark.parametrize('namespace, remaps, needle', [
+    ('a' * 250, (), 'RMW_NAMESPACE_MAX_NAME_LENGTH'),
+    ('arm1', ('joint_states:=',), "'' is not a topic name"),
+    ('', ('joint_states:=bad:name',), "'bad:name' is not a topic name"),
+])
+def test_names_are_checked_by_rcls_rules_before_any_process(namespace, remaps, needle) -> None:
+    from robot_control.core.validation import ConfigError
+    from robot_control.launch.runner import check_names, namespace_prefix
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        check_names(namespace_prefix(namespace), remaps)
+    check_names('/arm1', ('joint_states:=arm/joint_states',))   # valid names pass

@@ -24,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -201,6 +201,42 @@ def namespace_prefix(namespace: str | None) -> str:
     if not re.fullmatch(r'(/[A-Za-z][A-Za-z0-9_]*)+', ns) or '__' in ns:
         raise ConfigError(f'--namespace: {namespace!r} is not a ROS namespace (e.g. arm1 or robots/arm1)')
     return ns
+
+
+#: The longest name the stack makes under its namespace (the controller's private topic).
+_LONGEST_NAME = '/computed_torque_controller/tracking_error'
+
+
+def check_names(ns: str, remaps: Sequence[str]) -> None:
+    """The namespace and remaps by rcl's own rules (through rclpy), before any process starts:
+    a namespace whose topics would be too long, or a remap side that is not a topic name, is
+    refused in one line instead of a node dying at start-up."""
+    if not ns and not remaps:
+        return
+    from rclpy.exceptions import InvalidNamespaceException, InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+    from rclpy.validate_namespace import validate_namespace
+    from rclpy.validate_topic_name import validate_topic_name
+
+    def first_line(exc: Exception) -> str:
+        return str(exc).splitlines()[0].rstrip(':')
+    if ns:
+        try:
+            validate_namespace(ns)
+            validate_full_topic_name(ns + _LONGEST_NAME)
+        except (InvalidNamespaceException, InvalidTopicNameException) as exc:
+            raise ConfigError(f'--namespace: {ns[:60]!r}{"..." if len(ns) > 60 else ""} ({len(ns)} '
+                              f'characters): {first_line(exc)}') from None
+    for remap in remaps:
+        src, _, dst = remap.partition(':=')
+        for side in (src, dst):
+            try:
+                if not side:
+                    raise InvalidTopicNameException(side, 'topic name must not be empty', 0)
+                validate_topic_name(side)
+            except InvalidTopicNameException as exc:
+                raise ConfigError(f'--remap {remap!r}: {side!r} is not a topic name '
+                                  f'({first_line(exc)})') from None
 
 
 def effective_params(opts: RunOptions, overrides: dict[str, Any],
@@ -384,6 +420,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if bad:
         raise ConfigError(f'--remap: expected from:=to (and not __ns or __node, which name the stack), '
                           f'got {bad}')
+    check_names(ns, opts.remaps)
     if opts.rate_hz is not None and not (np.isfinite(opts.rate_hz) and 1.0 <= opts.rate_hz <= 10000.0):
         raise ConfigError(f'--rate: expected 1..10000 Hz, got {opts.rate_hz}')
     # read and checked once (every node's parameters, by the nodes' own schema, before any process
@@ -396,6 +433,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}')
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
+    if bag.resolve().parts[1:2] in (('proc',), ('sys',), ('dev',)):
+        raise ConfigError(f'--bag: {str(bag)!r} is in a kernel file system, not a place for a bag')
     try:
         bag.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
