@@ -39,3 +39,22 @@ def test_names_are_checked_by_rcls_rules_before_any_process(namespace, remaps, n
     with pytest.raises(ConfigError, match=re.escape(needle)):
         check_names(namespace_prefix(namespace), remaps)
     check_names('/arm1', ('joint_states:=arm/joint_states',))   # valid names pass
+
+
+def test_a_dead_runners_work_folder_is_removed_and_a_live_ones_kept(tmp_path, monkeypatch) -> None:
+    import subprocess
+    import sys
+    import tempfile
+
+    from robot_control.launch import runner
+    monkeypatch.setattr(tempfile, 'gettempdir', lambda: str(tmp_path))
+    dead = subprocess.run([sys.executable, '-c', 'import os; print(os.getpid())'], capture_output=True,
+                          text=True).stdout.strip()
+    for name, pid in (('dead', dead), ('alive', '1'), ('nopid', None)):
+        folder = tmp_path / f'{runner.WORK_PREFIX}{name}'
+        folder.mkdir()
+        if pid is not None:
+            (folder / 'runner.pid').write_text(pid)
+    assert runner.remove_stale_work_dirs() == 1
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == [f'{runner.WORK_PREFIX}alive', f'{runner.WORK_PREFIX}nopid']

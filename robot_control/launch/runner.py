@@ -203,6 +203,26 @@ def namespace_prefix(namespace: str | None) -> str:
     return ns
 
 
+#: Prefix of the runner's work folders in the temporary directory (each holds runner.pid).
+WORK_PREFIX = 'robot_control_run_'
+
+
+def remove_stale_work_dirs() -> int:
+    """Remove the work folders of runners that no longer run (a runner killed by SIGKILL leaves
+    its folder behind); returns how many. A folder without a pid file is left alone."""
+    removed = 0
+    for folder in Path(tempfile.gettempdir()).glob(WORK_PREFIX + '*'):
+        try:
+            pid = int((folder / 'runner.pid').read_text())
+        except (OSError, ValueError):
+            continue
+        if pid == os.getpid() or Path(f'/proc/{pid}').exists():
+            continue
+        shutil.rmtree(folder, ignore_errors=True)
+        removed += 1
+    return removed
+
+
 #: The longest name the stack makes under its namespace (the controller's private topic).
 _LONGEST_NAME = '/computed_torque_controller/tracking_error'
 
@@ -455,7 +475,9 @@ def run(opts: RunOptions) -> dict[str, Any]:
     trajectory = build_trajectory(eff, true_model, opts.case)
     plant_overrides = sorted(k for k in ('friction', 'effort_limits',
                                          'initial_positions') if k in eff.get('plant', {}))
-    work = Path(tempfile.mkdtemp(prefix='robot_control_run_'))
+    remove_stale_work_dirs()
+    work = Path(tempfile.mkdtemp(prefix=WORK_PREFIX))
+    (work / 'runner.pid').write_text(str(os.getpid()))
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: dict[str, Path] = {}
     stats: dict[str, Any] = {}

@@ -79,7 +79,9 @@ def read_params_file(path: str | Path) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}' if mark is not None else ''
-        raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}') from None
+        problem = getattr(exc, 'problem', None)   # e.g. libyaml's 'exceeded maximum nesting depth'
+        raise ConfigError(f'params file {str(path)!r}: invalid YAML{where}'
+                          + (f' ({problem})' if problem else '')) from None
 
 
 def load_params(source: str | Path | Mapping[str, Any], node_name: str | None = None) -> dict[str, Any]:
