@@ -25,6 +25,8 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -326,9 +328,18 @@ def stop_node(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
 
 def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
     """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
-    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes."""
-    return {name: stop_node(procs[name], RECORDER_STOP_WAIT if name == 'bag_recorder' else STOP_WAIT)
-            for name in STOP_ORDER if name in procs}
+    SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes. The
+    helpers between the plant and the recorder have no order among them: they stop together."""
+    codes: dict[str, int] = {}
+    first, *helpers, last = STOP_ORDER
+    if first in procs:
+        codes[first] = stop_node(procs[first], STOP_WAIT)
+    present = [name for name in helpers if name in procs]
+    with ThreadPoolExecutor(max_workers=max(len(present), 1)) as pool:
+        codes.update(zip(present, pool.map(lambda n: stop_node(procs[n], STOP_WAIT), present), strict=True))
+    if last in procs:
+        codes[last] = stop_node(procs[last], RECORDER_STOP_WAIT)
+    return codes
 
 
 def node_command(name: str, opts: RunOptions, overrides_file: Path) -> list[str]:
@@ -494,6 +505,15 @@ def run(opts: RunOptions) -> dict[str, Any]:
             opts.on_start(domain)
         wall0 = time.monotonic()
         run_wall = 0.0
+        # the offline simulation overlaps the run (a thread: the nodes are other processes); it
+        # is joined before anything else here uses the model
+        offline_job = None
+        if opts.compare_offline and not plant_overrides:
+            offline_job = ThreadPoolExecutor(max_workers=1, thread_name_prefix='offline').submit(
+                simulate, true_model, law, trajectory, duration,
+                rate_hz=float(param(eff, 'plant.rate_hz', 200.0)),
+                substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward',
+                servo=build_servo(eff, true_model.dof))
         try:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
@@ -507,6 +527,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
             interrupted = True
         finally:
             codes = stop_nodes(procs)  # every ending: in order, gracefully first, the recorder last
+            if offline_job is not None:
+                wait_futures([offline_job])   # joined before load_run uses the model
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
@@ -552,10 +574,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
                                          'differ from the offline plant')
     elif opts.compare_offline:
-        offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
-                           substeps=int(param(eff, 'plant.substeps', 10)),
-                           feedforward=law.name == 'feedforward',
-                           servo=build_servo(eff, true_model.dof))
+        assert offline_job is not None
+        offline = offline_job.result()   # its exception, if it raised
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
         ks = offline_steps(data, rate)
