@@ -52,7 +52,13 @@ from robot_control.params.config import (
 )
 from robot_control.params.schema import check_params_file, read_checked
 from robot_control.params.schema import value as schema_value
-from robot_control.results.analysis import load_run, sim_run_data, timing_summary, tracking_summary
+from robot_control.results.analysis import (
+    excluded_text,
+    load_run,
+    sim_run_data,
+    timing_summary,
+    tracking_summary,
+)
 from robot_control.ros import env as ros_env
 
 NODES = {
@@ -486,6 +492,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
         'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts, params)),
         'namespace': ns or '/', 'node_stats': stats,
+        # states on the topic that are not the plant's (another publisher): excluded, not judged
+        'excluded_states': dict(data.excluded_states),
     }
     if opts.compare_offline and plant_overrides:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
@@ -637,6 +645,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  {s['mode']} vs offline sampled: max |dq| {d['q']:.3e} rad, max |dtau| "
                      f"{d['tau']:.3e} {unit} "
                      f"over {d['steps_compared']} steps")
+    if 'excluded_states' in s:
+        lines.append(f"  excluded states: {excluded_text(s['excluded_states'])}")
     for key in ('warning', 'offline_comparison'):
         if key in s:
             lines.append(f'  {key}: {s[key]}')

@@ -12,7 +12,8 @@ from robot_control.core.model import RobotModel
 from robot_control.core.pairing import feed_hold_stamps, label_stamp
 from robot_control.core.simulate import SimResult
 
-__all__ = ['RunData', 'load_run', 'tracking_summary', 'timing_summary', 'sim_run_data', 'percentile_summary',
+__all__ = ['RunData', 'load_run', 'excluded_text', 'tracking_summary', 'timing_summary', 'sim_run_data',
+           'percentile_summary',
            'align_on_trajectory_time', 'saturated_rows', 'intervals']
 
 STATE = '/joint_states'
@@ -71,6 +72,27 @@ class RunData:
     command_kind: str = 'effort'
     #: What `t` is: 'run' (from the first recorded step) or 'trajectory' (trajectory time).
     time_axis: str = 'run'
+    #: States of the bag that are not the plant's, excluded (`counts` holds the rest):
+    #: 'duplicate_stamp' (a stamp seen before; the first is kept) and 'malformed' (the joint
+    #: set is not the model's, or the arrays do not match it).
+    excluded_states: dict[str, int] = field(default_factory=lambda: {'duplicate_stamp': 0, 'malformed': 0})
+
+
+def excluded_text(excluded: dict[str, int]) -> str:
+    """'1 duplicate stamp, 0 malformed'."""
+    return f"{excluded.get('duplicate_stamp', 0)} duplicate stamp, {excluded.get('malformed', 0)} malformed"
+
+
+def _state_fault(msg: Any, joints: list[str] | None) -> str:
+    """'malformed' when a JointState is not one of the arm's: names not the joint set (the
+    model's, else the first state's), or positions/velocities of another length; else ''."""
+    names = list(msg.name)
+    n = len(names)
+    if joints is not None and sorted(names) != sorted(joints):
+        return 'malformed'
+    if len(set(names)) != n or len(msg.position) != n or len(msg.velocity) != n:
+        return 'malformed'
+    return ''
 
 
 def _typestore() -> Any:
@@ -90,6 +112,10 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     joints: list[str] = []
     setpoint_t0: int | None = None
     holds: list[tuple[int, int | None]] = []
+    excluded = {'duplicate_stamp': 0, 'malformed': 0}
+    # the bag names no publisher: the plant's states are those with the arm's joints, the first
+    # of each stamp (a second one, from another publisher, is counted and never overwrites it)
+    model_joints = list(model.joint_names) if model is not None else None
     with BagReader(path) as bag:
         STATE, COMMAND, ERROR, SETPOINT, HOLD = (_stack_topic(bag.topics, t) for t in (
             STATE_NAME, COMMAND_NAME, ERROR_NAME, SETPOINT_NAME, FEED_HOLD_NAME))
@@ -111,8 +137,16 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
             elif m.topic == STATE:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                states[ns] = (np.asarray(msg.position, float), np.asarray(msg.velocity, float), m.log_time_ns)
-                joints = list(msg.name)
+                fault = _state_fault(msg, model_joints or joints or None) or (
+                    'duplicate_stamp' if ns in states else '')
+                if fault:
+                    excluded[fault] += 1
+                    counts[m.topic] -= 1
+                    continue
+                order = [list(msg.name).index(j) for j in joints] if joints else list(range(len(msg.name)))
+                states[ns] = (np.asarray(msg.position, float)[order],
+                              np.asarray(msg.velocity, float)[order], m.log_time_ns)
+                joints = joints or list(msg.name)
             elif m.topic == ERROR:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -126,7 +160,10 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
         skipped = (bag.lost_messages, bag.unreadable_chunks, bag.lost_unknown)
     if not errors:
         raise ValueError(f'{path}: no tracking error messages ({ERROR_NAME}); not a robot_control run?')
-    rows = [(ns, e, tau) for ns, e, tau in errors if ns in states]
+    first_error: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+    for row in errors:   # one answer per state: a second one for a stamp is not a row of its own
+        first_error.setdefault(row[0], row)
+    rows = [first_error[ns] for ns in dict.fromkeys(ns for ns, _, _ in errors) if ns in states]
     if not rows:
         raise ValueError(f'{path}: no tracking error matches a recorded state stamp')
     ns0 = rows[0][0]
@@ -147,7 +184,8 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     state_log = np.array([states[r[0]][2] for r in rows])
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name, *skipped,
-                   setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds), command_kind=kind)
+                   setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds), command_kind=kind,
+                   excluded_states=excluded)
 
 
 def align_on_trajectory_time(run: RunData, start_delay: float = 0.0, period_s: float = 0.005) -> RunData:

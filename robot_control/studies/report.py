@@ -229,6 +229,7 @@ def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None =
         'message_counts': dict(run.counts),
         'skipped_messages': run.skipped_messages, 'unreadable_chunks': run.unreadable_chunks,
         'skipped_at_least': run.skipped_at_least,
+        'excluded_states': dict(run.excluded_states),
     }
 
 
@@ -267,6 +268,9 @@ def format_run(s: dict[str, Any]) -> str:
         n = f"{'at least ' if s.get('skipped_at_least') else ''}{s['skipped_messages']}"
         out.append(f"  skipped: {n} messages in {s['unreadable_chunks']} unreadable chunks "
                    '(corrupt bag; everything above is from the readable rest)')
+    if any((s.get('excluded_states') or {}).values()):   # states not the plant's (another publisher)
+        from robot_control.results.analysis import excluded_text
+        out.append(f"  excluded states: {excluded_text(s['excluded_states'])}")
     jit, lat = tm.get('period_jitter_s'), tm.get('state_to_command_latency_s')
     on = tm.get('on_time_fraction')
     out.append(f"  timing (period {s['period_s'] * 1e3:g} ms, wall-clock log times): "
