@@ -17,6 +17,7 @@ checked by the start-up rules; other nodes' parameters are let through (docs/arc
 from __future__ import annotations
 
 import bisect
+import collections
 import time
 from typing import Any
 
@@ -89,6 +90,18 @@ CLAIM_SETTLE = 0.3
 #: An activation first waits up to this long (s, wall) to hear from every claim publisher the
 #: graph shows: a latched claim reaches a reader only once the two have matched.
 CLAIM_DISCOVERY = 1.0
+#: A joint with a finite velocity limit may move this many times its limit in one period (the
+#: limits are counted, not enforced: a law may exceed them); beyond, a state is refused
+JUMP_MARGIN = 10.0
+#: How many accepted state stamps are remembered (a stamp is answered at most once)
+SEEN_STAMPS = 1024
+
+
+def jump_bound(velocity_limits: np.ndarray, max_state_jump: float, period_s: float) -> np.ndarray:
+    """Per joint, the largest position change (rad) accepted between states one period apart."""
+    v = np.asarray(velocity_limits, dtype=float)
+    finite = np.isfinite(v) & (v > 0)
+    return np.where(finite, JUMP_MARGIN * np.where(finite, v, 0.0) * period_s, max_state_jump)
 
 
 def blend(tau: float) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -159,6 +172,12 @@ class ComputedTorqueController:
         self.max_setpoints = int(params['max_setpoints'])
         self.max_ahead_ns = int(float(params['max_setpoint_ahead']) * 1e9)
         self.newest_state: int | None = None
+        # a stamp is taken at most once; a position jump beyond what the arm can do is refused
+        self.seen: set[int] = set()
+        self.seen_order: collections.deque[int] = collections.deque()
+        self.last_state: tuple[int, np.ndarray] | None = None   # (stamp, q) of the last accepted
+        self.jump_bound = jump_bound(self.model.velocity_limits,
+                                     float(params['max_state_jump']), 1.0 / self.rate_hz)
         self.stats_file = str(params['stats_file'])
         self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
@@ -268,6 +287,7 @@ class ComputedTorqueController:
         # backlog after it, and answer those states twice). Activated at start-up (autostart)
         # before any state, the controller answers as it always has (lockstep equals offline)
         running = self.newest_state is not None or self.spinner is not None
+        self.last_state = None   # the first state after an activation is not judged by a jump
         self.lifecycle, self.arm_start, self.start = 'active', running, None
         self.fresh_only = running
         self.activated_ns = self.node.get_clock().now().nanoseconds
@@ -516,6 +536,8 @@ class ComputedTorqueController:
                 'max_setpoint_ahead '
                 f'after the newest state (t={self.newest_state / 1e9:.3f} s)')
             return
+        if not self._plausible(ns, q):
+            return
         if self.spinner is not None:
             # every setpoint that has arrived counts for this state (after a stall or a feed hold
             # the replacements are queued behind the states); taken after the checks, so a rejected
@@ -553,6 +575,35 @@ class ComputedTorqueController:
         if not self._keep_claim():
             return
         self.handle(ns, q, qd, first=True)
+
+    def _plausible(self, ns: int, q: np.ndarray) -> bool:
+        """A state not taken before (its stamp) whose position is reachable from the last accepted
+        one (velocity bounds times the periods between them); else refused and counted. The first
+        state after an activation (or a second of silence) is not judged."""
+        if ns in self.seen:
+            why = 'a state with this stamp was taken already'
+        elif self.last_state is not None and abs(ns - self.last_state[0]) <= 1_000_000_000:
+            periods = max(1.0, np.ceil(abs(ns - self.last_state[0]) / self.period_ns))
+            jump = np.abs(q - self.last_state[1])
+            if not np.any(jump > periods * self.jump_bound):
+                why = ''
+            else:
+                j = int(np.argmax(jump / self.jump_bound))
+                why = (f'{self.joints[j]} moved {jump[j]:.3g} rad in {periods:g} period(s) '
+                       f'(bound {self.jump_bound[j]:.3g} rad per period)')
+        else:
+            why = ''
+        if why:
+            self.counts['implausible_states'] += 1
+            self.warn.warning('state jump',
+                              f'JointState at t={ns / 1e9:.3f} s refused, no command sent: {why}')
+            return False
+        self.seen.add(ns)
+        self.seen_order.append(ns)
+        if len(self.seen_order) > SEEN_STAMPS:
+            self.seen.discard(self.seen_order.popleft())
+        self.last_state = (ns, q)
+        return True
 
     def _before_activation(self, ns: int) -> bool:
         """Realtime: a state stamped before our activation (on our clock, if it is the plant's time base)."""

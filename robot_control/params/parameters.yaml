@@ -469,6 +469,17 @@ setpoint_timeout:
     gt<>: [0.0]
     bounds<>: [0.0, 3600.0]
   nodes: [computed_torque_controller]
+max_state_jump:
+  type: double
+  default_value: 0.5
+  read_only: true
+  description: >-
+    Refuse a state whose position moved more than this (rad per period) from the last state
+    accepted, on a joint without a finite velocity limit (one with: 10x its limit per period)
+  validation:
+    gt<>: [0.0]
+    bounds<>: [0.0, 1000.0]
+  nodes: [computed_torque_controller]
 max_setpoint_ahead:
   type: double
   default_value: 10.0
