@@ -114,3 +114,12 @@ def test_both_kinds_in_one_run_are_counted_apart(tmp_path, clean):
     run = load_run(bag)
     same_run(run, clean)
     assert run.excluded_states == {'duplicate_stamp': 1, 'malformed': 1}
+
+
+def test_report_summarizes_a_bag_with_a_joint_missing_and_says_what_it_excluded(tmp_path):
+    from robot_control.studies import report
+    bag = write_bag(tmp_path / 'bag', [(20, {'position': [1.2, 0.8]}), (21, {'name': ['joint1']})])
+    s = report.summarize(load_run(bag), bag, 200.0)
+    assert s['excluded_states'] == {'duplicate_stamp': 1, 'malformed': 1}
+    assert s['tracking']['steps'] == STEPS
+    assert '  excluded states: 1 duplicate stamp, 1 malformed' in report.format_run(s).splitlines()
