@@ -17,8 +17,9 @@ import math
 from collections.abc import Iterable
 
 import numpy as np
+import numpy.typing
 
-__all__ = ['StreamingStats']
+__all__ = ['StreamingStats', 'percentile_summary']
 
 
 class StreamingStats:
@@ -154,3 +155,9 @@ class StreamingStats:
     def nbytes(self) -> int:
         """Bytes held by the histogram (fixed at construction)."""
         return int(self._pos.nbytes + self._neg.nbytes)
+
+
+def percentile_summary(a: np.typing.ArrayLike) -> dict[str, float]:
+    """p50, p99 and max of a sample."""
+    x = np.asarray(a, dtype=float)
+    return {'p50': float(np.percentile(x, 50)), 'p99': float(np.percentile(x, 99)), 'max': float(np.max(x))}

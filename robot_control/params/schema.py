@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from robot_control.core.validation import ConfigError
-from robot_control.params.config import flatten, load_params, read_params_file
+from robot_control.params.files import flatten, load_params, read_params_file
 
 __all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for',
            'check_value', 'check_flat',

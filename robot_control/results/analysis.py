@@ -11,6 +11,7 @@ import numpy as np
 from robot_control.core.model import RobotModel
 from robot_control.core.pairing import feed_hold_stamps, label_stamp
 from robot_control.core.simulate import SimResult
+from robot_control.core.stats import percentile_summary
 
 __all__ = ['RunData', 'load_run', 'excluded_text', 'tracking_summary', 'timing_summary', 'sim_run_data',
            'percentile_summary',
@@ -271,7 +272,3 @@ def timing_summary(run: RunData, period_s: float) -> dict[str, Any]:
     return out
 
 
-def percentile_summary(a: Any) -> dict[str, float]:
-    """p50, p99 and max of a sample."""
-    a = np.asarray(a, dtype=float)
-    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)), 'max': float(np.max(a))}

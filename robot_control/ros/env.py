@@ -184,7 +184,7 @@ def release_domain_id(domain_id: int) -> None:
 def profile_path(name: str = LOOPBACK_PROFILE) -> Path:
     """Path of ``config/<name>`` (default ``fastdds_profile.xml``), from the source tree or an
     installed prefix (params.config.package_config_file); FileNotFoundError if none has it."""
-    from robot_control.params.config import package_config_file
+    from robot_control.params.files import package_config_file
     return package_config_file(name)
 
 

@@ -11,7 +11,7 @@ import yaml
 
 from robot_control.core.validation import ConfigError
 from robot_control.params import schema
-from robot_control.params.config import unflatten
+from robot_control.params.files import unflatten
 
 if TYPE_CHECKING:
     from rclpy.node import Node

@@ -19,9 +19,8 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from robot_control.core.stats import StreamingStats
+from robot_control.core.stats import StreamingStats, percentile_summary
 from robot_control.core.validation import ConfigError, ModelError, capped
-from robot_control.results.analysis import percentile_summary
 from robot_control.ros.env import require_loopback, use_profile_by_default
 from robot_control.ros.names import READY_QOS
 from robot_control.ros.realtime import realtime_scheduling
