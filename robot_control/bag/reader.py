@@ -51,8 +51,13 @@ _log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _RECORD_HEAD = struct.Struct('<BQ')
-#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB).
-_CHUNK_MAX_BYTES = 1 << 30
+#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB):
+#: with the records parsed from it, reading one chunk stays under MEMORY_BOUND_BYTES.
+_CHUNK_MAX_BYTES = 32 << 20
+#: Decompression output is produced in pieces of this size, never more than declared + 1.
+_PIECE_BYTES = 1 << 20
+#: What reading one bag may hold in memory beyond the interpreter (docs/bags.md).
+MEMORY_BOUND_BYTES = 256 << 20
 # Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
 _FOOTER = struct.Struct('<BQQQI')
 _FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
@@ -620,9 +625,67 @@ class McapFile:
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
     """The records of a chunk, its CRC checked; ValueError (or a codec's error) if bad."""
-    if chunk.uncompressed_size > _CHUNK_MAX_BYTES:
-        raise ValueError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
-    return breakup_chunk(chunk, validate_crc=True)
+    data = _decompress(chunk)
+    plain = Chunk(message_start_time=chunk.message_start_time,
+                  message_end_time=chunk.message_end_time, uncompressed_size=len(data),
+                  uncompressed_crc=chunk.uncompressed_crc, compression='', data=data)
+    return breakup_chunk(plain, validate_crc=True)
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    """The chunk's records, decompressed in bounded pieces: never more than
+    min(_CHUNK_MAX_BYTES, declared size) + 1 bytes, whatever the compressed data holds."""
+    declared = chunk.uncompressed_size
+    if declared > _CHUNK_MAX_BYTES:
+        raise ValueError(f'chunk claims {declared} bytes uncompressed (more than '
+                         f'{_CHUNK_MAX_BYTES >> 20} MiB)')
+    if chunk.compression == '':
+        data = bytes(chunk.data)
+    elif chunk.compression == 'zstd':
+        data = _bounded_zstd(chunk.data, declared + 1)
+    elif chunk.compression == 'lz4':
+        data = _bounded_lz4(chunk.data, declared + 1)
+    else:
+        raise ValueError(f'unsupported chunk compression {one_line(chunk.compression, 40)!r}')
+    if len(data) > declared:
+        raise ValueError(f'chunk decompresses to more than the {declared} bytes it declares')
+    if len(data) < declared:
+        raise ValueError(f'chunk decompresses to {len(data)} bytes, it declares {declared}')
+    return data
+
+
+def _bounded_zstd(compressed: bytes, limit: int) -> bytes:
+    import zstandard
+    pieces: list[bytes] = []
+    total = 0
+    reader = zstandard.ZstdDecompressor().stream_reader(
+        io.BytesIO(compressed), read_across_frames=True)
+    with reader:
+        while total < limit:
+            piece = reader.read(min(_PIECE_BYTES, limit - total))
+            if not piece:
+                break
+            pieces.append(piece)
+            total += len(piece)
+    return b''.join(pieces)
+
+
+def _bounded_lz4(compressed: bytes, limit: int) -> bytes:
+    import lz4.frame
+    pieces: list[bytes] = []
+    total = 0
+    decompressor = lz4.frame.LZ4FrameDecompressor()
+    data = compressed
+    while total < limit and not decompressor.eof:
+        piece = decompressor.decompress(data, max_length=min(_PIECE_BYTES, limit - total))
+        data = b''
+        if not piece:
+            if decompressor.eof:
+                break
+            raise ValueError('truncated lz4 frame')
+        pieces.append(piece)
+        total += len(piece)
+    return b''.join(pieces)
 
 
 def _chunk_framed(body: bytes) -> bool:
