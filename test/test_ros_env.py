@@ -169,7 +169,7 @@ def test_profile_path_finds_installed_profile(tmp_path, monkeypatch):
     installed = tmp_path / 'share' / 'robot_control' / 'config' / 'fastdds_profile.xml'
     installed.parent.mkdir(parents=True)
     installed.write_text('<profiles/>')
-    from robot_control.params import config as params_config   # where the lookup lives
+    from robot_control.params import config as params_config  # where the lookup lives
     fake_pkg = tmp_path / 'site' / 'robot_control' / 'params' / 'config.py'  # no config/ beside it
     monkeypatch.setattr(params_config, '__file__', str(fake_pkg))
     monkeypatch.setattr(sys, 'prefix', str(tmp_path))
