@@ -763,8 +763,17 @@ def resolve_bag_files(path: Path, warnings: list[str]
         listed = metadata.get('relative_file_paths') or []
         if not isinstance(listed, list):
             raise BagError(f'{path}: relative_file_paths in metadata.yaml is not a list')
+        seen: dict[Path, object] = {}
         for rel in listed:
-            files.append(_listed_file(path, rel))
+            listed_file = _listed_file(path, rel)
+            real = listed_file.resolve()
+            if real in seen:
+                # Counted twice, played twice, reindexed with a doubled count: refused.
+                raise BagError(f'{path}: metadata.yaml lists {one_line(rel, 120)} twice '
+                               f'(as {one_line(seen[real], 120)} too); a bag lists each '
+                               'file once')
+            seen[real] = rel
+            files.append(listed_file)
         if files:
             return path, metadata, files
     files = sorted((p for p in path.glob('*.mcap') if p.is_file()), key=_natural_key)
