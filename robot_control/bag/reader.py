@@ -17,7 +17,9 @@ from __future__ import annotations
 import heapq
 import io
 import logging
+import os
 import re
+import stat
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -45,7 +47,8 @@ from mcap.stream_reader import breakup_chunk
 from .writer import BagError, QosProfile, load_qos_profiles
 
 __all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'UnsafeBagError', 'MCAP_MAGIC',
-           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles']
+           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles',
+           'open_regular', 'read_bag_file']
 
 _log = logging.getLogger(__name__)
 
@@ -85,6 +88,43 @@ def one_line(message: object, limit: int = MESSAGE_MAX_CHARS) -> str:
     if len(head) <= limit and len(text) <= limit * 2:
         return head
     return head[:limit - 24].rstrip() + f' ... ({len(text)} chars)'
+
+
+def open_regular(path: Path, *, follow: bool = True) -> int:
+    """A read-only descriptor of ``path`` if it is a regular file; BagError otherwise.
+
+    Opened non-blocking (a FIFO named like a bag file never hangs the open), and, with
+    ``follow=False``, refusing a symlink; the type is checked on the open descriptor."""
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        raise BagError(f'{path}: cannot open: {exc.strerror or exc}') from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise UnsafeBagError(f'{path}: refusing it: not a regular file (a FIFO, device '
+                                 'or directory is no part of a bag)')
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def read_bag_file(directory: Path, path: Path, cap: int) -> bytes | None:
+    """The bytes of a small file of a bag (``run/*.json``, ``run/overrides.yaml``), or None
+    when it does not exist; UnsafeBagError for one that resolves outside ``directory``, is
+    no regular file or holds more than ``cap`` bytes.  Never reads more than ``cap`` + 1."""
+    if not os.path.lexists(path):
+        return None
+    _inside(directory, path, str(path.relative_to(directory)))
+    fd = open_regular(path)
+    with os.fdopen(fd, 'rb') as f:
+        data = f.read(cap + 1)
+    if len(data) > cap:
+        raise UnsafeBagError(f'{path}: refusing it: more than {cap} bytes')
+    return data
 
 
 class _BagYamlLoader(yaml.SafeLoader):
@@ -238,11 +278,9 @@ class McapFile:
 
     @classmethod
     def open(cls, path: Path) -> McapFile:
-        try:
-            size = path.stat().st_size
-            stream: IO[bytes] = open(path, 'rb')
-        except OSError as exc:
-            raise BagError(f'{path}: cannot open: {exc.strerror or exc}') from None
+        fd = open_regular(path)
+        stream: IO[bytes] = os.fdopen(fd, 'rb')
+        size = os.fstat(fd).st_size
         self = cls(path, stream, size)
         try:
             self._open()
@@ -715,7 +753,7 @@ def load_metadata_yaml(path: Path) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable,
     UnsafeBagError if hostile (too big, aliases)."""
     try:
-        with open(path, 'rb') as f:
+        with os.fdopen(open_regular(path), 'rb') as f:
             raw = f.read(METADATA_MAX_BYTES + 1)  # never read more than the cap
     except OSError as exc:
         raise BagError(f'{path}: unreadable metadata.yaml ({type(exc).__name__})') from None

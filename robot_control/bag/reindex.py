@@ -14,13 +14,20 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .reader import McapFile, UnsafeBagError, parse_qos_profiles, resolve_bag_files
+from .reader import (
+    McapFile,
+    UnsafeBagError,
+    open_regular,
+    parse_qos_profiles,
+    resolve_bag_files,
+)
 from .writer import (
     LIBRARY,
     MCAP_PROFILE,
@@ -158,10 +165,12 @@ def _metadata_for(sources: list[McapFile], old: Mapping[str, Any] | None) -> dic
 def _rewrite(src: McapFile, info: Mapping[str, Any], keep_original: bool) -> Path | None:
     """Copy the readable part of ``src`` into a fully indexed file under the same name."""
     target = src.path
-    tmp = target.with_name(f'.{target.name}.reindex.tmp')
-    tmp.unlink(missing_ok=True)
+    # mkstemp in the bag directory: a fresh name opened O_EXCL, never a planted symlink.
+    fd, name = tempfile.mkstemp(prefix=f'.{target.name}.', suffix='.reindex.tmp',
+                                dir=target.parent)
+    tmp = Path(name)
     try:
-        with open(tmp, 'xb') as out:
+        with os.fdopen(fd, 'wb') as out:
             writer = Writer(out, compression=_COMPRESSION.get(src.chunk_compression,
                                                               CompressionType.ZSTD))
             writer.start(profile=src.profile or MCAP_PROFILE, library=src.library or LIBRARY)
@@ -199,14 +208,29 @@ def _verify(tmp: Path, src: McapFile, written: int) -> None:
 
 
 def _keep_original(target: Path) -> Path:
-    """Hard-link ``target`` to a free ``<name>.orig[.N]`` (copy if links are unsupported)."""
-    candidate = target.with_name(f'{target.name}.orig')
-    n = 1
-    while candidate.exists():
-        candidate = target.with_name(f'{target.name}.orig.{n}')
-        n += 1
-    try:
-        os.link(target, candidate)
-    except OSError:
-        shutil.copy2(target, candidate)
-    return candidate
+    """Hard-link ``target`` to a free ``<name>.orig[.N]`` (copy if links are unsupported).
+
+    A name that exists in any form (a symlink, even dangling, a FIFO) is skipped, and the
+    copy is created O_EXCL|O_NOFOLLOW: nothing is ever written through a planted link."""
+    for n in range(1000):
+        candidate = target.with_name(f'{target.name}.orig' + (f'.{n}' if n else ''))
+        if os.path.lexists(candidate):
+            continue
+        try:
+            os.link(target, candidate, follow_symlinks=False)
+            return candidate
+        except FileExistsError:
+            continue
+        except OSError:
+            pass
+        try:
+            fd = os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW
+                         | os.O_CLOEXEC, 0o644)
+        except FileExistsError:
+            continue
+        with os.fdopen(fd, 'wb') as out, os.fdopen(open_regular(target), 'rb') as src:
+            shutil.copyfileobj(src, out)
+            out.flush()
+            os.fsync(out.fileno())
+        return candidate
+    raise BagError(f'{target}: no free name for the original ({target.name}.orig.N)')

@@ -19,6 +19,7 @@ import copy
 import errno
 import fcntl
 import os
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -346,10 +347,12 @@ def bag_metadata(topics: Sequence[TopicRecord], files: Sequence[FileRecord], *,
 def write_metadata_file(directory: Path, info: Mapping[str, Any]) -> Path:
     """Write ``metadata.yaml`` atomically: temp file, fsync, rename, fsync the directory."""
     target = directory / 'metadata.yaml'
-    tmp = directory / f'.metadata.yaml.{os.getpid()}.tmp'
     text = dump_yaml({'rosbag2_bagfile_information': dict(info)})
+    # mkstemp: a fresh name, O_EXCL, so a planted symlink is never written through.
+    fd, name = tempfile.mkstemp(prefix='.metadata.yaml.', suffix='.tmp', dir=directory)
+    tmp = Path(name)
     try:
-        with open(tmp, 'w', encoding='utf-8') as fh:
+        with os.fdopen(fd, 'w', encoding='utf-8') as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
@@ -363,7 +366,7 @@ def write_metadata_file(directory: Path, info: Mapping[str, Any]) -> Path:
 def is_being_written(path: Path) -> bool:
     """True while a live :class:`BagWriter` holds ``path`` (its lock dies with the process)."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)
     except OSError:
         return False
     try:

@@ -25,6 +25,8 @@ from typing import Any
 __all__ = ['main', 'summarize', 'format_run', 'format_overview']
 
 DEFAULT_RATE_HZ = 200.0
+#: run/*.json and run/overrides.yaml of a bag are a few KiB; larger ones are refused.
+RUN_FILE_MAX_BYTES = 1 << 20
 
 
 class ReportError(Exception):
@@ -63,14 +65,17 @@ def _overrides(bag: Path) -> dict[str, Any]:
 
     It names the run for the legends and gives the trajectory publisher's start hold; it is not
     read as a robot description: tip errors come only from ``--config``."""
-    from robot_control.bag import BagError
-    from robot_control.bag.reader import load_bag_yaml
+    from robot_control.bag import BagError, UnsafeBagError
+    from robot_control.bag.reader import load_bag_yaml, read_bag_file
     base = bag if bag.is_dir() else bag.parent
     path = base / 'run' / 'overrides.yaml'
     try:
-        if not path.resolve().is_relative_to(base.resolve()) or path.stat().st_size > 1 << 20:
+        raw = read_bag_file(base, path, RUN_FILE_MAX_BYTES)
+        if raw is None:
             return {}
-        data = load_bag_yaml(path.read_bytes(), str(path))
+        data = load_bag_yaml(raw, str(path))
+    except UnsafeBagError as exc:
+        raise ReportError(str(exc), code=2) from None
     except (OSError, BagError):
         return {}
     return data if isinstance(data, dict) else {}
@@ -133,10 +138,18 @@ def _assumption(config: str) -> str:
 
 def _stat(bag: Path, node: str, key: str) -> float | None:
     """A number from a node's stats in the bag (``run/<node>.json``, written by the runner)."""
-    stats = (bag if bag.is_dir() else bag.parent) / 'run' / f'{node}.json'
+    from robot_control.bag import BagError, UnsafeBagError
+    from robot_control.bag.reader import read_bag_file
+    base = bag if bag.is_dir() else bag.parent
+    stats = base / 'run' / f'{node}.json'
     try:
-        value = json.loads(stats.read_text()).get(key)
-    except (OSError, ValueError, AttributeError):
+        raw = read_bag_file(base, stats, RUN_FILE_MAX_BYTES)
+        if raw is None:
+            return None
+        value = json.loads(raw).get(key)
+    except UnsafeBagError as exc:
+        raise ReportError(str(exc), code=2) from None
+    except (OSError, ValueError, AttributeError, BagError):
         return None
     return value if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
