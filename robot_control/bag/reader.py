@@ -48,7 +48,7 @@ from .writer import BagError, QosProfile, load_qos_profiles
 
 __all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'UnsafeBagError', 'MCAP_MAGIC',
            'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles',
-           'open_regular', 'read_bag_file']
+           'open_regular', 'read_bag_file', 'require_utf8_path']
 
 _log = logging.getLogger(__name__)
 
@@ -88,6 +88,20 @@ def one_line(message: object, limit: int = MESSAGE_MAX_CHARS) -> str:
     if len(head) <= limit and len(text) <= limit * 2:
         return head
     return head[:limit - 24].rstrip() + f' ... ({len(text)} chars)'
+
+
+def require_utf8_path(path: str | Path, what: str = 'bag path') -> str:
+    """``path`` as text if its name is UTF-8; BagError (one line, bytes escaped) if not.
+
+    ROS parameters, YAML, JSON and plot labels are UTF-8 text: an undecodable name (bytes
+    the file system allows) cannot be passed on, so it is refused where it enters."""
+    text = os.fspath(path)
+    try:
+        text.encode('utf-8')
+    except UnicodeEncodeError:
+        shown = os.fsencode(text).decode('utf-8', 'backslashreplace')
+        raise BagError(f'{shown}: the {what} is not valid UTF-8; rename it') from None
+    return text
 
 
 def open_regular(path: Path, *, follow: bool = True) -> int:

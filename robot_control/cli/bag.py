@@ -236,6 +236,8 @@ def main(args: argparse.Namespace) -> int:
         # handler would repeat each one, unprefixed, on stderr.
         logging.getLogger('robot_control.bag').addHandler(logging.NullHandler())
     try:
+        from robot_control.bag.reader import require_utf8_path
+        require_utf8_path(bag)
         return _VERBS[verb](bag, rest)
     except _UsageError as exc:
         _err(verb, f'{exc} (see robot-control bag {verb} BAG --help)' if verb == 'play' else exc)

@@ -331,6 +331,14 @@ def _main(args: argparse.Namespace) -> int:
     bags = list(getattr(args, 'bags', []) or [])
     if not bags:
         raise ReportError('no bags given')
+    from robot_control.bag import BagError
+    from robot_control.bag.reader import require_utf8_path
+    try:
+        for b in bags:
+            require_utf8_path(b)
+        require_utf8_path(getattr(args, 'out', None) or 'out/report', '--out path')
+    except BagError as exc:
+        raise ReportError(str(exc)) from None
     out = Path(getattr(args, 'out', None) or 'out/report')
     model, rate, assumption, params = _model_and_rate(getattr(args, 'config', None))
     from robot_control.results.analysis import align_on_trajectory_time
