@@ -17,7 +17,9 @@ from __future__ import annotations
 import heapq
 import io
 import logging
+import os
 import re
+import stat
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -45,14 +47,20 @@ from mcap.stream_reader import breakup_chunk
 from .writer import BagError, QosProfile, load_qos_profiles
 
 __all__ = ['BagReader', 'BagMessage', 'TopicInfo', 'BagError', 'UnsafeBagError', 'MCAP_MAGIC',
-           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles']
+           'METADATA_MAX_BYTES', 'load_bag_yaml', 'one_line', 'parse_qos_profiles',
+           'open_regular', 'read_bag_file', 'require_utf8_path']
 
 _log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 _RECORD_HEAD = struct.Struct('<BQ')
-#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB).
-_CHUNK_MAX_BYTES = 1 << 30
+#: A chunk claiming more than this uncompressed is corrupt (writers use KiB to a few MiB):
+#: with the records parsed from it, reading one chunk stays under MEMORY_BOUND_BYTES.
+_CHUNK_MAX_BYTES = 32 << 20
+#: Decompression output is produced in pieces of this size, never more than declared + 1.
+_PIECE_BYTES = 1 << 20
+#: What reading one bag may hold in memory beyond the interpreter (docs/bags.md).
+MEMORY_BOUND_BYTES = 256 << 20
 # Footer record (opcode, length, summary_start, summary_offset_start, crc) + closing magic.
 _FOOTER = struct.Struct('<BQQQI')
 _FOOTER_SIZE = _FOOTER.size + len(MCAP_MAGIC)
@@ -80,6 +88,57 @@ def one_line(message: object, limit: int = MESSAGE_MAX_CHARS) -> str:
     if len(head) <= limit and len(text) <= limit * 2:
         return head
     return head[:limit - 24].rstrip() + f' ... ({len(text)} chars)'
+
+
+def require_utf8_path(path: str | Path, what: str = 'bag path') -> str:
+    """``path`` as text if its name is UTF-8; BagError (one line, bytes escaped) if not.
+
+    ROS parameters, YAML, JSON and plot labels are UTF-8 text: an undecodable name (bytes
+    the file system allows) cannot be passed on, so it is refused where it enters."""
+    text = os.fspath(path)
+    try:
+        text.encode('utf-8')
+    except UnicodeEncodeError:
+        shown = os.fsencode(text).decode('utf-8', 'backslashreplace')
+        raise BagError(f'{shown}: the {what} is not valid UTF-8; rename it') from None
+    return text
+
+
+def open_regular(path: Path, *, follow: bool = True) -> int:
+    """A read-only descriptor of ``path`` if it is a regular file; BagError otherwise.
+
+    Opened non-blocking (a FIFO named like a bag file never hangs the open), and, with
+    ``follow=False``, refusing a symlink; the type is checked on the open descriptor."""
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        raise BagError(f'{path}: cannot open: {exc.strerror or exc}') from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise UnsafeBagError(f'{path}: refusing it: not a regular file (a FIFO, device '
+                                 'or directory is no part of a bag)')
+        os.set_blocking(fd, True)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def read_bag_file(directory: Path, path: Path, cap: int) -> bytes | None:
+    """The bytes of a small file of a bag (``run/*.json``, ``run/overrides.yaml``), or None
+    when it does not exist; UnsafeBagError for one that resolves outside ``directory``, is
+    no regular file or holds more than ``cap`` bytes.  Never reads more than ``cap`` + 1."""
+    if not os.path.lexists(path):
+        return None
+    _inside(directory, path, str(path.relative_to(directory)))
+    fd = open_regular(path)
+    with os.fdopen(fd, 'rb') as f:
+        data = f.read(cap + 1)
+    if len(data) > cap:
+        raise UnsafeBagError(f'{path}: refusing it: more than {cap} bytes')
+    return data
 
 
 class _BagYamlLoader(yaml.SafeLoader):
@@ -233,11 +292,9 @@ class McapFile:
 
     @classmethod
     def open(cls, path: Path) -> McapFile:
-        try:
-            size = path.stat().st_size
-            stream: IO[bytes] = open(path, 'rb')
-        except OSError as exc:
-            raise BagError(f'{path}: cannot open: {exc.strerror or exc}') from None
+        fd = open_regular(path)
+        stream: IO[bytes] = os.fdopen(fd, 'rb')
+        size = os.fstat(fd).st_size
         self = cls(path, stream, size)
         try:
             self._open()
@@ -620,9 +677,67 @@ class McapFile:
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
     """The records of a chunk, its CRC checked; ValueError (or a codec's error) if bad."""
-    if chunk.uncompressed_size > _CHUNK_MAX_BYTES:
-        raise ValueError(f'chunk claims {chunk.uncompressed_size} bytes uncompressed')
-    return breakup_chunk(chunk, validate_crc=True)
+    data = _decompress(chunk)
+    plain = Chunk(message_start_time=chunk.message_start_time,
+                  message_end_time=chunk.message_end_time, uncompressed_size=len(data),
+                  uncompressed_crc=chunk.uncompressed_crc, compression='', data=data)
+    return breakup_chunk(plain, validate_crc=True)
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    """The chunk's records, decompressed in bounded pieces: never more than
+    min(_CHUNK_MAX_BYTES, declared size) + 1 bytes, whatever the compressed data holds."""
+    declared = chunk.uncompressed_size
+    if declared > _CHUNK_MAX_BYTES:
+        raise ValueError(f'chunk claims {declared} bytes uncompressed (more than '
+                         f'{_CHUNK_MAX_BYTES >> 20} MiB)')
+    if chunk.compression == '':
+        data = bytes(chunk.data)
+    elif chunk.compression == 'zstd':
+        data = _bounded_zstd(chunk.data, declared + 1)
+    elif chunk.compression == 'lz4':
+        data = _bounded_lz4(chunk.data, declared + 1)
+    else:
+        raise ValueError(f'unsupported chunk compression {one_line(chunk.compression, 40)!r}')
+    if len(data) > declared:
+        raise ValueError(f'chunk decompresses to more than the {declared} bytes it declares')
+    if len(data) < declared:
+        raise ValueError(f'chunk decompresses to {len(data)} bytes, it declares {declared}')
+    return data
+
+
+def _bounded_zstd(compressed: bytes, limit: int) -> bytes:
+    import zstandard
+    pieces: list[bytes] = []
+    total = 0
+    reader = zstandard.ZstdDecompressor().stream_reader(
+        io.BytesIO(compressed), read_across_frames=True)
+    with reader:
+        while total < limit:
+            piece = reader.read(min(_PIECE_BYTES, limit - total))
+            if not piece:
+                break
+            pieces.append(piece)
+            total += len(piece)
+    return b''.join(pieces)
+
+
+def _bounded_lz4(compressed: bytes, limit: int) -> bytes:
+    import lz4.frame
+    pieces: list[bytes] = []
+    total = 0
+    decompressor = lz4.frame.LZ4FrameDecompressor()
+    data = compressed
+    while total < limit and not decompressor.eof:
+        piece = decompressor.decompress(data, max_length=min(_PIECE_BYTES, limit - total))
+        data = b''
+        if not piece:
+            if decompressor.eof:
+                break
+            raise ValueError('truncated lz4 frame')
+        pieces.append(piece)
+        total += len(piece)
+    return b''.join(pieces)
 
 
 def _chunk_framed(body: bytes) -> bool:
@@ -652,7 +767,7 @@ def load_metadata_yaml(path: Path) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; BagError if unusable,
     UnsafeBagError if hostile (too big, aliases)."""
     try:
-        with open(path, 'rb') as f:
+        with os.fdopen(open_regular(path), 'rb') as f:
             raw = f.read(METADATA_MAX_BYTES + 1)  # never read more than the cap
     except OSError as exc:
         raise BagError(f'{path}: unreadable metadata.yaml ({type(exc).__name__})') from None
@@ -700,8 +815,17 @@ def resolve_bag_files(path: Path, warnings: list[str]
         listed = metadata.get('relative_file_paths') or []
         if not isinstance(listed, list):
             raise BagError(f'{path}: relative_file_paths in metadata.yaml is not a list')
+        seen: dict[Path, object] = {}
         for rel in listed:
-            files.append(_listed_file(path, rel))
+            listed_file = _listed_file(path, rel)
+            real = listed_file.resolve()
+            if real in seen:
+                # Counted twice, played twice, reindexed with a doubled count: refused.
+                raise BagError(f'{path}: metadata.yaml lists {one_line(rel, 120)} twice '
+                               f'(as {one_line(seen[real], 120)} too); a bag lists each '
+                               'file once')
+            seen[real] = rel
+            files.append(listed_file)
         if files:
             return path, metadata, files
     files = sorted((p for p in path.glob('*.mcap') if p.is_file()), key=_natural_key)
