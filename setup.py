@@ -12,7 +12,7 @@ def pinned_requirements() -> list[str]:
     """Versions live in requirements.txt only; pytest and the linters are for tests, not runtime."""
     lines = (here / 'requirements.txt').read_text().splitlines()
     reqs = [ln.strip() for ln in lines if ln.strip() and not ln.startswith('#')]
-    test_only = ('pytest', 'ruff', 'mypy', 'types-')
+    test_only = ('pytest', 'ruff', 'mypy', 'types-', 'hypothesis')
     return [r for r in reqs if not r.startswith(test_only)]
 
 
