@@ -29,10 +29,12 @@ def test_jump_bound_from_finite_velocity_limits_else_the_parameter():
     np.testing.assert_allclose(b, [JUMP_MARGIN * 2.0 * 0.005, 0.5])
 
 
-def test_a_stamp_is_taken_once():
+def test_a_stamp_is_answered_once():
     c = core()
     q = np.zeros(2)
     assert c._plausible(PERIOD, q)
+    assert c._plausible(PERIOD, q)                # taken, not answered yet (it may wait for its setpoint)
+    c._answered(PERIOD)
     assert not c._plausible(PERIOD, q)            # the same stamp, even the same state
     assert not c._plausible(PERIOD, q + 1.0)      # +1 rad with the real stamp
     assert c.counts['implausible_states'] == 2

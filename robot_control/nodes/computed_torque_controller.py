@@ -581,7 +581,7 @@ class ComputedTorqueController:
         one (velocity bounds times the periods between them); else refused and counted. The first
         state after an activation (or a second of silence) is not judged."""
         if ns in self.seen:
-            why = 'a state with this stamp was taken already'
+            why = 'a state with this stamp was answered already'
         elif self.last_state is not None and abs(ns - self.last_state[0]) <= 1_000_000_000:
             periods = max(1.0, np.ceil(abs(ns - self.last_state[0]) / self.period_ns))
             jump = np.abs(q - self.last_state[1])
@@ -598,12 +598,15 @@ class ComputedTorqueController:
             self.warn.warning('state jump',
                               f'JointState at t={ns / 1e9:.3f} s refused, no command sent: {why}')
             return False
+        self.last_state = (ns, q)
+        return True
+
+    def _answered(self, ns: int) -> None:
+        """Remember a stamp we sent a command for: a second state with it is not answered."""
         self.seen.add(ns)
         self.seen_order.append(ns)
         if len(self.seen_order) > SEEN_STAMPS:
             self.seen.discard(self.seen_order.popleft())
-        self.last_state = (ns, q)
-        return True
 
     def _before_activation(self, ns: int) -> bool:
         """Realtime: a state stamped before our activation (on our clock, if it is the plant's time base)."""
@@ -644,6 +647,7 @@ class ComputedTorqueController:
         self.compute_us.add(dt_us)
         self.compute_window.add(dt_us)
         self.cmd_pub.publish(command_msg(ns, tau))
+        self._answered(ns)
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
         if self.state_pub.get_subscription_count():   # 1 us to ask; 32 us to build and publish

@@ -2,7 +2,7 @@
 min(cap, declared size) + 1 bytes; one whose output exceeds what it declares is corrupt.
 
 Each bag is run through ``robot-control bag info`` (and reindex) in its own process, which
-reports its peak RSS (getrusage): it must stay under the bound docs/bags.md states."""
+reports its peak RSS (VmHWM): it must stay under the bound docs/bags.md states."""
 from __future__ import annotations
 
 import json
@@ -19,11 +19,13 @@ from robot_control.bag.reader import MEMORY_BOUND_BYTES
 
 MIB = 1 << 20
 RUN = '''
-import argparse, json, resource, sys
+import argparse, json, sys
 from robot_control.cli.bag import main
 code = main(argparse.Namespace(verb=sys.argv[1], bag=sys.argv[2], rest=[]))
-print(json.dumps({"code": code,
-                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+# VmHWM: this program's own peak (getrusage's ru_maxrss keeps the peak of the process that
+# forked it, a big pytest worker, across the exec)
+hwm = next(int(ln.split()[1]) for ln in open("/proc/self/status") if ln.startswith("VmHWM:"))
+print(json.dumps({"code": code, "rss": hwm * 1024}))
 '''
 
 

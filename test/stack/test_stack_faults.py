@@ -177,21 +177,22 @@ BAD_STATES = {
 
 class TestController:
     def test_controller_reorders_joint_state(self, controller: ControllerRig) -> None:
-        ns = controller.stamp()
-        sp = good_setpoint((ns - SP_T0_NS) // PERIOD_NS)
-        q, qd = tuple(sp.q + [1e-3, -2e-3]), tuple(sp.qd + [0.02, -0.05])  # near the setpoint: no saturation
-        swapped = joint_state(ns, ['joint2', 'joint1'], q[::-1], qd[::-1])   # same state, other order
-        in_order = joint_state(ns, JOINTS, q, qd)
-        naive = joint_state(ns, JOINTS, q[::-1], qd[::-1])                   # what ignoring names would give
-        errs, cmds = controller.exchange([swapped, in_order, naive], expect=3)
-        assert len(errs) == len(cmds) == 3
-        assert all(stamp_ns(e.header.stamp) == ns for e in errs)
-        tau = [np.array(c.data) for c in cmds]
-        assert np.all(np.abs(tau[1]) < 500.0), tau[1]   # limits are 1000 N m: the values tell
-        np.testing.assert_array_equal(tau[0], tau[1])
-        np.testing.assert_array_equal(np.array(errs[0].position), np.array(errs[1].position))
-        assert not np.allclose(tau[0], tau[2]), 'the test cannot tell reordered from unordered'
-        assert list(errs[0].name) == JOINTS
+        """The same offset from the setpoint, given in the other joint order and in model order
+        (two stamps: a stamp is answered once), gives the same tracking error, in model order."""
+        stamps = [controller.stamp(), controller.stamp()]
+        offset = np.array([1e-3, -2e-3])   # near the setpoint: no saturation
+        states = []
+        for ns, names in zip(stamps, (['joint2', 'joint1'], JOINTS), strict=True):
+            sp = good_setpoint((ns - SP_T0_NS) // PERIOD_NS)
+            q, qd = sp.q + offset, sp.qd + [0.02, -0.05]
+            order = [JOINTS.index(n) for n in names]
+            states.append(joint_state(ns, names, tuple(q[order]), tuple(qd[order])))
+        errs, cmds = controller.exchange(states, expect=2)
+        assert [stamp_ns(e.header.stamp) for e in errs] == stamps
+        assert all(list(e.name) == JOINTS for e in errs)
+        for e in errs:   # e = q_d - q = -offset in model order; ignoring the names would give ~2 rad
+            np.testing.assert_allclose(np.array(e.position), -offset, atol=1e-12)
+        assert all(np.all(np.abs(np.array(c.data)) < 500.0) for c in cmds)   # limits are 1000 N m
 
     @pytest.mark.parametrize('case', list(BAD_STATES))
     def test_controller_rejects_bad_joint_state(self, controller: ControllerRig, case: str) -> None:
