@@ -304,3 +304,17 @@ def test_a_huge_goal_is_sampled_a_bounded_number_of_times(lecture, monkeypatch) 
     traj = Counting()
     check_limits(traj, lecture, 0.005)
     assert traj.calls == 500
+
+
+def test_goal_rate_takes_one_goal_per_min_period_of_state_time() -> None:
+    from robot_control.core.joint_trajectory import GoalRate
+    rate = GoalRate(0.1)
+    assert rate.take(1_000_000_000) is None            # the first goal is taken
+    why = rate.take(1_050_000_000)                      # 50 ms later: refused, the period not restarted
+    assert why is not None and 'goal_min_period 0.1 s' in why and '0.050 s' in why
+    assert rate.take(1_099_999_999) is not None
+    assert rate.take(1_100_000_000) is None             # a full period after the taken one
+    assert rate.take(1_100_000_000) is not None         # same state time: a flood between two states
+    assert GoalRate(0.0).take(5) is None and all(GoalRate(0.0).take(5) is None for _ in range(3))
+    with pytest.raises(ValueError, match='goal_min_period'):
+        GoalRate(float('nan'))

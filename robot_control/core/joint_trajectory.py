@@ -30,10 +30,11 @@ from robot_control.core.model import RobotModel
 from robot_control.core.trajectory import Setpoint, Trajectory
 
 __all__ = ['Waypoint', 'JointGoal', 'JointSpline', 'Plan', 'MAX_GOAL_POINTS', 'END_VELOCITY_TOLERANCE',
-           'MAX_LIMIT_SAMPLES', 'pchip_velocities', 'check_limits']
+           'MAX_LIMIT_SAMPLES', 'pchip_velocities', 'check_limits', 'GoalRate']
 
-#: A goal with more waypoints is refused: parsing and knot search stay bounded for a hostile message.
-MAX_GOAL_POINTS = 100_000
+#: A goal with more waypoints is refused: taking it (parse, spline, limit check) stays within a few
+# tens of ms on the setpoint stream thread (docs/trajectory_goals.md); 100 000 took 3.3 s and starved it.
+MAX_GOAL_POINTS = 500
 #: JTC refuses a goal whose last velocities exceed float epsilon (allow_nonzero_velocity_at_trajectory_end
 # false).
 END_VELOCITY_TOLERANCE = float(np.finfo(np.float32).eps)
@@ -191,11 +192,15 @@ class JointSpline:
         ts = np.asarray(ts, float)
         q, qd, qdd = (np.zeros((len(ts), self.dof)) for _ in range(3))
         q[:] = self.final
-        seg = np.clip(np.searchsorted(self.times, ts, side='right') - 1, 0, max(len(self.segments) - 1, 0))
-        for i, (_, c) in enumerate(self.segments):
-            rows = np.flatnonzero((seg == i) & (ts < self.duration))
-            if not len(rows):
-                continue
+        # ts increase, so each segment's rows are one slice (a mask per segment was O(segments x samples):
+        # 1.2 s for a 2000-point goal)
+        m = int(np.searchsorted(ts, self.duration, side='left'))   # rows before the end
+        last = max(len(self.segments) - 1, 0)
+        seg = np.clip(np.searchsorted(self.times, ts[:m], side='right') - 1, 0, last)
+        bounds = np.searchsorted(seg, np.arange(len(self.segments) + 1), side='left')
+        for i in np.flatnonzero(np.diff(bounds)):
+            c = self.segments[i][1]
+            rows = slice(int(bounds[i]), int(bounds[i + 1]))
             u = np.maximum(ts[rows] - self.times[i], 0.0)[:, None]
             k = np.arange(len(c))
             q[rows] = (u ** k) @ c
@@ -285,3 +290,21 @@ class Plan:
         del self.starts[keep:], self.goals[keep:]
         self.starts.append(float(tau))
         self.goals.append(goal)
+
+
+class GoalRate:
+    """At most one goal taken per `min_period` s of state time: a goal sooner is refused (a reason)."""
+
+    def __init__(self, min_period: float) -> None:
+        if not (np.isfinite(min_period) and min_period >= 0):
+            raise ValueError(f'goal_min_period: must be >= 0 s, got {min_period}')
+        self.min_ns = int(round(min_period * 1e9))
+        self.last_ns: int | None = None
+
+    def take(self, now_ns: int) -> str | None:
+        """None if a goal arriving at state time now_ns may be taken (its period starts), else why not."""
+        if self.last_ns is not None and now_ns - self.last_ns < self.min_ns:
+            return (f'goal arrived {(now_ns - self.last_ns) / 1e9:.3f} s after the previous one; '
+                    f'at most one per goal_min_period {self.min_ns / 1e9:g} s')
+        self.last_ns = now_ns
+        return None

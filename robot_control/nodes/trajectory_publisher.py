@@ -25,7 +25,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_control.core.joint_trajectory import JointGoal, JointSpline, Plan, Waypoint, check_limits
+from robot_control.core.joint_trajectory import GoalRate, JointGoal, JointSpline, Plan, Waypoint, check_limits
 from robot_control.core.laws import FeedForward
 from robot_control.core.simulate import period_ns
 from robot_control.core.trajectory import Setpoint, TrajectoryClock
@@ -37,7 +37,7 @@ from robot_control.ros.live_params import LiveParameters
 from robot_control.ros.logs import Throttle, capped
 from robot_control.ros.messages import (
     InputError,
-    goal_from_msg,
+    goal_from_raw,
     goal_status_msg,
     joint_state_arrays,
     parse_feed_hold,
@@ -127,7 +127,9 @@ class TrajectoryPublisher:
         sub = node.create_subscription(JointState, STATE_NAME, self.on_raw_state, STATE_SUB_QOS, raw=True)
         node.create_subscription(DiagnosticArray, FEED_HOLD_TOPIC, self.on_feed_hold, FEED_HOLD_QOS)
         # not among the ready subscriptions: nobody need send a goal
-        node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS)
+        # raw: a goal's size is checked before rclpy converts it (MAX_GOAL_BYTES), and a flood's rate first
+        node.create_subscription(JointTrajectory, GOAL_NAME, self.on_goal, GOAL_QOS, raw=True)
+        self.goal_rate = GoalRate(float(params['goal_min_period']))
         self.check_every_state = bool(np.any(self.path_tol > 0) or np.any(self.goal_tol > 0)
                                       or self.goal_time_ns)
         wait_for = int(params['wait_for_setpoint_subscribers'])
@@ -263,11 +265,16 @@ class TrajectoryPublisher:
                      f't={start / 1e9:.3f} s over a {self.ramp:g} s ramp')
             self.resend(start)
 
-    def on_goal(self, msg: JointTrajectory) -> None:
+    def on_goal(self, raw: bytes) -> None:
+        """Take a serialized goal: at most one per goal_min_period of state time, at most MAX_GOAL_BYTES
+        (then MAX_GOAL_POINTS), so the checks below stay short on the stream's thread."""
         self.goal_ids += 1
         self.take_newest()  # "now" is the newest state taken so far, not the one of the last poll
         try:
-            stamp, goal = goal_from_msg(msg, self.joints)
+            too_soon = self.goal_rate.take(self.newest)
+            if too_soon is not None:
+                raise InputError(too_soon)
+            stamp, goal = goal_from_raw(raw, self.joints)
             if self.clock is None:
                 raise InputError('no joint state yet (a goal starts from the streamed setpoint)')
             start = self.newest if stamp == 0 else stamp

@@ -533,6 +533,16 @@ poll_period:
   validation:
     bounds<>: [0.0, 15.0]
   nodes: [trajectory_publisher]
+goal_min_period:
+  type: double
+  default_value: 0.1
+  read_only: true
+  description: >-
+    Take at most one goal on ~/joint_trajectory per this (s of state time); goals sooner are
+    rejected. 0.1: a 10 Hz replanner fits, a flood costs no checking
+  validation:
+    bounds<>: [0.0, 3600.0]
+  nodes: [trajectory_publisher]
 resume_ramp:
   type: double
   default_value: 0.5

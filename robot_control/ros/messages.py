@@ -396,6 +396,24 @@ def _setpoint_from(ns: int, names: Sequence[str], points: Sequence[tuple[Sequenc
     return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
 
 
+#: A serialized goal larger than this is refused before it is deserialized (rclpy's conversion of
+# 100 000 points took 2.2 s, holding the GIL): 500 points with positions, velocities and
+# accelerations fit up to 7 joints.
+MAX_GOAL_BYTES = 64 * 1024
+
+
+def goal_from_raw(raw: bytes, joints: Sequence[str]) -> tuple[int, JointGoal]:
+    """goal_from_msg of a serialized JointTrajectory, InputError first if it is over MAX_GOAL_BYTES."""
+    if len(raw) > MAX_GOAL_BYTES:
+        raise InputError(f'goal is {len(raw)} bytes serialized; at most {MAX_GOAL_BYTES} '
+                         f'(and {MAX_GOAL_POINTS} points)')
+    try:
+        msg = deserialize_message(raw, JointTrajectory)
+    except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds for a malformed message
+        raise InputError(f'goal does not deserialize: {str(exc)[:100]}') from None
+    return goal_from_msg(msg, joints)
+
+
 def goal_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, JointGoal]:
     """(start stamp ns, 0 = now; the goal in model indices) of a multi-point goal, or InputError.
 
