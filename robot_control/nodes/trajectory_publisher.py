@@ -11,8 +11,10 @@ Trajectory goals (JTC's semantics and constraints) arrive on `~/joint_trajectory
 taken here, not in the controller, because this node owns the stream: the controller keeps
 one input. A bad goal is refused in one line, and so is one past a joint's position, velocity
 or effort limit (its model torque along the goal); each goal's events are latched on
-`~/goal_status`. With a tolerance or goal time set, every state taken while a goal runs is
-checked in order (the state subscription is 100 deep). See docs/trajectory_goals.md.
+`~/goal_status`. At most one goal per `goal_min_period` is taken, and at most MAX_GOAL_BYTES /
+MAX_GOAL_POINTS: the stream's thread checks it. With a tolerance or goal time set, every state
+taken while a goal runs is checked in order (the state subscription is 100 deep).
+See docs/trajectory_goals.md.
 """
 from __future__ import annotations
 
