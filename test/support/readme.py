@@ -1,0 +1,53 @@
+"""Reading and running the README's bash blocks, for test/stack/test_readme*.py (each block in
+its own file, so that the two xdist workers run them side by side)."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+README = REPO / 'README.md'
+
+
+def bash_blocks() -> list[list[str]]:
+    """The README's ```bash blocks, as lists of command lines (comments and blanks dropped)."""
+    blocks = re.findall(r'```bash\n(.*?)```', README.read_text(), flags=re.S)
+    return [[ln for ln in b.splitlines() if ln.strip() and not ln.lstrip().startswith('#')] for b in blocks]
+
+
+def make_clone(d: Path) -> Path:
+    """A scratch folder that links the repository's top-level entries, as a clone has them."""
+    for entry in REPO.iterdir():
+        if entry.name not in ('.git', 'out', 'runs'):
+            (d / entry.name).symlink_to(entry)
+    return d
+
+
+def as_run(line: str, domain: int) -> str:
+    return re.sub(r'ROS_DOMAIN_ID=\d+', f'ROS_DOMAIN_ID={domain}', line)
+
+
+def shell(line: str, cwd: Path, env: dict[str, str],
+          timeout: float = 200) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(['bash', '-c', line], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def base_env() -> dict[str, str]:
+    """The user's shell: no ROS variables of ours, so each command shows what it needs."""
+    ours = ('ROS_', 'FASTRTPS_', 'FASTDDS_', 'RMW_')
+    return {k: v for k, v in os.environ.items() if not k.startswith(ours)}
+
+
+
+def wait_for(line: str, cwd: Path, env: dict[str, str], needle: str, timeout: float = 30) -> str:
+    deadline = time.monotonic() + timeout
+    while True:
+        done = shell(line, cwd, env, timeout=timeout)
+        if done.returncode == 0 and needle in done.stdout:
+            return done.stdout
+        assert time.monotonic() < deadline, (line, done.returncode, done.stdout, done.stderr)
+        time.sleep(0.5)
