@@ -70,9 +70,12 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
         ctl.send_signal(signal.SIGSTOP)
         time.sleep(0.6)
         ctl.send_signal(signal.SIGCONT)
-        # (a latency ERROR may come first: the one the stall makes names safe_steps)
-        err = diags.wait(lambda m: next((st for st in plant(m) if st.level == DiagnosticStatus.ERROR
-                                         and 'safe_steps' in st.message), None), 30.0,
+        def stall_error(st: DiagnosticStatus) -> bool:
+            # the stall's: more safe steps in its second than the ERROR threshold (20); a load's
+            # latency or on-time ERROR may come first and name a few safe steps at WARN
+            v = {kv.key: kv.value for kv in st.values}
+            return st.level == DiagnosticStatus.ERROR and int(v.get('safe_steps', '0')) > 20
+        err = diags.wait(lambda m: next((st for st in plant(m) if stall_error(st)), None), 30.0,
                          'an ERROR from the plant')
         values = {kv.key: kv.value for kv in err.values}
         assert 'safe_steps' in err.message and int(values['safe_steps']) > 20, (err.message, values)

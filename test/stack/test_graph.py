@@ -158,7 +158,9 @@ def test_a_renamed_controller_is_recorded_under_its_name(tmp_path: Path) -> None
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', nodes=nodes, hold=True,
                bag=tmp_path / 'bag', work_dir=tmp_path / 'w',
                params={'bag_recorder': {'controller_name': 'left_arm_controller'}}) as stack:
-        stack.add_controller('left_arm_controller', autostart=True)
+        # it waits for the recorder's reader of its tracking error, as the runner's controller does
+        stack.add_controller('left_arm_controller', autostart=True,
+                             params={'wait_for_tracking_subscribers': 1})
         stack.release()
         stack.wait_done()
     with BagReader(tmp_path / 'bag') as reader:
