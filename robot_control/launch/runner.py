@@ -23,10 +23,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -511,15 +511,23 @@ def run(opts: RunOptions) -> dict[str, Any]:
             opts.on_start(domain)
         wall0 = time.monotonic()
         run_wall = 0.0
-        # the offline simulation overlaps the run (a thread: the nodes are other processes); it
-        # is joined before anything else here uses the model
-        offline_job = None
+        # the offline simulation overlaps the run: a daemon thread with a model of its own (the
+        # summary reads the bag with true_model meanwhile), never waited for when the run is
+        # interrupted (a slow case takes seconds)
+        offline_box: dict[str, Any] = {}
+        offline_thread: threading.Thread | None = None
         if opts.compare_offline and not plant_overrides:
-            offline_job = ThreadPoolExecutor(max_workers=1, thread_name_prefix='offline').submit(
-                simulate, true_model, law, trajectory, duration,
-                rate_hz=float(param(eff, 'plant.rate_hz', 200.0)),
-                substeps=int(param(eff, 'plant.substeps', 10)), feedforward=law.name == 'feedforward',
-                servo=build_servo(eff, true_model.dof))
+            def _offline() -> None:
+                try:
+                    offline_box['result'] = simulate(
+                        build_model(eff), law, trajectory, duration,
+                        rate_hz=float(param(eff, 'plant.rate_hz', 200.0)),
+                        substeps=int(param(eff, 'plant.substeps', 10)),
+                        feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof))
+                except BaseException as exc:   # re-raised where the result is used
+                    offline_box['error'] = exc
+            offline_thread = threading.Thread(target=_offline, name='offline', daemon=True)
+            offline_thread.start()
         try:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
@@ -533,8 +541,6 @@ def run(opts: RunOptions) -> dict[str, Any]:
             interrupted = True
         finally:
             codes = stop_nodes(procs)  # every ending: in order, gracefully first, the recorder last
-            if offline_job is not None:
-                wait_futures([offline_job])   # joined before load_run uses the model
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
@@ -582,8 +588,11 @@ def run(opts: RunOptions) -> dict[str, Any]:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
                                          'differ from the offline plant')
     elif opts.compare_offline:
-        assert offline_job is not None
-        offline = offline_job.result()   # its exception, if it raised
+        assert offline_thread is not None
+        offline_thread.join()
+        if 'error' in offline_box:
+            raise offline_box['error']
+        offline = offline_box['result']
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
         ks = offline_steps(data, rate)

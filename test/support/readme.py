@@ -19,7 +19,16 @@ def bash_blocks() -> list[list[str]]:
 
 
 def make_clone(d: Path) -> Path:
-    """A scratch folder that links the repository's top-level entries, as a clone has them."""
+    """A scratch folder that links the repository's top-level entries, as a clone has them.
+
+    Its `.venv` is the repository's own, so the README's `bash .ci/setup` must find it current:
+    a reinstall from the scratch folder would point the venv's scripts at it."""
+    import hashlib
+    want = hashlib.sha256(''.join(hashlib.sha256((REPO / f).read_bytes()).hexdigest() + f'  {f}\n'
+                                  for f in ('requirements.txt', 'setup.py', 'setup.cfg')).encode()).hexdigest()
+    stamp = REPO / '.venv' / '.requirements.sha'
+    assert stamp.is_file() and stamp.read_text().strip() == want, \
+        'the venv is older than requirements.txt/setup.py/setup.cfg: run `bash .ci/setup` first'
     for entry in REPO.iterdir():
         if entry.name not in ('.git', 'out', 'runs'):
             (d / entry.name).symlink_to(entry)
