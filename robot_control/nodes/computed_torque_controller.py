@@ -88,8 +88,10 @@ ACTIVATION_CLOCK_BOUND_NS = 1_000_000_000
 #: release to come (a --switch-from: the release may still be on its way) before it is refused
 CLAIM_SETTLE = 0.3
 #: An activation first waits up to this long (s, wall) to hear from every claim publisher the
-#: graph shows: a latched claim reaches a reader only once the two have matched.
-CLAIM_DISCOVERY = 1.0
+#: graph shows: a latched claim reaches a reader only once the two have matched, which on a
+#: loaded machine took over a second. Every controller latches a release at start-up, so this
+#: wait is short unless a claimant is really unheard.
+CLAIM_DISCOVERY = 5.0
 #: A joint with a finite velocity limit may move this many times its limit in one period (the
 #: limits are counted, not enforced: a law may exceed them); beyond, a state is refused
 JUMP_MARGIN = 10.0

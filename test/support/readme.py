@@ -24,8 +24,9 @@ def make_clone(d: Path) -> Path:
     Its `.venv` is the repository's own, so the README's `bash .ci/setup` must find it current:
     a reinstall from the scratch folder would point the venv's scripts at it."""
     import hashlib
-    want = hashlib.sha256(''.join(hashlib.sha256((REPO / f).read_bytes()).hexdigest() + f'  {f}\n'
-                                  for f in ('requirements.txt', 'setup.py', 'setup.cfg')).encode()).hexdigest()
+    sums = ''.join(hashlib.sha256((REPO / f).read_bytes()).hexdigest() + f'  {f}\n'
+                   for f in ('requirements.txt', 'setup.py', 'setup.cfg'))   # as .ci/setup's stamp
+    want = hashlib.sha256(sums.encode()).hexdigest()
     stamp = REPO / '.venv' / '.requirements.sha'
     assert stamp.is_file() and stamp.read_text().strip() == want, \
         'the venv is older than requirements.txt/setup.py/setup.cfg: run `bash .ci/setup` first'
