@@ -23,7 +23,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -511,23 +510,6 @@ def run(opts: RunOptions) -> dict[str, Any]:
             opts.on_start(domain)
         wall0 = time.monotonic()
         run_wall = 0.0
-        # the offline simulation overlaps the run: a daemon thread with a model of its own (the
-        # summary reads the bag with true_model meanwhile), never waited for when the run is
-        # interrupted (a slow case takes seconds)
-        offline_box: dict[str, Any] = {}
-        offline_thread: threading.Thread | None = None
-        if opts.compare_offline and not plant_overrides:
-            def _offline() -> None:
-                try:
-                    offline_box['result'] = simulate(
-                        build_model(eff), law, trajectory, duration,
-                        rate_hz=float(param(eff, 'plant.rate_hz', 200.0)),
-                        substeps=int(param(eff, 'plant.substeps', 10)),
-                        feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof))
-                except BaseException as exc:   # re-raised where the result is used
-                    offline_box['error'] = exc
-            offline_thread = threading.Thread(target=_offline, name='offline', daemon=True)
-            offline_thread.start()
         try:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
@@ -588,11 +570,12 @@ def run(opts: RunOptions) -> dict[str, Any]:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
                                          'differ from the offline plant')
     elif opts.compare_offline:
-        assert offline_thread is not None
-        offline_thread.join()
-        if 'error' in offline_box:
-            raise offline_box['error']
-        offline = offline_box['result']
+        # after the run, not beside it: a thread's pure-Python stepping took the GIL from an
+        # interrupted run's ending for over 30 s beside two CPU hogs
+        offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
+                           substeps=int(param(eff, 'plant.substeps', 10)),
+                           feedforward=law.name == 'feedforward',
+                           servo=build_servo(eff, true_model.dof))
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
         ks = offline_steps(data, rate)
