@@ -192,6 +192,8 @@ class ComputedTorqueController:
         self.claim_stamp = 0           # our activation stamp (system clock, ns) while active
         self.claim_sent = 0.0          # when we last published our claim (monotonic)
         self.claim_pub: Any = None
+        self.peer_command_ns = 0       # when the newest command on our command topic was sent (wall, ns)
+        self.release_ns = 0            # when the last release was heard (wall, ns)
         if isinstance(node, ControllerNode):
             self.claim_pub = node.create_publisher(Header, self.claim_topic, CLAIM_QOS)
             self.claim_sub = node.create_subscription(Header, self.claim_topic, self.on_claim, CLAIM_SUB_QOS)
@@ -271,9 +273,19 @@ class ComputedTorqueController:
             while holder is not None and time.monotonic() < settle:   # its release may be on its way
                 time.sleep(0.01)
                 holder = self._live_holder()
-            if holder is not None:
+            # commands newer than every release, from a controller whose claim is not heard yet (its
+            # writer has not matched ours): wait for the claim, and refuse if it never comes
+            deadline = time.monotonic() + CLAIM_DISCOVERY
+            while holder is None and self._unclaimed_commands() and time.monotonic() < deadline:
+                time.sleep(0.01)
+                holder = self._live_holder()
+            interface = self.claim_topic[:-len('/claim')]
+            if holder is not None or self._unclaimed_commands():
                 self.counts['activations_refused'] += 1
-                self.node.get_logger().error(claim_refusal(holder, self.claim_topic[:-len('/claim')]))
+                self.node.get_logger().error(
+                    claim_refusal(holder, interface) if holder is not None else
+                    f'activation refused: {interface} is being commanded by a controller whose claim is not '
+                    'heard; deactivate it first')
                 return False
             self.claim_stamp = time.time_ns()
             self._publish_claim()
@@ -312,8 +324,10 @@ class ComputedTorqueController:
             self.grace_until = time.monotonic() + ACTIVATION_GRACE
         return True
 
-    def on_peer_command(self, raw: bytes) -> None:
-        """A command on our command topic (another controller's, or ours): the newest state answered."""
+    def on_peer_command(self, raw: bytes, info: Any) -> None:
+        """A command on our command topic (another controller's, or ours): the newest state answered,
+        and when it was sent (the writer's clock)."""
+        self.peer_command_ns = max(self.peer_command_ns, int(info['source_timestamp']))
         try:
             named = receive_command(raw, len(self.joints))[0]
         except InputError:
@@ -358,10 +372,11 @@ class ComputedTorqueController:
     def _release_claim(self) -> None:
         if self.claim_pub is not None and self.claim_stamp:
             self.claim_stamp = 0
+            self.release_ns = time.time_ns()   # our own commands before now are explained
             if self.node.context.ok():   # (at exit after SIGINT it is shut down: the lease ends the claim)
                 self._publish_claim()   # stamp 0: released
 
-    def on_claim(self, msg: Header) -> None:
+    def on_claim(self, msg: Header, info: Any) -> None:
         """Another controller's claim (or release). Two activations at once both found no claim:
         the earlier activation stamp (then the smaller name) keeps it, the other deactivates."""
         name, stamp = msg.frame_id, stamp_ns(msg.stamp)
@@ -370,6 +385,8 @@ class ComputedTorqueController:
         self.heard.add(name)
         if not stamp:
             self.claims.pop(name, None)
+            # its commands sent before it released are explained
+            self.release_ns = max(self.release_ns, int(info['source_timestamp']))
             return
         self.claims[name] = (stamp, time.monotonic())
         if self.lifecycle == 'active' and self.claim_stamp and (stamp, name) < (self.claim_stamp, self.fqn):
@@ -380,7 +397,15 @@ class ComputedTorqueController:
 
     def _take_claims(self) -> None:
         while (taken := self.claim_sub.handle.take_message(Header, False)) is not None:
-            self.on_claim(taken[0])
+            self.on_claim(*taken)
+
+    def _unclaimed_commands(self) -> bool:
+        """A command sent within the lease and after every release heard: some controller is active."""
+        if self.peer_sub is None:
+            return False
+        while (taken := self.peer_sub.handle.take_message(Float64MultiArray, True)) is not None:
+            self.on_peer_command(*taken)
+        return self.peer_command_ns > max(self.release_ns, time.time_ns() - int(CLAIM_LEASE * 1e9))
 
     def _claim_publishers(self) -> set[str]:
         return {(i.node_namespace.rstrip('/') + '/' + i.node_name)

@@ -66,7 +66,7 @@ def test_a_claim_left_by_a_killed_controller_does_not_block(tmp_path) -> None:
                duration=0.0, command_timeout=0.2, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
-        stack.states.wait_count(100, STATE_WAIT, 'states')
+        # at once, while discovery may still be under way: the commands it sees stand for the claim
         assert not node.change_state(SECOND, 'activate')        # held
         stack.procs[CTL].send_signal(signal.SIGKILL)            # no release: its claim stays latched
         stack.procs[CTL].wait()
