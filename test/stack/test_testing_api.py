@@ -205,20 +205,23 @@ def test_plant_alone_with_the_test_node_as_controller(ros_stack) -> None:  # noq
 def test_goals_by_script_are_answered_and_followed(tmp_path: Path) -> None:
     """send_goal / wait_goal: a goal after the case, accepted and succeeded; a bad one, rejected."""
     import math
-    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', duration=4.0, hold=True,
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', duration=0.0, hold=True,
                work_dir=tmp_path / 'w') as stack:
         stack.release()
         stack.states.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= 2_200_000_000, 120.0,
                           'the case to end')
         q0 = np.asarray(stack.states.msgs[-1].position)
-        # stamped ahead of the newest state: in lockstep "now" is wherever the plant has got to
-        start = stamp_ns(stack.states.msgs[-1].header.stamp) + 500_000_000
-        goal = stack.send_goal(['joint1', 'joint2'], [(0.8, q0 + [0.1, -0.1], [0.0, 0.0], [0.0, 0.0])], start)
-        assert ('accepted' in [st for g, st, _ in stack.goal_events() if g == goal])
+        # stamp 0: it starts at the newest state the publisher has (in lockstep the plant runs as fast
+        # as it can, so a stamp ahead of the newest state seen here may be past when the goal arrives)
+        goal = stack.send_goal(['joint1', 'joint2'], [(0.8, q0 + [0.1, -0.1], [0.0, 0.0], [0.0, 0.0])])
+        events = [(st, ds.message) for g, st, ds in stack.goal_events() if g == goal]
+        assert 'accepted' in [st for st, _ in events], events
         state, status = stack.wait_goal(goal, timeout=120.0)
         assert state == 'succeeded', status.message
         bad = stack.send_goal(['joint1', 'joint2'], [(1.0, [math.nan, 0.0], None, None)])
         assert bad == goal + 1 and stack.wait_goal(bad)[0] == 'rejected'
-        stack.wait_done()
+        n = len(stack.states)
+        stack.states.wait_count(n + 50, 120.0, 'states after the goals')   # the goal's final, held
+        stack.stop()
     final = stack.states.msgs[-1]
     np.testing.assert_allclose(final.position, q0 + [0.1, -0.1], atol=1e-3)
