@@ -1,6 +1,7 @@
 """robot_control.launch.runner's pure parts (no DDS)."""
 from __future__ import annotations
 
+import os
 import re
 
 import numpy as np
@@ -58,3 +59,33 @@ def test_a_dead_runners_work_folder_is_removed_and_a_live_ones_kept(tmp_path, mo
     assert runner.remove_stale_work_dirs() == 1
     left = sorted(p.name for p in tmp_path.iterdir())
     assert left == [f'{runner.WORK_PREFIX}alive', f'{runner.WORK_PREFIX}nopid']
+
+
+def test_a_second_run_on_a_bag_in_use_is_refused_before_any_process(tmp_path, monkeypatch) -> None:
+    """The bag directory is locked for the run: a second run (here: another process holding the
+    lock) is refused in one line that names the holder; the kernel drops the lock of a killed one."""
+    import subprocess
+    import sys
+
+    from robot_control.core.validation import ConfigError
+    from robot_control.launch import runner
+    bag = tmp_path / 'runs' / 'bag'
+    bag.parent.mkdir()
+    holder = subprocess.Popen([sys.executable, '-c', (
+        'import sys, time; from robot_control.bag import BagLock; BagLock(sys.argv[1]).acquire(); '
+        'print("held", flush=True); time.sleep(600)'), str(bag)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == 'held'
+        started: list[str] = []
+        monkeypatch.setattr(runner, 'start_node', lambda name, *a, **k: started.append(name))
+        with pytest.raises(ConfigError) as err:
+            runner.run(runner.RunOptions(config='config/lecture_2r.yaml', case='fast', bag=bag))
+        assert str(err.value) == f'--bag: {bag} is being written by another run (pid {holder.pid})'
+        assert started == [] and not bag.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # killed without releasing: the lock went with the process; the file is taken over and removed
+    with runner.lock_bag_dir(bag, '--bag') as lock:
+        assert lock.path.read_text() == str(os.getpid())
+    assert list(bag.parent.iterdir()) == []

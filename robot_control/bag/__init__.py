@@ -4,9 +4,11 @@
 * :class:`BagReader` reads it back (also bags whose writer was killed);
 * :func:`bag_info` / :func:`format_info` are ``ros2 bag info``;
 * :func:`reindex` repairs a bag whose writer died;
+* :class:`BagLock` keeps a second run off a bag directory in use;
 * :func:`message_definition` builds the ``ros2msg`` schema text rosbag2 stores.
 """
 from .info import bag_info, format_info
+from .lock import BagLock
 from .msgdefs import MessageDefinitionError, message_definition, type_description_hash
 from .reader import BagMessage, BagReader, TopicInfo, UnsafeBagError, one_line
 from .reindex import reindex
@@ -14,6 +16,7 @@ from .writer import BagError, BagWriter, QosProfile, QosTime, dump_qos_profiles,
 
 __all__ = [
     'BagError',
+    'BagLock',
     'BagMessage',
     'BagReader',
     'BagWriter',

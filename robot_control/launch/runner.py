@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from robot_control.bag import BagError, BagLock
 from robot_control.core.laws import SERVO_LAWS
 from robot_control.core.simulate import period_ns, simulate
 from robot_control.core.validation import ConfigError
@@ -445,8 +446,42 @@ def _save_logs(work: Path, bag: Path) -> str:
 
 
 def run(opts: RunOptions) -> dict[str, Any]:
-    """Run one case on the stack; returns the summary (raises RunError, RunInterrupted or ConfigError)."""
+    """Run one case on the stack; returns the summary (raises RunError, RunInterrupted or ConfigError).
+    The bag directory is locked for the run (:class:`~robot_control.bag.BagLock`): a second run on
+    the same ``--bag`` is refused before any process starts."""
     opts = dataclasses.replace(opts, config=resolve_params_file(opts.config))
+    # default name: to the millisecond and with the runner's pid, so two runs started together never collide
+    stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
+    bag = Path(opts.bag) if opts.bag else (
+        Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}')
+    lock = lock_bag_dir(bag, '--bag')
+    try:
+        return _run(dataclasses.replace(opts, bag=bag))
+    finally:
+        lock.release()
+
+
+def lock_bag_dir(bag: Path, what: str) -> BagLock:
+    """Check where ``bag`` would go, create its parent, and lock it (ConfigError in one line)."""
+    if bag.exists():
+        raise ConfigError(f'{what}: {bag} already exists; choose a new directory')
+    if bag.resolve().parts[1:2] in (('proc',), ('sys',), ('dev',)):
+        raise ConfigError(f'{what}: {str(bag)!r} is in a kernel file system, not a place for a bag')
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f'{what}: cannot create {str(bag.parent)!r}: {exc.strerror or exc}') from None
+    if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
+        raise ConfigError(f'{what}: {str(bag.parent)!r} is not writable')
+    try:
+        return BagLock(bag).acquire()
+    except (BagError, OSError) as exc:
+        raise ConfigError(f'{what}: {exc.strerror if isinstance(exc, OSError) else exc}') from None
+
+
+def _run(opts: RunOptions) -> dict[str, Any]:
+    assert opts.bag is not None
+    bag = Path(opts.bag)
     if opts.mode not in ('lockstep', 'realtime'):
         raise ConfigError(f'--mode: expected lockstep or realtime, got {opts.mode!r}')
     if opts.realtime_priority is not None and not 0 <= opts.realtime_priority <= 99:
@@ -463,20 +498,8 @@ def run(opts: RunOptions) -> dict[str, Any]:
     # starts); `params` (the merged /**) goes to every builder below
     params = read_checked(opts.config).params
     duration = case_duration(params, opts.case)
-    # default name: to the millisecond and with the runner's pid, so two runs started together never collide
-    stamp = time.strftime('%Y%m%d_%H%M%S') + f'_{time.time_ns() // 1_000_000 % 1000:03d}_{os.getpid()}'
-    bag = Path(opts.bag) if opts.bag else (
-        Path('runs') / f'{opts.law or "run"}_{opts.case or "default"}_{stamp}')
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
-    if bag.resolve().parts[1:2] in (('proc',), ('sys',), ('dev',)):
-        raise ConfigError(f'--bag: {str(bag)!r} is in a kernel file system, not a place for a bag')
-    try:
-        bag.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f'--bag: cannot create {str(bag.parent)!r}: {exc.strerror or exc}') from None
-    if not os.access(bag.parent, os.W_OK | os.X_OK):  # the recorder would fail to create it, after start-up
-        raise ConfigError(f'--bag: {str(bag.parent)!r} is not writable')
     # validate the effective configuration here, so a bad option fails before any process starts
     planned = stack_overrides(opts, duration, Path('.'), bag.resolve(), params)
     check_params_file(planned, 'the run\'s overrides')

@@ -559,6 +559,7 @@ class Stack:
         self.exit_codes: dict[str, int] = {}
         self.stats: dict[str, Any] = {}
         self.bag_note = ''
+        self._bag_lock: Any = None
         self._overrides: dict[str, Any] = {}
         self._model: Any = None
         self._ready_pub: Any = None
@@ -592,8 +593,8 @@ class Stack:
                          else Path(self._work_arg))
         self.work_dir.mkdir(parents=True, exist_ok=True)
         self.bag = (Path(opts.bag) if opts.bag is not None else self.work_dir / 'bag').resolve()
-        if _RECORDER in self.nodes and self.bag.exists():
-            raise ConfigError(f'bag: {self.bag} already exists; choose a new directory')
+        if _RECORDER in self.nodes:   # locked until close: a second Stack or run on it is refused
+            self._bag_lock = runner.lock_bag_dir(self.bag, 'bag')
         if self._harness_arg is not None:
             self.harness, self.domain_id = self._harness_arg, self._harness_arg.domain_id
             env = ros_env.ros_environment(self.domain_id)
@@ -777,6 +778,8 @@ class Stack:
                 self.harness.shutdown()
             if self._own_domain and self.domain_id is not None:
                 ros_env.release_domain_id(self.domain_id)
+            if self._bag_lock is not None:
+                self._bag_lock.release()
             if self._own_work and self.work_dir is not None:
                 shutil.rmtree(self.work_dir, ignore_errors=True)
 

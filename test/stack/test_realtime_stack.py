@@ -139,7 +139,8 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
     # five unanswered states: one held period, then the safe action until an on-time answer
     assert s['late_steps'] >= 1 and s['safe_steps'] >= 4, s
     # each hold is said when it starts and when it ends; a loaded machine may end the run held
-    assert s['feed_holds'] >= 1 and 2 * s['feed_holds'] - 1 <= s['feed_hold_messages'] <= 2 * s['feed_holds'], s
+    n_holds = s['feed_holds']
+    assert n_holds >= 1 and 2 * n_holds - 1 <= s['feed_hold_messages'] <= 2 * n_holds, s
     assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
     msgs = states.msgs
     by_k = {(stamp_ns(m.header.stamp) - first_ns[0]) // PERIOD_NS: m for m in msgs}
