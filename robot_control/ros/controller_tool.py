@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from robot_control.ros.topic_tool import ToolSession
+from robot_control.ros.topic_tool import LIST_SETTLE_S, ToolSession
 
 _EPILOG = """\
 ``list``: every managed controller on the domain (a node with ``lifecycle_msgs`` services and
@@ -228,16 +228,30 @@ def law_of(s: _Session, node: str, timeout: float) -> str:
     return res.values[0].string_value if res.values else '?'
 
 
+#: `controller list` waits at least this long (s): a controller started just before is then listed.
+LIST_MIN_WAIT_S = 1.0
+
+
 def controllers(s: _Session, wait: float) -> list[str]:
-    """Nodes with a lifecycle get_state service and a controller_state topic (discovered within wait s)."""
+    """Nodes with a lifecycle get_state service and a controller_state topic: listed after
+    LIST_MIN_WAIT_S once the set has not changed for LIST_SETTLE_S (discovery fills the graph in
+    over a fraction of a second, longer on a loaded machine), at most ``wait`` s."""
     def found() -> list[str]:
         services = {n for n, types in s.node.get_service_names_and_types()
                     if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
         topics = {n for n, _ in s.node.get_topic_names_and_types()}
         return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')]
                       + '/controller_state' in topics)
-    s.spin_for(wait)  # discovery: the graph fills in over the first second or so
-    return found()
+    start = time.monotonic()
+    seen, changed = found(), start
+    while (t := time.monotonic()) - start < wait:
+        if seen and t - start >= LIST_MIN_WAIT_S and t - changed >= LIST_SETTLE_S:
+            break
+        s.spin_for(0.05)
+        now = found()
+        if now != seen:
+            seen, changed = now, time.monotonic()
+    return seen
 
 
 def cmd_list(s: _Session, a: argparse.Namespace) -> int:
@@ -357,7 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest='command', required=True)
     lst = sub.add_parser('list', help='the managed controllers on the domain: name, state, law')
-    lst.add_argument('--timeout', type=float, default=2.0, help='discovery time (s)')
+    lst.add_argument('--timeout', type=float, default=6.0,
+                     help='longest discovery time (s); it lists once the graph is still for 0.5 s')
     act = sub.add_parser('activate', help='activate a controller (configure first if unconfigured)')
     act.add_argument('name')
     act.add_argument('--switch-from', default=None, metavar='OTHER', help='deactivate OTHER right before')
