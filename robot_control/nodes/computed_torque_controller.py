@@ -92,6 +92,10 @@ CLAIM_SETTLE = 0.3
 #: loaded machine took over a second. Every controller latches a release at start-up, so this
 #: wait is short unless a claimant is really unheard.
 CLAIM_DISCOVERY = 5.0
+#: A lifecycle activation within this long (s, wall) of the node's start waits until then first:
+#: before it, the others may not be discovered at all (seen: an activation 0.1 s after the start
+#: heard neither the active controller's claim nor its commands, and went through).
+DISCOVERY_AGE = 2.0
 #: A joint with a finite velocity limit may move this many times its limit in one period (the
 #: limits are counted, not enforced: a law may exceed them); beyond, a state is refused
 JUMP_MARGIN = 10.0
@@ -192,6 +196,7 @@ class ComputedTorqueController:
         self.claim_stamp = 0           # our activation stamp (system clock, ns) while active
         self.claim_sent = 0.0          # when we last published our claim (monotonic)
         self.claim_pub: Any = None
+        self.started = time.monotonic()
         self.peer_command_ns = 0       # when the newest command on our command topic was sent (wall, ns)
         self.release_ns = 0            # when the last release was heard (wall, ns)
         if isinstance(node, ControllerNode):
@@ -266,6 +271,10 @@ class ComputedTorqueController:
     def on_activate(self) -> bool:
         """Inactive -> active: the next state answered starts from its measured position. Refused
         while another live controller holds the command interface's claim."""
+        if self.claim_pub is not None and self.spinner is not None:
+            # a lifecycle call (autostart activates before any discovery, as a lone controller)
+            time.sleep(max(0.0, self.started + DISCOVERY_AGE - time.monotonic()))
+        entered_ns = self.node.get_clock().now().nanoseconds
         if self.claim_pub is not None:
             self._hear_every_claimant()
             holder = self._live_holder()
@@ -304,7 +313,10 @@ class ComputedTorqueController:
         self.last_state = None   # the first state after an activation is not judged by a jump
         self.lifecycle, self.arm_start, self.start = 'active', running, None
         self.fresh_only = running
-        self.activated_ns = self.node.get_clock().now().nanoseconds
+        # realtime: the controller before answered no state stamped after its release (it deactivated
+        # first), so states from then on are ours, also those that came while we waited to hear it
+        # (taking our own "now" skipped 5 states, 25 ms, in every --switch-from: 3 held, 2 braked)
+        self.activated_ns = min(self.node.get_clock().now().nanoseconds, max(entered_ns, self.release_ns))
         self.catch_up_until = time.monotonic() + ACTIVATION_CATCH_UP
         if (self.fresh_only and not self.lockstep and self.pending is not None
                 and self._before_activation(self.pending[0])):

@@ -137,6 +137,7 @@ class _Session(ToolSession):
 
     def __init__(self) -> None:
         super().__init__('controller_tool', enable_rosout=True)
+        self._clients: dict[str, Any] = {}
 
     def spin_until(self, pred: Any, timeout: float) -> Any:
         end = time.monotonic() + timeout
@@ -146,18 +147,23 @@ class _Session(ToolSession):
                 return value
             self.executor.spin_once(timeout_sec=0.02)
 
+    def client(self, srv_type: Any, name: str, timeout: float) -> Any:
+        """A client of service ``name``, made once per session and ready (its server discovered):
+        a switch makes both of its clients before the first call, so no discovery falls between
+        the deactivation and the activation."""
+        cli = self._clients.get(name)
+        if cli is None:
+            cli = self._clients[name] = self.node.create_client(srv_type, name)
+        if not self.spin_until(cli.service_is_ready, timeout):
+            raise Failure(f'no service {name} within {timeout:g} s on ROS_DOMAIN_ID='
+                          f'{os.environ.get("ROS_DOMAIN_ID")} (is the node running?)')
+        return cli
+
     def call(self, srv_type: Any, name: str, request: Any, timeout: float) -> Any:
-        cli = self.node.create_client(srv_type, name)
-        try:
-            if not self.spin_until(cli.service_is_ready, timeout):
-                raise Failure(f'no service {name} within {timeout:g} s on ROS_DOMAIN_ID='
-                              f'{os.environ.get("ROS_DOMAIN_ID")} (is the node running?)')
-            fut = cli.call_async(request)
-            if not self.spin_until(fut.done, timeout):
-                raise Failure(f'{name}: no reply within {timeout:g} s')
-            return fut.result()
-        finally:
-            self.node.destroy_client(cli)
+        fut = self.client(srv_type, name, timeout).call_async(request)
+        if not self.spin_until(fut.done, timeout):
+            raise Failure(f'{name}: no reply within {timeout:g} s')
+        return fut.result()
 
 
 def _name(name: str) -> str:
@@ -291,6 +297,9 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
     if state == 'finalized':
         raise Failure(f'{node}: finalized (restart the node)')
     if other is not None and get_state(s, other, a.timeout) == 'active':
+        from lifecycle_msgs.srv import ChangeState
+        for n in (other, node):   # both clients ready before the first call
+            s.client(ChangeState, f'{n}/change_state', a.timeout)
         t0 = time.monotonic()
         transition(s, other, 'deactivate', a.timeout)
         if state != 'active':

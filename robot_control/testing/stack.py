@@ -322,8 +322,7 @@ class TestNode:
         every 2 s until the timeout: rmw_fastrtps drops a reply whose writer has not yet matched
         this client's reader (a server that has just started, on a loaded machine)."""
         cli = self.client(srv_type, service)
-        if not cli.wait_for_service(timeout_sec=timeout):
-            raise AssertionError(f'no service {service} within {timeout:g} s')
+        wait_until(cli.service_is_ready, timeout, f'service {service}', poll=0.01)
         deadline = time.monotonic() + timeout
         while True:
             fut = cli.call_async(request)
@@ -671,9 +670,8 @@ class Stack:
         from rcl_interfaces.srv import GetParameters
         for name in self.nodes:
             cli = self.node.client(GetParameters, f'/{name}/get_parameters')
-            # _wait polls the lambda before this iteration ends, so it sees this iteration's cli
-            self._wait(lambda: cli.wait_for_service(timeout_sec=0.1),  # noqa: B023
-                       timeout, f'{name} to serve parameters')
+            # (rclpy's wait_for_service sleeps in steps of 0.25 s: polled here every 20 ms)
+            self._wait(cli.service_is_ready, timeout, f'{name} to serve parameters')
         if _PLANT in self.nodes and self._released:
             self._wait(lambda: len(self.states) > 0 or self.procs[_PLANT].poll() is not None, timeout,
                        'the first state')
@@ -711,7 +709,7 @@ class Stack:
         self.extra.append(name)
         from rcl_interfaces.srv import GetParameters
         cli = self.node.client(GetParameters, f'/{name}/get_parameters')
-        self._wait(lambda: cli.wait_for_service(timeout_sec=0.1), self.start_timeout,
+        self._wait(cli.service_is_ready, self.start_timeout,
                    f'{name} to serve parameters')
         return proc
 

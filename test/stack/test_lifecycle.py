@@ -18,6 +18,7 @@ import pytest
 from support.stack import CONFIG
 from trajectory_msgs.msg import JointTrajectory
 
+from robot_control.nodes.computed_torque_controller import DISCOVERY_AGE
 from robot_control.params.config import build_trajectory, load_params
 from robot_control.ros.messages import command_stamp, stamp_ns
 from robot_control.testing import Stack, collect_qos
@@ -181,6 +182,7 @@ def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) ->
         stack.add_controller(SECOND, 'pd_gravity')
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
         node.wait_matched(*cs.values())
+        time.sleep(DISCOVERY_AGE)   # held: the newcomer's activation would wait that long into the 4 s run
         stack.release()
         stack.states.wait_count(150, STATE_WAIT, 'states')
         assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
