@@ -124,7 +124,7 @@ def test_the_schema_is_the_shipped_file_and_every_parameter_says_read_only() -> 
     live = {n for n, s in schema.SCHEMA.items() if not s.read_only}
     assert {'plant.safe_action', 'plant.damping', 'plant.command_timeout', 'plant.max_late_periods',
             'controller.law', 'controller.model_error.mass'} <= live
-    assert all(n.startswith(('plant.', 'controller.')) for n in live), live
+    assert all(n.startswith(('plant.', 'controller.', 'handover.')) for n in live), live
 
 
 def test_the_recorders_default_topics_are_the_stack_topics_but_the_named_few() -> None:

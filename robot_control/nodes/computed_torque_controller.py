@@ -197,6 +197,11 @@ class ComputedTorqueController:
         self.claim_sent = 0.0          # when we last published our claim (monotonic)
         self.claim_pub: Any = None
         self.started = time.monotonic()
+        # a handover at a state stamp (docs/lifecycle.md): the one active answers the states before
+        # stop_at; the one taking over is active from its activation but answers from start_at
+        self.stop_at = 0
+        self.start_at = 0
+        self.takeover_stamp = 0        # the claim stamp of the controller we take over from
         self.peer_command_ns = 0       # when the newest command on our command topic was sent (wall, ns)
         self.release_ns = 0            # when the last release was heard (wall, ns)
         if isinstance(node, ControllerNode):
@@ -236,6 +241,7 @@ class ComputedTorqueController:
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
                        'states_inactive': 0, 'late_after_activation': 0, 'activations_refused': 0,
+                       'handovers_given': 0, 'handovers_taken': 0, 'handover_waits': 0,
                        'claims_lost': 0}
         self.compute_us = StreamingStats()      # bounded: a controller runs for days
         self.compute_window = StreamingStats()  # the same since the last /diagnostics
@@ -275,7 +281,18 @@ class ComputedTorqueController:
             # a lifecycle call (autostart activates before any discovery, as a lone controller)
             time.sleep(max(0.0, self.started + DISCOVERY_AGE - time.monotonic()))
         entered_ns = self.node.get_clock().now().nanoseconds
-        if self.claim_pub is not None:
+        if self.start_at and self.newest_state is not None and self.start_at <= self.newest_state:
+            self.start_at = 0   # passed meanwhile: an ordinary activation
+        if self.claim_pub is not None and self.start_at:
+            # a handover: the holder stops at start_at (its handover.stop_at). Our claim, published
+            # there, takes the holder's seniority, so each of the two keeps to its side of the stamp
+            self._hear_every_claimant()
+            holder = self._live_holder()
+            self.takeover_stamp = self.claims[holder][0] if holder is not None else 0
+            self.node.get_logger().info(
+                f'activated for a handover at t={self.start_at / 1e9:.3f} s'
+                f'{" from " + holder if holder else ""}: no commands before it')
+        elif self.claim_pub is not None:
             self._hear_every_claimant()
             holder = self._live_holder()
             settle = time.monotonic() + CLAIM_SETTLE
@@ -298,6 +315,7 @@ class ComputedTorqueController:
                 return False
             self.claim_stamp = time.time_ns()
             self._publish_claim()
+        self.stop_at = 0
         if self.spinner is not None:
             # States queued while we were busy or descheduled are old: take them as inactive first (the
             # newest becomes the pending one), or each would be answered, late, after another
@@ -327,6 +345,8 @@ class ComputedTorqueController:
         self.node.get_logger().info(
             f'activated: law {self.law.name}; commands from the next state, '
             f'starting at the measured position (blend into the setpoints over {self.blend_ns / 1e9:g} s)')
+        if self.start_at:
+            self.pending = None   # before start_at: the other controller's
         if self.pending is not None:
             # The newest state seen may still wait for its answer (lockstep: the plant waits), or the
             # controller deactivated just before may have answered it: then the plant's next state is
@@ -356,6 +376,7 @@ class ComputedTorqueController:
 
     def on_deactivate(self) -> bool:
         self.lifecycle = 'inactive'
+        self.stop_at = self.start_at = 0
         self._release_claim()
         self.counts['deactivations'] += 1
         self.node.get_logger().info(
@@ -402,6 +423,12 @@ class ComputedTorqueController:
             return
         self.claims[name] = (stamp, time.monotonic())
         if self.lifecycle == 'active' and self.claim_stamp and (stamp, name) < (self.claim_stamp, self.fqn):
+            if self.stop_at:   # the controller we hand over to: it has reached the stamp first
+                self.counts['handovers_given'] += 1
+                self._release_claim()
+                self.node.get_logger().info(f'handed over to {name}: deactivating')
+                self.node.trigger_deactivate()
+                return
             self.counts['claims_lost'] += 1
             self.node.get_logger().error(
                 f'claim lost: {name} activated first on {self.claim_topic[:-len("/claim")]}; deactivating')
@@ -488,6 +515,11 @@ class ComputedTorqueController:
         services are served by the same single-threaded executor as on_state), so the next
         state is answered by the new law and no state by a mix of the two.
         """
+        hand = {n: int(v) for n, v in changes.items() if n.startswith('handover.')}
+        if hand:
+            if len(hand) != len(changes):
+                raise ConfigError(f'{next(iter(hand))}: set it alone, not with other parameters')
+            return self._set_handover(hand)
         params = with_changes(self.params, changes)
         ctl = params.get('controller', {})
         unused = [n for n in changes if n.endswith(('.natural_frequency', '.damping_ratio'))
@@ -503,6 +535,21 @@ class ComputedTorqueController:
         self.retired_saturations += self.law.saturations
         self.params, self.model, self.law = params, model, law
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'
+
+    def _set_handover(self, hand: dict[str, int]) -> str:
+        """handover.stop_at / start_at: checked against the lifecycle and the newest state."""
+        for name, at in hand.items():
+            if at and self.newest_state is not None and at <= self.newest_state:
+                raise ConfigError(f'{name}: t={at / 1e9:.3f} s is not after the newest state '
+                                  f't={self.newest_state / 1e9:.3f} s')
+            giving = name == 'handover.stop_at'
+            if at and (self.lifecycle == 'active') != giving:
+                who = 'only an active one hands over' if giving else 'only an inactive one takes over'
+                raise ConfigError(f'{name}: the controller is {self.lifecycle}; {who}')
+        self.stop_at = hand.get('handover.stop_at', self.stop_at)
+        self.start_at = hand.get('handover.start_at', self.start_at)
+        self.params = with_changes(self.params, hand)
+        return ', '.join(f'{n} t={v / 1e9:.3f} s' for n, v in hand.items())
 
     # -- setpoints ---------------------------------------------------------------------
     def on_setpoint(self, raw: bytes) -> None:
@@ -589,6 +636,27 @@ class ComputedTorqueController:
             self.pending = (ns, q, qd)  # the newest: what an activation answers first
             self._prune(ns)
             return
+        if self.stop_at and ns >= self.stop_at:
+            # the first state of the next controller: released, then deactivated (at once: the
+            # states after this one find us inactive)
+            self.counts['handovers_given'] += 1
+            self._release_claim()
+            self.node.get_logger().info(f'handed over at t={ns / 1e9:.3f} s: deactivating')
+            self.node.trigger_deactivate()
+            return
+        if self.start_at:
+            if ns < self.start_at:
+                self.counts['handover_waits'] += 1   # the other controller's
+                self._prune(ns)
+                return
+            self.start_at = 0
+            self.counts['handovers_taken'] += 1
+            holder = self._live_holder()   # heard by now, if not at the activation
+            senior = self.claims[holder][0] if holder is not None else self.takeover_stamp
+            self.claim_stamp = senior - 1 if senior else time.time_ns()
+            self._publish_claim()
+            self.fresh_only = False   # the other answered exactly the states before: this one is ours
+            self.pending = None
         if self.fresh_only:
             # Just activated on a running arm: states queued behind a starved DDS thread arrive
             # now, and the controller active before may have answered them (they would be

@@ -469,6 +469,30 @@ setpoint_timeout:
     gt<>: [0.0]
     bounds<>: [0.0, 3600.0]
   nodes: [computed_torque_controller]
+handover:
+  stop_at:
+    type: int
+    default_value: 0
+    read_only: false
+    description: >-
+      Hand the command interface over at this state stamp (ns): answer the states stamped before
+      it, then release the claim and deactivate (0: none). Set by `robot-control controller
+      activate --switch-from`; refused unless active and the newest state is before it
+    validation:
+      bounds<>: [0, 9223372036854775807]
+    nodes: [computed_torque_controller]
+  start_at:
+    type: int
+    default_value: 0
+    read_only: false
+    description: >-
+      Take the command interface over at this state stamp (ns): the next activation succeeds
+      while the controller that stops there (handover.stop_at) still holds the claim, and the
+      first state answered is the first stamped at or after it (0: none). Refused unless
+      inactive and the newest state is before it
+    validation:
+      bounds<>: [0, 9223372036854775807]
+    nodes: [computed_torque_controller]
 max_state_jump:
   type: double
   default_value: 0.5

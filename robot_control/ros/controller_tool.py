@@ -283,6 +283,66 @@ def activate(s: _Session, node: str, timeout: float) -> None:
         raise Failure(f'{node}: {claim_refusal(*found)}') from None
 
 
+def _set_int(s: _Session, node: str, name: str, value: int, timeout: float) -> str:
+    """Set one integer parameter; '' if set, else the node's reason."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    req = SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
+        type=ParameterType.PARAMETER_INTEGER, integer_value=value))])
+    result = s.call(SetParameters, f'{node}/set_parameters', req, timeout).results[0]
+    return '' if result.successful else str(result.reason)
+
+
+def _state_clock(s: _Session, node: str, timeout: float) -> tuple[int, float]:
+    """The newest state stamp ``node`` answers (its ~/controller_state) and how fast the stamps
+    run against the wall clock (1 in realtime; lockstep runs as fast as it can)."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_control.ros.messages import stamp_ns
+    from robot_control.ros.names import STATE_PUB_QOS
+    seen: list[tuple[int, float]] = []
+    sub = s.node.create_subscription(JointTrajectory, f'{node}/controller_state',
+                                     lambda m: seen.append((stamp_ns(m.header.stamp), time.monotonic())),
+                                     STATE_PUB_QOS)
+    try:
+        if not s.spin_until(lambda: seen, timeout):
+            raise Failure(f'{node}: no state answered within {timeout:g} s (no plant running?)')
+        s.spin_for(0.1)
+        (t0, w0), (t1, w1) = seen[0], seen[-1]
+        return t1, max(1.0, (t1 - t0) / 1e9 / max(w1 - w0, 1e-3))
+    finally:
+        s.node.destroy_subscription(sub)
+
+
+def handover(s: _Session, other: str, node: str, lead: float, timeout: float) -> int:
+    """Hand the command interface from ``other`` to ``node`` at a state stamp ``lead`` s (wall)
+    ahead (docs/lifecycle.md): ``other`` answers the states before it, ``node`` those from it,
+    whatever the latency of the calls. Returns the stamp."""
+    for _ in range(3):
+        newest, speed = _state_clock(s, other, timeout)
+        at = newest + int(lead * speed * 1e9)
+        why = _set_int(s, other, 'handover.stop_at', at, timeout)
+        if not why:
+            break
+        if 'not after the newest state' not in why:
+            raise Failure(f'{other}: {why}')
+        lead *= 4   # passed before the set arrived: a longer lead
+    else:
+        raise Failure(f'{other}: the handover stamp passed before the set arrived, 3 times; retry')
+    try:
+        why = _set_int(s, node, 'handover.start_at', at, timeout)
+        if why:
+            raise Failure(f'{node}: {why}')
+        activate(s, node, timeout)
+    except Failure:
+        _set_int(s, other, 'handover.stop_at', 0, timeout)   # it keeps commanding
+        raise
+    # the old one deactivates itself at the stamp
+    if not s.spin_until(lambda: get_state(s, other, timeout) == 'inactive', timeout + lead * 4):
+        raise Failure(f'{other}: still active after the handover at t={at / 1e9:.3f} s')
+    return at
+
+
 def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
     node = _name(a.name)
     other = _name(a.switch_from) if a.switch_from else None
@@ -297,15 +357,13 @@ def cmd_activate(s: _Session, a: argparse.Namespace) -> int:
     if state == 'finalized':
         raise Failure(f'{node}: finalized (restart the node)')
     if other is not None and get_state(s, other, a.timeout) == 'active':
-        from lifecycle_msgs.srv import ChangeState
-        for n in (other, node):   # both clients ready before the first call
-            s.client(ChangeState, f'{n}/change_state', a.timeout)
-        t0 = time.monotonic()
-        transition(s, other, 'deactivate', a.timeout)
-        if state != 'active':
-            activate(s, node, a.timeout)
-        print(f'{other} deactivated, {node} activated '
-              f'({(time.monotonic() - t0) * 1e3:.1f} ms between the two calls)', flush=True)
+        if state == 'active':   # (the claim keeps two from being active; kept for a foreign node)
+            transition(s, other, 'deactivate', a.timeout)
+            print(f'{other} deactivated, {node} already active', flush=True)
+            return 0
+        at = handover(s, other, node, a.handover_lead, a.timeout)
+        print(f'{other} deactivated, {node} activated: handover at the state t={at / 1e9:.3f} s',
+              flush=True)
         return 0
     if state == 'active':
         print(f'{node} already active', flush=True)
@@ -384,7 +442,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help='longest discovery time (s); it lists once the graph is still for 0.5 s')
     act = sub.add_parser('activate', help='activate a controller (configure first if unconfigured)')
     act.add_argument('name')
-    act.add_argument('--switch-from', default=None, metavar='OTHER', help='deactivate OTHER right before')
+    act.add_argument('--switch-from', default=None, metavar='OTHER',
+                     help='take over from OTHER at a state stamp: OTHER answers the states before it')
+    act.add_argument('--handover-lead', type=float, default=0.5, metavar='S',
+                     help='the handover stamp is this far ahead of the newest state (s of wall time)')
     act.add_argument('--timeout', type=float, default=10.0, help='per service call (s)')
     de = sub.add_parser('deactivate', help='deactivate a controller (the plant applies its safe action)')
     de.add_argument('name')
