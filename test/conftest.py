@@ -18,10 +18,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if STACK_DIR in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.stack)
-    # the stack files first (each takes seconds to a minute), the short unit tests after them: with one
-    # file per worker at a time (--dist loadfile) the unit tests then fill the end, and no worker idles
-    # while the other finishes a long stack file
-    items.sort(key=lambda item: 'stack' not in item.keywords)
 
 
 @pytest.fixture
