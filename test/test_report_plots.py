@@ -29,10 +29,12 @@ def desired(k: int) -> np.ndarray:
 
 
 def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range = range(0),
-              feed_hold: tuple[int, int] | None = None, overrides: dict | None = None) -> Path:
+              feed_hold: tuple[int, int] | None = None, overrides: dict | None = None,
+              switch: tuple[int, int] | None = None) -> Path:
     """A stack-like bag: state k at t0 + k period, trajectory step k - hold; the first `skip`
     states and tracking errors missing (a recorder that joined late); commands at the
-    +1000 N m limit on the trajectory steps in `saturate`; a feed hold over those steps."""
+    +1000 N m limit on the trajectory steps in `saturate`; a feed hold over those steps;
+    `switch`: a second controller (pd_controller) answers the trajectory steps in that range."""
     from rosbags.typesys import Stores, get_typestore
 
     from robot_control.bag import BagWriter
@@ -55,10 +57,11 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
         return ty[da](header=header(until or since), status=[st])
     zero = ty['builtin_interfaces/msg/Duration'](sec=0, nanosec=0)
     with BagWriter(path, chunk_size=1 << 16, max_chunk_age_s=None) as bag:
+        second = (('/pd_controller/tracking_error', js),) if switch else ()
         for topic, type_name in (('/joint_states', js), ('/effort_controller/commands', arr),
                                  ('/computed_torque_controller/tracking_error', js),
                                  ('/desired_trajectory', jt),
-                                 ('/feed_hold', da)):
+                                 ('/feed_hold', da)) + second:
             bag.add_topic(topic, type_name)
         for k in range(hold + STEPS):
             ns, j = t0 + k * PERIOD, k - hold
@@ -82,7 +85,9 @@ def write_bag(path: Path, *, t0: int, hold: int, skip: int = 0, saturate: range 
                 ty[js](header=header(ns), name=JOINTS, position=q, velocity=np.zeros(2), effort=np.zeros(2)),
                 js)),
                 log + 100_000)
-            bag.write('/computed_torque_controller/tracking_error', bytes(store.serialize_cdr(
+            other = switch is not None and switch[0] <= j < switch[1]
+            ctl = 'pd_controller' if other else 'computed_torque_controller'
+            bag.write(f'/{ctl}/tracking_error', bytes(store.serialize_cdr(
                 ty[js](header=header(ns), name=JOINTS, position=e, velocity=np.zeros(2), effort=tau), js)),
                 log + 200_000)
             dim = ty['std_msgs/msg/MultiArrayDimension'](label=stamp_label(ns), size=2, stride=2)
@@ -222,3 +227,118 @@ def test_a_bag_without_the_runner_overlay_keeps_its_folder_name(tmp_path):
     bag = write_bag(tmp_path / 'plain_bag', t0=0, hold=0)
     info = report.run_info(bag, {'controller': {'law': 'pd'}})
     assert info['law'] is None and report.run_label(info, 'plain_bag') == 'plain_bag'
+
+
+def test_the_title_names_each_run_on_a_line_of_its_own(reported):
+    figures, _ = reported
+    for name in ('joint_errors', 'tip_errors', 'torques', 'joint_angles'):
+        lines = figures[name]._suptitle.get_text().split('\n')
+        assert LOCK in lines and RT in lines, (name, lines)   # whole, each on its own line
+        assert not any(LOCK in ln and RT in ln for ln in lines)
+
+
+def test_saturated_steps_have_a_rug_of_ticks_on_every_axis(reported):
+    figures, _ = reported
+    for name in ('joint_errors', 'tip_errors', 'torques'):
+        for ax in figures[name].axes:
+            rugs = [line for line in ax.get_lines() if line.get_gid() == 'saturation_rug']
+            assert len(rugs) == 1 and rugs[0].get_marker() == '|', name
+            np.testing.assert_allclose(rugs[0].get_xdata(), 0.2 + PERIOD / 1e9 * np.arange(10), atol=1e-12)
+
+
+def test_legends_are_legible_at_the_saved_size(reported):
+    figures, _ = reported
+    for name, fig in figures.items():
+        for ax in fig.axes:
+            if ax.get_legend() is not None:
+                assert min(t.get_fontsize() for t in ax.get_legend().get_texts()) >= 9, name
+
+
+def test_runs_of_very_different_length_get_a_note_on_the_time_axis(tmp_path):
+    from robot_control.results.analysis import RunData
+
+    def run(seconds: float, label: str) -> RunData:
+        t = np.arange(0.0, seconds, 0.005)
+        z = np.zeros((len(t), 2))
+        return RunData(t, z, z, z, z, JOINTS, label=label)
+    short, long = run(2.0, 'fast'), run(60.0, 'slow')
+    figures = {}
+    finish = plotting._finish
+    plotting._finish = lambda fig, path: figures.setdefault(Path(path).stem, fig) and Path(path)
+    try:
+        plotting.plot_joint_errors([short, long], tmp_path, title='fast\nslow')
+        plotting.plot_joint_errors([short, run(3.0, 'fast2')], tmp_path, name='alike', title='a\nb')
+    finally:
+        plotting._finish = finish
+    label = figures['joint_errors'].axes[-1].get_xlabel()
+    assert 'note: the runs last' in label and 'to 60 s' in label, label
+    assert figures['alike'].axes[-1].get_xlabel() == 't (s)'
+
+
+def test_a_switched_run_draws_each_controller_in_its_phase_and_marks_the_handovers(tmp_path):
+    """A bag whose pd_controller answered steps 40-79: every step is a row, labelled with its
+    controller; the figures draw three phases, two handovers, and the text says so."""
+    bag = write_bag(tmp_path / 'switched', t0=0, hold=0, switch=(40, 80))
+    run = load_run(bag)
+    assert len(run.t) == STEPS and run.controllers == ['computed_torque_controller', 'pd_controller']
+    assert run.row_controller.tolist() == [0] * 40 + [1] * 40 + [0] * (STEPS - 80)
+    phases = report.controller_phases(run)
+    assert [(p['controller'], p['steps']) for p in phases] == [
+        ('computed_torque_controller', 40), ('pd_controller', 40), ('computed_torque_controller', 40)]
+    assert phases[1]['from_s'] == pytest.approx(0.2) and phases[1]['to_s'] == pytest.approx(0.395)
+    text = report.format_run(report.summarize(run, bag, 200.0))
+    assert 'controllers: computed_torque_controller 0.000-0.195 s (40 steps), then pd_controller' in text
+    figures = {}
+    finish = plotting._finish
+    plotting._finish = lambda fig, path: figures.setdefault(Path(path).stem, fig) and Path(path)
+    try:
+        plotting.plot_runs([run], tmp_path / 'out', title='switched')
+    finally:
+        plotting._finish = finish
+    for name in ('joint_errors', 'torques'):
+        ax = figures[name].axes[0]
+        texts = legend_texts(ax)
+        assert 'switched: computed_torque_controller' in texts and 'switched: pd_controller' in texts, texts
+        assert 'switched: handover' in texts
+        handovers = [line.get_xdata()[0] for line in ax.get_lines() if line.get_linestyle() not in ('-', '-.')
+                     and len(line.get_xdata()) == 2 and line.get_xdata()[0] == line.get_xdata()[1]]
+        assert handovers == pytest.approx([0.2, 0.4]), handovers
+        pd = next(line for line in ax.get_lines() if line.get_label() == 'switched: pd_controller')
+        y = np.asarray(pd.get_ydata(), float)
+        assert np.isfinite(y[40:80]).all() and np.isnan(y[:40]).all() and np.isnan(y[80:]).all()
+
+
+def test_the_error_comparison_draws_degrees_when_asked(tmp_path):
+    """The servo study's figure is in degrees, as its table."""
+    from robot_control.results.analysis import RunData
+    t = np.arange(0.0, 1.0, 0.005)
+    e = np.full((len(t), 2), 0.01)
+    run = RunData(t, np.zeros_like(e), np.zeros_like(e), e, np.zeros_like(e), JOINTS, label='servo')
+    figures = {}
+    finish = plotting._finish
+    plotting._finish = lambda fig, path: figures.setdefault(Path(path).stem, fig) and Path(path)
+    try:
+        plotting.plot_error_comparison([run], tmp_path, log=False, degrees=True, name='deg')
+        plotting.plot_error_comparison([run], tmp_path, log=False, name='rad')
+    finally:
+        plotting._finish = finish
+    ax = figures['deg'].axes[0]
+    assert ax.get_ylabel() == 'e joint1 (deg)' and figures['rad'].axes[0].get_ylabel() == 'e joint1 (rad)'
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), np.degrees(0.01))
+
+
+def test_overlapping_robustness_bands_each_keep_a_hatch_of_their_own(tmp_path):
+    levels = [0.0, 0.1, 0.2]
+    per = {f'{u:g}': {'median': 1e-4 * (1 + u), 'worst': 1e-3 * (1 + u)} for u in levels}
+    result = {'levels': levels, 'laws': {'computed_torque': per, 'feedforward': per}, 'case': 'fast',
+              'runs_per_level': 5, 'rate_hz': 200.0}
+    figures = {}
+    finish = plotting._finish
+    plotting._finish = lambda fig, path: figures.setdefault(Path(path).stem, fig) and Path(path)
+    try:
+        plotting.plot_robustness(result, tmp_path)
+    finally:
+        plotting._finish = finish
+    bands = [c for c in figures['robustness'].axes[0].collections if 'median to worst' in c.get_label()]
+    assert len(bands) == 2 and len({b.get_hatch() for b in bands}) == 2   # the same band twice: both show
+    assert all(b.get_facecolor()[0][3] <= 0.15 for b in bands)

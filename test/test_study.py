@@ -108,3 +108,10 @@ def test_bad_arguments():
         run_study('lecture_2r', modes=('zoh',), config=CONFIG)
     with pytest.raises(ValueError, match='case'):
         run_study('lecture_2r', modes=('sampled',), config=CONFIG, cases=['nope'])
+
+
+def test_a_case_plot_legend_names_the_case_as_its_title_does() -> None:
+    """Legends say 'PD, fast (2 s) (sampled)', as the title ('PD, fast (2 s)'), not 'pd_fast'."""
+    config = str(Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml')
+    name, mode, _, run, _ = study._run_case(('pd_fast', 'sampled', config, None))
+    assert run.label == f"{CASES['pd_fast']['description']} (sampled)" == 'PD, fast (2 s) (sampled)'

@@ -72,6 +72,8 @@ NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller
 #: Recorded unless `topics` says otherwise: the default of `topics` in params/parameters.yaml, which
 #: is every stack topic but NOT_BY_DEFAULT (test_params_schema checks it)
 DEFAULT_TOPICS = list(SCHEMA['topics'].default)
+#: How often (s, wall) the recorder looks for other controllers' ~/tracking_error in the graph.
+DISCOVERY_PERIOD = 0.5
 
 
 def _msg_class(type_name: str) -> Any:
@@ -120,13 +122,11 @@ class BagRecorder:
         self.last_log: dict[str, int] = {}  # newest log time per topic; a topic in it has its channel
         self.subs: dict[str, Any] = {}
         for topic in topics:
-            type_name, offered = stack[topic]
-            # same reliability/durability as offered, but deep: the recorder must drop nothing,
-            # since it takes what is queued only every batch_period
-            qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
-            self.subs[topic] = node.create_subscription(
-                _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
-                raw=True)
+            self._subscribe(topic, *stack[topic])
+        # every other controller's ~/tracking_error in our namespace too (a second controller, switched
+        # to later: docs/lifecycle.md), found in the graph while recording
+        self.discover = resolve('tracking_error') in topics
+        self.next_discovery = 0.0
         self.live = LiveParameters.none_live(node, 'bag_recorder')   # nothing here is live
         self.ready = ReadyAnnouncer(node, list(self.subs.values()), bool(params['announce_ready']))
         node.create_timer(flush, self.flush)
@@ -141,6 +141,28 @@ class BagRecorder:
         self.diagnostics = Diagnostics(node, self.health, [
             Threshold('out_of_space', 0, 0.5), Threshold('dropped', 0, 0.5)])
         node.get_logger().info(f'recording {topics} to {path}')
+
+    def _subscribe(self, topic: str, type_name: str, offered: QoSProfile) -> Any:
+        # same reliability/durability as offered, but deep: the recorder must drop nothing,
+        # since it takes what is queued only every batch_period
+        qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
+        self.types[topic] = type_name
+        self.subs[topic] = self.node.create_subscription(
+            _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
+            raw=True)
+        return self.subs[topic]
+
+    def discover_controllers(self) -> None:
+        """Subscribe to the ~/tracking_error of every controller of our namespace not recorded yet."""
+        ns = self.node.get_namespace().rstrip('/')
+        for name, types in self.node.get_topic_names_and_types():
+            node = name[len(ns) + 1:-len('/tracking_error')]
+            if (name not in self.subs and name.startswith(ns + '/') and name.endswith('/tracking_error')
+                    and node and '/' not in node and types == [STACK_TOPICS['tracking_error'][0]]):
+                sub = self._subscribe(name, *STACK_TOPICS['tracking_error'])
+                if self.spinner is not None and hasattr(self.spinner, 'add_subscription'):
+                    self.spinner.add_subscription(sub)
+                self.node.get_logger().info(f'recording {name} too (another controller)')
 
     def health(self) -> dict[str, Any]:
         """/diagnostics figures: messages written per second (wall); out of space is an ERROR."""
@@ -208,6 +230,9 @@ class BagRecorder:
         self.spinner = spinner
         while self.failure is None:
             self.ready.poll()
+            if self.discover and time.monotonic() >= self.next_discovery:
+                self.next_discovery = time.monotonic() + DISCOVERY_PERIOD
+                self.discover_controllers()
             spinner.drain(timeout_sec=0.1)
             if self.batch_period:
                 spinner.sleep(self.batch_period)   # services answered meanwhile

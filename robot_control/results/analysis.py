@@ -77,6 +77,10 @@ class RunData:
     #: 'duplicate_stamp' (a stamp seen before; the first is kept) and 'malformed' (the joint
     #: set is not the model's, or the arrays do not match it).
     excluded_states: dict[str, int] = field(default_factory=lambda: {'duplicate_stamp': 0, 'malformed': 0})
+    #: The controllers whose ~/tracking_error the rows come from (a bag of a switch holds several),
+    #: and for each row the index of the one that answered it.
+    controllers: list[str] = field(default_factory=list)
+    row_controller: np.ndarray | None = None
 
 
 def excluded_text(excluded: dict[str, int]) -> str:
@@ -106,7 +110,7 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     from robot_control.bag import BagReader
     store = _typestore()
     states: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
-    errors: list[tuple[int, np.ndarray, np.ndarray]] = []
+    errors: list[tuple[int, np.ndarray, np.ndarray, int]] = []
     commands: list[tuple[np.ndarray, int]] = []
     command_by_stamp: dict[int, int] = {}   # state stamp -> log time of the first command that answers it
     counts: dict[str, int] = {}
@@ -118,8 +122,15 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     # of each stamp (a second one, from another publisher, is counted and never overwrites it)
     model_joints = list(model.joint_names) if model is not None else None
     with BagReader(path) as bag:
-        STATE, COMMAND, ERROR, SETPOINT, HOLD = (_stack_topic(bag.topics, t) for t in (
-            STATE_NAME, COMMAND_NAME, ERROR_NAME, SETPOINT_NAME, FEED_HOLD_NAME))
+        STATE, COMMAND, SETPOINT, HOLD = (_stack_topic(bag.topics, t) for t in (
+            STATE_NAME, COMMAND_NAME, SETPOINT_NAME, FEED_HOLD_NAME))
+        # every controller's ~/tracking_error in the stack's namespace: /<ns>/<controller>/tracking_error
+        space = STATE[:-len(STATE_NAME) - 1]
+        ctl_of = {t: t[len(space) + 1:-len(ERROR_NAME) - 1] for t in bag.topics
+                  if t.startswith(space + '/') and t.endswith('/' + ERROR_NAME)}
+        ctl_of = {t: c for t, c in ctl_of.items() if c and '/' not in c}
+        controllers = sorted(ctl_of.values())
+        error_index = {t: controllers.index(c) for t, c in ctl_of.items()}
         kind = 'effort'
         if COMMAND not in bag.topics:   # a servo run: its commands are position references
             COMMAND = _stack_topic(bag.topics, POSITION_COMMAND_NAME)
@@ -148,10 +159,11 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
                 states[ns] = (np.asarray(msg.position, float)[order],
                               np.asarray(msg.velocity, float)[order], m.log_time_ns)
                 joints = joints or list(msg.name)
-            elif m.topic == ERROR:
+            elif m.topic in error_index:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                errors.append((ns, np.asarray(msg.position, float), np.asarray(msg.effort, float)))
+                errors.append((ns, np.asarray(msg.position, float), np.asarray(msg.effort, float),
+                               error_index[m.topic]))
             elif m.topic == COMMAND:
                 msg = store.deserialize_cdr(m.data, m.type_name)
                 commands.append((np.asarray(msg.data, float), m.log_time_ns))
@@ -161,10 +173,11 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
         skipped = (bag.lost_messages, bag.unreadable_chunks, bag.lost_unknown)
     if not errors:
         raise ValueError(f'{path}: no tracking error messages ({ERROR_NAME}); not a robot_control run?')
-    first_error: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+    first_error: dict[int, tuple[int, np.ndarray, np.ndarray, int]] = {}
     for row in errors:   # one answer per state: a second one for a stamp is not a row of its own
         first_error.setdefault(row[0], row)
-    rows = [first_error[ns] for ns in dict.fromkeys(ns for ns, _, _ in errors) if ns in states]
+    # in stamp order: with several controllers, each one's messages come in a stream of their own
+    rows = [first_error[ns] for ns in sorted(first_error) if ns in states]
     if not rows:
         raise ValueError(f'{path}: no tracking error matches a recorded state stamp')
     ns0 = rows[0][0]
@@ -186,7 +199,8 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
     return RunData((stamps - ns0) / 1e9, q, qd, q_d, tau, joints, tip, tip_d, counts,
                    state_log, cmd_log, stamps, label or Path(path).name, *skipped,
                    setpoint_t0_ns=setpoint_t0, feed_holds_ns=sorted(holds), command_kind=kind,
-                   excluded_states=excluded)
+                   excluded_states=excluded, controllers=controllers,
+                   row_controller=np.array([r[3] for r in rows]))
 
 
 def align_on_trajectory_time(run: RunData, start_delay: float = 0.0, period_s: float = 0.005) -> RunData:

@@ -80,6 +80,15 @@ class Spinner:
         self._service_wait_set = _rclpy.WaitSet(0, 0, 0, 0, len(self.services), 0, self.context.handle)
         self._housekeeping, self._next = housekeeping, 0.0
 
+    def add_subscription(self, sub: Any) -> None:
+        """Wait on a subscription made after the Spinner too (the recorder's discovered topics)."""
+        self._stack.enter_context(sub.handle)
+        self.subs.append(sub)
+        old = self._wait_set
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        self._wait_set = _rclpy.WaitSet(len(self.subs), 0, 0, 0, len(self.services), 0, self.context.handle)
+        old.destroy_when_not_in_use()
+
     def spin_once(self, timeout_sec: float = 0.1) -> None:
         """Wait up to timeout_sec, then take one message from each ready subscription."""
         if self.plain or not self.subs:  # rcl refuses to wait on an empty wait set

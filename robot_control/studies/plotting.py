@@ -14,7 +14,6 @@ Matplotlib runs on the Agg backend: no display is needed or used.
 from __future__ import annotations
 
 import re
-import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import to_rgba  # noqa: E402
 
 from robot_control.results.analysis import RunData, intervals, saturated_rows  # noqa: E402
 
@@ -64,8 +64,25 @@ def _check(runs: Sequence[RunData]) -> None:
 
 
 def _title(fig: plt.Figure, what: str, title: str, context: str) -> None:
-    head = textwrap.fill(f'{what}: {title}' if title else what, 110)   # a report of several runs names each
+    """`what: title` on one line, or, for a title of several lines (a report's runs, one a line),
+    `what` and then each line as it is: a run's label is never joined to another's or split."""
+    lines = [ln for ln in title.split('\n') if ln]
+    head = f'{what}: {lines[0]}' if len(lines) == 1 else '\n'.join([what, *lines])
     fig.suptitle(f'{head}\n{context}' if context else head, fontsize=10)
+
+
+#: Legend text size (points): legible at the saved size (8 x 6 in at 110 dpi).
+LEGEND_SIZE = 9
+#: Runs whose lengths differ more than this factor get a note on the time axis.
+LENGTH_RATIO_NOTE = 5.0
+
+
+def length_note(runs: Sequence[RunData]) -> str:
+    """'' or a note that the runs differ in length by more than LENGTH_RATIO_NOTE."""
+    spans = [float(r.t[-1] - r.t[0]) for r in runs if len(r.t) > 1]
+    if len(spans) < 2 or min(spans) <= 0 or max(spans) / min(spans) <= LENGTH_RATIO_NOTE:
+        return ''
+    return f'note: the runs last {min(spans):.3g} s to {max(spans):.3g} s; the shorter ones end early'
 
 
 def _styles(runs: Sequence[RunData], styles: Sequence[Mapping[str, Any]] | None) -> list[dict[str, Any]]:
@@ -101,11 +118,13 @@ def _finish(fig: plt.Figure, path: Path) -> Path:
 
 def _legend(ax: plt.Axes, n: int) -> None:
     if n:
-        ax.legend(fontsize=8, loc='best')
+        ax.legend(fontsize=LEGEND_SIZE, loc='best')
 
 
 def _xlabel(runs: Sequence[RunData]) -> str:
-    return 'trajectory time (s)' if all(r.time_axis == 'trajectory' for r in runs) else 't (s)'
+    axis = 'trajectory time (s)' if all(r.time_axis == 'trajectory' for r in runs) else 't (s)'
+    note = length_note(runs)
+    return f'{axis}\n{note}' if note else axis
 
 
 def _period(run: RunData) -> float:
@@ -114,16 +133,45 @@ def _period(run: RunData) -> float:
 
 def _mark_events(axes: Sequence[Any], runs: Sequence[RunData], st: Sequence[Mapping[str, Any]]) -> None:
     """Shade each run's saturated steps (its colour, hatched) and the plant's safe-action
-    intervals (grey) on every axis; the first axis carries their legend entries."""
+    intervals (grey) on every axis; the first axis carries their legend entries. A rug of ticks
+    at the foot of each axis marks every saturated step too: a one-step span is thinner than a
+    pixel on a minute-long axis."""
     for i, run in enumerate(runs):
-        sat = intervals(run.t, saturated_rows(run.tau, run.effort_limits), _period(run))
+        rows = saturated_rows(run.tau, run.effort_limits)
+        sat = intervals(run.t, rows, _period(run))
         for k, ax in enumerate(axes):
+            if rows.any():
+                ax.plot(run.t[rows], np.full(int(rows.sum()), 0.03), linestyle='none', marker='|',
+                        markersize=9, color=st[i]['color'], transform=ax.get_xaxis_transform(),
+                        gid='saturation_rug', label='_nolegend_')
             for n, (a, b) in enumerate(sat):
                 ax.axvspan(a, b, facecolor=st[i]['color'], alpha=0.18, hatch='//', edgecolor=st[i]['color'],
                            linewidth=0, label=f'{_label(run, i)}: saturated' if k == 0 and n == 0 else None)
             for n, (a, b) in enumerate(run.safe_intervals):
                 ax.axvspan(a, b, facecolor='0.4', alpha=0.25, linewidth=0,
                            label=f'{_label(run, i)}: safe action' if k == 0 and n == 0 else None)
+
+
+#: Line styles of a run's controllers, in the order they first answered.
+PHASE_STYLES: tuple[Any, ...] = ('-', '-.', (0, (3, 1, 1, 1)), (0, (6, 2)))
+
+
+def _line(ax: plt.Axes, run: RunData, y: np.ndarray, label: str, style: Mapping[str, Any],
+          legend: bool = True) -> None:
+    """One run's curve. A run of several controllers (a switch) draws each one's rows in a line
+    style of its own, labelled with its name, and marks each handover with a dotted vertical line."""
+    rc = run.row_controller
+    if rc is None or len(run.controllers) < 2 or len(np.unique(rc)) < 2:
+        ax.plot(run.t, y, label=label, **style)
+        return
+    order = list(dict.fromkeys(rc.tolist()))   # first to answer first
+    for n, c in enumerate(order):
+        part = np.where(rc == c, y, np.nan)
+        ax.plot(run.t, part, label=f'{label}: {run.controllers[c]}' if legend else '_nolegend_',
+                **{**style, 'linestyle': PHASE_STYLES[n % len(PHASE_STYLES)]})
+    for n, k in enumerate(np.nonzero(np.diff(rc) != 0)[0] + 1):
+        ax.axvline(run.t[k], color=style.get('color'), linestyle=(0, (1, 2)), linewidth=1.2,
+                   label=f'{label}: handover' if legend and n == 0 else None)
 
 
 def _effort_limit_lines(ax: plt.Axes, runs: Sequence[RunData], j: int, labelled: bool) -> None:
@@ -169,7 +217,7 @@ def plot_joint_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = F
     for j, ax in enumerate(axes[:, 0]):
         for i, run in enumerate(runs):
             if j < run.q.shape[1]:
-                ax.plot(run.t, _error_values(run.q_d[:, j] - run.q[:, j], log), label=_label(run, i), **st[i])
+                _line(ax, run, _error_values(run.q_d[:, j] - run.q[:, j], log), _label(run, i), st[i], j == 0)
         ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
@@ -191,7 +239,7 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
     for k, (ax, axis) in enumerate(zip(axes, 'xy', strict=True)):
         for i, run in pairs:
             e = run.tip_d[:, k] - run.tip[:, k]
-            ax.plot(run.t, _error_values(e, log), label=_label(run, i), **st[i])
+            _line(ax, run, _error_values(e, log), _label(run, i), st[i], k == 0)
         ax.set_ylabel(f'|e_{axis}| (m)' if log else f'e_{axis} = {axis}_d - {axis} (m)')
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
@@ -212,7 +260,7 @@ def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', c
     for j, ax in enumerate(axes[:, 0]):
         for i, run in enumerate(runs):
             if j < run.tau.shape[1]:
-                ax.plot(run.t, run.tau[:, j], label=_label(run, i), **st[i])
+                _line(ax, run, run.tau[:, j], _label(run, i), st[i], j == 0)
         if not servo:
             _effort_limit_lines(ax, runs, j, labelled=j == 0)
         ax.set_ylabel(f'theta* {names[j]} (rad)' if servo else f'tau {names[j]} (N m)')
@@ -247,8 +295,11 @@ def plot_joint_angles(runs: Sequence[RunData], out: str | Path, *, title: str = 
 
 def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool = True, title: str = '',
                           context: str = '', name: str = 'error_comparison',
-                          styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
-    """One figure comparing runs: each joint's error and the tip error norm (if any run has a tip)."""
+                          styles: Sequence[Mapping[str, Any]] | None = None,
+                          degrees: bool = False) -> list[Path]:
+    """One figure comparing runs: each joint's error (in degrees if `degrees`, as the servo
+    study's tables) and the tip error norm (if any run has a tip)."""
+    unit, scale = ('deg', 180.0 / np.pi) if degrees else ('rad', 1.0)
     _check(runs)
     names = _joint_names(runs)
     has_tip = any(r.tip is not None and r.tip_d is not None for r in runs)
@@ -259,8 +310,9 @@ def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool
         ax = axes[j, 0]
         for i, run in enumerate(runs):
             if j < run.q.shape[1]:
-                ax.plot(run.t, _error_values(run.q_d[:, j] - run.q[:, j], log), label=_label(run, i), **st[i])
-        ax.set_ylabel(f'|e| {names[j]} (rad)' if log else f'e {names[j]} (rad)')
+                e = scale * (run.q_d[:, j] - run.q[:, j])
+                ax.plot(run.t, _error_values(e, log), label=_label(run, i), **st[i])
+        ax.set_ylabel(f'|e| {names[j]} ({unit})' if log else f'e {names[j]} ({unit})')
     if has_tip:
         ax = axes[-1, 0]
         for i, run in enumerate(runs):
@@ -272,7 +324,7 @@ def plot_error_comparison(runs: Sequence[RunData], out: str | Path, *, log: bool
         ax.set_yscale('log' if log else 'linear')
         ax.grid(True, which='both' if log else 'major', alpha=0.3)
     _mark_events(axes[:, 0], runs, st)
-    axes[0, 0].legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    axes[0, 0].legend(fontsize=LEGEND_SIZE, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     axes[-1, 0].set_xlabel(_xlabel(runs))
     _title(fig, 'Tracking error' + (' (magnitude, log scale)' if log else ''), title, context)
     fig.tight_layout()
@@ -299,6 +351,10 @@ LAW_TITLES = {'pd': 'PD', 'pd_gravity': 'PD + gravity', 'feedforward': 'feed-for
               'reference_shaping_model': 'reference shaping (model-based)'}
 
 
+#: Hatches of the robustness bands, one per law.
+BAND_HATCHES = ('//', '\\\\', '..', 'xx', '++')
+
+
 def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'robustness') -> list[Path]:
     """Max tip error against model uncertainty, per law: the median (line) and a band from
     the median up to the worst case of the draws (log scale)."""
@@ -314,12 +370,15 @@ def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'rob
         ax.plot(100 * levels, med, marker='osD^v'[i % 5], linestyle=('-', '--', ':', '-.')[i % 4], color=c,
                 linewidth=1.5, label=f'{title}: median')
         ax.plot(100 * levels, worst, linestyle=':', color=c, linewidth=0.8)
-        ax.fill_between(100 * levels, med, worst, color=c, alpha=0.15, label=f'{title}: median to worst')
+        # bands overlap: each is a faint fill with a hatch of its own, so that both show where they do
+        ax.fill_between(100 * levels, med, worst, facecolor=to_rgba(c, 0.10),
+                        edgecolor=to_rgba(c, 0.7), hatch=BAND_HATCHES[i % len(BAND_HATCHES)],
+                        linewidth=0.0, label=f'{title}: median to worst')
     ax.set_yscale('log')
     ax.set_xlabel('model uncertainty u: masses and CG offsets each off by up to u (%)')
     ax.set_ylabel('max tip error |x_d - x| (m)')
     ax.grid(True, which='both', alpha=0.3)
-    ax.legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
+    ax.legend(fontsize=LEGEND_SIZE, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     context = (f"lecture 2R, {result['case']} case, {mode_text('sampled', result.get('rate_hz', 200.0))}; "
                f"{result['runs_per_level']} seeded draws per level; {LINK2_ASSUMED}")
     _title(fig, 'Robustness to model error', 'max tip error per law', context)

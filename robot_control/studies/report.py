@@ -243,7 +243,20 @@ def summarize(run: Any, bag: Path, rate_hz: float, info: dict[str, Any] | None =
         'skipped_messages': run.skipped_messages, 'unreadable_chunks': run.unreadable_chunks,
         'skipped_at_least': run.skipped_at_least,
         'excluded_states': dict(run.excluded_states),
+        'controllers': controller_phases(run),
     }
+
+
+def controller_phases(run: Any) -> list[dict[str, Any]]:
+    """Who answered which rows, in order: [{controller, from_s, to_s, steps}] (one entry per
+    phase; a single controller gives one)."""
+    import numpy as np
+    rc, names = getattr(run, 'row_controller', None), getattr(run, 'controllers', [])
+    if rc is None or not len(rc) or not names:
+        return []
+    edges = [0, *(np.nonzero(np.diff(rc) != 0)[0] + 1).tolist(), len(rc)]
+    return [{'controller': names[int(rc[a])], 'from_s': float(run.t[a]), 'to_s': float(run.t[b - 1]),
+             'steps': b - a} for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _ms(d: dict[str, Any] | None, key: str) -> str:
@@ -261,6 +274,10 @@ def format_run(s: dict[str, Any]) -> str:
              format(tr['peak_torque'][j], f), format(tr['rms_torque'][j], f)] for j, n in enumerate(names)]
     w = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
     out = [f"run {s['label']}  ({s['bag']}): {tr['steps']} steps, {s['duration_s']:.3f} s"]
+    phases = s.get('controllers') or []
+    if len(phases) > 1:   # a switch: the figures draw each phase in a line style of its own
+        out.append('  controllers: ' + ', then '.join(
+            f"{p['controller']} {p['from_s']:.3f}-{p['to_s']:.3f} s ({p['steps']} steps)" for p in phases))
     out += ['  ' + '  '.join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))
             for r in [head] + rows]
     if 'max_tip_error' in tr:
@@ -361,7 +378,7 @@ def _main(args: argparse.Namespace) -> int:
     from robot_control.studies.plotting import context_text, plot_runs
     try:
         pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)),
-                         title=', '.join(r.label for r in runs),
+                         title='\n'.join(r.label for r in runs),   # one line per run
                          context=context_text('stack', assumption or None, rate))
     except OSError as exc:
         raise ReportError(f'--out {out}: cannot write plots ({exc.strerror or exc})') from None

@@ -103,7 +103,7 @@ def run_servo_study(out: str | Path | None = None, config: str | Path | None = N
                 runs, out, log=False, name='five_axis_servo_errors',
                 title=f'Five-axis servo, reference shaping (case {case}, stack in lockstep)',
                 context='REPRESENTATIVE arm; motor, gear, lash and servo gains ASSUMED',
-                styles=[{'color': colors[law]} for law in laws])
+                styles=[{'color': colors[law]} for law in laws], degrees=True)   # as the table
             result['plots'] = [str(p) for p in paths]
     finally:
         if not keep:

@@ -120,7 +120,7 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
                    feedforward=spec['feedforward'])
     wall = time.perf_counter() - t0
     joints = list(params.get('robot', {}).get('joints') or [f'joint{j + 1}' for j in range(true.dof)])
-    run = sim_run_data(res, joints, label=f'{name} ({mode})')
+    run = sim_run_data(res, joints, label=f"{spec['description']} ({mode})")   # the title's names
     metrics = _metrics(tracking_summary(run))
     metrics.update({'saturations': int(res.saturations), 'rate_hz': rate, 'duration_s': float(res.t[-1]),
                     'wall_s': round(wall, 2)})

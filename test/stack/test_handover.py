@@ -8,6 +8,7 @@ from __future__ import annotations
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from support.stack import CONFIG, REPO
 from trajectory_msgs.msg import JointTrajectory
@@ -64,6 +65,7 @@ def test_a_handover_at_a_stamp_with_300_ms_between_the_calls(tmp_path) -> None:
         stamps = sorted(command_stamp(c) for c in stack.commands.msgs)
         states = _stamps(stack.states.msgs)
         first = next(x for x in second.msgs if stamp_ns(x.header.stamp) >= at)
+        run = stack.run_data()   # the bag: the recorder found the second controller's tracking errors
     print(f"handover at t={at / 1e9:.3f} s; plant: {plant['safe_steps']} safe steps, "
           f"{plant['late_steps']} late, {plant['unpaired_commands']} unpaired")
     assert len(set(stamps)) == len(stamps) and plant['unpaired_commands'] == 0
@@ -72,6 +74,9 @@ def test_a_handover_at_a_stamp_with_300_ms_between_the_calls(tmp_path) -> None:
     # the old one answered up to the stamp, the new one from it: the commands have no hole there
     assert _unanswered(states, stamps, at) == []
     assert stamp_ns(first.header.stamp) - at < 3 * PERIOD_NS
+    who = [run.controllers[c] for c in run.row_controller]
+    k = int(np.searchsorted(run.state_stamp_ns, at))
+    assert set(who[:k]) == {CTL} and set(who[k:]) == {SECOND}, (k, len(who))
 
 
 def test_switch_from_hands_over_at_a_stamp_and_never_brakes(tmp_path) -> None:
