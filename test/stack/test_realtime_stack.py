@@ -141,9 +141,10 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
     # each hold is said when it starts and when it ends; a loaded machine may end the run held
     n_holds = s['feed_holds']
     assert n_holds >= 1 and 2 * n_holds - 1 <= s['feed_hold_messages'] <= 2 * n_holds, s
-    assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
     msgs = states.msgs
     by_k = {(stamp_ns(m.header.stamp) - first_ns[0]) // PERIOD_NS: m for m in msgs}
+    if 110 in by_k:   # (a loaded plant may miss that tick: then no late answer was sent)
+        assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
     braked = [k for k in range(101, 110) if k in by_k and all(v == 0.0 for v in by_k[k].velocity)]
     assert braked, 'the plant did not brake while commands were missing'
     held, since, until = parse_feed_hold(holds.wait_count(2, REPLY_TIMEOUT, 'feed hold messages')[1])
