@@ -281,8 +281,6 @@ class ComputedTorqueController:
             # a lifecycle call (autostart activates before any discovery, as a lone controller)
             time.sleep(max(0.0, self.started + DISCOVERY_AGE - time.monotonic()))
         entered_ns = self.node.get_clock().now().nanoseconds
-        if self.start_at and self.newest_state is not None and self.start_at <= self.newest_state:
-            self.start_at = 0   # passed meanwhile: an ordinary activation
         if self.claim_pub is not None and self.start_at:
             # a handover: the holder stops at start_at (its handover.stop_at). Our claim, published
             # there, takes the holder's seniority, so each of the two keeps to its side of the stamp
@@ -292,6 +290,10 @@ class ComputedTorqueController:
             self.node.get_logger().info(
                 f'activated for a handover at t={self.start_at / 1e9:.3f} s'
                 f'{" from " + holder if holder else ""}: no commands before it')
+            if self.newest_state is not None and self.start_at <= self.newest_state:
+                # the stamp has passed (a lockstep plant runs fast): the other one stopped there, and
+                # the states from it are ours; the newest (the one a lockstep plant waits on) first
+                self._take_over()
         elif self.claim_pub is not None:
             self._hear_every_claimant()
             holder = self._live_holder()
@@ -536,10 +538,21 @@ class ComputedTorqueController:
         self.params, self.model, self.law = params, model, law
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'
 
+    def _take_over(self) -> None:
+        """The handover stamp is reached: our claim, with the seniority of the one we take over from."""
+        self.start_at = 0
+        self.counts['handovers_taken'] += 1
+        holder = self._live_holder()   # heard by now, if not at the activation
+        senior = self.claims[holder][0] if holder is not None else self.takeover_stamp
+        self.claim_stamp = senior - 1 if senior else time.time_ns()
+        self._publish_claim()
+
     def _set_handover(self, hand: dict[str, int]) -> str:
         """handover.stop_at / start_at: checked against the lifecycle and the newest state."""
         for name, at in hand.items():
-            if at and self.newest_state is not None and at <= self.newest_state:
+            # (a start stamp already past is taken: the states from it are ours at the activation)
+            past = self.newest_state is not None and at <= self.newest_state
+            if name == 'handover.stop_at' and at and past:
                 raise ConfigError(f'{name}: t={at / 1e9:.3f} s is not after the newest state '
                                   f't={self.newest_state / 1e9:.3f} s')
             giving = name == 'handover.stop_at'
@@ -649,12 +662,7 @@ class ComputedTorqueController:
                 self.counts['handover_waits'] += 1   # the other controller's
                 self._prune(ns)
                 return
-            self.start_at = 0
-            self.counts['handovers_taken'] += 1
-            holder = self._live_holder()   # heard by now, if not at the activation
-            senior = self.claims[holder][0] if holder is not None else self.takeover_stamp
-            self.claim_stamp = senior - 1 if senior else time.time_ns()
-            self._publish_claim()
+            self._take_over()
             self.fresh_only = False   # the other answered exactly the states before: this one is ours
             self.pending = None
         if self.fresh_only:

@@ -488,8 +488,8 @@ handover:
     description: >-
       Take the command interface over at this state stamp (ns): the next activation succeeds
       while the controller that stops there (handover.stop_at) still holds the claim, and the
-      first state answered is the first stamped at or after it (0: none). Refused unless
-      inactive and the newest state is before it
+      first state answered is the first stamped at or after it (0: none); a stamp already past
+      takes over at the activation. Refused unless inactive
     validation:
       bounds<>: [0, 9223372036854775807]
     nodes: [computed_torque_controller]

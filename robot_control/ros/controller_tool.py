@@ -318,6 +318,13 @@ def handover(s: _Session, other: str, node: str, lead: float, timeout: float) ->
     """Hand the command interface from ``other`` to ``node`` at a state stamp ``lead`` s (wall)
     ahead (docs/lifecycle.md): ``other`` answers the states before it, ``node`` those from it,
     whatever the latency of the calls. Returns the stamp."""
+    from lifecycle_msgs.srv import ChangeState
+    from rcl_interfaces.srv import SetParameters
+    # every client first, each set_parameters used once (an empty set): a request that a new
+    # client sends before the server has matched it waits for the writer's next heartbeat
+    for n in (other, node):
+        s.call(SetParameters, f'{n}/set_parameters', SetParameters.Request(), timeout)
+    s.client(ChangeState, f'{node}/change_state', timeout)
     for _ in range(3):
         newest, speed = _state_clock(s, other, timeout)
         at = newest + int(lead * speed * 1e9)
@@ -444,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     act.add_argument('name')
     act.add_argument('--switch-from', default=None, metavar='OTHER',
                      help='take over from OTHER at a state stamp: OTHER answers the states before it')
-    act.add_argument('--handover-lead', type=float, default=0.5, metavar='S',
+    act.add_argument('--handover-lead', type=float, default=1.0, metavar='S',
                      help='the handover stamp is this far ahead of the newest state (s of wall time)')
     act.add_argument('--timeout', type=float, default=10.0, help='per service call (s)')
     de = sub.add_parser('deactivate', help='deactivate a controller (the plant applies its safe action)')

@@ -45,7 +45,8 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 assert shlex.split(line, comments=True) == ['kill', '-INT', '%2', '%1']
                 for job in reversed(jobs):
                     job.send_signal(signal.SIGINT)
-                codes = [job.wait(30) for job in reversed(jobs)]
+                # bounded by the runner itself: 10 s a node, 30 s the recorder, then SIGTERM and SIGKILL
+                codes = [job.wait(90) for job in reversed(jobs)]
                 # the run (%1) says it was interrupted
                 assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes
                 continue
