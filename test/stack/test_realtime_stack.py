@@ -348,7 +348,7 @@ def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.Completed
                             cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_user_env())
     try:
-        wait_until(lambda: any(f.stat().st_size > 50_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
+        wait_until(lambda: any(f.stat().st_size > 20_000 for f in bag.glob('*.mcap')), 120, 'the bag to fill')
         pid = runner_children(proc.pid).get('computed_torque_controller')
         assert pid is not None, 'no controller process under the runner'
         os.kill(pid, signal.SIGSTOP)
@@ -365,8 +365,10 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     """A controller that stops answering for 0.5 s mid-run: the plant steps those states in its
     safe action, which the offline reference does not. The summary says so, and the exit code
     says it too; --allow-degraded accepts the run."""
+    # at 1 kHz the fast case is 2000 steps: the pause falls inside the run also when the test node sees
+    # the bag fill late (at 200 Hz a loaded run had ended by then: no safe step, verdict ok)
     args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.02',
-            '--no-compare']
+            '--rate', '1000', '--no-compare']
     r = _run_with_a_paused_controller(*args, bag=tmp_path / 'bag1')
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
