@@ -76,8 +76,29 @@ def test_a_released_domain_cools_down_before_it_is_taken_again(tmp_path, monkeyp
     ros_env.release_domain_id(b)
     assert b != a
     clock = ros_env.time.monotonic() + ros_env.DOMAIN_COOLDOWN_S + 1.0
+    wall = ros_env.time.time() + ros_env.DOMAIN_COOLDOWN_S + 1.0
     monkeypatch.setattr(ros_env.time, 'monotonic', lambda: clock)
+    monkeypatch.setattr(ros_env.time, 'time', lambda: wall)
     c = ros_env.allocate_domain_id(tmp_path)   # cooled down: the first in order again
+    ros_env.release_domain_id(c)
+    assert c == a
+
+
+def test_a_domain_another_process_released_cools_down_too(tmp_path, monkeypatch):
+    """Another process's release is in the lock file: the id is taken only after the cooldown
+    (a two-host test's root sniffer caught a packet to the domain another worker had just
+    released), or when no other id is free."""
+    monkeypatch.setattr(ros_env, '_released', {})
+    a = ros_env.allocate_domain_id(tmp_path)
+    ros_env.release_domain_id(a)
+    monkeypatch.setattr(ros_env, '_released', {})   # as if another process had released it
+    assert (tmp_path / f'{a}.lock').read_text().startswith('released ')
+    b = ros_env.allocate_domain_id(tmp_path)
+    ros_env.release_domain_id(b)
+    assert b != a
+    monkeypatch.setattr(ros_env, 'DOMAIN_ID_RANGE', range(a, a + 1))   # the only id: taken anyway
+    monkeypatch.setattr(ros_env, '_released', {})
+    c = ros_env.allocate_domain_id(tmp_path)
     ros_env.release_domain_id(c)
     assert c == a
 

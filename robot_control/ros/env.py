@@ -144,38 +144,57 @@ def allocate_domain_id(lock_dir: Path | str | None = None) -> int:
     cooling = sorted((t, d) for d, t in _released.items() if now - t < DOMAIN_COOLDOWN_S)
     recent = {d for _, d in cooling}
     order = [d for d in ids[start:] + ids[:start] if d not in recent] + [d for _, d in cooling]
-    for domain_id in order:
-        if domain_id in _held_locks or domain_in_use(domain_id, bound):
-            continue
-        path = directory / f'{domain_id}.lock'
-        try:
-            f = open(path, 'a+', encoding='ascii')
-        except OSError:
-            continue
-        try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            f.close()
-            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+    # first pass: not one another process released within the cooldown (its lock file says when)
+    for fresh_only in (True, False):
+        for domain_id in order:
+            if domain_id in _held_locks or domain_in_use(domain_id, bound):
                 continue
-            raise
-        f.seek(0)
-        f.truncate()
-        f.write(f'{os.getpid()}\n')
-        f.flush()
-        _held_locks[domain_id] = f
-        return domain_id
+            path = directory / f'{domain_id}.lock'
+            try:
+                f = open(path, 'a+', encoding='ascii')
+            except OSError:
+                continue
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                f.close()
+                if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    continue
+                raise
+            f.seek(0)
+            if fresh_only and _released_recently(f.read()):
+                f.close()   # (closing drops the lock)
+                continue
+            f.seek(0)
+            f.truncate()
+            f.write(f'{os.getpid()}\n')
+            f.flush()
+            _held_locks[domain_id] = f
+            return domain_id
     raise RuntimeError(
         f'no free ROS domain id in {DOMAIN_ID_RANGE.start}..{DOMAIN_ID_RANGE.stop - 1} '
         f'(locks under {directory})')
 
 
+def _released_recently(text: str) -> bool:
+    """A lock file's text says its domain was released within DOMAIN_COOLDOWN_S (wall clock)."""
+    try:
+        return text.startswith('released ') and time.time() - float(text.split()[1]) < DOMAIN_COOLDOWN_S
+    except (IndexError, ValueError):
+        return False
+
+
 def release_domain_id(domain_id: int) -> None:
-    """Give back an id taken by :func:`allocate_domain_id` in this process (no-op otherwise)."""
+    """Give back an id taken by :func:`allocate_domain_id` in this process (no-op otherwise).
+    The lock file then says when, so that other processes let it cool down too."""
     f = _held_locks.pop(domain_id, None)
     if f is not None:
         _released[domain_id] = time.monotonic()
         try:
+            f.seek(0)
+            f.truncate()
+            f.write(f'released {time.time():.3f}\n')
+            f.flush()
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
         finally:
             f.close()
