@@ -426,10 +426,7 @@ class ComputedTorqueController:
         self.claims[name] = (stamp, time.monotonic())
         if self.lifecycle == 'active' and self.claim_stamp and (stamp, name) < (self.claim_stamp, self.fqn):
             if self.stop_at:   # the controller we hand over to: it has reached the stamp first
-                self.counts['handovers_given'] += 1
-                self._release_claim()
-                self.node.get_logger().info(f'handed over to {name}: deactivating')
-                self.node.trigger_deactivate()
+                self._hand_over(f'to {name}')
                 return
             self.counts['claims_lost'] += 1
             self.node.get_logger().error(
@@ -537,6 +534,14 @@ class ComputedTorqueController:
         self.retired_saturations += self.law.saturations
         self.params, self.model, self.law = params, model, law
         return f'law {law.name}, Kp {law.gains.kp.tolist()}, Kv {law.gains.kv.tolist()}'
+
+    def _hand_over(self, how: str) -> None:
+        """The handover stamp is reached: released, then deactivated at once (the states after
+        this one find us inactive)."""
+        self.counts['handovers_given'] += 1
+        self._release_claim()
+        self.node.get_logger().info(f'handed over {how}: deactivating')
+        self.node.trigger_deactivate()
 
     def _take_over(self) -> None:
         """The handover stamp is reached: our claim, with the seniority of the one we take over from."""
@@ -650,12 +655,7 @@ class ComputedTorqueController:
             self._prune(ns)
             return
         if self.stop_at and ns >= self.stop_at:
-            # the first state of the next controller: released, then deactivated (at once: the
-            # states after this one find us inactive)
-            self.counts['handovers_given'] += 1
-            self._release_claim()
-            self.node.get_logger().info(f'handed over at t={ns / 1e9:.3f} s: deactivating')
-            self.node.trigger_deactivate()
+            self._hand_over(f'at t={ns / 1e9:.3f} s')   # the first state of the next controller
             return
         if self.start_at:
             if ns < self.start_at:
