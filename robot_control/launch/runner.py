@@ -37,6 +37,8 @@ from robot_control.bag import BagError, BagLock
 from robot_control.core.laws import SERVO_LAWS
 from robot_control.core.simulate import period_ns, simulate
 from robot_control.core.validation import ConfigError
+from robot_control.launch import forkserver
+from robot_control.launch.forkserver import ForkedProcess
 from robot_control.params.config import (
     build_law,
     build_model,
@@ -62,6 +64,9 @@ from robot_control.results.analysis import (
     tracking_summary,
 )
 from robot_control.ros import env as ros_env
+
+#: A node process: exec'd (Popen) or forked from the fork server (ForkedProcess).
+Process = subprocess.Popen[bytes] | ForkedProcess
 
 NODES = {
     'bag_recorder': 'robot_control.nodes.bag_recorder',
@@ -316,7 +321,7 @@ TERM_WAIT = 5.0
 STOP_ORDER = ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder')
 
 
-def stop_node(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
+def stop_node(proc: Process, timeout: float = STOP_WAIT) -> int:
     """SIGINT, a bounded wait, SIGTERM, a bounded wait, then SIGKILL; returns the exit code."""
     for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, TERM_WAIT)):
         if proc.poll() is not None:
@@ -332,7 +337,7 @@ def stop_node(proc: subprocess.Popen[bytes], timeout: float = STOP_WAIT) -> int:
     return int(proc.returncode)
 
 
-def stop_nodes(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int]:
+def stop_nodes(procs: dict[str, Process]) -> dict[str, int]:
     """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
     SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes. The
     helpers between the plant and the recorder have no order among them: they stop together."""
@@ -363,13 +368,25 @@ def node_command(name: str, opts: RunOptions, overrides_file: Path) -> list[str]
 
 
 def start_node(name: str, opts: RunOptions, overrides_file: Path, log_path: Path,
-               env: dict[str, str]) -> subprocess.Popen[bytes]:
+               env: dict[str, str]) -> Process:
     """Start one node as the runner does: its output in ``log_path``, in its own session, and
     SIGTERM should this process die (so no node outlives it)."""
+    return spawn_node(node_command(name, opts, overrides_file), log_path, env)
+
+
+def spawn_node(cmd: list[str], log_path: Path, env: dict[str, str]) -> Process:
+    """Start ``python -m module args`` (``cmd``) as a node: forked from the fork server, which
+    has imported the nodes already (:mod:`~robot_control.launch.forkserver`), or with exec
+    under ``ROBOT_CONTROL_SPAWN=exec`` or when the server cannot start it."""
     with open(log_path, 'wb') as log:
-        return subprocess.Popen(node_command(name, opts, overrides_file), env=env, stdout=log,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                preexec_fn=die_with_parent)
+        if forkserver.enabled(env) and cmd[1:2] == ['-m']:
+            try:
+                return forkserver.server_for(env, list(NODES.values())).spawn(
+                    cmd[2], cmd[3:], env, log.fileno(), log.fileno())
+            except forkserver.ForkServerError:
+                pass
+        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, preexec_fn=die_with_parent)
 
 
 def die_with_parent() -> None:
@@ -517,7 +534,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     remove_stale_work_dirs()
     work = Path(tempfile.mkdtemp(prefix=WORK_PREFIX))
     (work / 'runner.pid').write_text(str(os.getpid()))
-    procs: dict[str, subprocess.Popen[bytes]] = {}
+    procs: dict[str, Process] = {}
     logs: dict[str, Path] = {}
     stats: dict[str, Any] = {}
     failure = ''       # why the run did not complete, one phrase; '' when it did
@@ -624,7 +641,7 @@ def offline_steps(data: Any, rate_hz: float) -> np.ndarray:
     return np.rint((data.state_stamp_ns - data.state_stamp_ns[0]) / period_ns(rate_hz)).astype(np.int64)
 
 
-def _watch(procs: dict[str, subprocess.Popen[bytes]], logs: dict[str, Path], wall0: float,
+def _watch(procs: dict[str, Process], logs: dict[str, Path], wall0: float,
            limit: float) -> str:
     """Wait for the plant to finish the case; '' if it did, else one phrase naming the node
     that ended the run and how (a recorder that stopped says why in its stats)."""

@@ -549,7 +549,7 @@ class Stack:
         self.harness: RosHarness | None = None
         self.node: TestNode = None  # type: ignore[assignment]  # set by start()
         self.states = self.commands = self.errors = Collector()
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.procs: dict[str, runner.Process] = {}
         self.extra: list[str] = []   # controllers started by add_controller
         self._env: dict[str, str] = {}
         self._goal_pub: Any = None                  # made at the first send_goal
@@ -677,7 +677,7 @@ class Stack:
                        'the first state')
 
     def add_controller(self, name: str, law: str | None = None, *, autostart: bool = False,
-                       params: Mapping[str, Any] | None = None) -> subprocess.Popen[bytes]:
+                       params: Mapping[str, Any] | None = None) -> runner.Process:
         """Start one more controller process on the stack's domain, as node ``name`` (``-r
         __node:=name``): the params file and the stack's common overrides, ``law`` (default: the
         stack's), inactive unless ``autostart`` (lifecycle: activate it with
@@ -702,9 +702,7 @@ class Stack:
         cmd = runner.node_command(_CONTROLLER, self.options, self.work_dir / 'overrides.yaml')
         cmd += ['--params-file', str(path), '-r', f'__node:={name}']
         self.logs[name] = self.work_dir / f'{name}.log'
-        with open(self.logs[name], 'wb') as log:
-            proc = subprocess.Popen(cmd, env=self._env, stdout=log,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        proc = runner.spawn_node(cmd, self.logs[name], self._env)
         self.procs[name] = proc
         self.extra.append(name)
         from rcl_interfaces.srv import GetParameters

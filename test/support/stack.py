@@ -83,9 +83,18 @@ def shutdown() -> None:
 
 
 def runner_children(pid: int) -> dict[str, int]:
-    """The node processes a runner (pid) started: name -> pid, found in /proc by their module."""
+    """The node processes a runner (pid) started: name -> pid, found in /proc by their module,
+    as its children or its fork server's (robot_control.launch.forkserver)."""
     from robot_control.launch.runner import NODES
     found: dict[str, int] = {}
+    parents = {pid}
+    for entry in Path('/proc').iterdir():  # the fork server: a child of the runner
+        try:
+            if b'robot_control.launch.forkserver' in (entry / 'cmdline').read_bytes().split(b'\0') and \
+                    f'PPid:\t{pid}\n' in (entry / 'status').read_text():
+                parents.add(int(entry.name))
+        except (OSError, ValueError):
+            continue
     for entry in Path('/proc').iterdir():
         if not entry.name.isdigit():
             continue
@@ -95,7 +104,7 @@ def runner_children(pid: int) -> dict[str, int]:
             cmdline = (entry / 'cmdline').read_bytes().split(b'\0')
         except (OSError, StopIteration, ValueError):
             continue
-        if ppid != pid:
+        if ppid not in parents:
             continue
         for name, module in NODES.items():
             if module.encode() in cmdline:
