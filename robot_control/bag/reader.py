@@ -141,26 +141,30 @@ def read_bag_file(directory: Path, path: Path, cap: int) -> bytes | None:
     return data
 
 
-class _BagYamlLoader(yaml.SafeLoader):
-    """SafeLoader without aliases and without deep nesting.
+def _check_yaml_events(text: str) -> None:
+    """Refuse aliases and deep nesting, from libyaml's event stream (before anything is built).
 
     rosbag2 never writes aliases; they are how a 437-byte file expands into gigabytes.
     """
-
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._depth = 0
-
-    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
-        if self.check_event(yaml.AliasEvent):
+    depth = 0
+    try:
+        events = list(yaml.parse(text, Loader=_Loader))
+    except yaml.YAMLError as exc:  # libyaml's own cap (1000 levels) comes before ours
+        if 'nesting depth' in str(exc):
+            raise UnsafeBagError(f'YAML nested deeper than {_YAML_MAX_DEPTH} levels') from None
+        raise
+    for event in events:
+        if isinstance(event, yaml.AliasEvent):
             raise UnsafeBagError('YAML aliases are refused (rosbag2 never writes them)')
-        self._depth += 1
-        try:
-            if self._depth > _YAML_MAX_DEPTH:
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth >= _YAML_MAX_DEPTH:
                 raise UnsafeBagError(f'YAML nested deeper than {_YAML_MAX_DEPTH} levels')
-            return super().compose_node(parent, index)
-        finally:
-            self._depth -= 1
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+
+
+_Loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)  # libyaml: a tenth of the time
 
 
 def load_bag_yaml(text: str | bytes, where: str) -> Any:
@@ -176,15 +180,13 @@ def load_bag_yaml(text: str | bytes, where: str) -> Any:
             text = text.decode('utf-8')
         except UnicodeDecodeError:
             raise BagError(f'{where}: not UTF-8 text') from None
-    loader = _BagYamlLoader(text)
     try:
-        return loader.get_single_data()
+        _check_yaml_events(text)
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 (a safe loader)
     except UnsafeBagError as exc:
         raise UnsafeBagError(f'{where}: {exc}') from None
     except yaml.YAMLError as exc:
         raise BagError(f'{where}: not valid YAML ({one_line(exc, 80)})') from None
-    finally:
-        loader.dispose()
 
 
 def parse_qos_profiles(value: Any, where: str) -> list[QosProfile]:

@@ -44,10 +44,16 @@ def _this_command() -> str:
 
 
 def _cmd_run(a: argparse.Namespace) -> int:
+    import faulthandler
     import os
+    import signal
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where a run is stuck
 
-    from robot_control.launch.runner import RunError, RunInterrupted, RunOptions, format_summary, run
+    from robot_control.launch import NODES, forkserver
     from robot_control.ros import env as ros_env
+    if forkserver.enabled(os.environ):  # its imports overlap the runner's own and its checks
+        forkserver.server_for(ros_env.ros_environment(1, allow_network=a.allow_network), list(NODES.values()))
+    from robot_control.launch.runner import RunError, RunInterrupted, RunOptions, format_summary, run
     ignored = [] if a.allow_network else ros_env.ignored_settings()
     if ignored:  # the one line: what the user set, and that the run stays on this host anyway
         print(f'robot-control run: {", ".join(ignored)} ignored: the nodes stay on this host '

@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -273,7 +274,38 @@ def _become(request: Mapping[str, Any], fds: Sequence[int]) -> None:
     except KeyboardInterrupt:
         print(f'[INFO] [{module}]: interrupted during start-up', file=sys.stderr)
         sys.exit(130)
-    runpy.run_module(module, run_name='__main__', alter_sys=True)
+    code: int | str | None = 0
+    try:
+        runpy.run_module(module, run_name='__main__', alter_sys=True)
+    except SystemExit as exc:
+        code = exc.code
+    except KeyboardInterrupt:  # as Python ends on one: the traceback, then killed by SIGINT
+        traceback.print_exc()
+        code = -signal.SIGINT
+    except BaseException:  # noqa: BLE001 - as Python ends on an uncaught exception
+        traceback.print_exc()
+        code = 1
+    _leave(code)
+
+
+def _leave(code: int | str | None) -> None:
+    """End the child as the interpreter would (atexit, flushed streams), but without tearing
+    down the modules it inherited: that would write to every page it shares with the server
+    (multiprocessing's fork children end the same way)."""
+    import atexit
+    atexit._run_exitfuncs()
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        code = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    if code is not None and code < 0:
+        signal.signal(-code, signal.SIG_DFL)
+        os.kill(os.getpid(), -code)
+    os._exit(code or 0)
 
 
 def _retitle(module: str, cmd: Sequence[str]) -> None:

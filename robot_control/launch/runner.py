@@ -18,6 +18,7 @@ import dataclasses
 import json
 import logging
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -37,7 +38,7 @@ from robot_control.bag import BagError, BagLock
 from robot_control.core.laws import SERVO_LAWS
 from robot_control.core.simulate import period_ns, simulate
 from robot_control.core.validation import ConfigError
-from robot_control.launch import forkserver
+from robot_control.launch import NODES, forkserver
 from robot_control.launch.forkserver import ForkedProcess
 from robot_control.params.config import (
     build_law,
@@ -67,13 +68,6 @@ from robot_control.ros import env as ros_env
 
 #: A node process: exec'd (Popen) or forked from the fork server (ForkedProcess).
 Process = subprocess.Popen[bytes] | ForkedProcess
-
-NODES = {
-    'bag_recorder': 'robot_control.nodes.bag_recorder',
-    'computed_torque_controller': 'robot_control.nodes.computed_torque_controller',
-    'trajectory_publisher': 'robot_control.nodes.trajectory_publisher',
-    'sim_plant': 'sim_bridge.sim_plant',
-}
 
 
 class RunError(RuntimeError):
@@ -533,6 +527,14 @@ def _run(opts: RunOptions) -> dict[str, Any]:
                                          'initial_positions') if k in eff.get('plant', {}))
     remove_stale_work_dirs()
     work = Path(tempfile.mkdtemp(prefix=WORK_PREFIX))
+    rate = float(param(eff, 'plant.rate_hz', 200.0))
+
+    def offline_run() -> Any:
+        return simulate(true_model, law, trajectory, duration, rate_hz=rate,
+                        substeps=int(param(eff, 'plant.substeps', 10)),
+                        feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof))
+    background: Background | None = None
+    offline_result: Any = None
     (work / 'runner.pid').write_text(str(os.getpid()))
     procs: dict[str, Process] = {}
     logs: dict[str, Path] = {}
@@ -554,6 +556,8 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
                 procs[name] = start_node(name, opts, work / 'overrides.yaml', logs[name], env)
+            if opts.compare_offline and not plant_overrides:
+                background = Background(offline_run, work / 'offline.pickle')
             limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
             failure = _watch(procs, logs, wall0, limit)
             run_wall = time.monotonic() - wall0
@@ -569,7 +573,11 @@ def _run(opts: RunOptions) -> dict[str, Any]:
         bag_note = bag_state(bag)
         stats = read_stats(work)
         logs_note = _save_logs(work, bag)
+        if background is not None and not failure and not interrupted:
+            offline_result = background.result()
     finally:
+        if background is not None:
+            background.cancel()  # only if the run did not complete
         for p in procs.values():  # only if stopping itself was cut short (a second Ctrl-C)
             if p.poll() is None:
                 p.kill()
@@ -594,7 +602,6 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     except ValueError as exc:
         raise RunError(f'the run recorded no usable tracking data ({exc}); '
                        f'node logs are in {bag / "run"}') from None
-    rate = float(param(eff, 'plant.rate_hz', 200.0))
     summary: dict[str, Any] = {
         'bag': str(bag), 'mode': opts.mode, 'plant_mode': plant_mode(eff), 'law': law.name, 'case': opts.case,
         'duration_s': duration,
@@ -610,12 +617,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
                                          'differ from the offline plant')
     elif opts.compare_offline:
-        # after the run, not beside it: a thread's pure-Python stepping took the GIL from an
-        # interrupted run's ending for over 30 s beside two CPU hogs
-        offline = simulate(true_model, law, trajectory, duration, rate_hz=rate,
-                           substeps=int(param(eff, 'plant.substeps', 10)),
-                           feedforward=law.name == 'feedforward',
-                           servo=build_servo(eff, true_model.dof))
+        offline = offline_result if offline_result is not None else offline_run()
         # row k of the bag is paired with offline step k by its stamp, not by its position: a
         # realtime plant that missed a tick publishes no state for it (lockstep: the same thing)
         ks = offline_steps(data, rate)
@@ -632,6 +634,45 @@ def _run(opts: RunOptions) -> dict[str, Any]:
         summary['warning'] = logs_note
     summary['health'] = health(summary)
     return summary
+
+
+class Background:
+    """``fn()`` in a forked child at low priority (nice 10), beside the run: the offline
+    comparison costs no wall time when a core has room. A thread would not do: its pure-Python
+    stepping took the GIL from an interrupted run's ending for over 30 s beside two CPU hogs.
+    :meth:`result` gives the child's result, or computes it here should the child have failed."""
+
+    def __init__(self, fn: Any, path: Path) -> None:
+        self.fn, self.path, self.pid = fn, path, 0
+        try:
+            pid = os.fork()
+        except OSError:
+            return
+        if pid == 0:  # the child: compute, write, and leave without any of the parent's cleanup
+            code = 1
+            try:
+                os.nice(10)
+                with open(path, 'wb') as f:
+                    pickle.dump(fn(), f)
+                code = 0
+            finally:
+                os._exit(code)
+        self.pid = pid
+
+    def result(self) -> Any:
+        if self.pid:
+            _, status = os.waitpid(self.pid, 0)
+            self.pid = 0
+            if status == 0:
+                with open(self.path, 'rb') as f:
+                    return pickle.load(f)  # noqa: S301 (our own child wrote it)
+        return self.fn()
+
+    def cancel(self) -> None:
+        if self.pid:
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+            self.pid = 0
 
 
 def offline_steps(data: Any, rate_hz: float) -> np.ndarray:

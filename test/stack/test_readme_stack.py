@@ -27,6 +27,22 @@ def domain() -> Iterator[int]:
     ros_env.release_domain_id(d)
 
 
+def _wait_or_dump(job: subprocess.Popen[str], timeout: float) -> int:
+    """The job's exit code; if it hangs, fail with its threads' stacks (the runner dumps them on
+    SIGUSR1) and its output."""
+    try:
+        return job.wait(timeout)
+    except subprocess.TimeoutExpired:
+        job.send_signal(signal.SIGUSR1)
+        try:
+            out, err = job.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            job.kill()
+            out, err = job.communicate()
+        raise AssertionError(f'{job.args[:3]} did not exit within {timeout:g} s of SIGINT:\n'
+                             f'{err[-6000:]}\n{out[-1500:]}') from None
+
+
 def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
     """The third block: `export`, two commands in the background (`&`), then the tools; `kill
     -INT %2 %1` ends both jobs. Each tool is retried while the stack it needs is still starting."""
@@ -46,7 +62,7 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 for job in reversed(jobs):
                     job.send_signal(signal.SIGINT)
                 # bounded by the runner itself: 10 s a node, 30 s the recorder, then SIGTERM and SIGKILL
-                codes = [job.wait(90) for job in reversed(jobs)]
+                codes = [_wait_or_dump(job, 90) for job in reversed(jobs)]
                 # the run (%1) says it was interrupted
                 assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes
                 continue
