@@ -130,3 +130,12 @@ def test_the_schema_is_the_shipped_file_and_every_parameter_says_read_only() -> 
 def test_the_recorders_default_topics_are_the_stack_topics_but_the_named_few() -> None:
     from robot_control.nodes import bag_recorder as rec
     assert rec.DEFAULT_TOPICS == [t for t in rec.STACK_TOPICS if t not in rec.NOT_BY_DEFAULT]
+
+
+def test_a_params_file_holds_a_bounded_number_of_parameters_foreign_sections_too() -> None:
+    from robot_control.params.schema import MAX_PARAMETERS, check_params_file
+    own = {'/**': {'ros__parameters': {'controller': {'law': 'pd'}}}}
+    check_params_file(dict(own, other_node={'ros__parameters': {f'k{i}': i for i in range(100)}}), 'f.yaml')
+    flood = dict(own, other_node={'ros__parameters': {f'k{i}': i for i in range(MAX_PARAMETERS)}})
+    with pytest.raises(ConfigError, match=rf'f.yaml: {MAX_PARAMETERS + 1} parameters, more than the '):
+        check_params_file(flood, 'f.yaml')

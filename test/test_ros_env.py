@@ -438,3 +438,31 @@ def test_reliable_writers_heartbeat_every_tenth_of_a_second(name):
     assert hb is not None
     assert int(hb.findtext('p:sec', namespaces=ns)) + int(hb.findtext('p:nanosec',
                                                                       namespaces=ns)) * 1e-9 == 0.1
+
+
+def test_stale_fast_dds_segments_go_and_live_or_new_ones_stay(tmp_path: Path) -> None:
+    import fcntl
+    import os
+    import time
+
+    from robot_control.ros.env import remove_stale_shm_segments
+    old = time.time() - 3600
+
+    def segment(name: str, age: float) -> Path:
+        for path in (tmp_path / name, tmp_path / f'{name}_el'):
+            path.write_bytes(b'')
+            os.utime(path, (age, age))
+        return tmp_path / f'{name}_el'
+
+    segment('fastrtps_00000000000000aa', old)                     # its process died: goes
+    live = open(segment('fastrtps_00000000000000bb', old), 'ab')  # noqa: SIM115 - held below
+    fcntl.flock(live, fcntl.LOCK_EX)                               # as its live process holds it
+    segment('fastrtps_00000000000000cc', time.time())              # being created: stays
+    (tmp_path / 'fastrtps_port7411').write_bytes(b'')              # a port: not a segment
+    try:
+        assert remove_stale_shm_segments(60.0, tmp_path) == 1
+    finally:
+        live.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        'fastrtps_00000000000000bb', 'fastrtps_00000000000000bb_el', 'fastrtps_00000000000000cc',
+        'fastrtps_00000000000000cc_el', 'fastrtps_port7411']

@@ -47,7 +47,10 @@ def _cmd_run(a: argparse.Namespace) -> int:
     import faulthandler
     import os
     import signal
-    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: where a run is stuck
+    try:  # `kill -USR1 PID`: where a run is stuck, every thread's stack on stderr
+        faulthandler.register(signal.SIGUSR1, file=sys.__stderr__, all_threads=True)
+    except (AttributeError, ValueError, OSError):
+        pass  # no stderr file to write to (an embedding caller's)
 
     from robot_control.launch import NODES, forkserver
     from robot_control.ros import env as ros_env
@@ -87,6 +90,9 @@ def _cmd_run(a: argparse.Namespace) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _terminate)
+    # Ctrl-C and `kill -INT` stop the run, also when started from a script's `cmd &`, whose
+    # children inherit SIGINT ignored (and Python then leaves it ignored)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         summary = run(opts)
     except RunInterrupted as exc:

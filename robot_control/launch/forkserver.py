@@ -133,8 +133,8 @@ class ForkServer:
         if self._gone:
             return None
         self._sock.settimeout(timeout)
-        try:
-            data = self._sock.recv(_MAX_MESSAGE)
+        try:  # peeked, filed, then taken: a Ctrl-C (KeyboardInterrupt) between them loses no report
+            data = self._sock.recv(_MAX_MESSAGE, socket.MSG_PEEK)
         except (TimeoutError, BlockingIOError):
             return None
         except OSError:
@@ -145,6 +145,8 @@ class ForkServer:
         msg: dict[str, Any] = json.loads(data)
         if 'exit' in msg:
             self._exits[int(msg['exit'])] = int(msg['code'])
+        self._sock.settimeout(None)
+        self._sock.recv(_MAX_MESSAGE)
         return msg
 
     def close(self) -> None:

@@ -526,6 +526,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     plant_overrides = sorted(k for k in ('friction', 'effort_limits',
                                          'initial_positions') if k in eff.get('plant', {}))
     remove_stale_work_dirs()
+    ros_env.remove_stale_shm_segments()
     work = Path(tempfile.mkdtemp(prefix=WORK_PREFIX))
     rate = float(param(eff, 'plant.rate_hz', 200.0))
 

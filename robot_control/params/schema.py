@@ -344,6 +344,10 @@ def _document(path: str | Path) -> dict[str, Any]:
     return data
 
 
+#: Parameters a params file may hold, all its sections together (ours have about 100).
+MAX_PARAMETERS = 10_000
+
+
 def check_params_file(source: str | Path | Mapping[str, Any], label: str = '') -> None:
     """Check a params file (path or parsed mapping) section by section against the schema:
     a wildcard section against every stack node's parameters, a node's section against that
@@ -358,6 +362,13 @@ def check_params_file(source: str | Path | Mapping[str, Any], label: str = '') -
     sections = {k: v for k, v in data.items() if isinstance(v, Mapping) and 'ros__parameters' in v}
     if not sections:
         sections = {'/**': {'ros__parameters': data}}
+    # every node's rcl parses every section, foreign ones too: 100k keys under another node
+    # made each node's start-up take a minute
+    count = sum(len(flatten(b['ros__parameters'])) for b in sections.values()
+                if isinstance(b.get('ros__parameters'), Mapping))
+    if count > MAX_PARAMETERS:
+        raise ConfigError(f'{label}: {count} parameters, more than the {MAX_PARAMETERS} a params file '
+                          'may hold (every node parses every section, other nodes\' too)')
     for key, block in sections.items():
         nodes = section_nodes(str(key))
         params = block.get('ros__parameters') or {}

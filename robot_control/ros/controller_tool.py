@@ -240,18 +240,28 @@ LIST_MIN_WAIT_S = 1.0
 
 def controllers(s: _Session, wait: float) -> list[str]:
     """Nodes with a lifecycle get_state service and a controller_state topic: listed after
-    LIST_MIN_WAIT_S once the set has not changed for LIST_SETTLE_S (discovery fills the graph in
-    over a fraction of a second, longer on a loaded machine), at most ``wait`` s."""
+    LIST_MIN_WAIT_S once the set has not changed for LIST_SETTLE_S and every node seen has its
+    services known (discovery fills the graph in over a fraction of a second, longer on a
+    loaded machine), at most ``wait`` s."""
     def found() -> list[str]:
         services = {n for n, types in s.node.get_service_names_and_types()
                     if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
         topics = {n for n, _ in s.node.get_topic_names_and_types()}
         return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')]
                       + '/controller_state' in topics)
+
+    def complete() -> bool:
+        """Every node in the graph has its services known (each rclpy node serves parameters):
+        a node is named as soon as its participant is, its endpoints come later."""
+        me = s.node.get_fully_qualified_name()
+        for name, ns in s.node.get_node_names_and_namespaces():
+            if f'{ns.rstrip("/")}/{name}' != me and not s.node.get_service_names_and_types_by_node(name, ns):
+                return False
+        return True
     start = time.monotonic()
     seen, changed = found(), start
     while (t := time.monotonic()) - start < wait:
-        if seen and t - start >= LIST_MIN_WAIT_S and t - changed >= LIST_SETTLE_S:
+        if seen and t - start >= LIST_MIN_WAIT_S and t - changed >= LIST_SETTLE_S and complete():
             break
         s.spin_for(0.05)
         now = found()

@@ -40,6 +40,7 @@ __all__ = [
     'network_warning',
     'interface_addresses',
     'ignored_settings',
+    'remove_stale_shm_segments',
 ]
 
 #: Lock files of the domain ids taken by runs on this machine (one ``<id>.lock`` each).
@@ -456,3 +457,43 @@ def require_loopback(env: Mapping[str, str] | None = None,
         '`export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=57` '
         '(any id in 1..101 not used by another run), or, to use the network on purpose, '
         f'{ALLOW_NETWORK_VAR}=1 (robot-control run --allow-network).')
+
+
+def remove_stale_shm_segments(min_age_s: float = 60.0, shm_dir: Path = Path('/dev/shm')) -> int:
+    """Remove the Fast DDS shared-memory segments of processes that are gone; returns how many.
+
+    Fast DDS's own rule (``fastdds shm clean``): a segment ``fastrtps_<16 hex>`` has a lock file
+    ``<segment>_el`` that its process holds flock-ed while it lives. A process killed by SIGKILL
+    leaves both behind. Only files older than ``min_age_s`` go: a participant that is being
+    created holds its lock within milliseconds. Ports (``fastrtps_port*``) are shared and stay.
+    """
+    removed = 0
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return 0
+    now = time.time()
+    for name in names:
+        if not (name.startswith('fastrtps_') and name.endswith('_el') and len(name) == 28):
+            continue
+        lock, segment = shm_dir / name, shm_dir / name[:-3]
+        try:
+            if now - lock.lstat().st_mtime < min_age_s:
+                continue
+            fd = os.open(lock, os.O_WRONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue  # held: its process lives
+        else:
+            for path in (segment, lock):
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
+            removed += 1
+        finally:
+            os.close(fd)
+    return removed
