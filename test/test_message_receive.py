@@ -120,3 +120,42 @@ def test_seconds_duration_carries_a_rounded_up_second() -> None:
     from robot_control.ros.messages import seconds_duration
     assert [(d.sec, d.nanosec) for d in map(seconds_duration, (0.0, 1.2, 0.9999999999, 10.25))] == [
         (0, 0), (1, 200_000_000), (1, 0), (10, 250_000_000)]
+
+
+def test_state_receive_without_the_message_matches_the_deserialised_one() -> None:
+    # receive_state reads the stamp and arrays from the bytes; every outcome (the values, or the
+    # rejection and its reason) is receive_joint_state's
+    rng = random.Random(4)
+    for _ in range(3000):
+        names = _names(rng)
+        msg = JointState(name=names, position=_vals(rng, len(names)), velocity=_vals(rng, len(names)),
+                         effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
+        msg.header.frame_id = 'f' * rng.randrange(0, 6)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-2**31, 2**31), rng.randrange(0, 10**9)
+        raw = serialize_message(msg)
+        if rng.random() < 0.1:
+            raw = raw[:rng.randrange(len(raw))]
+        new = _outcome(m.receive_state, raw, JOINTS)
+        old = _outcome(lambda r: (lambda x: (m.stamp_ns(x[0].header.stamp), x[1], x[2]))(
+            m.receive_joint_state(r, JOINTS)), raw)
+        assert new[0] == old[0], (msg, new, old)
+        if new[0] == 'rejected':
+            assert new[1] == old[1]
+        else:
+            assert new[1][0] == old[1][0]
+            assert all(np.array_equal(a, b) for a, b in zip(new[1][1:], old[1][1:], strict=True))
+            assert new[1][1].flags.writeable
+
+
+def test_command_receive_without_the_message_matches_the_deserialised_one() -> None:
+    rng = random.Random(5)
+    for _ in range(2000):
+        n = rng.choice([1, 2, 3])
+        msg = m.command_msg(rng.randrange(0, 2**62), np.array(_vals(rng, n)))
+        if rng.random() < 0.2:
+            msg.layout.dim = []
+        raw = serialize_message(msg)
+        stamp, data = m.receive_command(raw, 2)
+        assert stamp == m.command_stamp(msg)
+        assert np.array_equal(data, np.asarray(msg.data, dtype=float), equal_nan=True)
+        assert data.flags.writeable

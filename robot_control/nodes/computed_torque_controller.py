@@ -52,8 +52,8 @@ from robot_control.ros.messages import (
     joint_state_msg,
     ns_stamp,
     receive_command,
-    receive_joint_state,
     receive_setpoint,
+    receive_state,
     stamp_ns,
     warm_up,
 )
@@ -626,12 +626,11 @@ class ComputedTorqueController:
         if self.lifecycle not in ('active', 'inactive'):
             return
         try:
-            msg, q, qd = receive_joint_state(raw, self.joints)
+            ns, q, qd = receive_state(raw, self.joints)
         except InputError as exc:
             self.counts['rejected_states'] += 1
             self.warn.warning('state', f'JointState rejected, no command sent: {exc}')
             return
-        ns = stamp_ns(msg.header.stamp)
         if self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns:
             self.counts['implausible_states'] += 1
             self.warn.warning(

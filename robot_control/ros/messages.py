@@ -182,14 +182,24 @@ _PEEK_ERRORS = (_Unsure, struct.error, ValueError)  # ValueError: bad UTF-8, a b
 
 def _peek_state(raw: bytes, n: int) -> tuple[list[str], np.ndarray, np.ndarray] | None:
     """(names, position, velocity) of a serialized JointState, or None when unsure."""
+    peek = _peek_stamped_state(raw, n)
+    return None if peek is None else peek[1:]
+
+
+def _peek_stamped_state(raw: bytes, n: int) -> tuple[int, list[str], np.ndarray, np.ndarray] | None:
+    """(header stamp in ns, names, position, velocity) of a serialized JointState, or None when
+    unsure. The whole message is read (frame id, effort, the end): what it gives is what the
+    full deserialisation would."""
     try:
         c = _Cdr(raw)
-        c.u32(), c.u32(), c.string()
+        sec, nanosec = c.u32(), c.u32()
+        c.string()
         names = c.strings(2 * n + 8)
         pos, vel = c.doubles(), c.doubles()
         c.doubles()
         c.end()
-        return names, pos, vel
+        sec -= (sec >> 31) << 32   # int32
+        return sec * 1_000_000_000 + nanosec, names, pos, vel
     except _PEEK_ERRORS:
         return None
 
@@ -270,6 +280,20 @@ def receive_joint_state(raw: bytes, joints: Sequence[str]) -> tuple[JointState, 
     return (msg, *joint_state_arrays(msg, joints))
 
 
+def receive_state(raw: bytes, joints: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray]:
+    """(stamp ns, q, qd in model order) from a serialized JointState, or InputError: the checks
+    and reasons of receive_joint_state, without building the message when the bytes read as one
+    (deserialising it cost about a tenth of a lockstep step in the controller)."""
+    limit = max_state_bytes(tuple(joints))
+    _too_large(raw, limit, len(joints), 'JointState')
+    peek = _peek_stamped_state(raw, len(joints))
+    if peek is not None:  # copies: the peeked arrays are views of the message's bytes
+        q, qd = _state_arrays(*peek[1:], joints)
+        return peek[0], np.array(q), np.array(qd)
+    msg = deserialize(raw, JointState, limit, 'JointState')
+    return (stamp_ns(msg.header.stamp), *joint_state_arrays(msg, joints))
+
+
 def receive_setpoint(raw: bytes, joints: Sequence[str]) -> tuple[int, Setpoint]:
     """(stamp ns, Setpoint in model order) from a serialized setpoint, or InputError; checked as
     receive_joint_state (size, then a peek with setpoint_from_msg's checks, then deserialised)."""
@@ -287,8 +311,8 @@ def receive_command(raw: bytes, n: int) -> tuple[int | None, np.ndarray]:
     finite values (the plant rejects them) come from the peek, without deserialising."""
     limit = max_command_bytes(n)
     peek = _peek_command(raw) if len(raw) <= limit else None
-    if peek is not None and (peek[1].shape != (n,) or not np.all(np.isfinite(peek[1]))):
-        return (None if peek[0] is None else label_stamp(peek[0])), np.asarray(peek[1], dtype=float)
+    if peek is not None:  # the bytes read as a whole command: no message to build
+        return (None if peek[0] is None else label_stamp(peek[0])), np.array(peek[1], dtype=float)
     msg = deserialize(raw, Float64MultiArray, limit, 'effort command')
     return command_stamp(msg), np.asarray(msg.data, dtype=float)
 
