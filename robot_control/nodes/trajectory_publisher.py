@@ -41,6 +41,7 @@ from robot_control.ros.messages import (
     InputError,
     goal_from_raw,
     goal_status_msg,
+    goal_tag,
     joint_state_arrays,
     parse_feed_hold,
     receive_joint_state,
@@ -271,6 +272,7 @@ class TrajectoryPublisher:
         """Take a serialized goal: at most one per goal_min_period of state time, at most MAX_GOAL_BYTES
         (then MAX_GOAL_POINTS), so the checks below stay short on the stream's thread."""
         self.goal_ids += 1
+        tag = {'tag': t} if (t := goal_tag(raw)) else {}   # echoed in the goal's first event
         self.take_newest()  # "now" is the newest state taken so far, not the one of the last poll
         try:
             too_soon = self.goal_rate.take(self.newest)
@@ -290,7 +292,7 @@ class TrajectoryPublisher:
         except ValueError as exc:   # InputError included
             self.counts['rejected_goals'] += 1
             self.warn.warning('goal', f'goal rejected, the running trajectory continues: {exc}')
-            self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc))
+            self.status(self.goal_ids, 'rejected', DiagnosticStatus.WARN, str(exc), **tag)
             return
         self.plan.replace(tau, spline)
         self.counts['goals'] += 1
@@ -299,7 +301,7 @@ class TrajectoryPublisher:
                         f'replaced by goal {self.goal_ids}')
         self.active = ActiveGoal(self.goal_ids, start, tau, tau + spline.duration, spline.final.copy())
         self.status(self.goal_ids, 'accepted', DiagnosticStatus.OK, f'{len(goal.points)} points',
-                    start_ns=start, end_ns=end)
+                    start_ns=start, end_ns=end, **tag)
         names = [self.joints[j] for j in goal.joints]
         n = len(goal.points)
         self.node.get_logger().info(

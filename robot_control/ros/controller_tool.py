@@ -408,28 +408,29 @@ def cmd_send_trajectory(s: _Session, a: argparse.Namespace, msg: Any) -> int:
     from robot_control.ros.messages import goal_event
     from robot_control.ros.names import GOAL_QOS, GOAL_STATUS_QOS
     node = _name(a.node)
-    events: list[tuple[int, str, str]] = []
+    events: list[tuple[int, str, str, str]] = []
+    # our goal's first event echoes this tag: the latched events of earlier goals may come after
+    # any fixed wait on a loaded machine, and then looked like ours (goal 1 "succeeded")
+    msg.header.frame_id = tag = f'robot-control-{os.getpid()}-{time.time_ns()}'
 
     def on_status(st: DiagnosticStatus) -> None:
         ev = goal_event(st)
         if ev is not None:
-            events.append((*ev, st.message))
+            events.append((*ev, st.message, next((kv.value for kv in st.values if kv.key == 'tag'), '')))
     s.node.create_subscription(DiagnosticStatus, f'{node}/goal_status', on_status, GOAL_STATUS_QOS)
     pub = s.node.create_publisher(JointTrajectory, f'{node}/joint_trajectory', GOAL_QOS)
     if not s.spin_until(lambda: pub.get_subscription_count() >= 1, a.timeout):
         raise Failure(f'no subscriber on {node}/joint_trajectory within {a.timeout:g} s on ROS_DOMAIN_ID='
                       f'{os.environ.get("ROS_DOMAIN_ID")} (is the trajectory publisher running?)')
-    s.spin_until(lambda: False, 0.5)   # the latched goal events of before, so that ours is told apart
-    before = max((e[0] for e in events), default=0)
-    seen = len(events)
+    seen = 0
     pub.publish(msg)
     duration = max(p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points)
     ours: list[int] = []
 
     def answered() -> bool:
         nonlocal seen
-        for goal, state, text in events[seen:]:
-            if not ours and goal > before and state in ('accepted', 'rejected'):
+        for goal, state, text, echoed in events[seen:]:
+            if not ours and echoed == tag and state in ('accepted', 'rejected'):
                 ours.append(goal)
             if ours and goal == ours[0]:
                 print(f'goal {goal} {text}', flush=True)

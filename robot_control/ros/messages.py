@@ -426,6 +426,18 @@ def _setpoint_from(ns: int, names: Sequence[str], points: Sequence[tuple[Sequenc
 MAX_GOAL_BYTES = 64 * 1024
 
 
+def goal_tag(raw: bytes) -> str:
+    """A serialized goal's ``header.frame_id`` (at most 100 characters; '' if unreadable). Goals
+    have no frame; a sender may put a tag there, and the goal's first event echoes it, so that
+    the sender tells its own goal's events from the latched ones of earlier goals."""
+    try:
+        c = _Cdr(raw)
+        c.u32(), c.u32()
+        return c.string()[:100]
+    except _PEEK_ERRORS:
+        return ''
+
+
 def goal_from_raw(raw: bytes, joints: Sequence[str]) -> tuple[int, JointGoal]:
     """goal_from_msg of a serialized JointTrajectory, InputError first if it is over MAX_GOAL_BYTES."""
     if len(raw) > MAX_GOAL_BYTES:

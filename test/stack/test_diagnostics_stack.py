@@ -59,8 +59,10 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
 
     from robot_control.ros.diagnostics import DIAGNOSTICS_QOS
     from robot_control.testing import Stack
-    with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', realtime_priority=0, duration=8.0,
-               hold=True, work_dir=tmp_path / 'w') as stack:
+    # at the runner's real-time priority (SCHED_FIFO 50), as a realtime run beside other work would
+    # be: without it, two CPU hogs alone kept every second over the ERROR threshold (L6)
+    with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', realtime_priority=50,
+               duration=8.0, hold=True, work_dir=tmp_path / 'w') as stack:
         diags = stack.node.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         stack.node.wait_matched(diags)
         stack.release()

@@ -25,8 +25,22 @@ WAIT = 120.0
 PERIOD_NS = 5_000_000
 
 
-def _stamps(msgs) -> list[int]:
-    return [stamp_ns(m.header.stamp) for m in msgs]
+def _bag_stamps(bag) -> tuple[list[int], list[int]]:
+    """(state stamps, answered state stamps) as the bag has them: the test node's own readers can
+    lose samples when a loaded machine starves this process, the recorder keeps a deep history."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from robot_control.bag import BagReader
+    states, answered = [], []
+    with BagReader(bag) as reader:
+        for m in reader.messages(['/joint_states', '/effort_controller/commands']):
+            if m.topic == '/joint_states':
+                states.append(stamp_ns(deserialize_message(m.data, JointState).header.stamp))
+            else:
+                answered.append(command_stamp(deserialize_message(m.data, Float64MultiArray)))
+    return states, sorted(answered)
 
 
 def _unanswered(states: list[int], commands: list[int], at: int) -> list[int]:
@@ -65,8 +79,7 @@ def test_a_handover_at_a_stamp_with_300_ms_between_the_calls(tmp_path) -> None:
         assert (node.lifecycle_state(CTL), node.lifecycle_state(SECOND)) == ('inactive', 'active')
         stack.stop()
         plant, ctl, sec = stack.stats['sim_plant'], stack.stats[CTL], stack.stats[SECOND]
-        stamps = sorted(command_stamp(c) for c in stack.commands.msgs)
-        states = _stamps(stack.states.msgs)
+        states, stamps = _bag_stamps(stack.bag)
         first = next(x for x in second.msgs if stamp_ns(x.header.stamp) >= at)
         run = stack.run_data()   # the bag: the recorder found the second controller's tracking errors
     print(f"handover at t={at / 1e9:.3f} s; plant: {plant['safe_steps']} safe steps, "
@@ -104,8 +117,7 @@ def test_switch_from_hands_over_at_a_stamp_and_never_brakes(tmp_path) -> None:
         stack.commands.wait_count(n + 100, WAIT, 'commands after the switches')
         stack.stop()
         plant = stack.stats['sim_plant']
-        stamps = sorted(command_stamp(c) for c in stack.commands.msgs)
-        states = _stamps(stack.states.msgs)
+        states, stamps = _bag_stamps(stack.bag)
     print(f"plant: {plant['safe_steps']} safe steps, {plant['late_steps']} late, "
           f"{plant['unpaired_commands']} unpaired")
     assert len(set(stamps)) == len(stamps)   # no state answered twice
