@@ -230,11 +230,13 @@ class Collector:
         self.items: list[tuple[float, Any]] = []
         self.on_message = on_message
         self.subscription: Any = None  # the rclpy subscription, set by TestNode.collect
+        self.last_received = 0.0
 
     def __call__(self, msg: Any) -> None:
         with self.cond:
             self.items.append((time.monotonic(), msg))
             self.cond.notify_all()
+        self.last_received = time.monotonic()
         if self.on_message is not None:
             self.on_message(msg)
 
@@ -286,6 +288,7 @@ class TestNode:
         self.harness = harness
         self.node = rclpy.create_node(name, context=harness.context)
         self._clients: dict[tuple[str, str], Any] = {}
+        self._collectors: list[Collector] = []
         harness.add(self)
 
     def publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
@@ -295,7 +298,19 @@ class TestNode:
                 on_message: Callable[[Any], None] | None = None) -> Collector:
         col = Collector(on_message)
         col.subscription = self.node.create_subscription(msg_type, topic, col, qos)
+        self._collectors.append(col)
         return col
+
+    def drain(self, quiet: float = 0.2, timeout: float = 10.0) -> None:
+        """Wait (bounded) until no collector has received anything for ``quiet`` s: once the
+        stack has stopped, what its nodes delivered is in this node's readers, and the executor
+        thread, starved on a loaded machine, may still be taking it (seen: 277 of 401)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            last = max((c.last_received for c in self._collectors), default=0.0)
+            if time.monotonic() - last >= quiet:
+                return
+            time.sleep(0.02)
 
     def wait_matched(self, *endpoints: Any, timeout: float = START_TIMEOUT) -> None:
         """Wait until each publisher has a matched subscription and each :class:`Collector` a
@@ -744,6 +759,8 @@ class Stack:
         self.exit_codes = runner.stop_nodes(self.procs)
         for name in self.extra:  # controllers added by add_controller, after the stack's nodes
             self.exit_codes[name] = runner.stop_node(self.procs[name])
+        if self.node is not None:  # the collectors hold all that was delivered, tail included
+            self.node.drain()
         if _RECORDER in self.nodes and self.bag is not None:
             self.bag_note = runner.bag_state(self.bag)
         for name in self.nodes + self.extra:
