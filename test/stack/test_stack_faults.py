@@ -335,9 +335,12 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     errs = ros.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
     stats = tmp_path / 'plant.json'
     # the plant starts once the test node, the trajectory publisher and the controller listen
-    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.0, timeout, stats, wait_for=3))
+    # the plant and the controllers at the runner's real-time priority, as in a realtime run: beside
+    # two CPU hogs without it, late ticks moved the arm on while braking (0.045 rad off, L8)
+    rt = ('-p', 'realtime_priority:=50')
+    plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.0, timeout, stats, wait_for=3), *rt)
     traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast')
-    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1')
+    ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1', *rt)
     errs.wait_count(40, START_TIMEOUT, 'tracking errors from the first controller')
     states.wait(lambda m: any(not braked(x) for x in m), REPLY_TIMEOUT, 'a moving state')
 
@@ -376,7 +379,7 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
 
     # a new controller process: commands again, the arm moves and follows the trajectory
     n_resume = len(plant.lines(resume_line))
-    launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1')
+    launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1', *rt)
     errs.wait_count(n_err + 1, START_TIMEOUT, 'tracking errors from the new controller')
     plant.wait_log(resume_line, REPLY_TIMEOUT, count=n_resume + 1)
     s_new = stamp_ns(errs.msgs[n_err].header.stamp)
