@@ -72,3 +72,16 @@ def test_closing_the_server_stops_the_children_still_running(server, tmp_path: P
     while Path(f'/proc/{proc.pid}').exists() and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not Path(f'/proc/{proc.pid}').exists(), 'a child outlived its server'
+
+
+
+def test_a_pid_given_again_is_a_new_child(server, tmp_path: Path) -> None:
+    # the kernel reuses pids (pid_max is 32768 here): an exit filed under a pid by an earlier child
+    # must not be taken for a newer child's (seen: a SIGSTOP skipped, as if the child had ended)
+    srv, _ = server
+    pid_max = int(Path('/proc/sys/kernel/pid_max').read_text())
+    srv._exits.update(dict.fromkeys(range(1, pid_max + 1), 0))   # every pid "reaped" before
+    proc, _ = _spawn(server, tmp_path, 'sleep', '30')
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait(30) == -signal.SIGKILL

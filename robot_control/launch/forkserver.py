@@ -106,6 +106,9 @@ class ForkServer:
                 if msg is None:
                     raise ForkServerError(f'the fork server exited ({self.proc.poll()})')
                 if 'pid' in msg:
+                    # a pid the kernel gave again: the exit filed under it was an earlier child's (its
+                    # report always comes after this reply)
+                    self._exits.pop(int(msg['pid']), None)
                     return ForkedProcess(self, int(msg['pid']), [sys.executable, '-m', module, *args])
                 if 'error' in msg:
                     raise ForkServerError(str(msg['error']))
