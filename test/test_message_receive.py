@@ -30,6 +30,16 @@ def _vals(rng: random.Random, n: int) -> list[float]:
     return [rng.choice(VALUES[:2]) if rng.random() < 0.8 else rng.choice(VALUES) for _ in range(k)]
 
 
+def _state(rng: random.Random, sec_from: int, sec_to: int) -> JointState:
+    """A JointState of random names, lengths and values (some of them wrong), stamped in [from, to) s."""
+    names = _names(rng)
+    msg = JointState(name=names, position=_vals(rng, len(names)), velocity=_vals(rng, len(names)),
+                     effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
+    msg.header.frame_id = 'f' * rng.randrange(0, 6)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(sec_from, sec_to), rng.randrange(0, 10**9)
+    return msg
+
+
 def _outcome(fn, *args):  # noqa: ANN001, ANN202
     try:
         return 'ok', fn(*args)
@@ -48,11 +58,7 @@ def _same(a, b) -> bool:  # noqa: ANN001
 def test_joint_state_receive_matches_deserialised_checks() -> None:
     rng = random.Random(1)
     for _ in range(3000):
-        names = _names(rng)
-        msg = JointState(name=names, position=_vals(rng, len(names)), velocity=_vals(rng, len(names)),
-                         effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
-        msg.header.frame_id = 'f' * rng.randrange(0, 6)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-5, 5), rng.randrange(0, 10**9)
+        msg = _state(rng, -5, 5)
         raw = serialize_message(msg)
         new = _outcome(m.receive_joint_state, raw, JOINTS)
         old = _outcome(lambda x: (x, *m.joint_state_arrays(x, JOINTS)), msg)
@@ -127,11 +133,7 @@ def test_state_receive_without_the_message_matches_the_deserialised_one() -> Non
     # rejection and its reason) is receive_joint_state's
     rng = random.Random(4)
     for _ in range(3000):
-        names = _names(rng)
-        msg = JointState(name=names, position=_vals(rng, len(names)), velocity=_vals(rng, len(names)),
-                         effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
-        msg.header.frame_id = 'f' * rng.randrange(0, 6)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-2**31, 2**31), rng.randrange(0, 10**9)
+        msg = _state(rng, -2**31, 2**31)
         raw = serialize_message(msg)
         if rng.random() < 0.1:
             raw = raw[:rng.randrange(len(raw))]
