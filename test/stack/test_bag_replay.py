@@ -175,9 +175,10 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
     h = len(recorded_rel) // 2
     slope = float((np.median(replay_rel[h:]) - np.median(replay_rel[:h]))
                   / (np.median(recorded_rel[h:]) - np.median(recorded_rel[:h])))
-    # paced, not as fast as it can (slope << 1); how close to 1.0 it gets is the bench's (bench_bag.py),
-    # so a loaded machine that delivers late does not fail this
-    assert 0.8 <= slope <= 2.0, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
+    # paced, not as fast as it can: a replay that ignored the recorded timing would deliver the
+    # 1 s slice in one burst (slope near 0). The bounds leave room for a loaded machine, where
+    # late deliveries in the first half lower the slope (0.80x beside two CPU hogs).
+    assert 0.5 <= slope <= 2.0, f'replayed at {slope:.2f}x the recorded timing at rate {rate}'
     off = (replay_rel - recorded_rel) - float(np.median(replay_rel - recorded_rel))
     assert float(np.percentile(np.abs(off), 90)) < 0.1, \
         f'arrivals off their recorded times: {np.sort(np.abs(off))[-5:]}'
