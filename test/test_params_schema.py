@@ -139,3 +139,13 @@ def test_a_params_file_holds_a_bounded_number_of_parameters_foreign_sections_too
     flood = dict(own, other_node={'ros__parameters': {f'k{i}': i for i in range(MAX_PARAMETERS)}})
     with pytest.raises(ConfigError, match=rf'f.yaml: {MAX_PARAMETERS + 1} parameters, more than the '):
         check_params_file(flood, 'f.yaml')
+
+
+def test_a_default_comes_from_the_schema_and_a_wrong_type_is_named() -> None:
+    """Code reads a parameter's default from the schema, never a number of its own."""
+    assert schema.default('plant.rate_hz') == schema.SCHEMA['plant.rate_hz'].default == 200.0
+    assert schema.default('controller.model_error.seed') is None   # no default: absent means unset
+    assert schema.value({}, 'plant.substeps', int) == schema.SCHEMA['plant.substeps'].default
+    assert schema.value({'plant': {'rate_hz': 500.0}}, 'plant.rate_hz', (int, float)) == 500.0
+    with pytest.raises(ConfigError, match=r'^plant.rate_hz: expected'):
+        schema.value({'plant': {'rate_hz': 'fast'}}, 'plant.rate_hz', (int, float))

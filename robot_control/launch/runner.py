@@ -528,11 +528,11 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     remove_stale_work_dirs()
     ros_env.remove_stale_shm_segments()
     work = Path(tempfile.mkdtemp(prefix=WORK_PREFIX))
-    rate = float(param(eff, 'plant.rate_hz', 200.0))
+    rate = float(schema_value(eff, 'plant.rate_hz'))
 
     def offline_run() -> Any:
         return simulate(true_model, law, trajectory, duration, rate_hz=rate,
-                        substeps=int(param(eff, 'plant.substeps', 10)),
+                        substeps=int(schema_value(eff, 'plant.substeps')),
                         feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof))
     background: Background | None = None
     offline_result: Any = None

@@ -37,6 +37,7 @@ from robot_control.params.files import (
     unflatten,
     with_changes,
 )
+from robot_control.params.schema import value
 
 __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_model', 'flatten', 'unflatten',
            'param', 'build_model', 'build_trajectory',
@@ -72,9 +73,9 @@ def build_model(params: Mapping[str, Any]) -> RobotModel:
 def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,
                    com: float | None = None, sign: float | None = None) -> RobotModel:
     """The controller's model: exact, or perturbed per controller.model_error (or overrides)."""
-    m = float(param(params, 'controller.model_error.mass', 0.0, (int, float))) if mass is None else mass
-    c = float(param(params, 'controller.model_error.com', 0.0, (int, float))) if com is None else com
-    s = float(param(params, 'controller.model_error.sign', 1.0, (int, float))) if sign is None else sign
+    m = float(value(params, 'controller.model_error.mass', (int, float))) if mass is None else mass
+    c = float(value(params, 'controller.model_error.com', (int, float))) if com is None else com
+    s = float(value(params, 'controller.model_error.sign', (int, float))) if sign is None else sign
     seed = param(params, 'controller.model_error.seed', None)
     if m == 0.0 and c == 0.0:
         return true_model
@@ -121,14 +122,14 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
     total = case_duration(params, case)
     params = case_params(params, case)
     kind = param(params, 'trajectory.kind', kind=str)
-    scaling_name = param(params, 'trajectory.time_scaling', 'cubic', str)
+    scaling_name = value(params, 'trajectory.time_scaling', str)
     if scaling_name not in TIME_SCALINGS:
         raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got '
                           f'{scaling_name!r}')
     scaling = TIME_SCALINGS[scaling_name]
     if kind == 'joint':
         dim = model.dof
-        units = param(params, 'trajectory.units', 'rad', str)
+        units = value(params, 'trajectory.units', str)
         if units not in ('rad', 'deg'):
             raise ConfigError(f'trajectory.units: expected rad or deg, got {units!r}')
         scale = np.pi / 180.0 if units == 'deg' else 1.0
@@ -151,10 +152,10 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
         durs = np.full(nseg, total / nseg)
     if kind == 'joint':
         return JointViaPoints(points, durs, scaling)
-    ik_name = param(params, 'trajectory.ik', 'dls', str)
+    ik_name = value(params, 'trajectory.ik', str)
     if ik_name == 'planar_2r':
         ik: PlanarTwoLinkIK | DampedLeastSquaresIK = PlanarTwoLinkIK.for_model(
-            model, param(params, 'trajectory.elbow', 1, (int, float)))  # checked there: +1 or -1
+            model, value(params, 'trajectory.elbow', (int, float)))  # checked there: +1 or -1
     elif ik_name == 'dls':
         seed = float_list(params, 'trajectory.ik_seed', model.dof)
         ik = DampedLeastSquaresIK(model, axes, seed)
@@ -206,7 +207,7 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
 def plant_mode(params: Mapping[str, Any]) -> str:
     """plant.mode: effort (commands are joint efforts) or servo (position references to the servo)."""
     from robot_control.core.plant import PLANT_MODES
-    mode: str = param(params, 'plant.mode', 'effort', str)
+    mode: str = value(params, 'plant.mode', str)
     if mode not in PLANT_MODES:
         raise ConfigError(f'plant.mode: expected one of {", ".join(PLANT_MODES)}, got {mode!r}')
     return mode
@@ -255,7 +256,7 @@ def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz:
     if law.name not in MODEL_ALPHA_LAWS:
         return ''
     dt = 1.0 / float(rate_hz)
-    mass = float(param(params, 'controller.model_error.mass', 0.0, (int, float)))
+    mass = float(value(params, 'controller.model_error.mass', (int, float)))
     ratio = 1.0 + abs(mass)
     ctl = param(params, 'controller', {})
     loops: list[tuple[str, Gains, list[str]]] = []
@@ -278,7 +279,7 @@ def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz:
                 why = f'Kp dt = {kp * dt:.3g} is not below 2 Kv = {2 * kv:.3g}'
             line = (f'{source}: unstable at {rate_hz:g} Hz: {names[m.index]} has {why}'
                     f' (spectral radius {m.radius:.3g} >= 1; controller.model_error.mass {mass:g})')
-            if bool(param(params, 'controller.allow_unstable_gains', False, bool)):
+            if bool(value(params, 'controller.allow_unstable_gains', bool)):
                 return line + '; accepted: controller.allow_unstable_gains is true'
             raise ConfigError(line + '; lower the gains or set controller.allow_unstable_gains: true')
     return ''

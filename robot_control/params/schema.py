@@ -24,7 +24,7 @@ from typing import Any
 import yaml
 
 from robot_control.core.validation import ConfigError
-from robot_control.params.files import flatten, load_params, read_params_file
+from robot_control.params.files import flatten, load_params, param, read_params_file
 
 __all__ = ['Spec', 'SCHEMA', 'SCHEMA_FILE', 'STACK_NODES', 'ROS_BUILTIN', 'spec', 'value', 'names_for',
            'check_value', 'check_flat',
@@ -164,9 +164,19 @@ def spec(name: str) -> Spec | None:
     return None
 
 
-def value(params: Mapping[str, Any], name: str) -> Any:
+def default(name: str) -> Any:
+    """The schema's default of parameter `name` (None when it has none)."""
+    s = SCHEMA[name]
+    return s.default if s.has_default else None
+
+
+def value(params: Mapping[str, Any], name: str, kind: type | tuple[type, ...] | None = None) -> Any:
     """Dotted `name` from a nested mapping that node_params (or check_params) has checked: its value,
-    or the schema's default when it is not there (a parameter a node reads but does not declare)."""
+    or the schema's default when it is not there (a parameter a node reads but does not declare).
+    With `kind`, a value of another type is a ConfigError naming it (for mappings not checked)."""
+    if kind is not None:
+        s = SCHEMA[name]
+        return param(params, name, s.default if s.has_default else ..., kind)
     node: Any = params
     for part in name.split('.'):
         if not isinstance(node, Mapping) or part not in node:

@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import to_rgba  # noqa: E402
 
+from robot_control.params.schema import default  # noqa: E402
 from robot_control.results.analysis import RunData, intervals, saturated_rows  # noqa: E402
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
@@ -35,9 +36,10 @@ __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 
 LINK2_ASSUMED = 'link 2 assumed'
 
 _DPI = 110
+RATE_HZ = float(default('plant.rate_hz'))   # for a title whose run names no rate
 
 
-def mode_text(mode: str | None, rate_hz: float = 200.0) -> str:
+def mode_text(mode: str | None, rate_hz: float = RATE_HZ) -> str:
     """How a run was simulated, in words for a title."""
     if mode == 'sampled':
         return f'sampled {rate_hz:g} Hz ZOH'
@@ -49,7 +51,7 @@ def mode_text(mode: str | None, rate_hz: float = 200.0) -> str:
 
 
 def context_text(mode: str | None = None, assumption: str | None = LINK2_ASSUMED,
-                 rate_hz: float = 200.0) -> str:
+                 rate_hz: float = RATE_HZ) -> str:
     """The second title line: mode and assumption, whichever are given."""
     return '; '.join(p for p in (mode_text(mode, rate_hz), assumption or '') if p)
 
@@ -379,7 +381,7 @@ def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'rob
     ax.set_ylabel('max tip error |x_d - x| (m)')
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(fontsize=LEGEND_SIZE, loc='upper left', bbox_to_anchor=(1.01, 1.0))
-    context = (f"lecture 2R, {result['case']} case, {mode_text('sampled', result.get('rate_hz', 200.0))}; "
+    context = (f"lecture 2R, {result['case']} case, {mode_text('sampled', result.get('rate_hz', RATE_HZ))}; "
                f"{result['runs_per_level']} seeded draws per level; {LINK2_ASSUMED}")
     _title(fig, 'Robustness to model error', 'max tip error per law', context)
     fig.tight_layout()

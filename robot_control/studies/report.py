@@ -24,7 +24,6 @@ from typing import Any
 
 __all__ = ['main', 'summarize', 'format_run', 'format_overview']
 
-DEFAULT_RATE_HZ = 200.0
 #: run/*.json and run/overrides.yaml of a bag are a few KiB; larger ones are refused.
 RUN_FILE_MAX_BYTES = 1 << 20
 
@@ -40,8 +39,9 @@ class ReportError(Exception):
 def _model_and_rate(config: str | None) -> tuple[Any, float, str, dict[str, Any]]:
     """(true model or None, control rate, assumption note for figure titles, the trajectory
     publisher's parameters of the params file)."""
+    from robot_control.params.schema import check_value, default, value
     if not config:
-        return None, DEFAULT_RATE_HZ, '', {}
+        return None, float(default('plant.rate_hz')), '', {}
     from robot_control.core.validation import ConfigError, ModelError
     from robot_control.params.config import build_model, load_params
     try:
@@ -49,14 +49,12 @@ def _model_and_rate(config: str | None) -> tuple[Any, float, str, dict[str, Any]
         model = build_model(params)
     except (ConfigError, ModelError) as exc:
         raise ReportError(f'--config {config}: {exc}') from None
-    rate = (params.get('plant') or {}).get('rate_hz', DEFAULT_RATE_HZ)
     try:
-        rate = float(rate)
-    except (TypeError, ValueError):
-        rate = DEFAULT_RATE_HZ
-    if not rate > 0:
-        rate = DEFAULT_RATE_HZ
-    return model, rate, _assumption(config), params
+        rate = value(params, 'plant.rate_hz')
+        check_value('plant.rate_hz', rate)   # the schema's type and range
+    except ConfigError as exc:
+        raise ReportError(f'--config {config}: {exc}') from None
+    return model, float(rate), _assumption(config), params
 
 
 def _overrides(bag: Path) -> dict[str, Any]:
@@ -96,9 +94,10 @@ def run_info(bag: Path, params: dict[str, Any]) -> dict[str, Any]:
     ctl = {**(params.get('controller') or {}), **(common.get('controller') or {})}
     err = ctl.get('model_error') if isinstance(ctl.get('model_error'), dict) else {}
     # the hold the trajectory publisher used (its stats), else what it was given
+    from robot_control.params.schema import value as schema_value
     delay = _stat(bag, 'trajectory_publisher', 'start_delay_s')
     if delay is None:
-        delay = traj.get('start_delay', common.get('start_delay', params.get('start_delay', 0.0)))
+        delay = traj.get('start_delay', common.get('start_delay', schema_value(params, 'start_delay')))
     # the params file's law only for a runner's bag (its overlay names --law when given)
     return {'law': ctl.get('law') if ov else None, 'case': common.get('case') or None,
             'mode': plant.get('timing') or None,

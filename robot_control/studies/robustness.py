@@ -27,6 +27,7 @@ from robot_control.core.model import ChainDescription, RobotModel
 from robot_control.core.simulate import BatchResult, SimResult, simulate, simulate_batch
 from robot_control.core.trajectory import Trajectory
 from robot_control.params.config import build_law, build_model, build_trajectory, load_params
+from robot_control.params.schema import value
 
 __all__ = ['LAWS', 'LEVELS', 'Setup', 'setup', 'draw_errors', 'estimates', 'run_batched', 'run_serial',
            'run_robustness', 'format_robustness']
@@ -61,9 +62,8 @@ class Setup:
 def setup(config: str | Path, case: str = 'fast') -> Setup:
     params = load_params(config)
     true = build_model(params)
-    plant = params.get('plant', {})
     return Setup(params, true, build_trajectory(params, true, case), case,
-                 float(plant.get('rate_hz', 200.0)), int(plant.get('substeps', 10)))
+                 float(value(params, 'plant.rate_hz')), int(value(params, 'plant.substeps')))
 
 
 def draw_errors(level: float, runs: int, links: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

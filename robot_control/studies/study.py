@@ -105,6 +105,7 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
         estimate_model,
         load_params,
     )
+    from robot_control.params.schema import value
     from robot_control.results.analysis import sim_run_data, tracking_summary
     spec = CASES[name]
     params = load_params(config)
@@ -113,8 +114,8 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
     estimate = estimate_model(params, true, mass=err['mass'], com=err['com'])
     law = build_law(params, estimate, spec['law'])
     traj = build_trajectory(params, true, spec['case'])
-    rate = float(params.get('plant', {}).get('rate_hz', 200.0))
-    substeps = int(params.get('plant', {}).get('substeps', 10))
+    rate = float(value(params, 'plant.rate_hz'))
+    substeps = int(value(params, 'plant.substeps'))
     t0 = time.perf_counter()
     res = simulate(true, law, traj, rate_hz=rate, mode=mode, substeps=substeps,
                    feedforward=spec['feedforward'])
@@ -158,8 +159,10 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
         raise ValueError(f'study: unknown case(s) {unknown}; expected some of {", ".join(CASES)}')
     cfg = config_path(name, config)
     from robot_control.params.config import load_params
+    from robot_control.params.schema import value
     params = load_params(cfg)  # a bad config fails here, with its ConfigError, before any worker starts
-    sign = float(((params.get('controller') or {}).get('model_error') or {}).get('sign', 1.0))
+    sign = float(value(params, 'controller.model_error.sign', (int, float)))
+    rate = float(value(params, 'plant.rate_hz'))
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -197,13 +200,14 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
         result['plots'] += paths
         runs[(c, m)] = run
     if out_dir is not None:
-        result['plots'] += [str(p) for p in _comparison(runs, modes, out_dir)]
+        result['plots'] += [str(p) for p in _comparison(runs, modes, out_dir, rate)]
     result['wall_s'] = round(time.perf_counter() - t0, 1)
     result['workers'] = n
     return result
 
 
-def _comparison(runs: Mapping[tuple[str, str], Any], modes: Sequence[str], out: Path) -> list[Path]:
+def _comparison(runs: Mapping[tuple[str, str], Any], modes: Sequence[str], out: Path,
+                rate_hz: float) -> list[Path]:
     from robot_control.studies.plotting import LINK2_ASSUMED, mode_text, plot_error_comparison
     colors = {'pd_fast': 'tab:red', 'feedforward_exact_fast': 'tab:green',
               'computed_torque_uncertain_fast': 'tab:blue'}
@@ -219,7 +223,7 @@ def _comparison(runs: Mapping[tuple[str, str], Any], modes: Sequence[str], out: 
                 styles.append({'color': colors[c], 'linestyle': '-' if m == 'sampled' else '--'})
     if not picked:
         return []
-    context = ' / '.join(mode_text(m) for m in modes) + f'; {LINK2_ASSUMED}'
+    context = ' / '.join(mode_text(m, rate_hz) for m in modes) + f'; {LINK2_ASSUMED}'
     return plot_error_comparison(picked, out, log=True, title='PD vs computed torque, fast motion (2 s)',
                                  context=context, name='compare_pd_vs_computed_torque_fast', styles=styles)
 
