@@ -70,10 +70,10 @@ def pairing_window(max_late: int) -> int:
 class SimPlant:
     def __init__(self, node: Node) -> None:
         self.node = node
-        # throttled in the plant's own sim time: it is the clock of the stack (nodes/logs.py)
-        self.warn = Throttle(node.get_logger(), lambda: self.t_ns)
         declare_parameters(node, 'sim_plant')
         params = node_params(node, 'sim_plant')
+        # throttled in the plant's own sim time: it is the clock of the stack (ros/logs.py)
+        self.warn = Throttle(node.get_logger(), lambda: self.t_ns, float(params['warning_period']))
         # every parameter read below is declared (parameters.yaml gives its default) and its type and range
         # were checked by node_params: only what the schema cannot say is checked here
         cfg = params['plant']

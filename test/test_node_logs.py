@@ -26,7 +26,7 @@ def test_one_line_per_period_per_key_and_the_next_says_how_many_were_held() -> N
 def test_a_clock_at_zero_or_jumping_back_lets_lines_through() -> None:
     now = [0]
     log = _Logger()
-    t = Throttle(log, lambda: now[0])
+    t = Throttle(log, lambda: now[0], 1.0)
     assert t.warning('a', 'x') and t.warning('a', 'x')      # no /clock yet: nothing to throttle on
     now[0] = 5_000_000_000
     assert t.warning('a', 'x') and not t.warning('a', 'x')
@@ -39,5 +39,5 @@ def test_lines_are_capped() -> None:
     long = capped('x' * (MAX_LINE + 5000))
     assert len(long) < MAX_LINE + 100 and long.endswith('(5000 more characters)')
     log = _Logger()
-    Throttle(log, lambda: 1).warning('k', 'y' * 10**6)
+    Throttle(log, lambda: 1, 1.0).warning('k', 'y' * 10**6)
     assert len(log.lines[0]) < MAX_LINE + 100

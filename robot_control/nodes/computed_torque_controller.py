@@ -156,10 +156,11 @@ class ControllerNode(LifecycleNode):
 class ComputedTorqueController:
     def __init__(self, node: Node) -> None:
         self.node = node
-        # warnings about messages are throttled in sim time (nodes/logs.py says why)
-        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
         declare_parameters(node, 'computed_torque_controller')
         params = node_params(node, 'computed_torque_controller')
+        # warnings about messages are throttled in sim time (ros/logs.py says why)
+        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds,
+                             float(params['warning_period']))
         self.params = params
         self.true_model = true_model = build_model(params)
         self.model = estimate_model(params, true_model)

@@ -81,10 +81,11 @@ class ActiveGoal:
 class TrajectoryPublisher:
     def __init__(self, node: Node) -> None:
         self.node = node
-        # warnings about messages are throttled in sim time (nodes/logs.py says why)
-        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds)
         declare_parameters(node, 'trajectory_publisher')
         params = node_params(node, 'trajectory_publisher')
+        # warnings about messages are throttled in sim time (ros/logs.py says why)
+        self.warn = Throttle(node.get_logger(), lambda: node.get_clock().now().nanoseconds,
+                             float(params['warning_period']))
         model = build_model(params)
         case = str(params['case']) or None   # declared and checked by node_params, as all below
         self.trajectory = build_trajectory(params, model, case)

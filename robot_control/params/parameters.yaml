@@ -700,3 +700,13 @@ realtime_lock_memory:
   read_only: true
   description: 'With realtime_priority: lock memory (mlockall)'
   nodes: [sim_plant, computed_torque_controller, trajectory_publisher, bag_recorder]
+warning_period:
+  type: double
+  default_value: 1.0
+  read_only: true
+  description: >-
+    At most one warning line per kind of warning per this many seconds (of the node's clock: sim
+    time under use_sim_time); the next line says how many were held back
+  validation:
+    bounds<>: [0.0, 3600.0]
+  nodes: [sim_plant, computed_torque_controller, trajectory_publisher]

@@ -15,18 +15,16 @@ from typing import Any
 
 from robot_control.core.validation import MAX_LINE, capped  # noqa: F401  (one cap for logs and errors)
 
-#: At most one line per this many seconds per kind of warning.
-THROTTLE_S = 1.0
-
 
 class Throttle:
-    """One warning per `period` seconds of `now_ns()` for each key, the rest counted.
+    """One warning per `period` seconds of `now_ns()` for each key, the rest counted (the nodes'
+    period is their `warning_period` parameter).
 
     The next line of a key says how many were held back since its last one. A clock that
     reads 0 (no /clock yet) or jumps back lets the line through.
     """
 
-    def __init__(self, logger: Any, now_ns: Callable[[], int], period: float = THROTTLE_S) -> None:
+    def __init__(self, logger: Any, now_ns: Callable[[], int], period: float) -> None:
         self.logger, self.now_ns, self.period_ns = logger, now_ns, int(period * 1e9)
         self.last: dict[str, int] = {}
         self.held: dict[str, int] = {}

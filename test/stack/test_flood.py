@@ -21,7 +21,7 @@ from support.stack import CONTROLLER, START_TIMEOUT, Launcher, TestNode, wait_un
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.core.trajectory import Setpoint
-from robot_control.ros.logs import THROTTLE_S
+from robot_control.params.schema import default
 from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (
     COMMAND_QOS,
@@ -114,7 +114,7 @@ def test_controller_answers_every_valid_state_through_a_flood(launch: Launcher, 
     assert not [e for e in errs.msgs if stamp_ns(e.header.stamp) == T0 + PERIOD // 2], 'garbage got a command'
 
     # the huge one, once the flood's warnings are out of the throttle window: one short line
-    time.sleep(THROTTLE_S + 0.3)
+    time.sleep(default('warning_period') + 0.3)
     n = 1_000_000
     huge = JointState(name=[f'j{i}' for i in range(n)])
     huge.header.stamp = ns_stamp(T0)

@@ -58,7 +58,8 @@ PERIOD_NS = 5_000_000
 REPLY_TIMEOUT = 10.0
 # rclpy throttles each warning call site (throttle_duration_sec=1.0 in the nodes): wait this
 # long after a warning before provoking the next one from the same call site.
-THROTTLE_WAIT = 1.2
+WARNING_PERIOD = 0.2      # the controller rig's warning_period (s, wall: no sim time)
+THROTTLE_WAIT = WARNING_PERIOD + 0.2
 
 
 def joint_state(ns: int, names, position, velocity, effort=()) -> JointState:
@@ -99,7 +100,7 @@ class ControllerRig:
         self.cmds = node.collect(Float64MultiArray, COMMAND_TOPIC, COMMAND_QOS)
         self.errs = node.collect(JointState, TRACKING_ERROR_TOPIC, STATE_QOS)
         self.proc = launcher.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1',
-                                   '-p', f'stats_file:={stats}')
+                                   '-p', f'stats_file:={stats}', '-p', f'warning_period:={WARNING_PERIOD}')
         self.next_k = 0
         self.last_warning = 0.0
         self.rejected_states = 0
@@ -674,8 +675,10 @@ def test_recorder_announces_ready_once_every_topic_has_a_publisher(launch: Launc
 
 def test_plant_waits_for_the_ready_message(launch: Launcher, ros: TestNode, tmp_path: Path) -> None:
     states = ros.collect(JointState, STATE_TOPIC, STATE_QOS)
+    # no controller here: its first command is not waited for (plant.start_timeout) longer than needed
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.25, 0.2, tmp_path / 'plant.json'),
-                         '-p', 'wait_for_ready:=[/test/a/ready, /test/b/ready]')
+                         '-p', 'wait_for_ready:=[/test/a/ready, /test/b/ready]',
+                         '-p', 'plant.start_timeout:=0.5')
     plant.wait_log('realtime effort plant')
     wait_until(lambda: ros.node.count_publishers(STATE_TOPIC) >= 1, START_TIMEOUT, 'the plant')
     ros.publisher(String, '/test/a/ready', READY_QOS).publish(String(data='a'))

@@ -55,7 +55,8 @@ STATUS_TOPIC = '/trajectory_publisher/goal_status'
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
 RUN_WAIT = 120.0          # wall seconds for a stretch of sim time on a loaded 2-core machine
-THROTTLE_WAIT = 1.2       # the publisher logs one line per kind per second (wall, no sim time)
+WARNING_PERIOD = 0.2      # the rigs' publisher logs one line per kind per this period (wall, no sim time)
+THROTTLE_WAIT = WARNING_PERIOD + 0.2
 REACHED = 1e-3            # rad: the arm at a goal's final point
 TRACKING = 5e-3           # rad: the largest tracking error along a goal
 ACCEPTED = 'goal accepted'
@@ -96,7 +97,8 @@ class GoalRig:
             '-p', 'wait_for_ready:=[/computed_torque_controller/ready, /trajectory_publisher/ready]')
         self.traj = launcher.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast', *law,
                                    '-p', 'announce_ready:=true', '-p', 'wait_for_setpoint_subscribers:=2',
-                                   '-p', f'stats_file:={self.stats}', *self.TRAJ_ARGS)
+                                   '-p', f'stats_file:={self.stats}',
+                                   '-p', f'warning_period:={WARNING_PERIOD}', *self.TRAJ_ARGS)
         self.ctl = launcher.start('computed_torque_controller', CONTROLLER, *law, '-p',
                                   'announce_ready:=true',
                                   '-p', 'wait_for_subscribers:=1')
