@@ -39,6 +39,10 @@
       cases:
         fast: 2.0                     # stated: 2 s
         slow: 120.0                   # stated: 2 min
+        excitation:                   # for robot-control identify: a Fourier series per joint
+          kind: excitation            # about the fast case's start, at rest at both ends
+          duration: 10.0
+          points: [0.2785897, 2.5844133]
     controller:
       law: computed_torque
       natural_frequency: [85.0, 75.0]   # stated

@@ -24,6 +24,10 @@
         # joint-space via points: ready -> via -> ready; cubic peak speed 1.5 dq / T per segment
         via: 4.0                       # 2 s a segment: peak |qd_d| 0.45 rad/s (21 % of 2.175)
         via_fast: 2.0                  # 1 s a segment: 0.9 rad/s (41 %); the stack test's case
+        excitation:                    # for robot-control identify: about the ready pose, within
+          kind: excitation             # the URDF's position, velocity and effort limits
+          duration: 10.0
+          points: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
         # Cartesian straight lines of the tool centre point (x, y, z in m), out and back, by the
         # core's general IK (damped least squares from ik_seed; null space from the IK map)
         line:

@@ -79,7 +79,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
 
     opts = RunOptions(config=Path(a.config), law=a.law, case=a.case, mode=a.mode,
                       bag=Path(a.bag) if a.bag else None, mass_error=a.mass_error, com_error=a.com_error,
-                      error_sign=a.error_sign, command_timeout=a.command_timeout,
+                      error_sign=a.error_sign, model_file=Path(a.model_file) if a.model_file else None,
+                      command_timeout=a.command_timeout,
                       compare_offline=not a.no_compare, realtime_priority=a.realtime_priority, rate_hz=a.rate,
                       namespace=a.namespace, remaps=tuple(a.remap),
                       domain_id=_domain(a.domain_id, a.allow_network), allow_network=a.allow_network,
@@ -134,6 +135,24 @@ def _domain(flag: int | None, allow_network: bool = False) -> int | None:
 def _cmd_report(a: argparse.Namespace) -> int:
     from robot_control.studies.report import main as report_main
     return report_main(a)
+
+
+def _cmd_identify(a: argparse.Namespace) -> int:
+    from robot_control.studies.identification import (
+        IdentifyError,
+        format_identification,
+        identify_bags,
+        write_model_file,
+    )
+    try:
+        result, extra = identify_bags(a.bags, a.config, window=a.smooth, prior_weight=a.prior_weight)
+    except IdentifyError as exc:
+        print(f'robot-control identify: {capped(str(exc))}', file=sys.stderr)
+        return 2
+    write_model_file(a.out, extra['content'])
+    print(format_identification(result, extra['prior'], extra['nominal']))
+    print(f'wrote {a.out}: use it with -p controller.model_file:={a.out} (or in the params file)')
+    return 0
 
 
 def _cmd_bag(a: argparse.Namespace) -> int:
@@ -205,6 +224,8 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
                    help='fractional mass error of the controller model')
     r.add_argument('--com-error', type=float, default=None,
                    help='fractional CG error of the controller model')
+    r.add_argument('--model-file', default=None, metavar='FILE',
+                   help="the controller's model from robot-control identify (controller.model_file)")
     r.add_argument('--error-sign', type=float, default=None, choices=[-1.0, 1.0])
     r.add_argument('--command-timeout', type=float, default=None, help='plant command timeout (s, wall)')
     r.add_argument('--no-compare', action='store_true', help='skip the offline comparison')
@@ -232,6 +253,17 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     rp.add_argument('--log', action='store_true', help='log-scale error plots')
     rp.add_argument('--json', action='store_true')
     rp.set_defaults(func=_cmd_report)
+
+    i = sub.add_parser('identify', help="the arm's dynamic parameters from bags of its runs (a model file)")
+    i.add_argument('bags', nargs='+', help='bags of runs with the plant (an excitation case is best)')
+    i.add_argument('--config', required=True,
+                   help="params file of the robot (the prior: its controller's model)")
+    i.add_argument('--out', default='out/model.yaml', help='the model file to write')
+    i.add_argument('--smooth', type=int, default=0, metavar='N',
+                   help='zero-phase smoothing of the states over N samples (odd, >= 5) against encoder noise')
+    i.add_argument('--prior-weight', type=float, default=1e-3,
+                   help="the prior's pull on what the data leave free (default 1e-3)")
+    i.set_defaults(func=_cmd_identify)
 
     b = sub.add_parser('bag', help='info, reindex, play')
     b.add_argument('verb', choices=['info', 'reindex', 'play'])

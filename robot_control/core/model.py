@@ -258,6 +258,35 @@ class RobotModel:
     def has_friction(self) -> bool:
         return self._has_friction
 
+    # -- dynamic parameters (identification) --------------------------------------------
+    @property
+    def friction_smoothing(self) -> float:
+        return float(self._friction.smoothing)
+
+    def dynamic_parameters(self) -> np.ndarray:
+        """theta: per moving body Pinocchio's 10 inertial parameters in its joint frame (m, m c,
+        I_xx, I_xy, I_yy, I_xz, I_yz, I_zz about the frame origin), then every joint's viscous
+        and then every joint's Coulomb friction: 12 n values, linear in tau."""
+        bodies = [self._model.inertias[i].toDynamicParameters() for i in range(1, self._model.njoints)]
+        return np.concatenate([*bodies, self._friction.viscous, self._friction.coulomb])
+
+    def regressor(self, q: Any, qd: Any, qdd: Any) -> np.ndarray:
+        """Y(q, qd, qdd), n x 12 n, with tau = M qdd + C + G + F = Y theta (dynamic_parameters)."""
+        q, qd, qdd = self._q('q', q), self._q('qd', qd), self._q('qdd', qdd)
+        rigid = pin.computeJointTorqueRegressor(self._model, self._data, q, qd, qdd)
+        return np.hstack([rigid, np.diag(qd), np.diag(np.tanh(qd / self._friction.smoothing))])
+
+    def with_dynamic_parameters(self, theta: Any) -> RobotModel:
+        """This model with the inertias and friction of theta (dynamic_parameters' layout); it is
+        not checked for physical consistency here (core/identification.py is)."""
+        n = self.dof
+        theta = as_vector('theta', theta, 12 * n)
+        model = copy.deepcopy(self._model)
+        for i in range(1, model.njoints):
+            model.inertias[i] = pin.Inertia.FromDynamicParameters(theta[10 * (i - 1):10 * i].copy())
+        friction = _Friction(theta[10 * n:11 * n].copy(), theta[11 * n:].copy(), self._friction.smoothing)
+        return RobotModel(model, self.tip_frame, friction, None, self.source)
+
     @property
     def total_mass(self) -> float:
         """The mass the joints carry (kg): every link but the base fixed to the world, links

@@ -84,6 +84,7 @@ class RunOptions:
     mass_error: float | None = None
     com_error: float | None = None
     error_sign: float | None = None
+    model_file: Path | None = None           # controller.model_file: an identified model
     command_timeout: float | None = None
     compare_offline: bool = True
     domain_id: int | None = None
@@ -157,6 +158,8 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
            if v is not None}
     if err:
         ctl['model_error'] = {k: float(v) for k, v in err.items()}
+    if opts.model_file is not None:
+        ctl['model_file'] = str(Path(opts.model_file).resolve())
     if ctl:
         common['controller'] = ctl
     lockstep = opts.mode == 'lockstep'

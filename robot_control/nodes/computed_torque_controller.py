@@ -22,6 +22,7 @@ import time
 from typing import Any
 
 import numpy as np
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -409,8 +410,13 @@ class ComputedTorqueController:
         if self.claim_pub is not None and self.claim_stamp:
             self.claim_stamp = 0
             self.release_ns = time.time_ns()   # our own commands before now are explained
-            if self.node.context.ok():   # (at exit after SIGINT it is shut down: the lease ends the claim)
+            # at exit after SIGINT the signal handler's thread shuts the context down, also between
+            # a check and the publish: then the claim's lease ends it
+            try:
                 self._publish_claim()   # stamp 0: released
+            except RCLError:
+                if self.node.context.ok():
+                    raise
 
     def on_claim(self, msg: Header, info: Any) -> None:
         """Another controller's claim (or release). Two activations at once both found no claim:

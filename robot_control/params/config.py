@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
 from robot_control.core.model import RobotModel
@@ -23,7 +24,7 @@ from robot_control.core.trajectory import (
     PlanarTwoLinkIK,
     Trajectory,
 )
-from robot_control.core.validation import ConfigError, ModelError
+from robot_control.core.validation import ConfigError, ModelError, capped
 from robot_control.params.files import (
     flatten,
     float_list,
@@ -43,7 +44,7 @@ __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_m
            'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
            'plant_mode', 'build_servo', 'check_law_mode', 'read_params_file', 'resolve_params_file',
-           'package_config_file', 'servo_from_params', 'check_sampled_stability']
+           'package_config_file', 'servo_from_params', 'check_sampled_stability', 'load_model_file']
 
 
 def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
@@ -72,7 +73,11 @@ def build_model(params: Mapping[str, Any]) -> RobotModel:
 
 def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,
                    com: float | None = None, sign: float | None = None) -> RobotModel:
-    """The controller's model: exact, or perturbed per controller.model_error (or overrides)."""
+    """The controller's model: from controller.model_file (identified), else exact, or perturbed
+    per controller.model_error (or overrides)."""
+    model_file = str(value(params, 'controller.model_file', str))
+    if model_file and mass is None and com is None:
+        return load_model_file(model_file, true_model)
     m = float(value(params, 'controller.model_error.mass', (int, float))) if mass is None else mass
     c = float(value(params, 'controller.model_error.com', (int, float))) if com is None else com
     s = float(value(params, 'controller.model_error.sign', (int, float))) if sign is None else sign
@@ -83,6 +88,36 @@ def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: floa
         return true_model.perturbed(mass=m, com=c, sign=s, seed=seed)
     except ModelError as exc:
         raise ConfigError(f'controller.model_error: {exc}') from None
+
+
+def load_model_file(path: str | Path, structure: RobotModel) -> RobotModel:
+    """The model of an identified-model file (`robot-control identify`) on `structure`'s
+    kinematics; ConfigError (one line) for a file that is not one, of other joints, incomplete,
+    or physically inconsistent."""
+    from robot_control.core.identification import is_physically_consistent, parameter_names
+    where = f'controller.model_file {path}'
+    try:
+        with open(path, 'rb') as f:
+            doc = yaml.load(f.read(1 << 20), Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'{where}: {capped(str(exc).splitlines()[0] if str(exc) else repr(exc))}') from None
+    if not isinstance(doc, Mapping) or doc.get('kind') != 'robot_control identified model':
+        raise ConfigError(f'{where}: not a model file of robot-control identify')
+    if list(doc.get('joints') or []) != list(structure.joint_names):
+        raise ConfigError(f'{where}: joints {doc.get("joints")} are not the robot\'s '
+                          f'{list(structure.joint_names)}')
+    got = doc.get('parameters')
+    names = parameter_names(structure)
+    if not isinstance(got, Mapping) or sorted(got) != sorted(names):
+        raise ConfigError(f'{where}: parameters: expected the {len(names)} of identify ({names[0]}, ...)')
+    try:
+        theta = np.array([float(got[k]) for k in names])
+    except (TypeError, ValueError):
+        raise ConfigError(f'{where}: parameters: every value must be a number') from None
+    if not np.all(np.isfinite(theta)) or not is_physically_consistent(theta, structure.dof):
+        raise ConfigError(f'{where}: not physically consistent (a pseudo-inertia not positive definite, '
+                          'a negative friction, or a value not finite)')
+    return structure.with_dynamic_parameters(theta)
 
 
 def case_duration(params: Mapping[str, Any], case: str | None) -> float:
@@ -127,6 +162,20 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
         raise ConfigError(f'trajectory.time_scaling: expected one of {sorted(TIME_SCALINGS)}, got '
                           f'{scaling_name!r}')
     scaling = TIME_SCALINGS[scaling_name]
+    if kind == 'excitation':
+        from robot_control.core.excitation import excitation_for
+        start = float_list(params, 'trajectory.points')
+        if start.shape[0] < model.dof:
+            raise ConfigError(f'trajectory.points: an excitation starts at its first point ({model.dof} '
+                              'joint values)')
+        harmonics = int(value(params, 'trajectory.harmonics', int))
+        draws = int(value(params, 'trajectory.excitation_seed', int))
+        vmax = float(value(params, 'trajectory.max_velocity', (int, float)))
+        try:
+            return excitation_for(model, start[:model.dof], total, harmonics, draws, candidates=10,
+                                  max_velocity=vmax)
+        except ValueError as exc:
+            raise ConfigError(f'trajectory: {exc}') from None
     if kind == 'joint':
         dim = model.dof
         units = value(params, 'trajectory.units', str)

@@ -39,9 +39,11 @@ trajectory:
   kind:
     type: string
     read_only: true
-    description: joint or cartesian via points
+    description: >-
+      joint or cartesian via points, or excitation: a Fourier series per joint about the first
+      point, for identification (trajectory.harmonics, trajectory.excitation_seed)
     validation:
-      one_of<>: [[joint, cartesian]]
+      one_of<>: [[joint, cartesian, excitation]]
     nodes: [sim_plant, trajectory_publisher]
   ik:
     type: string
@@ -128,6 +130,36 @@ trajectory:
     validation:
       element_bounds<>: [-1.0e3, 1.0e3]
     nodes: [sim_plant, trajectory_publisher]
+  harmonics:
+    type: int
+    default_value: 5
+    read_only: true
+    declared_by: []
+    description: 'Excitation: harmonics of the Fourier series (the base frequency is 1 / duration)'
+    validation:
+      bounds<>: [1, 20]
+    nodes: [sim_plant, trajectory_publisher]
+  excitation_seed:
+    type: int
+    default_value: 0
+    read_only: true
+    declared_by: []
+    description: >-
+      Excitation: seed of the coefficient draws; the best-conditioned of 10 draws within the
+      limits is kept
+    validation:
+      bounds<>: [0, 2147483647]
+    nodes: [sim_plant, trajectory_publisher]
+  max_velocity:
+    type: double
+    default_value: 1.5
+    read_only: true
+    declared_by: []
+    description: 'Excitation: joint speed bound (rad/s) where the robot states no velocity limit'
+    validation:
+      gt<>: [0.0]
+      bounds<>: [0.0, 100.0]
+    nodes: [sim_plant, trajectory_publisher]
 controller:
   law:
     type: string
@@ -194,6 +226,14 @@ controller:
     validation:
       element_gt<>: [0.0]
       element_bounds<>: [0.0, 100.0]
+    nodes: [computed_torque_controller, trajectory_publisher]
+  model_file:
+    type: string
+    default_value: ''
+    read_only: true
+    description: >-
+      The controller's model from `robot-control identify` (its parameters replace the robot
+      section's inertias and friction; controller.model_error does not apply then); empty: none
     nodes: [computed_torque_controller, trajectory_publisher]
   model_error:
     mass:

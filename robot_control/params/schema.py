@@ -48,7 +48,7 @@ PAYLOAD_KEYS = ('mass', 'position')
 #: The trajectory keys a case given as a mapping may set (trajectory.cases.<case>.<key>, read as
 #: trajectory.<key>); not task_axes, which the controller reads without knowing the case.
 CASE_KEYS = ('duration', 'kind', 'ik', 'elbow', 'points', 'time_scaling', 'units', 'segment_durations',
-             'ik_seed')
+             'ik_seed', 'harmonics', 'excitation_seed', 'max_velocity')
 
 _TYPES = {'double': 'a double', 'int': 'an integer', 'bool': 'true or false', 'string': 'a string',
           'double_array': 'a list of doubles', 'int_array': 'a list of integers',

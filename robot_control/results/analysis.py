@@ -13,7 +13,8 @@ from robot_control.core.pairing import feed_hold_stamps, label_stamp
 from robot_control.core.simulate import SimResult
 from robot_control.core.stats import percentile_summary
 
-__all__ = ['RunData', 'load_run', 'excluded_text', 'tracking_summary', 'timing_summary', 'sim_run_data',
+__all__ = ['RunData', 'load_run', 'load_plant_states', 'PlantStates',
+           'excluded_text', 'tracking_summary', 'timing_summary', 'sim_run_data',
            'percentile_summary',
            'align_on_trajectory_time', 'saturated_rows', 'intervals']
 
@@ -130,6 +131,53 @@ class _Types:
 
 def _typestore() -> _Types:
     return _Types()
+
+
+@dataclass(frozen=True)
+class PlantStates:
+    """The plant's states of a bag in stamp order, in the model's joint order; effort[k] is the
+    torque the plant applied over the step that led to state k (sim_plant's JointState.effort)."""
+
+    stamp_ns: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    effort: np.ndarray
+
+
+def load_plant_states(path: str | Path, model: RobotModel) -> PlantStates:
+    """The states of the plant's joint_states topic: those with the model's joints and an effort
+    per joint, the first of each stamp. ValueError (one line) when the bag holds none such."""
+    from robot_control.bag import BagReader
+    store = _typestore()
+    joints = list(model.joint_names)
+    rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    other = no_effort = 0
+    with BagReader(path) as bag:
+        topic = _stack_topic(bag.topics, STATE_NAME)
+        if topic not in bag.topics:
+            raise ValueError(f'{path}: no {STATE_NAME} topic; not a robot_control run?')
+        for m in bag.messages(topics=[topic]):
+            msg = store.deserialize_cdr(m.data, m.type_name)
+            if _state_fault(msg, None) or sorted(msg.name) != sorted(joints):
+                other += 1
+                continue
+            if len(msg.effort) != len(joints):
+                no_effort += 1
+                continue
+            ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            order = [list(msg.name).index(j) for j in joints]
+            rows.setdefault(ns, tuple(np.asarray(getattr(msg, f), float)[order]
+                                      for f in ('position', 'velocity', 'effort')))
+    if not rows:
+        if other:
+            raise ValueError(f'{path}: its {other} states name other joints than the model\'s '
+                             f'({", ".join(joints)}): a bag of another robot?')
+        if no_effort:
+            raise ValueError(f'{path}: its {no_effort} states carry no efforts (identify needs the applied '
+                             'torque)')
+        raise ValueError(f'{path}: no states on {topic}')
+    ns = np.array(sorted(rows))
+    return PlantStates(ns, *(np.array([rows[k][i] for k in ns]) for i in range(3)))
 
 
 def load_run(path: str | Path, model: RobotModel | None = None, label: str = '') -> RunData:

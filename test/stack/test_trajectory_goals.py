@@ -38,6 +38,7 @@ from robot_control.core.joint_trajectory import JointSpline, Plan
 from robot_control.core.trajectory import TrajectoryClock
 from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
+from robot_control.params.schema import default
 from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns
 from robot_control.ros.names import (
     SETPOINT_SUB_QOS,
@@ -57,6 +58,7 @@ PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Reli
 RUN_WAIT = 120.0          # wall seconds for a stretch of sim time on a loaded 2-core machine
 WARNING_PERIOD = 0.2      # the rigs' publisher logs one line per kind per this period (wall, no sim time)
 THROTTLE_WAIT = WARNING_PERIOD + 0.2
+GOAL_GAP_NS = int(3e9 * default('goal_min_period'))   # between two goals, in stack time
 REACHED = 1e-3            # rad: the arm at a goal's final point
 TRACKING = 5e-3           # rad: the largest tracking error along a goal
 ACCEPTED = 'goal accepted'
@@ -268,9 +270,13 @@ class TestTrajectoryGoals:
         }
         t_sent = rig.newest()
         n_accepted = len(rig.traj.lines(ACCEPTED))
+        last = rig.newest()
         for kind, (msg, reason) in bad.items():
             before = len(rig.traj.lines(REJECTED))
             time.sleep(THROTTLE_WAIT)
+            # goal_min_period counts in the stack's (lockstep) time, which a loaded machine slows
+            rig.wait_state(last + GOAL_GAP_NS)
+            last = rig.newest()
             rig.goal_pub.publish(msg)
             rig.traj.wait_log(REJECTED, 30.0, count=before + 1)
             time.sleep(0.2)   # and no second line for it
