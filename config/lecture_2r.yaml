@@ -39,6 +39,19 @@
       cases:
         fast: 2.0                     # stated: 2 s
         slow: 120.0                   # stated: 2 min
+        fast_x10:                     # the fast case ten times over: adaptive_computed_torque's passes
+          duration: 20.0
+          points: [0.0, 0.55,                          # (x, y) start, then via and back, ten times
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55,
+                   0.0, 1.45, 0.0, 0.55]
         excitation:                   # for robot-control identify: a Fourier series per joint
           kind: excitation            # about the fast case's start, at rest at both ends
           duration: 10.0

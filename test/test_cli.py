@@ -31,7 +31,7 @@ def test_run_help_lists_the_laws_and_the_given_configs_cases() -> None:
     assert r.returncode == 0, r.stderr
     assert (all(law in r.stdout for law in LAWS)
             and 'default in config/lecture_2r.yaml: computed_torque' in r.stdout)
-    assert 'cases in config/lecture_2r.yaml: excitation, fast, slow' in r.stdout
+    assert 'cases in config/lecture_2r.yaml: excitation, fast, fast_x10, slow' in r.stdout
     effort = next(ln for ln in r.stdout.splitlines() if ln.startswith('laws for its effort plant: '))
     assert 'servo_plain' not in effort.split(' (')[0] and 'need plant.mode servo' in effort
     r = cli('run', 'config/five_axis.yaml', '--help')

@@ -43,8 +43,8 @@ def test_load_lecture_params(lecture):
     assert lecture['robot']['joints'] == ['joint1', 'joint2']
     assert lecture['robot']['joint1']['mass'] == 12.456 and lecture['robot']['payload']['mass'] == 2.5
     assert lecture['controller']['natural_frequency'] == [85.0, 75.0]
-    assert {k: v for k, v in lecture['trajectory']['cases'].items() if k != 'excitation'} == {'fast': 2.0,
-                                                                                           'slow': 120.0}
+    stated = {k: v for k, v in lecture['trajectory']['cases'].items() if k not in ('excitation', 'fast_x10')}
+    assert stated == {'fast': 2.0, 'slow': 120.0}
     assert lecture['trajectory']['cases']['excitation']['kind'] == 'excitation'
     assert lecture['plant']['rate_hz'] == 200.0
     assert case_duration(lecture, 'slow') == 120.0 and case_duration(lecture, None) == 2.0

@@ -260,7 +260,7 @@ class ServoReference(ControlLaw):
 SERVO_LAWS = tuple(ServoReference.SHAPINGS)
 
 LAWS = ('pd', 'pd_gravity', 'computed_torque', 'feedforward', 'cartesian_computed_torque',
-        'reference_shaping', 'reference_shaping_model') + SERVO_LAWS
+        'adaptive_computed_torque', 'reference_shaping', 'reference_shaping_model') + SERVO_LAWS
 
 
 def make_law(name: str, model: RobotModel, gains: Gains, *, task_gains: Gains | None = None,
@@ -276,6 +276,9 @@ def make_law(name: str, model: RobotModel, gains: Gains, *, task_gains: Gains | 
               'feedforward': FeedForward}
     if name in simple:
         return simple[name](model, gains, effort_limits)
+    if name == 'adaptive_computed_torque':   # it builds on this module, so it is made there
+        raise ConfigError('controller.law: adaptive_computed_torque is made by '
+                          'robot_control.core.adaptive.AdaptiveComputedTorque (or params.config.build_law)')
     if name == 'cartesian_computed_torque':
         tg = task_gains if task_gains is not None else Gains(gains.kp[:len(task_axes)],
                                                              gains.kv[:len(task_axes)])

@@ -276,6 +276,10 @@ class RobotModel:
         rigid = pin.computeJointTorqueRegressor(self._model, self._data, q, qd, qdd)
         return np.hstack([rigid, np.diag(qd), np.diag(np.tanh(qd / self._friction.smoothing))])
 
+    def rigid_regressor(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """The rigid-body part of `regressor` (n x 10 n), unchecked, for laws that checked once."""
+        return cast(np.ndarray, pin.computeJointTorqueRegressor(self._model, self._data, q, qd, qdd))
+
     def with_dynamic_parameters(self, theta: Any) -> RobotModel:
         """This model with the inertias and friction of theta (dynamic_parameters' layout); it is
         not checked for physical consistency here (core/identification.py is)."""

@@ -170,6 +170,8 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
     # relative: the recorder resolves them in its namespace, so it records its own stack's topics
     topics = ['joint_states', command_topic(opts, params), 'desired_trajectory', 'tracking_error',
               'feed_hold', 'diagnostics', '/parameter_events'] + (['/clock'] if lockstep else [])
+    if (opts.law or param(params, 'controller.law', '', str)) == 'adaptive_computed_torque':
+        topics.append('parameter_estimate')
     ns = namespace_prefix(opts.namespace)
     prio = opts.realtime_priority if opts.realtime_priority is not None else (0 if lockstep else 50)
     # node keys as '/**/<name>': a plain '<name>' key matches only a node in the root namespace

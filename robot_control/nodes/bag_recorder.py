@@ -58,6 +58,7 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     SETPOINT_NAME: ('trajectory_msgs/msg/JointTrajectory', SETPOINT_SUB_QOS),
     'tracking_error': ('sensor_msgs/msg/JointState', STATE_QOS),
     'controller_state': ('trajectory_msgs/msg/JointTrajectory', STATE_QOS),
+    'parameter_estimate': ('std_msgs/msg/Float64MultiArray', STATE_QOS),
     '/clock': ('rosgraph_msgs/msg/Clock', CLOCK_QOS),
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
@@ -67,8 +68,9 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
 #: which come on wall time (the runner asks for them: its bags have them), the servo's position
 #: references, which only a plant.mode servo run has (the runner asks for them), and the
 #: controller's ~/controller_state, whose every field the bag holds already (reference: the
-#: setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name.
-NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state')
+#: setpoints; feedback: the states; error and output: ~/tracking_error): ask for it by name; so for
+#: ~/parameter_estimate, which only adaptive_computed_torque publishes (the runner asks for it then).
+NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller_state', 'parameter_estimate')
 #: Recorded unless `topics` says otherwise: the default of `topics` in params/parameters.yaml, which
 #: is every stack topic but NOT_BY_DEFAULT (test_params_schema checks it)
 DEFAULT_TOPICS = list(SCHEMA['topics'].default)
@@ -94,8 +96,8 @@ class BagRecorder:
         ctl = str(params['controller_name'])
 
         def resolve(name: str) -> str:  # as this node resolves it: namespace and remaps applied
-            return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error',
-                                                                       'controller_state') else name)
+            return node.resolve_topic_name(f'{ctl}/{name}' if name in ('tracking_error', 'controller_state',
+                                                                       'parameter_estimate') else name)
 
         try:
             stack = {resolve(k): v for k, v in STACK_TOPICS.items()}

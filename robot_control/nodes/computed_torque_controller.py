@@ -190,6 +190,8 @@ class ComputedTorqueController:
         self.cmd_pub = node.create_publisher(Float64MultiArray, command_name(self.mode), COMMAND_PUB_QOS)
         self.err_pub = node.create_publisher(JointState, '~/tracking_error', STATE_PUB_QOS)
         self.state_pub = node.create_publisher(JointTrajectory, '~/controller_state', STATE_PUB_QOS)
+        # adaptive_computed_torque: its parameter estimate after each command (identify's layout)
+        self.estimate_pub = node.create_publisher(Float64MultiArray, '~/parameter_estimate', STATE_PUB_QOS)
         # one active controller per command interface: the claim (docs/lifecycle.md), managed nodes only
         self.claim_topic = claim_name(command_name(self.mode))
         self.fqn = node.get_fully_qualified_name()
@@ -527,6 +529,11 @@ class ComputedTorqueController:
                 raise ConfigError(f'{next(iter(hand))}: set it alone, not with other parameters')
             return self._set_handover(hand)
         params = with_changes(self.params, changes)
+        if set(changes) == {'controller.adaptation.freeze'}:   # the running estimate is kept
+            if hasattr(self.law, 'frozen'):
+                self.law.frozen = bool(changes['controller.adaptation.freeze'])
+            self.params = params
+            return f"adaptation {'frozen' if changes['controller.adaptation.freeze'] else 'running'}"
         ctl = params.get('controller', {})
         unused = [n for n in changes if n.endswith(('.natural_frequency', '.damping_ratio'))
                   and not n.startswith('controller.task_')]
@@ -771,6 +778,9 @@ class ComputedTorqueController:
         self._answered(ns)
         self.counts['commands'] += 1
         self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
+        estimate = getattr(self.law, 'estimate', None)
+        if estimate is not None:
+            self.estimate_pub.publish(command_msg(ns, estimate()))
         if self.state_pub.get_subscription_count():   # 1 us to ask; 32 us to build and publish
             self.state_pub.publish(controller_state_msg(ns, self.joints, sp, q, qd, tau))
             self.counts['controller_states'] += 1

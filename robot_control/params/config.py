@@ -250,6 +250,12 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
         task_gains = Gains.from_natural_frequency(
             float_list(params, 'controller.task_natural_frequency', len(axes)),
             float_list(params, 'controller.task_damping_ratio', len(axes)))
+    if name == 'adaptive_computed_torque':
+        from robot_control.core.adaptive import AdaptiveComputedTorque
+        adaptive = AdaptiveComputedTorque(model_estimate, gains,
+                                          float(value(params, 'controller.adaptation.gamma', (int, float))))
+        adaptive.frozen = bool(value(params, 'controller.adaptation.freeze', bool))
+        return adaptive
     return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)
 
 
@@ -294,7 +300,7 @@ def servo_from_params(params: Mapping[str, Any], dof: int) -> ServoDrive:
 
 
 #: Laws with alpha = M_hat: their servo loop sees the model's mass ratio r = M_hat / M.
-MODEL_ALPHA_LAWS = ('computed_torque', 'feedforward', 'cartesian_computed_torque')
+MODEL_ALPHA_LAWS = ('computed_torque', 'feedforward', 'cartesian_computed_torque', 'adaptive_computed_torque')
 
 
 def check_sampled_stability(params: Mapping[str, Any], law: ControlLaw, rate_hz: float) -> str:

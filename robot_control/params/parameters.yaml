@@ -166,8 +166,9 @@ controller:
     read_only: false
     description: Control law
     validation:
-      one_of<>: [[pd, pd_gravity, computed_torque, feedforward, cartesian_computed_torque, reference_shaping,
-                  reference_shaping_model, servo_plain, servo_pd_equivalent, servo_model_based]]
+      one_of<>: [[pd, pd_gravity, computed_torque, feedforward, cartesian_computed_torque,
+                  adaptive_computed_torque, reference_shaping, reference_shaping_model, servo_plain,
+                  servo_pd_equivalent, servo_model_based]]
     nodes: [computed_torque_controller, trajectory_publisher]
   natural_frequency:
     type: double_array
@@ -227,6 +228,25 @@ controller:
       element_gt<>: [0.0]
       element_bounds<>: [0.0, 100.0]
     nodes: [computed_torque_controller, trajectory_publisher]
+  adaptation:
+    gamma:
+      type: double
+      default_value: 10.0
+      read_only: true
+      declared_by: [computed_torque_controller]
+      description: >-
+        adaptive_computed_torque: adaptation gain, Gamma = gamma diag((|theta_prior| + 1e-3)^2),
+        each parameter relative to its prior (0: computed torque with the prior's Christoffel form)
+      validation:
+        bounds<>: [0.0, 1000.0]
+      nodes: [computed_torque_controller, trajectory_publisher]
+    freeze:
+      type: bool
+      default_value: false
+      read_only: false
+      declared_by: [computed_torque_controller]
+      description: 'adaptive_computed_torque: keep the estimate as it is (true) or adapt (false)'
+      nodes: [computed_torque_controller, trajectory_publisher]
   model_file:
     type: string
     default_value: ''
