@@ -28,11 +28,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from robot_control.core.pairing import LATE, PAIRED, CommandPairing
-from robot_control.core.plant import Plant
+from robot_control.core.plant import EncoderNoise, Plant
 from robot_control.core.simulate import period_ns
 from robot_control.core.stats import StreamingStats
 from robot_control.core.validation import ConfigError
-from robot_control.params.config import build_model, build_servo, build_trajectory, float_list, plant_mode
+from robot_control.params.config import (
+    build_model,
+    build_servo,
+    build_trajectory,
+    encoder_noise,
+    float_list,
+    plant_mode,
+)
 from robot_control.params.schema import SCHEMA
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
 from robot_control.ros.live_params import LiveParameters
@@ -121,6 +128,8 @@ class SimPlant:
                                effort_limits=limits, servo=build_servo(params, model.dof))
         except ValueError as exc:
             raise ConfigError(f'plant: {exc}') from None
+        # what the encoders report: state k's noise is drawn from (seed, k), as offline
+        self.measure = (encoder_noise(params) or EncoderNoise()).measure
         self.state_pub = node.create_publisher(JointState, STATE_NAME, STATE_PUB_QOS)
         self.clock_pub = node.create_publisher(Clock, '/clock',
                                                CLOCK_QOS) if self.timing == 'lockstep' else None
@@ -253,8 +262,8 @@ class SimPlant:
         self.sent_wall[self.t_ns] = time.monotonic()
         if len(self.sent_wall) > self.pairing.window:
             del self.sent_wall[next(iter(self.sent_wall))]
-        self.state_pub.publish(joint_state_msg(self.t_ns, self.joints, self.plant.q, self.plant.qd,
-                                               self.plant.applied))
+        q, qd = self.measure(self.k, self.plant.q, self.plant.qd)
+        self.state_pub.publish(joint_state_msg(self.t_ns, self.joints, q, qd, self.plant.applied))
         self.counts['states'] += 1
 
     def _set_hold(self, held: bool, why: str) -> None:

@@ -82,15 +82,16 @@ def step_midpoints(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float,
 
     The plant holds each command over its step, so tau is known exactly there, and the mean
     acceleration over the step is (qd[k+1] - qd[k]) / dt: second-order accurate at the midpoint,
-    with no lag. With `window` (odd, > 3), q and qd are first smoothed by a cubic Savitzky-Golay
-    filter over that many samples, a symmetric (zero-phase) filter, against encoder noise.
+    with no lag. With `window` (odd, >= 5), the samples and the torque are then smoothed alike by
+    a cubic Savitzky-Golay filter over that many samples, a symmetric (zero-phase) filter, against
+    encoder noise: a torque that the noise itself shook is filtered as the motion it caused.
     """
     q, qd, tau = np.asarray(q, float), np.asarray(qd, float), np.asarray(tau, float)
-    if window:
+    qm, qdm, qdd, tm = 0.5 * (q[1:] + q[:-1]), 0.5 * (qd[1:] + qd[:-1]), (qd[1:] - qd[:-1]) / dt, tau[:-1]
+    if window:   # the same filter on both sides of tau = Y theta (parallel filtering)
         from scipy.signal import savgol_filter
-        q = savgol_filter(q, window, 3, axis=0, mode='interp')
-        qd = savgol_filter(qd, window, 3, axis=0, mode='interp')
-    return (0.5 * (q[1:] + q[:-1]), 0.5 * (qd[1:] + qd[:-1]), (qd[1:] - qd[:-1]) / dt, tau[:-1])
+        qm, qdm, qdd, tm = (savgol_filter(x, window, 3, axis=0, mode='interp') for x in (qm, qdm, qdd, tm))
+    return qm, qdm, qdd, tm
 
 
 def is_physically_consistent(theta: np.ndarray, dof: int, tol: float = 0.0) -> bool:

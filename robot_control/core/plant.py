@@ -16,7 +16,7 @@ from robot_control.core.model import RobotModel
 from robot_control.core.servo import ServoDrive
 from robot_control.core.validation import as_vector
 
-__all__ = ['PlantState', 'Plant', 'PLANT_MODES', 'rk4']
+__all__ = ['PlantState', 'Plant', 'PLANT_MODES', 'rk4', 'EncoderNoise']
 
 PLANT_MODES = ('effort', 'servo')
 
@@ -25,6 +25,33 @@ PLANT_MODES = ('effort', 'servo')
 class PlantState:
     q: np.ndarray
     qd: np.ndarray
+
+
+@dataclass(frozen=True)
+class EncoderNoise:
+    """What the encoders and tachometers report of the true state k: Gaussian noise of the given
+    standard deviations, drawn from a generator seeded with (seed, k), so that every process that
+    reports state k reports the same values (the plant node and the offline simulation), then
+    positions rounded to `resolution` (rad; 0: not quantised)."""
+
+    position_stddev: float = 0.0
+    velocity_stddev: float = 0.0
+    resolution: float = 0.0
+    seed: int = 0
+
+    @property
+    def active(self) -> bool:
+        return bool(self.position_stddev or self.velocity_stddev or self.resolution)
+
+    def measure(self, k: int, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not self.active:
+            return q, qd
+        rng = np.random.default_rng((self.seed, k))
+        qm = q + self.position_stddev * rng.standard_normal(q.shape)
+        qdm = qd + self.velocity_stddev * rng.standard_normal(qd.shape)
+        if self.resolution:
+            qm = np.round(qm / self.resolution) * self.resolution
+        return qm, qdm
 
 
 def rk4(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, dt: float, substeps: int) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 
 from robot_control.core.laws import ControlLaw
 from robot_control.core.model import RobotModel
-from robot_control.core.plant import Plant, rk4
+from robot_control.core.plant import EncoderNoise, Plant, rk4
 from robot_control.core.servo import ServoDrive
 from robot_control.core.trajectory import Setpoint, Trajectory
 
@@ -84,16 +84,19 @@ def _steps(law: ControlLaw, trajectory: Trajectory, duration: float | None, rate
 def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, duration: float | None = None,
              rate_hz: float = 200.0, mode: str = 'sampled', substeps: int = 10,
              q0: np.ndarray | None = None, feedforward: bool = False,
-             servo: ServoDrive | None = None) -> SimResult:
+             servo: ServoDrive | None = None, noise: EncoderNoise | None = None) -> SimResult:
     """Run `law` on `plant_model` along `trajectory`, starting at its first point unless q0.
 
     With `feedforward`, setpoints carry the model torque precomputed by the law (as the
     trajectory publisher does for the feed-forward law). With `servo`, the plant is the
     servo hardware (plant.mode servo, sampled mode only): `law` gives position references,
-    and `tau` holds them.
+    and `tau` holds them. With `noise` (sampled mode), the law sees and the result holds the
+    measured states, as the plant node publishes them.
     """
     if mode not in MODES:
         raise ValueError(f'mode: expected one of {MODES}, got {mode!r}')
+    if noise is not None and noise.active and mode != 'sampled':
+        raise ValueError('mode: encoder noise is for the sampled mode (as on the stack)')
     if servo is not None and mode != 'sampled':
         raise ValueError('mode: the servo plant runs in sampled mode only (its servo is digital, at the '
                          'substep rate)')
@@ -107,9 +110,10 @@ def simulate(plant_model: RobotModel, law: ControlLaw, trajectory: Trajectory, d
     if mode == 'sampled':
         plant = Plant(plant_model, q_init, start.qd if q0 is None else None, substeps=substeps,
                       effort_limits=None if servo is not None else law.effort_limits, servo=servo)
+        measure = (noise or EncoderNoise()).measure
         for k, t in enumerate(ts):
-            q[k], qd[k] = plant.q, plant.qd
-            tau[k] = law.update(t, plant.q, plant.qd, sps[k])
+            q[k], qd[k] = measure(k, plant.q, plant.qd)
+            tau[k] = law.update(t, q[k], qd[k], sps[k])
             if k < n:
                 plant.step(tau[k], per / 1e9)  # the same dt as the sim_plant node
                 servo_saturated += plant.saturated

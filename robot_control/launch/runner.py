@@ -48,6 +48,7 @@ from robot_control.params.config import (
     case_duration,
     check_law_mode,
     check_sampled_stability,
+    encoder_noise,
     estimate_model,
     load_params,
     merge_params,
@@ -538,7 +539,8 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     def offline_run() -> Any:
         return simulate(true_model, law, trajectory, duration, rate_hz=rate,
                         substeps=int(schema_value(eff, 'plant.substeps')),
-                        feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof))
+                        feedforward=law.name == 'feedforward', servo=build_servo(eff, true_model.dof),
+                        noise=encoder_noise(eff))
     background: Background | None = None
     offline_result: Any = None
     (work / 'runner.pid').write_text(str(os.getpid()))
@@ -619,6 +621,9 @@ def _run(opts: RunOptions) -> dict[str, Any]:
         # states on the topic that are not the plant's (another publisher): excluded, not judged
         'excluded_states': dict(data.excluded_states),
     }
+    condition = getattr(trajectory, 'condition', None)   # an excitation case: of its regressor
+    if condition is not None:
+        summary['excitation_condition'] = float(condition)
     if opts.compare_offline and plant_overrides:
         summary['offline_comparison'] = (f'skipped: plant.{", plant.".join(plant_overrides)} '
                                          'differ from the offline plant')
@@ -777,6 +782,8 @@ def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, n
 def format_summary(s: dict[str, Any]) -> str:
     tr, tm = s['tracking'], s['timing']
     case = f"case {s['case']}" if s['case'] else f"no case (trajectory.duration {s.get('duration_s', 0):g} s)"
+    if 'excitation_condition' in s:   # what identify will have to work with
+        case += f" (excitation, regressor condition number {s['excitation_condition']:.3g})"
     lines = [f"run: {s['law']} / {case} / {s['mode']}  ->  bag {s['bag']}",
              f"  steps {tr['steps']}  wall {s['wall_time_s']:.2f} s  ({s['steps_per_second']:.0f} steps/s, "
              f"{s['steps_per_second'] / s['rate_hz']:.1f}x real time while stepping)",

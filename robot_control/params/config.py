@@ -14,6 +14,7 @@ import yaml
 
 from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
 from robot_control.core.model import RobotModel
+from robot_control.core.plant import EncoderNoise
 from robot_control.core.servo import SERVO_KEYS, ServoDrive
 from robot_control.core.stability import SAMPLED_LIMIT, margins
 from robot_control.core.trajectory import (
@@ -44,7 +45,8 @@ __all__ = ['load_params', 'merge_params', 'float_list', 'robot_section', 'load_m
            'param', 'build_model', 'build_trajectory',
            'case_params', 'build_gains', 'build_law', 'estimate_model', 'case_duration', 'with_changes',
            'plant_mode', 'build_servo', 'check_law_mode', 'read_params_file', 'resolve_params_file',
-           'package_config_file', 'servo_from_params', 'check_sampled_stability', 'load_model_file']
+           'package_config_file', 'servo_from_params', 'check_sampled_stability', 'load_model_file',
+           'encoder_noise']
 
 
 def robot_section(source: str | Path | Mapping[str, Any]) -> dict[str, Any]:
@@ -257,6 +259,15 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
         adaptive.frozen = bool(value(params, 'controller.adaptation.freeze', bool))
         return adaptive
     return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)
+
+
+def encoder_noise(params: Mapping[str, Any]) -> EncoderNoise | None:
+    """plant.encoder_noise as the core's EncoderNoise; None when it adds none."""
+    def number(key: str) -> float:
+        return float(value(params, f'plant.encoder_noise.{key}', (int, float)))
+    noise = EncoderNoise(number('position_stddev'), number('velocity_stddev'), number('resolution'),
+                         int(value(params, 'plant.encoder_noise.seed', int)))
+    return noise if noise.active else None
 
 
 def plant_mode(params: Mapping[str, Any]) -> str:

@@ -480,6 +480,39 @@ plant:
     validation:
       element_bounds<>: [-1.0e6, 1.0e6]
     nodes: [sim_plant]
+  encoder_noise:
+    position_stddev:
+      type: double
+      default_value: 0.0
+      read_only: true
+      description: Gaussian noise on the published joint positions (rad; 0 none)
+      validation:
+        bounds<>: [0.0, 1.0]
+      nodes: [sim_plant]
+    velocity_stddev:
+      type: double
+      default_value: 0.0
+      read_only: true
+      description: Gaussian noise on the published joint velocities (rad/s; 0 none)
+      validation:
+        bounds<>: [0.0, 100.0]
+      nodes: [sim_plant]
+    resolution:
+      type: double
+      default_value: 0.0
+      read_only: true
+      description: Encoder quantum the published positions are rounded to (rad; 0 none)
+      validation:
+        bounds<>: [0.0, 1.0]
+      nodes: [sim_plant]
+    seed:
+      type: int
+      default_value: 0
+      read_only: true
+      description: 'Seed of the noise: state k draws from (seed, k), so the offline simulation draws the same'
+      validation:
+        bounds<>: [0, 2147483647]
+      nodes: [sim_plant]
 wait_for_subscribers:
   type: int
   default_value: 1
