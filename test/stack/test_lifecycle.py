@@ -191,14 +191,17 @@ def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) ->
         stack.wait_done()
         plant, first = stack.stats['sim_plant'], cs[SECOND].msgs[0]
         stamps = [command_stamp(c) for c in stack.commands.msgs]
-        here = next(s for s in stack.states.msgs if s.header.stamp == first.header.stamp)
+        # that state from the bag: the test node's own collector may miss one under load (L15)
+        data = stack.run_data()
+        row = int(np.flatnonzero(data.state_stamp_ns == stamp_ns(first.header.stamp))[0])
+        here_q, here_qd = data.q[row], data.qd[row]
         ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
     assert plant['unpaired_commands'] == 0
     assert len(set(stamps)) == len(stamps)
     assert not set(ctl_stamps) & set(second_stamps) and len(second_stamps) >= 40
     # (setpoint + (measured - setpoint): equal to rounding)
-    assert np.allclose(first.points[0].positions, here.position, rtol=0, atol=1e-12)
-    assert np.allclose(first.points[0].velocities, here.velocity, rtol=0, atol=1e-12)
+    assert np.allclose(first.points[0].positions, here_q, rtol=0, atol=1e-12)
+    assert np.allclose(first.points[0].velocities, here_qd, rtol=0, atol=1e-12)
 
 
 def test_controller_state_holds_reference_feedback_error_and_output(tmp_path) -> None:
