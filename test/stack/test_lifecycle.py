@@ -176,8 +176,11 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
 def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) -> None:
     """Realtime (normal scheduling; timing is not judged here): whatever the gap between the two
     calls, no state gets commands from both controllers, and the newcomer starts from the arm."""
+    # 10 s: both switches must come within the run, and on the 2-core machine with three test
+    # workers the test node's collector once saw its 150th state 3.4 s late (Q1: a 4 s run ended
+    # before the newcomer's activation)
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
-               realtime_priority=0, duration=4.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               realtime_priority=0, duration=10.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
