@@ -147,7 +147,11 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
         assert s['unpaired_commands'] >= 1, s   # the repeated answer to state 108
     braked = [k for k in range(101, 110) if k in by_k and all(v == 0.0 for v in by_k[k].velocity)]
     assert braked, 'the plant did not brake while commands were missing'
-    held, since, until = parse_feed_hold(holds.wait_count(2, REPLY_TIMEOUT, 'feed hold messages')[1])
+    # the hold's end: the latched topic keeps one message, so a test node that takes them late
+    # sees only the newest of the two (Q2, quiet, three workers); the plant's stats count both
+    end = holds.wait(lambda ms: next((m for m in reversed(ms) if not parse_feed_hold(m)[0]), None),
+                     REPLY_TIMEOUT, 'the end of the feed hold')
+    held, since, until = parse_feed_hold(end)
     assert not held and until > since
     assert plant.lines('applying safe action brake') and plant.lines('resuming at'), plant.tail()
 
