@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from support.stack import CONFIG, REPO
+from support.stack import CONFIG, REPO, bag_messages
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.nodes.computed_torque_controller import DISCOVERY_AGE
@@ -28,18 +28,10 @@ PERIOD_NS = 5_000_000
 def _bag_stamps(bag) -> tuple[list[int], list[int]]:
     """(state stamps, answered state stamps) as the bag has them: the test node's own readers can
     lose samples when a loaded machine starves this process, the recorder keeps a deep history."""
-    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
-
-    from robot_control.bag import BagReader
-    states, answered = [], []
-    with BagReader(bag) as reader:
-        for m in reader.messages(['/joint_states', '/effort_controller/commands']):
-            if m.topic == '/joint_states':
-                states.append(stamp_ns(deserialize_message(m.data, JointState).header.stamp))
-            else:
-                answered.append(command_stamp(deserialize_message(m.data, Float64MultiArray)))
+    states = [stamp_ns(m.header.stamp) for m in bag_messages(bag, '/joint_states', JointState)]
+    answered = [command_stamp(m) for m in bag_messages(bag, '/effort_controller/commands', Float64MultiArray)]
     return states, sorted(answered)
 
 

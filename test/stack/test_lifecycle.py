@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from support.stack import CONFIG
+from std_msgs.msg import Float64MultiArray
+from support.stack import CONFIG, bag_messages
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.nodes.computed_torque_controller import DISCOVERY_AGE
@@ -137,26 +138,29 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
                 stack.procs[name].send_signal(signal.SIGCONT)
         stack.wait_done()
         plant = stack.stats['sim_plant']
-        commands = stack.commands.msgs
-        states = stack.states.msgs
+        # who answered, as the test node saw it: a starved test process can miss samples (the writers
+        # keep a short history), so states and commands come from the bag, which the recorder keeps whole
         ctl_stamps, second_stamps = _stamps(cs[CTL].msgs), _stamps(cs[SECOND].msgs)
-    # one command per state, from one controller at a time, and the plant never waited out a state
+        cs_first = cs[SECOND].msgs[0]
+        data = stack.run_data()
+        commands = bag_messages(stack.bag, '/effort_controller/commands', Float64MultiArray)
     logs = ''.join(ln for n in ('sim_plant', CTL, SECOND) for ln in (tmp_path / 'w' / f'{n}.log').open()
                    if 'WARN' in ln or 'ERROR' in ln or 'activated' in ln or 'start at' in ln)
+    # one command per state, from one controller at a time, and the plant never waited out a state
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, \
         (plant, logs)
     assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
-    # as the test node received them (it may miss the tail, received as the stack stops)
-    seen_stamps = [command_stamp(c) for c in commands]
-    assert len(set(seen_stamps)) == len(seen_stamps), \
-        ([s for s in set(seen_stamps) if seen_stamps.count(s) > 1], logs)
+    states = [int(s) for s in data.state_stamp_ns]
+    answered = [command_stamp(c) for c in commands]
+    assert len(states) == 401 and sorted(answered) == states, \
+        ([s for s in set(answered) if answered.count(s) > 1], logs)
     assert not set(ctl_stamps) & set(second_stamps)
-    got = _stamps(states)
-    assert sorted(ctl_stamps + second_stamps)[:len(got)] == got and len(got) >= 300
+    assert set(ctl_stamps) | set(second_stamps) <= set(states) and len(ctl_stamps) + len(second_stamps) >= 300
     assert len(second_stamps) >= 100 and second_stamps == sorted(second_stamps)
-    handover = [second_stamps[0], ctl_stamps[ctl_stamps.index(second_stamps[-1] + PERIOD_NS)]]
-    tau = {command_stamp(c): np.array(c.data) for c in commands}
-    k = sorted(tau)
+    # the first stamp each side answered as seen (a missed sample moves it later, within 10 steps)
+    handover = [second_stamps[0], min(s for s in ctl_stamps if s > second_stamps[-1])]
+    tau = dict(zip(states, data.tau, strict=True))
+    k = states
     dtau = {b: np.abs(tau[b] - tau[a]) for a, b in zip(k, k[1:], strict=False)}
     normal = max(float(np.max(v)) for s, v in dtau.items()
                  if all(abs(s - h) > 10 * PERIOD_NS for h in handover))
@@ -165,10 +169,10 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
         # from step to step is within what either law does on its own along the trajectory
         after = [float(np.max(dtau[s])) for s in k if h < s <= h + 40 * PERIOD_NS]
         assert max(after) <= normal, (h, max(after), normal)
-    # the taking-over controller started from where the arm was measured
-    cs_first = cs[SECOND].msgs[0]
-    first = next(s for s in states if s.header.stamp == cs_first.header.stamp)
-    assert np.allclose(cs_first.points[0].positions, first.position, rtol=0, atol=1e-12)
+    # the taking-over controller started from where the arm was measured (its first answers came in
+    # bursts the test node caught up with, so none of them is missed)
+    row = states.index(stamp_ns(cs_first.header.stamp))
+    assert np.allclose(cs_first.points[0].positions, data.q[row], rtol=0, atol=1e-12)
     print(f'handover stamps {handover}; step-to-step |dtau| max elsewhere {normal:.2f} N m; '
           f'first-command jumps {[float(np.max(dtau[h])) for h in handover]} N m')
 

@@ -27,7 +27,7 @@ from robot_control.testing import START_TIMEOUT, Collector, NodeProcess, TestNod
 __all__ = ['REPO', 'CONFIG', 'CONTROLLER', 'PLANT', 'TRAJECTORY', 'RECORDER', 'START_TIMEOUT', 'DOMAIN_ID',
            'CHILD_ENV', 'wait_until', 'NodeProcess', 'Launcher', 'Collector', 'TestNode', 'RosHarness',
            'harness',
-           'write_yaml', 'params_override', 'class_rig', 'runner_children', 'shutdown']
+           'write_yaml', 'params_override', 'bag_messages', 'class_rig', 'runner_children', 'shutdown']
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
@@ -110,6 +110,16 @@ def runner_children(pid: int) -> dict[str, int]:
             if module.encode() in cmdline:
                 found[name] = int(entry.name)
     return found
+
+
+def bag_messages(bag: Path, topic: str, msg_class: Any) -> list[Any]:
+    """The messages of one topic of a bag, decoded, in log-time order: what the recorder kept,
+    which is whole where the test node's own readers may have missed samples under load."""
+    from rclpy.serialization import deserialize_message
+
+    from robot_control.bag import BagReader
+    with BagReader(bag) as reader:
+        return [deserialize_message(m.data, msg_class) for m in reader.messages(topic)]
 
 
 def write_yaml(path: Path, data: Any) -> Path:
