@@ -4,8 +4,10 @@ The controller's per-step compute in the core is the law's `update()` (checks, t
 saturation); it is timed for every law with each params file's own model and gains: the
 lecture 2R, the five-axis arm and the Panda (URDF). Each figure is printed with
 Pinocchio's bare RNEA call on the same model, measured in the same run, as the baseline.
+Every update of an offline run is timed in place too (computed torque and the adaptive law).
 Targets: computed torque update on the Panda under 50 us (1 % of the 5 ms period); the
-lecture's 2 s fast case, sampled, in under 0.5 s wall.
+adaptive update on the Panda, in a run, under 100 us; the lecture's 2 s fast case, sampled,
+in under 0.5 s wall.
 
     .venv/bin/python bench/bench_core.py [--json]
 """
@@ -22,6 +24,7 @@ import pinocchio as pin
 from robot_control.core.laws import LAWS
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import Setpoint
+from robot_control.core.validation import ConfigError
 from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 
 
@@ -57,11 +60,51 @@ def bench_laws(config: str) -> dict[str, dict[str, float]]:
     for law_name in LAWS:
         if law_name == 'cartesian_computed_torque' and not model.has_tip:
             continue
-        law = build_law(params, model, law_name)
+        try:
+            law = build_law(params, model, law_name)
+        except ConfigError:   # a law this arm's params file has no section for (the servo laws)
+            continue
         # the baseline is re-measured next to each law: on a shared machine the load changes
         # between laws, and a ratio of two figures taken seconds apart would carry that change
-        base, us = paired_us(rnea, lambda: law.update(0.0, q, qd, sp))  # noqa: B023 (called here)
+        # time advances a period a call: a law with state (the adaptive estimate) does its update
+        clock = iter(np.arange(1, 10**7) * 0.005)
+        base, us = paired_us(rnea, lambda: law.update(next(clock), q, qd, sp))  # noqa: B023 (called here)
         out[law_name] = {'us': us, 'ratio': us / base, 'rnea_us': base}
+    return out
+
+
+#: The runs whose every law update is timed in place: params file, case.
+RUNS = {'2r': ('config/lecture_2r.yaml', 'fast'), 'panda': ('config/panda.yaml', 'via_fast')}
+
+
+def bench_in_run(config: str, case: str) -> dict[str, dict[str, float]]:
+    """Computed torque and adaptive computed torque from the +10 %/+5 % prior, every update()
+    of an offline run timed where it happens (the estimate moves, and is projected when a body
+    nears its floor), against pin.rnea on the same model in the same run."""
+    params = load_params(config)
+    model = build_model(params)
+    traj = build_trajectory(params, model, case)
+    n = model.dof
+    pm, pd = model._model, model._model.createData()
+    q = np.zeros(n)
+    out: dict[str, dict[str, float]] = {}
+    for law_name in ('computed_torque', 'adaptive_computed_torque'):
+        law = build_law(params, model.perturbed(0.10, 0.05), law_name)
+        times: list[float] = []
+        update = law.update
+
+        def timed(*args: object, update: Callable[..., object] = update,
+                  times: list[float] = times) -> object:
+            t0 = time.perf_counter()
+            result = update(*args)
+            times.append(time.perf_counter() - t0)
+            return result
+        law.update = timed  # type: ignore[method-assign]
+        simulate(model, law, traj, mode='sampled')
+        base = per_call_us(lambda: pin.rnea(pm, pd, q, q, q))
+        us = float(np.median(times)) * 1e6
+        out[law_name] = {'us': us, 'p99_us': float(np.percentile(times, 99)) * 1e6, 'ratio': us / base,
+                         'rnea_us': base, 'updates': len(times)}
     return out
 
 
@@ -105,10 +148,14 @@ def main() -> int:
     a = ap.parse_args()
     res: dict[str, dict] = {f'laws_{name}': bench_laws(path) for name, path in CONFIGS.items()}
     res['sim_lecture_fast_sampled'] = bench_sim()
+    for name, (path, case) in RUNS.items():
+        res[f'in_run_{name}'] = bench_in_run(path, case)
     ct = res['laws_panda']['computed_torque']['us']
+    adaptive = res['in_run_panda']['adaptive_computed_torque']['us']
     sim = res['sim_lecture_fast_sampled']['wall_s']
     res['targets'] = {'panda_computed_torque_under_50us': ct < 50.0,
-                      'lecture_fast_sampled_under_0.5s': sim < 0.5}
+                      'lecture_fast_sampled_under_0.5s': sim < 0.5,
+                      'panda_adaptive_in_run_under_100us': adaptive < 100.0}
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -116,6 +163,11 @@ def main() -> int:
         print(f'{key} ({CONFIGS[key[5:]]}): update() per call (ratio to bare pin.rnea in the same run)')
         for law, v in res[key].items():
             print(f'  {law:28s} {v["us"]:8.2f} us   x{v["ratio"]:.1f}')
+    for name, (path, case) in RUNS.items():
+        print(f'in a run ({path}, case {case}, prior +10 %/+5 %): update() median and p99 per call')
+        for law, v in res[f'in_run_{name}'].items():
+            print(f'  {law:28s} {v["us"]:8.2f} us  p99 {v["p99_us"]:8.2f} us   x{v["ratio"]:.1f} of rnea '
+                  f'({v["updates"]} updates)')
     s = res['sim_lecture_fast_sampled']
     print(f'lecture 2R fast case, sampled, computed torque: {s["wall_s"]:.3f} s wall, '
           f'{s["sim_s_per_wall_s"]:.1f} sim s / wall s, x{s["ratio_to_rnea_equivalent"]:.1f} of the '

@@ -7,7 +7,7 @@ With e = q - q_d (the sign Slotine and Li use), qr' = qd_d - Lambda e and s = q'
 Y theta = M(q) qr'' + C(q, q') qr' + G(q) + F(q'), with C built from Christoffel symbols, so
 that M' - 2C is skew and the estimate error stays bounded (passivity). C(q, q') qr' is the
 symmetric bilinear form b(q', qr') whose diagonal b(v, v) is Pinocchio's velocity term; it is
-taken by polarisation, b(a, b) = (c(a + b) - c(a - b)) / 4. Lambda and K_D = k M_hat(q) come
+taken by polarisation (RobotModel.passive_regressor). Lambda and K_D = k M_hat(q) come
 from the law's Kp and Kv: Lambda + k = Kv and Lambda k = Kp, so with the exact model the error
 dynamics are computed torque's. Each update is projected onto the physically consistent set:
 every body's pseudo-inertia's eigenvalues kept at or above a floor, friction at or above 0.
@@ -37,13 +37,9 @@ def split_gains(gains: Gains) -> tuple[np.ndarray, np.ndarray]:
 def adaptive_regressor(model: RobotModel, q: np.ndarray, qd: np.ndarray, qr_d: np.ndarray,
                        qr_dd: np.ndarray) -> np.ndarray:
     """Y(q, q', qr', qr''): Y theta = M qr'' + C(q, q') qr' + G + F(q'), n x 12 n."""
-    zero = np.zeros_like(q)
     n = model.dof
-    rigid = model.rigid_regressor   # unchecked: the law checked its inputs
-    out = np.empty((n, 12 * n))
-    out[:, :10 * n] = rigid(q, zero, qr_dd)                                         # M qr'' + G
-    out[:, :10 * n] += 0.25 * (rigid(q, qd + qr_d, zero) - rigid(q, qd - qr_d, zero))  # b(q', qr')
-    out[:, 10 * n:] = 0.0
+    out = np.zeros((n, 12 * n))
+    out[:, :10 * n] = model.passive_regressor(q, qd, qr_d, qr_dd)   # unchecked: the law checked
     idx = np.arange(n)
     out[idx, 10 * n + idx] = qd
     out[idx, 11 * n + idx] = np.tanh(qd / model.friction_smoothing)
@@ -123,12 +119,17 @@ class AdaptiveComputedTorque(ControlLaw):
         qr_d = desired.qd - self.lam * e
         qr_dd = desired.qdd - self.lam * ed
         s = ed + self.lam * e
-        Y = adaptive_regressor(self.model, q, qd, qr_d, qr_dd)
-        tau = cast(np.ndarray, Y @ self.theta - self.model.mass_matrix(q) @ (self.k * s))
+        # Y theta, with the friction columns (diagonal) as vectors: the same, in fewer operations
+        n = self.model.dof
+        rigid = self.model.passive_regressor(q, qd, qr_d, qr_dd)
+        slip = np.tanh(qd / self.model.friction_smoothing)
+        th = self.theta
+        tau = cast(np.ndarray, rigid @ th[:10 * n] + th[10 * n:11 * n] * qd + th[11 * n:] * slip
+                   - self.model.mass_matrix_unchecked(q) @ (self.k * s))
         if self._last_t is not None and not self.frozen and t > self._last_t:
             dt = t - self._last_t
-            self.theta = project_consistent(self.theta - dt * self.Gamma * (Y.T @ s), self.model.dof,
-                                            self._floors)
+            step = dt * self.Gamma * np.concatenate([rigid.T @ s, qd * s, slip * s])   # Gamma Y^T s dt
+            self.theta = project_consistent(th - step, n, self._floors)
             self.updates += 1
         self._last_t = t
         return tau

@@ -126,6 +126,8 @@ class RobotModel:
                 raise ModelError(f'robot.tip_frame: frame {tip_frame!r} does not exist in the model')
             self._tip_id = model.getFrameId(tip_frame)
         self._zero = np.zeros(self.dof)
+        self._lower = np.tril_indices(self.dof, -1)
+        self._polar: tuple[Any, ...] | None = None   # passive_regressor's two models, made when first used
         self._has_friction = bool(np.any(friction.viscous) or np.any(friction.coulomb))
 
     # -- construction -------------------------------------------------------------------
@@ -237,8 +239,7 @@ class RobotModel:
 
     def mass_matrix(self, q: Any) -> np.ndarray:
         """M(q), symmetric positive definite, n x n."""
-        m = pin.crba(self._model, self._data, self._q('q', q))
-        return cast(np.ndarray, np.triu(m) + np.triu(m, 1).T)
+        return self.mass_matrix_unchecked(self._q('q', q))
 
     def gravity(self, q: Any) -> np.ndarray:
         """G(q)."""
@@ -279,6 +280,31 @@ class RobotModel:
     def rigid_regressor(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """The rigid-body part of `regressor` (n x 10 n), unchecked, for laws that checked once."""
         return cast(np.ndarray, pin.computeJointTorqueRegressor(self._model, self._data, q, qd, qdd))
+
+    def passive_regressor(self, q: np.ndarray, qd: np.ndarray, qr_d: np.ndarray,
+                          qr_dd: np.ndarray) -> np.ndarray:
+        """Slotine and Li's rigid-body regressor, n x 10 n, unchecked: its product with the
+        inertial parameters is M qr'' + C(q, qd) qr' + G, with C from Christoffel symbols.
+
+        C(q, qd) qr' is the symmetric bilinear form b(qd, qr') whose diagonal b(v, v) is
+        Pinocchio's velocity term, so b(a, b) = (c(a + b) - c(a - b)) / 4 (polarisation). Two
+        joint-torque regressors give it with the inertia and gravity terms: the first on a copy of
+        the model with gravity 4 g and acceleration 4 qr'', the second with gravity 0 and none."""
+        if self._polar is None:
+            m4, m0 = copy.deepcopy(self._model), copy.deepcopy(self._model)
+            m4.gravity = pin.Motion(4.0 * self._model.gravity.vector)
+            m0.gravity = pin.Motion.Zero()
+            self._polar = (m4, m4.createData(), m0, m0.createData())
+        m4, d4, m0, d0 = self._polar
+        a = pin.computeJointTorqueRegressor(m4, d4, q, qd + qr_d, 4.0 * qr_dd)
+        b = pin.computeJointTorqueRegressor(m0, d0, q, qd - qr_d, self._zero)
+        return cast(np.ndarray, 0.25 * (a - b))
+
+    def mass_matrix_unchecked(self, q: np.ndarray) -> np.ndarray:
+        """`mass_matrix`, for laws that checked their inputs once."""
+        m = pin.crba(self._model, self._data, q).copy()   # its upper triangle: mirror it
+        m[self._lower] = m.T[self._lower]
+        return cast(np.ndarray, m)
 
     def with_dynamic_parameters(self, theta: Any) -> RobotModel:
         """This model with the inertias and friction of theta (dynamic_parameters' layout); it is
