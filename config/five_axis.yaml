@@ -86,6 +86,10 @@
       duration: 4.0                       # stated: 2 s out (against gravity), 2 s back
       cases:
         experiment: 4.0
+        excitation:                       # for robot-control identify (with --law computed_torque):
+          kind: excitation                # about the experiment's start, within the effort limits
+          duration: 10.0                  # and trajectory.max_velocity (the chain states no limits)
+          points: [0.0, 0.0, -90.0, 180.0, 0.0]
     controller:
       law: reference_shaping              # the existing servo V = Kp (theta_d* - theta) - Kv thetadot
       # The legacy servo's gains act on the real joint inertia, not a unit one, so the

@@ -83,13 +83,15 @@ def test_a_hostile_fit_stays_physically_consistent(lecture) -> None:
         assert np.linalg.eigvalsh(J)[0] > 0
 
 
-@pytest.mark.parametrize('config', [LECTURE, PANDA])
+@pytest.mark.parametrize('config', [LECTURE, PANDA, REPO / 'config' / 'five_axis.yaml'])
 def test_the_excitation_starts_and_ends_at_rest_within_the_limits(config: Path) -> None:
     params = load_params(config)
     model = build_model(params)
     traj = build_trajectory(params, model, 'excitation')
     again = build_trajectory(params, model, 'excitation')
     start = np.asarray(params['trajectory']['cases']['excitation']['points'][:model.dof], float)
+    if params['trajectory'].get('units') == 'deg':   # the five-axis file states its points in degrees
+        start = np.radians(start)
     for t in (0.0, traj.duration):
         sp = traj.sample(t)
         assert np.allclose(sp.q, start, atol=1e-9) and np.allclose(sp.qd, 0, atol=1e-9)

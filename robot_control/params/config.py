@@ -167,6 +167,8 @@ def build_trajectory(params: Mapping[str, Any], model: RobotModel, case: str | N
     if kind == 'excitation':
         from robot_control.core.excitation import excitation_for
         start = float_list(params, 'trajectory.points')
+        if value(params, 'trajectory.units', str) == 'deg':   # as a joint case's points
+            start = np.radians(start)
         if start.shape[0] < model.dof:
             raise ConfigError(f'trajectory.points: an excitation starts at its first point ({model.dof} '
                               'joint values)')
