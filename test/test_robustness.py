@@ -11,7 +11,7 @@ import pytest
 
 from robot_control.cli.main import main
 from robot_control.studies.robustness import (
-    LAWS,
+    BATCHED_LAWS,
     draw_errors,
     estimates,
     run_batched,
@@ -29,7 +29,7 @@ def s():
     return setup(CONFIG, 'fast')
 
 
-@pytest.mark.parametrize('law', LAWS)
+@pytest.mark.parametrize('law', BATCHED_LAWS)
 def test_batched_runs_equal_the_serial_simulation(s, law):
     """The same three perturbations (10 %), number for number: states, torques, tip error."""
     models = estimates(s.description, *draw_errors(0.10, 3, 2, seed=0))

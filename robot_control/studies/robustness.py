@@ -6,7 +6,8 @@ measured on its 2R fast case (offline, sampled 200 Hz): at each uncertainty leve
 seeded random estimates, each link's mass and CG offset off by its own factor 1 + U(-u, u),
 and the max tip error of every law on each. Level 0 is the exact model.
 
-Every run of a law is simulated at once (`simulate_batch` on `PlanarTwoLinkBatch`);
+Every run of a law is simulated at once (`simulate_batch` on `PlanarTwoLinkBatch`), except
+the adaptive law's (an estimate per run), which runs one at a time;
 `method='serial'` runs the same perturbations one at a time through Pinocchio, as the
 benchmark's baseline. The two agree number for number except on runs that saturate, where
 the loop is unstable. See docs/studies.md (the robustness study, batching).
@@ -29,10 +30,14 @@ from robot_control.core.trajectory import Trajectory
 from robot_control.params.config import build_law, build_model, build_trajectory, load_params
 from robot_control.params.schema import value
 
-__all__ = ['LAWS', 'LEVELS', 'Setup', 'setup', 'draw_errors', 'estimates', 'run_batched', 'run_serial',
+__all__ = ['LAWS', 'BATCHED_LAWS', 'LEVELS', 'Setup', 'setup', 'draw_errors', 'estimates', 'run_batched',
+           'run_serial',
            'run_robustness', 'format_robustness']
 
-LAWS = ('pd', 'pd_gravity', 'feedforward', 'computed_torque', 'cartesian_computed_torque')
+#: The laws with a batched form (PlanarTwoLinkBatch); the adaptive law keeps an estimate per
+#: run, and runs one run at a time with either method.
+BATCHED_LAWS = ('pd', 'pd_gravity', 'feedforward', 'computed_torque', 'cartesian_computed_torque')
+LAWS = (*BATCHED_LAWS, 'adaptive_computed_torque')
 LEVELS = (0.0, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30)
 METHODS = ('batched', 'serial')
 
@@ -86,7 +91,9 @@ def estimates(desc: ChainDescription, mass: np.ndarray, com: np.ndarray) -> list
 
 
 def run_batched(s: Setup, law: str, models: Sequence[ChainDescription]) -> BatchResult:
-    """Every model's run of `law` at once."""
+    """Every model's run of `law` (one of BATCHED_LAWS) at once."""
+    if law not in BATCHED_LAWS:
+        raise ValueError(f'robustness: {law} has no batched form (laws: {", ".join(BATCHED_LAWS)})')
     batch = build_law(s.params, PlanarTwoLinkBatch(models), law)
     return simulate_batch(PlanarTwoLinkBatch.of(s.description), batch, s.trajectory, rate_hz=s.rate_hz,
                           substeps=s.substeps, feedforward=law == 'feedforward')
@@ -130,7 +137,7 @@ def run_robustness(config: str | Path, levels: Sequence[float] = LEVELS, runs: i
     t0 = time.perf_counter()
     per_law: dict[str, Any] = {}
     for law in laws:
-        if method == 'batched':
+        if method == 'batched' and law in BATCHED_LAWS:
             res = run_batched(s, law, models)
             tips, sats = res.max_tip_error, res.saturations
         else:
@@ -143,7 +150,9 @@ def run_robustness(config: str | Path, levels: Sequence[float] = LEVELS, runs: i
         'study': 'robustness', 'config': str(config), 'case': case, 'rate_hz': s.rate_hz,
         'substeps': s.substeps, 'levels': levels, 'runs_per_level': runs, 'seed': seed,
         'perturbation': PERTURBATION, 'method': method,
-        'batching': 'vectorised across runs (closed-form 2R dynamics in numpy), one process'
+        'batching': ('vectorised across runs (closed-form 2R dynamics in numpy), one process'
+                     + ('; the adaptive law one run at a time (Pinocchio)'
+                        if set(laws) - set(BATCHED_LAWS) else ''))
         if method == 'batched' else 'one run at a time (Pinocchio)',
         'metric': 'max over the case of |x_d - x| at the tip (m), sampled 200 Hz ZOH',
         'runs': total, 'wall_s': round(wall, 2), 'runs_per_s': round(total / wall, 1),
