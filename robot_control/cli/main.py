@@ -18,6 +18,16 @@ def _cmd_study(a: argparse.Namespace) -> int:
                                 bags=a.bags)
         print(json.dumps(servo, indent=1) if a.json else format_servo_table(servo))
         return 0
+    if a.name == 'identification':   # offline, on the three shipped arms
+        from robot_control.studies.identification_study import (
+            ROBOTS,
+            format_identification_study,
+            run_identification_study,
+        )
+        ident = run_identification_study(robots=a.robots or tuple(ROBOTS),
+                                         out=None if a.no_plots else Path(a.out or 'out/identification'))
+        print(json.dumps(ident, indent=1) if a.json else format_identification_study(ident))
+        return 0
     if a.name == 'robustness':
         from robot_control.studies.robustness import LAWS, LEVELS, format_robustness, run_robustness
         from robot_control.studies.study import config_path
@@ -192,23 +202,27 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
                        help="reproduce the lecture's results tables, with plots (lecture_2r offline; "
                        "five_axis_servo: plain / PD-equivalent / model-based reference shaping through the "
                        "stack; "
-                       "robustness: error against model uncertainty, per law)")
-    s.add_argument('name', choices=['lecture_2r', 'five_axis_servo', 'robustness'], help='which study')
+                       "robustness: error against model uncertainty, per law; identification: prior, "
+                       "identified and exact models, and the adaptive law)")
+    s.add_argument('name', choices=['lecture_2r', 'five_axis_servo', 'robustness', 'identification'],
+                   help='which study')
     s.add_argument('--config', default=None,
                    help='params file (default: config/<name>.yaml; robustness: config/lecture_2r.yaml)')
     s.add_argument('--modes', nargs='+', default=['sampled', 'continuous'], choices=['sampled', 'continuous'],
                    help='lecture_2r only (robustness is sampled)')
     s.add_argument('--out', default=None,
-                   help='folder for the PNG plots (default: out/study, out/robustness)')
+                   help='folder for the PNG plots (default: out/study, out/robustness, out/identification)')
     s.add_argument('--levels', nargs='+', type=float, default=None,
                    help='robustness: uncertainty levels as fractions (default: 0 0.05 ... 0.30)')
     s.add_argument('--runs', type=int, default=30,
                    help='robustness: seeded random models per level (default 30)')
     s.add_argument('--seed', type=int, default=0, help='robustness: seed of the draws')
-    s.add_argument('--laws', nargs='+', default=None, help='robustness: laws (default: the five)')
+    s.add_argument('--laws', nargs='+', default=None, help='robustness: laws (default: the six)')
     s.add_argument('--method', default='batched', choices=['batched', 'serial'],
                    help='robustness: vectorised across runs, or one run at a time (the baseline)')
     s.add_argument('--no-plots', action='store_true')
+    s.add_argument('--robots', nargs='+', default=None, choices=['lecture_2r', 'five_axis', 'panda'],
+                   help='identification: which arms (default: all three)')
     s.add_argument('--bags', default=None, help='five_axis_servo: keep the runs\' bags in this folder')
     s.add_argument('--json', action='store_true', help='print the numbers as JSON')
     s.set_defaults(func=_cmd_study)

@@ -29,7 +29,8 @@ from robot_control.params.schema import default  # noqa: E402
 from robot_control.results.analysis import RunData, intervals, saturated_rows  # noqa: E402
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
-           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness', 'LAW_TITLES',
+           'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness',
+           'plot_identification', 'LAW_TITLES',
            'LINK2_ASSUMED']
 
 #: Short form of the lecture 2R assumption, for figure titles.
@@ -350,7 +351,8 @@ def plot_runs(runs: Sequence[RunData], out: str | Path, *, log: bool = False, ti
 LAW_TITLES = {'pd': 'PD', 'pd_gravity': 'PD + gravity', 'feedforward': 'feed-forward',
               'computed_torque': 'computed torque', 'cartesian_computed_torque': 'Cartesian computed torque',
               'reference_shaping': 'reference shaping (PD-equivalent)',
-              'reference_shaping_model': 'reference shaping (model-based)'}
+              'reference_shaping_model': 'reference shaping (model-based)',
+              'adaptive_computed_torque': 'adaptive computed torque'}
 
 
 #: Hatches of the robustness bands, one per law.
@@ -386,3 +388,52 @@ def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'rob
     _title(fig, 'Robustness to model error', 'max tip error per law', context)
     fig.tight_layout()
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
+def plot_identification(result: Mapping[str, Any], out: str | Path) -> list[Path]:
+    """The identification study's figures: each robot's tip error with the prior, identified and
+    exact model; the adaptive law's passes and its estimates over time."""
+    robots = result['robots']
+    err = result['prior_error']
+    prior_text = f"controller prior: masses +{err['mass']:.0%}, CG offsets +{err['com']:.0%}"
+    fig, axes = plt.subplots(len(robots), 1, figsize=(8, 2.6 * len(robots)), squeeze=False)
+    for ax, (name, r) in zip(axes[:, 0], robots.items(), strict=True):
+        t = np.asarray(r['t'])
+        for model, style in (('prior', '-'), ('identified', '--'), ('exact', ':')):
+            ax.plot(t, np.maximum(r['tip_error'][model], 1e-12), style, linewidth=1.2,
+                    label=f"{model}: max {r['max_tip_error'][model]:.2e} m")
+        ax.set_yscale('log')
+        ax.set_ylabel('|x_d - x| (m)')
+        ax.set_title(f"{name}, case {r['case']} ({r['samples']} excitation samples, condition "
+                     f"{r['excitation_condition']:.3g})", fontsize=9)
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=LEGEND_SIZE, loc='lower right')
+    axes[-1, 0].set_xlabel('t (s)')
+    _title(fig, 'Identification', 'tip error with each model', f"{mode_text('sampled')}; {prior_text}")
+    fig.tight_layout()
+    paths = [_finish(fig, Path(out) / 'identification_tracking.png')]
+    a = result.get('adaptive')
+    if a:
+        fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
+        passes = np.arange(1, a['passes'] + 1)
+        for law, marker in (('computed_torque', 's'), ('adaptive_computed_torque', 'o')):
+            left.plot(passes, a[law]['per_pass'], marker=marker, label=LAW_TITLES.get(law, law))
+        left.set_yscale('log')
+        left.set_xlabel('pass')
+        left.set_ylabel('max tip error of the pass (m)')
+        left.grid(True, which='both', alpha=0.3)
+        left.legend(fontsize=LEGEND_SIZE)
+        est = a['estimates']
+        values, exact = np.asarray(est['values']), np.asarray(est['exact'])
+        for i, label in enumerate(est['names']):
+            right.plot(est['t'], values[:, i] / exact[i], linewidth=1.0, label=label)
+        right.axhline(1.0, color='k', linewidth=0.6)
+        right.set_xlabel('t (s)')
+        right.set_ylabel('estimate / exact')
+        right.grid(True, alpha=0.3)
+        right.legend(fontsize=LEGEND_SIZE)
+        _title(fig, 'Adaptive computed torque', f"case {a['case']}, pass by pass, and its estimates",
+               f"{mode_text('sampled', a['rate_hz'])}; {prior_text}")
+        fig.tight_layout()
+        paths.append(_finish(fig, Path(out) / 'identification_adaptive.png'))
+    return paths
