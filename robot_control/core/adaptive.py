@@ -73,14 +73,15 @@ def pseudo_inertias(theta: np.ndarray, dof: int) -> np.ndarray:
     return cast(np.ndarray, (theta[:10 * dof].reshape(dof, 10) @ _P.T).reshape(dof, 4, 4))
 
 
-def project_consistent(theta: np.ndarray, dof: int, floors: np.ndarray) -> np.ndarray:
+def project_consistent(theta: np.ndarray, dof: int, floors: np.ndarray,
+                       floor_eye: np.ndarray | None = None) -> np.ndarray:
     """theta with each body's pseudo-inertia eigenvalues raised to at least its floor (the
     nearest such matrix in the Frobenius norm) and the friction raised to at least 0."""
     J = pseudo_inertias(theta, dof)
     out = theta.copy()
     out[10 * dof:] = np.maximum(out[10 * dof:], 0.0)
     try:   # the common case, cheap: every J - floor 1 positive definite
-        np.linalg.cholesky(J - floors[:, None, None] * np.eye(4))
+        np.linalg.cholesky(J - (floors[:, None, None] * np.eye(4) if floor_eye is None else floor_eye))
         return out
     except np.linalg.LinAlgError:
         pass
@@ -110,26 +111,27 @@ class AdaptiveComputedTorque(ControlLaw):
         self.Gamma = self.gamma * (np.abs(self.theta0) + 1e-3) ** 2
         n = model.dof
         self._floors = 1e-6 * np.trace(pseudo_inertias(self.theta0, n), axis1=1, axis2=2)
+        self._floor_eye = self._floors[:, None, None] * np.eye(4)
+        self._views = (self.theta[:10 * n], self.theta[10 * n:11 * n], self.theta[11 * n:])
         self.frozen = False
         self._last_t: float | None = None
         self.updates = 0
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray, desired: Setpoint) -> np.ndarray:
         e, ed = q - desired.q, qd - desired.qd
-        qr_d = desired.qd - self.lam * e
-        qr_dd = desired.qdd - self.lam * ed
-        s = ed + self.lam * e
+        le = self.lam * e
+        qr_d, qr_dd, s = desired.qd - le, desired.qdd - self.lam * ed, ed + le
         # Y theta, with the friction columns (diagonal) as vectors: the same, in fewer operations
-        n = self.model.dof
         rigid = self.model.passive_regressor(q, qd, qr_d, qr_dd)
         slip = np.tanh(qd / self.model.friction_smoothing)
-        th = self.theta
-        tau = cast(np.ndarray, rigid @ th[:10 * n] + th[10 * n:11 * n] * qd + th[11 * n:] * slip
+        inertial, fv, fc = self._views
+        tau = cast(np.ndarray, rigid @ inertial + fv * qd + fc * slip
                    - self.model.mass_matrix_unchecked(q) @ (self.k * s))
         if self._last_t is not None and not self.frozen and t > self._last_t:
-            dt = t - self._last_t
-            step = dt * self.Gamma * np.concatenate([rigid.T @ s, qd * s, slip * s])   # Gamma Y^T s dt
-            self.theta = project_consistent(th - step, n, self._floors)
+            # theta_hat' = -Gamma Y^T s over the period, then projected (in place: the views stay)
+            grad = np.concatenate([rigid.T @ s, qd * s, slip * s])
+            self.theta[:] = project_consistent(self.theta - (t - self._last_t) * self.Gamma * grad,
+                                               self.model.dof, self._floors, self._floor_eye)
             self.updates += 1
         self._last_t = t
         return tau

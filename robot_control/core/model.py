@@ -286,19 +286,20 @@ class RobotModel:
         """Slotine and Li's rigid-body regressor, n x 10 n, unchecked: its product with the
         inertial parameters is M qr'' + C(q, qd) qr' + G, with C from Christoffel symbols.
 
-        C(q, qd) qr' is the symmetric bilinear form b(qd, qr') whose diagonal b(v, v) is
-        Pinocchio's velocity term, so b(a, b) = (c(a + b) - c(a - b)) / 4 (polarisation). Two
-        joint-torque regressors give it with the inertia and gravity terms: the first on a copy of
-        the model with gravity 4 g and acceleration 4 qr'', the second with gravity 0 and none."""
+        C(q, qd) qr' is the symmetric bilinear form b(qd, qr') whose diagonal b(v, v) = c(v) is
+        Pinocchio's velocity term, so b(a, b) = c((a + b) / 2) - c((a - b) / 2) (polarisation, c
+        quadratic). Two joint-torque regressors give it with the inertia and gravity terms: the
+        first at velocity (qd + qr') / 2 and acceleration qr'', the second at (qd - qr') / 2 with
+        no acceleration, on a copy of the model without gravity."""
         if self._polar is None:
-            m4, m0 = copy.deepcopy(self._model), copy.deepcopy(self._model)
-            m4.gravity = pin.Motion(4.0 * self._model.gravity.vector)
+            m0 = copy.deepcopy(self._model)
             m0.gravity = pin.Motion.Zero()
-            self._polar = (m4, m4.createData(), m0, m0.createData())
-        m4, d4, m0, d0 = self._polar
-        a = pin.computeJointTorqueRegressor(m4, d4, q, qd + qr_d, 4.0 * qr_dd)
-        b = pin.computeJointTorqueRegressor(m0, d0, q, qd - qr_d, self._zero)
-        return cast(np.ndarray, 0.25 * (a - b))
+            self._polar = (m0, m0.createData())
+        m0, d0 = self._polar
+        u = 0.5 * (qd + qr_d)
+        a = pin.computeJointTorqueRegressor(self._model, self._data, q, u, qr_dd)
+        b = pin.computeJointTorqueRegressor(m0, d0, q, u - qr_d, self._zero)
+        return cast(np.ndarray, a - b)
 
     def mass_matrix_unchecked(self, q: np.ndarray) -> np.ndarray:
         """`mass_matrix`, for laws that checked their inputs once."""
