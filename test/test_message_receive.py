@@ -149,6 +149,36 @@ def test_state_receive_without_the_message_matches_the_deserialised_one() -> Non
             assert new[1][1].flags.writeable
 
 
+def test_setpoint_receive_without_the_message_matches_the_deserialised_one() -> None:
+    # receive_setpoint reads the stamp and the point from the bytes; every outcome is the one of
+    # deserialising them (whole stamps, frames, truncated bytes)
+    rng = random.Random(6)
+    limit = m.max_setpoint_bytes(tuple(JOINTS))
+
+    def deserialised(raw: bytes):  # noqa: ANN202
+        return m.setpoint_from_msg(m.deserialize(raw, JointTrajectory, limit, 'setpoint'), JOINTS)
+    for _ in range(3000):
+        names = _names(rng)
+        msg = JointTrajectory(joint_names=names)
+        msg.header.frame_id = 'f' * rng.randrange(0, 6)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-2**31, 2**31), rng.randrange(0, 10**9)
+        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)),
+                                           velocities=_vals(rng, len(names)),
+                                           accelerations=_vals(rng, len(names)),
+                                           effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
+                      for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+        raw = serialize_message(msg)
+        if rng.random() < 0.1:
+            raw = raw[:rng.randrange(len(raw))]
+        new, old = _outcome(m.receive_setpoint, raw, JOINTS), _outcome(deserialised, raw)
+        assert new[0] == old[0] and (new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0])
+        if new[0] == 'ok':
+            for f in ('q', 'qd', 'qdd', 'effort'):
+                a, b = getattr(new[1][1], f), getattr(old[1][1], f)
+                np.testing.assert_array_equal(a, b)
+                assert a is None or a.flags.writeable
+
+
 def test_command_receive_without_the_message_matches_the_deserialised_one() -> None:
     rng = random.Random(5)
     for _ in range(2000):

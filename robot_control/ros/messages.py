@@ -204,12 +204,13 @@ def _peek_stamped_state(raw: bytes, n: int) -> tuple[int, list[str], np.ndarray,
         return None
 
 
-def _peek_setpoint(raw: bytes, n: int) -> tuple[list[str], list[tuple[np.ndarray, ...]]] | None:
-    """(joint names, points as (positions, velocities, accelerations, effort)) of a serialized
-    JointTrajectory, or None when unsure."""
+def _peek_setpoint(raw: bytes, n: int) -> tuple[int, list[str], list[tuple[np.ndarray, ...]]] | None:
+    """(header stamp in ns, joint names, points as (positions, velocities, accelerations, effort))
+    of a serialized JointTrajectory, or None when unsure. The whole message is read."""
     try:
         c = _Cdr(raw)
-        c.u32(), c.u32(), c.string()
+        sec, nanosec = c.u32(), c.u32()
+        c.string()
         names = c.strings(2 * n + 8)
         count = c.u32()
         if count > 16:
@@ -219,7 +220,8 @@ def _peek_setpoint(raw: bytes, n: int) -> tuple[list[str], list[tuple[np.ndarray
             points.append((c.doubles(), c.doubles(), c.doubles(), c.doubles()))
             c.u32(), c.u32()  # time_from_start
         c.end()
-        return names, points
+        sec -= (sec >> 31) << 32   # int32
+        return sec * 1_000_000_000 + nanosec, names, points
     except _PEEK_ERRORS:
         return None
 
@@ -296,12 +298,15 @@ def receive_state(raw: bytes, joints: Sequence[str]) -> tuple[int, np.ndarray, n
 
 def receive_setpoint(raw: bytes, joints: Sequence[str]) -> tuple[int, Setpoint]:
     """(stamp ns, Setpoint in model order) from a serialized setpoint, or InputError; checked as
-    receive_joint_state (size, then a peek with setpoint_from_msg's checks, then deserialised)."""
+    receive_joint_state (size, then a peek with setpoint_from_msg's checks; deserialised only
+    when the peek is unsure)."""
     limit = max_setpoint_bytes(tuple(joints))
     _too_large(raw, limit, len(joints), 'setpoint')
     peek = _peek_setpoint(raw, len(joints))
-    if peek is not None:
-        _setpoint_from(0, *peek, joints)
+    if peek is not None:   # what deserialising would give, without building the message (copies:
+        ns, names, points = peek   # the peeked arrays are views of the message's bytes)
+        return _setpoint_from(ns, names, [tuple(np.array(a) for a in p) for p in points[:1]], joints,
+                              len(points))
     return setpoint_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
 
 
