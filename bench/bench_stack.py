@@ -1,9 +1,10 @@
 """Stack benchmark (not a test): lockstep throughput and realtime timing, over real DDS.
 
-- lockstep: steps per second of the full stack (recorder running) on the lecture's 2R,
-  against a bare rclpy ping-pong between two processes measured in the same run (the mean
-  of one just before and one just after the lockstep run)
-  (target: >= 60 % of the ping-pong round-trip rate, i.e. >= 5x real time).
+- lockstep: steps per second of the full stack (recorder running) on the lecture's 2R, at
+  200 Hz and at 1 kHz, against its floor measured in the same run: one round trip of a bare
+  rclpy ping-pong between two processes (the mean of one just before and one just after the
+  lockstep runs), plus the plant's `Plant.step` and the law's `update()` along the same case
+  in this process (target: a step within 1.25x the floor).
 - realtime rows over --seconds (default 60) each, computed torque with a 10 % / 5 % model
   error: idle; two CPU hogs beside it without real-time priority; the same with priority
   (SCHED_FIFO 50, the runner's default); and 1 kHz with priority. Each row: max tip error
@@ -28,10 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.pingpong import measure_pingpong  # noqa: E402
 from robot_control.launch.runner import RunOptions, run  # noqa: E402
+from robot_control.params.schema import value  # noqa: E402
 from robot_control.ros import env as ros_env  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config' / 'lecture_2r.yaml'
@@ -62,6 +66,30 @@ def _realtime_params(seconds: float, work: Path, config: Path = CONFIG) -> Path:
 HOG = 'while True: pass'
 
 
+def compute_floor_us(config: Path, case: str, rate_hz: float) -> dict[str, float]:
+    """The plant's step and the law's update along `case` at `rate_hz`, as the nodes run them
+    (computed torque, +10 %/+5 % model error): median microseconds per call."""
+    from robot_control.core.plant import Plant
+    from robot_control.params.config import build_law, build_model, build_trajectory, load_params
+    params = load_params(config)
+    model = build_model(params)
+    traj = build_trajectory(params, model, case)
+    law = build_law(params, model.perturbed(0.10, 0.05), 'computed_torque')
+    start = traj.sample(0.0)
+    plant = Plant(model, start.q, start.qd, substeps=int(value(params, 'plant.substeps')))
+    dt = 1.0 / rate_hz
+    steps, updates = [], []
+    for k in range(int(traj.duration * rate_hz)):
+        setpoint = traj.sample(k * dt)   # the trajectory publisher's work, not on the loop
+        t0 = time.perf_counter()
+        tau = law.update(k * dt, plant.q, plant.qd, setpoint)
+        t1 = time.perf_counter()
+        plant.step(tau, dt)
+        steps.append(time.perf_counter() - t1)
+        updates.append(t1 - t0)
+    return {'plant_step_us': float(np.median(steps)) * 1e6, 'law_update_us': float(np.median(updates)) * 1e6}
+
+
 def _hogs(n: int) -> list[subprocess.Popen[bytes]]:
     """n CPU-bound processes at normal priority: 'a busy process beside it'."""
     return [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(n)]
@@ -87,6 +115,8 @@ def _row(summary: dict, lock_tip: float) -> dict:
             'late_commands': h['late_commands'],
             'saturations': h['controller_saturations'], 'steps': tr['steps'], 'verdict': h['verdict']}
 
+
+LOCKSTEP_RATES = (200.0, 1000.0)
 
 ROWS = {  # name -> (hogs, realtime priority, rate Hz)
     'idle': (0, 50, 200.0),
@@ -122,9 +152,11 @@ def main() -> int:
     # 2223 round trips/s seen in one evening), so one measurement can be far off the other
     ping_before = pingpong()
     fast = 'fast' if config == CONFIG else 'via_fast'   # the throughput case (the arms' stack-test case)
-    lock = run(RunOptions(config=config, law='computed_torque', case=fast, mode='lockstep',
-                          bag=work / 'lockstep', mass_error=0.10, com_error=0.05))
+    locks = {hz: run(RunOptions(config=config, law='computed_torque', case=fast, mode='lockstep',
+                                bag=work / f'lockstep_{hz:g}', mass_error=0.10, com_error=0.05, rate_hz=hz))
+             for hz in LOCKSTEP_RATES}
     ping_after = pingpong()
+    lock = locks[200.0]
     rt_cfg = _realtime_params(a.seconds, work, config)
     # the lockstep reference of the realtime rows: the same long case, in the same run
     ref = run(RunOptions(config=rt_cfg, law='computed_torque', case='bench', mode='lockstep',
@@ -149,6 +181,16 @@ def main() -> int:
         out_rows[name]['steal_ms_per_s'] = steal
         out_rows[name]['reference'] = 'lockstep' if rate == 200.0 else 'offline sampled at 1 kHz (= lockstep)'
     rate = (ping_before + ping_after) / 2
+    floors = {}
+    for hz, summary in locks.items():
+        f = compute_floor_us(config, fast, hz)
+        f['round_trip_us'] = 1e6 / rate
+        f['floor_us'] = f['round_trip_us'] + f['plant_step_us'] + f['law_update_us']
+        f['step_us'] = 1e6 / summary['steps_per_second']
+        f['ratio_to_floor'] = f['step_us'] / f['floor_us']
+        f['real_time_factor'] = summary['steps_per_second'] / hz
+        f['offline_max_abs_diff_q'] = summary['offline_max_abs_diff']['q']
+        floors[f'{hz:g}'] = f
     res = {
         'config': str(config),
         'pingpong_round_trips_per_s': rate,
@@ -157,11 +199,12 @@ def main() -> int:
         'lockstep_ratio_to_pingpong': lock['steps_per_second'] / rate if rate else None,
         'lockstep_real_time_factor': lock['steps_per_second'] / 200.0,
         'lockstep_offline_max_abs_diff_q': lock['offline_max_abs_diff']['q'],
+        'lockstep_floor': floors,
         'lockstep_reference_max_tip_error': lock_tip, 'seconds': a.seconds,
         'realtime_rows': out_rows,
     }
-    ratio = res['lockstep_ratio_to_pingpong']
-    res['targets'] = {'lockstep_at_least_60pct_of_pingpong': bool(ratio and ratio >= 0.6)}
+    res['targets'] = {f'lockstep_{hz}hz_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25)
+                      for hz, f in floors.items()}
     for name, r in out_rows.items():
         res['targets'][f'{name}_on_time_999_and_tip_within_1.2x'] = bool(
             (r['on_time'] or 0) >= 0.999 and r['tip_ratio_to_lockstep'] <= 1.2)
@@ -171,10 +214,11 @@ def main() -> int:
     print(f"config {config.name}")
     print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
           f"{ping_after:.0f} after the lockstep run)")
-    print(f"lockstep: {res['lockstep_steps_per_s']:.0f} steps/s = x{res['lockstep_ratio_to_pingpong']:.2f} "
-          "of ping-pong, "
-          f"{res['lockstep_real_time_factor']:.2f}x real time; max |q - offline| "
-          f"{res['lockstep_offline_max_abs_diff_q']:.1e}")
+    for hz, f in floors.items():
+        print(f"lockstep {hz} Hz: {f['step_us']:.0f} us a step ({f['real_time_factor']:.2f}x real time) = "
+              f"x{f['ratio_to_floor']:.2f} of the floor {f['floor_us']:.0f} us (round trip "
+              f"{f['round_trip_us']:.0f} + Plant.step {f['plant_step_us']:.0f} + update "
+              f"{f['law_update_us']:.0f}); max |q - offline| {f['offline_max_abs_diff_q']:.1e}")
     print(f"realtime rows, {a.seconds:.0f} s each; lockstep reference max tip error {lock_tip:.3e} m")
     print(f"{'row':<8} {'tip err m':>10} {'x lock':>7} {'peak tau1':>9} {'on time':>8} "
           f"{'lat p50/p99 ms':>15} "
