@@ -315,6 +315,9 @@ def how_it_ended(code: int) -> str:
 #: gets longer: it takes what is queued and finishes the bag.
 STOP_WAIT = 10.0
 RECORDER_STOP_WAIT = 30.0
+#: After a completed run, the recorder is stopped at least this long (s) after the plant's end:
+#: the last messages are in flight to it; the other nodes stop meanwhile.
+RECORDER_SETTLE = 0.3
 TERM_WAIT = 5.0
 #: Stop order in every ending: the plant first (the run ends; while it runs without commands it
 #: holds its safe action), then the helpers, the recorder last so it records all of it.
@@ -337,10 +340,11 @@ def stop_node(proc: Process, timeout: float = STOP_WAIT) -> int:
     return int(proc.returncode)
 
 
-def stop_nodes(procs: dict[str, Process]) -> dict[str, int]:
+def stop_nodes(procs: dict[str, Process], recorder_not_before: float = 0.0) -> dict[str, int]:
     """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
     SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes. The
-    helpers between the plant and the recorder have no order among them: they stop together."""
+    helpers between the plant and the recorder have no order among them: they stop together.
+    The recorder is stopped no earlier than `recorder_not_before` (time.monotonic())."""
     codes: dict[str, int] = {}
     first, *helpers, last = STOP_ORDER
     if first in procs:
@@ -349,6 +353,7 @@ def stop_nodes(procs: dict[str, Process]) -> dict[str, int]:
     with ThreadPoolExecutor(max_workers=max(len(present), 1)) as pool:
         codes.update(zip(present, pool.map(lambda n: stop_node(procs[n], STOP_WAIT), present), strict=True))
     if last in procs:
+        time.sleep(max(0.0, recorder_not_before - time.monotonic()))
         codes[last] = stop_node(procs[last], RECORDER_STOP_WAIT)
     return codes
 
@@ -560,6 +565,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             opts.on_start(domain)
         wall0 = time.monotonic()
         run_wall = 0.0
+        recorder_not_before = 0.0
         try:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
@@ -569,12 +575,13 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
             failure = _watch(procs, logs, wall0, limit)
             run_wall = time.monotonic() - wall0
-            if not failure:
-                time.sleep(0.3)  # let the last messages reach the recorder
+            if not failure:   # the last messages reach the recorder while the others stop
+                recorder_not_before = time.monotonic() + RECORDER_SETTLE
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            codes = stop_nodes(procs)  # every ending: in order, gracefully first, the recorder last
+            # every ending: in order, gracefully first, the recorder last
+            codes = stop_nodes(procs, recorder_not_before)
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)

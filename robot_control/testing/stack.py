@@ -739,8 +739,8 @@ class Stack:
         self._wait(lambda: plant.poll() is not None, timeout, 'sim_plant to finish the case')
         if plant.returncode != 0:
             raise StackError(self._died(_PLANT))
-        time.sleep(0.3)  # let the last messages reach the recorder (the runner's settle time)
-        codes = self.stop()
+        # the last messages reach the recorder while the others stop (the runner's settle time)
+        codes = self.stop(recorder_not_before=time.monotonic() + runner.RECORDER_SETTLE)
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if bad:
             raise StackError(f'nodes exited with errors {bad}:\n' + '\n'.join(self._died(n) for n in bad))
@@ -748,15 +748,16 @@ class Stack:
             raise StackError(self.bag_note)
         return codes
 
-    def stop(self) -> dict[str, int]:
+    def stop(self, recorder_not_before: float = 0.0) -> dict[str, int]:
         """Stop every node with the runner's ending (:func:`robot_control.launch.runner.stop_nodes`: the
         plant first, the recorder last, SIGINT then SIGTERM then SIGKILL), check the bag (repaired
         if the recorder could not finish it: ``bag_note`` says which) and read the node stats.
-        Idempotent; returns the exit codes."""
+        Idempotent; returns the exit codes. The recorder is stopped no earlier than
+        `recorder_not_before` (time.monotonic())."""
         if self._stopped:
             return self.exit_codes
         self._stopped = True
-        self.exit_codes = runner.stop_nodes(self.procs)
+        self.exit_codes = runner.stop_nodes(self.procs, recorder_not_before)
         for name in self.extra:  # controllers added by add_controller, after the stack's nodes
             self.exit_codes[name] = runner.stop_node(self.procs[name])
         if self.node is not None:  # the collectors hold all that was delivered, tail included
