@@ -17,6 +17,7 @@ from robot_control.core.adaptive import (
 )
 from robot_control.core.identification import is_physically_consistent
 from robot_control.core.simulate import simulate
+from robot_control.core.validation import ConfigError
 from robot_control.params.config import build_gains, build_law, build_model, build_trajectory, load_params
 
 REPO = Path(__file__).resolve().parent.parent
@@ -108,3 +109,20 @@ def test_the_repeated_fast_case_learns_pass_by_pass_where_computed_torque_stays(
     before = law.estimate()
     simulate(true, law, build_trajectory(params, true, 'fast'), rate_hz=200.0)
     assert np.array_equal(law.estimate(), before)
+
+
+def test_lambda_given_as_a_parameter_is_used_and_a_bad_one_is_refused() -> None:
+    params = load_params(LECTURE)
+    prior = build_model(params).perturbed(0.10, 0.05)
+    derived = build_law(params, prior, 'adaptive_computed_torque')
+    ctl = params['controller']
+    same = build_law(dict(params, controller=dict(ctl, adaptation={'lambda': derived.lam.tolist()})), prior,
+                     'adaptive_computed_torque')
+    assert np.array_equal(same.lam, derived.lam) and np.allclose(same.k, derived.k, rtol=1e-12)
+    other = build_law(dict(params, controller=dict(ctl, adaptation={'lambda': [20.0, 30.0]})), prior,
+                      'adaptive_computed_torque')
+    assert other.lam.tolist() == [20.0, 30.0] and np.allclose(other.k, other.gains.kv - other.lam)
+    for bad in ([20.0], [-1.0, 30.0], [1e5, 30.0]):   # wrong length, not positive, beyond Kv
+        with pytest.raises(ConfigError, match='controller.adaptation.lambda'):
+            build_law(dict(params, controller=dict(ctl, adaptation={'lambda': bad})), prior,
+                      'adaptive_computed_torque')

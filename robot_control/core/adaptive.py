@@ -9,8 +9,9 @@ that M' - 2C is skew and the estimate error stays bounded (passivity). C(q, q') 
 symmetric bilinear form b(q', qr') whose diagonal b(v, v) is Pinocchio's velocity term; it is
 taken by polarisation (RobotModel.passive_regressor). Lambda and K_D = k M_hat(q) come
 from the law's Kp and Kv: Lambda + k = Kv and Lambda k = Kp, so with the exact model the error
-dynamics are computed torque's. Each update is projected onto the physically consistent set:
-every body's pseudo-inertia's eigenvalues kept at or above a floor, friction at or above 0.
+dynamics are computed torque's (or Lambda is given, and k = Kv - Lambda). Each update is
+projected onto the physically consistent set: every body's pseudo-inertia's eigenvalues kept
+at or above a floor, friction at or above 0.
 """
 from __future__ import annotations
 
@@ -100,11 +101,19 @@ class AdaptiveComputedTorque(ControlLaw):
     name = 'adaptive_computed_torque'
 
     def __init__(self, model: RobotModel, gains: Gains, gamma: float = 1.0,
-                 effort_limits: np.ndarray | None = None) -> None:
+                 effort_limits: np.ndarray | None = None, lam: np.ndarray | None = None) -> None:
         super().__init__(model, gains, effort_limits)
         if not (np.isfinite(gamma) and gamma >= 0):
             raise ValueError(f'controller.adaptation.gamma: must be >= 0, got {gamma}')
-        self.lam, self.k = split_gains(gains)
+        if lam is None:
+            self.lam, self.k = split_gains(gains)
+        else:   # given: K_D = (Kv - Lambda) M_hat, so both stay positive
+            lam = np.asarray(lam, dtype=float)
+            if lam.shape != gains.kv.shape or not np.all((lam > 0) & (lam < gains.kv)):
+                raise ValueError(f'controller.adaptation.lambda: expected {model.dof} values, each above 0 '
+                                 f'and below the joint\'s Kv {np.round(gains.kv, 6).tolist()}, got '
+                                 f'{lam.tolist()}')
+            self.lam, self.k = lam.copy(), gains.kv - lam
         self.theta0 = model.dynamic_parameters()
         self.theta = self.theta0.copy()
         self.gamma = float(gamma)

@@ -256,8 +256,13 @@ def build_law(params: Mapping[str, Any], model_estimate: RobotModel, law: str | 
             float_list(params, 'controller.task_damping_ratio', len(axes)))
     if name == 'adaptive_computed_torque':
         from robot_control.core.adaptive import AdaptiveComputedTorque
-        adaptive = AdaptiveComputedTorque(model_estimate, gains,
-                                          float(value(params, 'controller.adaptation.gamma', (int, float))))
+        lam = [float(x) for x in value(params, 'controller.adaptation.lambda', list)]
+        gamma = float(value(params, 'controller.adaptation.gamma', (int, float)))
+        try:
+            adaptive = AdaptiveComputedTorque(model_estimate, gains, gamma,
+                                              lam=None if lam == [0.0] else np.array(lam))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         adaptive.frozen = bool(value(params, 'controller.adaptation.freeze', bool))
         return adaptive
     return make_law(name, model_estimate, gains, task_gains=task_gains, task_axes=axes)

@@ -247,6 +247,18 @@ controller:
       declared_by: [computed_torque_controller]
       description: 'adaptive_computed_torque: keep the estimate as it is (true) or adapt (false)'
       nodes: [computed_torque_controller, trajectory_publisher]
+    lambda:
+      type: double_array
+      default_value: [0.0]
+      read_only: true
+      declared_by: [computed_torque_controller]
+      description: >-
+        adaptive_computed_torque: Lambda per joint (1/s) in s = e' + Lambda e, each above 0 and
+        below the joint's Kv (K_D = (Kv - Lambda) M_hat); [0.0]: from Kp and Kv, Lambda + k = Kv and
+        Lambda k = Kp, so that the exact model gives computed torque's error dynamics
+      validation:
+        element_bounds<>: [0.0, 1.0e6]
+      nodes: [computed_torque_controller, trajectory_publisher]
   model_file:
     type: string
     default_value: ''
