@@ -53,6 +53,17 @@ def _this_command() -> str:
     return 'robot-control'
 
 
+def _start_fork_server(allow_network: bool) -> None:
+    """The nodes' fork server, started before anything heavy is imported: its own imports (numpy,
+    rclpy, Pinocchio: 0.35 s) overlap the runner's, its parser's and its checks."""
+    import os
+
+    from robot_control.launch import NODES, forkserver
+    from robot_control.ros import env as ros_env
+    if forkserver.enabled(os.environ):
+        forkserver.server_for(ros_env.ros_environment(1, allow_network=allow_network), list(NODES.values()))
+
+
 def _cmd_run(a: argparse.Namespace) -> int:
     import faulthandler
     import os
@@ -62,10 +73,8 @@ def _cmd_run(a: argparse.Namespace) -> int:
     except (AttributeError, ValueError, OSError):
         pass  # no stderr file to write to (an embedding caller's)
 
-    from robot_control.launch import NODES, forkserver
     from robot_control.ros import env as ros_env
-    if forkserver.enabled(os.environ):  # its imports overlap the runner's own and its checks
-        forkserver.server_for(ros_env.ros_environment(1, allow_network=a.allow_network), list(NODES.values()))
+    _start_fork_server(a.allow_network)   # started already by main(); here for other callers
     from robot_control.launch.runner import RunError, RunInterrupted, RunOptions, format_summary, run
     ignored = [] if a.allow_network else ros_env.ignored_settings()
     if ignored:  # the one line: what the user set, and that the run stays on this host anyway
@@ -309,6 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_config = None
     if argv[:1] == ['run'] and {'-h', '--help'} & set(argv):
         run_config = next((a for a in argv[1:] if not a.startswith('-')), None)
+    elif argv[:1] == ['run']:
+        _start_fork_server('--allow-network' in argv)
     args = build_parser(run_config).parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -301,6 +302,13 @@ def _reason(name: str, log: Path) -> str:
     return str(failure) if failure else _last_line(log)
 
 
+def _import_bag_types() -> None:
+    try:
+        import rosbags.typesys.stores.ros2_jazzy  # noqa: F401
+    except ImportError:   # load_run says so, with its own message
+        pass
+
+
 def how_it_ended(code: int) -> str:
     """'killed by SIGKILL' or 'exited with code 1'."""
     if code < 0:
@@ -572,6 +580,8 @@ def _run(opts: RunOptions) -> dict[str, Any]:
                 procs[name] = start_node(name, opts, work / 'overrides.yaml', logs[name], env)
             if opts.compare_offline and not plant_overrides:
                 background = Background(offline_run, work / 'offline.pickle')
+            # the bag's message types, for load_run at the end (0.16 s of imports), while the run runs
+            threading.Thread(target=_import_bag_types, daemon=True).start()
             limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
             failure = _watch(procs, logs, wall0, limit)
             run_wall = time.monotonic() - wall0
