@@ -35,7 +35,7 @@ def test_run_help_lists_the_laws_and_the_given_configs_cases() -> None:
     effort = next(ln for ln in r.stdout.splitlines() if ln.startswith('laws for its effort plant: '))
     assert 'servo_plain' not in effort.split(' (')[0] and 'need plant.mode servo' in effort
     r = cli('run', 'config/five_axis.yaml', '--help')
-    assert 'cases in config/five_axis.yaml: experiment' in r.stdout
+    assert 'cases in config/five_axis.yaml: excitation, experiment' in r.stdout
     r = cli('run', '--help')
     assert r.returncode == 0 and 'name a params file before --help' in r.stdout
 
