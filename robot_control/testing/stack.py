@@ -33,7 +33,7 @@ import numpy as np
 import yaml
 
 from robot_control.core.validation import ConfigError
-from robot_control.launch import runner
+from robot_control.launch import NODES, forkserver, runner
 from robot_control.params.config import build_model, case_duration, merge_params, resolve_params_file
 from robot_control.params.schema import ParamsFile, check_params_file, read_checked
 from robot_control.ros import env as ros_env
@@ -616,6 +616,9 @@ class Stack:
             self.domain_id = ros_env.allocate_domain_id()
             self._own_domain = True
             env = process_environment(self.domain_id, set_domain=False)
+            # the nodes' fork server first: its imports overlap the harness's and the test node's set-up
+            if forkserver.enabled(env):
+                forkserver.server_for(env, list(NODES.values()))
             self.harness = RosHarness(self.domain_id)
         self._env = env
         self.node = self.harness.node('stack_test')
