@@ -9,22 +9,26 @@ from pathlib import Path
 import pytest
 
 from robot_control.cli.main import main
-from robot_control.studies.identification_study import identify_offline
+from robot_control.studies.identification_study import (
+    format_identification_study,
+    identify_offline,
+    run_identification_study,
+)
 from robot_control.studies.robustness import run_robustness
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 
 
 @pytest.mark.slow
-def test_the_study_on_the_2r_meets_the_targets_and_writes_its_figures(tmp_path, capsys) -> None:
+def test_the_study_on_the_2r_meets_the_targets_and_writes_its_figures(tmp_path) -> None:
+    # the noisy row's target is checked over DDS (test/stack/test_identify_stack.py)
     out = tmp_path / 'ident'
-    assert main(['study', 'identification', '--robots', 'lecture_2r', '--out', str(out)]) == 0
-    text = capsys.readouterr().out
-    assert 'lecture_2r ' in text and 'lecture_2r_noisy' in text and 'per pass' in text
-    data = json.loads((out / 'identification.json').read_text())
-    for row, bound in (('lecture_2r', 1.5e-5), ('lecture_2r_noisy', 3e-5)):
-        tip = data['robots'][row]['max_tip_error']
-        assert tip['identified'] <= bound and tip['prior'] >= 3e-4 and tip['exact'] < tip['prior'] / 10
+    data = run_identification_study(robots=['lecture_2r'], out=out, noise=False)
+    text = format_identification_study(data)
+    assert 'lecture_2r ' in text and 'per pass' in text
+    assert json.loads((out / 'identification.json').read_text())['robots'].keys() == {'lecture_2r'}
+    tip = data['robots']['lecture_2r']['max_tip_error']
+    assert tip['identified'] <= 1.5e-5 and tip['prior'] >= 3e-4 and tip['exact'] < tip['prior'] / 10
     passes = data['adaptive']
     assert passes['adaptive_computed_torque']['per_pass'][-1] <= 3e-5
     assert min(passes['computed_torque']['per_pass']) >= 3e-4
@@ -32,6 +36,12 @@ def test_the_study_on_the_2r_meets_the_targets_and_writes_its_figures(tmp_path, 
     assert passes['estimates']['consistent_every_step']
     for name in ('identification_tracking.png', 'identification_adaptive.png'):
         assert (out / name).stat().st_size > 10_000
+
+
+def test_the_cli_refuses_an_unknown_arm() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(['study', 'identification', '--robots', 'nope'])
+    assert exc.value.code == 2
 
 
 def test_the_five_axis_arm_is_identified_from_its_excitation_case() -> None:
