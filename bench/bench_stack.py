@@ -16,7 +16,11 @@
 With `--config config/panda.yaml` (or ur5.yaml) the same rows run on that arm: its
 ready -> via -> ready moves repeated for the realtime rows, `via_fast` for the throughput.
 
-    .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz] [--config F] [--json]
+    .venv/bin/python bench/bench_stack.py [--seconds 60] [--rows idle,hogs,hogs_rt,1khz,1khz_hogs_rt]
+        [--startup N] [--config F] [--json]
+
+It also prints each node's CPU time a lockstep step (against the round trip) and, with
+--startup N (default 3), bench_startup's start-up rows (against `python -c "import rclpy"`).
 """
 from __future__ import annotations
 
@@ -123,6 +127,7 @@ ROWS = {  # name -> (hogs, realtime priority, rate Hz)
     'hogs': (2, 0, 200.0),
     'hogs_rt': (2, 50, 200.0),
     '1khz': (0, 50, 1000.0),
+    '1khz_hogs_rt': (2, 50, 1000.0),
 }
 
 
@@ -132,6 +137,8 @@ def main() -> int:
     ap.add_argument('--rows', default=','.join(ROWS), help=f'comma-separated subset of {list(ROWS)}')
     ap.add_argument('--config', type=Path, default=CONFIG,
                     help='params file (default: the lecture 2R; e.g. config/panda.yaml: its via-point moves)')
+    ap.add_argument('--startup', type=int, default=3, metavar='N',
+                    help='repeats of the start-up rows (main job, Stack to first state; 0: none)')
     ap.add_argument('--json', action='store_true')
     a = ap.parse_args()
     config = a.config.resolve()
@@ -203,8 +210,19 @@ def main() -> int:
         'lockstep_reference_max_tip_error': lock_tip, 'seconds': a.seconds,
         'realtime_rows': out_rows,
     }
+    # each node's CPU a lockstep step, against the round trip of the same run: the difference of
+    # the 1 kHz and 200 Hz runs (the same case, 2001 and 401 steps), so start-up cancels out
+    fast_run, slow_run = locks[1000.0], locks[200.0]
+    extra = max(1, int(fast_run['tracking']['steps']) - int(slow_run['tracking']['steps']))
+    res['node_cpu_us_per_step'] = {
+        n: 1e6 * (float(st.get('cpu_s', 0.0)) - float(slow_run['node_stats'].get(n, {}).get('cpu_s', 0.0)))
+        / extra for n, st in fast_run['node_stats'].items()}
+    res['startup'] = _startup(a.startup) if a.startup else {}
     res['targets'] = {f'lockstep_{hz}hz_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25)
                       for hz, f in floors.items()}
+    if res['startup']:
+        res['targets']['main_job_under_2.5s'] = res['startup']['main_job_s'] < 2.5
+        res['targets']['stack_first_state_under_1s'] = res['startup']['stack_first_state_s'] < 1.0
     for name, r in out_rows.items():
         res['targets'][f'{name}_on_time_999_and_tip_within_1.2x'] = bool(
             (r['on_time'] or 0) >= 0.999 and r['tip_ratio_to_lockstep'] <= 1.2)
@@ -232,9 +250,39 @@ def main() -> int:
               f"{r['missed_ticks']:>6} "
               f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
+    rt = floors['200']['round_trip_us']
+    print('node CPU a lockstep step (1 kHz run less 200 Hz run): ' + ', '.join(
+        f'{n} {us:.0f} us (x{us / rt:.2f} of a round trip)' for n, us in res['node_cpu_us_per_step'].items()))
+    if res['startup']:
+        st = res['startup']
+        print(f"start-up, median of {a.startup}: main job {st['main_job_s']:.2f} s "
+              f"(x{st['main_job_ratio']:.1f} of python -c 'import rclpy', {st['import_rclpy_s']:.2f} s); "
+              f"Stack(...) to first state "
+              f"{st['stack_first_state_s']:.2f} s (x{st['stack_ratio']:.1f})")
     for k, ok in res['targets'].items():
         print(f'target {k}: {"PASS" if ok else "FAIL"}')
     return 0
+
+
+def _startup(repeat: int) -> dict[str, float]:
+    """bench_startup's rows with the fork server (a new one each Stack), median of `repeat`."""
+    import statistics
+
+    from bench.bench_startup import MAIN_JOB, _stack_times, _timed
+    domain = ros_env.allocate_domain_id()
+    try:
+        env = ros_env.ros_environment(domain)
+        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')})
+        repo = Path(__file__).resolve().parent.parent
+        base = statistics.median(_timed([sys.executable, '-c', 'import rclpy'], env) for _ in range(repeat))
+        with tempfile.TemporaryDirectory() as tmp:
+            job = statistics.median(_timed([str(repo / '.venv' / 'bin' / 'robot-control'), *MAIN_JOB, '--bag',
+                                            str(Path(tmp) / f'bag{i}')], env) for i in range(repeat))
+        first = statistics.median(_stack_times('fork', False)[0] for _ in range(repeat))
+    finally:
+        ros_env.release_domain_id(domain)
+    return {'import_rclpy_s': base, 'main_job_s': job, 'main_job_ratio': job / base,
+            'stack_first_state_s': first, 'stack_ratio': first / base}
 
 
 if __name__ == '__main__':
