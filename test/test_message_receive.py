@@ -40,6 +40,13 @@ def _state(rng: random.Random, sec_from: int, sec_to: int) -> JointState:
     return msg
 
 
+def _points(rng: random.Random, n: int) -> list[JointTrajectoryPoint]:
+    """Zero to two points of random lengths and values (mostly one, some of them wrong)."""
+    return [JointTrajectoryPoint(positions=_vals(rng, n), velocities=_vals(rng, n),
+                                 accelerations=_vals(rng, n), effort=_vals(rng, n) if rng.random() < 0.5 else [])
+            for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+
+
 def _outcome(fn, *args):  # noqa: ANN001, ANN202
     try:
         return 'ok', fn(*args)
@@ -71,11 +78,7 @@ def test_setpoint_receive_matches_deserialised_checks() -> None:
         names = _names(rng)
         msg = JointTrajectory(joint_names=names)
         msg.header.stamp.sec = rng.randrange(0, 100)
-        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)),
-                                           velocities=_vals(rng, len(names)),
-                                           accelerations=_vals(rng, len(names)),
-                                           effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
-                      for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+        msg.points = _points(rng, len(names))
         raw = serialize_message(msg)
         new = _outcome(m.receive_setpoint, raw, JOINTS)
         old = _outcome(m.setpoint_from_msg, msg, JOINTS)
@@ -162,11 +165,7 @@ def test_setpoint_receive_without_the_message_matches_the_deserialised_one() -> 
         msg = JointTrajectory(joint_names=names)
         msg.header.frame_id = 'f' * rng.randrange(0, 6)
         msg.header.stamp.sec, msg.header.stamp.nanosec = rng.randrange(-2**31, 2**31), rng.randrange(0, 10**9)
-        msg.points = [JointTrajectoryPoint(positions=_vals(rng, len(names)),
-                                           velocities=_vals(rng, len(names)),
-                                           accelerations=_vals(rng, len(names)),
-                                           effort=_vals(rng, len(names)) if rng.random() < 0.5 else [])
-                      for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+        msg.points = _points(rng, len(names))
         raw = serialize_message(msg)
         if rng.random() < 0.1:
             raw = raw[:rng.randrange(len(raw))]

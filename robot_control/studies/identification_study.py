@@ -11,7 +11,6 @@ torque with the prior, with its estimates over time. Same core objects as the st
 """
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -45,6 +44,15 @@ def _config(config: str | Path) -> Path:
     return Path(config) if str(config).endswith('.yaml') else config_path(str(config), None)
 
 
+def _setup(config: str | Path) -> tuple[Path, dict[str, Any], RobotModel, RobotModel, float, int]:
+    """The params file, its params, the true arm, the +10 %/+5 % prior, the rate and substeps."""
+    path = _config(config)
+    params = load_params(path)
+    true = build_model(params)
+    return (path, params, true, true.perturbed(*PRIOR_ERROR), float(value(params, 'plant.rate_hz')),
+            int(value(params, 'plant.substeps')))
+
+
 def _max_tip(r: SimResult) -> float:
     return float(np.max(np.linalg.norm(r.tip - r.tip_d, axis=1))) if r.tip is not None else float('nan')
 
@@ -64,12 +72,7 @@ def identify_offline(config: str | Path, case: str, noise: EncoderNoise | None =
                      window: int = 0) -> dict[str, Any]:
     """The excitation run, its identification, and the evaluation case with each model
     (`config`: a params file, or a name under config/)."""
-    config = _config(config)
-    params = load_params(config)
-    true = build_model(params)
-    prior = true.perturbed(*PRIOR_ERROR)
-    rate = float(value(params, 'plant.rate_hz'))
-    substeps = int(value(params, 'plant.substeps'))
+    config, params, true, prior, rate, substeps = _setup(config)
     excitation = build_trajectory(params, true, 'excitation')
     t0 = time.perf_counter()
     run = simulate(true, build_law(params, prior, 'computed_torque'), excitation, rate_hz=rate,
@@ -108,12 +111,7 @@ def adaptive_passes(config: str | Path = ADAPTIVE[0], case: str = ADAPTIVE[1],
     """Max tip error per pass of the repeated case, adaptive against computed torque (both from
     the prior), and the adaptive law's estimates over time (every ESTIMATE_EVERY steps)."""
     from robot_control.core.identification import is_physically_consistent
-    config = _config(config)
-    params = load_params(config)
-    true = build_model(params)
-    prior = true.perturbed(*PRIOR_ERROR)
-    rate = float(value(params, 'plant.rate_hz'))
-    substeps = int(value(params, 'plant.substeps'))
+    config, params, true, prior, rate, substeps = _setup(config)
     trajectory = build_trajectory(params, true, case)
     law = build_law(params, prior, 'adaptive_computed_torque')
     estimates: list[np.ndarray] = []
@@ -162,12 +160,8 @@ def run_identification_study(robots: Sequence[str] = tuple(ROBOTS), out: str | P
         'robots': rows, 'adaptive': adaptive_passes() if adaptive else None, 'plots': []}
     result['wall_s'] = round(time.perf_counter() - t0, 1)
     if out is not None:
-        out_dir = Path(out)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        from robot_control.studies.plotting import plot_identification
-        result['plots'] = [str(p) for p in plot_identification(result, out_dir)]
-        result['json'] = str(out_dir / 'identification.json')
-        Path(result['json']).write_text(json.dumps(result, indent=1))
+        from robot_control.studies.plotting import plot_identification, save_study
+        save_study(result, out, plot_identification, 'identification')
     return result
 
 

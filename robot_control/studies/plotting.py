@@ -30,7 +30,7 @@ from robot_control.results.analysis import RunData, intervals, saturated_rows  #
 
 __all__ = ['mode_text', 'context_text', 'plot_joint_errors', 'plot_tip_errors', 'plot_torques',
            'plot_joint_angles', 'plot_error_comparison', 'plot_runs', 'plot_robustness',
-           'plot_identification', 'LAW_TITLES',
+           'plot_identification', 'save_study', 'LAW_TITLES',
            'LINK2_ASSUMED']
 
 #: Short form of the lecture 2R assumption, for figure titles.
@@ -388,6 +388,18 @@ def plot_robustness(result: Mapping[str, Any], out: str | Path, name: str = 'rob
     _title(fig, 'Robustness to model error', 'max tip error per law', context)
     fig.tight_layout()
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
+def save_study(result: dict[str, Any], out: str | Path, plot: Any, name: str) -> dict[str, Any]:
+    """A study's figures (`plot(result, out_dir)`) and `<name>.json` into `out`; their paths go
+    into the result's 'plots' and 'json'."""
+    import json
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result['plots'] = [str(p) for p in plot(result, out_dir)]
+    result['json'] = str(out_dir / f'{name}.json')
+    Path(result['json']).write_text(json.dumps(result, indent=1))
+    return result
 
 
 def plot_identification(result: Mapping[str, Any], out: str | Path) -> list[Path]:

@@ -14,7 +14,6 @@ the loop is unstable. See docs/studies.md (the robustness study, batching).
 """
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -161,12 +160,8 @@ def run_robustness(config: str | Path, levels: Sequence[float] = LEVELS, runs: i
         'laws': per_law, 'plots': [],
     }
     if out is not None:
-        out_dir = Path(out)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        from robot_control.studies.plotting import plot_robustness
-        result['plots'] = [str(p) for p in plot_robustness(result, out_dir)]
-        result['json'] = str(out_dir / 'robustness.json')
-        Path(result['json']).write_text(json.dumps(result, indent=1))
+        from robot_control.studies.plotting import plot_robustness, save_study
+        save_study(result, out, plot_robustness, 'robustness')
     return result
 
 
