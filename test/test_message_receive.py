@@ -43,7 +43,8 @@ def _state(rng: random.Random, sec_from: int, sec_to: int) -> JointState:
 def _points(rng: random.Random, n: int) -> list[JointTrajectoryPoint]:
     """Zero to two points of random lengths and values (mostly one, some of them wrong)."""
     return [JointTrajectoryPoint(positions=_vals(rng, n), velocities=_vals(rng, n),
-                                 accelerations=_vals(rng, n), effort=_vals(rng, n) if rng.random() < 0.5 else [])
+                                 accelerations=_vals(rng, n),
+                                 effort=_vals(rng, n) if rng.random() < 0.5 else [])
             for _ in range(rng.choice([1, 1, 1, 0, 2]))]
 
 
