@@ -376,7 +376,12 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     assert all(braked(x) for x in held)
     assert all(list(x.position) == list(first.position) for x in held)
     assert all(finite_state(x) for x in states.msgs)
-    assert len(errs) == n_err, 'tracking errors from a killed controller'
+    # a tracking error in flight at the kill may land after it (Q9): the killed controller answered
+    # no state from the first braked one on; what it sent is all in by now
+    first_ns = stamp_ns(first.header.stamp)
+    assert all(stamp_ns(e.header.stamp) < first_ns for e in errs.msgs), \
+        'tracking errors from a killed controller'
+    n_err = len(errs)
 
     # a new controller process: commands again, the arm moves and follows the trajectory
     n_resume = len(plant.lines(resume_line))
