@@ -149,10 +149,15 @@ def test_realtime_holds_a_late_command_one_period_then_brakes_and_resumes(launch
     assert braked, 'the plant did not brake while commands were missing'
     # the hold's end: the latched topic keeps one message, so a test node that takes them late
     # sees only the newest of the two (Q2, quiet, three workers); the plant's stats count both
-    end = holds.wait(lambda ms: next((m for m in reversed(ms) if not parse_feed_hold(m)[0]), None),
-                     REPLY_TIMEOUT, 'the end of the feed hold')
-    held, since, until = parse_feed_hold(end)
-    assert not held and until > since
+    # A run that ends in a later hold (a loaded machine: 2 n - 1 messages) has that hold's start as
+    # its newest message (L21): then the plant's log below says that it resumed
+    ends = [parse_feed_hold(m) for m in holds.msgs if not parse_feed_hold(m)[0]]
+    assert all(until > since for _, since, until in ends), ends
+    if s['feed_hold_messages'] == 2 * n_holds:   # every hold ended: the newest message is an end
+        end = holds.wait(lambda ms: next((m for m in reversed(ms) if not parse_feed_hold(m)[0]), None),
+                         REPLY_TIMEOUT, 'the end of the feed hold')
+        held, since, until = parse_feed_hold(end)
+        assert not held and until > since
     assert plant.lines('applying safe action brake') and plant.lines('resuming at'), plant.tail()
 
 
