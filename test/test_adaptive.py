@@ -80,7 +80,6 @@ def passes(out) -> list[float]:
     return [float(err[k * PASS_STEPS:(k + 1) * PASS_STEPS + 1].max()) for k in range(len(err) // PASS_STEPS)]
 
 
-@pytest.mark.slow
 def test_the_repeated_fast_case_learns_pass_by_pass_where_computed_torque_stays() -> None:
     params = load_params(LECTURE)
     true = build_model(params)

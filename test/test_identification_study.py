@@ -19,7 +19,6 @@ from robot_control.studies.robustness import run_robustness
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml'
 
 
-@pytest.mark.slow
 def test_the_study_on_the_2r_meets_the_targets_and_writes_its_figures(tmp_path) -> None:
     # the noisy row's target is checked over DDS (test/stack/test_identify_stack.py)
     out = tmp_path / 'ident'

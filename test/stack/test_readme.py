@@ -1,6 +1,7 @@
 """The README's commands, run as written, in order, from a scratch folder that looks like a clone.
 
-The folder links the repository's top-level entries (`.venv`, `.ci`, `config`, ...), so outputs
+The commands block's offline studies run in test_readme_offline.py, beside this file. The
+folder links the repository's top-level entries (`.venv`, `.ci`, `config`, ...), so outputs
 land in its own `out/` and `runs/`. The only change to a command is its `ROS_DOMAIN_ID=<n>`,
 which becomes the test's private loopback domain. The suite's own command (the second line) is
 checked against `.ci/run`, not run from inside the suite. The running-stack block is in
@@ -12,11 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from support.readme import REPO, as_run, base_env, bash_blocks, make_clone, shell
+from support.readme import REPO, base_env, bash_blocks, commands_block, make_clone, run_lines, shell
 
 from robot_control.ros import env as ros_env
-
-pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
@@ -42,11 +41,9 @@ def test_the_two_commands_open_the_readme_and_ci_runs_the_second(clone: Path) ->
 
 
 def test_the_commands_block_runs_as_written(clone: Path, domain: int) -> None:
-    block = bash_blocks()[1]
-    assert any('study lecture_2r' in ln for ln in block) and any('bag play' in ln for ln in block)
-    for line in block:
-        done = shell(as_run(line, domain), clone, base_env())
-        allowed = (0, 3) if 'exit 3 if degraded' in line else (0,)
-        assert done.returncode in allowed, (line, done.returncode, done.stdout[-1500:], done.stderr[-1500:])
+    """The block's stack and bag commands; its offline studies run in test_readme_offline.py."""
+    offline, stack = commands_block()
+    assert any('study lecture_2r' in ln for ln in offline) and any('bag play' in ln for ln in stack)
+    run_lines(stack, clone, domain)
     assert (clone / 'runs' / 'pd_rt' / 'metadata.yaml').is_file()
     assert list((clone / 'out' / 'report').glob('*.png'))

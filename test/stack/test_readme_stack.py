@@ -12,8 +12,6 @@ from support.readme import as_run, base_env, bash_blocks, make_clone, shell, wai
 
 from robot_control.ros import env as ros_env
 
-pytestmark = pytest.mark.slow
-
 
 @pytest.fixture
 def clone(tmp_path: Path) -> Path:

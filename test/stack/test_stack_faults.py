@@ -352,7 +352,6 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     # a loaded machine may have the plant braking on a late command right now: then the kill
     # starts no new safe action, and the braked states below are what shows it
     braking_at_kill = n_safe > len(plant.lines(resume_line))
-    t_kill = time.monotonic()
     ctl.proc.kill()   # SIGKILL
     ctl.wait(REPLY_TIMEOUT)
     n_err = len(errs)
@@ -361,12 +360,12 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     first = states.wait(lambda m: next((x for x in m[n0:] if braked(x) and stamp_ns(x.header.stamp) > s_last),
                                        None),
                         REPLY_TIMEOUT, 'a braked state')
-    with states.cond:
-        t_first = next(t for t, x in states.items if x is first)
-    # noticed within the timeout (wall; plus generous slack for a busy machine).  Realtime
-    # stamps are simulated instants, so no lower bound from them: a starved plant brakes at
-    # its next tick; the lockstep test below checks that the wait lasts the whole timeout.
-    assert t_first - t_kill < timeout + 2.0, t_first - t_kill
+    # noticed within the timeout, on the plant's own clock: realtime stamps are its tick instants
+    # (missed ticks skipped), so the test process's own delays under load do not count. No lower
+    # bound: a starved plant brakes at its next tick; the lockstep test below checks that the
+    # wait lasts the whole timeout.
+    waited = (stamp_ns(first.header.stamp) - s_last) / 1e9
+    assert waited < timeout + 0.5, waited
     if not braking_at_kill:
         plant.wait_log(safe_line, REPLY_TIMEOUT, count=n_safe + 1)
     # states keep coming, braked: velocity 0, position held

@@ -457,6 +457,10 @@ def run_user_goal(tmp_path: Path, velocities: bool, bad_goal: bool = False) -> d
     with Stack(CONFIG, case='slow', duration=10.0, work_dir=tmp_path,
                nodes=('sim_plant', 'computed_torque_controller', 'trajectory_publisher')) as stack:
         plant = stack.procs['sim_plant']
+        # the publisher streams (has taken a state) before the plant stops: a goal before that is
+        # refused, since it starts from the streamed setpoint
+        wait_until(lambda: 'trajectory starts at' in stack.log('trajectory_publisher'), RUN_WAIT,
+                   'the trajectory publisher to take its first state')
         plant.send_signal(signal.SIGSTOP)   # the goal reaches the publisher well before its start
         try:
             time.sleep(0.1)

@@ -52,7 +52,7 @@ from robot_control.ros import env as ros_env  # noqa: E402
 
 CONFIG = REPO / 'config' / 'lecture_2r.yaml'
 NET_PREFIX = (10, 231)
-pytestmark = [pytest.mark.root, pytest.mark.slow]
+pytestmark = pytest.mark.root
 
 
 # --- the two namespaces ----------------------------------------------------------------------

@@ -1,5 +1,6 @@
-"""Reading and running the README's bash blocks, for test/stack/test_readme*.py (each block in
-its own file, so that the two xdist workers run them side by side)."""
+"""Reading and running the README's bash blocks, for test/stack/test_readme*.py (the blocks,
+and the commands block's offline and stack halves, in files of their own, so that the xdist
+workers run them side by side)."""
 from __future__ import annotations
 
 import os
@@ -16,6 +17,23 @@ def bash_blocks() -> list[list[str]]:
     """The README's ```bash blocks, as lists of command lines (comments and blanks dropped)."""
     blocks = re.findall(r'```bash\n(.*?)```', README.read_text(), flags=re.S)
     return [[ln for ln in b.splitlines() if ln.strip() and not ln.lstrip().startswith('#')] for b in blocks]
+
+
+def commands_block() -> tuple[list[str], list[str]]:
+    """The README's second block, split: its offline studies (no ROS processes) and the rest,
+    each in the README's order."""
+    block = bash_blocks()[1]
+    offline = [ln for ln in block if 'robot-control study ' in ln]
+    return offline, [ln for ln in block if ln not in offline]
+
+
+def run_lines(lines: list[str], clone: Path, domain: int | None = None) -> None:
+    """Each line as written (a ROS_DOMAIN_ID in it made the test's own), in order; exit 0, or 3
+    where the line says it exits 3 if degraded."""
+    for line in lines:
+        done = shell(line if domain is None else as_run(line, domain), clone, base_env())
+        allowed = (0, 3) if 'exit 3 if degraded' in line else (0,)
+        assert done.returncode in allowed, (line, done.returncode, done.stdout[-1500:], done.stderr[-1500:])
 
 
 def make_clone(d: Path) -> Path:
