@@ -48,6 +48,8 @@ STACK_NODES: tuple[str, ...] = tuple(runner.NODES)
 START_TIMEOUT = 30.0
 #: Bound for one service call (a parameter set or get) to be answered.
 REPLY_TIMEOUT = 10.0
+#: The test node's executor serves its timers, events and the rest at least this often (s).
+HARNESS_ROUND_S = 0.02
 
 _PLANT, _CONTROLLER, _TRAJECTORY, _RECORDER = ('sim_plant', 'computed_torque_controller',
                                                'trajectory_publisher',
@@ -441,9 +443,52 @@ class RosHarness:
         self.count = 0
 
     def _spin(self) -> None:
+        lean = os.environ.get('ROBOT_CONTROL_EXECUTOR', 'lean') != 'rclpy'
+        next_round = 0.0
         while not self._stop.is_set() and self.context.ok():
             with self._lock:
-                self.executor.spin_once(timeout_sec=0.02)
+                subs = [s for n in self._nodes for s in n.node.subscriptions] if lean else []
+                if not subs:
+                    self.executor.spin_once(timeout_sec=0.02)
+                    continue
+                others = self._wait_lean(subs)
+                if others or time.monotonic() >= next_round:
+                    next_round = time.monotonic() + HARNESS_ROUND_S
+                    self.executor.spin_once(timeout_sec=0.0)
+
+    def _wait_lean(self, subs: list[Any]) -> bool:
+        """One wait on the subscriptions, clients and services (rclpy's executor costs about
+        600 us of CPU a message, the ros layer's Spinner measured it; a stack test receives
+        three a step), then every queued message of the ready subscriptions, delivered in
+        order. True if a client or service is ready: the executor then answers it."""
+        from contextlib import ExitStack
+
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        from robot_control.ros.spin import Spinner
+        clients = [c for n in self._nodes for c in n.node.clients]
+        services = [s for n in self._nodes for s in n.node.services]
+        with ExitStack() as held:   # handles stay valid while waited on
+            for ent in (*subs, *clients, *services, self.context):
+                held.enter_context(ent.handle)
+            ws = _rclpy.WaitSet(len(subs), 0, 0, len(clients), len(services), 0, self.context.handle)
+            try:
+                for sub in subs:
+                    ws.add_subscription(sub.handle)
+                for cli in clients:
+                    ws.add_client(cli.handle)
+                for srv in services:
+                    ws.add_service(srv.handle)
+                ws.wait(int(0.02 * 1e9))
+                ready = set(ws.get_ready_entities('subscription'))
+                others = bool(ws.get_ready_entities('client') or ws.get_ready_entities('service'))
+            finally:
+                ws.destroy_when_not_in_use()
+            for sub in subs:
+                if sub.handle.pointer in ready:
+                    while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                        Spinner._deliver(sub, taken)
+        return others
 
     def add(self, node: TestNode) -> None:
         with self._lock:
