@@ -115,3 +115,12 @@ def test_a_case_plot_legend_names_the_case_as_its_title_does() -> None:
     config = str(Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml')
     name, mode, _, run, _ = study._run_case(('pd_fast', 'sampled', config, None))
     assert run.label == f"{CASES['pd_fast']['description']} (sampled)" == 'PD, fast (2 s) (sampled)'
+
+
+def test_the_default_pool_takes_only_the_idle_cpus(monkeypatch) -> None:
+    from robot_control.studies import study
+    monkeypatch.setattr(study.os, 'cpu_count', lambda: 2)
+    for load, want in ((0.1, 2), (1.2, 1), (5.9, 1)):
+        monkeypatch.setattr(study.os, 'getloadavg', lambda load=load: (load, load, load))
+        assert study._workers(6, None) == want, load
+    assert study._workers(6, 3) == 3 and study._workers(1, None) == 1

@@ -134,8 +134,12 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
 
 
 def _workers(n_tasks: int, workers: int | None) -> int:
+    """The given count, or up to 2 for the CPUs left idle (the 1-minute load average taken off
+    the CPU count): a pool on a busy machine only adds its start-up to the others' contention."""
     if workers is None:
-        workers = min(2, os.cpu_count() or 1)
+        cpus = os.cpu_count() or 1
+        idle = cpus - (os.getloadavg()[0] if hasattr(os, 'getloadavg') else 0.0)
+        workers = min(2, cpus, max(1, int(idle + 0.5)))
     return max(1, min(int(workers), n_tasks))
 
 
@@ -145,7 +149,7 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
     """Run the study's cases in each mode; per-case PNGs and a comparison figure go to `out`.
 
     `cases` limits the run to some of CASES (default: all); `workers` processes run the
-    cases (default: up to 2).
+    cases (default: up to 2, as many as the CPUs the load average leaves idle).
     """
     if name not in STUDIES:
         raise ValueError(f'study: unknown study {name!r}; expected one of {", ".join(STUDIES)}')
