@@ -230,13 +230,18 @@ class Collector:
     def __init__(self, on_message: Callable[[Any], None] | None = None) -> None:
         self.cond = threading.Condition()
         self.items: list[tuple[float, Any]] = []
+        #: with ``collect(..., with_info=True)``: each message's rmw info (``source_timestamp``:
+        #: when the publisher sent it), in the order of ``items``
+        self.infos: list[dict[str, Any]] = []
         self.on_message = on_message
         self.subscription: Any = None  # the rclpy subscription, set by TestNode.collect
         self.last_received = 0.0
 
-    def __call__(self, msg: Any) -> None:
+    def __call__(self, msg: Any, info: dict[str, Any] | None = None) -> None:
         with self.cond:
             self.items.append((time.monotonic(), msg))
+            if info is not None:
+                self.infos.append(info)
             self.cond.notify_all()
         self.last_received = time.monotonic()
         if self.on_message is not None:
@@ -297,9 +302,10 @@ class TestNode:
         return self.node.create_publisher(msg_type, topic, qos)
 
     def collect(self, msg_type: Any, topic: str, qos: Any,
-                on_message: Callable[[Any], None] | None = None) -> Collector:
+                on_message: Callable[[Any], None] | None = None, with_info: bool = False) -> Collector:
         col = Collector(on_message)
-        col.subscription = self.node.create_subscription(msg_type, topic, col, qos)
+        callback = (lambda msg, info: col(msg, info)) if with_info else col
+        col.subscription = self.node.create_subscription(msg_type, topic, callback, qos)
         self._collectors.append(col)
         return col
 

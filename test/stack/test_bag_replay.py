@@ -158,7 +158,7 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
                                                  rate: float) -> None:
     offset, duration, logs = state_window(recorded, 100, 300)
     out = '/replay/joint_states'
-    col = ros.collect(JointState, out, DEEP)
+    col = ros.collect(JointState, out, DEEP, with_info=True)
     proc = play(launch, f'replay_rate_{rate:g}', recorded, f'topics:={STATE_TOPIC}',
                 f'remap:={STATE_TOPIC}:={out}',
                 f'rate:={rate}', offset, duration, 'wait_for_subscribers:=1')
@@ -166,7 +166,9 @@ def test_replay_keeps_recorded_timing_of_a_slice(recorded: Path, launch: Launche
     col.wait_count(len(logs), 10.0, 'the slice')
     time.sleep(0.3)
     assert len(col) == len(logs)
-    arrivals = np.array([t for t, _ in col.items])
+    # when the player sent each one (its source timestamps): the pacing under test, without the
+    # delays of this test process's own thread on a loaded machine (0.11 s seen in a full run)
+    arrivals = np.array([i['source_timestamp'] for i in col.infos]) / 1e9
     recorded_rel = (np.array(logs) - logs[0]) / 1e9 / rate
     replay_rel = arrivals - arrivals[0]
     # robust to a stalled stretch of deliveries (a burst after it would tilt a least-squares
