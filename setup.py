@@ -25,7 +25,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*')),
     ],
-    package_data={'robot_control': ['py.typed', 'params/*.yaml']},
+    package_data={'robot_control': ['py.typed', 'params/*.yaml', 'bag/share/tf2_msgs/msg/*.msg']},
     install_requires=pinned_requirements(),
     zip_safe=True,
     maintainer='robot_control developers',

@@ -39,6 +39,7 @@ from robot_control.params.config import (
     encoder_noise,
     float_list,
     plant_mode,
+    robot_description_text,
 )
 from robot_control.params.schema import SCHEMA
 from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
@@ -58,6 +59,8 @@ from robot_control.ros.names import (
     FEED_HOLD_QOS,
     FEED_HOLD_TOPIC,
     READY_QOS,
+    ROBOT_DESCRIPTION_NAME,
+    ROBOT_DESCRIPTION_QOS,
     STATE_NAME,
     STATE_PUB_QOS,
     command_name,
@@ -134,6 +137,10 @@ class SimPlant:
         self.clock_pub = node.create_publisher(Clock, '/clock',
                                                CLOCK_QOS) if self.timing == 'lockstep' else None
         self.hold_pub = node.create_publisher(DiagnosticArray, FEED_HOLD_TOPIC, FEED_HOLD_QOS)
+        # the arm's URDF, latched, as robot_state_publisher offers it: the recorder writes it and
+        # the per-link transforms (/tf) into the bag, so that a viewer shows the arm moving
+        self.description_pub = node.create_publisher(String, ROBOT_DESCRIPTION_NAME, ROBOT_DESCRIPTION_QOS)
+        self.description_pub.publish(String(data=robot_description_text(params, model)))
         # raw, size-checked before it is deserialised; deep, so a flood does not push the answer out
         node.create_subscription(Float64MultiArray, command_name(self.mode), self.on_command, COMMAND_SUB_QOS,
                                  raw=True)

@@ -11,7 +11,7 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import expm
 
-from robot_control.core.model import RobotModel, _resolve_urdf
+from robot_control.core.model import RobotModel, resolve_urdf
 from robot_control.core.plant import Plant
 from robot_control.core.simulate import simulate
 from robot_control.core.trajectory import CartesianViaPoints, JointViaPoints
@@ -42,7 +42,7 @@ def arm(request: pytest.FixtureRequest) -> tuple[str, dict, RobotModel]:
 
 def _pin_urdf(name: str, joints: tuple[str, ...]) -> pin.Model:
     """Pinocchio's own model of the URDF, the other joints locked at 0."""
-    m = pin.buildModelFromUrdf(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}'))
+    m = pin.buildModelFromUrdf(resolve_urdf(f'example-robot-data:{ARMS[name][0]}'))
     lock = [m.getJointId(n) for n in m.names[1:] if n not in joints]
     return pin.buildReducedModel(m, lock, pin.neutral(m)) if lock else m
 
@@ -81,7 +81,7 @@ def test_names_limits_and_tip_come_from_the_urdf(arm):
     # total mass: the URDF's <inertial><mass> (read here as XML) of every link that a joint
     # moves, not the base (the root, and what is fixed to it: the world carries those)
     import xml.etree.ElementTree as ET
-    root = ET.parse(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).getroot()
+    root = ET.parse(resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).getroot()
     mass = {ln.get('name'): sum(float(m.get('value')) for m in ln.iter('mass'))
             for ln in root.findall('link')}
     joints = [(j.find('parent').get('link'), j.find('child').get('link'), j.get('type'))
@@ -187,7 +187,7 @@ def test_a_case_mapping_is_checked_key_by_key():
 def test_robot_description_text_builds_the_same_model_as_the_urdf_file(arm):
     """The `robot_description` convention: the URDF's text as a parameter, not its path."""
     name, params, model = arm
-    text = Path(_resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).read_text()
+    text = Path(resolve_urdf(f'example-robot-data:{ARMS[name][0]}')).read_text()
     robot = {k: v for k, v in params['robot'].items() if k != 'urdf'}
     other = build_model({**params, 'robot': robot, 'robot_description': text})
     assert other.joint_names == model.joint_names and other.tip_frame == model.tip_frame

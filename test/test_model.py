@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from support import oracle_2r as oracle
 
-from robot_control.core.model import RobotModel, _resolve_urdf
+from robot_control.core.model import RobotModel, resolve_urdf
 from robot_control.core.validation import ModelError
 from robot_control.params.config import load_model, load_params
 
@@ -221,14 +221,14 @@ def test_panda_from_example_robot_data(panda):
 
 
 def test_panda_unlisted_joints_are_locked():
-    full = RobotModel.from_urdf(_resolve_urdf(PANDA['urdf']), tip_frame='panda_hand')
+    full = RobotModel.from_urdf(resolve_urdf(PANDA['urdf']), tip_frame='panda_hand')
     assert full.dof == 9   # 7 arm joints + 2 fingers
-    reduced = RobotModel.from_urdf(_resolve_urdf(PANDA['urdf']), tip_frame='panda_hand', joints=PANDA_JOINTS)
+    reduced = RobotModel.from_urdf(resolve_urdf(PANDA['urdf']), tip_frame='panda_hand', joints=PANDA_JOINTS)
     assert reduced.dof == 7
 
 
 def test_ur5_from_urdf():
-    ur5 = RobotModel.from_urdf(_resolve_urdf(UR5_URDF), tip_frame='tool0')
+    ur5 = RobotModel.from_urdf(resolve_urdf(UR5_URDF), tip_frame='tool0')
     assert ur5.dof == 6
     assert ur5.joint_names[0] == 'shoulder_pan_joint'
     _assert_spd_over_random_q(ur5, seed=22)

@@ -58,6 +58,7 @@ def interface_prefixes() -> list[Path]:
     """Install prefixes searched for interface files, in lookup order, without duplicates."""
     entries = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     entries += [sys.prefix, sys.base_prefix]
+    entries.append(str(Path(__file__).resolve().parent))   # share/tf2_msgs: no wheel has it (bag/tf.py)
     seen: set[Path] = set()
     out: list[Path] = []
     for entry in entries:

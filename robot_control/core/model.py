@@ -18,7 +18,8 @@ import pinocchio as pin
 
 from robot_control.core.validation import ModelError, as_vector
 
-__all__ = ['JointSpec', 'Payload', 'ChainDescription', 'RobotModel', 'ModelError', 'chain_friction']
+__all__ = ['JointSpec', 'Payload', 'ChainDescription', 'RobotModel', 'ModelError', 'chain_friction',
+           'resolve_urdf']
 
 JOINT_TYPES = ('revolute', 'prismatic')
 
@@ -137,7 +138,7 @@ class RobotModel:
         (`urdf` or `robot_description`). Reading params files is config's business
         (`config.load_model`), so this module does not know their layout."""
         if 'urdf' in section or 'robot_description' in section:
-            return cls.from_urdf(section.get('robot_description') or _resolve_urdf(section['urdf']),
+            return cls.from_urdf(section.get('robot_description') or resolve_urdf(section['urdf']),
                                  tip_frame=section.get('tip_frame'),
                                  joints=section.get('joints'),
                                  gravity=section.get('gravity'))
@@ -393,7 +394,7 @@ class RobotModel:
 
 
 # -- YAML description ------------------------------------------------------------------
-def _resolve_urdf(ref: str) -> str:
+def resolve_urdf(ref: str) -> str:
     """Resolve `example-robot-data:<path>` to the URDF shipped by that wheel."""
     prefix = 'example-robot-data:'
     if not str(ref).startswith(prefix):

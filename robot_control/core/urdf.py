@@ -16,7 +16,7 @@ import pinocchio as pin
 
 from robot_control.core.model import ChainDescription
 
-__all__ = ['chain_urdf', 'BASE_LINK', 'link_name']
+__all__ = ['chain_urdf', 'BASE_LINK', 'link_name', 'LinkTransforms']
 
 BASE_LINK = 'base_link'
 #: Visual radius of a link's cylinder (m): a tenth of its length, within these bounds.
@@ -110,3 +110,42 @@ def _fixed(robot: ET.Element, name: str, parent: str, xyz: np.ndarray, mass: flo
         _origin(inertial, np.zeros(3), np.zeros(3))
         ET.SubElement(inertial, 'mass', value=_num(mass))
         ET.SubElement(inertial, 'inertia', ixx='0', ixy='0', ixz='0', iyy='0', iyz='0', izz='0')
+
+
+class LinkTransforms:
+    """Each link's placement in its parent link (a URDF's tree, by Pinocchio's forward kinematics
+    of the whole URDF): the transforms robot_state_publisher would put on /tf for a state.
+
+    `of(names, positions)` takes a JointState's joints by name; joints it does not name stay at 0.
+    Returns (parent link, link, translation (3,), quaternion x y z w (4,)) per link below the root.
+    """
+
+    def __init__(self, urdf: str) -> None:
+        self.model = pin.buildModelFromXML(urdf)
+        self.data = self.model.createData()
+        self.q = pin.neutral(self.model)
+        self.index = {self.model.names[j]: self.model.joints[j].idx_q for j in range(1, self.model.njoints)
+                      if self.model.joints[j].nq == 1}
+        frames = self.model.frames
+        self.pairs: list[tuple[int, int]] = []
+        for i, frame in enumerate(frames):
+            if frame.type != pin.FrameType.BODY:
+                continue
+            p = frame.parentFrame
+            while p > 0 and frames[p].type != pin.FrameType.BODY:
+                p = frames[p].parentFrame
+            if p > 0 and p != i:
+                self.pairs.append((p, i))
+        self.names = [(frames[p].name, frames[i].name) for p, i in self.pairs]
+
+    def of(self, names: list[str], positions: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        for name, x in zip(names, positions, strict=False):
+            k = self.index.get(name)
+            if k is not None:
+                self.q[k] = x
+        pin.framesForwardKinematics(self.model, self.data, self.q)
+        out = []
+        for (p, i), (parent, child) in zip(self.pairs, self.names, strict=True):
+            rel = self.data.oMf[p].actInv(self.data.oMf[i])
+            out.append((parent, child, rel.translation.copy(), pin.Quaternion(rel.rotation).coeffs().copy()))
+        return out

@@ -171,7 +171,8 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
     plant = {'timing': opts.mode, 'duration': duration, 'command_timeout': float(timeout)}
     # relative: the recorder resolves them in its namespace, so it records its own stack's topics
     topics = ['joint_states', command_topic(opts, params), 'desired_trajectory', 'tracking_error',
-              'feed_hold', 'diagnostics', '/parameter_events'] + (['/clock'] if lockstep else [])
+              'feed_hold', 'diagnostics', '/parameter_events', 'robot_description'] + (
+                  ['/clock'] if lockstep else [])
     if (opts.law or param(params, 'controller.law', '', str)) == 'adaptive_computed_torque':
         topics.append('parameter_estimate')
     ns = namespace_prefix(opts.namespace)

@@ -34,6 +34,8 @@ from robot_control.ros.names import (
     FEED_HOLD_QOS,
     FEED_HOLD_TOPIC,
     POSITION_COMMAND_NAME,
+    ROBOT_DESCRIPTION_NAME,
+    ROBOT_DESCRIPTION_QOS,
     SETPOINT_NAME,
     SETPOINT_SUB_QOS,
     STATE_NAME,
@@ -63,7 +65,10 @@ STACK_TOPICS: dict[str, tuple[str, QoSProfile]] = {
     FEED_HOLD_TOPIC: ('diagnostic_msgs/msg/DiagnosticArray', FEED_HOLD_QOS),
     DIAGNOSTICS_NAME: ('diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS),
     PARAMETER_EVENTS: ('rcl_interfaces/msg/ParameterEvent', PARAMETER_EVENTS_QOS),
+    ROBOT_DESCRIPTION_NAME: ('std_msgs/msg/String', ROBOT_DESCRIPTION_QOS),
 }
+#: States recorded before the robot description came, kept for their /tf (then written in order).
+MAX_PENDING_TF = 10_000
 #: Not recorded unless `topics` asks for them: /clock, which only lockstep publishes, diagnostics,
 #: which come on wall time (the runner asks for them: its bags have them), the servo's position
 #: references, which only a plant.mode servo run has (the runner asks for them), and the
@@ -134,6 +139,11 @@ class BagRecorder:
         node.create_timer(flush, self.flush)
         self.spinner: Any = None
         self.state_topic = resolve(STATE_NAME)
+        # /tf: each recorded state's link transforms, once the robot description has come
+        self.description_topic = resolve(ROBOT_DESCRIPTION_NAME)
+        self.record_tf = self.description_topic in topics
+        self.links: Any = None
+        self.pending_tf: list[tuple[bytes, int]] = []
         # header stamps of the first and newest state given to the writer
         self.first_state_ns: int | None = None
         self.newest_state_ns: int | None = None
@@ -227,6 +237,48 @@ class BagRecorder:
             if self.first_state_ns is None:
                 self.first_state_ns = self.newest_state_ns
         self.writer.write(topic, data, log_time, sent or log_time)
+        if self.record_tf:
+            if topic == self.description_topic:
+                self._take_description(data)
+            elif topic == self.state_topic:
+                if self.links is None:
+                    if len(self.pending_tf) < MAX_PENDING_TF:
+                        self.pending_tf.append((data, log_time))
+                else:
+                    self._write_tf(data, log_time)
+
+    def _take_description(self, data: bytes) -> None:
+        """Build the link transforms from the URDF; then the /tf of the states that came before."""
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+
+        from robot_control.core.urdf import LinkTransforms
+        try:
+            self.links = LinkTransforms(deserialize_message(data, String).data)
+        except Exception as exc:  # noqa: BLE001 - a foreign or broken URDF: the bag goes on without /tf
+            self.record_tf = False
+            self.node.get_logger().warning(f'robot_description does not parse, no /tf recorded: '
+                                           f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}')
+            return
+        pending, self.pending_tf = self.pending_tf, []
+        for state, log_time in pending:
+            self._write_tf(state, log_time)
+
+    def _write_tf(self, state: bytes, log_time: int) -> None:
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+
+        from robot_control.bag.tf import TF_TOPIC, TF_TYPE, tf_message
+        try:
+            msg = deserialize_message(state, JointState)
+        except Exception:  # noqa: BLE001 - not a state to draw; the state itself is recorded
+            return
+        if TF_TOPIC not in self.last_log:
+            self.writer.add_topic(TF_TOPIC, TF_TYPE, [QosProfile()])
+        self.last_log[TF_TOPIC] = max(log_time, self.last_log.get(TF_TOPIC, 0))
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.writer.write(TF_TOPIC, tf_message(stamp, self.links.of(list(msg.name), list(msg.position))),
+                          self.last_log[TF_TOPIC], log_time)
 
     def spin(self, spinner: Any) -> int:
         self.spinner = spinner

@@ -182,6 +182,7 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
         if dupes:
             raise ConfigError(f'remap: several topics would be published on {", ".join(dupes)}')
         plan: dict[str, ReplayTopic] = {}
+        skipped: list[str] = []
         for name in wanted:
             info = topics[name]
             if info.serialization_format and info.serialization_format != 'cdr':
@@ -192,7 +193,12 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
             try:
                 cls = message_class(info.type)
             except ConfigError as exc:
-                raise ConfigError(f'topic {name}: {exc}') from None
+                if opts.topics:   # asked for by name: refused
+                    raise ConfigError(f'topic {name}: {exc}') from None
+                # e.g. /tf: tf2_msgs has no wheel for rclpy; the bag keeps it for Foxglove and rosbags
+                skipped.append(f'topic {name} not played: its type {info.type} is not installed for '
+                               'rclpy here (it stays in the bag for Foxglove and rosbags)')
+                continue
             plan[name] = ReplayTopic(name, opts.remap.get(name, name), info.type, cls,
                                      replay_qos(info), info.count)
         start, end = reader.start_time_ns, reader.end_time_ns
@@ -202,7 +208,9 @@ def plan_replay(opts: ReplayOptions, bag: BagReader | None = None) -> ReplayPlan
             raise ConfigError(f'start_offset: {opts.start_offset} s is past the end of the bag '
                               f'({(end - start) / 1e9:.3f} s long)')
         stop = begin + int(round(opts.duration * 1e9)) if opts.duration > 0 else None
-        return ReplayPlan(plan, start, end, begin, stop, list(reader.warnings))
+        if not plan:
+            raise ConfigError(f'bag_path: none of its topics can be played here ({"; ".join(skipped)})')
+        return ReplayPlan(plan, start, end, begin, stop, list(reader.warnings) + skipped)
     finally:
         if own:
             reader.close()

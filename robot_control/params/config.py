@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 
 from robot_control.core.laws import LAWS, SERVO_LAWS, ControlLaw, Gains, make_law
-from robot_control.core.model import RobotModel
+from robot_control.core.model import RobotModel, resolve_urdf
 from robot_control.core.plant import EncoderNoise
 from robot_control.core.servo import SERVO_KEYS, ServoDrive
 from robot_control.core.stability import SAMPLED_LIMIT, margins
@@ -71,6 +71,20 @@ def build_model(params: Mapping[str, Any]) -> RobotModel:
     if params.get('robot_description'):
         section['robot_description'] = params['robot_description']
     return RobotModel.from_robot_section(section)
+
+
+def robot_description_text(params: Mapping[str, Any], model: RobotModel) -> str:
+    """The URDF a viewer draws the arm from: the params' robot_description or robot.urdf file as
+    given, else one written for the YAML chain (core.urdf.chain_urdf) of ``model``."""
+    if params.get('robot_description'):
+        return str(params['robot_description'])
+    section = params.get('robot') or {}
+    if 'urdf' in section:
+        return Path(resolve_urdf(section['urdf'])).read_text()
+    from robot_control.core.urdf import chain_urdf
+    if model.description is None:
+        raise ConfigError('robot: no YAML chain and no URDF to describe the arm')
+    return chain_urdf(model.description)
 
 
 def estimate_model(params: Mapping[str, Any], true_model: RobotModel, mass: float | None = None,

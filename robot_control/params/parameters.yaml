@@ -746,9 +746,10 @@ topics:
   # the stack topics but /clock (lockstep only), /diagnostics (wall time), the servo's position references
   # and ~/controller_state (see nodes/bag_recorder.py); the runner gives its own list
   default_value: [joint_states, effort_controller/commands, desired_trajectory, tracking_error, feed_hold,
-                  /parameter_events]
+                  /parameter_events, robot_description]
   read_only: true
-  description: 'Topics to record: stack topics, relative (resolved in this node''s namespace) or absolute'
+  description: 'Topics to record: stack topics, relative (resolved in this node''s namespace) or absolute.
+    With robot_description, /tf too: each state''s link transforms'
   nodes: [bag_recorder]
 controller_name:
   type: string

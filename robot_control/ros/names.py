@@ -23,6 +23,8 @@ COMMAND_NAME = 'effort_controller/commands'
 #: plant.mode servo: position references, as ros2_control's forward position controller takes them
 POSITION_COMMAND_NAME = 'position_controller/commands'
 SETPOINT_NAME = 'desired_trajectory'
+#: The arm's URDF (std_msgs/String, latched), as robot_state_publisher names it: viewers draw it
+ROBOT_DESCRIPTION_NAME = 'robot_description'
 CONTROLLER_NAME = 'computed_torque_controller'
 # how a peer names the controller's ~/tracking_error
 TRACKING_ERROR_NAME = f'{CONTROLLER_NAME}/tracking_error'
@@ -75,6 +77,10 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
 #: Feed hold changes: few, and each one matters (a trajectory publisher that starts later gets them too).
 FEED_HOLD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /robot_description: one latched message, as robot_state_publisher offers it.
+ROBOT_DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                   reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: A node's one "all matched" message (ReadyAnnouncer): latched, so a plant that starts later still gets it.
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)

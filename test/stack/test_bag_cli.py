@@ -266,8 +266,13 @@ def test_play_bad_input_is_one_line(real_bag: Path, tmp_path: Path, domain_env: 
     assert 'rate: must be > 0' in one_line_error(cli('play', str(real_bag), '--rate', '-1', env=domain_env))
     custom = tmp_path / 'custom'
     write_rosbags_bag(custom, custom_type=True)
-    line = one_line_error(cli('play', str(custom), env=domain_env))
+    line = one_line_error(cli('play', str(custom), '--topics', '/thing', env=domain_env))
     assert 'topic /thing: message type not_installed_pkg/msg/Thing is not installed' in line, line
+    # all topics: what can be played is (as /tf is skipped: tf2_msgs has no wheel), with one line
+    played = cli('play', str(custom), env=domain_env)
+    said = [ln for ln in (played.stdout + played.stderr).splitlines() if '/thing' in ln]
+    assert played.returncode == 0 and len(said) == 1, played.stdout + played.stderr
+    assert 'topic /thing not played: its type not_installed_pkg/msg/Thing is not installed' in said[0]
 
 
 @pytest.mark.parametrize('env_change', [

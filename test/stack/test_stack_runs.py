@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
@@ -39,6 +40,7 @@ RUN_TIMEOUT = 240.0
 TYPES = {STATE_TOPIC: JointState, COMMAND_TOPIC: Float64MultiArray, TRACKING_ERROR_TOPIC: JointState,
          SETPOINT_TOPIC: JointTrajectory, '/clock': Clock, '/feed_hold': DiagnosticArray,
          '/diagnostics': DiagnosticArray}
+ARM_TOPICS = ('/tf', '/robot_description')
 
 
 def options(bag: Path, mode: str) -> RunOptions:
@@ -147,6 +149,8 @@ def decoded(bag: Path | str) -> dict[str, list[tuple[int, Any]]]:
     with BagReader(bag) as reader:
         assert reader.indexed
         for m in reader.messages():
+            if m.topic in ARM_TOPICS:
+                continue   # test_the_bag_shows_the_arm reads them, with rosbags (tf2_msgs has no wheel)
             out.setdefault(m.topic, []).append((m.log_time_ns, deserialize_message(m.data, TYPES[m.topic])))
     return out
 
@@ -202,6 +206,47 @@ def test_lockstep_run_records_everything_and_equals_offline(which: str, cli_run,
     np.testing.assert_allclose(a['err'], offline.q_d - offline.q, rtol=0, atol=1e-9)
     assert summary['tracking']['max_joint_error'] == pytest.approx(np.max(np.abs(offline.q_d - offline.q)),
                                                                    abs=1e-9)
+
+
+def test_the_bag_shows_the_arm(cli_run) -> None:
+    """/robot_description once (latched) and /tf per state, read back by rosbags: the URDF is the
+    arm's, and the chain of transforms to the tip is the model's forward kinematics of the state."""
+    from rosbags.highlevel import AnyReader
+
+    from robot_control.core.model import RobotModel
+    from robot_control.params.config import robot_description_text
+    params = load_params(CONFIG)
+    model = build_model(params)
+    with AnyReader([Path(cli_run['bag'])]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert conns['/tf'].msgtype == 'tf2_msgs/msg/TFMessage'
+        assert conns['/robot_description'].msgtype == 'std_msgs/msg/String'
+        assert [q.durability.name for q in conns['/robot_description'].ext.offered_qos_profiles] == \
+            ['TRANSIENT_LOCAL']
+        text = [reader.deserialize(raw, 'std_msgs/msg/String').data
+                for _, _, raw in reader.messages(connections=[conns['/robot_description']])]
+        tfs = [reader.deserialize(raw, 'tf2_msgs/msg/TFMessage')
+               for _, _, raw in reader.messages(connections=[conns['/tf']])]
+        states = [reader.deserialize(raw, 'sensor_msgs/msg/JointState')
+                  for _, _, raw in reader.messages(connections=[conns[STATE_TOPIC]])]
+    assert text == [robot_description_text(params, model)]
+    assert RobotModel.from_urdf(text[0], tip_frame='tip').joint_names == model.joint_names
+    assert len(tfs) == len(states) == STEPS
+    worst = 0.0
+    for tf, state in zip(tfs, states, strict=True):
+        stamps = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in tf.transforms}
+        assert stamps == {(state.header.stamp.sec, state.header.stamp.nanosec)}
+        edge = {t.child_frame_id: t for t in tf.transforms}
+        pose, frame = np.eye(4), 'tip'
+        while frame in edge:   # tip -> ... -> base_link
+            t = edge[frame].transform
+            h = np.eye(4)
+            h[:3, :3] = pin.Quaternion(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z).matrix()
+            h[:3, 3] = [t.translation.x, t.translation.y, t.translation.z]
+            pose, frame = h @ pose, edge[frame].header.frame_id
+        assert frame == 'base_link'
+        worst = max(worst, float(np.max(np.abs(pose[:3, 3] - model.tip_position(np.array(state.position))))))
+    assert worst <= 1e-9, worst
 
 
 @pytest.mark.parametrize('which', ['cli', 'api'])

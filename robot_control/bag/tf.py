@@ -1,0 +1,46 @@
+"""/tf in a bag: tf2_msgs/msg/TFMessage, serialized by rosbags (tf2_msgs has no wheel for rclpy).
+
+The recorder writes one TFMessage per recorded state, stamped with it, from the link transforms
+of core.urdf.LinkTransforms. Its definition is the upstream TFMessage.msg, shipped in
+bag/share/ (msgdefs finds it there when no tf2_msgs package is installed); the types it uses
+(geometry_msgs, std_msgs) are the installed ones, as rosbag2 would write them.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ['TF_TOPIC', 'TF_TYPE', 'tf_message', 'SHARE_PREFIX']
+
+TF_TOPIC = '/tf'
+TF_TYPE = 'tf2_msgs/msg/TFMessage'
+#: The install-prefix-like folder holding share/tf2_msgs/msg/TFMessage.msg.
+SHARE_PREFIX = Path(__file__).resolve().parent
+
+_TYPES: Any = None
+
+
+def _types() -> Any:
+    global _TYPES
+    if _TYPES is None:
+        from rosbags.typesys import Stores, get_typestore
+        _TYPES = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPES
+
+
+def tf_message(stamp_ns: int, transforms: Sequence[tuple[str, str, np.ndarray, np.ndarray]]) -> bytes:
+    """CDR bytes of a TFMessage: one TransformStamped per (parent, child, xyz, quaternion xyzw)."""
+    ts = _types()
+    t = ts.types
+    stamp = t['builtin_interfaces/msg/Time'](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    msgs = [t['geometry_msgs/msg/TransformStamped'](
+        header=t['std_msgs/msg/Header'](stamp=stamp, frame_id=parent), child_frame_id=child,
+        transform=t['geometry_msgs/msg/Transform'](
+            translation=t['geometry_msgs/msg/Vector3'](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            rotation=t['geometry_msgs/msg/Quaternion'](x=float(q[0]), y=float(q[1]), z=float(q[2]),
+                                                       w=float(q[3]))))
+        for parent, child, p, q in transforms]
+    return bytes(ts.serialize_cdr(t[TF_TYPE](transforms=msgs), TF_TYPE))
