@@ -8,17 +8,15 @@ bag/share/ (msgdefs finds it there when no tf2_msgs package is installed); the t
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ['TF_TOPIC', 'TF_TYPE', 'tf_message', 'SHARE_PREFIX']
+__all__ = ['TF_NAME', 'TF_TYPE', 'tf_message']
 
-TF_TOPIC = '/tf'
+#: Relative, as the recorder's other topics: /tf in the root namespace, /arm1/tf in /arm1.
+TF_NAME = 'tf'
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
-#: The install-prefix-like folder holding share/tf2_msgs/msg/TFMessage.msg.
-SHARE_PREFIX = Path(__file__).resolve().parent
 
 _TYPES: Any = None
 

@@ -22,6 +22,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
+from robot_control.bag.tf import TF_NAME
 from robot_control.bag.writer import BagWriteError
 from robot_control.core.validation import ConfigError
 from robot_control.params.schema import SCHEMA
@@ -142,6 +143,7 @@ class BagRecorder:
         # /tf: each recorded state's link transforms, once the robot description has come
         self.description_topic = resolve(ROBOT_DESCRIPTION_NAME)
         self.record_tf = self.description_topic in topics
+        self.tf_topic = resolve(TF_NAME)   # /tf in the root namespace; a namespaced stack keeps its own
         self.links: Any = None
         self.pending_tf: list[tuple[bytes, int]] = []
         # header stamps of the first and newest state given to the writer
@@ -268,17 +270,18 @@ class BagRecorder:
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
 
-        from robot_control.bag.tf import TF_TOPIC, TF_TYPE, tf_message
+        from robot_control.bag.tf import TF_TYPE, tf_message
         try:
             msg = deserialize_message(state, JointState)
         except Exception:  # noqa: BLE001 - not a state to draw; the state itself is recorded
             return
-        if TF_TOPIC not in self.last_log:
-            self.writer.add_topic(TF_TOPIC, TF_TYPE, [QosProfile()])
-        self.last_log[TF_TOPIC] = max(log_time, self.last_log.get(TF_TOPIC, 0))
+        tf = self.tf_topic
+        if tf not in self.last_log:
+            self.writer.add_topic(tf, TF_TYPE, [QosProfile()])
+        self.last_log[tf] = max(log_time, self.last_log.get(tf, 0))
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.writer.write(TF_TOPIC, tf_message(stamp, self.links.of(list(msg.name), list(msg.position))),
-                          self.last_log[TF_TOPIC], log_time)
+        self.writer.write(tf, tf_message(stamp, self.links.of(list(msg.name), list(msg.position))),
+                          self.last_log[tf], log_time)
 
     def spin(self, spinner: Any) -> int:
         self.spinner = spinner
