@@ -1,19 +1,32 @@
 """The README's commands, run as written, in order, from a scratch folder that looks like a clone.
 
-The commands block's offline studies run in test_readme_offline.py, beside this file. The
-folder links the repository's top-level entries (`.venv`, `.ci`, `config`, ...), so outputs
+The folder links the repository's top-level entries (`.venv`, `.ci`, `config`, ...), so outputs
 land in its own `out/` and `runs/`. The only change to a command is its `ROS_DOMAIN_ID=<n>`,
 which becomes the test's private loopback domain. The suite's own command (the second line) is
-checked against `.ci/run`, not run from inside the suite. The running-stack block is in
-test_readme_stack.py, so that the two run on separate workers.
+checked against `.ci/run`, not run from inside the suite. The blocks run one after the other,
+on one worker: beside each other, the commands block's 1 kHz realtime line lost messages to the
+offline studies' CPU and the running stack (Q11).
 """
 from __future__ import annotations
 
+import shlex
+import signal
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from support.readme import REPO, base_env, bash_blocks, commands_block, make_clone, run_lines, shell
+from support.readme import (
+    REPO,
+    as_run,
+    base_env,
+    bash_blocks,
+    commands_block,
+    make_clone,
+    run_lines,
+    shell,
+    wait_for,
+)
 
 from robot_control.ros import env as ros_env
 
@@ -41,9 +54,77 @@ def test_the_two_commands_open_the_readme_and_ci_runs_the_second(clone: Path) ->
 
 
 def test_the_commands_block_runs_as_written(clone: Path, domain: int) -> None:
-    """The block's stack and bag commands; its offline studies run in test_readme_offline.py."""
+    """The block's stack and bag commands; its offline studies are the next test."""
     offline, stack = commands_block()
     assert any('study lecture_2r' in ln for ln in offline) and any('bag play' in ln for ln in stack)
     run_lines(stack, clone, domain)
     assert (clone / 'runs' / 'pd_rt' / 'metadata.yaml').is_file()
     assert list((clone / 'out' / 'report').glob('*.png'))
+
+
+def test_the_offline_studies_run_as_written(clone: Path) -> None:
+    offline, _ = commands_block()
+    assert len(offline) == 2, offline
+    run_lines(offline, clone)
+    assert list((clone / 'out' / 'study').glob('*.png'))
+    assert list((clone / 'out' / 'robustness').glob('*.png'))
+
+
+def _wait_or_dump(job: subprocess.Popen[str], timeout: float) -> int:
+    """The job's exit code; if it hangs, fail with its threads' stacks (the runner dumps them on
+    SIGUSR1) and its output."""
+    try:
+        return job.wait(timeout)
+    except subprocess.TimeoutExpired:
+        job.send_signal(signal.SIGUSR1)
+        try:
+            out, err = job.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            job.kill()
+            out, err = job.communicate()
+        raise AssertionError(f'{job.args[:3]} did not exit within {timeout:g} s of SIGINT:\n'
+                             f'{err[-6000:]}\n{out[-1500:]}') from None
+
+
+def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
+    """The third block: `export`, two commands in the background (`&`), then the tools; `kill
+    -INT %2 %1` ends both jobs. Each tool is retried while the stack it needs is still starting."""
+    block = bash_blocks()[2]
+    env = base_env()
+    jobs: list[subprocess.Popen[str]] = []
+    try:
+        for line in block:
+            line = as_run(line, domain)
+            if line.startswith('export '):
+                for assignment in shlex.split(line, comments=True)[1:]:
+                    name, _, value = assignment.partition('=')
+                    env[name] = value
+                continue
+            if line.startswith('kill '):
+                assert shlex.split(line, comments=True) == ['kill', '-INT', '%2', '%1']
+                for job in reversed(jobs):
+                    job.send_signal(signal.SIGINT)
+                # bounded by the runner itself: 10 s a node, 30 s the recorder, then SIGTERM and SIGKILL
+                codes = [_wait_or_dump(job, 90) for job in reversed(jobs)]
+                # the run (%1) says it was interrupted
+                assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes
+                continue
+            command = shlex.split(line, comments=True)
+            if command[-1] == '&':
+                jobs.append(subprocess.Popen(command[:-1], cwd=clone, env=env, stdout=subprocess.PIPE,
+                                             stderr=subprocess.PIPE, text=True, start_new_session=True))
+                continue
+            if 'topic list' in line:
+                wait_for(line, clone, env, '/joint_states')
+            elif 'controller list' in line:
+                wait_for(line, clone, env, 'pd_controller')
+            else:
+                done = shell(line, clone, env, timeout=60)
+                assert done.returncode == 0, (line, done.returncode, done.stdout[-1500:], done.stderr[-1500:])
+        assert len(jobs) == 2
+    finally:
+        for job in jobs:
+            if job.poll() is None:
+                job.kill()
+                job.wait(10)
+    assert (clone / 'runs' / 'slow' / 'metadata.yaml').is_file()

@@ -1,6 +1,4 @@
-"""Reading and running the README's bash blocks, for test/stack/test_readme*.py (the blocks,
-and the commands block's offline and stack halves, in files of their own, so that the xdist
-workers run them side by side)."""
+"""Reading and running the README's bash blocks, for test/stack/test_readme.py."""
 from __future__ import annotations
 
 import os
