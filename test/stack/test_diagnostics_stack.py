@@ -28,6 +28,8 @@ def test_every_node_reports_its_health_at_one_hertz_and_the_bag_has_it(tmp_path:
     store = _typestore()
     statuses: dict[str, list] = {}
     with BagReader(bag) as reader:
+        assert reader.start_time_ns is not None and reader.end_time_ns is not None
+        wall_s = (reader.end_time_ns - reader.start_time_ns) / 1e9
         for m in reader.messages():
             if m.topic == '/diagnostics':
                 for st in store.deserialize_cdr(m.data, m.type_name).status:
@@ -35,7 +37,9 @@ def test_every_node_reports_its_health_at_one_hertz_and_the_bag_has_it(tmp_path:
     assert set(KEYS) <= set(statuses), sorted(statuses)
     for name, keys in KEYS.items():
         got = statuses[name]
-        assert len(got) >= 2, (name, len(got))   # 1 Hz over a run of several seconds
+        # 1 Hz over the bag's wall time, give or take the first and the last (whose period may
+        # start before the recording or end after it; L22, beside two CPU hogs: one in 2.x s)
+        assert len(got) >= max(1, int(wall_s) - 1), (name, len(got), wall_s)
         assert keys <= {kv.key for st in got for kv in st.values}, (name, [kv.key for kv in got[-1].values])
         for st in got:
             assert st.level in (0, 1, 2) and st.message and st.hardware_id == 'robot_control'
