@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -198,6 +199,11 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
                              '--params-file', str(REPO / 'config' / 'lecture_2r.yaml')], env=env, cwd=REPO,
                             stdout=log, stderr=subprocess.STDOUT)
     try:
+        # up first: a node still importing is not there to find (a first try missed it beside two
+        # CPU hogs, L23); a first listing also shows both applied the profile themselves
+        deadline = time.monotonic() + 60.0
+        while '/effort_controller/commands' not in run_tool(env, 'list').stdout:
+            assert node.poll() is None and time.monotonic() < deadline, (tmp_path / 'ctl.log').read_text()
         # Every tool process discovers the node on its own: 20 of 20, four at a time.
         with ThreadPoolExecutor(max_workers=4) as pool:
             results = list(pool.map(lambda _: run_tool(env, 'list'), range(TRIES)))
