@@ -20,9 +20,12 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_parameter_events
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
-from robot_control.bag.tf import TF_NAME
+from robot_control.bag.tf import TF_NAME, TF_TYPE, tf_message
 from robot_control.bag.writer import BagWriteError
 from robot_control.core.validation import ConfigError
 from robot_control.params.schema import SCHEMA
@@ -199,7 +202,6 @@ class BagRecorder:
     def _own_change(self, data: bytes) -> bool:
         """A parameter event that changes or deletes parameters of a node in our namespace."""
         from rcl_interfaces.msg import ParameterEvent
-        from rclpy.serialization import deserialize_message
         try:
             ev = deserialize_message(data, ParameterEvent)
         except Exception:  # noqa: BLE001 - not ours to judge: a malformed one is not recorded
@@ -251,10 +253,7 @@ class BagRecorder:
 
     def _take_description(self, data: bytes) -> None:
         """Build the link transforms from the URDF; then the /tf of the states that came before."""
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import String
-
-        from robot_control.core.urdf import LinkTransforms
+        from robot_control.core.urdf import LinkTransforms  # Pinocchio: only once a description comes
         try:
             self.links = LinkTransforms(deserialize_message(data, String).data)
         except Exception as exc:  # noqa: BLE001 - a foreign or broken URDF: the bag goes on without /tf
@@ -267,10 +266,6 @@ class BagRecorder:
             self._write_tf(state, log_time)
 
     def _write_tf(self, state: bytes, log_time: int) -> None:
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
-
-        from robot_control.bag.tf import TF_TYPE, tf_message
         try:
             msg = deserialize_message(state, JointState)
         except Exception:  # noqa: BLE001 - not a state to draw; the state itself is recorded
