@@ -66,7 +66,7 @@ from robot_control.ros.names import (
     command_name,
 )
 from robot_control.ros.node_params import declare_parameters, node_params, str_list
-from robot_control.ros.spin import percentiles, run, write_stats
+from robot_control.ros.spin import percentiles, publish_counted, run, write_stats
 
 #: Lockstep, past command_timeout: one more wait for what the DDS threads have yet to deliver.
 LAST_WAIT_S = 0.02
@@ -263,35 +263,35 @@ class SimPlant:
 
     def publish_state(self) -> None:
         if self.clock_pub is not None:
-            self.clock_pub.publish(Clock(clock=ns_stamp(self.t_ns)))
-            self.counts['clock'] += 1
+            publish_counted(self.clock_pub, Clock(clock=ns_stamp(self.t_ns)), self.counts, 'clock')
         self.pairing.published(self.t_ns, self.k)
         self.sent_wall[self.t_ns] = time.monotonic()
         if len(self.sent_wall) > self.pairing.window:
             del self.sent_wall[next(iter(self.sent_wall))]
         q, qd = self.measure(self.k, self.plant.q, self.plant.qd)
-        self.state_pub.publish(joint_state_msg(self.t_ns, self.joints, q, qd, self.plant.applied))
-        self.counts['states'] += 1
+        publish_counted(self.state_pub, joint_state_msg(self.t_ns, self.joints, q, qd, self.plant.applied),
+                        self.counts, 'states')
 
     def _set_hold(self, held: bool, why: str) -> None:
         """Enter or leave the safe action, and say so on feed_hold (trajectory time pauses)."""
         log = self.node.get_logger()
-        self.counts['feed_hold_messages'] += 1
         if held:
             self.in_safe, self.hold_since = True, self.t_ns
             self.counts['feed_holds'] += 1
             log.warning(f'{why}: applying safe action {self.safe_action}, feed hold from '
                         f't={self.t_ns / 1e9:.3f} s')
-            self.hold_pub.publish(feed_hold_msg(True, self.t_ns, None,
-                                                f'safe action {self.safe_action}: {why}',
-                                                self.node.get_fully_qualified_name()))
+            publish_counted(self.hold_pub, feed_hold_msg(True, self.t_ns, None,
+                                                         f'safe action {self.safe_action}: {why}',
+                                                         self.node.get_fully_qualified_name()),
+                            self.counts, 'feed_hold_messages')
         else:
             since = self.hold_since if self.hold_since is not None else self.t_ns
             self.in_safe, self.hold_since = False, None
             log.info(f'{why}: resuming at t={self.t_ns / 1e9:.3f} s '
                      f'after {(self.t_ns - since) / 1e9:.3f} s held')
-            self.hold_pub.publish(feed_hold_msg(False, since, self.t_ns, why,
-                                                self.node.get_fully_qualified_name()))
+            publish_counted(self.hold_pub, feed_hold_msg(False, since, self.t_ns, why,
+                                                         self.node.get_fully_qualified_name()),
+                            self.counts, 'feed_hold_messages')
 
     def advance(self, tau: np.ndarray | None, why: str = 'no valid command') -> None:
         """One period with tau, or the safe action when tau is None."""

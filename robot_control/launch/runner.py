@@ -67,6 +67,7 @@ from robot_control.results.analysis import (
     tracking_summary,
 )
 from robot_control.ros import env as ros_env
+from robot_control.ros.env import IN_FLIGHT
 
 #: A node process: exec'd (Popen) or forked from the fork server (ForkedProcess).
 Process = subprocess.Popen[bytes] | ForkedProcess
@@ -774,25 +775,32 @@ def _steps_per_second(plant: dict[str, Any]) -> float:
 
 def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, ns: str = '',
                   commands: str = '/effort_controller/commands') -> dict[str, Any]:
-    """Published (per node stats) vs recorded (bag) message counts, per topic."""
+    """Published (per node stats) vs recorded (bag) message counts, per topic.
+
+    A node stopped by a signal in the middle of a publish says so (publish_counted's flag):
+    that message may or may not be in the bag, so its topic is whole at n or n + 1.
+    """
     plant = stats.get('sim_plant', {})
     ctl = stats.get('computed_torque_controller', {})
     pub = stats.get('trajectory_publisher', {})
-    expected = {'/joint_states': plant.get('states'), commands: ctl.get('commands'),
-                '/computed_torque_controller/tracking_error': ctl.get('tracking_error_messages'),
-                '/desired_trajectory': pub.get('setpoints')}
+    sources = {'/joint_states': (plant, 'states'), commands: (ctl, 'commands'),
+               '/computed_torque_controller/tracking_error': (ctl, 'tracking_error_messages'),
+               '/desired_trajectory': (pub, 'setpoints')}
     if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
-        expected['/feed_hold'] = plant['feed_hold_messages']
+        sources['/feed_hold'] = (plant, 'feed_hold_messages')
     if mode == 'lockstep':
-        expected['/clock'] = plant.get('clock')  # remapped with the namespace, as the rest
-    expected = {ns + t: v for t, v in expected.items()}
+        sources['/clock'] = (plant, 'clock')  # remapped with the namespace, as the rest
     out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
-    for topic, sent in expected.items():
-        got = bag_counts.get(topic, 0)
-        out['topics'][topic] = {'published': sent, 'recorded': got}
-        if sent is None or sent != got:
+    for topic, (node, key) in sources.items():
+        sent, in_flight = node.get(key), int(node.get(key + IN_FLIGHT, 0))
+        got = bag_counts.get(ns + topic, 0)
+        out['topics'][ns + topic] = row = {'published': sent, 'recorded': got}
+        if in_flight:
+            row['in_flight'] = in_flight
+        if sent is None or not sent <= got <= sent + in_flight:
             out['all_recorded'] = False
     # recorded but not checkable: /diagnostics is on wall time, and its last may follow the recorder's stop
+    expected = {ns + t for t in sources}
     out['also_recorded'] = {t: n for t, n in bag_counts.items() if t not in expected}
     return out
 
@@ -822,7 +830,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  commands before next state {tm['on_time_fraction'] * 100:.2f} %")
     msgs = s['messages']
     lines.append('  messages (published/recorded): ' + ', '.join(
-        f"{t} {v['published']}/{v['recorded']}" for t, v in msgs['topics'].items()) +
+        f"{t} {v['published']}{' (+1 in flight)' if v.get('in_flight') else ''}/{v['recorded']}"
+        for t, v in msgs['topics'].items()) +
         ('' if msgs['all_recorded'] else '   MISMATCH'))
     if 'offline_max_abs_diff' in s:
         d = s['offline_max_abs_diff']

@@ -75,7 +75,7 @@ from robot_control.ros.names import (
     command_name,
 )
 from robot_control.ros.node_params import declare_parameters, node_params
-from robot_control.ros.spin import ReadyAnnouncer, percentiles, run, write_stats
+from robot_control.ros.spin import ReadyAnnouncer, percentiles, publish_counted, run, write_stats
 
 #: After an activation, the state seen last is answered only if no newer one comes within this (s, wall).
 ACTIVATION_GRACE = 0.05
@@ -240,7 +240,8 @@ class ComputedTorqueController:
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
-        self.counts = {'states': 0, 'commands': 0, 'controller_states': 0, 'rejected_states': 0,
+        self.counts = {'states': 0, 'commands': 0, 'tracking_error_messages': 0, 'controller_states': 0,
+                       'rejected_states': 0,
                        'rejected_setpoints': 0,
                        'setpoints': 0, 'stale': 0, 'replaced_pending': 0, 'implausible_setpoints': 0,
                        'implausible_states': 0, 'activations': 0, 'deactivations': 0,
@@ -774,10 +775,10 @@ class ComputedTorqueController:
         dt_us = (time.perf_counter() - t0) * 1e6
         self.compute_us.add(dt_us)
         self.compute_window.add(dt_us)
-        self.cmd_pub.publish(command_msg(ns, tau))
+        publish_counted(self.cmd_pub, command_msg(ns, tau), self.counts, 'commands')
         self._answered(ns)
-        self.counts['commands'] += 1
-        self.err_pub.publish(joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau))
+        publish_counted(self.err_pub, joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau),
+                        self.counts, 'tracking_error_messages')
         estimate = getattr(self.law, 'estimate', None)
         if estimate is not None:
             self.estimate_pub.publish(command_msg(ns, estimate()))
@@ -865,7 +866,6 @@ class ComputedTorqueController:
     def close(self) -> None:
         self._release_claim()
         stats: dict[str, Any] = dict(self.counts)
-        stats['tracking_error_messages'] = self.counts['commands']
         stats['saturations'] = self.retired_saturations + self.law.saturations
         stats['compute_us'] = percentiles(self.compute_us)
         stats['controller_state_messages'] = stats.pop('controller_states')

@@ -58,7 +58,7 @@ from robot_control.ros.names import (
     STATE_SUB_QOS,
 )
 from robot_control.ros.node_params import declare_parameters, node_params
-from robot_control.ros.spin import ReadyAnnouncer, run, write_stats
+from robot_control.ros.spin import ReadyAnnouncer, publish_counted, run, write_stats
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000
@@ -147,8 +147,7 @@ class TrajectoryPublisher:
         self.active: ActiveGoal | None = None
         self.goal_ids = 0
         self.next_k = 0
-        self.published = 0
-        self.counts = {'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0,
+        self.counts = {'setpoints': 0, 'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0,
                        'implausible_states': 0,
                        'skipped_setpoints': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
@@ -162,7 +161,7 @@ class TrajectoryPublisher:
         """/diagnostics figures: counts over the last period (wall); a feed hold is an ERROR while on."""
         w, c = self.window, self.counts
         w.tick()
-        out: dict[str, Any] = {'setpoint_rate_hz': w.rate('setpoints', self.published),
+        out: dict[str, Any] = {'setpoint_rate_hz': w.rate('setpoints', self.counts['setpoints']),
                                'feed_hold': int(self.clock is not None and self.clock.held),
                                'goal_active': int(self.active is not None)}
         for key in ('rejected_goals', 'implausible_states', 'rejected_feed_holds'):
@@ -379,8 +378,8 @@ class TrajectoryPublisher:
     def publish(self, k: int) -> None:
         """Setpoint k of the control grid, stamped with the time it is for."""
         assert self.t0 is not None
-        self.pub.publish(setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)))
-        self.published += 1
+        publish_counted(self.pub, setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)),
+                        self.counts, 'setpoints')
 
     def resend(self, from_ns: int) -> None:
         """Publish again every setpoint already sent for a stamp >= from_ns
@@ -422,7 +421,7 @@ class TrajectoryPublisher:
     def close(self) -> None:
         # the start hold and trajectory time 0, for the report's trajectory-time axis
         t0 = None if self.clock is None else self.clock.t0_ns
-        write_stats(self.stats_file, dict(self.counts, setpoints=self.published, t0_ns=t0,
+        write_stats(self.stats_file, dict(self.counts, t0_ns=t0,
                                           start_delay_s=self.delay_steps * self.period / 1e9))
 
 

@@ -24,7 +24,12 @@ import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
+#: in a node's stats file, a counter's companion key: 1 while its publish is under way
+#: (`spin.publish_counted`); the runner, which has no rclpy, reads it
+IN_FLIGHT = '_in_flight'
+
 __all__ = [
+    'IN_FLIGHT',
     'DOMAIN_LOCK_DIR',
     'DOMAIN_ID_RANGE',
     'allocate_domain_id',

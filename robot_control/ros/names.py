@@ -52,12 +52,14 @@ COMMAND_QOS = STATE_QOS
 STATE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
 COMMAND_SUB_QOS = STATE_SUB_QOS
-#: Setpoints: the publisher is reliable, keep-last 1000, transient-local, so a late joiner that asks
+#: Setpoints: the publisher is reliable, keep-last 5000, transient-local, so a late joiner that asks
 #: for it gets the setpoints already sent; the controller and the recorder ask for volatile
 #: (SETPOINT_SUB_QOS), so a `ros2 topic pub` with its defaults (reliable, volatile) matches them
 #: too. The start barrier makes sure the first setpoints are not lost: the trajectory publisher
-#: is ready only once its writer has matched its readers.
-SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+#: is ready only once its writer has matched its readers. At 1 kHz the writer sends a second of
+#: setpoints and more (the lookahead, the resends after each feed hold): a history of 1000 wrapped
+#: past an unacknowledged sample while the recorder waited for a CPU, and the bag lost some.
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SETPOINT_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.RELIABLE,

@@ -21,7 +21,7 @@ from rclpy.node import Node
 
 from robot_control.core.stats import StreamingStats, percentile_summary
 from robot_control.core.validation import ConfigError, ModelError, capped
-from robot_control.ros.env import require_loopback, use_profile_by_default
+from robot_control.ros.env import IN_FLIGHT, require_loopback, use_profile_by_default
 from robot_control.ros.names import READY_QOS
 from robot_control.ros.realtime import realtime_scheduling
 
@@ -33,6 +33,21 @@ def write_stats(path: str, stats: dict[str, Any]) -> None:
         tmp = Path(path).with_suffix('.tmp')
         tmp.write_text(json.dumps(stats, indent=1, default=float))
         tmp.replace(path)
+
+
+def publish_counted(pub: Any, msg: Any, counts: dict[str, int], key: str) -> None:
+    """Publish msg and count it in counts[key], with counts[key + IN_FLIGHT] set meanwhile.
+
+    A Ctrl-C raises KeyboardInterrupt at the next bytecode that checks for it, which may
+    fall after rclpy's C publish and before the count. The flag is set before the publish
+    and cleared with no check point after the count, so a count that a stop signal left at 1
+    says the last message may or may not have gone out: the bag's count is n or n + 1.
+    """
+    flag = key + IN_FLIGHT
+    counts[flag] = 1
+    pub.publish(msg)
+    counts[key] += 1
+    counts[flag] = 0
 
 
 def percentiles(samples: StreamingStats | Sequence[float]) -> dict[str, float]:
