@@ -105,8 +105,9 @@ class TestGoalFlood:
             rig.goal_pub.publish(goal_msg(JOINTS, [(0.5, q0 + [d, -d], [0.0, 0.0], [0.0, 0.0])]))
             time.sleep(max(0.0, t + (i + 1) * 0.005 - time.monotonic()))
         wall = time.monotonic() - t
-        # every goal is answered, but under load a reader may lose a few of a burst of events
-        # (depth 10, as JTC's): wait for 200, or for the count to stand still for 3 s
+        # every goal is answered, but under load a reader may lose some of a burst of events
+        # (depth 10, as JTC's; L24 saw 86 of 200 beside two hogs): wait for 200, or for the count
+        # to stand still for 3 s. Half of them are plenty to see the limiter refuse most.
         def answered() -> int:
             return sum(goal_event(x)[1] in ('accepted', 'rejected') for x in rig.status.msgs[n:])
         deadline, last, since = time.monotonic() + 60.0, -1, time.monotonic()
@@ -116,7 +117,7 @@ class TestGoalFlood:
             elif time.monotonic() - since > 3.0:
                 break
             time.sleep(0.1)
-        assert answered() >= 100, f'only {answered()} of 200 goals answered'
+        assert answered() >= 50, f'only {answered()} of 200 goals answered'
         t_last = rig.newest()
         answers = [goal_event(x)[1] for x in rig.status.msgs[n:]]
         accepted = answers.count('accepted')
@@ -125,6 +126,7 @@ class TestGoalFlood:
               f'{answers.count("rejected")} rejected')
         assert answers.count('accepted') + answers.count('rejected') <= 200
         assert 1 <= accepted <= span / 0.1 + 1, (accepted, span)   # the rate rule, however many were seen
+        assert answers.count('rejected') >= 30, answers
         rig.wait_state(rig.newest() + 1_000_000_000)
 
     def test_no_safe_or_saturated_step(self, rig: FloodRig) -> None:

@@ -58,7 +58,7 @@ def test_far_future_state_does_not_run_the_trajectory_stream_away(launch: Launch
     assert stamps and max(stamps) <= T0 + 40 * PERIOD + int(0.3e9), max(stamps) / 1e9
     assert len(stamps) < 200, len(stamps)
     # a state 9 s ahead is within the plausible window: the stream jumps to it, it does not
-    # stream the 1800 setpoints in between (more than the 1000-deep history)
+    # stream the 1800 setpoints in between (more than the writer keeps)
     n = len(sps)
     pub.publish(state(T0 + 40 * PERIOD + 9_000_000_000))
     sps.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= T0 + 40 * PERIOD + 9_000_000_000, 10.0,

@@ -97,21 +97,27 @@ def test_deactivate_brakes_the_plant_and_activate_starts_from_the_measured_posit
 
 
 def _run_in_bursts(stack: Stack, name: str, done: Callable[[], bool]) -> None:
-    """Let controller ``name`` (SIGSTOPped) run in bursts of 10 ms until ``done()``, the test node
-    catching up after each; it stays stopped. The lockstep plant waits for its commands, so the
-    sim goes no further: a lockstep plant runs as fast as the CPUs allow, and a starved test node
-    could otherwise see its states hundreds of steps late."""
+    """Let controller ``name`` (SIGSTOPped) run in bursts until ``done()``, the test node catching
+    up after each; it stays stopped. The lockstep plant waits for its commands, so the sim goes no
+    further: a lockstep plant runs as fast as the CPUs allow, and a starved test node could
+    otherwise see its states hundreds of steps late. A burst is 10 ms, and doubles (to 0.32 s)
+    while one brings no state: beside busy workers a 10 ms burst may end before the controller
+    gets a CPU at all."""
     proc = stack.procs[name]
     deadline = time.monotonic() + STATE_WAIT
+    burst = 0.01
     while not done():
-        assert time.monotonic() < deadline, f'{name} in bursts: not there within {STATE_WAIT:g} s'
+        assert time.monotonic() < deadline, \
+            f'{name} in bursts: not there within {STATE_WAIT:g} s ({len(stack.states)} states seen)'
+        before = len(stack.states)
         proc.send_signal(signal.SIGCONT)
-        time.sleep(0.01)
+        time.sleep(burst)
         proc.send_signal(signal.SIGSTOP)
         seen = -1
         while seen != len(stack.states):   # what is in flight lands
             seen = len(stack.states)
             time.sleep(0.05)
+        burst = 0.01 if seen > before else min(2 * burst, 0.32)
     proc.send_signal(signal.SIGCONT)   # running again: the switch's lifecycle calls need it
 
 
