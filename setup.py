@@ -9,10 +9,11 @@ here = Path(__file__).parent
 
 
 def pinned_requirements() -> list[str]:
-    """Versions live in requirements.txt only; pytest, the linters and uv are for tests and setup."""
+    """Versions live in requirements.txt only; pytest, the linters, websockets (the tests' Foxglove
+    client) and uv are for tests and setup."""
     lines = (here / 'requirements.txt').read_text().splitlines()
     reqs = [ln.strip() for ln in lines if ln.strip() and not ln.startswith('#')]
-    test_only = ('pytest', 'ruff', 'mypy', 'types-', 'hypothesis', 'uv==')
+    test_only = ('pytest', 'ruff', 'mypy', 'types-', 'hypothesis', 'websockets', 'uv==')
     return [r for r in reqs if not r.startswith(test_only)]
 
 

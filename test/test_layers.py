@@ -22,7 +22,7 @@ ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'lifecycle_msgs', 'sensor_msgs', 'std
                 'type_description_interfaces', 'service_msgs'}
 NODE_MODULES = ('sim_bridge.sim_plant', 'robot_control.nodes.trajectory_publisher',
                 'robot_control.nodes.computed_torque_controller', 'robot_control.nodes.bag_recorder',
-                'robot_control.nodes.bag_replay')
+                'robot_control.nodes.bag_replay', 'robot_control.nodes.foxglove_view')
 
 
 def _modules() -> dict[str, Path]:

@@ -1,4 +1,4 @@
-"""robot-control: the user-facing command (study, run, report, bag, topic, controller)."""
+"""robot-control: the user-facing command (study, run, report, bag, topic, controller, view)."""
 from __future__ import annotations
 
 import argparse
@@ -298,6 +298,12 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     t.add_argument('rest', nargs=argparse.REMAINDER)
     t.set_defaults(func=lambda a: __import__('robot_control.ros.topic_tool', fromlist=['main']).main(a.rest))
 
+    v = sub.add_parser('view', help='a live Foxglove view of a running stack (WebSocket, port 8765)',
+                       add_help=False)
+    v.add_argument('rest', nargs=argparse.REMAINDER)
+    v.set_defaults(func=lambda a: __import__('robot_control.nodes.foxglove_view',
+                                             fromlist=['main']).main(a.rest))
+
     c = sub.add_parser('controller',
                        help='list | activate NAME | deactivate NAME | send-trajectory FILE.yaml',
                        add_help=False)
@@ -312,6 +318,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['topic']:  # its own parser, --help included (argparse would take --help for ours)
         from robot_control.ros.topic_tool import main as topic_main
         return topic_main(argv[1:])
+    if argv[:1] == ['view']:  # the live Foxglove view: its own parser
+        from robot_control.nodes.foxglove_view import main as view_main
+        return view_main(argv[1:])
     if argv[:1] == ['controller']:  # the same: its own parser and exit codes (2: bad arguments or file)
         from robot_control.ros.controller_tool import main as controller_main
         return controller_main(argv[1:])

@@ -149,3 +149,26 @@ class LinkTransforms:
             rel = self.data.oMf[p].actInv(self.data.oMf[i])
             out.append((parent, child, rel.translation.copy(), pin.Quaternion(rel.rotation).coeffs().copy()))
         return out
+
+    @property
+    def root(self) -> str:
+        """The URDF's root link: the frame every transform chain ends in."""
+        return self.names[0][0] if self.names else BASE_LINK
+
+    def position(self, frame: str) -> np.ndarray:
+        """Frame's origin in the root link, at the positions of the last `of()` call."""
+        return self.data.oMf[self.model.getFrameId(frame)].translation.copy()
+
+    def leaf(self) -> str:
+        """'tip' if the URDF has that link (a YAML chain's), else the link deepest in the tree."""
+        children = {c for _, c in self.names}
+        if 'tip' in children:
+            return 'tip'
+        parent = dict((c, p) for p, c in self.names)
+
+        def depth(link: str) -> int:
+            n = 0
+            while link in parent:
+                link, n = parent[link], n + 1
+            return n
+        return max(children, key=depth) if children else self.root
