@@ -157,7 +157,7 @@ class LinkTransforms:
 
     def position(self, frame: str) -> np.ndarray:
         """Frame's origin in the root link, at the positions of the last `of()` call."""
-        return self.data.oMf[self.model.getFrameId(frame)].translation.copy()
+        return np.array(self.data.oMf[self.model.getFrameId(frame)].translation, dtype=float)
 
     def leaf(self) -> str:
         """'tip' if the URDF has that link (a YAML chain's), else the link deepest in the tree."""
