@@ -14,6 +14,7 @@ from robot_control.studies.plotting import (
     plot_joint_errors,
     plot_runs,
     plot_tip_errors,
+    plot_tip_paths,
     plot_torques,
 )
 
@@ -88,3 +89,18 @@ def test_title_context():
     assert context_text('continuous') == f"{mode_text('continuous')}; {LINK2_ASSUMED}"
     assert context_text('stack', None, 100.0) == 'ROS 2 stack, sampled 100 Hz ZOH'
     assert LINK2_ASSUMED == 'link 2 assumed'
+
+
+@pytest.mark.parametrize('spatial', [False, True])
+def test_tip_paths_in_the_plane_or_in_3d(tmp_path, spatial):
+    runs = [synthetic('PD', 1e-2), synthetic('computed torque', 1e-6)]
+    if spatial:   # lift the tips off the plane: the figure becomes 3D
+        for r in runs:
+            r.tip[:, 2] = 0.1 * np.sin(r.t)
+            r.tip_d[:, 2] = 0.1 * np.sin(r.t)
+    from matplotlib import pyplot as plt
+    before = set(plt.get_fignums())
+    [path] = plot_tip_paths(runs, tmp_path, title='t', context=context_text('sampled'))
+    assert path.name == 'tip_paths.png' and is_png(path)
+    assert set(plt.get_fignums()) == before   # closed once written
+    assert plot_tip_paths([synthetic('no tip', 1e-3, tip=False)], tmp_path) == []

@@ -254,6 +254,38 @@ def plot_tip_errors(runs: Sequence[RunData], out: str | Path, *, log: bool = Fal
     return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
 
 
+def plot_tip_paths(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
+                   name: str = 'tip_paths', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
+    """The tip's path, desired (dashed) against actual: in the plane for a planar arm (z constant),
+    in 3D otherwise; runs without tip data are skipped ([] if none has it)."""
+    _check(runs)
+    pairs = [(i, r) for i, r in enumerate(runs) if r.tip is not None and r.tip_d is not None]
+    if not pairs:
+        return []
+    st = _styles(runs, styles)
+    planar = all(np.ptp(r.tip[:, 2]) < 1e-9 and np.ptp(r.tip_d[:, 2]) < 1e-9 for _, r in pairs)
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(111) if planar else fig.add_subplot(111, projection='3d')
+    for i, run in pairs:
+        style = {k: v for k, v in st[i].items() if k not in ('linestyle', 'linewidth')}
+        dims = 2 if planar else 3
+        ax.plot(*run.tip_d[:, :dims].T, linestyle='--', linewidth=1.0, alpha=0.7,
+                label=f'{_label(run, i)}: desired', **style)
+        ax.plot(*run.tip[:, :dims].T, linestyle='-', linewidth=1.2, label=f'{_label(run, i)}: actual',
+                **style)
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+    if planar:
+        ax.set_aspect('equal', adjustable='datalim')
+        ax.grid(True, alpha=0.3)
+    else:
+        ax.set_zlabel('z (m)')
+    _legend(ax, 2 * len(pairs))
+    _title(fig, 'Tip path', title, context)
+    fig.tight_layout()
+    return [_finish(fig, Path(out) / f'{_slug(name)}.png')]
+
+
 def plot_torques(runs: Sequence[RunData], out: str | Path, *, title: str = '', context: str = '',
                  name: str = 'torques', styles: Sequence[Mapping[str, Any]] | None = None) -> list[Path]:
     """Commanded joint torques, one subplot per joint; for servo runs (every run's commands

@@ -374,11 +374,12 @@ def _main(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReportError(f'--out {out}: cannot create ({exc.strerror or exc})') from None
-    from robot_control.studies.plotting import context_text, plot_runs
+    from robot_control.studies.plotting import context_text, plot_runs, plot_tip_paths
     try:
-        pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)),
-                         title='\n'.join(r.label for r in runs),   # one line per run
-                         context=context_text('stack', assumption or None, rate))
+        kw: dict[str, Any] = {'title': '\n'.join(r.label for r in runs),   # one line per run
+                              'context': context_text('stack', assumption or None, rate)}
+        pngs = plot_runs(runs, out, log=bool(getattr(args, 'log', False)), **kw)
+        pngs += plot_tip_paths(runs, out, **kw)
     except OSError as exc:
         raise ReportError(f'--out {out}: cannot write plots ({exc.strerror or exc})') from None
     report = {'runs': summaries, 'plots': [str(p) for p in pngs], 'config': getattr(args, 'config', None),
