@@ -113,7 +113,7 @@ def test_bad_arguments():
 def test_a_case_plot_legend_names_the_case_as_its_title_does() -> None:
     """Legends say 'PD, fast (2 s) (sampled)', as the title ('PD, fast (2 s)'), not 'pd_fast'."""
     config = str(Path(__file__).resolve().parents[1] / 'config' / 'lecture_2r.yaml')
-    name, mode, _, run, _ = study._run_case(('pd_fast', 'sampled', config, None))
+    name, mode, _, run, _ = study._run_case(('pd_fast', 'sampled', config, None, None))
     assert run.label == f"{CASES['pd_fast']['description']} (sampled)" == 'PD, fast (2 s) (sampled)'
 
 
@@ -124,3 +124,42 @@ def test_the_default_pool_takes_only_the_idle_cpus(monkeypatch) -> None:
         monkeypatch.setattr(study.os, 'getloadavg', lambda load=load: (load, load, load))
         assert study._workers(6, None) == want, load
     assert study._workers(6, 3) == 3 and study._workers(1, None) == 1
+
+
+def test_study_bags_are_stack_bags_of_the_offline_runs(tmp_path):
+    """--bags: each sampled run as a bag in the stack's layout. load_run (what report reads)
+    gives the study's own numbers back, and /tf's tip is the model's forward kinematics."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+    from support.frames import tip_from_transforms
+
+    from robot_control.params.config import build_model, load_params
+    from robot_control.results.analysis import load_run, tracking_summary
+    cases = ['pd_fast', 'computed_torque_uncertain_fast']
+    out = run_study('lecture_2r', modes=('sampled', 'continuous'), config=CONFIG, cases=cases,
+                    bags=tmp_path / 'bags', workers=1)
+    model = build_model(load_params(CONFIG))
+    assert sorted(p.name for p in (tmp_path / 'bags').iterdir()) == sorted(f'{c}_sampled' for c in cases)
+    for case in cases:
+        metrics = out['cases'][case]['results']['sampled']
+        bag = Path(metrics['bag'])
+        back = tracking_summary(load_run(bag, model))
+        assert back['max_tip_error'] == pytest.approx(metrics['max_tip_error'], rel=1e-12)
+        assert back['max_joint_error'] == pytest.approx(metrics['max_joint_error'], rel=1e-12)
+        with AnyReader([bag]) as reader:
+            conns = {c.topic: c for c in reader.connections}
+            assert {'/joint_states', '/effort_controller/commands', '/desired_trajectory', '/tf',
+                    '/computed_torque_controller/tracking_error', '/robot_description'} == set(conns)
+            states = [reader.deserialize(raw, c.msgtype) for c, _, raw in
+                      reader.messages(connections=[conns['/joint_states']])]
+            tfs = [reader.deserialize(raw, c.msgtype) for c, _, raw in
+                   reader.messages(connections=[conns['/tf']])]
+        assert len(states) == len(tfs) == 401
+        worst = 0.0
+        for state, tf in zip(states, tfs, strict=True):
+            root, tip = tip_from_transforms(tf)
+            assert root == 'base_link'
+            worst = max(worst, float(np.max(np.abs(tip - model.tip_position(np.array(state.position))))))
+        assert worst <= 1e-9
+    with pytest.raises(ValueError, match='exists'):
+        run_study('lecture_2r', modes=('sampled',), config=CONFIG, cases=['pd_fast'], bags=tmp_path / 'bags')

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ['TF_NAME', 'TF_TYPE', 'tf_message']
+__all__ = ['TF_NAME', 'TF_TYPE', 'tf_message', 'typestore']
 
 #: Relative, as the recorder's other topics: /tf in the root namespace, /arm1/tf in /arm1.
 TF_NAME = 'tf'
@@ -21,7 +21,8 @@ TF_TYPE = 'tf2_msgs/msg/TFMessage'
 _TYPES: Any = None
 
 
-def _types() -> Any:
+def typestore() -> Any:
+    """rosbags' Jazzy type store (built once): what /tf and offline bags serialise with."""
     global _TYPES
     if _TYPES is None:
         from rosbags.typesys import Stores, get_typestore
@@ -31,7 +32,7 @@ def _types() -> Any:
 
 def tf_message(stamp_ns: int, transforms: Sequence[tuple[str, str, np.ndarray, np.ndarray]]) -> bytes:
     """CDR bytes of a TFMessage: one TransformStamped per (parent, child, xyz, quaternion xyzw)."""
-    ts = _types()
+    ts = typestore()
     t = ts.types
     stamp = t['builtin_interfaces/msg/Time'](sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
     msgs = [t['geometry_msgs/msg/TransformStamped'](

@@ -39,7 +39,7 @@ def _cmd_study(a: argparse.Namespace) -> int:
         return 0
     from robot_control.studies.study import format_table, run_study
     result = run_study(a.name, modes=a.modes, out=None if a.no_plots else Path(a.out or 'out/study'),
-                       config=a.config)
+                       config=a.config, bags=a.bags)
     print(json.dumps(result, indent=1) if a.json else format_table(result))
     return 0
 
@@ -232,7 +232,9 @@ def build_parser(run_config: str | None = None) -> argparse.ArgumentParser:
     s.add_argument('--no-plots', action='store_true')
     s.add_argument('--robots', nargs='+', default=None, choices=['lecture_2r', 'five_axis', 'panda'],
                    help='identification: which arms (default: all three)')
-    s.add_argument('--bags', default=None, help='five_axis_servo: keep the runs\' bags in this folder')
+    s.add_argument('--bags', default=None,
+                   help="lecture_2r: a bag of each sampled run, in the stack's layout, in this new folder "
+                   "(for Foxglove); five_axis_servo: keep the runs' bags in this folder")
     s.add_argument('--json', action='store_true', help='print the numbers as JSON')
     s.set_defaults(func=_cmd_study)
 

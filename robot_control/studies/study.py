@@ -94,9 +94,10 @@ def _metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     return {k: summary[k] for k in keep if k in summary}
 
 
-def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[str, Any], Any, list[str]]:
-    """One case in one mode (a Pool worker): metrics, the RunData, and its PNGs."""
-    name, mode, config, out = task
+def _run_case(task: tuple[str, str, str, str | None, str | None]
+              ) -> tuple[str, str, dict[str, Any], Any, list[str]]:
+    """One case in one mode (a Pool worker): metrics, the RunData, and its PNGs (and its bag)."""
+    name, mode, config, out, bags = task
     from robot_control.core.simulate import simulate
     from robot_control.params.config import (
         build_law,
@@ -125,6 +126,13 @@ def _run_case(task: tuple[str, str, str, str | None]) -> tuple[str, str, dict[st
     metrics = _metrics(tracking_summary(run))
     metrics.update({'saturations': int(res.saturations), 'rate_hz': rate, 'duration_s': float(res.t[-1]),
                     'wall_s': round(wall, 2)})
+    if bags is not None and mode == 'sampled':   # the stack's layout: sampled runs only
+        from robot_control.params.config import robot_description_text
+        from robot_control.ros.offline_bag import write_offline_bag
+        bag = write_offline_bag(Path(bags) / f'{name}_{mode}', res, joints,
+                                robot_description_text(params, true),
+                                {'law': spec['law'], 'case': spec['case'], 'model_error': err})
+        metrics['bag'] = str(bag)
     paths: list[str] = []
     if out is not None:
         from robot_control.studies.plotting import context_text, plot_runs
@@ -145,11 +153,13 @@ def _workers(n_tasks: int, workers: int | None) -> int:
 
 def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str | Path | None = None,
               config: str | Path | None = None, cases: Sequence[str] | None = None,
-              workers: int | None = None) -> dict[str, Any]:
+              workers: int | None = None, bags: str | Path | None = None) -> dict[str, Any]:
     """Run the study's cases in each mode; per-case PNGs and a comparison figure go to `out`.
 
     `cases` limits the run to some of CASES (default: all); `workers` processes run the
-    cases (default: up to 2, as many as the CPUs the load average leaves idle).
+    cases (default: up to 2, as many as the CPUs the load average leaves idle). `bags`: a
+    folder (it must not exist) for a bag of each sampled run, in the stack's layout
+    (ros.offline_bag), so that Foxglove shows a lecture case without the stack.
     """
     if name not in STUDIES:
         raise ValueError(f'study: unknown study {name!r}; expected one of {", ".join(STUDIES)}')
@@ -167,16 +177,23 @@ def run_study(name: str = 'lecture_2r', modes: Sequence[str] = MODES, out: str |
     params = load_params(cfg)  # a bad config fails here, with its ConfigError, before any worker starts
     sign = float(value(params, 'controller.model_error.sign', (int, float)))
     rate = float(value(params, 'plant.rate_hz'))
+    bags_dir = None if bags is None else Path(bags)
+    if bags_dir is not None:
+        if bags_dir.exists():
+            raise ValueError(f'study: --bags {bags_dir} exists; not overwriting bags')
+        if 'sampled' not in modes:
+            raise ValueError('study: --bags needs the sampled mode (the stack\'s layout)')
+        bags_dir.mkdir(parents=True)
     out_dir = None if out is None else Path(out)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
     reported, source = lecture_reported()
 
     # longest first (slow motion, then continuous mode), so two workers finish together
-    def cost(task: tuple[str, str, str, str | None]) -> float:
+    def cost(task: tuple[str, str, str, str | None, str | None]) -> float:
         return (60.0 if CASES[task[0]]['case'] == 'slow' else 1.0) * (3.0 if task[1] == 'continuous' else 1.0)
-    tasks = sorted(((c, m, str(cfg), None if out_dir is None else str(out_dir)) for c in names
-                    for m in modes),
+    tasks = sorted(((c, m, str(cfg), None if out_dir is None else str(out_dir),
+                     None if bags_dir is None else str(bags_dir)) for c in names for m in modes),
                    key=cost, reverse=True)
     t0 = time.perf_counter()
     n = _workers(len(tasks), workers)

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
@@ -23,6 +22,7 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from support.frames import tip_from_transforms
 from support.stack import CHILD_ENV, CONFIG, REPO
 from trajectory_msgs.msg import JointTrajectory
 
@@ -236,16 +236,9 @@ def test_the_bag_shows_the_arm(cli_run) -> None:
     for tf, state in zip(tfs, states, strict=True):
         stamps = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in tf.transforms}
         assert stamps == {(state.header.stamp.sec, state.header.stamp.nanosec)}
-        edge = {t.child_frame_id: t for t in tf.transforms}
-        pose, frame = np.eye(4), 'tip'
-        while frame in edge:   # tip -> ... -> base_link
-            t = edge[frame].transform
-            h = np.eye(4)
-            h[:3, :3] = pin.Quaternion(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z).matrix()
-            h[:3, 3] = [t.translation.x, t.translation.y, t.translation.z]
-            pose, frame = h @ pose, edge[frame].header.frame_id
-        assert frame == 'base_link'
-        worst = max(worst, float(np.max(np.abs(pose[:3, 3] - model.tip_position(np.array(state.position))))))
+        root, tip = tip_from_transforms(tf)
+        assert root == 'base_link'
+        worst = max(worst, float(np.max(np.abs(tip - model.tip_position(np.array(state.position))))))
     assert worst <= 1e-9, worst
 
 

@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 import pytest
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from support.foxglove_client import URL_LINE, FoxgloveClient
+from support.frames import tip_from_transforms
 
 from robot_control.bag.msgdefs import message_definition
 from robot_control.params.config import build_model, load_params, robot_description_text
@@ -142,16 +142,9 @@ def test_the_tip_frame_is_the_models_forward_kinematics(served: dict[str, Any]) 
         q = by_stamp.get((stamp.sec, stamp.nanosec))
         if q is None:
             continue
-        edge = {t.child_frame_id: t for t in tf.transforms}
-        pose, frame = np.eye(4), 'tip'
-        while frame in edge:   # tip -> ... -> base_link
-            t = edge[frame].transform
-            h = np.eye(4)
-            h[:3, :3] = pin.Quaternion(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z).matrix()
-            h[:3, 3] = [t.translation.x, t.translation.y, t.translation.z]
-            pose, frame = h @ pose, edge[frame].header.frame_id
-        assert frame == 'base_link'
-        worst = max(worst, float(np.max(np.abs(pose[:3, 3] - model.tip_position(q)))))
+        root, tip = tip_from_transforms(tf)
+        assert root == 'base_link'
+        worst = max(worst, float(np.max(np.abs(tip - model.tip_position(q)))))
         matched += 1
     assert matched >= 190 * RUN_S and worst <= 1e-9, (matched, worst)
 
