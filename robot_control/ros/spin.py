@@ -116,7 +116,7 @@ class Spinner:
             if sub.handle.pointer in ready:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is not None:
-                    self._deliver(sub, taken)
+                    self.deliver(sub, taken)
 
     def spin_all(self, timeout_sec: float = 0.1) -> None:
         """As spin_once, but take every queued message of each ready subscription: under a
@@ -159,7 +159,7 @@ class Spinner:
         """Take every queued message of one subscription now; returns how many."""
         n = 0
         while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-            self._deliver(sub, taken)
+            self.deliver(sub, taken)
             n += 1
         return n
 
@@ -203,7 +203,8 @@ class Spinner:
                 srv.send_response(srv.callback(request, srv.srv_type.Response()), header)
 
     @staticmethod
-    def _deliver(sub: Any, taken: tuple[Any, Any]) -> None:
+    def deliver(sub: Any, taken: tuple[Any, Any]) -> None:
+        """Call a subscription's callback with a message taken from it (and its info, if asked)."""
         if sub._callback_type is sub.CallbackType.MessageOnly:
             sub.callback(taken[0])
         else:

@@ -493,7 +493,7 @@ class RosHarness:
             for sub in subs:
                 if sub.handle.pointer in ready:
                     while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                        Spinner._deliver(sub, taken)
+                        Spinner.deliver(sub, taken)
         return others
 
     def add(self, node: TestNode) -> None:

@@ -186,8 +186,10 @@ def test_reindex_truncated_bag_rebuilds_summary_and_metadata(truncated: Path,
     assert f'{sum(readable.values())} messages' in done.stdout
     meta = metadata(truncated)
     assert meta['message_count'] == sum(readable.values())
-    assert {t['topic_metadata']['name']: t['message_count']
-            for t in meta['topics_with_message_count']} == readable
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    # a topic whose channel record survived the cut but none of its messages stays, with 0 (T6: the
+    # recorder's first /diagnostics came just before the cut)
+    assert {k: v for k, v in counts.items() if v} == readable and set(counts) <= set(stack_topics), counts
     assert meta['relative_file_paths'] == [mcap]
     with BagReader(truncated) as reader:
         assert reader.indexed and reader.complete

@@ -229,17 +229,24 @@ def test_the_bag_shows_the_arm(cli_run) -> None:
                for _, _, raw in reader.messages(connections=[conns['/tf']])]
         states = [reader.deserialize(raw, 'sensor_msgs/msg/JointState')
                   for _, _, raw in reader.messages(connections=[conns[STATE_TOPIC]])]
+        setpoints = [reader.deserialize(raw, 'trajectory_msgs/msg/JointTrajectory')
+                     for _, _, raw in reader.messages(connections=[conns[SETPOINT_TOPIC]])]
+    desired = {(m.header.stamp.sec, m.header.stamp.nanosec): np.array(m.points[0].positions)
+               for m in setpoints}
     assert text == [robot_description_text(params, model)]
     assert RobotModel.from_urdf(text[0], tip_frame='tip').joint_names == model.joint_names
     assert len(tfs) == len(states) == STEPS
-    worst = 0.0
+    worst, path_error = 0.0, 0.0
     for tf, state in zip(tfs, states, strict=True):
-        stamps = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in tf.transforms}
-        assert stamps == {(state.header.stamp.sec, state.header.stamp.nanosec)}
+        stamp = (state.header.stamp.sec, state.header.stamp.nanosec)
+        assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in tf.transforms} == {stamp}
         root, tip = tip_from_transforms(tf)
         assert root == 'base_link'
         worst = max(worst, float(np.max(np.abs(tip - model.tip_position(np.array(state.position))))))
+        path_error = max(path_error, float(np.linalg.norm(model.tip_position(desired[stamp]) - tip)))
     assert worst <= 1e-9, worst
+    # the tip frame's path against the setpoints' is the run's own tip error
+    assert path_error == pytest.approx(cli_run['tracking']['max_tip_error'], rel=1e-9, abs=1e-12)
 
 
 @pytest.mark.parametrize('which', ['cli', 'api'])
