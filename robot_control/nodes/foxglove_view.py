@@ -28,6 +28,7 @@ from rclpy.qos import QoSProfile
 
 from robot_control.bag.msgdefs import message_definition
 from robot_control.bag.tf import TF_NAME, TF_TYPE, tf_message
+from robot_control.core.validation import capped
 from robot_control.ros import env as ros_env
 from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS
 from robot_control.ros.names import (
@@ -299,8 +300,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.allow_network:
         print(ros_env.network_warning(), file=sys.stderr)
     import rclpy
+    from rclpy.exceptions import InvalidNamespaceException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    rclpy.init(args=['--ros-args', '-r', f'__ns:={a.namespace}'])
+    from rclpy.validate_namespace import validate_namespace
+    namespace = a.namespace if a.namespace.startswith('/') else '/' + a.namespace   # as -r __ns:= needs
+    try:
+        validate_namespace(namespace)
+    except InvalidNamespaceException as exc:
+        print(f'robot-control view: --namespace {a.namespace!r}: {capped(str(exc).splitlines()[0])}',
+              file=sys.stderr)
+        return 2
+    rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'])
     node = rclpy.create_node('foxglove_view', start_parameter_services=False)
     executor = SingleThreadedExecutor()
     executor.add_node(node)

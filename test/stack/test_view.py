@@ -153,6 +153,8 @@ def test_the_tip_frame_is_the_models_forward_kinematics(served: dict[str, Any]) 
     (['--port', '70000'], '--port 70000: not a port'),
     (['--duration', '0'], '--duration 0: must be > 0'),
     (['--domain-id', '300'], 'domain id must be in 1..232'),
+    ([], 'no domain: give --domain-id N'),
+    (['--domain-id', '5', '--namespace', 'bad ns'], "--namespace 'bad ns': Invalid namespace"),
 ])
 def test_bad_arguments_get_one_line_and_exit_2(args: list[str], error: str) -> None:
     out = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'view', *args],
