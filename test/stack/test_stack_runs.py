@@ -180,9 +180,10 @@ def check_all_recorded(summary: dict[str, Any], lockstep: bool) -> None:
         assert topics[COMMAND_TOPIC]['recorded'] == topics[STATE_TOPIC]['recorded']
     # the bag itself holds what the summary says
     counts = {t: len(v) for t, v in decoded(summary['bag']).items()}
-    # /diagnostics comes at 1 Hz of wall time from every node: recorded, but no node can say how
-    # many the recorder should hold (the last ones may come after it stopped)
-    assert counts.pop('/diagnostics', 0) > 0
+    # /diagnostics comes at 1 Hz of wall time from every node: no node can say how many the recorder
+    # should hold (the last ones may come after it stopped), and a short lockstep run may end before
+    # the first (L26: none in a 401-step run). test_diagnostics_stack.py checks them in realtime bags.
+    counts.pop('/diagnostics', None)
     assert counts == {t: v['recorded'] for t, v in topics.items()}
 
 
