@@ -370,6 +370,16 @@ def _run_with_a_paused_controller(*args: str, bag: Path) -> subprocess.Completed
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
+def _paused_until_degraded(*args: str, bag: Path) -> subprocess.CompletedProcess[str]:
+    """The pause is the test's own doing, in wall time: a run it missed (Q16: no safe step,
+    verdict ok, in a 2001-step run at 270 steps/s) is run again, up to three times."""
+    for attempt in range(3):
+        r = _run_with_a_paused_controller(*args, bag=bag.with_name(f'{bag.name}_{attempt}'))
+        if 'verdict: ok' not in r.stdout:
+            break
+    return r
+
+
 def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_path: Path) -> None:
     """A controller that stops answering for 0.5 s mid-run: the plant steps those states in its
     safe action, which the offline reference does not. The summary says so, and the exit code
@@ -378,13 +388,13 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     # the bag fill late (at 200 Hz a loaded run had ended by then: no safe step, verdict ok)
     args = ['run', str(CONFIG), '--case', 'fast', '--mode', 'lockstep', '--command-timeout', '0.02',
             '--rate', '1000', '--no-compare']
-    r = _run_with_a_paused_controller(*args, bag=tmp_path / 'bag1')
+    r = _paused_until_degraded(*args, bag=tmp_path / 'bag1')
     assert r.returncode == 3, r.stdout + r.stderr
     assert 'health: safe steps' in r.stdout and 'verdict: degraded' in r.stdout, r.stdout
     err = [ln for ln in r.stderr.splitlines()
            if ln.strip() and not ln.startswith('robot-control run: domain')]
     assert len(err) == 1 and 'degraded' in err[0] and '--allow-degraded' in err[0], r.stderr
-    r2 = _run_with_a_paused_controller(*args, '--allow-degraded', bag=tmp_path / 'bag2')
+    r2 = _paused_until_degraded(*args, '--allow-degraded', bag=tmp_path / 'bag2')
     assert r2.returncode == 0, r2.stdout + r2.stderr
     assert 'verdict: degraded' in r2.stdout
 

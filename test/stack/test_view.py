@@ -111,10 +111,13 @@ def test_channels_are_the_stacks_topics_with_ros2msg_schemas(served: dict[str, A
 def test_every_state_and_its_transforms_reach_the_client(served: dict[str, Any]) -> None:
     states, tfs = served['reader']['/joint_states'], served['reader']['/tf']
     plant_states = served['plant']['states']
-    rate = len(states) / RUN_S
+    share = len(states) / plant_states
     print(f'{len(states)} states, {len(tfs)} transform sets over {RUN_S:g} s of plant time '
-          f'({rate:.1f}/s); the plant sent {plant_states}; view: {served["view"]}')
-    assert rate >= 190 and len(tfs) >= 190 * RUN_S
+          f'({len(states) / RUN_S:.1f}/s); the plant sent {plant_states}; view: {served["view"]}')
+    # >= 190 of every 200 states the plant sent (issue 18's 190/s at 200 Hz): the plant itself, at
+    # normal priority beside the suite's workers, may miss ticks (Q16: 725 in 4 s), which is not
+    # the view's to judge; bench_view.py measures the rate at priority 50
+    assert share >= 0.95 and len(tfs) >= 0.95 * plant_states, share
     # the view itself lost nothing, beside a client that never read
     assert served['view']['dropped'] == 0
     assert served['view']['forwarded']['/joint_states'] == plant_states
@@ -146,7 +149,7 @@ def test_the_tip_frame_is_the_models_forward_kinematics(served: dict[str, Any]) 
         assert root == 'base_link'
         worst = max(worst, float(np.max(np.abs(tip - model.tip_position(q)))))
         matched += 1
-    assert matched >= 190 * RUN_S and worst <= 1e-9, (matched, worst)
+    assert matched >= 0.95 * served['plant']['states'] and worst <= 1e-9, (matched, worst)
 
 
 @pytest.mark.parametrize('args, error', [
