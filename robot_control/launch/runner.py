@@ -67,7 +67,6 @@ from robot_control.results.analysis import (
     tracking_summary,
 )
 from robot_control.ros import env as ros_env
-from robot_control.ros.env import IN_FLIGHT
 
 #: A node process: exec'd (Popen) or forked from the fork server (ForkedProcess).
 Process = subprocess.Popen[bytes] | ForkedProcess
@@ -792,7 +791,7 @@ def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, n
         sources['/clock'] = (plant, 'clock')  # remapped with the namespace, as the rest
     out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
     for topic, (node, key) in sources.items():
-        sent, in_flight = node.get(key), int(node.get(key + IN_FLIGHT, 0))
+        sent, in_flight = node.get(key), int(node.get(key + ros_env.IN_FLIGHT, 0))
         got = bag_counts.get(ns + topic, 0)
         out['topics'][ns + topic] = row = {'published': sent, 'recorded': got}
         if in_flight:

@@ -31,6 +31,7 @@ from robot_control.core.validation import ConfigError
 from robot_control.params.schema import SCHEMA
 from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS, Diagnostics, Threshold, Window
 from robot_control.ros.live_params import LiveParameters
+from robot_control.ros.messages import message_class
 from robot_control.ros.names import (
     CLOCK_QOS,
     COMMAND_NAME,
@@ -85,12 +86,6 @@ NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller
 DEFAULT_TOPICS = list(SCHEMA['topics'].default)
 #: How often (s, wall) the recorder looks for other controllers' ~/tracking_error in the graph.
 DISCOVERY_PERIOD = 0.5
-
-
-def _msg_class(type_name: str) -> Any:
-    pkg, _, name = type_name.split('/')
-    module = __import__(f'{pkg}.msg', fromlist=[name])
-    return getattr(module, name)
 
 
 class BagRecorder:
@@ -165,7 +160,7 @@ class BagRecorder:
         qos = QoSProfile(depth=10000, reliability=offered.reliability, durability=offered.durability)
         self.types[topic] = type_name
         self.subs[topic] = self.node.create_subscription(
-            _msg_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
+            message_class(type_name), topic, lambda data, info, t=topic: self.on_message(t, data, info), qos,
             raw=True)
         return self.subs[topic]
 

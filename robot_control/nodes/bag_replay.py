@@ -15,7 +15,6 @@ unusable bag. See docs/bags.md.
 """
 from __future__ import annotations
 
-import importlib
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from robot_control.bag import BagError, BagReader, QosProfile, TopicInfo
 from robot_control.core.stats import StreamingStats
 from robot_control.core.validation import ConfigError
+from robot_control.ros import messages
 from robot_control.ros.messages import ns_stamp
 from robot_control.ros.names import CLOCK_QOS, PUBLISHER_DEPTH
 from robot_control.ros.node_params import declare, str_list
@@ -120,19 +120,8 @@ def parse_remaps(entries: Iterable[str]) -> dict[str, str]:
 
 def message_class(type_name: str) -> Any:
     """The Python message class of ``pkg/msg/Type``; ConfigError if it is not installed."""
-    parts = type_name.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or not all(parts) or parts[1] != 'msg':
-        raise ConfigError(f'message type {type_name!r} is not of the form pkg/msg/Type')
-    pkg, _, name = parts
-    try:
-        module = importlib.import_module(f'{pkg}.msg')
-        cls = getattr(module, name)
-    except (ImportError, AttributeError):
-        raise ConfigError(f'message type {type_name} is not installed (no Python module {pkg}.msg.{name}); '
-                          'install its interface package or leave the topic out with --topics') from None
-    return cls
+    return messages.message_class(
+        type_name, hint='install its interface package or leave the topic out with --topics')
 
 
 def replay_qos(info: TopicInfo) -> QoSProfile:

@@ -25,12 +25,17 @@ from pathlib import Path
 from typing import Any
 
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.bag.msgdefs import message_definition
 from robot_control.bag.tf import TF_NAME, TF_TYPE, tf_message
 from robot_control.core.validation import capped
 from robot_control.ros import env as ros_env
 from robot_control.ros.diagnostics import DIAGNOSTICS_NAME, DIAGNOSTICS_QOS
+from robot_control.ros.messages import message_class
 from robot_control.ros.names import (
     COMMAND_NAME,
     COMMAND_QOS,
@@ -73,11 +78,6 @@ CLIENT_BACKLOG = 2048
 #: Points kept per tip path, and how often the scene is sent again (wall seconds).
 PATH_POINTS = 2000
 SCENE_PERIOD_S = 0.1
-
-
-def _msg_class(type_name: str) -> Any:
-    pkg, _, name = type_name.split('/')
-    return getattr(__import__(f'{pkg}.msg', fromlist=[name]), name)
 
 
 def _reader_qos(offered: QoSProfile) -> QoSProfile:
@@ -130,7 +130,7 @@ class View:
             self.channels[topic] = self._channel(foxglove, topic, type_name)
             self.counts[topic] = 0
             self.subs.append(node.create_subscription(
-                _msg_class(type_name), topic, lambda data, t=topic: self._on_message(t, data),
+                message_class(type_name), topic, lambda data, t=topic: self._on_message(t, data),
                 _reader_qos(offered), raw=True))
         self.tf_topic = resolve(TF_NAME)
         self.tf_channel = self._channel(foxglove, self.tf_topic, TF_TYPE)
@@ -193,16 +193,12 @@ class View:
         elif self.links is None:
             return
         elif topic == self.setpoint_topic:
-            from rclpy.serialization import deserialize_message
-            from trajectory_msgs.msg import JointTrajectory
             sp = deserialize_message(data, JointTrajectory)
             if sp.points:
                 self.links.of(list(sp.joint_names), list(sp.points[0].positions))
                 self.desired.append(tuple(float(x) for x in self.links.position(self.tip)))
 
     def _transforms(self, data: bytes, log_time: int) -> None:
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
         msg = deserialize_message(data, JointState)
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self.tf_channel.log(tf_message(stamp, self.links.of(list(msg.name), list(msg.position))),
@@ -211,9 +207,6 @@ class View:
         self.actual.append(tuple(float(x) for x in self.links.position(self.tip)))
 
     def _take_description(self, data: bytes) -> None:
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import String
-
         from robot_control.core.urdf import LinkTransforms
         self.description = data
         try:
@@ -262,13 +255,12 @@ def _environment(domain_id: int | None, allow_network: bool) -> None:
         raise ValueError('no domain: give --domain-id N or set ROS_DOMAIN_ID '
                          "(the runner's first line names its domain)")
     env = ros_env.ros_environment(int(dom), allow_network=allow_network)
-    for var in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER', ros_env.ALLOW_NETWORK_VAR):
-        if var not in env:
-            os.environ.pop(var, None)
-    for var in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION', 'ROS_STATIC_PEERS',
-                'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE', ros_env.ALLOW_NETWORK_VAR):
+    ros_env.use_environment(env)
+    for var in ('ROS_DOMAIN_ID', ros_env.ALLOW_NETWORK_VAR):
         if var in env:
             os.environ[var] = env[var]
+        else:
+            os.environ.pop(var, None)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -46,6 +46,8 @@ __all__ = [
     'interface_addresses',
     'ignored_settings',
     'remove_stale_shm_segments',
+    'PROCESS_VARS',
+    'use_environment',
 ]
 
 #: Lock files of the domain ids taken by runs on this machine (one ``<id>.lock`` each).
@@ -248,6 +250,25 @@ def ros_library_dirs(prefix: str | os.PathLike | None = None) -> list[str]:
 def _prepend_path(value: str | None, entries: list[str]) -> str:
     old = [p for p in (value or '').split(os.pathsep) if p]
     return os.pathsep.join(entries + [p for p in old if p not in entries])
+
+
+#: What rcl and Fast DDS read from a process's own environment at rclpy.init.
+PROCESS_VARS = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                'FASTDDS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH', 'RCUTILS_COLORIZED_OUTPUT',
+                'RCUTILS_CONSOLE_OUTPUT_FORMAT')
+
+
+def use_environment(env: Mapping[str, str]) -> None:
+    """Give this process the DDS settings of ``env`` (a :func:`ros_environment`) before its
+    ``rclpy.init``: what widens discovery goes unless ``env`` keeps it (``--allow-network``'s
+    peers), and what rcl and Fast DDS read is set. ``ROS_DOMAIN_ID`` is the caller's to set."""
+    for var in _DROPPED_VARS:
+        if var in env:
+            os.environ[var] = env[var]
+        else:
+            os.environ.pop(var, None)
+    for var in PROCESS_VARS:
+        os.environ[var] = env[var]
 
 
 def ros_environment(domain_id: int, base: Mapping[str, str] | None = None,

@@ -6,6 +6,7 @@ one-line reason; nothing here logs.
 
 from __future__ import annotations
 
+import importlib
 import math
 import struct
 from collections.abc import Sequence
@@ -23,6 +24,23 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from robot_control.core.joint_trajectory import MAX_GOAL_POINTS, JointGoal, Waypoint
 from robot_control.core.pairing import feed_hold_stamps, label_stamp, stamp_label
 from robot_control.core.trajectory import Setpoint
+from robot_control.core.validation import ConfigError
+
+
+def message_class(type_name: str, hint: str = '') -> Any:
+    """The Python message class of ``pkg/msg/Type`` (or ``pkg/Type``); ConfigError if the name is
+    not of that form or the type is not installed (``hint`` then ends the message)."""
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts) or parts[1] != 'msg':
+        raise ConfigError(f'message type {type_name!r} is not of the form pkg/msg/Type')
+    pkg, _, name = parts
+    try:
+        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError):
+        raise ConfigError(f'message type {type_name} is not installed (no Python module {pkg}.msg.{name})'
+                          + (f'; {hint}' if hint else '')) from None
 
 
 class InputError(ValueError):

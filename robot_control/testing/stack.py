@@ -54,13 +54,6 @@ HARNESS_ROUND_S = 0.02
 _PLANT, _CONTROLLER, _TRAJECTORY, _RECORDER = ('sim_plant', 'computed_torque_controller',
                                                'trajectory_publisher',
                                                'bag_recorder')
-# widen discovery beyond this host, or fight the range we set (as ros_env drops them for children)
-_DROPPED_VARS = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER', 'ROS_SUPER_CLIENT',
-                 'FASTDDS_ENVIRONMENT_FILE')
-# what rcl and Fast DDS read from this process's environment at rclpy.init
-_PROCESS_VARS = ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'RMW_IMPLEMENTATION', 'FASTRTPS_DEFAULT_PROFILES_FILE',
-                 'FASTDDS_DEFAULT_PROFILES_FILE', 'AMENT_PREFIX_PATH', 'RCUTILS_COLORIZED_OUTPUT',
-                 'RCUTILS_CONSOLE_OUTPUT_FORMAT')
 
 
 class StackError(AssertionError):
@@ -93,10 +86,7 @@ def process_environment(domain_id: int, *, set_domain: bool = True) -> dict[str,
     contexts made here get their domain explicitly), unless it is unset or invalid.
     """
     env = ros_env.ros_environment(domain_id)
-    for var in _DROPPED_VARS:
-        os.environ.pop(var, None)
-    for var in _PROCESS_VARS:
-        os.environ[var] = env[var]
+    ros_env.use_environment(env)
     if set_domain or ros_env.check_loopback({**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}):
         os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
     ros_env.require_loopback()
