@@ -631,8 +631,29 @@ class Stack:
             raise
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # a failed test: every node's log tail and stats on stderr (pytest shows them with the
+        # failure), read after stopping, so that each ends with its summary
+        keep, self._own_work = self._own_work, False
+        try:
+            self.close()
+            self._report_failure()
+        finally:
+            if keep and self.work_dir is not None:
+                shutil.rmtree(self.work_dir, ignore_errors=True)
+
+    def _report_failure(self, lines: int = 25) -> None:
+        for name, path in self.logs.items():
+            try:
+                tail = path.read_text(errors='replace').splitlines()[-lines:]
+            except OSError:
+                continue
+            print(f'--- {name} (last {len(tail)} lines of its log) ---', *tail, sep='\n', file=sys.stderr)
+        for name, stats in self.stats.items():
+            print(f'--- {name} stats: {json.dumps(stats, sort_keys=True)[:2000]}', file=sys.stderr)
 
     def start(self) -> Stack:
         """Check the configuration (as the runner does, before any process), start the nodes

@@ -12,6 +12,7 @@ from __future__ import annotations
 import shlex
 import signal
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +30,9 @@ from support.readme import (
 )
 
 from robot_control.ros import env as ros_env
+
+#: each background job's output file, by pid
+_OUTPUTS: dict[int, Path] = {}
 
 
 @pytest.fixture
@@ -70,7 +74,12 @@ def test_the_offline_studies_run_as_written(clone: Path) -> None:
     assert list((clone / 'out' / 'robustness').glob('*.png'))
 
 
-def _wait_or_dump(job: subprocess.Popen[str], timeout: float) -> int:
+def _output(job: subprocess.Popen[bytes], chars: int = 6000) -> str:
+    """The tail of a job's output file (stdout and stderr in one)."""
+    return _OUTPUTS[job.pid].read_text(errors='replace')[-chars:]
+
+
+def _wait_or_dump(job: subprocess.Popen[bytes], timeout: float) -> int:
     """The job's exit code; if it hangs, fail with its threads' stacks (the runner dumps them on
     SIGUSR1) and its output."""
     try:
@@ -78,12 +87,30 @@ def _wait_or_dump(job: subprocess.Popen[str], timeout: float) -> int:
     except subprocess.TimeoutExpired:
         job.send_signal(signal.SIGUSR1)
         try:
-            out, err = job.communicate(timeout=5)
+            job.wait(5)
         except subprocess.TimeoutExpired:
             job.kill()
-            out, err = job.communicate()
+            job.wait()
         raise AssertionError(f'{job.args[:3]} did not exit within {timeout:g} s of SIGINT:\n'
-                             f'{err[-6000:]}\n{out[-1500:]}') from None
+                             f'{_output(job)}') from None
+
+
+def _dump_failure(jobs: list[subprocess.Popen[bytes]], clone: Path) -> None:
+    """After a failed line: stop the jobs as the block's last line does, then print their output and
+    the node logs the runner saved with the bag (pytest shows them with the failure)."""
+    for job in reversed(jobs):
+        if job.poll() is None:
+            job.send_signal(signal.SIGINT)
+    for job in reversed(jobs):
+        try:
+            job.wait(60)
+        except subprocess.TimeoutExpired:
+            job.kill()
+            job.wait(10)
+        print(f'--- {job.args[:3]} (exit {job.returncode}) ---\n{_output(job, 3000)}', file=sys.stderr)
+    for log in sorted((clone / 'runs' / 'slow' / 'run').glob('*.log')):
+        tail = log.read_text(errors='replace').splitlines()[-25:]
+        print(f'--- {log.name} ---', *tail, sep='\n', file=sys.stderr)
 
 
 def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
@@ -91,7 +118,8 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
     -INT %2 %1` ends both jobs. Each tool is retried while the stack it needs is still starting."""
     block = bash_blocks()[2]
     env = base_env()
-    jobs: list[subprocess.Popen[str]] = []
+    jobs: list[subprocess.Popen[bytes]] = []
+    ok = False
     try:
         for line in block:
             line = as_run(line, domain)
@@ -107,12 +135,16 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 # bounded by the runner itself: 10 s a node, 30 s the recorder, then SIGTERM and SIGKILL
                 codes = [_wait_or_dump(job, 90) for job in reversed(jobs)]
                 # the run (%1) says it was interrupted
-                assert codes[1] == 130, jobs[0].stderr.read() if jobs[0].stderr else codes
+                assert codes[1] == 130, _output(jobs[0])
                 continue
             command = shlex.split(line, comments=True)
             if command[-1] == '&':
-                jobs.append(subprocess.Popen(command[:-1], cwd=clone, env=env, stdout=subprocess.PIPE,
-                                             stderr=subprocess.PIPE, text=True, start_new_session=True))
+                # output to a file: a pipe nobody reads fills up (64 kB) and blocks the node on a write
+                out = clone / f'job{len(jobs) + 1}.out'
+                with open(out, 'wb') as f:
+                    jobs.append(subprocess.Popen(command[:-1], cwd=clone, env=env, stdout=f,
+                                                 stderr=subprocess.STDOUT, start_new_session=True))
+                _OUTPUTS[jobs[-1].pid] = out
                 continue
             if 'topic list' in line:
                 wait_for(line, clone, env, '/joint_states')
@@ -122,7 +154,10 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 done = shell(line, clone, env, timeout=60)
                 assert done.returncode == 0, (line, done.returncode, done.stdout[-1500:], done.stderr[-1500:])
         assert len(jobs) == 2
+        ok = True
     finally:
+        if not ok:
+            _dump_failure(jobs, clone)
         for job in jobs:
             if job.poll() is None:
                 job.kill()
