@@ -186,11 +186,10 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
 def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) -> None:
     """Realtime (normal scheduling; timing is not judged here): whatever the gap between the two
     calls, no state gets commands from both controllers, and the newcomer starts from the arm."""
-    # 10 s: both switches must come within the run, and on the 2-core machine with three test
-    # workers the test node's collector once saw its 150th state 3.4 s late (Q1: a 4 s run ended
-    # before the newcomer's activation)
+    # both switches must come within the run: 60 s, stopped once they are done (a 4 s run once ended
+    # before the newcomer's activation, and a 10 s one before its first command, stop 26)
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', mass_error=0.10, com_error=0.05,
-               realtime_priority=0, duration=10.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               realtime_priority=0, duration=60.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         cs = {n: _controller_states(stack, n) for n in (CTL, SECOND)}
@@ -201,7 +200,9 @@ def test_a_realtime_switch_never_has_two_controllers_answer_a_state(tmp_path) ->
         assert node.change_state(CTL, 'deactivate') and node.change_state(SECOND, 'activate')
         cs[SECOND].wait_count(40, STATE_WAIT, 'commands of the second controller')
         assert node.change_state(SECOND, 'deactivate') and node.change_state(CTL, 'activate')
-        stack.wait_done()
+        back = len(cs[CTL])
+        cs[CTL].wait_count(back + 40, STATE_WAIT, 'commands of the first controller again')
+        stack.stop()
         plant, first = stack.stats['sim_plant'], cs[SECOND].msgs[0]
         stamps = [command_stamp(c) for c in stack.commands.msgs]
         # that state from the bag: the test node's own collector may miss one under load (L15)
