@@ -26,7 +26,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -198,7 +198,8 @@ def stack_overrides(opts: RunOptions, duration: float, stats: Path, bag: Path,
             'announce_ready': True, 'wait_for_setpoint_subscribers': 2}},
         '/**/bag_recorder': {'ros__parameters': {
             'bag_path': str(bag), 'topics': topics, 'announce_ready': True,
-            'stats_file': str(stats / 'bag_recorder.json')}},
+            'stats_file': str(stats / 'bag_recorder.json'),
+            'expected_counts_file': str(stats / EXPECTED_COUNTS)}},
     }
     for name in NODES:
         helper_prio = max(int(prio) - HELPER_PRIORITY_OFFSET, 1) if prio else 0
@@ -324,9 +325,8 @@ def how_it_ended(code: int) -> str:
 #: gets longer: it takes what is queued and finishes the bag.
 STOP_WAIT = 10.0
 RECORDER_STOP_WAIT = 30.0
-#: After a completed run, the recorder is stopped at least this long (s) after the plant's end:
-#: the last messages are in flight to it; the other nodes stop meanwhile.
-RECORDER_SETTLE = 0.3
+#: The recorder's expected_counts_file, in the run's work folder (expect_recorded).
+EXPECTED_COUNTS = 'bag_recorder.expected.json'
 TERM_WAIT = 5.0
 #: Stop order in every ending: the plant first (the run ends; while it runs without commands it
 #: holds its safe action), then the helpers, the recorder last so it records all of it.
@@ -349,11 +349,13 @@ def stop_node(proc: Process, timeout: float = STOP_WAIT) -> int:
     return int(proc.returncode)
 
 
-def stop_nodes(procs: dict[str, Process], recorder_not_before: float = 0.0) -> dict[str, int]:
+def stop_nodes(procs: dict[str, Process],
+               before_recorder: Callable[[], None] | None = None) -> dict[str, int]:
     """The runner's ending: stop the given nodes in STOP_ORDER (the recorder last), each with
     SIGINT, SIGTERM, SIGKILL and a bounded wait before each; returns the exit codes. The
     helpers between the plant and the recorder have no order among them: they stop together.
-    The recorder is stopped no earlier than `recorder_not_before` (time.monotonic())."""
+    `before_recorder` runs once they have stopped (expect_recorded): the recorder then takes their
+    last messages and exits on its own; SIGINT only if it has not within RECORDER_STOP_WAIT."""
     codes: dict[str, int] = {}
     first, *helpers, last = STOP_ORDER
     if first in procs:
@@ -362,7 +364,12 @@ def stop_nodes(procs: dict[str, Process], recorder_not_before: float = 0.0) -> d
     with ThreadPoolExecutor(max_workers=max(len(present), 1)) as pool:
         codes.update(zip(present, pool.map(lambda n: stop_node(procs[n], STOP_WAIT), present), strict=True))
     if last in procs:
-        time.sleep(max(0.0, recorder_not_before - time.monotonic()))
+        if before_recorder is not None and procs[last].poll() is None:
+            try:
+                before_recorder()
+                procs[last].wait(RECORDER_STOP_WAIT)   # it finishes on its own, once it has them
+            except (OSError, subprocess.TimeoutExpired):
+                pass   # no file written (a full disk), or a recorder that did not finish: the signals
         codes[last] = stop_node(procs[last], RECORDER_STOP_WAIT)
     return codes
 
@@ -574,7 +581,6 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             opts.on_start(domain)
         wall0 = time.monotonic()
         run_wall = 0.0
-        recorder_not_before = 0.0
         try:
             for name in NODES:
                 logs[name] = work / f'{name}.log'
@@ -586,13 +592,12 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             limit = 120.0 + duration * (20.0 if opts.mode == 'lockstep' else 2.0)
             failure = _watch(procs, logs, wall0, limit)
             run_wall = time.monotonic() - wall0
-            if not failure:   # the last messages reach the recorder while the others stop
-                recorder_not_before = time.monotonic() + RECORDER_SETTLE
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            # every ending: in order, gracefully first, the recorder last
-            codes = stop_nodes(procs, recorder_not_before)
+            # every ending: in order, gracefully first, the recorder last, once it has what they sent
+            codes = stop_nodes(procs, lambda: expect_recorded(
+                work, opts.mode, namespace_prefix(opts.namespace), '/' + command_topic(opts, params)))
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
@@ -779,6 +784,24 @@ def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, n
     A node stopped by a signal in the middle of a publish says so (publish_counted's flag):
     that message may or may not be in the bag, so its topic is whole at n or n + 1.
     """
+    published = published_counts(stats, mode, ns, commands)
+    out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
+    for topic, (sent, in_flight) in published.items():
+        got = bag_counts.get(topic, 0)
+        out['topics'][topic] = row = {'published': sent, 'recorded': got}
+        if in_flight:
+            row['in_flight'] = in_flight
+        if sent is None or not sent <= got <= sent + in_flight:
+            out['all_recorded'] = False
+    # recorded but not checkable: /diagnostics is on wall time, and its last may follow the recorder's stop
+    out['also_recorded'] = {t: n for t, n in bag_counts.items() if t not in published}
+    return out
+
+
+def published_counts(stats: dict[str, Any], mode: str, ns: str = '',
+                     commands: str = '/effort_controller/commands') -> dict[str, tuple[int | None, int]]:
+    """Per topic the recorder records and can check: (messages published by the node stats, 1 if the
+    node was stopped in the middle of a publish else 0)."""
     plant = stats.get('sim_plant', {})
     ctl = stats.get('computed_torque_controller', {})
     pub = stats.get('trajectory_publisher', {})
@@ -789,19 +812,18 @@ def check_counts(stats: dict[str, Any], bag_counts: dict[str, int], mode: str, n
         sources['/feed_hold'] = (plant, 'feed_hold_messages')
     if mode == 'lockstep':
         sources['/clock'] = (plant, 'clock')  # remapped with the namespace, as the rest
-    out: dict[str, Any] = {'topics': {}, 'all_recorded': True}
-    for topic, (node, key) in sources.items():
-        sent, in_flight = node.get(key), int(node.get(key + ros_env.IN_FLIGHT, 0))
-        got = bag_counts.get(ns + topic, 0)
-        out['topics'][ns + topic] = row = {'published': sent, 'recorded': got}
-        if in_flight:
-            row['in_flight'] = in_flight
-        if sent is None or not sent <= got <= sent + in_flight:
-            out['all_recorded'] = False
-    # recorded but not checkable: /diagnostics is on wall time, and its last may follow the recorder's stop
-    expected = {ns + t for t in sources}
-    out['also_recorded'] = {t: n for t, n in bag_counts.items() if t not in expected}
-    return out
+    return {ns + topic: (node.get(key), int(node.get(key + ros_env.IN_FLIGHT, 0)))
+            for topic, (node, key) in sources.items()}
+
+
+def expect_recorded(work: Path, mode: str, ns: str = '',
+                    commands: str = '/effort_controller/commands') -> None:
+    """Once the publishers have stopped: write what they published for the recorder
+    (its expected_counts_file), which takes messages until it has them all before it finishes."""
+    counts = {t: n for t, (n, _) in published_counts(read_stats(work), mode, ns, commands).items() if n}
+    tmp = work / (EXPECTED_COUNTS + '.tmp')
+    tmp.write_text(json.dumps(counts))
+    tmp.replace(work / EXPECTED_COUNTS)
 
 
 def format_summary(s: dict[str, Any]) -> str:

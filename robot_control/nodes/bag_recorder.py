@@ -14,8 +14,11 @@ docs/architecture.md (start-up barrier).
 """
 from __future__ import annotations
 
+import json
+import os
 import struct
 import time
+from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
@@ -119,6 +122,11 @@ class BagRecorder:
             raise ConfigError(f'batch_period: must be >= 0 s and below flush_period ({flush:g} s), '
                               f'got {self.batch_period}')
         self.stats_file = str(params['stats_file'])
+        self.expected_file = str(params['expected_counts_file'])
+        self.expected_timeout = float(params['expected_counts_timeout'])
+        self.expected: dict[str, int] | None = None
+        self.expected_deadline = 0.0
+        self.started_wall = time.time()
         try:
             self.writer = BagWriter(path, custom_data={'recorder': 'robot_control'})
         except ValueError as exc:
@@ -281,6 +289,8 @@ class BagRecorder:
                 self.next_discovery = time.monotonic() + DISCOVERY_PERIOD
                 self.discover_controllers()
             spinner.drain(timeout_sec=0.1)
+            if self.expected_file and self._runner_done():
+                return 0
             if self.batch_period:
                 spinner.sleep(self.batch_period)   # services answered meanwhile
         return 1
@@ -309,6 +319,28 @@ class BagRecorder:
         if self.failure is not None:
             self.node.get_logger().error(self.failure_line())
         self.node.get_logger().info(f'bag closed: {self.writer.message_count} messages')
+
+    def _runner_done(self) -> bool:
+        """The runner's ending: once its expected_counts_file appears (newer than our start), True
+        when the bag holds every message it names, or expected_counts_timeout after it appeared.
+        The publishers have stopped by then; their last messages may still be on their way."""
+        if self.expected is None:
+            try:
+                if os.stat(self.expected_file).st_mtime < self.started_wall:
+                    return False   # another run's
+                counts = json.loads(Path(self.expected_file).read_text())
+            except (OSError, ValueError):
+                return False   # not there yet (or half written: the runner renames it into place)
+            self.expected = {t: int(n) for t, n in counts.items() if t in self.subs}
+            self.expected_deadline = time.monotonic() + self.expected_timeout
+        have = self.writer.topic_counts
+        missing = {t: n - have.get(t, 0) for t, n in self.expected.items() if have.get(t, 0) < n}
+        if missing and time.monotonic() < self.expected_deadline:
+            return False
+        if missing:
+            self.node.get_logger().warning(
+                f'stopping without {missing} of the messages published (waited {self.expected_timeout:g} s)')
+        return True
 
     def failure_line(self) -> str:
         """One line: what stopped the recording, when (state stamps), what the bag holds."""

@@ -780,6 +780,23 @@ stats_file:
   read_only: true
   description: Write counts and timing here (JSON) on exit
   nodes: [sim_plant, computed_torque_controller, trajectory_publisher, bag_recorder]
+expected_counts_file:
+  type: string
+  default_value: ''
+  read_only: true
+  description: >-
+    The runner's ending: once this JSON file of {topic: messages published} appears (the runner
+    writes it when the publishers have stopped), the recorder takes messages until it holds that
+    many of each, at most expected_counts_timeout, then finishes the bag and exits 0; empty: off
+  nodes: [bag_recorder]
+expected_counts_timeout:
+  type: double
+  default_value: 2.0
+  read_only: true
+  description: The longest the recorder waits for the messages of expected_counts_file (s)
+  validation:
+    bounds<>: [0.0, 20.0]
+  nodes: [bag_recorder]
 announce_ready:
   type: bool
   default_value: false

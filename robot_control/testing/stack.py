@@ -805,7 +805,7 @@ class Stack:
         if plant.returncode != 0:
             raise StackError(self._died(_PLANT))
         # the last messages reach the recorder while the others stop (the runner's settle time)
-        codes = self.stop(recorder_not_before=time.monotonic() + runner.RECORDER_SETTLE)
+        codes = self.stop()
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if bad:
             raise StackError(f'nodes exited with errors {bad}:\n' + '\n'.join(self._died(n) for n in bad))
@@ -813,18 +813,27 @@ class Stack:
             raise StackError(self.bag_note)
         return codes
 
-    def stop(self, recorder_not_before: float = 0.0) -> dict[str, int]:
+    def stop(self) -> dict[str, int]:
         """Stop every node with the runner's ending (:func:`robot_control.launch.runner.stop_nodes`: the
         plant first, the recorder last, SIGINT then SIGTERM then SIGKILL), check the bag (repaired
         if the recorder could not finish it: ``bag_note`` says which) and read the node stats.
-        Idempotent; returns the exit codes. The recorder is stopped no earlier than
-        `recorder_not_before` (time.monotonic())."""
+        Idempotent; returns the exit codes. The controllers added by :meth:`add_controller` stop
+        with the helpers, before the recorder."""
         if self._stopped:
             return self.exit_codes
         self._stopped = True
-        self.exit_codes = runner.stop_nodes(self.procs, recorder_not_before)
-        for name in self.extra:  # controllers added by add_controller, after the stack's nodes
-            self.exit_codes[name] = runner.stop_node(self.procs[name])
+        extra: dict[str, int] = {}
+
+        def before_recorder() -> None:
+            for name in self.extra:
+                extra[name] = runner.stop_node(self.procs[name])
+            if self.work_dir is not None:
+                runner.expect_recorded(self.work_dir, self.options.mode, '',
+                                       '/' + runner.command_topic(self.options, self._params_file.params))
+        self.exit_codes = runner.stop_nodes(self.procs, before_recorder)
+        if _RECORDER not in self.procs:   # (then the hook did not run)
+            extra = {name: runner.stop_node(self.procs[name]) for name in self.extra}
+        self.exit_codes.update(extra)
         if self.node is not None:  # the collectors hold all that was delivered, tail included
             self.node.drain()
         if _RECORDER in self.nodes and self.bag is not None:

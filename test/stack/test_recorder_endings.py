@@ -200,3 +200,48 @@ def test_recorder_on_a_full_disk_stops_says_so_in_one_line_and_finishes_the_bag(
             and 'out of disk space' in stats['failure'])
     assert _rosbags_count(bag) == saved
     assert reindex(bag)['message_count'] == saved
+
+
+@pytest.mark.parametrize('late, expected', [(40, 140), (0, 1000)], ids=['all-come', 'never-come'])
+def test_the_recorder_finishes_once_it_holds_the_counts_of_its_expected_counts_file(
+        launch: Launcher, ros: TestNode, tmp_path: Path, late: int, expected: int) -> None:
+    """The runner's ending: once expected_counts_file appears, the recorder takes messages until it
+    holds its counts (those still on their way too), at most expected_counts_timeout, then finishes
+    the bag and exits 0 on its own. A file older than the recorder (another run's) is ignored."""
+    bag, want = tmp_path / 'bag', tmp_path / 'expected.json'
+    want.write_text(json.dumps({STATE_TOPIC: 1}))
+    os.utime(want, (time.time() - 60, time.time() - 60))
+    # a deep history, as the stack's publishers keep: a sample the recorder misses is sent again
+    pub = ros.publisher(JointState, STATE_TOPIC, QoSProfile(depth=1000, reliability=STATE_QOS.reliability,
+                                                            durability=STATE_QOS.durability))
+    rec = launch.start('bag_recorder', RECORDER, '-p', f'bag_path:={bag}', '-p', f'topics:=["{STATE_TOPIC}"]',
+                       '-p', f'stats_file:={tmp_path / "recorder.json"}',
+                       '-p', f'expected_counts_file:={want}', '-p', 'expected_counts_timeout:=1.5', params=[])
+    wait_until(lambda: pub.get_subscription_count() >= 1, START_TIMEOUT, 'the recorder to subscribe')
+    rec.wait_log('recording')
+    msg = JointState(name=['joint1', 'joint2'], position=[0.1, 0.2], velocity=[0.0, 0.0])
+
+    def send(n: int, first: int) -> None:
+        for k in range(first, first + n):
+            msg.header.stamp = ns_stamp(1_000_000_000 + k * 5_000_000)
+            pub.publish(msg)
+            time.sleep(0.002)
+    send(100, 0)
+    assert rec.running(), 'the old file ended the recording: ' + rec.tail()
+    t0 = time.monotonic()
+    tmp = tmp_path / 'expected.tmp'
+    tmp.write_text(json.dumps({STATE_TOPIC: expected, '/not_recorded': 5}))
+    tmp.replace(want)
+    send(late, 100)   # after the file: still on their way, as a stopped publisher's last ones
+    assert rec.wait(START_TIMEOUT) == 0, rec.tail()
+    took = time.monotonic() - t0
+    stats = json.loads((tmp_path / 'recorder.json').read_text())
+    if late:
+        assert stats['topics'] == {STATE_TOPIC: 140} and took < 1.5, (stats, took)
+        assert not rec.lines('stopping without'), rec.output()
+    else:   # bounded: the bag is finished with what came, and the line says what is missing
+        assert stats['topics'] == {STATE_TOPIC: 100} and took >= 1.5, (stats, took)
+        assert len(rec.lines('stopping without')) == 1, rec.output()
+        assert "{'/joint_states': 900}" in rec.output(), rec.output()
+    with BagReader(bag) as r:
+        assert r.message_count == stats['messages'] and r.indexed
