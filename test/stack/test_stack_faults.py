@@ -399,7 +399,11 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     # finds the arm near its setpoint instead of far behind a trajectory that ran on
     traj.wait_log('trajectory time stands still', REPLY_TIMEOUT)
     traj.wait_log('trajectory resumes', REPLY_TIMEOUT)
-    assert e_first < 2e-2, f'the arm was {e_first:.3g} rad off the trajectory after the hold: no feed hold'
+    # held: the arm stops where trajectory time stood, give or take the periods it ran on under the
+    # last command before braking (max_late_periods 3, and a tick or two missed under load: at the
+    # fast case's 1.58 rad/s, 6 periods are 0.047 rad; Q20 saw 0.032). Without the hold the arm would
+    # be a whole outage behind a trajectory that ran on (the case lasts 2 s): tenths of a radian
+    assert e_first < 0.06, f'the arm was {e_first:.3g} rad off the trajectory after the hold: no feed hold'
     assert plant.stop(signal.SIGINT) == 0, plant.tail()
     s = json.loads(stats.read_text())
     assert s['safe_steps'] >= 40 and s['timeouts'] >= 40
