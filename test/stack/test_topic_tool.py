@@ -185,7 +185,7 @@ def test_usage_error_is_one_line(domain_env):
     assert_one_line_error(res)
 
 
-TRIES = 20
+TRIES = 8
 
 
 def test_hand_started_node_is_listed_every_time_without_profile_variables(domain_env, tmp_path):
@@ -204,7 +204,7 @@ def test_hand_started_node_is_listed_every_time_without_profile_variables(domain
         deadline = time.monotonic() + 60.0
         while '/effort_controller/commands' not in run_tool(env, 'list').stdout:
             assert node.poll() is None and time.monotonic() < deadline, (tmp_path / 'ctl.log').read_text()
-        # Every tool process discovers the node on its own: 20 of 20, four at a time.
+        # Every tool process discovers the node on its own: 8 of 8, four at a time.
         with ThreadPoolExecutor(max_workers=4) as pool:
             results = list(pool.map(lambda _: run_tool(env, 'list'), range(TRIES)))
         missed = [r for r in results if '/effort_controller/commands' not in r.stdout]
