@@ -122,9 +122,12 @@ def _run_in_bursts(stack: Stack, name: str, done: Callable[[], bool]) -> None:
 
 
 def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_path) -> None:
-    # command_timeout 30 s: a controller held in SIGSTOP holds the lockstep plant, not a timeout
+    # command_timeout 30 s: a controller held in SIGSTOP holds the lockstep plant, not a timeout.
+    # 6 s (1201 states; the case moves for 2 s, then holds its end): a starved test node sees the
+    # states late, so a burst can run on past the 150 it waits for (L33: the first controller had
+    # answered 372 of a 2 s run's 401, and the second found 29 left of the 100 it needs)
     with Stack(CONFIG, case='fast', law='computed_torque', mode='lockstep', mass_error=0.10, com_error=0.05,
-               command_timeout=30.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               command_timeout=30.0, duration=6.0, hold=True, work_dir=tmp_path / 'w') as stack:
         node = stack.node
         stack.add_controller(SECOND, 'pd_gravity')
         assert node.lifecycle_state(SECOND) == 'inactive'       # autostart false: configured, no commands
@@ -155,13 +158,13 @@ def test_a_second_controller_takes_over_and_hands_back_on_the_running_plant(tmp_
     # one command per state, from one controller at a time, and the plant never waited out a state
     assert plant['safe_steps'] == 0 and plant['timeouts'] == 0 and plant['unpaired_commands'] == 0, \
         (plant, logs)
-    assert plant['commands'] == plant['states'] == 401 and plant['late_commands'] == 0
+    assert plant['commands'] == plant['states'] == 1201 and plant['late_commands'] == 0
     states = [int(s) for s in data.state_stamp_ns]
     answered = [command_stamp(c) for c in commands]
-    assert len(states) == 401 and sorted(answered) == states, \
+    assert len(states) == 1201 and sorted(answered) == states, \
         ([s for s in set(answered) if answered.count(s) > 1], logs)
     assert not set(ctl_stamps) & set(second_stamps)
-    assert set(ctl_stamps) | set(second_stamps) <= set(states) and len(ctl_stamps) + len(second_stamps) >= 300
+    assert set(ctl_stamps) | set(second_stamps) <= set(states) and len(ctl_stamps) + len(second_stamps) >= 900
     assert len(second_stamps) >= 100 and second_stamps == sorted(second_stamps)
     # the first stamp each side answered as seen (a missed sample moves it later, within 10 steps)
     handover = [second_stamps[0], min(s for s in ctl_stamps if s > second_stamps[-1])]
