@@ -65,8 +65,10 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
     from robot_control.testing import Stack
     # at the runner's real-time priority (SCHED_FIFO 50), as a realtime run beside other work would
     # be: without it, two CPU hogs alone kept every second over the ERROR threshold (L6)
+    # 30 s, stopped once the plant has recovered: each wait below falls inside the run however late
+    # the test node sees the statuses
     with Stack(CONFIG, case='fast', law='computed_torque', mode='realtime', realtime_priority=50,
-               duration=8.0, hold=True, work_dir=tmp_path / 'w') as stack:
+               duration=30.0, hold=True, work_dir=tmp_path / 'w') as stack:
         diags = stack.node.collect(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         stack.node.wait_matched(diags)
         stack.release()
@@ -96,4 +98,5 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
             return v['stepping'] == 'True' and int(v['safe_steps']) <= 20
         diags.wait(lambda m: next((st for st in plant(m)[n:] if recovered(st)), None), 30.0,
                    'the plant with its safe steps under the ERROR threshold again')
-        stack.wait_done()
+        codes = stack.stop()
+    assert all(c in (0, -2, 130) for c in codes.values()), codes
