@@ -454,7 +454,10 @@ def run_user_goal(tmp_path: Path, velocities: bool, bad_goal: bool = False) -> d
     vs = clamped_spline_velocities(y, np.asarray(at.qd)) if velocities else [None] * 3
     pts = [(float(i + 1), y[i + 1], vs[i], None) for i in range(3)]
     out: dict = {}
-    with Stack(CONFIG, case='slow', duration=10.0, work_dir=tmp_path,
+    # 30 s, stopped once the errors this test judges have come: a lockstep plant runs as fast as it
+    # can, and a starved test node that saw the first goal's success late sent the bad goal at the end
+    # of a 10 s run (L34: one state after it, against the 100 judged)
+    with Stack(CONFIG, case='slow', duration=30.0, work_dir=tmp_path,
                nodes=('sim_plant', 'computed_torque_controller', 'trajectory_publisher')) as stack:
         plant = stack.procs['sim_plant']
         # the publisher streams (has taken a state) before the plant stops: a goal before that is
@@ -479,7 +482,11 @@ def run_user_goal(tmp_path: Path, velocities: bool, bad_goal: bool = False) -> d
             log = stack.log('trajectory_publisher').splitlines()
             out['reject_lines'] = [ln for ln in log if REJECTED in ln]
             out['sent_ns'] = sent
-        stack.wait_done(timeout=RUN_WAIT)
+        until = max(GOAL_START + 4_000_000_000, out.get('sent_ns', 0) + 1_000_000_000)
+        stack.errors.wait(lambda m: bool(m) and stamp_ns(m[-1].header.stamp) >= until, RUN_WAIT,
+                          f'tracking errors up to t={until / 1e9:g} s')
+        codes = stack.stop()
+        assert all(c in (0, -2, 130) for c in codes.values()), codes
         errs = [(stamp_ns(m.header.stamp), np.asarray(m.effort), np.asarray(m.position))
                 for m in stack.errors.msgs]
         out['stats'] = stack.stats
