@@ -804,7 +804,7 @@ class Stack:
         self._wait(lambda: plant.poll() is not None, timeout, 'sim_plant to finish the case')
         if plant.returncode != 0:
             raise StackError(self._died(_PLANT))
-        # the last messages reach the recorder while the others stop (the runner's settle time)
+        # the recorder finishes once it holds what the others published (the runner's ending)
         codes = self.stop()
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
         if bad:
@@ -831,8 +831,9 @@ class Stack:
                 runner.expect_recorded(self.work_dir, self.options.mode, '',
                                        '/' + runner.command_topic(self.options, self._params_file.params))
         self.exit_codes = runner.stop_nodes(self.procs, before_recorder)
-        if _RECORDER not in self.procs:   # (then the hook did not run)
-            extra = {name: runner.stop_node(self.procs[name]) for name in self.extra}
+        for name in self.extra:   # the hook does not run without a live recorder
+            if name not in extra:
+                extra[name] = runner.stop_node(self.procs[name])
         self.exit_codes.update(extra)
         if self.node is not None:  # the collectors hold all that was delivered, tail included
             self.node.drain()

@@ -530,7 +530,10 @@ def test_realtime_across_the_link(two_hosts):
 
 def test_link_cut_safe_action_and_resume(two_hosts):
     pair = two_hosts['pair']
-    cfg = long_config(two_hosts['work'], 8.0)   # 4 s after the link is back
+    # 12 s: the cut comes 2 s after the test sees the plant start, which beside two hogs may be seconds
+    # late, and control must then have 2 s left after it resumed (L36: cut at step 859, resumed at
+    # 1374 of an 8 s run's 1601, against the 1201 needed)
+    cfg = long_config(two_hosts['work'], 12.0)
     timeline: dict[str, float] = {}
 
     def cut(procs: dict[str, subprocess.Popen[bytes]], work: Path) -> dict[str, float]:
