@@ -328,6 +328,9 @@ RECORDER_STOP_WAIT = 30.0
 #: The recorder's expected_counts_file, in the run's work folder (expect_recorded).
 EXPECTED_COUNTS = 'bag_recorder.expected.json'
 TERM_WAIT = 5.0
+#: The exit codes of a node that stopped as asked: done (0), or SIGINT (-2 if it died of the
+#: signal, 130 from its own handler).
+CLEAN_EXITS = (0, -2, 130)
 #: Stop order in every ending: the plant first (the run ends; while it runs without commands it
 #: holds its safe action), then the helpers, the recorder last so it records all of it.
 STOP_ORDER = ('sim_plant', 'trajectory_publisher', 'computed_torque_controller', 'bag_recorder')
@@ -535,6 +538,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
     # read and checked once (every node's parameters, by the nodes' own schema, before any process
     # starts); `params` (the merged /**) goes to every builder below
     params = read_checked(opts.config).params
+    commands = '/' + command_topic(opts, params)   # the run's command topic (the namespace goes before it)
     duration = case_duration(params, opts.case)
     if bag.exists():
         raise ConfigError(f'--bag: {bag} already exists; choose a new directory')
@@ -596,9 +600,8 @@ def _run(opts: RunOptions) -> dict[str, Any]:
             interrupted = True
         finally:
             # every ending: in order, gracefully first, the recorder last, once it has what they sent
-            codes = stop_nodes(procs, lambda: expect_recorded(
-                work, opts.mode, namespace_prefix(opts.namespace), '/' + command_topic(opts, params)))
-        bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
+            codes = stop_nodes(procs, lambda: expect_recorded(work, opts.mode, ns, commands))
+        bad = {n: c for n, c in codes.items() if c not in CLEAN_EXITS}
         if not failure and not interrupted and bad:
             failure = f'nodes exited with errors {bad}: ' + '; '.join(_last_line(logs[n]) for n in bad)
         bag_note = bag_state(bag)
@@ -639,7 +642,7 @@ def _run(opts: RunOptions) -> dict[str, Any]:
         'domain_id': domain, 'wall_time_s': run_wall, 'rate_hz': rate,
         'steps_per_second': _steps_per_second(plant_stats),
         'tracking': tracking_summary(data), 'timing': timing_summary(data, 1.0 / rate),
-        'messages': check_counts(stats, data.counts, opts.mode, ns, '/' + command_topic(opts, params)),
+        'messages': check_counts(stats, data.counts, opts.mode, ns, commands),
         'namespace': ns or '/', 'node_stats': stats,
         # states on the topic that are not the plant's (another publisher): excluded, not judged
         'excluded_states': dict(data.excluded_states),

@@ -95,6 +95,21 @@ def process_environment(domain_id: int, *, set_domain: bool = True) -> dict[str,
 
 # --- node processes -------------------------------------------------------------------------
 
+def log_tail(path: Path, n: int = 15) -> str:
+    """The last ``n`` lines of a node's log file ('' if it cannot be read)."""
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
+    except OSError:
+        return ''
+
+
+def report_logs(logs: Mapping[str, Path], n: int = 25) -> None:
+    """Each log's last ``n`` lines on stderr, under its name: what a failed test shows (pytest
+    prints a failed test's stderr with it)."""
+    for name, path in logs.items():
+        print(f'--- {name} (the end of its log) ---\n{log_tail(path, n)}', file=sys.stderr)
+
+
 class NodeProcess:
     """One node (``python -m module --ros-args ...``) with stdout+stderr in ``log_path``.
 
@@ -126,7 +141,7 @@ class NodeProcess:
         return [ln for ln in self.output().splitlines() if substring in ln]
 
     def tail(self, n: int = 15) -> str:
-        return '\n'.join(self.output().splitlines()[-n:])
+        return log_tail(self.log_path, n)
 
     def wait_log(self, substring: str, timeout: float = START_TIMEOUT, count: int = 1) -> list[str]:
         """Wait until the log has at least ``count`` lines containing ``substring``."""
@@ -645,13 +660,8 @@ class Stack:
             if keep and self.work_dir is not None:
                 shutil.rmtree(self.work_dir, ignore_errors=True)
 
-    def _report_failure(self, lines: int = 25) -> None:
-        for name, path in self.logs.items():
-            try:
-                tail = path.read_text(errors='replace').splitlines()[-lines:]
-            except OSError:
-                continue
-            print(f'--- {name} (last {len(tail)} lines of its log) ---', *tail, sep='\n', file=sys.stderr)
+    def _report_failure(self) -> None:
+        report_logs(self.logs)
         for name, stats in self.stats.items():
             print(f'--- {name} stats: {json.dumps(stats, sort_keys=True)[:2000]}', file=sys.stderr)
 
@@ -806,7 +816,7 @@ class Stack:
             raise StackError(self._died(_PLANT))
         # the recorder finishes once it holds what the others published (the runner's ending)
         codes = self.stop()
-        bad = {n: c for n, c in codes.items() if c not in (0, -2, 130)}
+        bad = {n: c for n, c in codes.items() if c not in runner.CLEAN_EXITS}
         if bad:
             raise StackError(f'nodes exited with errors {bad}:\n' + '\n'.join(self._died(n) for n in bad))
         if _RECORDER in self.nodes and 'finalised with' not in self.bag_note:
@@ -971,8 +981,7 @@ class Stack:
 
     def _died(self, name: str) -> str:
         p = self.procs[name]
-        tail = '\n'.join(self.log(name).splitlines()[-15:])
-        return f'{name} {runner.how_it_ended(int(p.returncode))}:\n{tail}'
+        return f'{name} {runner.how_it_ended(int(p.returncode))}:\n{log_tail(self.logs[name])}'
 
     def _wait(self, pred: Callable[[], Any], timeout: float, what: str) -> Any:
         """wait_until, failing at once (with the log) when a node other than a finished plant exits."""

@@ -109,8 +109,11 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
                                                                    ros: TestNode, tmp_path: Path) -> None:
     recorded_cmds = [np.array(deserialize_message(m.data, Float64MultiArray).data)
                      for m in bag_messages(recorded, COMMAND_TOPIC)]
-    n_states = len(bag_messages(recorded, STATE_TOPIC))
+    state_stamps = [stamp_ns(deserialize_message(m.data, JointState).header.stamp)
+                    for m in bag_messages(recorded, STATE_TOPIC)]
+    n_states = len(state_stamps)
     assert len(recorded_cmds) == n_states == 401
+    recorded_by_stamp = dict(zip(state_stamps, recorded_cmds, strict=True))
 
     cmds = ros.collect(Float64MultiArray, COMMAND_TOPIC, DEEP)
     errs = ros.collect(JointState, TRACKING_ERROR_TOPIC, DEEP)
@@ -132,8 +135,6 @@ def test_replayed_states_and_setpoints_give_the_recorded_commands(recorded: Path
     states = play(launch, 'replay_states', recorded, f'topics:={STATE_TOPIC}', f'rate:={STATE_RATE}',
                   'wait_for_subscribers:=2', f'stats_file:={stats}')
     assert states.wait(PLAY_TIMEOUT) == 0, states.tail()
-    recorded_by_stamp = {stamp_ns(deserialize_message(s.data, JointState).header.stamp): c
-                         for s, c in zip(bag_messages(recorded, STATE_TOPIC), recorded_cmds, strict=True)}
     try:
         cmds.wait_count(n_states, 30.0, 'replayed commands')
     except AssertionError:

@@ -61,6 +61,7 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
 
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
+    from robot_control.launch.runner import CLEAN_EXITS
     from robot_control.ros.diagnostics import DIAGNOSTICS_QOS
     from robot_control.testing import Stack
     # at the runner's real-time priority (SCHED_FIFO 50), as a realtime run beside other work would
@@ -99,4 +100,4 @@ def test_a_stalled_controller_turns_the_plants_diagnostics_to_error_and_back(tmp
         diags.wait(lambda m: next((st for st in plant(m)[n:] if recovered(st)), None), 30.0,
                    'the plant with its safe steps under the ERROR threshold again')
         codes = stack.stop()
-    assert all(c in (0, -2, 130) for c in codes.values()), codes
+    assert all(c in CLEAN_EXITS for c in codes.values()), codes

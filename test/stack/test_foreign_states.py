@@ -39,7 +39,7 @@ def inject(stack: Stack) -> int:
 
 def check_run(stack: Stack, mode: str) -> object:
     codes = stack.wait_done()   # raises when a node failed or the bag was not finalised
-    assert all(c in (0, -2, 130) for c in codes.values()), codes
+    assert all(c in runner.CLEAN_EXITS for c in codes.values()), codes
     data = stack.run_data()
     assert data.excluded_states == {'duplicate_stamp': 1, 'malformed': 1}
     ctl, plant = stack.stats['computed_torque_controller'], stack.stats['sim_plant']

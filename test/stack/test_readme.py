@@ -30,9 +30,7 @@ from support.readme import (
 )
 
 from robot_control.ros import env as ros_env
-
-#: each background job's output file, by pid
-_OUTPUTS: dict[int, Path] = {}
+from robot_control.testing.stack import report_logs
 
 
 @pytest.fixture
@@ -74,12 +72,16 @@ def test_the_offline_studies_run_as_written(clone: Path) -> None:
     assert list((clone / 'out' / 'robustness').glob('*.png'))
 
 
-def _output(job: subprocess.Popen[bytes], chars: int = 6000) -> str:
-    """The tail of a job's output file (stdout and stderr in one)."""
-    return _OUTPUTS[job.pid].read_text(errors='replace')[-chars:]
+def _job_output(clone: Path, n: int) -> Path:
+    """The output file (stdout and stderr in one) of the block's n-th background job, %n."""
+    return clone / f'job{n}.out'
 
 
-def _wait_or_dump(job: subprocess.Popen[bytes], timeout: float) -> int:
+def _output(path: Path, chars: int = 6000) -> str:
+    return path.read_text(errors='replace')[-chars:]
+
+
+def _wait_or_dump(job: subprocess.Popen[bytes], out: Path, timeout: float) -> int:
     """The job's exit code; if it hangs, fail with its threads' stacks (the runner dumps them on
     SIGUSR1) and its output."""
     try:
@@ -92,7 +94,7 @@ def _wait_or_dump(job: subprocess.Popen[bytes], timeout: float) -> int:
             job.kill()
             job.wait()
         raise AssertionError(f'{job.args[:3]} did not exit within {timeout:g} s of SIGINT:\n'
-                             f'{_output(job)}') from None
+                             f'{_output(out)}') from None
 
 
 def _dump_failure(jobs: list[subprocess.Popen[bytes]], clone: Path) -> None:
@@ -101,16 +103,15 @@ def _dump_failure(jobs: list[subprocess.Popen[bytes]], clone: Path) -> None:
     for job in reversed(jobs):
         if job.poll() is None:
             job.send_signal(signal.SIGINT)
-    for job in reversed(jobs):
+    for n, job in reversed(list(enumerate(jobs, 1))):
         try:
             job.wait(60)
         except subprocess.TimeoutExpired:
             job.kill()
             job.wait(10)
-        print(f'--- {job.args[:3]} (exit {job.returncode}) ---\n{_output(job, 3000)}', file=sys.stderr)
-    for log in sorted((clone / 'runs' / 'slow' / 'run').glob('*.log')):
-        tail = log.read_text(errors='replace').splitlines()[-25:]
-        print(f'--- {log.name} ---', *tail, sep='\n', file=sys.stderr)
+        print(f'--- {job.args[:3]} (exit {job.returncode}) ---\n{_output(_job_output(clone, n), 3000)}',
+              file=sys.stderr)
+    report_logs({log.name: log for log in sorted((clone / 'runs' / 'slow' / 'run').glob('*.log'))})
 
 
 def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
@@ -133,18 +134,17 @@ def test_a_running_stack_from_one_shell(clone: Path, domain: int) -> None:
                 for job in reversed(jobs):
                     job.send_signal(signal.SIGINT)
                 # bounded by the runner itself: 10 s a node, 30 s the recorder, then SIGTERM and SIGKILL
-                codes = [_wait_or_dump(job, 90) for job in reversed(jobs)]
+                codes = [_wait_or_dump(job, _job_output(clone, n), 90)
+                         for n, job in reversed(list(enumerate(jobs, 1)))]
                 # the run (%1) says it was interrupted
-                assert codes[1] == 130, _output(jobs[0])
+                assert codes[1] == 130, _output(_job_output(clone, 1))
                 continue
             command = shlex.split(line, comments=True)
             if command[-1] == '&':
                 # output to a file: a pipe nobody reads fills up (64 kB) and blocks the node on a write
-                out = clone / f'job{len(jobs) + 1}.out'
-                with open(out, 'wb') as f:
+                with open(_job_output(clone, len(jobs) + 1), 'wb') as f:
                     jobs.append(subprocess.Popen(command[:-1], cwd=clone, env=env, stdout=f,
                                                  stderr=subprocess.STDOUT, start_new_session=True))
-                _OUTPUTS[jobs[-1].pid] = out
                 continue
             if 'topic list' in line:
                 wait_for(line, clone, env, '/joint_states')

@@ -34,6 +34,7 @@ from support.stack import (
     wait_until,
 )
 
+from robot_control.launch.runner import CLEAN_EXITS
 from robot_control.ros.messages import command_msg, parse_feed_hold, stamp_ns
 from robot_control.ros.names import (
     COMMAND_QOS,
@@ -324,7 +325,7 @@ def test_real_time_not_permitted_is_one_warning_and_the_node_runs(tmp_path: Path
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(15)
-    assert proc.returncode in (0, -2, 130)
+    assert proc.returncode in CLEAN_EXITS
 
 
 def test_invalid_realtime_priority_exits_2_naming_it(launch: Launcher) -> None:

@@ -95,7 +95,7 @@ def test_lockstep_stack_is_the_runners_run(tmp_path: Path) -> None:
         assert domain not in (None, 0, DOMAIN_ID) and domain in ros_env._held_locks
         assert {p.args[0] for p in stack.procs.values()} == {sys.executable}
         codes = stack.wait_done()
-        assert set(codes) == set(STACK_NODES) and all(c in (0, -2, 130) for c in codes.values())
+        assert set(codes) == set(STACK_NODES) and all(c in runner.CLEAN_EXITS for c in codes.values())
         assert 'finalised with' in stack.bag_note and (tmp_path / 'bag' / 'metadata.yaml').is_file()
         assert _processes_gone(stack)
         # the plant waited for the test node: every state, command and error, state 0 first

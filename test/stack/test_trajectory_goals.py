@@ -36,6 +36,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_control.core.joint_trajectory import JointSpline, Plan
 from robot_control.core.trajectory import TrajectoryClock
+from robot_control.launch.runner import CLEAN_EXITS
 from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.params.schema import default
@@ -486,7 +487,7 @@ def run_user_goal(tmp_path: Path, velocities: bool, bad_goal: bool = False) -> d
         stack.errors.wait(lambda m: bool(m) and stamp_ns(m[-1].header.stamp) >= until, RUN_WAIT,
                           f'tracking errors up to t={until / 1e9:g} s')
         codes = stack.stop()
-        assert all(c in (0, -2, 130) for c in codes.values()), codes
+        assert all(c in CLEAN_EXITS for c in codes.values()), codes
         errs = [(stamp_ns(m.header.stamp), np.asarray(m.effort), np.asarray(m.position))
                 for m in stack.errors.msgs]
         out['stats'] = stack.stats

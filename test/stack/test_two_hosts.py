@@ -472,7 +472,7 @@ def test_shm_probe_sees_fast_dds_shared_memory_on_loopback(two_hosts):
 def test_lockstep_across_the_link_equals_offline(two_hosts):
     before = two_hosts['pair'].veth_counters()
     out = _run_split(two_hosts, 'lockstep', 'lockstep')
-    assert all(c in (0, -2, 130) for c in out['codes'].values()), _explain(out)
+    assert all(c in runner.CLEAN_EXITS for c in out['codes'].values()), _explain(out)
     plant = out['stats']['sim_plant']
     assert plant.get('completed'), _explain(out)
     model, off, _ = offline_of(out['opts'], out['work'])
@@ -504,7 +504,7 @@ def test_lockstep_across_the_link_equals_offline(two_hosts):
 
 def test_realtime_across_the_link(two_hosts):
     out = _run_split(two_hosts, 'realtime', 'realtime')
-    assert all(c in (0, -2, 130) for c in out['codes'].values()), _explain(out)
+    assert all(c in runner.CLEAN_EXITS for c in out['codes'].values()), _explain(out)
     plant = out['stats']['sim_plant']
     assert plant.get('completed'), _explain(out)
     lat = plant['command_latency_us']
@@ -547,7 +547,7 @@ def test_link_cut_safe_action_and_resume(two_hosts):
         return timeline
 
     out = _run_split(two_hosts, 'cut', 'realtime', config=cfg, case='long', during=cut, timeout=60)
-    assert all(c in (0, -2, 130) for c in out['codes'].values()), _explain(out)
+    assert all(c in runner.CLEAN_EXITS for c in out['codes'].values()), _explain(out)
     plant = out['stats']['sim_plant']
     assert plant.get('completed'), _explain(out)
     period_ns = int(1e9 / 200.0)
