@@ -219,6 +219,15 @@ class Launcher:
         self.procs.append(proc)
         return proc
 
+    def log_report(self, n: int = 25) -> str:
+        """Each started process's state and the last ``n`` lines of its log: what a failed test
+        shows (test/stack/conftest.py adds it to the failure's report)."""
+        parts = []
+        for p in self.procs:
+            state = 'running' if p.running() else f'exited {p.proc.returncode}'
+            parts.append(f'--- {p.log_path.stem} ({state}; the end of its log) ---\n{p.tail(n)}')
+        return '\n'.join(parts)
+
     def close(self) -> None:
         for p in self.procs:
             if p.running():

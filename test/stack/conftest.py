@@ -18,6 +18,19 @@ def ros_domain() -> Iterator[int]:
     shutdown()
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A failed test that started nodes through ``launch`` shows their log tails with its failure."""
+    outcome = yield
+    report = outcome.get_result()  # type: ignore[attr-defined]
+    if report.when != 'call' or not report.failed:
+        return
+    for name in ('launch', 'module_launch'):
+        launcher = getattr(item, 'funcargs', {}).get(name)
+        if launcher is not None and launcher.procs:
+            report.sections.append((f'node logs ({name})', launcher.log_report()))
+
+
 @pytest.fixture
 def launch(tmp_path: Path) -> Iterator[Launcher]:
     """Nodes as subprocesses, their output in log files, bounded waits on their logs; every
