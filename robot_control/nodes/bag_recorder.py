@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from robot_control.bag import BagReader, BagWriter, QosProfile
-from robot_control.bag.tf import TF_NAME, TF_TYPE, tf_message
+from robot_control.bag.tf import TF_NAME, TF_TYPE, TfThrottle, tf_message
 from robot_control.bag.writer import BagWriteError
 from robot_control.core.validation import ConfigError
 from robot_control.params.schema import SCHEMA
@@ -89,6 +89,14 @@ NOT_BY_DEFAULT = ('/clock', DIAGNOSTICS_NAME, POSITION_COMMAND_NAME, 'controller
 DEFAULT_TOPICS = list(SCHEMA['topics'].default)
 #: How often (s, wall) the recorder looks for other controllers' ~/tracking_error in the graph.
 DISCOVERY_PERIOD = 0.5
+
+
+def header_stamp(data: bytes) -> int | None:
+    """header.stamp in ns of a CDR message that starts with a std_msgs/Header (None if too short)."""
+    if len(data) < 12:
+        return None
+    sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+    return int(sec * 1_000_000_000 + nsec)
 
 
 class BagRecorder:
@@ -152,6 +160,7 @@ class BagRecorder:
         self.tf_topic = resolve(TF_NAME)   # /tf in the root namespace; a namespaced stack keeps its own
         self.links: Any = None
         self.pending_tf: list[tuple[bytes, int]] = []
+        self.tf_throttle = TfThrottle(float(params['tf_frequency']))
         # header stamps of the first and newest state given to the writer
         self.first_state_ns: int | None = None
         self.newest_state_ns: int | None = None
@@ -238,9 +247,8 @@ class BagRecorder:
         # them: keep each topic's log times in delivery (sequence) order
         log_time = max(received or time.time_ns(), self.last_log.get(topic, 0))
         self.last_log[topic] = log_time
-        if topic == self.state_topic and len(data) >= 12:  # CDR header, then header.stamp (sec, nanosec)
-            sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
-            self.newest_state_ns = sec * 1_000_000_000 + nsec
+        if topic == self.state_topic and (stamp := header_stamp(data)) is not None:
+            self.newest_state_ns = stamp
             if self.first_state_ns is None:
                 self.first_state_ns = self.newest_state_ns
         self.writer.write(topic, data, log_time, sent or log_time)
@@ -269,6 +277,9 @@ class BagRecorder:
             self._write_tf(state, log_time)
 
     def _write_tf(self, state: bytes, log_time: int) -> None:
+        stamp = header_stamp(state)
+        if stamp is None or not self.tf_throttle.due(stamp):
+            return   # decided before the state is deserialised: most of a skipped state's cost
         try:
             msg = deserialize_message(state, JointState)
         except Exception:  # noqa: BLE001 - not a state to draw; the state itself is recorded
@@ -277,7 +288,6 @@ class BagRecorder:
         if tf not in self.last_log:
             self.writer.add_topic(tf, TF_TYPE, [QosProfile()])
         self.last_log[tf] = max(log_time, self.last_log.get(tf, 0))
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         self.writer.write(tf, tf_message(stamp, self.links.of(list(msg.name), list(msg.position))),
                           self.last_log[tf], log_time)
 

@@ -774,6 +774,15 @@ batch_period:
   validation:
     bounds<>: [0.0, 10.0]
   nodes: [bag_recorder]
+tf_frequency:
+  type: double
+  default_value: 200.0
+  read_only: true
+  description: 'The most /tf messages written per second of state time, as robot_state_publisher''s
+    publish_frequency (a 1 kHz run: every 5th state); 0: one per recorded state'
+  validation:
+    bounds<>: [0.0, 10000.0]
+  nodes: [bag_recorder]
 stats_file:
   type: string
   default_value: ''

@@ -398,6 +398,16 @@ def test_degraded_run_exits_3_with_one_line_and_allow_degraded_accepts_it(tmp_pa
     r2 = _paused_until_degraded(*args, '--allow-degraded', bag=tmp_path / 'bag2')
     assert r2.returncode == 0, r2.stdout + r2.stderr
     assert 'verdict: degraded' in r2.stdout
+    # a 1 kHz bag: /tf at the recorder's tf_frequency (200 Hz), the first state of each 5 ms
+    from rosbags.highlevel import AnyReader
+    with AnyReader([sorted(tmp_path.glob('bag2_*'))[-1]]) as reader:
+        def messages(topic: str) -> list:
+            conns = [c for c in reader.connections if c.topic == topic]
+            return [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+        states = [stamp_ns(m.header.stamp) for m in messages(STATE_TOPIC)]
+        tfs = [stamp_ns(m.transforms[0].header.stamp) for m in messages('/tf')]
+    firsts = sorted({s // 5_000_000: s for s in sorted(states, reverse=True)}.values())
+    assert len(states) > 1000 and tfs == firsts, (len(states), len(tfs), len(firsts))
 
 
 def test_interrupted_run_says_whether_its_bag_was_finalised(tmp_path: Path) -> None:
