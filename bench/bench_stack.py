@@ -4,7 +4,8 @@
   200 Hz and at 1 kHz, against its floor measured in the same run: one round trip of a bare
   rclpy ping-pong between two processes (the mean of one just before and one just after the
   lockstep runs), plus the plant's `Plant.step` and the law's `update()` along the same case
-  in this process (target: a step within 1.25x the floor).
+  in this process (target: a step within 1.25x the floor). Each also at the realtime loop's
+  SCHED_FIFO 50 (`--realtime-priority 50`), against a ping-pong at that priority.
 - realtime rows over --seconds (default 60) each, computed torque with a 10 % / 5 % model
   error: idle; two CPU hogs beside it without real-time priority; the same with priority
   (SCHED_FIFO 50, the runner's default); and 1 kHz with priority. Each row: max tip error
@@ -121,6 +122,10 @@ def _row(summary: dict, lock_tip: float) -> dict:
 
 
 LOCKSTEP_RATES = (200.0, 1000.0)
+#: lockstep at normal scheduling (the runner's default) and at the realtime loop's SCHED_FIFO 50
+#: (`--realtime-priority 50`): the plant and controller hand each step to each other, and under
+#: normal scheduling a hand-off waits behind the other two nodes' wake-ups
+LOCKSTEP_PRIORITIES = (0, 50)
 
 ROWS = {  # name -> (hogs, realtime priority, rate Hz)
     'idle': (0, 50, 200.0),
@@ -148,21 +153,33 @@ def main() -> int:
         ap.error(f'unknown rows {unknown}')
     work = Path(tempfile.mkdtemp(prefix='rc_bench_'))
 
-    def pingpong() -> float:
+    def pingpong(priority: int) -> float:
         domain = ros_env.allocate_domain_id()
         try:
-            return float(measure_pingpong(5.0, ros_env.ros_environment(domain))['rate_hz'])
+            return float(measure_pingpong(5.0, ros_env.ros_environment(domain), priority=priority)['rate_hz'])
         finally:
             ros_env.release_domain_id(domain)
 
-    # the baseline either side of the lockstep run: this VM's ping-pong rate drifts (860 to
-    # 2223 round trips/s seen in one evening), so one measurement can be far off the other
-    ping_before = pingpong()
-    fast = 'fast' if config == CONFIG else 'via_fast'   # the throughput case (the arms' stack-test case)
-    locks = {hz: run(RunOptions(config=config, law='computed_torque', case=fast, mode='lockstep',
-                                bag=work / f'lockstep_{hz:g}', mass_error=0.10, com_error=0.05, rate_hz=hz))
+    # the baseline either side of the lockstep runs: this VM's ping-pong rate drifts (860 to
+    # 2223 round trips/s seen in one evening), so one measurement can be far off the other.
+    # Each priority against a ping-pong at that priority (0: normal scheduling).
+    # the throughput cases: the lecture's fast case (2001 steps at 1 kHz) and, at 200 Hz, the same
+    # moves ten times (4001 steps: the fast case's 401 are mostly the first steps' transient); an
+    # arm's via_fast at both rates
+    cases = {hz: ('fast_x10' if hz == 200.0 else 'fast') if config == CONFIG else 'via_fast'
              for hz in LOCKSTEP_RATES}
-    ping_after = pingpong()
+    pings: dict[int, list[float]] = {}
+    all_locks: dict[tuple[float, int], dict] = {}
+    for prio in LOCKSTEP_PRIORITIES:
+        before = pingpong(prio)
+        for hz in LOCKSTEP_RATES:
+            all_locks[hz, prio] = run(RunOptions(
+                config=config, law='computed_torque', case=cases[hz], mode='lockstep',
+                bag=work / f'lockstep_{hz:g}_{prio}', mass_error=0.10, com_error=0.05, rate_hz=hz,
+                realtime_priority=prio))
+        pings[prio] = [before, pingpong(prio)]
+    locks = {hz: all_locks[hz, 0] for hz in LOCKSTEP_RATES}
+    ping_before, ping_after = pings[0]
     lock = locks[200.0]
     rt_cfg = _realtime_params(a.seconds, work, config)
     # the lockstep reference of the realtime rows: the same long case, in the same run
@@ -189,19 +206,21 @@ def main() -> int:
         out_rows[name]['reference'] = 'lockstep' if rate == 200.0 else 'offline sampled at 1 kHz (= lockstep)'
     rate = (ping_before + ping_after) / 2
     floors = {}
-    for hz, summary in locks.items():
-        f = compute_floor_us(config, fast, hz)
-        f['round_trip_us'] = 1e6 / rate
+    floor_us = {hz: compute_floor_us(config, cases[hz], hz) for hz in LOCKSTEP_RATES}
+    for (hz, prio), summary in all_locks.items():
+        f = dict(floor_us[hz], priority=prio)
+        f['round_trip_us'] = 2e6 / sum(pings[prio])
         f['floor_us'] = f['round_trip_us'] + f['plant_step_us'] + f['law_update_us']
         f['step_us'] = 1e6 / summary['steps_per_second']
         f['ratio_to_floor'] = f['step_us'] / f['floor_us']
         f['real_time_factor'] = summary['steps_per_second'] / hz
         f['offline_max_abs_diff_q'] = summary['offline_max_abs_diff']['q']
-        floors[f'{hz:g}'] = f
+        floors[f'{hz:g}' + (f'_prio{prio}' if prio else '')] = f
     res = {
         'config': str(config),
         'pingpong_round_trips_per_s': rate,
         'pingpong_before_after': [ping_before, ping_after],
+        'pingpong_by_priority': pings,
         'lockstep_steps_per_s': lock['steps_per_second'],
         'lockstep_ratio_to_pingpong': lock['steps_per_second'] / rate if rate else None,
         'lockstep_real_time_factor': lock['steps_per_second'] / 200.0,
@@ -211,15 +230,16 @@ def main() -> int:
         'realtime_rows': out_rows,
     }
     # each node's CPU a lockstep step, against the round trip of the same run: the difference of
-    # the 1 kHz and 200 Hz runs (the same case, 2001 and 401 steps), so start-up cancels out
-    fast_run, slow_run = locks[1000.0], locks[200.0]
-    extra = max(1, int(fast_run['tracking']['steps']) - int(slow_run['tracking']['steps']))
+    # the two runs of different lengths, so start-up cancels out (a step is the same work at
+    # either rate)
+    long_run, short_run = sorted(locks.values(), key=lambda r: -int(r['tracking']['steps']))
+    extra = max(1, int(long_run['tracking']['steps']) - int(short_run['tracking']['steps']))
     res['node_cpu_us_per_step'] = {
-        n: 1e6 * (float(st.get('cpu_s', 0.0)) - float(slow_run['node_stats'].get(n, {}).get('cpu_s', 0.0)))
-        / extra for n, st in fast_run['node_stats'].items()}
+        n: 1e6 * (float(st.get('cpu_s', 0.0)) - float(short_run['node_stats'].get(n, {}).get('cpu_s', 0.0)))
+        / extra for n, st in long_run['node_stats'].items()}
     res['startup'] = _startup(a.startup) if a.startup else {}
-    res['targets'] = {f'lockstep_{hz}hz_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25)
-                      for hz, f in floors.items()}
+    res['targets'] = {f"lockstep_{key.split('_')[0]}hz{'_prio' + str(f['priority']) if f['priority'] else ''}"
+                      '_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25) for key, f in floors.items()}
     if res['startup']:
         res['targets']['main_job_under_2.5s'] = res['startup']['main_job_s'] < 2.5
         res['targets']['stack_first_state_under_1s'] = res['startup']['stack_first_state_s'] < 1.0
@@ -232,8 +252,11 @@ def main() -> int:
     print(f"config {config.name}")
     print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
           f"{ping_after:.0f} after the lockstep run)")
-    for hz, f in floors.items():
-        print(f"lockstep {hz} Hz: {f['step_us']:.0f} us a step ({f['real_time_factor']:.2f}x real time) = "
+    for key, f in floors.items():
+        hz = key.split('_')[0]
+        prio = f" priority {f['priority']}" if f['priority'] else ''
+        print(f"lockstep {hz} Hz{prio}: {f['step_us']:.0f} us a step "
+              f"({f['real_time_factor']:.2f}x real time) = "
               f"x{f['ratio_to_floor']:.2f} of the floor {f['floor_us']:.0f} us (round trip "
               f"{f['round_trip_us']:.0f} + Plant.step {f['plant_step_us']:.0f} + update "
               f"{f['law_update_us']:.0f}); max |q - offline| {f['offline_max_abs_diff_q']:.1e}")
@@ -251,7 +274,7 @@ def main() -> int:
               f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
     rt = floors['200']['round_trip_us']
-    print('node CPU a lockstep step (1 kHz run less 200 Hz run): ' + ', '.join(
+    print('node CPU a lockstep step (the longer run less the shorter): ' + ', '.join(
         f'{n} {us:.0f} us (x{us / rt:.2f} of a round trip)' for n, us in res['node_cpu_us_per_step'].items()))
     if res['startup']:
         st = res['startup']

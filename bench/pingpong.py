@@ -52,7 +52,7 @@ def _kill(proc: subprocess.Popen | None, grace: float = 3.0) -> None:
 
 
 def measure_pingpong(seconds: float, env: dict[str, str] | None = None,
-                     echo_delay: float = 0.0) -> dict[str, Any]:
+                     echo_delay: float = 0.0, priority: int = 0) -> dict[str, Any]:
     """Run a ping-pong for ``seconds`` (0: discovery only) and return the results.
 
     ``env`` is the complete environment of both processes; by default a fresh private domain is
@@ -60,6 +60,8 @@ def measure_pingpong(seconds: float, env: dict[str, str] | None = None,
     (``ros_env.require_loopback``).  Keys of the result: round_trips, seconds, rate_hz,
     rtt_us {mean, p50, p90, p99, max}, discovery {echo_startup_s, match_s, first_pong_s,
     total_s}, domain_id, profile (the FASTRTPS_DEFAULT_PROFILES_FILE used, or None).
+    ``priority`` > 0 runs both processes at that SCHED_FIFO priority (``chrt -f``; the echo
+    process inherits it), as the runner's loop nodes run with ``--realtime-priority``.
     Raises RuntimeError with the child's stderr tail on failure or timeout.
     """
     domain_id = None
@@ -70,6 +72,8 @@ def measure_pingpong(seconds: float, env: dict[str, str] | None = None,
         ros_env.require_loopback(env)
         cmd = [sys.executable, _SCRIPT, '--ping', '--seconds', str(float(seconds)),
                '--echo-delay', str(float(echo_delay))]
+        if priority:
+            cmd = ['chrt', '-f', str(int(priority))] + cmd
         proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
