@@ -179,6 +179,12 @@ def main() -> int:
                 realtime_priority=prio))
         pings[prio] = [before, pingpong(prio)]
     locks = {hz: all_locks[hz, 0] for hz in LOCKSTEP_RATES}
+    # for each node's CPU a step: the 200 Hz run less a shorter one at the same rate, so start-up
+    # cancels out and every step does the same work (the recorder's /tf is per state at 200 Hz,
+    # every fifth at 1 kHz)
+    short = run(RunOptions(config=config, law='computed_torque', case='fast', mode='lockstep',
+                           bag=work / 'lockstep_short', mass_error=0.10, com_error=0.05,
+                           rate_hz=200.0)) if cases[200.0] != 'fast' and config == CONFIG else locks[1000.0]
     ping_before, ping_after = pings[0]
     lock = locks[200.0]
     rt_cfg = _realtime_params(a.seconds, work, config)
@@ -230,9 +236,8 @@ def main() -> int:
         'realtime_rows': out_rows,
     }
     # each node's CPU a lockstep step, against the round trip of the same run: the difference of
-    # the two runs of different lengths, so start-up cancels out (a step is the same work at
-    # either rate)
-    long_run, short_run = sorted(locks.values(), key=lambda r: -int(r['tracking']['steps']))
+    # two runs of different lengths (see `short`)
+    long_run, short_run = sorted((locks[200.0], short), key=lambda r: -int(r['tracking']['steps']))
     extra = max(1, int(long_run['tracking']['steps']) - int(short_run['tracking']['steps']))
     res['node_cpu_us_per_step'] = {
         n: 1e6 * (float(st.get('cpu_s', 0.0)) - float(short_run['node_stats'].get(n, {}).get('cpu_s', 0.0)))
@@ -274,7 +279,7 @@ def main() -> int:
               f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
     rt = floors['200']['round_trip_us']
-    print('node CPU a lockstep step (the longer run less the shorter): ' + ', '.join(
+    print('node CPU a lockstep step at 200 Hz (the longer run less the shorter): ' + ', '.join(
         f'{n} {us:.0f} us (x{us / rt:.2f} of a round trip)' for n, us in res['node_cpu_us_per_step'].items()))
     if res['startup']:
         st = res['startup']
