@@ -54,6 +54,7 @@ from robot_control.ros.names import (
     FEED_HOLD_TOPIC,
     SETPOINT_NAME,
     SETPOINT_QOS,
+    SETPOINT_SUB_QOS,
     STATE_NAME,
     STATE_SUB_QOS,
 )
@@ -62,6 +63,12 @@ from robot_control.ros.spin import ReadyAnnouncer, publish_counted, run, write_s
 
 #: A state stamped further than this after the newest one is not believed (a plant stall is seconds).
 MAX_STATE_JUMP_NS = 10_000_000_000
+#: Lockstep (sim time): the stream leads by at least this many polls' worth of the sim time that
+#: passed in the last one. Sim time there runs faster than wall time (7x at 200 Hz), and a lead of
+#: `lookahead` alone ran out between polls: the controller waited for setpoints (lockstep at
+#: 200 Hz stepped 1461 steps/s with a 0.2 s lead, 2004 with 1.0 s). Realtime: one poll is one
+#: poll_period of sim time, far below `lookahead`, so this changes nothing there.
+LOCKSTEP_LEAD_POLLS = 4
 
 from robot_control.ros.names import GOAL_NAME, GOAL_QOS, GOAL_STATUS_QOS  # noqa: E402,F401
 
@@ -144,6 +151,10 @@ class TrajectoryPublisher:
         self.clock: TrajectoryClock | None = None
         self.newest = 0
         self.newest_msg: JointState | None = None
+        self.lockstep = bool(node.get_parameter('use_sim_time').value)
+        self.polled: int | None = None   # the newest state at the last top-up (lockstep's lead)
+        # at most half the controller's setpoint history at once
+        self.max_lead_ns = max(SETPOINT_SUB_QOS.depth // 2 * self.period, int(self.lookahead * 1e9))
         self.active: ActiveGoal | None = None
         self.goal_ids = 0
         self.next_k = 0
@@ -393,7 +404,11 @@ class TrajectoryPublisher:
     def top_up(self) -> None:
         if self.t0 is None:
             return
-        horizon = self.newest + int(self.lookahead * 1e9)
+        lead = int(self.lookahead * 1e9)
+        if self.lockstep:
+            lead = stream_lead(lead, self.newest, self.polled, self.max_lead_ns)
+            self.polled = self.newest
+        horizon = self.newest + lead
         at_newest = (self.newest - self.t0) // self.period   # the grid point at or before the newest state
         if at_newest > self.next_k:
             # the newest state is ahead of the stream (a starved publisher, or a stamp up to
@@ -423,6 +438,15 @@ class TrajectoryPublisher:
         t0 = None if self.clock is None else self.clock.t0_ns
         write_stats(self.stats_file, dict(self.counts, t0_ns=t0,
                                           start_delay_s=self.delay_steps * self.period / 1e9))
+
+
+def stream_lead(lookahead_ns: int, newest_ns: int, polled_ns: int | None, max_lead_ns: int) -> int:
+    """Lockstep's lead of the setpoint stream over the newest state: `lookahead`, or
+    LOCKSTEP_LEAD_POLLS times the sim time since the last top-up (`polled_ns`, None at the first)
+    if that is longer, at most max_lead_ns."""
+    if polled_ns is None:
+        return lookahead_ns
+    return min(max(lookahead_ns, LOCKSTEP_LEAD_POLLS * (newest_ns - polled_ns)), max_lead_ns)
 
 
 def goal_kinds(plan: Plan) -> list[str]:
