@@ -69,6 +69,9 @@ MAX_STATE_JUMP_NS = 10_000_000_000
 #: 200 Hz stepped 1461 steps/s with a 0.2 s lead, 2004 with 1.0 s). Realtime: one poll is one
 #: poll_period of sim time, far below `lookahead`, so this changes nothing there.
 LOCKSTEP_LEAD_POLLS = 4
+#: ... and by at most this much sim time (and half the controller's setpoint history): well inside
+#: the controller's max_setpoint_ahead (10 s), past which it drops a setpoint as implausible
+LOCKSTEP_MAX_LEAD_NS = 2_000_000_000
 
 from robot_control.ros.names import GOAL_NAME, GOAL_QOS, GOAL_STATUS_QOS  # noqa: E402,F401
 
@@ -153,8 +156,8 @@ class TrajectoryPublisher:
         self.newest_msg: JointState | None = None
         self.lockstep = bool(node.get_parameter('use_sim_time').value)
         self.polled: int | None = None   # the newest state at the last top-up (lockstep's lead)
-        # at most half the controller's setpoint history at once
-        self.max_lead_ns = max(SETPOINT_SUB_QOS.depth // 2 * self.period, int(self.lookahead * 1e9))
+        self.max_lead_ns = max(min(SETPOINT_SUB_QOS.depth // 2 * self.period, LOCKSTEP_MAX_LEAD_NS),
+                               int(self.lookahead * 1e9))
         self.active: ActiveGoal | None = None
         self.goal_ids = 0
         self.next_k = 0
