@@ -238,17 +238,22 @@ def law_of(s: _Session, node: str, timeout: float) -> str:
 LIST_MIN_WAIT_S = 1.0
 
 
+#: How long `controller list` asks a lifecycle node whose controller_state topic is not known yet
+#: for its controller.law (s): a foreign lifecycle node answers with none, or not at all.
+LAW_PROBE_S = 2.0
+
+
 def controllers(s: _Session, wait: float) -> list[str]:
-    """Nodes with a lifecycle get_state service and a controller_state topic: listed after
+    """Nodes with a lifecycle get_state service that are controllers: a controller_state topic,
+    or, where that topic is not known yet, a controller.law parameter. Listed after
     LIST_MIN_WAIT_S once the set has not changed for LIST_SETTLE_S and every node seen has its
     services known (discovery fills the graph in over a fraction of a second, longer on a
-    loaded machine), at most ``wait`` s."""
+    loaded machine), at most ``wait`` s. A node's services and its topics are discovered apart:
+    Q27 listed the second controller only, its services known before the first one's topic."""
     def found() -> list[str]:
         services = {n for n, types in s.node.get_service_names_and_types()
                     if 'lifecycle_msgs/srv/GetState' in types and n.endswith('/get_state')}
-        topics = {n for n, _ in s.node.get_topic_names_and_types()}
-        return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')]
-                      + '/controller_state' in topics)
+        return sorted(n[:-len('/get_state')] for n in services if n[:-len('/get_state')])
 
     def complete() -> bool:
         """Every node in the graph has its services known (each rclpy node serves parameters):
@@ -267,7 +272,9 @@ def controllers(s: _Session, wait: float) -> list[str]:
         now = found()
         if now != seen:
             seen, changed = now, time.monotonic()
-    return seen
+    topics = {n for n, _ in s.node.get_topic_names_and_types()}
+    return [n for n in seen if n + '/controller_state' in topics
+            or law_of(s, n, min(LAW_PROBE_S, wait)) not in ('', '?')]
 
 
 def cmd_list(s: _Session, a: argparse.Namespace) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from support.stack import CONFIG, REPO
+from support.stack import CHILD_ENV, CONFIG, CONTROLLER, REPO, Launcher
 
 from robot_control.testing import Stack
 
@@ -93,6 +93,18 @@ def test_bad_goal_files_are_one_line_and_exit_2(tmp_path, text, why) -> None:
     r = cli(None, 'send-trajectory', str(path), timeout=60.0)   # refused before any DDS
     assert r.returncode == 2 and len(r.stderr.splitlines()) == 1 and why in r.stderr, r.stderr
     assert r.stdout == ''
+
+
+def test_a_controller_whose_state_topic_is_not_known_is_listed_by_its_law(launch: Launcher) -> None:
+    """`controller list` knows a controller by its ~/controller_state topic, or else by its
+    controller.law: a node's topics are discovered apart from its services (Q27 listed one of
+    two running controllers). Here the topic is remapped away, so only the law can tell."""
+    ctl = launch.start(CTL, CONTROLLER, '-r', '~/controller_state:=/elsewhere')
+    ctl.wait_log('activated')
+    r = subprocess.run([sys.executable, '-m', 'robot_control.cli.main', 'controller', 'list'], env=CHILD_ENV,
+                       cwd=REPO, capture_output=True, text=True, timeout=120.0)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines() == [f'/{CTL}  active  law computed_torque']
 
 
 def test_controller_cli_usage() -> None:
