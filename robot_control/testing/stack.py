@@ -1031,12 +1031,17 @@ def goal_msg(joint_names: Sequence[str], points: Sequence[Any], start_ns: int = 
     return msg
 
 
+#: The test node's history per topic: 100 s at 200 Hz. Its executor is a Python thread beside
+#: your test, which a busy machine starves while a lockstep plant runs on: with 1000, L45 lost a
+#: 4 s window (800 tracking errors) of a 30 s run. DDS holds them until taken (3 MB for three).
+COLLECT_DEPTH = 20000
+
+
 def collect_qos() -> Any:
-    """Reliable and volatile, as the stack's readers, with room for a whole burst: the test
-    node's executor is a Python thread beside your test."""
+    """Reliable and volatile, as the stack's readers, with room for a long lag (COLLECT_DEPTH)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=COLLECT_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
 # --- pytest fixture form --------------------------------------------------------------------

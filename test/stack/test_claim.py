@@ -52,13 +52,19 @@ def test_activating_a_second_controller_is_refused_while_one_is_active(tmp_path)
         plant, second, ctl = stack.stats['sim_plant'], stack.stats[SECOND], stack.stats[CTL]
         stamps = [command_stamp(c) for c in stack.commands.msgs]
         log = (tmp_path / 'w' / f'{SECOND}.log').read_text()
+        ctl_log = (tmp_path / 'w' / f'{CTL}.log').read_text()
     print(f"plant: {plant['states']} states, {plant['commands']} commands, "
           f"{plant['unpaired_commands']} unpaired")
     assert plant['unpaired_commands'] == 0
     assert len(set(stamps)) == len(stamps)
-    assert second['activations_refused'] == 2 and second['activations'] == 1
-    assert ctl['activations_refused'] == 1 and ctl['claims_lost'] == 0 == second['claims_lost']
-    assert log.count(REFUSAL) == 2   # one line per refusal, in the refused node's log
+    # each attempt refused, one line per refusal in the refused node's log. A request can be refused
+    # twice: a client without a reply in 2 s asks the state, and sends it again (L45: the new node
+    # first waited out its discovery age, so the CLI's request was refused, re-sent, refused again)
+    assert second['activations'] == 1 and second['activations_refused'] >= 2
+    assert log.count(REFUSAL) == second['activations_refused']
+    assert ctl['activations_refused'] >= 1 and ctl['claims_lost'] == 0 == second['claims_lost']
+    refused_ctl = claim_refusal(f'/{SECOND}', 'effort_controller/commands')
+    assert ctl_log.count(refused_ctl) == ctl['activations_refused']
 
 
 def test_a_claim_left_by_a_killed_controller_does_not_block(tmp_path) -> None:

@@ -157,8 +157,13 @@ class NetnsPair:
 # --- what leaves the namespaces: a filtered packet socket in the root namespace -----------------
 
 def _program(port_lo: int, port_hi: int) -> list[tuple[int, int, int, int]]:
-    """Classic BPF on Ethernet frames: accept IPv4 with src or dst in 10.231/16, or UDP with src
-    or dst port in [port_lo, port_hi]; drop the rest. (code, jt, jf, k)."""
+    """Classic BPF on Ethernet frames: accept IPv4 with src or dst in 10.231/16, or UDP with dst
+    port in [port_lo, port_hi]; drop the rest. (code, jt, jf, k).
+
+    Not the source port: RTPS datagrams go to the domain's ports from whatever port the sender
+    bound, and an ephemeral port (32768 up) can fall in a high domain's range. L45 counted 2380
+    datagrams from 127.0.0.1:32776 (a send socket of another worker's stack) to domain 99's
+    ports, beside domain 101's test, whose ports are 32650-32899."""
     net = (NET_PREFIX[0] << 24) | (NET_PREFIX[1] << 16)
     ACCEPT, DROP = 19, 20
     prog: list[tuple[int, int, int, int]] = []
@@ -179,14 +184,11 @@ def _program(port_lo: int, port_hi: int) -> list[tuple[int, int, int, int]]:
     prog.append((0x30, 0, 0, 23))                 # 8 protocol
     jmp(0x15, 17, None, DROP)                     # 9 UDP
     prog.append((0xb1, 0, 0, 14))                 # 10 x = IP header length
-    prog.append((0x48, 0, 0, 14))                 # 11 src port
-    jmp(0x35, port_lo, None, 14)                  # 12 >= lo, else check dst
-    jmp(0x25, port_hi, 14, ACCEPT)                # 13 > hi: check dst, else accept
-    prog.append((0x48, 0, 0, 16))                 # 14 dst port
-    jmp(0x35, port_lo, None, DROP)                # 15
-    jmp(0x25, port_hi, DROP, ACCEPT)              # 16
-    prog.append((0x06, 0, 0, 0))                  # 17 (not reached)
-    prog.append((0x06, 0, 0, 0))                  # 18 (not reached)
+    prog.append((0x48, 0, 0, 16))                 # 11 dst port
+    jmp(0x35, port_lo, None, DROP)                # 12 >= lo, else drop
+    jmp(0x25, port_hi, DROP, ACCEPT)              # 13 > hi: drop, else accept
+    while len(prog) < ACCEPT:
+        prog.append((0x06, 0, 0, 0))              # 14-18 (not reached)
     prog.append((0x06, 0, 0, 0x40000))            # 19 accept
     prog.append((0x06, 0, 0, 0))                  # 20 drop
     return prog
@@ -195,8 +197,8 @@ def _program(port_lo: int, port_hi: int) -> list[tuple[int, int, int, int]]:
 class RootSniffer:
     """Counts, per interface of *this* (root) namespace, frames of the two-host test's traffic.
 
-    A packet socket with a kernel filter for IPv4 to or from 10.231.0.0/16 or UDP to or from the
-    test domain's RTPS ports, on every interface (lo, eth0, ...). The test checks it does count a
+    A packet socket with a kernel filter for IPv4 to or from 10.231.0.0/16 or UDP to the test
+    domain's RTPS ports, on every interface (lo, eth0, ...). The test checks it does count a
     datagram the test sends itself to one of those ports on 127.0.0.1, so it is seen to work."""
 
     def __init__(self, domain_id: int) -> None:
