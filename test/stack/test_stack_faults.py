@@ -365,7 +365,12 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     # bound: a starved plant brakes at its next tick; the lockstep test below checks that the
     # wait lasts the whole timeout.
     waited = (stamp_ns(first.header.stamp) - s_last) / 1e9
-    assert waited < timeout + 0.5, waited
+    # ... unless the plant itself did not run: a stalled plant skips the ticks it missed, so its
+    # stamps jump (L46: 1.005 s, the plant's clock 1.26 s behind the wall beside two hogs). Then
+    # count the ticks it ran in between (states seen; one the test node missed only lowers it)
+    ran = len({stamp_ns(x.header.stamp) for x in states.msgs if s_last < stamp_ns(x.header.stamp)
+               < stamp_ns(first.header.stamp)})
+    assert waited < timeout + 0.5 or ran * PERIOD_NS / 1e9 < timeout + 0.5, (waited, ran)
     if not braking_at_kill:
         plant.wait_log(safe_line, REPLY_TIMEOUT, count=n_safe + 1)
     # states keep coming, braked: velocity 0, position held
