@@ -159,7 +159,7 @@ class BagRecorder:
         self.record_tf = self.description_topic in topics
         self.tf_topic = resolve(TF_NAME)   # /tf in the root namespace; a namespaced stack keeps its own
         self.links: Any = None
-        self.pending_tf: list[tuple[bytes, int]] = []
+        self.pending_tf: list[tuple[bytes, int, int]] = []   # (state, log time, its stamp)
         self.tf_throttle = TfThrottle(float(params['tf_frequency']))
         # header stamps of the first and newest state given to the writer
         self.first_state_ns: int | None = None
@@ -247,7 +247,8 @@ class BagRecorder:
         # them: keep each topic's log times in delivery (sequence) order
         log_time = max(received or time.time_ns(), self.last_log.get(topic, 0))
         self.last_log[topic] = log_time
-        if topic == self.state_topic and (stamp := header_stamp(data)) is not None:
+        stamp = header_stamp(data) if topic == self.state_topic else None
+        if stamp is not None:
             self.newest_state_ns = stamp
             if self.first_state_ns is None:
                 self.first_state_ns = self.newest_state_ns
@@ -255,12 +256,12 @@ class BagRecorder:
         if self.record_tf:
             if topic == self.description_topic:
                 self._take_description(data)
-            elif topic == self.state_topic:
+            elif stamp is not None:
                 if self.links is None:
                     if len(self.pending_tf) < MAX_PENDING_TF:
-                        self.pending_tf.append((data, log_time))
+                        self.pending_tf.append((data, log_time, stamp))
                 else:
-                    self._write_tf(data, log_time)
+                    self._write_tf(data, log_time, stamp)
 
     def _take_description(self, data: bytes) -> None:
         """Build the link transforms from the URDF; then the /tf of the states that came before."""
@@ -273,12 +274,11 @@ class BagRecorder:
                                            f'{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}')
             return
         pending, self.pending_tf = self.pending_tf, []
-        for state, log_time in pending:
-            self._write_tf(state, log_time)
+        for state, log_time, stamp in pending:
+            self._write_tf(state, log_time, stamp)
 
-    def _write_tf(self, state: bytes, log_time: int) -> None:
-        stamp = header_stamp(state)
-        if stamp is None or not self.tf_throttle.due(stamp):
+    def _write_tf(self, state: bytes, log_time: int, stamp: int) -> None:
+        if not self.tf_throttle.due(stamp):
             return   # decided before the state is deserialised: most of a skipped state's cost
         try:
             msg = deserialize_message(state, JointState)
@@ -378,9 +378,9 @@ class BagRecorder:
             with BagReader(self.writer.path) as reader:
                 newest = None
                 for m in reader.messages():
-                    if m.topic == self.state_topic and len(m.data) >= 12:
-                        sec, nsec = struct.unpack_from('<iI' if m.data[1] == 1 else '>iI', m.data, 4)
-                        newest = max(newest or 0, sec * 1_000_000_000 + nsec)
+                    stamp = header_stamp(m.data) if m.topic == self.state_topic else None
+                    if stamp is not None:
+                        newest = max(newest or 0, stamp)
                 return newest
         except Exception:  # noqa: BLE001 - the line is still worth saying without it
             return None
