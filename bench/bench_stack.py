@@ -160,14 +160,14 @@ def main() -> int:
         finally:
             ros_env.release_domain_id(domain)
 
-    # the baseline either side of the lockstep runs: this VM's ping-pong rate drifts (860 to
-    # 2223 round trips/s seen in one evening), so one measurement can be far off the other.
-    # Each priority against a ping-pong at that priority (0: normal scheduling).
     # the throughput cases: the lecture's fast case (2001 steps at 1 kHz) and, at 200 Hz, the same
     # moves ten times (4001 steps: the fast case's 401 are mostly the first steps' transient); an
     # arm's via_fast at both rates
     cases = {hz: ('fast_x10' if hz == 200.0 else 'fast') if config == CONFIG else 'via_fast'
              for hz in LOCKSTEP_RATES}
+    # the baseline either side of the lockstep runs: this VM's ping-pong rate drifts (860 to
+    # 2223 round trips/s seen in one evening), so one measurement can be far off the other.
+    # Each priority against a ping-pong at that priority (0: normal scheduling).
     pings: dict[int, list[float]] = {}
     all_locks: dict[tuple[float, int], dict] = {}
     for prio in LOCKSTEP_PRIORITIES:
@@ -184,7 +184,7 @@ def main() -> int:
     # every fifth at 1 kHz)
     short = run(RunOptions(config=config, law='computed_torque', case='fast', mode='lockstep',
                            bag=work / 'lockstep_short', mass_error=0.10, com_error=0.05,
-                           rate_hz=200.0)) if cases[200.0] != 'fast' and config == CONFIG else locks[1000.0]
+                           rate_hz=200.0)) if config == CONFIG else locks[1000.0]
     ping_before, ping_after = pings[0]
     lock = locks[200.0]
     rt_cfg = _realtime_params(a.seconds, work, config)
@@ -214,7 +214,7 @@ def main() -> int:
     floors = {}
     floor_us = {hz: compute_floor_us(config, cases[hz], hz) for hz in LOCKSTEP_RATES}
     for (hz, prio), summary in all_locks.items():
-        f = dict(floor_us[hz], priority=prio)
+        f = dict(floor_us[hz], rate_hz=hz, priority=prio)
         f['round_trip_us'] = 2e6 / sum(pings[prio])
         f['floor_us'] = f['round_trip_us'] + f['plant_step_us'] + f['law_update_us']
         f['step_us'] = 1e6 / summary['steps_per_second']
@@ -243,8 +243,8 @@ def main() -> int:
         n: 1e6 * (float(st.get('cpu_s', 0.0)) - float(short_run['node_stats'].get(n, {}).get('cpu_s', 0.0)))
         / extra for n, st in long_run['node_stats'].items()}
     res['startup'] = _startup(a.startup) if a.startup else {}
-    res['targets'] = {f"lockstep_{key.split('_')[0]}hz{'_prio' + str(f['priority']) if f['priority'] else ''}"
-                      '_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25) for key, f in floors.items()}
+    res['targets'] = {f"lockstep_{f['rate_hz']:g}hz{f'_prio{prio}' if (prio := f['priority']) else ''}"
+                      '_within_1.25x_floor': bool(f['ratio_to_floor'] <= 1.25) for f in floors.values()}
     if res['startup']:
         res['targets']['main_job_under_2.5s'] = res['startup']['main_job_s'] < 2.5
         res['targets']['stack_first_state_under_1s'] = res['startup']['stack_first_state_s'] < 1.0
@@ -257,10 +257,9 @@ def main() -> int:
     print(f"config {config.name}")
     print(f"ping-pong baseline: {rate:.0f} round trips/s (mean of {ping_before:.0f} before and "
           f"{ping_after:.0f} after the lockstep run)")
-    for key, f in floors.items():
-        hz = key.split('_')[0]
+    for f in floors.values():
         prio = f" priority {f['priority']}" if f['priority'] else ''
-        print(f"lockstep {hz} Hz{prio}: {f['step_us']:.0f} us a step "
+        print(f"lockstep {f['rate_hz']:g} Hz{prio}: {f['step_us']:.0f} us a step "
               f"({f['real_time_factor']:.2f}x real time) = "
               f"x{f['ratio_to_floor']:.2f} of the floor {f['floor_us']:.0f} us (round trip "
               f"{f['round_trip_us']:.0f} + Plant.step {f['plant_step_us']:.0f} + update "
@@ -279,7 +278,7 @@ def main() -> int:
               f"{r['steal_ms_per_s']:>10.1f}  "
               f"{r['verdict']}")
     rt = floors['200']['round_trip_us']
-    print('node CPU a lockstep step at 200 Hz (the longer run less the shorter): ' + ', '.join(
+    print('node CPU a lockstep step (the longer of two lockstep runs less the shorter): ' + ', '.join(
         f'{n} {us:.0f} us (x{us / rt:.2f} of a round trip)' for n, us in res['node_cpu_us_per_step'].items()))
     if res['startup']:
         st = res['startup']
