@@ -102,6 +102,9 @@ DISCOVERY_AGE = 2.0
 JUMP_MARGIN = 10.0
 #: How many accepted state stamps are remembered (a stamp is answered at most once)
 SEEN_STAMPS = 1024
+#: An active controller that took states but sent no command for this long (s, wall) logs what
+#: it waits for (the pending state, its setpoints, its readers), at most once a warning_period
+SILENCE_S = 1.0
 
 
 def jump_bound(velocity_limits: np.ndarray, max_state_jump: float, period_s: float) -> np.ndarray:
@@ -240,6 +243,7 @@ class ComputedTorqueController:
         self.stamps: list[int] = []            # sorted setpoint stamps (ns)
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
+        self.quiet_since: float | None = None  # active: the last command, or the first state taken
         self.counts = {'states': 0, 'commands': 0, 'tracking_error_messages': 0, 'controller_states': 0,
                        'rejected_states': 0,
                        'rejected_setpoints': 0,
@@ -349,6 +353,7 @@ class ComputedTorqueController:
             self.pending = None
             self.counts['late_after_activation'] += 1
         self.counts['activations'] += 1
+        self.quiet_since = None
         self.node.get_logger().info(
             f'activated: law {self.law.name}; commands from the next state, '
             f'starting at the measured position (blend into the setpoints over {self.blend_ns / 1e9:g} s)')
@@ -656,6 +661,8 @@ class ComputedTorqueController:
             return
         if not self._plausible(ns, q):
             return
+        if self.quiet_since is None and self.lifecycle == 'active':
+            self.quiet_since = time.monotonic()
         if self.spinner is not None:
             # every setpoint that has arrived counts for this state (after a stall or a feed hold
             # the replacements are queued behind the states); taken after the checks, so a rejected
@@ -776,6 +783,7 @@ class ComputedTorqueController:
         self.compute_us.add(dt_us)
         self.compute_window.add(dt_us)
         publish_counted(self.cmd_pub, command_msg(ns, tau), self.counts, 'commands')
+        self.quiet_since = time.monotonic()
         self._answered(ns)
         publish_counted(self.err_pub, joint_state_msg(ns, self.joints, sp.q - q, sp.qd - qd, tau),
                         self.counts, 'tracking_error_messages')
@@ -862,6 +870,25 @@ class ComputedTorqueController:
             if self.pending is not None and self.lifecycle == 'active' and self.outputs_matched():
                 self.fresh_only = False   # the newest of the backlog answered: from here on, state by state
                 self.handle(*self.pending, first=False)
+            self._report_silence()
+
+    def _report_silence(self) -> None:
+        """Active, states taken, and no command for SILENCE_S: say what the controller waits for."""
+        if self.lifecycle != 'active' or self.quiet_since is None:
+            return
+        quiet = time.monotonic() - self.quiet_since
+        if quiet < SILENCE_S:
+            return
+        own = 1 if self.peer_sub is not None else 0
+        stamp = lambda ns: 'none' if ns is None else f't={ns / 1e9:.3f} s'  # noqa: E731
+        span = f' ({stamp(self.stamps[0])} to {stamp(self.stamps[-1])})' if self.stamps else ''
+        self.warn.warning(
+            'silent', f'active, no command for {quiet:.1f} s: pending state '
+            f'{stamp(None if self.pending is None else self.pending[0])}, newest {stamp(self.newest_state)}; '
+            f'{len(self.stamps)} setpoints{span}; command readers '
+            f'{self.cmd_pub.get_subscription_count() - own}/{self.wait_for}, tracking error readers '
+            f'{self.err_pub.get_subscription_count()}/{self.wait_for_err}; '
+            f'{self.counts["late_after_activation"]} states skipped after the activation')
 
     def close(self) -> None:
         self._release_claim()

@@ -259,6 +259,9 @@ def test_controller_counts_a_stale_state_once(launch: Launcher, ros: TestNode, t
     state_pub.publish(ControllerRig.state(sp_stamp(0) + 1_000_000_000))  # 1 s past the newest setpoint
     ctl.wait_log('setpoints are stale', REPLY_TIMEOUT)
     time.sleep(0.5)   # the symptom grows with time: ~20 counts per second while the state waits
+    # a second with no command: it says what it waits for (the state, and the one setpoint it has)
+    line = ctl.wait_log('active, no command for', REPLY_TIMEOUT)[0]
+    assert 'pending state t=11.000 s' in line and '1 setpoints (t=10.000 s to t=10.000 s)' in line, line
     assert ctl.stop(signal.SIGINT) == 0, ctl.tail()
     s = json.loads(stats.read_text())
     assert len(errs) == 1 and s['commands'] == 1
