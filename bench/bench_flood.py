@@ -134,9 +134,9 @@ def rejection_cost_us(n: int = 2000) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     checks: dict[str, Callable[[Any], Any]] = {
         'states': lambda msg: m.joint_state_arrays(msg, JOINTS),
-        'setpoints': lambda msg: m.setpoint_from_msg(msg, JOINTS)}
+        'setpoints': lambda msg: m.setpoints_from_msg(msg, JOINTS)}
     receive = {'states': getattr(m, 'receive_joint_state', None),
-               'setpoints': getattr(m, 'receive_setpoint', None)}
+               'setpoints': getattr(m, 'receive_setpoints', None)}
     for kind in ('states', 'setpoints'):
         msg_type, small, huge = bad_messages(kind)
         for label, msgs, reps in (('small', small, n), ('huge', [huge], 5)):

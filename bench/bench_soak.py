@@ -145,7 +145,7 @@ def soak(steps: int, sample_period: float, work: Path) -> dict[str, Any]:
     published = {'joint_states': ps['states'], 'clock': ps['clock'],
                  'effort_controller/commands': cs['commands'],
                  'tracking_error': cs['tracking_error_messages'],
-                 'desired_trajectory': stats['trajectory_publisher']['setpoints']}
+                 'desired_trajectory': stats['trajectory_publisher']['setpoint_messages']}
     recorded = {t: sum(c for topic, c in rec['topics'].items() if topic.endswith('/' + t)) for t in published}
     bag_bytes = sum(f.stat().st_size for f in bag.rglob('*') if f.is_file()) if bag.exists() else 0
     return {

@@ -13,6 +13,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from robot_control.core.trajectory import Setpoint
 from robot_control.ros import messages as m
 
 JOINTS = ['joint1', 'joint2']
@@ -41,11 +42,37 @@ def _state(rng: random.Random, sec_from: int, sec_to: int) -> JointState:
 
 
 def _points(rng: random.Random, n: int) -> list[JointTrajectoryPoint]:
-    """Zero to two points of random lengths and values (mostly one, some of them wrong)."""
-    return [JointTrajectoryPoint(positions=_vals(rng, n), velocities=_vals(rng, n),
-                                 accelerations=_vals(rng, n),
-                                 effort=_vals(rng, n) if rng.random() < 0.5 else [])
-            for _ in range(rng.choice([1, 1, 1, 0, 2]))]
+    """Zero to MAX_SETPOINT_POINTS + 1 points of random lengths, values and times (mostly one or a
+    few 5 ms apart, some of them wrong: out of order, negative, not normalised)."""
+    count = rng.choice([1, 1, 1, 0, 2, 3, 7, m.MAX_SETPOINT_POINTS, m.MAX_SETPOINT_POINTS + 1])
+    out, t = [], rng.choice([0, 0, 3_000_000])
+    for _ in range(count):
+        pt = JointTrajectoryPoint(positions=_vals(rng, n), velocities=_vals(rng, n),
+                                  accelerations=_vals(rng, n),
+                                  effort=_vals(rng, n) if rng.random() < 0.5 else [])
+        pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(t, 1_000_000_000)
+        if rng.random() < 0.03:
+            pt.time_from_start.sec = rng.choice([-1, -2**31])
+        elif rng.random() < 0.03:
+            pt.time_from_start.nanosec = rng.choice([10**9, 2**32 - 1])
+        out.append(pt)
+        t += rng.choice([5_000_000] * 20 + [0, -1, 1])
+    return out
+
+
+def _same_setpoints(new, old) -> bool:  # noqa: ANN001
+    """The two outcomes of a setpoint receive agree: the same rejection, or the same setpoints."""
+    if new[0] != old[0] or new[0] == 'rejected':
+        return new == old
+    if [ns for ns, _ in new[1]] != [ns for ns, _ in old[1]]:
+        return False
+    for (_, a), (_, b) in zip(new[1], old[1], strict=True):
+        for f in ('t', 'q', 'qd', 'qdd', 'effort'):
+            x, y = getattr(a, f), getattr(b, f)
+            if not (x is None and y is None or x is not None and y is not None and np.array_equal(x, y)):
+                return False
+            assert x is None or isinstance(x, float) or x.flags.writeable
+    return True
 
 
 def _outcome(fn, *args):  # noqa: ANN001, ANN202
@@ -75,19 +102,20 @@ def test_joint_state_receive_matches_deserialised_checks() -> None:
 
 def test_setpoint_receive_matches_deserialised_checks() -> None:
     rng = random.Random(2)
+    outcomes: set[str] = set()
     for _ in range(3000):
         names = _names(rng)
         msg = JointTrajectory(joint_names=names)
         msg.header.stamp.sec = rng.randrange(0, 100)
         msg.points = _points(rng, len(names))
         raw = serialize_message(msg)
-        new = _outcome(m.receive_setpoint, raw, JOINTS)
-        old = _outcome(m.setpoint_from_msg, msg, JOINTS)
-        assert new[0] == old[0] and (
-            new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0]), (new, old)
-        if new[0] == 'ok':
-            for f in ('q', 'qd', 'qdd', 'effort'):
-                np.testing.assert_array_equal(getattr(new[1][1], f), getattr(old[1][1], f))
+        new = _outcome(m.receive_setpoints, raw, JOINTS)
+        old = _outcome(m.setpoints_from_msg, msg, JOINTS)
+        assert _same_setpoints(new, old), (new, old)
+        outcomes.add(new[0] if new[0] == 'ok' else new[1].split(':')[0].split(' of ')[0])
+    # every kind of outcome came up: valid messages, and each reason a message is refused
+    assert {'ok', 'setpoint', 'setpoint point 1', f'setpoint message has {m.MAX_SETPOINT_POINTS + 1} points; '
+            f'expected 1 to {m.MAX_SETPOINT_POINTS}'} <= outcomes, outcomes
 
 
 def test_command_receive_matches_deserialised_message() -> None:
@@ -118,6 +146,22 @@ def test_the_largest_valid_messages_pass_the_size_check() -> None:
     assert m.receive_joint_state(serialize_message(state), JOINTS)[0] == state
     stamp, data = m.receive_command(serialize_message(m.command_msg(2**62, np.array([1.0, 2.0]))), 2)
     assert stamp == 2**62 and data.tolist() == [1.0, 2.0]
+
+
+def test_a_top_up_is_one_message_of_its_setpoints() -> None:
+    """setpoints_msg and receive_setpoints: stamps, values and the model's joint order survive;
+    the largest message passes the size check, one point more is refused."""
+    sps = [(10_000_000_000 + k * 5_000_000, Setpoint(0.0, np.array([k, -k], float), np.array([1.0, 2.0]),
+                                                       np.array([3.0, 4.0]), np.array([5.0, 6.0])))
+           for k in range(m.MAX_SETPOINT_POINTS + 1)]
+    raw = serialize_message(m.setpoints_msg(JOINTS[::-1], sps[:-1]))
+    assert len(raw) <= m.max_setpoint_bytes(tuple(JOINTS))
+    got = m.receive_setpoints(raw, JOINTS)
+    assert [ns for ns, _ in got] == [ns for ns, _ in sps[:-1]]
+    assert got[3][1].t == sps[3][0] / 1e9 and got[3][1].q.tolist() == [-3.0, 3.0]   # back in model order
+    assert got[3][1].effort.tolist() == [6.0, 5.0]
+    with pytest.raises(m.InputError, match=f'has {m.MAX_SETPOINT_POINTS + 1} points; expected 1 to'):
+        m.receive_setpoints(serialize_message(m.setpoints_msg(JOINTS, sps)), JOINTS)
 
 
 def test_bytes_that_are_no_message_are_rejected() -> None:
@@ -160,7 +204,7 @@ def test_setpoint_receive_without_the_message_matches_the_deserialised_one() -> 
     limit = m.max_setpoint_bytes(tuple(JOINTS))
 
     def deserialised(raw: bytes):  # noqa: ANN202
-        return m.setpoint_from_msg(m.deserialize(raw, JointTrajectory, limit, 'setpoint'), JOINTS)
+        return m.setpoints_from_msg(m.deserialize(raw, JointTrajectory, limit, 'setpoint'), JOINTS)
     for _ in range(3000):
         names = _names(rng)
         msg = JointTrajectory(joint_names=names)
@@ -170,13 +214,8 @@ def test_setpoint_receive_without_the_message_matches_the_deserialised_one() -> 
         raw = serialize_message(msg)
         if rng.random() < 0.1:
             raw = raw[:rng.randrange(len(raw))]
-        new, old = _outcome(m.receive_setpoint, raw, JOINTS), _outcome(deserialised, raw)
-        assert new[0] == old[0] and (new[1] == old[1] if new[0] == 'rejected' else new[1][0] == old[1][0])
-        if new[0] == 'ok':
-            for f in ('q', 'qd', 'qdd', 'effort'):
-                a, b = getattr(new[1][1], f), getattr(old[1][1], f)
-                np.testing.assert_array_equal(a, b)
-                assert a is None or a.flags.writeable
+        new, old = _outcome(m.receive_setpoints, raw, JOINTS), _outcome(deserialised, raw)
+        assert _same_setpoints(new, old), (new, old)
 
 
 def test_command_receive_without_the_message_matches_the_deserialised_one() -> None:

@@ -39,7 +39,7 @@ def test_an_interrupt_after_the_send_leaves_the_flag_set() -> None:
 
 
 def _stats(setpoints: int, in_flight: int = 0) -> dict:
-    pub = {'setpoints': setpoints, 'setpoints_in_flight': in_flight}
+    pub = {'setpoint_messages': setpoints, 'setpoint_messages_in_flight': in_flight}
     return {'sim_plant': {'states': 10, 'clock': 10}, 'trajectory_publisher': pub,
             'computed_torque_controller': {'commands': 10, 'tracking_error_messages': 10}}
 

@@ -810,7 +810,7 @@ def published_counts(stats: dict[str, Any], mode: str, ns: str = '',
     pub = stats.get('trajectory_publisher', {})
     sources = {'/joint_states': (plant, 'states'), commands: (ctl, 'commands'),
                '/computed_torque_controller/tracking_error': (ctl, 'tracking_error_messages'),
-               '/desired_trajectory': (pub, 'setpoints')}
+               '/desired_trajectory': (pub, 'setpoint_messages')}
     if plant.get('feed_hold_messages'):  # a bag has no channel for a topic that had no message
         sources['/feed_hold'] = (plant, 'feed_hold_messages')
     if mode == 'lockstep':

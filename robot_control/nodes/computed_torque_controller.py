@@ -53,7 +53,7 @@ from robot_control.ros.messages import (
     joint_state_msg,
     ns_stamp,
     receive_command,
-    receive_setpoint,
+    receive_setpoints,
     receive_state,
     stamp_ns,
     warm_up,
@@ -591,28 +591,31 @@ class ComputedTorqueController:
 
     # -- setpoints ---------------------------------------------------------------------
     def on_setpoint(self, raw: bytes) -> None:
+        """A setpoint message: every point stored by its stamp, or the whole message refused."""
         if self.lifecycle not in ('active', 'inactive'):
             return
         try:
-            ns, sp = receive_setpoint(raw, self.joints)
+            points = receive_setpoints(raw, self.joints)
         except InputError as exc:
             self.counts['rejected_setpoints'] += 1
             self.warn.warning('setpoint', f'setpoint rejected: {exc}')
             return
-        if ns not in self.setpoints and (len(self.stamps) >= self.max_setpoints or (
-                self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns)):
-            # implausible (far future) or more than the store holds: a hostile or broken publisher
-            self.counts['implausible_setpoints'] += 1
-            self.warn.warning(
-                'setpoint store', f'setpoint for t={ns / 1e9:.3f} s dropped: '
-                + ('the store is full' if len(self.stamps) >= self.max_setpoints else
-                   f'more than max_setpoint_ahead ({self.max_ahead_ns / 1e9:g} s) after the newest state'))
-            return
-        self.counts['setpoints'] += 1
-        if ns not in self.setpoints:
-            bisect.insort(self.stamps, ns)
-        self.setpoints[ns] = sp
-        if (self.pending is not None and ns >= self.pending[0] and self.lifecycle == 'active'
+        for ns, sp in points:
+            if ns not in self.setpoints and (len(self.stamps) >= self.max_setpoints or (
+                    self.newest_state is not None and ns > self.newest_state + self.max_ahead_ns)):
+                # implausible (far future) or more than the store holds: a hostile or broken publisher
+                self.counts['implausible_setpoints'] += 1
+                self.warn.warning(
+                    'setpoint store', f'setpoint for t={ns / 1e9:.3f} s dropped: '
+                    + ('the store is full' if len(self.stamps) >= self.max_setpoints else
+                       f'more than max_setpoint_ahead ({self.max_ahead_ns / 1e9:g} s) after the newest '
+                       'state'))
+                continue
+            self.counts['setpoints'] += 1
+            if ns not in self.setpoints:
+                bisect.insort(self.stamps, ns)
+            self.setpoints[ns] = sp
+        if (self.pending is not None and points[-1][0] >= self.pending[0] and self.lifecycle == 'active'
                 and self.grace_until is None):  # (in the activation grace the spin loop decides)
             self.handle(*self.pending, first=False)
 

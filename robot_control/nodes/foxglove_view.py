@@ -194,8 +194,8 @@ class View:
             return
         elif topic == self.setpoint_topic:
             sp = deserialize_message(data, JointTrajectory)
-            if sp.points:
-                self.links.of(list(sp.joint_names), list(sp.points[0].positions))
+            for pt in sp.points:   # a top-up of the stream: one message, its points in time order
+                self.links.of(list(sp.joint_names), list(pt.positions))
                 self.desired.append(tuple(float(x) for x in self.links.position(self.tip)))
 
     def _transforms(self, data: bytes, log_time: int) -> None:

@@ -38,6 +38,7 @@ from robot_control.ros.diagnostics import Diagnostics, Threshold, Window
 from robot_control.ros.live_params import LiveParameters
 from robot_control.ros.logs import Throttle, capped
 from robot_control.ros.messages import (
+    MAX_SETPOINT_POINTS,
     InputError,
     goal_from_raw,
     goal_status_msg,
@@ -45,7 +46,7 @@ from robot_control.ros.messages import (
     joint_state_arrays,
     parse_feed_hold,
     receive_joint_state,
-    setpoint_msg,
+    setpoints_msg,
     stamp_ns,
     warm_up,
 )
@@ -161,7 +162,8 @@ class TrajectoryPublisher:
         self.active: ActiveGoal | None = None
         self.goal_ids = 0
         self.next_k = 0
-        self.counts = {'setpoints': 0, 'feed_holds': 0, 'resumes': 0, 'resent': 0, 'rejected_feed_holds': 0,
+        self.counts = {'setpoints': 0, 'setpoint_messages': 0, 'feed_holds': 0, 'resumes': 0, 'resent': 0,
+                       'rejected_feed_holds': 0,
                        'implausible_states': 0,
                        'skipped_setpoints': 0,
                        'goals': 0, 'rejected_goals': 0, 'succeeded_goals': 0, 'aborted_goals': 0,
@@ -389,20 +391,23 @@ class TrajectoryPublisher:
         self.plan.replace(tau, JointSpline(self.plan.sample(tau), here))
         self.resend(max(ns, self.newest))   # a batch may hold newer states: theirs are answered already
 
-    def publish(self, k: int) -> None:
-        """Setpoint k of the control grid, stamped with the time it is for."""
+    def publish(self, first: int, end: int) -> None:
+        """Setpoints first to end - 1 of the control grid, each for the time it is stamped with, in
+        messages of at most MAX_SETPOINT_POINTS points."""
         assert self.t0 is not None
-        publish_counted(self.pub, setpoint_msg(self.t0 + k * self.period, self.joints, self.setpoint(k)),
-                        self.counts, 'setpoints')
+        for a in range(first, end, MAX_SETPOINT_POINTS):
+            ks = range(a, min(a + MAX_SETPOINT_POINTS, end))
+            msg = setpoints_msg(self.joints, [(self.t0 + k * self.period, self.setpoint(k)) for k in ks])
+            publish_counted(self.pub, msg, self.counts, 'setpoint_messages')
+            self.counts['setpoints'] += len(ks)
 
     def resend(self, from_ns: int) -> None:
         """Publish again every setpoint already sent for a stamp >= from_ns
         (the controller keeps the newest)."""
         assert self.t0 is not None
         first = max(0, -(-(from_ns - self.t0) // self.period))  # ceiling: the first grid stamp >= from_ns
-        for k in range(first, self.next_k):
-            self.publish(k)
-            self.counts['resent'] += 1
+        self.publish(first, self.next_k)
+        self.counts['resent'] += max(0, self.next_k - first)
 
     def top_up(self) -> None:
         if self.t0 is None:
@@ -419,9 +424,9 @@ class TrajectoryPublisher:
             # 2000 at once, beyond the 1000-deep history. Never in lockstep, where the stream leads.
             self.counts['skipped_setpoints'] += at_newest - self.next_k
             self.next_k = at_newest
-        while self.t0 + self.next_k * self.period <= horizon:
-            self.publish(self.next_k)
-            self.next_k += 1
+        end = max(self.next_k, (horizon - self.t0) // self.period + 1)   # the grid stamps <= horizon
+        self.publish(self.next_k, end)
+        self.next_k = end
 
     def spin(self, spinner: Any) -> int:
         while True:

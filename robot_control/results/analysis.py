@@ -214,7 +214,9 @@ def load_run(path: str | Path, model: RobotModel | None = None, label: str = '')
             counts[m.topic] = counts.get(m.topic, 0) + 1
             if m.topic == SETPOINT and setpoint_t0 is None:  # only the first: 100k setpoints cost time
                 msg = store.deserialize_cdr(m.data, m.type_name)
-                setpoint_t0 = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                first = msg.points[0].time_from_start if msg.points else None   # the first point's time
+                setpoint_t0 = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                               + (first.sec * 1_000_000_000 + first.nanosec if first else 0))
             elif m.topic == HOLD:
                 try:
                     held, since, until = feed_hold_stamps(store.deserialize_cdr(m.data, m.type_name))

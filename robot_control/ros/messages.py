@@ -110,11 +110,19 @@ def max_state_bytes(joints: tuple[str, ...]) -> int:
                                             effort=[0.0] * n))) + SIZE_SLACK
 
 
+#: A setpoint message carries 1 to this many points, point i for header.stamp + its time_from_start
+#: (JTC's trajectory layout). The stream sends a top-up as one message: a publish costs 56-91 us of
+#: CPU in Fast DDS, building a point 2-4 us. 50 points are 0.25 s at 200 Hz, 50 ms at 1 kHz.
+MAX_SETPOINT_POINTS = 50
+
+
 @lru_cache(maxsize=8)
 def max_setpoint_bytes(joints: tuple[str, ...]) -> int:
-    """The serialized size a one-point setpoint of these joints can need, plus SIZE_SLACK."""
+    """The serialized size a setpoint message of these joints can need (MAX_SETPOINT_POINTS points,
+    every array full), plus SIZE_SLACK."""
     sp = Setpoint(0.0, *(np.zeros(len(joints)),) * 3, np.zeros(len(joints)))
-    return len(serialize_message(setpoint_msg(0, joints, sp))) + SIZE_SLACK
+    return len(serialize_message(setpoints_msg(joints, [(k, sp) for k in range(MAX_SETPOINT_POINTS)]))) \
+        + SIZE_SLACK
 
 
 @lru_cache(maxsize=8)
@@ -216,30 +224,33 @@ def _peek_stamped_state(raw: bytes, n: int) -> tuple[int, list[str], np.ndarray,
         pos, vel = c.doubles(), c.doubles()
         c.doubles()
         c.end()
-        sec -= (sec >> 31) << 32   # int32
-        return sec * 1_000_000_000 + nanosec, names, pos, vel
+        return _int32(sec) * 1_000_000_000 + nanosec, names, pos, vel
     except _PEEK_ERRORS:
         return None
 
 
-def _peek_setpoint(raw: bytes, n: int) -> tuple[int, list[str], list[tuple[np.ndarray, ...]]] | None:
-    """(header stamp in ns, joint names, points as (positions, velocities, accelerations, effort))
-    of a serialized JointTrajectory, or None when unsure. The whole message is read."""
+def _int32(v: int) -> int:
+    return v - ((v >> 31) << 32)
+
+
+def _peek_setpoint(raw: bytes, n: int) -> tuple[int, list[str], list[_Point]] | None:
+    """(header stamp in ns, joint names, points as (positions, velocities, accelerations, effort,
+    time_from_start sec, nanosec)) of a serialized JointTrajectory, or None when unsure. The whole
+    message is read."""
     try:
         c = _Cdr(raw)
         sec, nanosec = c.u32(), c.u32()
         c.string()
         names = c.strings(2 * n + 8)
         count = c.u32()
-        if count > 16:
+        if count > MAX_SETPOINT_POINTS:
             raise _Unsure
         points = []
         for _ in range(count):
-            points.append((c.doubles(), c.doubles(), c.doubles(), c.doubles()))
-            c.u32(), c.u32()  # time_from_start
+            arrays = (c.doubles(), c.doubles(), c.doubles(), c.doubles())
+            points.append((*arrays, _int32(c.u32()), c.u32()))
         c.end()
-        sec -= (sec >> 31) << 32   # int32
-        return sec * 1_000_000_000 + nanosec, names, points
+        return _int32(sec) * 1_000_000_000 + nanosec, names, points
     except _PEEK_ERRORS:
         return None
 
@@ -314,18 +325,17 @@ def receive_state(raw: bytes, joints: Sequence[str]) -> tuple[int, np.ndarray, n
     return (stamp_ns(msg.header.stamp), *joint_state_arrays(msg, joints))
 
 
-def receive_setpoint(raw: bytes, joints: Sequence[str]) -> tuple[int, Setpoint]:
-    """(stamp ns, Setpoint in model order) from a serialized setpoint, or InputError; checked as
-    receive_joint_state (size, then a peek with setpoint_from_msg's checks; deserialised only
-    when the peek is unsure)."""
+def receive_setpoints(raw: bytes, joints: Sequence[str]) -> list[tuple[int, Setpoint]]:
+    """[(stamp ns, Setpoint in model order)] of a serialized setpoint message, or InputError;
+    checked as receive_joint_state (size, then a peek with setpoints_from_msg's checks;
+    deserialised only when the peek is unsure)."""
     limit = max_setpoint_bytes(tuple(joints))
     _too_large(raw, limit, len(joints), 'setpoint')
     peek = _peek_setpoint(raw, len(joints))
     if peek is not None:   # what deserialising would give, without building the message (copies:
         ns, names, points = peek   # the peeked arrays are views of the message's bytes)
-        return _setpoint_from(ns, names, [tuple(np.array(a) for a in p) for p in points[:1]], joints,
-                              len(points))
-    return setpoint_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
+        return _setpoints_from(ns, names, [(*(np.array(a) for a in p[:4]), *p[4:]) for p in points], joints)
+    return setpoints_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
 
 
 def receive_command(raw: bytes, n: int) -> tuple[int | None, np.ndarray]:
@@ -345,7 +355,7 @@ def warm_up(joints: Sequence[str]) -> None:
     serialisation loads the type support (measured: 103 ms), which the first state must not wait for."""
     n, zeros = len(joints), np.zeros(len(joints))
     receive_joint_state(serialize_message(joint_state_msg(0, joints, zeros, zeros, zeros)), joints)
-    receive_setpoint(serialize_message(setpoint_msg(0, joints, Setpoint(0.0, zeros, zeros, zeros))), joints)
+    receive_setpoints(serialize_message(setpoint_msg(0, joints, Setpoint(0.0, zeros, zeros, zeros))), joints)
     receive_command(serialize_message(command_msg(0, zeros)), n)
 
 
@@ -374,17 +384,33 @@ def joint_state_msg(ns: int, joints: Sequence[str], q: np.ndarray, qd: np.ndarra
     return msg
 
 
-def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajectory:
-    """One JointTrajectory point; header.stamp is the time the setpoint is for."""
+def setpoints_msg(joints: Sequence[str], setpoints: Sequence[tuple[int, Setpoint]]) -> JointTrajectory:
+    """Setpoints (stamp ns, Setpoint), stamps increasing, as one JointTrajectory: header.stamp the
+    first one's, each point's time_from_start its stamp less that."""
     msg = JointTrajectory()
-    msg.header.stamp = ns_stamp(ns)
+    t0 = setpoints[0][0]
+    msg.header.stamp = ns_stamp(t0)
     msg.joint_names = list(joints)
-    pt = JointTrajectoryPoint()
-    pt.positions, pt.velocities, pt.accelerations = sp.q.tolist(), sp.qd.tolist(), sp.qdd.tolist()
-    if sp.effort is not None:
-        pt.effort = sp.effort.tolist()
-    msg.points = [pt]
+    for ns, sp in setpoints:
+        pt = JointTrajectoryPoint()
+        pt.positions, pt.velocities, pt.accelerations = sp.q.tolist(), sp.qd.tolist(), sp.qdd.tolist()
+        if sp.effort is not None:
+            pt.effort = sp.effort.tolist()
+        pt.time_from_start.sec, pt.time_from_start.nanosec = divmod(ns - t0, 1_000_000_000)
+        msg.points.append(pt)
     return msg
+
+
+def setpoint_msg(ns: int, joints: Sequence[str], sp: Setpoint) -> JointTrajectory:
+    """One setpoint as a one-point JointTrajectory; header.stamp is the time it is for."""
+    return setpoints_msg(joints, [(ns, sp)])
+
+
+def setpoint_points(msg: Any) -> list[tuple[int, Any]]:
+    """[(stamp ns, point)] of a setpoint message (rclpy's or a bag reader's): header.stamp plus
+    each point's time_from_start."""
+    t0 = stamp_ns(msg.header.stamp)
+    return [(t0 + stamp_ns(pt.time_from_start), pt) for pt in msg.points]
 
 
 #: The points of a ~/controller_state message, in order (control_msgs/JointTrajectoryControllerState's
@@ -420,27 +446,45 @@ def controller_state_msg(ns: int, joints: Sequence[str], ref: Setpoint, q: np.nd
     return msg
 
 
-def setpoint_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> tuple[int, Setpoint]:
-    """(stamp ns, Setpoint in model order) from a one-point JointTrajectory, or InputError."""
-    points = [(pt.positions, pt.velocities, pt.accelerations, pt.effort) for pt in msg.points[:2]]
-    return _setpoint_from(stamp_ns(msg.header.stamp), msg.joint_names, points, joints, len(msg.points))
+def setpoints_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> list[tuple[int, Setpoint]]:
+    """[(stamp ns, Setpoint in model order)] of a setpoint message, or InputError."""
+    if not 1 <= len(msg.points) <= MAX_SETPOINT_POINTS:
+        raise InputError(_point_count(len(msg.points)))
+    points = [(pt.positions, pt.velocities, pt.accelerations, pt.effort, pt.time_from_start.sec,
+               pt.time_from_start.nanosec) for pt in msg.points]
+    return _setpoints_from(stamp_ns(msg.header.stamp), msg.joint_names, points, joints)
 
 
-def _setpoint_from(ns: int, names: Sequence[str], points: Sequence[tuple[Sequence[float], ...]],
-                   joints: Sequence[str], count: int | None = None) -> tuple[int, Setpoint]:
-    count = len(points) if count is None else count
-    if count != 1:
-        raise InputError(f'setpoint has {count} points; expected exactly 1')
+#: (positions, velocities, accelerations, effort, time_from_start sec, nanosec)
+_Point = tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float], int, int]
+
+
+def _point_count(count: int) -> str:
+    return f'setpoint message has {count} points; expected 1 to {MAX_SETPOINT_POINTS}'
+
+
+def _setpoints_from(ns: int, names: Sequence[str], points: Sequence[_Point],
+                    joints: Sequence[str]) -> list[tuple[int, Setpoint]]:
+    if not 1 <= len(points) <= MAX_SETPOINT_POINTS:
+        raise InputError(_point_count(len(points)))
     idx = _order(names, joints, 'setpoint')
-    n, (pos, vel, acc, eff) = len(names), points[0]
-    q = _finite('setpoint.positions', pos, n)
-    qd = _finite('setpoint.velocities', vel, n)
-    qdd = _finite('setpoint.accelerations', acc, n)
-    effort = _finite('setpoint.effort', eff, n) if len(eff) else None
-    if idx is not None:
-        q, qd, qdd = q[idx], qd[idx], qdd[idx]
-        effort = None if effort is None else effort[idx]
-    return ns, Setpoint(ns / 1e9, q, qd, qdd, effort)
+    n, out = len(names), []
+    for i, (pos, vel, acc, eff, sec, nanosec) in enumerate(points):
+        what = 'setpoint' if len(points) == 1 else f'setpoint point {i}'
+        if sec < 0 or nanosec >= 1_000_000_000:
+            raise InputError(f'{what}: time_from_start {sec} s {nanosec} ns is negative or not normalised')
+        at = ns + sec * 1_000_000_000 + nanosec
+        if out and at <= out[-1][0]:
+            raise InputError(f'{what}: time_from_start is not after the point before (strictly increasing)')
+        q = _finite(f'{what}.positions', pos, n)
+        qd = _finite(f'{what}.velocities', vel, n)
+        qdd = _finite(f'{what}.accelerations', acc, n)
+        effort = _finite(f'{what}.effort', eff, n) if len(eff) else None
+        if idx is not None:
+            q, qd, qdd = q[idx], qd[idx], qdd[idx]
+            effort = None if effort is None else effort[idx]
+        out.append((at, Setpoint(at / 1e9, q, qd, qdd, effort)))
+    return out
 
 
 #: A serialized goal larger than this is refused before it is deserialized (rclpy's conversion of

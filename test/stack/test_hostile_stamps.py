@@ -12,7 +12,7 @@ from support.stack import CONTROLLER, START_TIMEOUT, TRAJECTORY, Launcher, TestN
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.core.trajectory import Setpoint
-from robot_control.ros.messages import ns_stamp, setpoint_msg, stamp_ns
+from robot_control.ros.messages import ns_stamp, setpoint_msg, setpoint_points
 from robot_control.ros.names import (
     COMMAND_QOS,
     COMMAND_TOPIC,
@@ -54,17 +54,18 @@ def test_far_future_state_does_not_run_the_trajectory_stream_away(launch: Launch
         pub.publish(state(T0 + k * PERIOD))
         time.sleep(0.005)
     time.sleep(1.0)
-    stamps = [stamp_ns(m.header.stamp) for m in sps.msgs]
+    stamps = [ns for m in sps.msgs for ns, _ in setpoint_points(m)]
     assert stamps and max(stamps) <= T0 + 40 * PERIOD + int(0.3e9), max(stamps) / 1e9
     assert len(stamps) < 200, len(stamps)
     # a state 9 s ahead is within the plausible window: the stream jumps to it, it does not
     # stream the 1800 setpoints in between (more than the writer keeps)
-    n = len(sps)
+    n = len(stamps)
     pub.publish(state(T0 + 40 * PERIOD + 9_000_000_000))
-    sps.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= T0 + 40 * PERIOD + 9_000_000_000, 10.0,
+    sps.wait(lambda m: m and setpoint_points(m[-1])[-1][0] >= T0 + 40 * PERIOD + 9_000_000_000, 10.0,
              'the stream at the jump')
     time.sleep(0.5)
-    assert len(sps) - n < 100, len(sps) - n
+    streamed = sum(len(m.points) for m in sps.msgs) - n
+    assert streamed < 100, streamed
     traj.stop()
     s = json.loads(stats.read_text())
     assert s['implausible_states'] == 1 and s['skipped_setpoints'] >= 1700, s

@@ -30,7 +30,7 @@ from robot_control.bag import BagReader
 from robot_control.core.simulate import SimResult, simulate, step_time
 from robot_control.launch.runner import RunError, RunOptions, run
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
-from robot_control.ros.messages import stamp_ns
+from robot_control.ros.messages import setpoint_points, stamp_ns
 from robot_control.ros.names import COMMAND_TOPIC, SETPOINT_TOPIC, STATE_TOPIC, TRACKING_ERROR_TOPIC
 
 MASS_ERROR, COM_ERROR = 0.10, 0.05
@@ -96,9 +96,9 @@ def motion_errors(summary: dict[str, Any]) -> tuple[float, float, float]:
     bag) and offline (from the end of the same hold)."""
     ref, delay, _ = offline_like(summary)
     d = decoded(summary['bag'])
-    sps = [m for _, m in d[SETPOINT_TOPIC]]
-    start = list(sps[0].points[0].positions)
-    moving = next(stamp_ns(m.header.stamp) for m in sps if list(m.points[0].positions) != start)
+    sps = [p for _, m in d[SETPOINT_TOPIC] for p in setpoint_points(m)]
+    start = list(sps[0][1].positions)
+    moving = next(ns for ns, pt in sps if list(pt.positions) != start)
     err = np.array([m.position for _, m in d[TRACKING_ERROR_TOPIC] if stamp_ns(m.header.stamp) >= moving])
     k0 = int(round(delay * 1e9 / PERIOD_NS))
     assert len(err) > 0.9 * (len(ref.q) - k0), (len(err), len(ref.q), k0)
@@ -232,8 +232,8 @@ def test_the_bag_shows_the_arm(cli_run) -> None:
                   for _, _, raw in reader.messages(connections=[conns[STATE_TOPIC]])]
         setpoints = [reader.deserialize(raw, 'trajectory_msgs/msg/JointTrajectory')
                      for _, _, raw in reader.messages(connections=[conns[SETPOINT_TOPIC]])]
-    desired = {(m.header.stamp.sec, m.header.stamp.nanosec): np.array(m.points[0].positions)
-               for m in setpoints}
+    desired = {divmod(ns, 1_000_000_000): np.array(pt.positions) for m in setpoints
+               for ns, pt in setpoint_points(m)}
     assert text == [robot_description_text(params, model)]
     assert RobotModel.from_urdf(text[0], tip_frame='tip').joint_names == model.joint_names
     assert len(tfs) == len(states) == STEPS
@@ -271,8 +271,10 @@ def test_lockstep_bag_stamps_are_monotonic(which: str, cli_run, api_run) -> None
     states = [stamp_ns(m.header.stamp) for _, m in d[STATE_TOPIC]]
     assert [stamp_ns(m.header.stamp) for _, m in d[TRACKING_ERROR_TOPIC]] == states
     assert [stamp_ns(m.clock) for _, m in d['/clock']] == states
-    setpoints = [stamp_ns(m.header.stamp) for _, m in d[SETPOINT_TOPIC]]
+    setpoints = [ns for _, m in d[SETPOINT_TOPIC] for ns, _ in setpoint_points(m)]
     assert setpoints == [k * PERIOD_NS for k in range(len(setpoints))]  # on the control grid, none missing
+    # a top-up is one message (at most MAX_SETPOINT_POINTS): far fewer messages than setpoints
+    assert max(len(m.points) for _, m in d[SETPOINT_TOPIC]) > 1
     assert setpoints[-1] >= states[-1]
 
 

@@ -40,7 +40,7 @@ from robot_control.launch.runner import CLEAN_EXITS
 from robot_control.nodes.trajectory_publisher import GOAL_STATUS_QOS
 from robot_control.params.config import build_law, build_model, build_trajectory, estimate_model, load_params
 from robot_control.params.schema import default
-from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, stamp_ns
+from robot_control.ros.messages import goal_event, goal_from_msg, ns_stamp, setpoint_points, stamp_ns
 from robot_control.ros.names import (
     SETPOINT_SUB_QOS,
     SETPOINT_TOPIC,
@@ -129,12 +129,12 @@ class GoalRig:
 
     def wait_setpoint(self, ns: int) -> None:
         """Until the test node has the streamed setpoint for stamp ns (its reader may lag the states')."""
-        self.setpoints.wait(lambda m: m and stamp_ns(m[-1].header.stamp) >= ns, RUN_WAIT,
+        self.setpoints.wait(lambda m: m and setpoint_points(m[-1])[-1][0] >= ns, RUN_WAIT,
                             f'a setpoint stamped t >= {ns / 1e9:.3f} s')
 
     def streamed(self) -> dict[int, JointTrajectoryPoint]:
         """The newest setpoint per stamp (re-sent ones replace earlier ones, as in the controller)."""
-        return {stamp_ns(m.header.stamp): m.points[0] for m in self.setpoints.msgs}
+        return {ns: pt for m in self.setpoints.msgs for ns, pt in setpoint_points(m)}
 
     # -- goals ---------------------------------------------------------------------------
     def send(self, msg: JointTrajectory) -> int:
@@ -159,7 +159,7 @@ class GoalRig:
             # the goal's setpoints (re-sent from its start), as the test node and the controller get them
             if now:
                 self.setpoints.wait(
-                    lambda m: any(stamp_ns(x.header.stamp) >= start + 100_000_000 for x in m[seen:]),
+                    lambda m: any(setpoint_points(x)[-1][0] >= start + 100_000_000 for x in m[seen:]),
                     RUN_WAIT, 'the goal\'s first setpoints')
                 time.sleep(0.2)
         finally:
@@ -219,7 +219,7 @@ class TestTrajectoryGoals:
         assert n >= 440
         assert rig.max_error(start, end + 500_000_000) < TRACKING
         # the stream's setpoints already sent for stamps after the start were re-sent
-        stamps = [stamp_ns(m.header.stamp) for m in rig.setpoints.msgs]
+        stamps = [ns for m in rig.setpoints.msgs for ns, _ in setpoint_points(m)]
         assert any(stamps.count(s) > 1 for s in set(stamps) if s >= start)
 
     def test_replacement_mid_run_is_followed_from_its_start(self, rig: GoalRig) -> None:
