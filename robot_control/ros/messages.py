@@ -229,6 +229,11 @@ def _peek_stamped_state(raw: bytes, n: int) -> tuple[int, list[str], np.ndarray,
         return None
 
 
+#: (positions, velocities, accelerations, effort, time_from_start sec, nanosec): the arrays as
+#: sequences of float or numpy arrays
+_Point = tuple[Any, Any, Any, Any, int, int]
+
+
 def _int32(v: int) -> int:
     return v - ((v >> 31) << 32)
 
@@ -334,7 +339,9 @@ def receive_setpoints(raw: bytes, joints: Sequence[str]) -> list[tuple[int, Setp
     peek = _peek_setpoint(raw, len(joints))
     if peek is not None:   # what deserialising would give, without building the message (copies:
         ns, names, points = peek   # the peeked arrays are views of the message's bytes)
-        return _setpoints_from(ns, names, [(*(np.array(a) for a in p[:4]), *p[4:]) for p in points], joints)
+        copies = [(np.array(q), np.array(qd), np.array(qdd), np.array(eff), sec, nsec)
+                  for q, qd, qdd, eff, sec, nsec in points]
+        return _setpoints_from(ns, names, copies, joints)
     return setpoints_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
 
 
@@ -455,10 +462,6 @@ def setpoints_from_msg(msg: JointTrajectory, joints: Sequence[str]) -> list[tupl
     return _setpoints_from(stamp_ns(msg.header.stamp), msg.joint_names, points, joints)
 
 
-#: (positions, velocities, accelerations, effort, time_from_start sec, nanosec)
-_Point = tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float], int, int]
-
-
 def _point_count(count: int) -> str:
     return f'setpoint message has {count} points; expected 1 to {MAX_SETPOINT_POINTS}'
 
@@ -468,7 +471,7 @@ def _setpoints_from(ns: int, names: Sequence[str], points: Sequence[_Point],
     if not 1 <= len(points) <= MAX_SETPOINT_POINTS:
         raise InputError(_point_count(len(points)))
     idx = _order(names, joints, 'setpoint')
-    n, out = len(names), []
+    n, out = len(names), list[tuple[int, Setpoint]]()
     for i, (pos, vel, acc, eff, sec, nanosec) in enumerate(points):
         what = 'setpoint' if len(points) == 1 else f'setpoint point {i}'
         if sec < 0 or nanosec >= 1_000_000_000:
