@@ -1,7 +1,7 @@
 """Lint as tests, as ament packages do (cf. ament_flake8's test_flake8.py).
 
 ruff (config: test/lint/ruff.toml) over the whole source tree, and mypy strict (config: the
-[mypy] sections of setup.cfg) over the pure layers robot_control/core and robot_control/params.
+[mypy] sections of setup.cfg) over the layers without rclpy: robot_control/core, params and bag.
 Both must report zero findings; on failure the test prints them.
 """
 import subprocess
@@ -10,7 +10,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RUFF_PATHS = ['robot_control', 'sim_bridge', 'test', 'bench', 'examples']
-MYPY_PATHS = ['robot_control/core', 'robot_control/params']
+MYPY_PATHS = ['robot_control/core', 'robot_control/params', 'robot_control/bag']
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess[str]:

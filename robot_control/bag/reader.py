@@ -400,10 +400,10 @@ class McapFile:
         self.counts = {cid: n for cid, n in stats.channel_message_counts.items() if n}
         if stats.message_count:
             self.start, self.end = stats.message_start_time, stats.message_end_time
-        for index in metadata_indexes:
-            if index.name != 'rosbag2':
+        for meta in metadata_indexes:
+            if meta.name != 'rosbag2':
                 continue
-            for opcode, body, _ in self._records(index.offset, index.offset + index.length):
+            for opcode, body, _ in self._records(meta.offset, meta.offset + meta.length):
                 if opcode == Opcode.METADATA:
                     record = Metadata.read(ReadDataStream(io.BytesIO(body)))
                     self.rosbag2 = _parse_serialized_metadata(
@@ -674,7 +674,8 @@ class McapFile:
     def _read_loose(self, ref: _LooseRef) -> Message:
         self.stream.seek(ref.offset)
         _, length = _RECORD_HEAD.unpack(self.stream.read(_RECORD_HEAD.size))
-        return Message.read(ReadDataStream(io.BytesIO(self.stream.read(length))), length)
+        message: Message = Message.read(ReadDataStream(io.BytesIO(self.stream.read(length))), length)
+        return message
 
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
@@ -751,7 +752,7 @@ def _chunk_framed(body: bytes) -> bool:
     if 32 + compression_length + 8 > len(body):
         return False
     (records_length,) = struct.unpack_from('<Q', body, 32 + compression_length)
-    return 40 + compression_length + records_length == len(body)
+    return bool(40 + compression_length + records_length == len(body))
 
 
 def _opcode_name(opcode: int) -> str:
