@@ -103,8 +103,9 @@ JUMP_MARGIN = 10.0
 #: How many accepted state stamps are remembered (a stamp is answered at most once)
 SEEN_STAMPS = 1024
 #: An active controller that took states but sent no command for this long (s, wall) logs what
-#: it waits for (the pending state, its setpoints, its readers), at most once a warning_period
-SILENCE_S = 1.0
+#: it waits for (the pending state, its setpoints, its readers), then again every SILENCE_REPEAT_S
+#: (s, wall) while it lasts: in lockstep a stalled loop stops sim time, which warnings are throttled in
+SILENCE_S, SILENCE_REPEAT_S = 1.0, 10.0
 
 
 def jump_bound(velocity_limits: np.ndarray, max_state_jump: float, period_s: float) -> np.ndarray:
@@ -244,6 +245,7 @@ class ComputedTorqueController:
         self.setpoints: dict[int, Setpoint] = {}
         self.pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qd) waiting
         self.quiet_since: float | None = None  # active: the last command, or the first state taken
+        self.silence_told = 0.0                # when the last silence line was logged (monotonic)
         self.counts = {'states': 0, 'commands': 0, 'tracking_error_messages': 0, 'controller_states': 0,
                        'rejected_states': 0,
                        'rejected_setpoints': 0,
@@ -879,14 +881,16 @@ class ComputedTorqueController:
         """Active, states taken, and no command for SILENCE_S: say what the controller waits for."""
         if self.lifecycle != 'active' or self.quiet_since is None:
             return
-        quiet = time.monotonic() - self.quiet_since
-        if quiet < SILENCE_S:
+        now = time.monotonic()
+        quiet = now - self.quiet_since
+        if quiet < SILENCE_S or now - self.silence_told < SILENCE_REPEAT_S:
             return
+        self.silence_told = now
         own = 1 if self.peer_sub is not None else 0
         stamp = lambda ns: 'none' if ns is None else f't={ns / 1e9:.3f} s'  # noqa: E731
         span = f' ({stamp(self.stamps[0])} to {stamp(self.stamps[-1])})' if self.stamps else ''
-        self.warn.warning(
-            'silent', f'active, no command for {quiet:.1f} s: pending state '
+        self.node.get_logger().warning(
+            f'active, no command for {quiet:.1f} s: pending state '
             f'{stamp(None if self.pending is None else self.pending[0])}, newest {stamp(self.newest_state)}; '
             f'{len(self.stamps)} setpoints{span}; command readers '
             f'{self.cmd_pub.get_subscription_count() - own}/{self.wait_for}, tracking error readers '

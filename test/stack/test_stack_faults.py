@@ -262,6 +262,8 @@ def test_controller_counts_a_stale_state_once(launch: Launcher, ros: TestNode, t
     # a second with no command: it says what it waits for (the state, and the one setpoint it has)
     line = ctl.wait_log('active, no command for', REPLY_TIMEOUT)[0]
     assert 'pending state t=11.000 s' in line and '1 setpoints (t=10.000 s to t=10.000 s)' in line, line
+    time.sleep(0.5)   # ... once: again only after SILENCE_REPEAT_S (a flood of it hid L49's log)
+    assert len(ctl.lines('active, no command for')) == 1
     assert ctl.stop(signal.SIGINT) == 0, ctl.tail()
     s = json.loads(stats.read_text())
     assert len(errs) == 1 and s['commands'] == 1
