@@ -392,7 +392,13 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
         'tracking errors from a killed controller'
     n_err = len(errs)
 
-    # a new controller process: commands again, the arm moves and follows the trajectory
+    # a new controller process: commands again, the arm moves and follows the trajectory. Once the
+    # killed one has left the graph (its lease, 5 s): a reader started before that, on the port the
+    # SIGKILL left in shared memory, got its first message 2-3 s late (a bare rclpy pair, quiet
+    # machine; UDP alone: on time); beside two hogs the restarted controller got none in 30 s (L47)
+    wait_until(lambda: ros.node.count_publishers(TRACKING_ERROR_TOPIC) == 0, 10.0,
+               'the killed controller to leave the graph')
+    time.sleep(0.5)   # the plant's and the stream's participants drop it at about the same time
     n_resume = len(plant.lines(resume_line))
     launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1', *rt)
     errs.wait_count(n_err + 1, START_TIMEOUT, 'tracking errors from the new controller')
