@@ -148,6 +148,23 @@ def test_the_largest_valid_messages_pass_the_size_check() -> None:
     assert stamp == 2**62 and data.tolist() == [1.0, 2.0]
 
 
+def test_valid_setpoints_checked_at_once_are_those_checked_point_by_point() -> None:
+    """The whole-array path (_valid_setpoints) gives exactly what the point-by-point checks give
+    (values, stamps, joint order, efforts) for valid messages of 1 to MAX_SETPOINT_POINTS points."""
+    rng = random.Random(7)
+    for _ in range(500):
+        k, t0 = rng.randrange(1, m.MAX_SETPOINT_POINTS + 1), rng.randrange(0, 10**12)
+        times = sorted(rng.sample(range(0, 10**10), k))
+        with_effort = rng.random() < 0.5
+        points = [(*(np.array([rng.uniform(-1e3, 1e3) for _ in JOINTS]) for _ in range(3)),
+                   np.array([rng.uniform(-1e3, 1e3) for _ in JOINTS]) if with_effort else np.empty(0),
+                   *divmod(t, 1_000_000_000)) for t in times]
+        idx = rng.choice([None, [1, 0]])
+        fast = m._valid_setpoints(t0, points, len(JOINTS), idx)
+        assert fast is not None
+        assert _same_setpoints(('ok', fast), ('ok', m._checked_setpoints(t0, points, len(JOINTS), idx)))
+
+
 def test_a_top_up_is_one_message_of_its_setpoints() -> None:
     """setpoints_msg and receive_setpoints: stamps, values and the model's joint order survive;
     the largest message passes the size check, one point more is refused."""

@@ -392,11 +392,15 @@ class TrajectoryPublisher:
         self.resend(max(ns, self.newest))   # a batch may hold newer states: theirs are answered already
 
     def publish(self, first: int, end: int) -> None:
-        """Setpoints first to end - 1 of the control grid, each for the time it is stamped with, in
-        messages of at most MAX_SETPOINT_POINTS points."""
+        """Setpoints first to end - 1 of the control grid, each for the time it is stamped with: in
+        lockstep in messages of at most MAX_SETPOINT_POINTS points (no deadline there, and the
+        CPU is the limit); in realtime one a message, since the controller takes a message whole
+        between two states (1 kHz: 98.3 % of commands on time with one a setpoint, 95.3 % with a
+        poll's ten in one, medians of 12 runs of 2 s)."""
         assert self.t0 is not None
-        for a in range(first, end, MAX_SETPOINT_POINTS):
-            ks = range(a, min(a + MAX_SETPOINT_POINTS, end))
+        batch = MAX_SETPOINT_POINTS if self.lockstep else 1
+        for a in range(first, end, batch):
+            ks = range(a, min(a + batch, end))
             msg = setpoints_msg(self.joints, [(self.t0 + k * self.period, self.setpoint(k)) for k in ks])
             publish_counted(self.pub, msg, self.counts, 'setpoint_messages')
             self.counts['setpoints'] += len(ks)

@@ -111,9 +111,10 @@ def max_state_bytes(joints: tuple[str, ...]) -> int:
 
 
 #: A setpoint message carries 1 to this many points, point i for header.stamp + its time_from_start
-#: (JTC's trajectory layout). The stream sends a top-up as one message: a publish costs 56-91 us of
-#: CPU in Fast DDS, building a point 2-4 us. 50 points are 0.25 s at 200 Hz, 50 ms at 1 kHz.
-MAX_SETPOINT_POINTS = 50
+#: (JTC's trajectory layout). The stream sends a top-up in messages of at most this many: a publish
+#: costs 56-91 us of CPU in Fast DDS, building a point 2-4 us. A message is taken whole, between
+#: states: 10 points (a 1 kHz poll) take the controller about 140 us, 50 took 600 us.
+MAX_SETPOINT_POINTS = 10
 
 
 @lru_cache(maxsize=8)
@@ -198,8 +199,11 @@ class _Cdr:
         self.o = end
         return arr
 
-    def end(self) -> None:
-        if not 0 <= len(self.raw) - self.o < 32:  # the serializer pads the end; more means a misread
+    def end(self, slack: int = 0) -> None:
+        """The bytes are read to their end: the serializer pads it (rclpy's serialize_message up to
+        about 8 bytes a trajectory point more, the `slack`; DDS delivers the exact length); more
+        left over means a misread."""
+        if not 0 <= len(self.raw) - self.o < 32 + slack:
             raise _Unsure
 
 
@@ -254,7 +258,7 @@ def _peek_setpoint(raw: bytes, n: int) -> tuple[int, list[str], list[_Point]] | 
         for _ in range(count):
             arrays = (c.doubles(), c.doubles(), c.doubles(), c.doubles())
             points.append((*arrays, _int32(c.u32()), c.u32()))
-        c.end()
+        c.end(slack=8 * count)
         return _int32(sec) * 1_000_000_000 + nanosec, names, points
     except _PEEK_ERRORS:
         return None
@@ -339,9 +343,7 @@ def receive_setpoints(raw: bytes, joints: Sequence[str]) -> list[tuple[int, Setp
     peek = _peek_setpoint(raw, len(joints))
     if peek is not None:   # what deserialising would give, without building the message (copies:
         ns, names, points = peek   # the peeked arrays are views of the message's bytes)
-        copies = [(np.array(q), np.array(qd), np.array(qdd), np.array(eff), sec, nsec)
-                  for q, qd, qdd, eff, sec, nsec in points]
-        return _setpoints_from(ns, names, copies, joints)
+        return _setpoints_from(ns, names, points, joints)
     return setpoints_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
 
 
@@ -471,7 +473,16 @@ def _setpoints_from(ns: int, names: Sequence[str], points: Sequence[_Point],
     if not 1 <= len(points) <= MAX_SETPOINT_POINTS:
         raise InputError(_point_count(len(points)))
     idx = _order(names, joints, 'setpoint')
-    n, out = len(names), list[tuple[int, Setpoint]]()
+    fast = _valid_setpoints(ns, points, len(names), idx)
+    # else something is wrong, or the efforts are given for some points only
+    return fast if fast is not None else _checked_setpoints(ns, points, len(names), idx)
+
+
+def _checked_setpoints(ns: int, points: Sequence[_Point], n: int,
+                       idx: list[int] | None) -> list[tuple[int, Setpoint]]:
+    """The setpoints point by point: the first fault found is the InputError's reason (copies:
+    the arrays may be views of the message's bytes)."""
+    out = list[tuple[int, Setpoint]]()
     for i, (pos, vel, acc, eff, sec, nanosec) in enumerate(points):
         what = 'setpoint' if len(points) == 1 else f'setpoint point {i}'
         if sec < 0 or nanosec >= 1_000_000_000:
@@ -479,15 +490,41 @@ def _setpoints_from(ns: int, names: Sequence[str], points: Sequence[_Point],
         at = ns + sec * 1_000_000_000 + nanosec
         if out and at <= out[-1][0]:
             raise InputError(f'{what}: time_from_start is not after the point before (strictly increasing)')
-        q = _finite(f'{what}.positions', pos, n)
-        qd = _finite(f'{what}.velocities', vel, n)
-        qdd = _finite(f'{what}.accelerations', acc, n)
-        effort = _finite(f'{what}.effort', eff, n) if len(eff) else None
+        q = np.array(_finite(f'{what}.positions', pos, n))
+        qd = np.array(_finite(f'{what}.velocities', vel, n))
+        qdd = np.array(_finite(f'{what}.accelerations', acc, n))
+        effort = np.array(_finite(f'{what}.effort', eff, n)) if len(eff) else None
         if idx is not None:
             q, qd, qdd = q[idx], qd[idx], qdd[idx]
             effort = None if effort is None else effort[idx]
         out.append((at, Setpoint(at / 1e9, q, qd, qdd, effort)))
     return out
+
+
+def _valid_setpoints(ns: int, points: Sequence[_Point], n: int,
+                     idx: list[int] | None) -> list[tuple[int, Setpoint]] | None:
+    """The setpoints of a message whose every point is valid, checked a whole array at a time
+    (10 points: about a tenth of the point-by-point cost); None if anything is off."""
+    if any(sec < 0 or nanosec >= 1_000_000_000 for *_, sec, nanosec in points):
+        return None
+    ats = [ns + sec * 1_000_000_000 + nanosec for *_, sec, nanosec in points]
+    if any(b <= a for a, b in zip(ats, ats[1:], strict=False)):
+        return None
+    columns = list(zip(*(p[:4] for p in points), strict=True))   # positions, ..., effort
+    if any(len(a) != n for c in columns[:3] for a in c):
+        return None
+    efforts = {len(a) for a in columns[3]}
+    if efforts not in ({0}, {n}):
+        return None
+    k = len(points)
+    arrays = [np.array(c, dtype=float).reshape(k, n) for c in columns[:3 if efforts == {0} else 4]]
+    if not all(np.isfinite(a).all() for a in arrays):
+        return None
+    if idx is not None:
+        arrays = [a[:, idx] for a in arrays]
+    q, qd, qdd, *eff = arrays
+    return [(at, Setpoint(at / 1e9, q[i], qd[i], qdd[i], eff[0][i] if eff else None))
+            for i, at in enumerate(ats)]
 
 
 #: A serialized goal larger than this is refused before it is deserialized (rclpy's conversion of
