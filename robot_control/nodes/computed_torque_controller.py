@@ -878,13 +878,16 @@ class ComputedTorqueController:
             self._report_silence()
 
     def _report_silence(self) -> None:
-        """Active, states taken, and no command for SILENCE_S: say what the controller waits for."""
+        """Active, states taken, and no command for SILENCE_S while a state waits or the states'
+        publisher is still in the graph: say what the controller waits for."""
         if self.lifecycle != 'active' or self.quiet_since is None:
             return
         now = time.monotonic()
         quiet = now - self.quiet_since
         if quiet < SILENCE_S or now - self.silence_told < SILENCE_REPEAT_S:
             return
+        if self.pending is None and not self.node.count_publishers(self.state_sub.topic_name):
+            return   # the states stopped with their publisher (a replay that ended, a plant stopped)
         self.silence_told = now
         own = 1 if self.peer_sub is not None else 0
         stamp = lambda ns: 'none' if ns is None else f't={ns / 1e9:.3f} s'  # noqa: E731
