@@ -40,6 +40,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_control.bag import BagReader, reindex
 from robot_control.core.trajectory import Setpoint
+from robot_control.launch.runner import HELPER_PRIORITY_OFFSET
 from robot_control.ros.messages import command_msg, ns_stamp, setpoint_msg, stamp_ns
 from robot_control.ros.names import (
     COMMAND_QOS,
@@ -345,7 +346,10 @@ def test_controller_killed_plant_brakes_then_resumes(launch: Launcher, ros: Test
     # two CPU hogs without it, late ticks moved the arm on while braking (0.045 rad off, L8)
     rt = ('-p', 'realtime_priority:=50')
     plant = launch.start('sim_plant', PLANT, *plant_args('realtime', 0.0, timeout, stats, wait_for=3), *rt)
-    traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast')
+    # ... and the stream at the runner's helper priority: at normal priority beside two hogs it fell
+    # 0.6 s behind the states in L51, and the restarted controller found only stale setpoints
+    traj = launch.start('trajectory_publisher', TRAJECTORY, '-p', 'case:=fast',
+                        '-p', f'realtime_priority:={50 - HELPER_PRIORITY_OFFSET}')
     ctl = launch.start('computed_torque_controller', CONTROLLER, '-p', 'wait_for_subscribers:=1', *rt)
     errs.wait_count(40, START_TIMEOUT, 'tracking errors from the first controller')
     states.wait(lambda m: any(not braked(x) for x in m), REPLY_TIMEOUT, 'a moving state')
