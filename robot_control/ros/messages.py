@@ -341,8 +341,8 @@ def receive_setpoints(raw: bytes, joints: Sequence[str]) -> list[tuple[int, Setp
     limit = max_setpoint_bytes(tuple(joints))
     _too_large(raw, limit, len(joints), 'setpoint')
     peek = _peek_setpoint(raw, len(joints))
-    if peek is not None:   # what deserialising would give, without building the message (copies:
-        ns, names, points = peek   # the peeked arrays are views of the message's bytes)
+    if peek is not None:   # what deserialising would give, without building the message (the
+        ns, names, points = peek   # checks copy the peeked arrays, views of the message's bytes)
         return _setpoints_from(ns, names, points, joints)
     return setpoints_from_msg(deserialize(raw, JointTrajectory, limit, 'setpoint'), joints)
 
