@@ -395,8 +395,7 @@ class TrajectoryPublisher:
         """Setpoints first to end - 1 of the control grid, each for the time it is stamped with: in
         lockstep in messages of at most MAX_SETPOINT_POINTS points (no deadline there, and the
         CPU is the limit); in realtime one a message, since the controller takes a message whole
-        between two states (1 kHz: 98.3 % of commands on time with one a setpoint, 95.3 % with a
-        poll's ten in one, medians of 12 runs of 2 s)."""
+        between two states (docs/timing.md has the measurement)."""
         assert self.t0 is not None
         batch = MAX_SETPOINT_POINTS if self.lockstep else 1
         for a in range(first, end, batch):
